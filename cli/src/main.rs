@@ -1,0 +1,60 @@
+//! `evsil`: the bench's front door.
+//!
+//! Exit status everywhere: 0 success, 1 a check failed (pass criteria,
+//! validation targets, replay divergence), 2 usage or setup error.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Software-in-the-loop bench for battery-EV control software.
+#[derive(Parser, Debug)]
+#[command(name = "evsil", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print the vehicle network: messages, senders, cycle times and bus load.
+    Network(cmd::network::Args),
+    /// Print frames from a bus in candump log format (optionally decoded), or record them to a log.
+    Dump(cmd::dump::Args),
+    /// Send one frame (`ID#DATA`, as cansend takes it).
+    Send(cmd::send::Args),
+    /// Encode or decode signal values through the DBC (JSON lines; used by the cantools cross-check).
+    #[command(hide = true)]
+    Codec(cmd::codec::Args),
+}
+
+fn main() -> ExitCode {
+    init_tracing();
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+    };
+    let result = match cli.command {
+        Command::Network(a) => cmd::network::run(a),
+        Command::Dump(a) => cmd::dump::run(a),
+        Command::Send(a) => cmd::send::run(a),
+        Command::Codec(a) => cmd::codec::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}

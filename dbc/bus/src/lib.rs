@@ -1,0 +1,1 @@
+//! CAN transports (to be written).

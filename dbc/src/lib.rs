@@ -1,0 +1,32 @@
+//! # evsil-dbc: the vehicle network
+//!
+//! The DBC file (`dbc/evsil.dbc`) is the single source of truth for frames.
+//! At build time `build.rs` generates from it:
+//!
+//! * [`msg`]: one typed struct per message (`msg::VcuMotorCmd`, `msg::McuState`, ...)
+//!   implementing [`Message`], with physical values in their DBC units;
+//! * [`msg::val`]: one enum per value table;
+//! * [`msg::defs`] and [`msg::MESSAGES`]: the layout tables generic code uses.
+//!
+//! Around the codecs live the [`e2e`] protection (CRC + alive counter), the
+//! [`network`] view (senders, cycle times, bus load), the transports and the
+//! CAN log formats.
+
+pub mod e2e;
+pub mod frame;
+pub mod network;
+pub mod node;
+pub mod signal;
+
+/// Typed messages generated from `evsil.dbc`.
+#[allow(clippy::all, missing_docs)]
+pub mod msg {
+    include!(concat!(env!("OUT_DIR"), "/messages.rs"));
+}
+
+pub use frame::{CanFrame, CanId, FrameError, FrameKind, RxFrame, Timestamp};
+pub use node::{Node, Tick, TICK};
+pub use signal::{DecodeError, EncodeError, Message, MessageDef, SignalDef};
+
+/// The DBC text this crate was generated from (for tools that hand it to cantools).
+pub const DBC_TEXT: &str = include_str!("../evsil.dbc");
