@@ -14,6 +14,7 @@
 
 pub mod e2e;
 pub mod frame;
+pub mod log;
 pub mod network;
 pub mod node;
 pub mod signal;
