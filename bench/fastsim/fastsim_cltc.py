@@ -139,6 +139,20 @@ def _finite_cell(path: Path, line: int, column: str, cell: str | None) -> float:
     return value
 
 
+# FASTSim's core builds `anyhow` errors on its normal path (and discards them). With RUST_BACKTRACE=1 in
+# the environment, as on this project's Rust machines, every one of them captures a stack backtrace and
+# walk() gets about 10x slower. RUST_LIB_BACKTRACE=0 turns that off for error values only (panics still
+# print a backtrace). It has to be in the environment before the first capture, so before the import.
+BACKTRACE_ENV = ("RUST_BACKTRACE", "RUST_LIB_BACKTRACE")
+
+
+def configure_rust_backtraces(keep: bool) -> dict[str, str | None]:
+    """Unless ``keep``, disable error-value backtraces in the Rust core; return the env as it then is."""
+    if not keep:
+        os.environ["RUST_LIB_BACKTRACE"] = "0"
+    return {name: os.environ.get(name) for name in BACKTRACE_ENV}
+
+
 def import_fastsim() -> Any:
     """Import fastsim, with a message that says how to get it when it is missing."""
     try:
@@ -199,6 +213,11 @@ def result_summary(sim_drive: Any) -> dict[str, Any]:
             consumption_kwh_per_100km=(electrical_kwh / distance_km * 100.0) if distance_km > 0 else None,
         )
     return out
+
+
+def _without_backtrace(err: Exception) -> str:
+    """The Rust error's message without the stack dump anyhow appends when backtraces are enabled."""
+    return str(err).split("\nStack backtrace:", 1)[0].rstrip()
 
 
 @dataclass(frozen=True)
@@ -284,6 +303,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="SimDrive method to time (default: walk; fastsim >= 3.1 names it run and keeps walk as alias)",
     )
     parser.add_argument(
+        "--rust-backtraces",
+        action="store_true",
+        help="keep RUST_(LIB_)BACKTRACE as inherited instead of forcing RUST_LIB_BACKTRACE=0 "
+        "(with RUST_BACKTRACE=1 this measures backtrace capture, not the model)",
+    )
+    parser.add_argument(
         "--no-history",
         action="store_true",
         help="do not record per-step history (save_interval None); default keeps the vehicle file's",
@@ -309,6 +334,7 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
     load_before = machine_info()
     trace = load_cycle_csv(args.cycle)
 
+    rust_env = configure_rust_backtraces(keep=args.rust_backtraces)
     t0 = time.perf_counter()
     fastsim = import_fastsim()
     import_s = time.perf_counter() - t0
@@ -338,7 +364,9 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
                 timing, sim_drive = timed_run(fastsim, veh, cyc, args.method)
                 runs.append(timing)
     except Exception as err:
-        raise BenchError(f"FASTSim {args.method}() failed on {args.cycle} with {args.vehicle}: {err}") from err
+        raise BenchError(
+            f"FASTSim {args.method}() failed on {args.cycle} with {args.vehicle}: {_without_backtrace(err)}"
+        ) from err
 
     result = result_summary(sim_drive)
     if not result["cycle_met"]:
@@ -368,6 +396,7 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "steps": trace.steps,
         "step_s": sim_seconds / trace.steps,
         "repeat": args.repeat,
+        "rust_backtrace_env": rust_env,
         "import_fastsim_s": import_s,
         "first_run_ms": {"setup": cold.setup_s * 1e3, "walk": cold.walk_s * 1e3},
         "setup_ms": _stats_ms(setup),
