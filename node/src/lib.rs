@@ -1,1 +1,77 @@
-//! The evsil node shell.
+//! # evsil-node: the shell around the pure cores
+//!
+//! The plant and the VCU are [`evsil_dbc::Node`]s: frames in, frames out, once
+//! per tick, no I/O. This crate runs such a node on a bus:
+//!
+//! * in **real time** ([`realtime`]): a dedicated thread sleeps to absolute
+//!   10 ms deadlines on CLOCK_MONOTONIC (not tokio's millisecond timer), drains
+//!   what the receive task queued, ticks the node and sends its frames;
+//! * in **lockstep** ([`lockstep`]): virtual time, as fast as the two processes
+//!   can exchange frames, using the `SIL_Tick`/`SIL_TickAck` protocol of
+//!   [`gate`] on the bus itself.
+//!
+//! Both write a [`report::ShellReport`] at exit.
+
+pub mod args;
+pub mod clock;
+pub mod gate;
+pub mod link;
+pub mod lockstep;
+pub mod realtime;
+pub mod report;
+
+pub use args::{Mode, ShellArgs};
+pub use report::ShellReport;
+
+/// Why a shell stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ShellError {
+    /// The lockstep peer stopped answering.
+    #[error("the lockstep peer did not answer for {waited_s} s: did it stop or crash? (see its log)")]
+    PeerTimeout {
+        /// How long we waited.
+        waited_s: f64,
+    },
+    /// No lockstep peer appeared.
+    #[error("no lockstep peer announced itself within {waited_s} s: start the other node on the same bus")]
+    NoPeer {
+        /// How long we waited.
+        waited_s: f64,
+    },
+    /// The transport closed.
+    #[error("the bus was closed")]
+    BusClosed,
+    /// The async runtime or signal handling could not be set up.
+    #[error("cannot set up the runtime: {0}")]
+    Runtime(String),
+    /// A run that failed part-way, with what it had counted.
+    #[error("{error}")]
+    Failed {
+        /// The cause.
+        error: Box<ShellError>,
+        /// The report up to the failure.
+        report: Box<ShellReport>,
+    },
+}
+
+/// SIGINT or SIGTERM, as an awaitable.
+pub(crate) struct Stop {
+    term: tokio::signal::unix::Signal,
+    int: tokio::signal::unix::Signal,
+}
+
+impl Stop {
+    pub(crate) fn new() -> Result<Self, ShellError> {
+        use tokio::signal::unix::{signal, SignalKind};
+        let term = signal(SignalKind::terminate()).map_err(|e| ShellError::Runtime(e.to_string()))?;
+        let int = signal(SignalKind::interrupt()).map_err(|e| ShellError::Runtime(e.to_string()))?;
+        Ok(Self { term, int })
+    }
+
+    pub(crate) async fn recv(&mut self) {
+        tokio::select! {
+            _ = self.term.recv() => {}
+            _ = self.int.recv() => {}
+        }
+    }
+}

@@ -1,0 +1,71 @@
+//! Command-line options every node process shares.
+
+use std::path::PathBuf;
+
+/// How time advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Virtual time: a tick runs as soon as the peer has answered the previous one.
+    Lockstep,
+    /// Wall-clock time: a tick every 10 ms.
+    Realtime,
+}
+
+impl Mode {
+    /// "lockstep" or "realtime".
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Lockstep => "lockstep",
+            Self::Realtime => "realtime",
+        }
+    }
+}
+
+/// Options of the shell (bus, mode, timing, report).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ShellArgs {
+    /// Bus URL: socketcan:IFACE, udp, udp:GROUP:PORT, auto (vcan0 if it exists, else udp).
+    #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
+    pub bus: String,
+    /// Lockstep (virtual time, as fast as possible) or real time (10 ms of wall-clock time per tick).
+    #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
+    pub mode: Mode,
+    /// Shorthand for --mode realtime.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Real time: CLOCK_MONOTONIC instant of tick 0, in ns (the launcher gives both
+    /// processes the same one so their tick grids align). Default: 100 ms after start.
+    #[arg(long)]
+    pub start_at_ns: Option<u64>,
+    /// Real time: this node ticks this many microseconds after the grid (default: plant 0, VCU 5000,
+    /// so the VCU answers the plant's frames of the same tick, as in lockstep).
+    #[arg(long)]
+    pub phase_us: Option<u64>,
+    /// Real time: ask for SCHED_FIFO and mlockall (reported, not fatal, when refused).
+    #[arg(long)]
+    pub rt: bool,
+    /// SCHED_FIFO priority with --rt.
+    #[arg(long, default_value_t = 50)]
+    pub rt_priority: i32,
+    /// Write the exit report (JSON) to this file.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Stop after this much scenario time, s (a safety net; the scenario normally ends the run).
+    #[arg(long)]
+    pub max_time: Option<f64>,
+    /// Lockstep: give up when the peer has not answered for this long, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub peer_timeout: f64,
+}
+
+impl ShellArgs {
+    /// The effective mode (--realtime wins).
+    pub fn mode(&self) -> Mode {
+        if self.realtime {
+            Mode::Realtime
+        } else {
+            self.mode
+        }
+    }
+}

@@ -1,0 +1,97 @@
+//! The real-time tick source: absolute sleeps on CLOCK_MONOTONIC.
+//!
+//! tokio's timer has millisecond granularity (measured on these machines: p99
+//! about 2 ms late on a 10 ms interval). `clock_nanosleep(TIMER_ABSTIME)` on a
+//! dedicated thread wakes within about 175 us at p99, and sleeping to an
+//! absolute deadline means lateness never accumulates.
+
+use std::time::Duration;
+
+/// Nanoseconds on CLOCK_MONOTONIC (system-wide, so two processes can agree on
+/// a start instant).
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64)
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if it
+/// already has). Restarts after signals.
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `ts` is a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())
+        };
+        if rc != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// Sleeps for `d` (relative), on the same clock.
+pub fn sleep_for(d: Duration) {
+    sleep_until_ns(monotonic_ns().saturating_add(d.as_nanos() as u64));
+}
+
+/// What `--rt` achieved.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct RtStatus {
+    /// SCHED_FIFO was granted.
+    pub sched_fifo: bool,
+    /// Memory is locked (no page faults on the tick path).
+    pub mlockall: bool,
+    /// Why something was refused (empty when both worked).
+    pub note: String,
+}
+
+/// Asks for SCHED_FIFO at `priority` for the calling thread and locks all
+/// memory. Either may be refused without privileges: that is reported, not fatal.
+pub fn request_realtime(priority: i32) -> RtStatus {
+    let mut st = RtStatus::default();
+    let param = libc::sched_param { sched_priority: priority };
+    // SAFETY: plain syscall wrappers with valid arguments.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        st.sched_fifo = true;
+    } else {
+        st.note.push_str(&format!("SCHED_FIFO refused ({}); ", std::io::Error::last_os_error()));
+    }
+    // SAFETY: as above.
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc == 0 {
+        st.mlockall = true;
+    } else {
+        st.note.push_str(&format!("mlockall refused ({})", std::io::Error::last_os_error()));
+    }
+    st
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn absolute_sleep_never_returns_early() {
+        let start = monotonic_ns();
+        for k in 1..=5u64 {
+            let deadline = start + k * 2_000_000;
+            sleep_until_ns(deadline);
+            assert!(monotonic_ns() >= deadline);
+        }
+    }
+
+    #[test]
+    fn past_deadline_returns_at_once() {
+        let now = monotonic_ns();
+        sleep_until_ns(now.saturating_sub(1_000_000_000));
+        assert!(monotonic_ns() - now < 100_000_000);
+    }
+}

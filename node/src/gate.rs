@@ -1,0 +1,282 @@
+//! The lockstep protocol, on the bus itself.
+//!
+//! The plant is the master: at tick k it sends its frames and then `SIL_Tick`
+//! (TickIndex = k, TickFrames = how many frames it sent before it). The VCU,
+//! the follower, waits for that marker *and* that many plant frames, runs its
+//! tick on exactly those frames, sends its own frames and then `SIL_TickAck`
+//! (AckIndex = k, AckFrames = its frame count). The plant waits for the ack and
+//! the VCU's frames before tick k+1. So each node sees, in each tick, exactly
+//! the frames it would see in real time with the VCU ticking just after the
+//! plant, and the partition of frames into ticks does not depend on how the
+//! transport interleaves two senders: a lockstep run is a pure function of
+//! its scenario.
+//!
+//! Before the first tick the follower announces itself with `SIL_TickAck`
+//! carrying [`HELLO`] as its index, every [`HELLO_PERIOD`], until the first
+//! `SIL_Tick` arrives.
+//!
+//! [`Gate`] is the pure part: it takes frames in arrival order and says when a
+//! tick may run and with which frames.
+
+use evsil_dbc::msg::{defs, SilTick, SilTickAck, MESSAGES};
+use evsil_dbc::{CanFrame, CanId, Message, RxFrame};
+use std::time::Duration;
+
+/// `AckIndex` of the follower's announcement before the first tick.
+pub const HELLO: u32 = u32::MAX;
+/// How often the follower repeats its announcement.
+pub const HELLO_PERIOD: Duration = Duration::from_millis(50);
+
+/// Which side of the protocol a node plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// Sends `SIL_Tick`, waits for `SIL_TickAck` (the plant).
+    Master,
+    /// Waits for `SIL_Tick`, answers `SIL_TickAck` (the VCU).
+    Follower,
+}
+
+/// A tick marker as received.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Marker {
+    /// Tick index the marker closes.
+    pub index: u32,
+    /// Frames the peer sent in that tick before the marker.
+    pub frames: u32,
+    /// The master's last tick (follower side only).
+    pub end: bool,
+}
+
+/// A tick's worth of frames, released by the gate.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Release {
+    /// The marker that closed the peer's tick.
+    pub marker: Marker,
+    /// Every frame received since the previous release, in arrival order
+    /// (including the marker itself and any foreign frames).
+    pub frames: Vec<RxFrame>,
+    /// Peer frames the marker announced that never arrived (only when
+    /// released by [`Gate::force`]).
+    pub missing: u32,
+}
+
+/// Collects frames until the peer's tick is complete.
+#[derive(Debug, Clone)]
+pub struct Gate {
+    role: Role,
+    peer_ids: Vec<CanId>,
+    marker_id: CanId,
+    expect: Option<u32>,
+    pending: Vec<RxFrame>,
+    peer_count: u32,
+    marker: Option<Marker>,
+    hello_seen: bool,
+    stray_markers: u64,
+}
+
+/// The DBC nodes the plant process plays.
+pub const PLANT_NODES: &[&str] = &["MCU", "BMS", "ESC"];
+/// The DBC nodes the VCU process plays.
+pub const VCU_NODES: &[&str] = &["VCU"];
+
+impl Gate {
+    /// A gate for `role`, whose peer transmits as the DBC nodes `peer_nodes`.
+    pub fn new(role: Role, peer_nodes: &[&str]) -> Self {
+        let marker_id = match role {
+            Role::Master => defs::SIL_TICK_ACK.id,
+            Role::Follower => defs::SIL_TICK.id,
+        };
+        let peer_ids = MESSAGES
+            .iter()
+            .filter(|d| peer_nodes.contains(&d.transmitter) && d.id != marker_id)
+            .map(|d| d.id)
+            .collect();
+        Self {
+            role,
+            peer_ids,
+            marker_id,
+            expect: None,
+            pending: Vec::new(),
+            peer_count: 0,
+            marker: None,
+            hello_seen: false,
+            stray_markers: 0,
+        }
+    }
+
+    /// The role this gate plays.
+    pub fn role(&self) -> Role {
+        self.role
+    }
+
+    /// Sets the marker index expected next (the master expects the ack of
+    /// the tick it just ran).
+    pub fn expect(&mut self, index: u32) {
+        self.expect = Some(index);
+    }
+
+    /// True once the follower's announcement has been seen (master side).
+    pub fn hello_seen(&self) -> bool {
+        self.hello_seen
+    }
+
+    /// Markers that did not fit the expected sequence (ignored).
+    pub fn stray_markers(&self) -> u64 {
+        self.stray_markers
+    }
+
+    /// Takes one received frame.
+    pub fn push(&mut self, rx: RxFrame) {
+        let f = &rx.frame;
+        if f.id() == self.marker_id && f.is_data() {
+            if let Some(m) = self.parse_marker(f) {
+                if m.index == HELLO && self.role == Role::Master {
+                    self.hello_seen = true;
+                } else if self.marker.is_none() && self.expect.is_none_or(|e| e == m.index) {
+                    self.marker = Some(m);
+                } else {
+                    self.stray_markers += 1;
+                }
+            } else {
+                self.stray_markers += 1;
+            }
+        } else if self.peer_ids.contains(&f.id()) {
+            self.peer_count = self.peer_count.saturating_add(1);
+        }
+        self.pending.push(rx);
+    }
+
+    fn parse_marker(&self, f: &CanFrame) -> Option<Marker> {
+        match self.role {
+            Role::Follower => SilTick::decode(f).ok().map(|t| Marker {
+                index: t.tick_index,
+                frames: u32::from(t.tick_frames),
+                end: t.tick_end,
+            }),
+            Role::Master => SilTickAck::decode(f).ok().map(|a| Marker {
+                index: a.ack_index,
+                frames: u32::from(a.ack_frames),
+                end: false,
+            }),
+        }
+    }
+
+    /// The marker received for the current tick, if any.
+    pub fn marker(&self) -> Option<Marker> {
+        self.marker
+    }
+
+    /// Releases the tick's frames once the marker and all the frames it
+    /// announces have arrived.
+    pub fn poll(&mut self) -> Option<Release> {
+        let m = self.marker?;
+        if self.peer_count < m.frames {
+            return None;
+        }
+        Some(self.release(m, 0))
+    }
+
+    /// Releases whatever has arrived although announced frames are missing
+    /// (after a grace period: a lost datagram must not hang the run).
+    pub fn force(&mut self) -> Option<Release> {
+        let m = self.marker?;
+        let missing = m.frames.saturating_sub(self.peer_count);
+        Some(self.release(m, missing))
+    }
+
+    fn release(&mut self, m: Marker, missing: u32) -> Release {
+        self.marker = None;
+        self.peer_count = 0;
+        self.expect = m.index.checked_add(1);
+        Release { marker: m, frames: std::mem::take(&mut self.pending), missing }
+    }
+
+    /// Frames held since the last release (the master's tick 0 takes these).
+    pub fn take_pending(&mut self) -> Vec<RxFrame> {
+        self.peer_count = 0;
+        std::mem::take(&mut self.pending)
+    }
+}
+
+/// Encodes the master's marker.
+pub fn tick_frame(index: u32, frames: usize, lockstep: bool, end: bool) -> Option<CanFrame> {
+    SilTick { tick_index: index, tick_frames: frames.min(255) as u8, tick_lockstep: lockstep, tick_end: end }
+        .encode()
+        .ok()
+}
+
+/// Encodes the follower's marker.
+pub fn ack_frame(index: u32, frames: usize) -> Option<CanFrame> {
+    SilTickAck { ack_index: index, ack_frames: frames.min(255) as u8 }.encode().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use evsil_dbc::msg::{EscState, McuState, VcuMotorCmd};
+    use evsil_dbc::Timestamp;
+
+    fn rx(f: CanFrame) -> RxFrame {
+        RxFrame { timestamp: Timestamp(0), frame: f }
+    }
+
+    fn frame<M: Message>(m: M) -> CanFrame {
+        match m.encode() {
+            Ok(f) => f,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn some<T>(o: Option<T>) -> T {
+        match o {
+            Some(v) => v,
+            None => panic!("expected a value"),
+        }
+    }
+
+    #[test]
+    fn follower_waits_for_marker_and_announced_frames() {
+        let mut g = Gate::new(Role::Follower, PLANT_NODES);
+        // Marker overtakes one of the plant's frames: the tick must not run yet.
+        g.push(rx(frame(McuState::default())));
+        g.push(rx(some(tick_frame(0, 2, true, false))));
+        assert_eq!(g.poll(), None);
+        g.push(rx(frame(EscState::default())));
+        let r = some(g.poll());
+        assert_eq!(r.marker, Marker { index: 0, frames: 2, end: false });
+        assert_eq!(r.frames.len(), 3);
+        assert_eq!(r.missing, 0);
+        // The next marker must carry index 1; a repeated 0 is stray.
+        g.push(rx(some(tick_frame(0, 0, true, false))));
+        assert_eq!(g.poll(), None);
+        assert_eq!(g.stray_markers(), 1);
+        g.push(rx(some(tick_frame(1, 0, true, true))));
+        assert!(some(g.poll()).marker.end);
+    }
+
+    #[test]
+    fn foreign_frames_pass_through_but_do_not_count() {
+        let mut g = Gate::new(Role::Follower, PLANT_NODES);
+        g.push(rx(frame(VcuMotorCmd::default()))); // not from the plant
+        g.push(rx(some(tick_frame(0, 1, true, false))));
+        assert_eq!(g.poll(), None);
+        let r = some(g.force());
+        assert_eq!(r.missing, 1);
+        assert_eq!(r.frames.len(), 2);
+    }
+
+    #[test]
+    fn master_sees_hello_and_acks() {
+        let mut g = Gate::new(Role::Master, VCU_NODES);
+        g.push(rx(some(ack_frame(HELLO, 0))));
+        assert!(g.hello_seen());
+        assert_eq!(g.poll(), None);
+        let _ = g.take_pending();
+        g.expect(0);
+        g.push(rx(frame(VcuMotorCmd::default())));
+        g.push(rx(some(ack_frame(0, 1))));
+        let r = some(g.poll());
+        assert_eq!(r.marker.index, 0);
+        assert_eq!(r.frames.len(), 2);
+    }
+}

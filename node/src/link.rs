@@ -1,0 +1,91 @@
+//! What the shells need from a transport: a synchronous sender the tick
+//! thread can call, and an async receiver.
+
+use evsil_dbc::{CanFrame, RxFrame};
+use std::future::Future;
+
+/// Sending side of a bus.
+pub trait TxLink: Send + Sync {
+    /// Sends frames in order; returns how many were sent (the rest failed).
+    fn send_batch(&self, frames: &[CanFrame]) -> usize;
+}
+
+/// Receiving side of a bus (frames from other senders only).
+pub trait RxLink: Send {
+    /// The next frame; `None` when the bus is closed.
+    fn recv(&mut self) -> impl Future<Output = Option<RxFrame>> + Send;
+    /// Transport counters for the report.
+    fn stats(&self) -> Vec<(String, u64)> {
+        Vec::new()
+    }
+}
+
+/// An in-process link for tests of the shells: every endpoint sees every
+/// other endpoint's frames, never its own.
+pub mod mem {
+    use super::*;
+    use std::sync::{Arc, Mutex};
+    use tokio::sync::mpsc;
+
+    type Peers = Arc<Mutex<Vec<(usize, mpsc::UnboundedSender<RxFrame>)>>>;
+
+    /// A broadcast medium.
+    #[derive(Clone, Default)]
+    pub struct Medium {
+        peers: Peers,
+    }
+
+    /// One endpoint's sender.
+    pub struct MemTx {
+        me: usize,
+        peers: Peers,
+    }
+
+    /// One endpoint's receiver.
+    pub struct MemRx {
+        rx: mpsc::UnboundedReceiver<RxFrame>,
+    }
+
+    impl Medium {
+        /// A new, empty medium.
+        pub fn new() -> Self {
+            Self::default()
+        }
+
+        /// Attaches an endpoint.
+        pub fn attach(&self) -> (MemTx, MemRx) {
+            let (s, r) = mpsc::unbounded_channel();
+            let mut peers = match self.peers.lock() {
+                Ok(p) => p,
+                Err(p) => p.into_inner(),
+            };
+            let me = peers.len();
+            peers.push((me, s));
+            (MemTx { me, peers: self.peers.clone() }, MemRx { rx: r })
+        }
+    }
+
+    impl TxLink for MemTx {
+        fn send_batch(&self, frames: &[CanFrame]) -> usize {
+            let peers = match self.peers.lock() {
+                Ok(p) => p,
+                Err(p) => p.into_inner(),
+            };
+            for f in frames {
+                let rx = RxFrame { timestamp: evsil_dbc::Timestamp::now(), frame: *f };
+                for (id, s) in peers.iter() {
+                    if *id != self.me {
+                        let _ = s.send(rx);
+                    }
+                }
+            }
+            frames.len()
+        }
+    }
+
+    impl RxLink for MemRx {
+        async fn recv(&mut self) -> Option<RxFrame> {
+            self.rx.recv().await
+        }
+    }
+}

@@ -1,0 +1,276 @@
+//! Lockstep: virtual time, as fast as the plant and the VCU can exchange
+//! frames (protocol in [`crate::gate`]).
+
+use crate::gate::{ack_frame, tick_frame, Gate, Role, HELLO, HELLO_PERIOD, PLANT_NODES, VCU_NODES};
+use crate::link::{RxLink, TxLink};
+use crate::report::{peak_rss_kb, ShellReport, UsHistogram};
+use crate::{ShellError, Stop};
+use evsil_dbc::{CanFrame, Node, RxFrame, Tick, TICK};
+use std::time::{Duration, Instant};
+
+/// How long the master waits for the follower to announce itself.
+pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long announced frames may be late before the tick runs without them.
+pub const MISSING_GRACE: Duration = Duration::from_millis(250);
+
+/// Options of a lockstep run.
+#[derive(Debug, Clone)]
+pub struct LockstepConfig {
+    /// Master (plant) or follower (VCU).
+    pub role: Role,
+    /// Give up when the peer is silent this long.
+    pub peer_timeout: Duration,
+    /// Stop after this much scenario time (safety net).
+    pub max_time: Option<Duration>,
+    /// Bus description for the report.
+    pub bus: String,
+}
+
+/// Runs `node` in lockstep until the scenario ends (the master's node is
+/// finished, or the follower sees the master's last tick), the peer falls
+/// silent, or SIGINT/SIGTERM. Must be called outside a tokio runtime: it
+/// builds its own single-threaded one.
+pub fn run<N: Node, T: TxLink, R: RxLink>(
+    node: &mut N,
+    tx: &T,
+    rx: &mut R,
+    cfg: &LockstepConfig,
+) -> Result<ShellReport, ShellError> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| ShellError::Runtime(e.to_string()))?;
+    rt.block_on(run_async(node, tx, rx, cfg))
+}
+
+struct Loop<'a, T: TxLink, R: RxLink> {
+    tx: &'a T,
+    rx: &'a mut R,
+    gate: Gate,
+    report: ShellReport,
+    out: Vec<CanFrame>,
+    work: UsHistogram,
+}
+
+enum Wait {
+    Released(crate::gate::Release),
+    Stop(String),
+}
+
+impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
+    fn send(&mut self) {
+        let n = self.tx.send_batch(&self.out);
+        self.report.frames_sent += n as u64;
+        self.report.send_errors += (self.out.len() - n.min(self.out.len())) as u64;
+    }
+
+    fn take(&mut self, f: RxFrame) {
+        self.report.frames_received += 1;
+        self.gate.push(f);
+    }
+
+    /// Waits for the peer's marker and announced frames.
+    async fn wait(&mut self, timeout: Duration, stop: &mut Stop) -> Result<Wait, ShellError> {
+        let started = Instant::now();
+        let mut marker_since: Option<Instant> = None;
+        loop {
+            if let Some(r) = self.gate.poll() {
+                return Ok(Wait::Released(r));
+            }
+            if self.gate.marker().is_some() {
+                let since = *marker_since.get_or_insert_with(Instant::now);
+                if since.elapsed() >= MISSING_GRACE {
+                    if let Some(r) = self.gate.force() {
+                        tracing::warn!(
+                            missing = r.missing,
+                            tick = r.marker.index,
+                            "lockstep: announced frames never arrived; running the tick without them"
+                        );
+                        self.report.lockstep_missing_frames += u64::from(r.missing);
+                        return Ok(Wait::Released(r));
+                    }
+                }
+            }
+            let left = timeout.saturating_sub(started.elapsed());
+            if left.is_zero() {
+                return Err(ShellError::PeerTimeout { waited_s: timeout.as_secs_f64() });
+            }
+            let nap = if marker_since.is_some() { MISSING_GRACE.min(left) } else { left };
+            tokio::select! {
+                f = self.rx.recv() => match f {
+                    Some(f) => self.take(f),
+                    None => return Err(ShellError::BusClosed),
+                },
+                _ = tokio::time::sleep(nap) => {}
+                _ = stop.recv() => return Ok(Wait::Stop("signal".into())),
+            }
+        }
+    }
+}
+
+async fn run_async<N: Node, T: TxLink, R: RxLink>(
+    node: &mut N,
+    tx: &T,
+    rx: &mut R,
+    cfg: &LockstepConfig,
+) -> Result<ShellReport, ShellError> {
+    let mut sigterm = Stop::new()?;
+    let peer = match cfg.role {
+        Role::Master => VCU_NODES,
+        Role::Follower => PLANT_NODES,
+    };
+    let mut lp = Loop {
+        tx,
+        rx,
+        gate: Gate::new(cfg.role, peer),
+        report: ShellReport {
+            node: node.name().to_string(),
+            mode: "lockstep".into(),
+            bus: cfg.bus.clone(),
+            ..ShellReport::default()
+        },
+        out: Vec::with_capacity(16),
+        work: UsHistogram::new(),
+    };
+    let max_ticks = cfg.max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
+    let result = match cfg.role {
+        Role::Master => master(node, &mut lp, cfg, &mut sigterm, max_ticks).await,
+        Role::Follower => follower(node, &mut lp, cfg, &mut sigterm, max_ticks).await,
+    };
+    lp.report.tick_work_us = lp.work.percentiles();
+    lp.report.set_counters(node.counters());
+    lp.report.bus_stats = lp.rx.stats().into_iter().collect();
+    lp.report.peak_rss_kb = peak_rss_kb();
+    match result {
+        Ok(reason) => {
+            lp.report.exit_reason = reason;
+            Ok(lp.report)
+        }
+        Err(e) => {
+            lp.report.exit_reason = e.to_string();
+            Err(ShellError::Failed { error: Box::new(e), report: Box::new(lp.report) })
+        }
+    }
+}
+
+fn tick_ctx(index: u64, report: &ShellReport) -> Tick {
+    Tick {
+        index,
+        now: TICK * index as u32,
+        dt: if index == 0 { Duration::ZERO } else { TICK },
+        frames_sent: report.frames_sent,
+        frames_received: report.frames_received,
+        deadline_misses: 0,
+    }
+}
+
+async fn master<N: Node, T: TxLink, R: RxLink>(
+    node: &mut N,
+    lp: &mut Loop<'_, T, R>,
+    cfg: &LockstepConfig,
+    stop: &mut Stop,
+    max_ticks: Option<u64>,
+) -> Result<String, ShellError> {
+    // Wait for the follower's announcement.
+    let started = Instant::now();
+    while !lp.gate.hello_seen() {
+        let left = STARTUP_TIMEOUT.saturating_sub(started.elapsed());
+        if left.is_zero() {
+            return Err(ShellError::NoPeer { waited_s: STARTUP_TIMEOUT.as_secs_f64() });
+        }
+        tokio::select! {
+            f = lp.rx.recv() => match f {
+                Some(f) => lp.take(f),
+                None => return Err(ShellError::BusClosed),
+            },
+            _ = tokio::time::sleep(left) => {}
+            _ = stop.recv() => return Ok("signal before the first tick".into()),
+        }
+    }
+    let mut frames = lp.gate.take_pending();
+    let mut k: u64 = 0;
+    loop {
+        let t0 = Instant::now();
+        let tick = tick_ctx(k, &lp.report);
+        lp.out.clear();
+        node.tick(&tick, &frames, &mut lp.out);
+        let end = node.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
+        let n = lp.out.len();
+        if let Some(f) = tick_frame(k as u32, n, true, end) {
+            lp.out.push(f);
+        }
+        lp.send();
+        lp.work.record_ns(t0.elapsed().as_nanos() as u64);
+        lp.report.ticks = k + 1;
+        lp.report.sim_time_s = tick.now.as_secs_f64();
+        lp.gate.expect(k as u32);
+        match lp.wait(cfg.peer_timeout, stop).await? {
+            Wait::Released(r) => frames = r.frames,
+            Wait::Stop(why) => return Ok(why),
+        }
+        if end {
+            return Ok("scenario end".into());
+        }
+        k += 1;
+    }
+}
+
+async fn follower<N: Node, T: TxLink, R: RxLink>(
+    node: &mut N,
+    lp: &mut Loop<'_, T, R>,
+    cfg: &LockstepConfig,
+    stop: &mut Stop,
+    max_ticks: Option<u64>,
+) -> Result<String, ShellError> {
+    // Announce ourselves until the first tick marker arrives.
+    let started = Instant::now();
+    while lp.gate.marker().is_none() {
+        if started.elapsed() >= STARTUP_TIMEOUT {
+            return Err(ShellError::NoPeer { waited_s: STARTUP_TIMEOUT.as_secs_f64() });
+        }
+        lp.out.clear();
+        if let Some(f) = ack_frame(HELLO, 0) {
+            lp.out.push(f);
+        }
+        lp.send();
+        let until = tokio::time::Instant::now() + HELLO_PERIOD;
+        loop {
+            tokio::select! {
+                f = lp.rx.recv() => match f {
+                    Some(f) => lp.take(f),
+                    None => return Err(ShellError::BusClosed),
+                },
+                _ = tokio::time::sleep_until(until) => break,
+                _ = stop.recv() => return Ok("signal before the first tick".into()),
+            }
+            if lp.gate.marker().is_some() {
+                break;
+            }
+        }
+    }
+    loop {
+        let r = match lp.wait(cfg.peer_timeout, stop).await? {
+            Wait::Released(r) => r,
+            Wait::Stop(why) => return Ok(why),
+        };
+        let t0 = Instant::now();
+        let k = u64::from(r.marker.index);
+        let tick = tick_ctx(k, &lp.report);
+        lp.out.clear();
+        node.tick(&tick, &r.frames, &mut lp.out);
+        let n = lp.out.len();
+        if let Some(f) = ack_frame(r.marker.index, n) {
+            lp.out.push(f);
+        }
+        lp.send();
+        lp.work.record_ns(t0.elapsed().as_nanos() as u64);
+        lp.report.ticks += 1;
+        lp.report.sim_time_s = tick.now.as_secs_f64();
+        if r.marker.end {
+            return Ok("scenario end".into());
+        }
+        if max_ticks.is_some_and(|m| k + 1 >= m) {
+            return Ok("max time".into());
+        }
+    }
+}

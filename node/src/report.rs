@@ -1,0 +1,153 @@
+//! What a node process reports at exit (`--report FILE`, JSON), and the
+//! tick-timing statistics behind it.
+
+use crate::clock::RtStatus;
+use hdrhistogram::Histogram;
+use std::collections::BTreeMap;
+
+/// p50 / p99 / max of a distribution, in microseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest value.
+    pub max: f64,
+    /// Number of samples.
+    pub count: u64,
+}
+
+/// A histogram of durations in microseconds (1 us to 60 s, 3 significant digits).
+#[derive(Debug, Clone)]
+pub struct UsHistogram {
+    h: Option<Histogram<u64>>,
+    max_ns: u64,
+}
+
+impl Default for UsHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl UsHistogram {
+    /// An empty histogram.
+    pub fn new() -> Self {
+        Self { h: Histogram::new_with_bounds(1, 60_000_000, 3).ok(), max_ns: 0 }
+    }
+
+    /// Records one duration in nanoseconds (saturating at the upper bound).
+    pub fn record_ns(&mut self, ns: u64) {
+        self.max_ns = self.max_ns.max(ns);
+        if let Some(h) = self.h.as_mut() {
+            let us = (ns / 1000).clamp(1, 60_000_000);
+            let _ = h.record(us);
+        }
+    }
+
+    /// The summary, or `None` without samples.
+    pub fn percentiles(&self) -> Option<Percentiles> {
+        let h = self.h.as_ref()?;
+        if h.is_empty() {
+            return None;
+        }
+        Some(Percentiles {
+            p50: h.value_at_quantile(0.50) as f64,
+            p99: h.value_at_quantile(0.99) as f64,
+            max: self.max_ns as f64 / 1000.0,
+            count: h.len(),
+        })
+    }
+}
+
+/// The exit report of one node process.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct ShellReport {
+    /// "plant" or "vcu".
+    pub node: String,
+    /// "lockstep" or "realtime".
+    pub mode: String,
+    /// The bus, as opened.
+    pub bus: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Scenario time of the last tick, s.
+    pub sim_time_s: f64,
+    /// Frames handed to the transport (every frame, SIL_ ones included).
+    pub frames_sent: u64,
+    /// Frames received from other senders.
+    pub frames_received: u64,
+    /// Frames the transport refused to send.
+    pub send_errors: u64,
+    /// Ticks that started a whole period or more late (real time), including skipped ones.
+    pub deadline_misses: u64,
+    /// Frames a lockstep peer announced that never arrived.
+    pub lockstep_missing_frames: u64,
+    /// Sum of the node's E2E rejections (counters named `rejected_*`).
+    pub e2e_rejected: u64,
+    /// Wake-up lateness against the ideal 10 ms grid (real time).
+    pub tick_lateness_us: Option<Percentiles>,
+    /// Time from wake-up to the last frame sent, per tick.
+    pub tick_work_us: Option<Percentiles>,
+    /// What `--rt` obtained.
+    pub rt: Option<RtStatus>,
+    /// The node's own counters.
+    pub counters: BTreeMap<String, u64>,
+    /// Transport counters (malformed datagrams, own echoes, ...).
+    pub bus_stats: BTreeMap<String, u64>,
+    /// Peak resident set size, kB (VmHWM).
+    pub peak_rss_kb: u64,
+    /// Why the node stopped ("scenario end", "SIGTERM", an error message).
+    pub exit_reason: String,
+}
+
+impl ShellReport {
+    /// Takes the node's counters and sums its E2E rejections.
+    pub fn set_counters(&mut self, counters: Vec<(&'static str, u64)>) {
+        self.e2e_rejected = counters.iter().filter(|(k, _)| k.starts_with("rejected_")).map(|(_, v)| v).sum();
+        self.counters = counters.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    }
+
+    /// Writes the report as pretty JSON.
+    pub fn write(&self, path: &std::path::Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        std::fs::write(path, text + "\n")
+    }
+}
+
+/// Peak resident set size of this process in kB, from /proc (0 if unknown).
+pub fn peak_rss_kb() -> u64 {
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else { return 0 };
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_of_known_samples() {
+        let mut h = UsHistogram::new();
+        for us in 1..=100u64 {
+            h.record_ns(us * 1000);
+        }
+        let p = h.percentiles().unwrap_or_default();
+        assert_eq!(p.count, 100);
+        assert!((p.p50 - 50.0).abs() <= 1.0, "{p:?}");
+        assert!((p.p99 - 99.0).abs() <= 1.0, "{p:?}");
+        assert_eq!(p.max, 100.0);
+    }
+
+    #[test]
+    fn rejections_are_summed_from_counters() {
+        let mut r = ShellReport::default();
+        r.set_counters(vec![("rejected_crc", 2), ("rejected_sequence", 3), ("clamped", 7)]);
+        assert_eq!(r.e2e_rejected, 5);
+    }
+}

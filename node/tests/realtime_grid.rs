@@ -1,0 +1,95 @@
+//! Real time over an in-memory bus: two nodes on one tick grid, the VCU 5 ms
+//! behind the plant, exchange frames tick by tick and stop together.
+
+use evsil_dbc::msg::{SilPlantTruth, VcuBrakeCmd};
+use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick};
+use evsil_node::clock::monotonic_ns;
+use evsil_node::gate::Role;
+use evsil_node::link::mem::Medium;
+use evsil_node::realtime::{run, RealtimeConfig};
+use std::time::Duration;
+
+struct Probe {
+    master: bool,
+    ticks: u64,
+    seen: Vec<(u64, Vec<f64>)>,
+}
+
+impl Node for Probe {
+    fn name(&self) -> &'static str {
+        if self.master {
+            "plant"
+        } else {
+            "vcu"
+        }
+    }
+    fn tick(&mut self, tick: &Tick, rx: &[RxFrame], tx: &mut Vec<CanFrame>) {
+        let got = rx
+            .iter()
+            .filter_map(|f| {
+                SilPlantTruth::decode(&f.frame)
+                    .map(|m| m.distance)
+                    .or_else(|_| VcuBrakeCmd::decode(&f.frame).map(|m| m.hyd_brake_torque_req))
+                    .ok()
+            })
+            .collect();
+        self.seen.push((tick.index, got));
+        let v = tick.index as f64;
+        let f = if self.master {
+            SilPlantTruth { distance: v, ..Default::default() }.encode()
+        } else {
+            VcuBrakeCmd { hyd_brake_torque_req: v, ..Default::default() }.encode()
+        };
+        if let Ok(f) = f {
+            tx.push(f);
+        }
+    }
+    fn finished(&self) -> bool {
+        self.master && self.seen.len() as u64 >= self.ticks
+    }
+}
+
+#[test]
+fn follower_answers_the_same_tick_and_stops_with_the_master() {
+    let medium = Medium::new();
+    let (mtx, mrx) = medium.attach();
+    let (ftx, frx) = medium.attach();
+    let start = monotonic_ns() + 50_000_000;
+    let cfg = |role, phase_ms| RealtimeConfig {
+        role,
+        start_at_ns: start,
+        phase: Duration::from_millis(phase_ms),
+        rt_priority: None,
+        max_time: Some(Duration::from_secs(5)),
+        bus: "mem".into(),
+    };
+    let fcfg = cfg(Role::Follower, 5);
+    let follower = std::thread::spawn(move || {
+        let mut node = Probe { master: false, ticks: 0, seen: Vec::new() };
+        let r = run(&mut node, &ftx, frx, &fcfg);
+        (node.seen, r)
+    });
+    let mut plant = Probe { master: true, ticks: 50, seen: Vec::new() };
+    let rep = match run(&mut plant, &mtx, mrx, &cfg(Role::Master, 0)) {
+        Ok(r) => r,
+        Err(e) => panic!("master: {e}"),
+    };
+    let (seen, frep) = match follower.join() {
+        Ok(v) => v,
+        Err(_) => panic!("follower panicked"),
+    };
+    let frep = match frep {
+        Ok(r) => r,
+        Err(e) => panic!("follower: {e}"),
+    };
+    assert_eq!(rep.ticks, 50);
+    assert_eq!(frep.exit_reason, "scenario end", "the VCU stops on the plant's last tick");
+    // Frame conservation: what one sent, the other received.
+    assert_eq!(rep.frames_sent, frep.frames_received);
+    assert_eq!(frep.frames_sent, rep.frames_received);
+    // With a 5 ms phase, the VCU sees the plant's frame of the same tick (allow
+    // a few late ticks on a loaded machine).
+    let aligned = seen.iter().filter(|(k, got)| got == &vec![*k as f64]).count();
+    assert!(aligned >= 45, "only {aligned} of {} VCU ticks saw the plant's same-tick frame", seen.len());
+    assert!(rep.tick_lateness_us.is_some());
+}
