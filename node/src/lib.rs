@@ -15,6 +15,7 @@
 pub mod args;
 pub mod clock;
 pub mod gate;
+pub mod inproc;
 pub mod link;
 pub mod lockstep;
 pub mod realtime;

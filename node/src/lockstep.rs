@@ -5,7 +5,8 @@ use crate::gate::{ack_frame, tick_frame, Gate, Role, HELLO, HELLO_PERIOD, PLANT_
 use crate::link::{RxLink, TxLink};
 use crate::report::{peak_rss_kb, ShellReport, UsHistogram};
 use crate::{ShellError, Stop};
-use evsil_dbc::{CanFrame, Node, RxFrame, Tick, TICK};
+use evsil_dbc::msg::{defs, SilTickAck};
+use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick, TICK};
 use std::time::{Duration, Instant};
 
 /// How long the master waits for the follower to announce itself.
@@ -50,6 +51,8 @@ struct Loop<'a, T: TxLink, R: RxLink> {
     report: ShellReport,
     out: Vec<CanFrame>,
     work: UsHistogram,
+    /// Handshake frames (sent, received): outside the deterministic counts.
+    handshake: (u64, u64),
 }
 
 enum Wait {
@@ -66,7 +69,25 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
 
     fn take(&mut self, f: RxFrame) {
         self.report.frames_received += 1;
+        if is_handshake(&f.frame) {
+            // A late announcement: never part of a tick.
+            self.handshake.1 += 1;
+            return;
+        }
         self.gate.push(f);
+    }
+
+    /// The tick context: counts exclude the handshake, whose length depends
+    /// on start-up timing, so in-band counters stay deterministic.
+    fn tick_ctx(&self, index: u64) -> Tick {
+        Tick {
+            index,
+            now: TICK * index as u32,
+            dt: if index == 0 { Duration::ZERO } else { TICK },
+            frames_sent: self.report.frames_sent - self.handshake.0,
+            frames_received: self.report.frames_received - self.handshake.1,
+            deadline_misses: 0,
+        }
     }
 
     /// Waits for the peer's marker and announced frames.
@@ -131,6 +152,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         },
         out: Vec::with_capacity(16),
         work: UsHistogram::new(),
+        handshake: (0, 0),
     };
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
     let result = match cfg.role {
@@ -153,15 +175,9 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
     }
 }
 
-fn tick_ctx(index: u64, report: &ShellReport) -> Tick {
-    Tick {
-        index,
-        now: TICK * index as u32,
-        dt: if index == 0 { Duration::ZERO } else { TICK },
-        frames_sent: report.frames_sent,
-        frames_received: report.frames_received,
-        deadline_misses: 0,
-    }
+/// True for the follower's announcement (`SIL_TickAck` with index [`HELLO`]).
+pub fn is_handshake(f: &CanFrame) -> bool {
+    f.id() == defs::SIL_TICK_ACK.id && SilTickAck::decode(f).is_ok_and(|a| a.ack_index == HELLO)
 }
 
 async fn master<N: Node, T: TxLink, R: RxLink>(
@@ -180,18 +196,24 @@ async fn master<N: Node, T: TxLink, R: RxLink>(
         }
         tokio::select! {
             f = lp.rx.recv() => match f {
-                Some(f) => lp.take(f),
+                Some(f) => {
+                    lp.report.frames_received += 1;
+                    lp.handshake.1 += 1;
+                    lp.gate.push(f);
+                }
                 None => return Err(ShellError::BusClosed),
             },
             _ = tokio::time::sleep(left) => {}
             _ = stop.recv() => return Ok("signal before the first tick".into()),
         }
     }
-    let mut frames = lp.gate.take_pending();
+    // Whatever came before the start is not part of any tick.
+    let _ = lp.gate.take_pending();
+    let mut frames = Vec::new();
     let mut k: u64 = 0;
     loop {
         let t0 = Instant::now();
-        let tick = tick_ctx(k, &lp.report);
+        let tick = lp.tick_ctx(k);
         lp.out.clear();
         node.tick(&tick, &frames, &mut lp.out);
         let end = node.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
@@ -232,7 +254,9 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
         if let Some(f) = ack_frame(HELLO, 0) {
             lp.out.push(f);
         }
+        let before = lp.report.frames_sent;
         lp.send();
+        lp.handshake.0 += lp.report.frames_sent - before;
         let until = tokio::time::Instant::now() + HELLO_PERIOD;
         loop {
             tokio::select! {
@@ -255,7 +279,7 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
         };
         let t0 = Instant::now();
         let k = u64::from(r.marker.index);
-        let tick = tick_ctx(k, &lp.report);
+        let tick = lp.tick_ctx(k);
         lp.out.clear();
         node.tick(&tick, &r.frames, &mut lp.out);
         let n = lp.out.len();

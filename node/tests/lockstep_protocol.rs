@@ -14,6 +14,7 @@ struct Probe {
     master: bool,
     ticks: u64,
     seen: Vec<(u64, Vec<f64>)>,
+    counts: Vec<(u64, u64)>,
 }
 
 impl Node for Probe {
@@ -31,6 +32,7 @@ impl Node for Probe {
             }
         }
         self.seen.push((tick.index, got));
+        self.counts.push((tick.frames_sent, tick.frames_received));
         let v = tick.index as f64;
         let frame = if self.master {
             SilPlantTruth { distance: v, ..Default::default() }.encode()
@@ -51,6 +53,14 @@ impl Node for Probe {
 type Seen = Vec<(u64, Vec<f64>)>;
 
 fn one_run() -> (Seen, Seen) {
+    let (m, f, _) = one_run_counts();
+    (m, f)
+}
+
+/// Per tick: (frames sent, frames received) as the shell told the node.
+type Counts = (Vec<(u64, u64)>, Vec<(u64, u64)>);
+
+fn one_run_counts() -> (Seen, Seen, Counts) {
     let medium = Medium::new();
     let (mtx, mut mrx) = medium.attach();
     let (ftx, mut frx) = medium.attach();
@@ -61,16 +71,16 @@ fn one_run() -> (Seen, Seen) {
         bus: "mem".into(),
     };
     let follower = std::thread::spawn(move || {
-        let mut node = Probe { name: "vcu", master: false, ticks: 0, seen: Vec::new() };
+        let mut node = Probe { name: "vcu", master: false, ticks: 0, seen: Vec::new(), counts: Vec::new() };
         let r = run(&mut node, &ftx, &mut frx, &cfg(Role::Follower));
-        (node.seen, r.map(|r| r.frames_sent))
+        (node.seen, node.counts, r.map(|r| r.frames_sent))
     });
-    let mut node = Probe { name: "plant", master: true, ticks: 200, seen: Vec::new() };
+    let mut node = Probe { name: "plant", master: true, ticks: 200, seen: Vec::new(), counts: Vec::new() };
     let rep = match run(&mut node, &mtx, &mut mrx, &cfg(Role::Master)) {
         Ok(r) => r,
         Err(e) => panic!("master: {e}"),
     };
-    let (fseen, fsent) = match follower.join() {
+    let (fseen, fcounts, fsent) = match follower.join() {
         Ok(v) => v,
         Err(_) => panic!("follower thread panicked"),
     };
@@ -79,7 +89,7 @@ fn one_run() -> (Seen, Seen) {
     // 2 frames + SIL_Tick per tick.
     assert_eq!(rep.frames_sent, 600);
     assert!(fsent.is_ok());
-    (node.seen, fseen)
+    (node.seen, fseen, (node.counts, fcounts))
 }
 
 #[test]
@@ -103,4 +113,18 @@ fn each_node_sees_its_peers_frames_of_the_right_tick() {
 #[test]
 fn lockstep_is_deterministic() {
     assert_eq!(one_run(), one_run());
+}
+
+#[test]
+fn in_process_engine_gives_the_same_ticks_as_lockstep_over_a_bus() {
+    let (master_bus, follower_bus, counts) = one_run_counts();
+    let mut m = Probe { name: "plant", master: true, ticks: 200, seen: Vec::new(), counts: Vec::new() };
+    let mut f = Probe { name: "vcu", master: false, ticks: 0, seen: Vec::new(), counts: Vec::new() };
+    let mut frames = 0u64;
+    let rep = evsil_node::inproc::run_pair(&mut m, &mut f, None, |_| frames += 1);
+    assert_eq!(m.seen, master_bus);
+    assert_eq!(f.seen, follower_bus);
+    assert_eq!((m.counts, f.counts), counts, "in-band frame counters differ");
+    assert_eq!(rep.master.frames_sent, 600);
+    assert_eq!(frames, rep.master.frames_sent + rep.follower.frames_sent);
 }

@@ -1,0 +1,153 @@
+//! The in-process engine: the master and the follower nodes in one thread,
+//! exchanging the same encoded, E2E-protected frames they would exchange over
+//! a bus in lockstep, tick for tick and with the same counters. For sweeps,
+//! benchmarks and `evsil run --bus mem`: a run gives the same frames as a
+//! lockstep run over UDP or SocketCAN.
+
+use crate::gate::{ack_frame, tick_frame};
+use crate::report::{peak_rss_kb, ShellReport, UsHistogram};
+use evsil_dbc::{CanFrame, Node, RxFrame, Tick, Timestamp, TICK};
+use std::time::{Duration, Instant};
+
+/// Reports of both nodes.
+#[derive(Debug, Clone)]
+pub struct PairReport {
+    /// The master's (plant's) report.
+    pub master: ShellReport,
+    /// The follower's (VCU's) report.
+    pub follower: ShellReport,
+}
+
+/// Runs both nodes until the master is finished (or `max_time`). Every frame
+/// goes to `record` in bus order.
+pub fn run_pair<M: Node, F: Node>(
+    master: &mut M,
+    follower: &mut F,
+    max_time: Option<Duration>,
+    mut record: impl FnMut(&CanFrame),
+) -> PairReport {
+    let mut mrep = ShellReport {
+        node: master.name().into(),
+        mode: "mem".into(),
+        bus: "mem".into(),
+        ..Default::default()
+    };
+    let mut frep = ShellReport {
+        node: follower.name().into(),
+        mode: "mem".into(),
+        bus: "mem".into(),
+        ..Default::default()
+    };
+    let max_ticks = max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
+    let mut m_out: Vec<CanFrame> = Vec::with_capacity(16);
+    let mut f_out: Vec<CanFrame> = Vec::with_capacity(16);
+    let mut m_rx: Vec<RxFrame> = Vec::with_capacity(16);
+    let mut f_rx: Vec<RxFrame> = Vec::with_capacity(16);
+    let mut work_m = UsHistogram::new();
+    let mut work_f = UsHistogram::new();
+    let mut k: u64 = 0;
+    loop {
+        let now = TICK * k as u32;
+        let dt = if k == 0 { Duration::ZERO } else { TICK };
+        let stamp = Timestamp(now.as_nanos() as u64);
+        let t0 = Instant::now();
+        let tick = Tick {
+            index: k,
+            now,
+            dt,
+            frames_sent: mrep.frames_sent,
+            frames_received: mrep.frames_received,
+            deadline_misses: 0,
+        };
+        m_out.clear();
+        master.tick(&tick, &m_rx, &mut m_out);
+        let end = master.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
+        let n = m_out.len();
+        if let Some(f) = tick_frame(k as u32, n, true, end) {
+            m_out.push(f);
+        }
+        mrep.frames_sent += m_out.len() as u64;
+        frep.frames_received += m_out.len() as u64;
+        f_rx.clear();
+        for f in &m_out {
+            record(f);
+            f_rx.push(RxFrame { timestamp: stamp, frame: *f });
+        }
+        let t1 = Instant::now();
+        work_m.record_ns((t1 - t0).as_nanos() as u64);
+        let tick = Tick {
+            index: k,
+            now,
+            dt,
+            frames_sent: frep.frames_sent,
+            frames_received: frep.frames_received,
+            deadline_misses: 0,
+        };
+        f_out.clear();
+        follower.tick(&tick, &f_rx, &mut f_out);
+        let n = f_out.len();
+        if let Some(f) = ack_frame(k as u32, n) {
+            f_out.push(f);
+        }
+        frep.frames_sent += f_out.len() as u64;
+        mrep.frames_received += f_out.len() as u64;
+        m_rx.clear();
+        for f in &f_out {
+            record(f);
+            m_rx.push(RxFrame { timestamp: stamp, frame: *f });
+        }
+        work_f.record_ns(t1.elapsed().as_nanos() as u64);
+        for r in [&mut mrep, &mut frep] {
+            r.ticks = k + 1;
+            r.sim_time_s = now.as_secs_f64();
+        }
+        if end {
+            break;
+        }
+        k += 1;
+    }
+    mrep.tick_work_us = work_m.percentiles();
+    frep.tick_work_us = work_f.percentiles();
+    mrep.set_counters(master.counters());
+    frep.set_counters(follower.counters());
+    let rss = peak_rss_kb();
+    mrep.peak_rss_kb = rss;
+    frep.peak_rss_kb = rss;
+    mrep.exit_reason = "scenario end".into();
+    frep.exit_reason = "scenario end".into();
+    PairReport { master: mrep, follower: frep }
+}
+
+/// Virtual timestamps for lockstep and in-process logs: the start time plus
+/// the scenario time of the tick a frame belongs to, plus 10 us per frame
+/// within the tick, so a lockstep log replays at the pace of a real-time run.
+#[derive(Debug, Clone)]
+pub struct VirtualStamp {
+    t0: Timestamp,
+    tick: u64,
+    n: u64,
+}
+
+impl VirtualStamp {
+    /// Stamps starting at `t0`.
+    pub fn new(t0: Timestamp) -> Self {
+        Self { t0, tick: 0, n: 0 }
+    }
+
+    /// The timestamp of the next frame on the bus.
+    pub fn stamp(&mut self, f: &CanFrame) -> Timestamp {
+        use evsil_dbc::msg::{defs, SilTickAck};
+        use evsil_dbc::Message;
+        let ts = self.t0.add_nanos(self.tick * TICK.as_nanos() as u64 + self.n * 10_000);
+        self.n += 1;
+        if f.id() == defs::SIL_TICK_ACK.id {
+            if let Ok(a) = SilTickAck::decode(f) {
+                if a.ack_index != crate::gate::HELLO {
+                    self.tick = u64::from(a.ack_index) + 1;
+                    self.n = 0;
+                }
+            }
+        }
+        ts
+    }
+}
