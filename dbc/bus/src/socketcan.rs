@@ -1,0 +1,313 @@
+//! SocketCAN through the `socketcan` crate: one raw CAN socket shared by the
+//! two halves (the kernel does not loop a socket's own frames back to it, so
+//! there are no echoes to skip), kernel receive times (`SO_TIMESTAMPNS`),
+//! kernel ID filters (`CAN_RAW_FILTER`) and, when asked, error frames
+//! (`CAN_RAW_ERR_FILTER`).
+
+use crate::filter::{CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_ERR_MASK, CAN_RTR_FLAG};
+use crate::stats::Counters;
+use crate::{BusError, OpenOptions};
+use evsil_dbc::{CanFrame, CanId, FrameKind, RxFrame, Timestamp};
+use socketcan::{CanFilter, EmbeddedFrame, Frame, Socket, SocketOptions};
+use std::io;
+use std::os::fd::AsRawFd;
+use std::sync::Arc;
+use std::time::UNIX_EPOCH;
+use tokio::io::unix::AsyncFd;
+
+/// The shared socket.
+type Shared = Arc<AsyncFd<socketcan::CanSocket>>;
+
+/// The sending half.
+#[derive(Debug)]
+pub(crate) struct CanTx {
+    sock: Shared,
+    name: Arc<str>,
+    counters: Arc<Counters>,
+}
+
+/// The receiving half.
+#[derive(Debug)]
+pub(crate) struct CanRx {
+    sock: Shared,
+    opts: OpenOptions,
+    name: Arc<str>,
+    counters: Arc<Counters>,
+}
+
+/// `socket(AF_CAN, SOCK_RAW, CAN_RAW)` as a probe: distinguishes "the kernel
+/// has no CAN" from "the interface is missing", which `socketcan` reports in
+/// the other order (it looks the interface up first).
+fn probe_af_can() -> Result<(), BusError> {
+    // SAFETY: plain socket(2) call; the descriptor is closed right away.
+    let fd = unsafe { libc::socket(libc::AF_CAN, libc::SOCK_RAW | libc::SOCK_CLOEXEC, libc::CAN_RAW) };
+    if fd < 0 {
+        let e = io::Error::last_os_error();
+        return match e.raw_os_error() {
+            Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT) => Err(BusError::NoCanSupport),
+            _ => Err(BusError::io("socketcan", "create a CAN socket", e)),
+        };
+    }
+    // SAFETY: fd is ours and open.
+    unsafe { libc::close(fd) };
+    Ok(())
+}
+
+/// Maps an error from opening or binding to the messages users can act on.
+fn open_error(iface: &str, e: io::Error) -> BusError {
+    match e.raw_os_error() {
+        Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT) => BusError::NoCanSupport,
+        Some(libc::ENODEV) | Some(libc::ENXIO) => BusError::NoSuchInterface { iface: iface.to_string() },
+        Some(libc::EINVAL) | Some(libc::ENETDOWN) => BusError::NotCan {
+            iface: iface.to_string(),
+            reason: format!("{e} (is it a CAN interface, and up? ip link set {iface} up)"),
+        },
+        _ => BusError::io(&format!("socketcan:{iface}"), "open", e),
+    }
+}
+
+/// Opens the interface. Needs a tokio runtime.
+pub(crate) fn open(
+    iface: &str,
+    opts: &OpenOptions,
+    name: Arc<str>,
+    counters: Arc<Counters>,
+) -> Result<(CanTx, CanRx, String), BusError> {
+    probe_af_can()?;
+    if !std::path::Path::new("/sys/class/net").join(iface).exists() {
+        return Err(BusError::NoSuchInterface { iface: iface.to_string() });
+    }
+    let sock = socketcan::CanSocket::open(iface).map_err(|e| open_error(iface, e))?;
+    let bus = name.to_string();
+    let io = |what: &'static str| {
+        let bus = bus.clone();
+        move |e: io::Error| BusError::io(&bus, what, e)
+    };
+    sock.set_nonblocking(true).map_err(io("set non-blocking"))?;
+    sock.set_recv_timestamp(true).map_err(io("SO_TIMESTAMPNS"))?;
+    if !opts.filters.is_empty() {
+        let filters: Vec<CanFilter> = opts
+            .filters
+            .iter()
+            .map(|f| {
+                let (id, mask) = f.to_kernel();
+                CanFilter::new(id, mask)
+            })
+            .collect();
+        sock.set_filters(&filters).map_err(io("CAN_RAW_FILTER"))?;
+    }
+    if opts.error_frames {
+        sock.set_error_filter_accept_all().map_err(io("CAN_RAW_ERR_FILTER"))?;
+    }
+    let rcvbuf = crate::udp::sys::grow_recv_buffer(sock.as_raw_fd(), opts.recv_buffer_bytes)
+        .map_err(io("SO_RCVBUF"))?;
+    let sock = crate::register(sock, &bus)?;
+    tracing::debug!(bus = %bus, rcvbuf, "SocketCAN bus open");
+    let sock = Arc::new(sock);
+    let desc = format!(
+        "{bus} (kernel timestamps{}{})",
+        if opts.filters.is_empty() { String::new() } else { format!(", {} ID filters", opts.filters.len()) },
+        if opts.error_frames { ", error frames" } else { "" }
+    );
+    Ok((
+        CanTx { sock: sock.clone(), name: name.clone(), counters: counters.clone() },
+        CanRx { sock, opts: opts.clone(), name, counters },
+        desc,
+    ))
+}
+
+/// The kernel's `can_frame` for one of ours.
+pub(crate) fn to_socketcan(frame: &CanFrame) -> Option<socketcan::CanFrame> {
+    let id: socketcan::Id = match frame.id() {
+        CanId::Standard(s) => socketcan::StandardId::new(s)?.into(),
+        CanId::Extended(e) => socketcan::ExtendedId::new(e)?.into(),
+    };
+    match frame.kind() {
+        FrameKind::Data => socketcan::CanFrame::new(id, frame.data()),
+        FrameKind::Remote => socketcan::CanFrame::new_remote(id, frame.len()),
+        FrameKind::Error => socketcan::CanErrorFrame::new_error(frame.id().raw(), frame.data())
+            .ok()
+            .map(socketcan::CanFrame::Error),
+    }
+}
+
+/// Ours for a `can_id` word (with its EFF/RTR/ERR flags), DLC and payload.
+pub(crate) fn from_id_word(word: u32, dlc: usize, data: &[u8]) -> Option<CanFrame> {
+    if word & CAN_ERR_FLAG != 0 {
+        let mut d = [0u8; 8];
+        let n = data.len().min(8);
+        d.get_mut(..n)?.copy_from_slice(data.get(..n)?);
+        return Some(CanFrame::error(word & CAN_ERR_MASK, d));
+    }
+    let id = if word & CAN_EFF_FLAG != 0 {
+        CanId::extended(word & 0x1FFF_FFFF)?
+    } else {
+        CanId::standard((word & 0x7FF) as u16)?
+    };
+    if word & CAN_RTR_FLAG != 0 {
+        return Some(CanFrame::remote(id, dlc.min(8) as u8));
+    }
+    CanFrame::new(id, data.get(..dlc.min(data.len()))?).ok()
+}
+
+fn from_socketcan(f: &socketcan::CanFrame) -> Option<CanFrame> {
+    from_id_word(f.id_word(), f.dlc(), f.data())
+}
+
+fn would_block(e: &io::Error) -> bool {
+    e.kind() == io::ErrorKind::WouldBlock || e.raw_os_error() == Some(libc::ENOBUFS)
+}
+
+impl CanTx {
+    /// Writes one frame; never blocks. A full TX queue (`ENOBUFS`, `EAGAIN`)
+    /// drops the frame.
+    pub(crate) fn send(&self, frame: &CanFrame) -> Result<(), BusError> {
+        let Some(f) = to_socketcan(frame) else {
+            Counters::inc(&self.counters.send_errors);
+            return Err(BusError::Unsupported {
+                bus: self.name.to_string(),
+                frame: frame.to_string(),
+                reason: "not representable as a SocketCAN frame",
+            });
+        };
+        match self.sock.get_ref().write_frame(&f) {
+            Ok(()) => {
+                Counters::inc(&self.counters.sent);
+                Ok(())
+            }
+            Err(e) => {
+                Counters::inc(&self.counters.send_errors);
+                if would_block(&e) {
+                    Counters::inc(&self.counters.tx_buffer_full);
+                    Err(BusError::TxBufferFull { bus: self.name.to_string() })
+                } else {
+                    Err(BusError::io(&self.name, "send", e))
+                }
+            }
+        }
+    }
+
+    /// Writes frames in order (one `write` each: raw CAN sockets have no
+    /// batch call); stops at the first error and counts the rest as dropped.
+    pub(crate) fn send_batch(&self, frames: &[CanFrame]) -> Result<(), BusError> {
+        for (i, f) in frames.iter().enumerate() {
+            if let Err(e) = self.send(f) {
+                let rest = frames.len().saturating_sub(i + 1) as u64;
+                Counters::add(&self.counters.send_errors, rest);
+                if matches!(e, BusError::TxBufferFull { .. }) {
+                    Counters::add(&self.counters.tx_buffer_full, rest);
+                }
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl CanRx {
+    fn classify(
+        &self,
+        r: io::Result<(socketcan::CanFrame, socketcan::CanTimestamps)>,
+    ) -> io::Result<Option<RxFrame>> {
+        match r {
+            Ok((f, ts)) => {
+                let Some(frame) = from_socketcan(&f) else {
+                    Counters::inc(&self.counters.malformed);
+                    return Ok(None);
+                };
+                if !self.opts.accepts(&frame) {
+                    Counters::inc(&self.counters.filtered);
+                    return Ok(None);
+                }
+                let timestamp = ts
+                    .socket
+                    .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+                    .map(|d| Timestamp(d.as_nanos() as u64))
+                    .unwrap_or_else(Timestamp::now);
+                Counters::inc(&self.counters.received);
+                Ok(Some(RxFrame { timestamp, frame }))
+            }
+            // A read of another size than a classic frame (the crate's check).
+            Err(e) if e.kind() == io::ErrorKind::InvalidData => {
+                Counters::inc(&self.counters.malformed);
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Waits for the next frame.
+    pub(crate) async fn recv(&mut self) -> Result<RxFrame, BusError> {
+        loop {
+            let mut guard = self.sock.readable().await.map_err(|e| BusError::io(&self.name, "wait", e))?;
+            match guard.try_io(|s| s.get_ref().read_frame_with_timestamps()) {
+                Ok(r) => match self.classify(r) {
+                    Ok(Some(f)) => return Ok(f),
+                    Ok(None) => {}
+                    Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                    Err(e) => return Err(BusError::io(&self.name, "receive", e)),
+                },
+                Err(_would_block) => {}
+            }
+        }
+    }
+
+    /// The next frame already queued, without waiting.
+    pub(crate) fn try_recv(&mut self) -> Result<Option<RxFrame>, BusError> {
+        loop {
+            match self.classify(self.sock.get_ref().read_frame_with_timestamps()) {
+                Ok(Some(f)) => return Ok(Some(f)),
+                Ok(None) => {}
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(BusError::io(&self.name, "receive", e)),
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use evsil_dbc::FrameError;
+
+    #[test]
+    fn frames_convert_both_ways() -> Result<(), FrameError> {
+        let frames = [
+            CanFrame::new(CanId::Standard(0x120), &[1, 2, 3])?,
+            CanFrame::new(CanId::Extended(0x1ABC_DEF0), &[0xFF; 8])?,
+            CanFrame::new(CanId::Standard(0), &[])?,
+            CanFrame::remote(CanId::Standard(0x7FF), 4),
+            CanFrame::remote(CanId::Extended(0x100), 0),
+            CanFrame::error(0x04, [0, 4, 0, 0, 0, 0, 0, 0]),
+        ];
+        for f in frames {
+            let s = to_socketcan(&f);
+            assert!(s.is_some(), "{f} not convertible");
+            if let Some(s) = s {
+                assert_eq!(from_socketcan(&s), Some(f));
+            }
+        }
+        // Kernel error frames: CAN_ERR_FLAG | class, no EFF flag.
+        assert_eq!(from_id_word(0x2000_0040, 8, &[0; 8]), Some(CanFrame::error(0x40, [0; 8])));
+        assert_eq!(from_id_word(0x4000_0123, 2, &[]), Some(CanFrame::remote(CanId::Standard(0x123), 2)));
+        Ok(())
+    }
+
+    #[test]
+    fn missing_can_support_or_interface_is_explained() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build();
+        let Ok(rt) = rt else { return };
+        let _g = rt.enter();
+        let r =
+            open("evsilnope0", &OpenOptions::default(), "socketcan:evsilnope0".into(), Default::default());
+        match r {
+            Err(BusError::NoCanSupport) => {
+                let msg = BusError::NoCanSupport.to_string();
+                assert!(msg.contains("no CAN support") && msg.contains("--bus udp"), "{msg}");
+            }
+            Err(BusError::NoSuchInterface { iface }) => assert_eq!(iface, "evsilnope0"),
+            other => panic!("expected a no-CAN or no-interface error, got {other:?}"),
+        }
+    }
+}

@@ -1,0 +1,268 @@
+//! CAN over UDP multicast, byte-compatible with python-can's `udp_multicast`.
+//!
+//! Two sockets per bus:
+//!
+//! * the receiver binds the group's port (shared with every python-can peer
+//!   through `SO_REUSEADDR`/`SO_REUSEPORT`, bound to the group address so
+//!   other groups on the same port stay out), joins the group on one interface
+//!   only, and asks for a large receive buffer and kernel receive times;
+//! * the sender is bound to the interface address with an ephemeral port of
+//!   its own and never joins. Multicast loop brings its datagrams back to the
+//!   receiver; they are recognised by that source address and dropped (python-can
+//!   peers all send from the group port, so they are never mistaken for us).
+//!
+//! Multicast safety: without an interface in the URL, both sockets use
+//! 127.0.0.1 (multicast interface, membership) and TTL 0, so no datagram can
+//! leave the host whatever the routing table says.
+
+pub mod sys;
+pub mod wire;
+
+use crate::stats::Counters;
+use crate::{BusError, OpenOptions, UdpConfig};
+use evsil_dbc::{CanFrame, RxFrame, Timestamp};
+use socket2::{Domain, Protocol, Socket, Type};
+use std::cell::RefCell;
+use std::io;
+use std::net::{SocketAddr, SocketAddrV4, UdpSocket};
+use std::os::fd::AsRawFd;
+use std::sync::Arc;
+use tokio::io::unix::AsyncFd;
+
+/// python-can reads at most this many bytes per datagram (`max_buffer`).
+const MAX_DATAGRAM: usize = 4096;
+
+thread_local! {
+    // Encoding scratch for the sending thread: no allocation per frame once warm.
+    static SCRATCH: RefCell<(Vec<u8>, Vec<usize>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// The sending half.
+#[derive(Debug)]
+pub(crate) struct UdpTx {
+    sock: UdpSocket,
+    dest: SocketAddrV4,
+    name: Arc<str>,
+    counters: Arc<Counters>,
+}
+
+/// The receiving half.
+#[derive(Debug)]
+pub(crate) struct UdpRx {
+    sock: AsyncFd<UdpSocket>,
+    /// The sender's own address: datagrams from it are our echoes.
+    own: SocketAddrV4,
+    opts: OpenOptions,
+    name: Arc<str>,
+    counters: Arc<Counters>,
+    buf: Box<[u8]>,
+}
+
+/// Opens both sockets. Needs a tokio runtime (the receiver registers with its reactor).
+pub(crate) fn open(
+    cfg: &UdpConfig,
+    opts: &OpenOptions,
+    name: Arc<str>,
+    counters: Arc<Counters>,
+) -> Result<(UdpTx, UdpRx, String), BusError> {
+    let bus = name.to_string();
+    let io = |what: &'static str| {
+        let bus = bus.clone();
+        move |e: io::Error| BusError::io(&bus, what, e)
+    };
+    let iface = cfg.iface_addr();
+
+    // Receiver.
+    let rx = Socket::new(Domain::IPV4, Type::DGRAM.nonblocking().cloexec(), Some(Protocol::UDP))
+        .map_err(io("create receive socket"))?;
+    rx.set_reuse_address(true).map_err(io("SO_REUSEADDR"))?;
+    rx.set_reuse_port(true).map_err(io("SO_REUSEPORT"))?;
+    // Only the groups this socket joined, not every group any socket on the host joined.
+    rx.set_multicast_all_v4(false).map_err(io("IP_MULTICAST_ALL"))?;
+    let rcvbuf = sys::grow_recv_buffer(rx.as_raw_fd(), opts.recv_buffer_bytes).map_err(io("SO_RCVBUF"))?;
+    sys::enable_timestamps(rx.as_raw_fd()).map_err(io("SO_TIMESTAMPNS"))?;
+    rx.bind(&SocketAddr::V4(SocketAddrV4::new(cfg.group, cfg.port)).into())
+        .map_err(io("bind the group port"))?;
+    rx.join_multicast_v4(&cfg.group, &iface).map_err(|e| {
+        BusError::io(&bus, if cfg.is_loopback() { "join the group on loopback" } else { "join the group" }, e)
+    })?;
+
+    // Sender.
+    let tx = Socket::new(Domain::IPV4, Type::DGRAM.nonblocking().cloexec(), Some(Protocol::UDP))
+        .map_err(io("create send socket"))?;
+    tx.set_multicast_if_v4(&iface).map_err(io("IP_MULTICAST_IF"))?;
+    tx.set_multicast_ttl_v4(cfg.ttl()).map_err(io("IP_MULTICAST_TTL"))?;
+    tx.set_multicast_loop_v4(true).map_err(io("IP_MULTICAST_LOOP"))?;
+    tx.bind(&SocketAddr::V4(SocketAddrV4::new(iface, 0)).into()).map_err(io("bind the send socket"))?;
+    let own = match tx.local_addr().map_err(io("local address of the send socket"))?.as_socket() {
+        Some(SocketAddr::V4(a)) => a,
+        _ => return Err(BusError::io(&bus, "local address of the send socket", io::ErrorKind::Other.into())),
+    };
+    // The sender never reads: keep its (unused) receive queue small.
+    let _ = tx.set_recv_buffer_size(4096);
+
+    let rx_std: UdpSocket = rx.into();
+    let rx_async = crate::register(rx_std, &bus)?;
+    let desc = format!("{bus} via {iface}, ttl {}", cfg.ttl());
+    tracing::debug!(bus = %bus, own = %own, rcvbuf, "UDP bus open");
+    let dest = SocketAddrV4::new(cfg.group, cfg.port);
+    Ok((
+        UdpTx { sock: tx.into(), dest, name: name.clone(), counters: counters.clone() },
+        UdpRx {
+            sock: rx_async,
+            own,
+            opts: opts.clone(),
+            name,
+            counters,
+            buf: vec![0u8; MAX_DATAGRAM].into(),
+        },
+        desc,
+    ))
+}
+
+fn would_block(e: &io::Error) -> bool {
+    matches!(e.kind(), io::ErrorKind::WouldBlock) || e.raw_os_error() == Some(libc::ENOBUFS)
+}
+
+impl UdpTx {
+    fn fail(&self, e: io::Error, frames: u64) -> BusError {
+        Counters::add(&self.counters.send_errors, frames);
+        if would_block(&e) {
+            Counters::add(&self.counters.tx_buffer_full, frames);
+            BusError::TxBufferFull { bus: self.name.to_string() }
+        } else {
+            BusError::io(&self.name, "send", e)
+        }
+    }
+
+    /// Sends one frame; never blocks.
+    pub(crate) fn send(&self, frame: &CanFrame) -> Result<(), BusError> {
+        let ts = Timestamp::now().as_secs_f64();
+        let r = SCRATCH.with(|s| {
+            let mut s = s.borrow_mut();
+            let buf = &mut s.0;
+            buf.clear();
+            wire::encode(frame, ts, None, buf);
+            self.sock.send_to(buf, self.dest)
+        });
+        match r {
+            Ok(_) => {
+                Counters::inc(&self.counters.sent);
+                Ok(())
+            }
+            Err(e) => Err(self.fail(e, 1)),
+        }
+    }
+
+    /// Sends frames in order with `sendmmsg`; never blocks. On an error the
+    /// frames not yet sent are dropped (and counted).
+    pub(crate) fn send_batch(&self, frames: &[CanFrame]) -> Result<(), BusError> {
+        if frames.is_empty() {
+            return Ok(());
+        }
+        let ts = Timestamp::now().as_secs_f64();
+        SCRATCH.with(|s| {
+            let mut s = s.borrow_mut();
+            let (buf, ends) = &mut *s;
+            buf.clear();
+            ends.clear();
+            for f in frames {
+                wire::encode(f, ts, None, buf);
+                ends.push(buf.len());
+            }
+            let mut start = 0;
+            let slices: Vec<&[u8]> = ends
+                .iter()
+                .map(|&end| {
+                    let s = buf.get(start..end).unwrap_or(&[]);
+                    start = end;
+                    s
+                })
+                .collect();
+            let mut done = 0usize;
+            while done < slices.len() {
+                match sys::send_many(self.sock.as_raw_fd(), self.dest, slices.get(done..).unwrap_or(&[])) {
+                    Ok(0) => {
+                        return Err(self.fail(io::ErrorKind::WouldBlock.into(), (slices.len() - done) as u64))
+                    }
+                    Ok(n) => {
+                        done += n;
+                        Counters::add(&self.counters.sent, n as u64);
+                    }
+                    Err(e) => return Err(self.fail(e, (slices.len() - done) as u64)),
+                }
+            }
+            Ok(())
+        })
+    }
+}
+
+impl UdpRx {
+    /// Turns one received datagram into a frame, or counts why not.
+    fn classify(&self, r: sys::Received) -> Option<RxFrame> {
+        if r.source == Some(self.own) {
+            Counters::inc(&self.counters.own_echoes);
+            return None;
+        }
+        if r.truncated {
+            Counters::inc(&self.counters.malformed);
+            return None;
+        }
+        let bytes = self.buf.get(..r.len).unwrap_or(&[]);
+        match wire::decode(bytes) {
+            Ok(w) => {
+                if !self.opts.accepts(&w.frame) {
+                    Counters::inc(&self.counters.filtered);
+                    return None;
+                }
+                Counters::inc(&self.counters.received);
+                let timestamp = r.kernel_time_ns.map(Timestamp).unwrap_or_else(Timestamp::now);
+                Some(RxFrame { timestamp, frame: w.frame })
+            }
+            Err(wire::WireError::CanFd) => {
+                Counters::inc(&self.counters.unsupported);
+                None
+            }
+            Err(e) => {
+                Counters::inc(&self.counters.malformed);
+                tracing::trace!(bus = %self.name, error = %e, "datagram skipped");
+                None
+            }
+        }
+    }
+
+    /// Waits for the next frame from a peer.
+    pub(crate) async fn recv(&mut self) -> Result<RxFrame, BusError> {
+        loop {
+            let mut guard = self.sock.readable().await.map_err(|e| BusError::io(&self.name, "wait", e))?;
+            let buf = &mut self.buf;
+            let got = guard.try_io(|s| sys::recv(s.get_ref().as_raw_fd(), buf));
+            match got {
+                Ok(Ok(r)) => {
+                    if let Some(f) = self.classify(r) {
+                        return Ok(f);
+                    }
+                }
+                Ok(Err(e)) if e.kind() == io::ErrorKind::Interrupted => {}
+                Ok(Err(e)) => return Err(BusError::io(&self.name, "receive", e)),
+                Err(_would_block) => {}
+            }
+        }
+    }
+
+    /// The next frame already queued, without waiting (and without the runtime).
+    pub(crate) fn try_recv(&mut self) -> Result<Option<RxFrame>, BusError> {
+        loop {
+            match sys::recv(self.sock.get_ref().as_raw_fd(), &mut self.buf) {
+                Ok(r) => {
+                    if let Some(f) = self.classify(r) {
+                        return Ok(Some(f));
+                    }
+                }
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(BusError::io(&self.name, "receive", e)),
+            }
+        }
+    }
+}

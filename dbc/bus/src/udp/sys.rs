@@ -1,0 +1,177 @@
+//! The socket calls std and tokio do not offer: `recvmsg` with the source
+//! address and the `SO_TIMESTAMPNS` receive time, `sendmmsg`, and a few
+//! socket options.
+
+use std::io;
+use std::mem::{size_of, zeroed};
+use std::net::{Ipv4Addr, SocketAddrV4};
+use std::os::fd::RawFd;
+
+/// One received datagram.
+#[derive(Debug, Clone, Copy)]
+pub struct Received {
+    /// Bytes in the datagram (may exceed the buffer: see `truncated`).
+    pub len: usize,
+    /// The datagram did not fit the buffer.
+    pub truncated: bool,
+    /// Sender, if IPv4.
+    pub source: Option<SocketAddrV4>,
+    /// Kernel receive time, nanoseconds since the epoch (`SO_TIMESTAMPNS`).
+    pub kernel_time_ns: Option<u64>,
+}
+
+/// Control buffer for one `SCM_TIMESTAMPNS` (a `timespec`) with room to spare;
+/// 8-byte aligned as `cmsghdr` requires.
+#[repr(C, align(8))]
+struct Ctrl([u8; 64]);
+
+/// Enables `SO_TIMESTAMPNS` (receive times in a control message).
+pub fn enable_timestamps(fd: RawFd) -> io::Result<()> {
+    set_int(fd, libc::SOL_SOCKET, libc::SO_TIMESTAMPNS, 1)
+}
+
+/// Sets an integer socket option.
+pub fn set_int(fd: RawFd, level: libc::c_int, name: libc::c_int, value: libc::c_int) -> io::Result<()> {
+    // SAFETY: the option value is a live c_int of the size passed.
+    let r = unsafe {
+        libc::setsockopt(
+            fd,
+            level,
+            name,
+            (&value as *const libc::c_int).cast(),
+            size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Reads an integer socket option.
+pub fn get_int(fd: RawFd, level: libc::c_int, name: libc::c_int) -> io::Result<libc::c_int> {
+    let mut value: libc::c_int = 0;
+    let mut len = size_of::<libc::c_int>() as libc::socklen_t;
+    // SAFETY: value and len are live and len gives value's size.
+    let r = unsafe { libc::getsockopt(fd, level, name, (&mut value as *mut libc::c_int).cast(), &mut len) };
+    if r == 0 {
+        Ok(value)
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Asks for a receive buffer of `bytes`: `SO_RCVBUFFORCE` (root may exceed
+/// `net.core.rmem_max`), else `SO_RCVBUF` (capped by the kernel). Returns the
+/// size the kernel reports (it doubles the request for its bookkeeping).
+pub fn grow_recv_buffer(fd: RawFd, bytes: usize) -> io::Result<usize> {
+    let want = libc::c_int::try_from(bytes).unwrap_or(libc::c_int::MAX);
+    if set_int(fd, libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, want).is_err() {
+        set_int(fd, libc::SOL_SOCKET, libc::SO_RCVBUF, want)?;
+    }
+    Ok(get_int(fd, libc::SOL_SOCKET, libc::SO_RCVBUF)?.max(0) as usize)
+}
+
+fn sockaddr_in(addr: SocketAddrV4) -> libc::sockaddr_in {
+    // SAFETY: sockaddr_in is plain old data; all-zero is a valid value.
+    let mut sa: libc::sockaddr_in = unsafe { zeroed() };
+    sa.sin_family = libc::AF_INET as libc::sa_family_t;
+    sa.sin_port = addr.port().to_be();
+    sa.sin_addr = libc::in_addr { s_addr: u32::from(*addr.ip()).to_be() };
+    sa
+}
+
+/// Receives one datagram without blocking (the socket must be non-blocking,
+/// or `MSG_DONTWAIT` does it): `WouldBlock` when none is queued.
+pub fn recv(fd: RawFd, buf: &mut [u8]) -> io::Result<Received> {
+    // SAFETY: zeroed sockaddr_in, msghdr and control buffer are valid values.
+    let mut src: libc::sockaddr_in = unsafe { zeroed() };
+    let mut ctrl = Ctrl([0; 64]);
+    let mut iov = libc::iovec { iov_base: buf.as_mut_ptr().cast(), iov_len: buf.len() };
+    // SAFETY: see above.
+    let mut msg: libc::msghdr = unsafe { zeroed() };
+    msg.msg_name = (&mut src as *mut libc::sockaddr_in).cast();
+    msg.msg_namelen = size_of::<libc::sockaddr_in>() as libc::socklen_t;
+    msg.msg_iov = &mut iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = ctrl.0.as_mut_ptr().cast();
+    msg.msg_controllen = ctrl.0.len() as _;
+    // SAFETY: every pointer in msg refers to a live local of the stated size
+    // for the duration of the call; the kernel writes within those sizes.
+    let n = unsafe { libc::recvmsg(fd, &mut msg, libc::MSG_DONTWAIT | libc::MSG_TRUNC) };
+    if n < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    let len = n as usize;
+    let source = (msg.msg_namelen as usize >= size_of::<libc::sockaddr_in>()
+        && src.sin_family == libc::AF_INET as libc::sa_family_t)
+        .then(|| {
+            SocketAddrV4::new(Ipv4Addr::from(u32::from_be(src.sin_addr.s_addr)), u16::from_be(src.sin_port))
+        });
+    let mut kernel_time_ns = None;
+    if msg.msg_flags & libc::MSG_CTRUNC == 0 {
+        // SAFETY: msg was filled in by recvmsg; CMSG_FIRSTHDR/NXTHDR stay
+        // within msg_controllen, and the payload is read unaligned after a
+        // length check.
+        unsafe {
+            let mut c = libc::CMSG_FIRSTHDR(&msg);
+            while !c.is_null() {
+                let need = libc::CMSG_LEN(size_of::<libc::timespec>() as u32) as usize;
+                if (*c).cmsg_level == libc::SOL_SOCKET
+                    && (*c).cmsg_type == libc::SCM_TIMESTAMPNS
+                    && (*c).cmsg_len as usize >= need
+                {
+                    let ts: libc::timespec = std::ptr::read_unaligned(libc::CMSG_DATA(c).cast());
+                    if ts.tv_sec >= 0 && (0..1_000_000_000).contains(&ts.tv_nsec) {
+                        kernel_time_ns = Some(ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64);
+                    }
+                }
+                c = libc::CMSG_NXTHDR(&msg, c);
+            }
+        }
+    }
+    Ok(Received {
+        len,
+        truncated: msg.msg_flags & libc::MSG_TRUNC != 0 || len > buf.len(),
+        source,
+        kernel_time_ns,
+    })
+}
+
+/// Sends each of `datagrams` to `dest` with as few system calls as the kernel
+/// allows (`sendmmsg`), never blocking. Returns how many went out; stops at
+/// the first error, which it returns only if nothing at all was sent.
+pub fn send_many(fd: RawFd, dest: SocketAddrV4, datagrams: &[&[u8]]) -> io::Result<usize> {
+    let mut sa = sockaddr_in(dest);
+    let mut iovs: Vec<libc::iovec> =
+        datagrams.iter().map(|d| libc::iovec { iov_base: d.as_ptr() as *mut _, iov_len: d.len() }).collect();
+    // SAFETY: zeroed mmsghdr is a valid value; pointers are set below.
+    let mut hdrs: Vec<libc::mmsghdr> = iovs.iter().map(|_| unsafe { zeroed() }).collect();
+    for (h, iov) in hdrs.iter_mut().zip(iovs.iter_mut()) {
+        h.msg_hdr.msg_name = (&mut sa as *mut libc::sockaddr_in).cast();
+        h.msg_hdr.msg_namelen = size_of::<libc::sockaddr_in>() as libc::socklen_t;
+        h.msg_hdr.msg_iov = iov;
+        h.msg_hdr.msg_iovlen = 1;
+    }
+    let mut done = 0usize;
+    while done < hdrs.len() {
+        let rest = hdrs.get_mut(done..).unwrap_or(&mut []);
+        let n = rest.len().min(1024) as libc::c_uint;
+        // SAFETY: the headers point at sa, the iovecs and the datagrams, all
+        // alive for the call; the kernel only reads them (and writes msg_len).
+        let r = unsafe { libc::sendmmsg(fd, rest.as_mut_ptr(), n, libc::MSG_DONTWAIT) };
+        if r < 0 {
+            let e = io::Error::last_os_error();
+            if e.kind() == io::ErrorKind::Interrupted {
+                continue;
+            }
+            return if done == 0 { Err(e) } else { Ok(done) };
+        }
+        if r == 0 {
+            break;
+        }
+        done += r as usize;
+    }
+    Ok(done)
+}
