@@ -1,0 +1,78 @@
+//! The driver model: a PI controller on the speed error (ERRATA 9).
+//!
+//! u = Kp·e + Ki·∫e dt with e = v_target - v_actual in km/h, saturated to
+//! [-1, 1]: positive is the throttle pedal fraction, negative the brake pedal
+//! fraction. Anti-windup is conditional integration (see [`AntiWindup`]).
+
+use crate::config::{AntiWindup, DriverConfig};
+
+/// Pedal positions, fractions in [0, 1].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pedals {
+    /// Throttle pedal, 0..1.
+    pub throttle: f64,
+    /// Brake pedal, 0..1.
+    pub brake: f64,
+}
+
+impl Pedals {
+    /// Splits a controller output in [-1, 1]: throttle = max(u, 0),
+    /// brake = max(-u, 0).
+    pub fn from_command(u: f64) -> Self {
+        let u = if u.is_finite() { u.clamp(-1.0, 1.0) } else { 0.0 };
+        Self { throttle: u.max(0.0), brake: (-u).max(0.0) }
+    }
+}
+
+/// The PI controller with its integral state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PiController {
+    kp: f64,
+    ki: f64,
+    anti_windup: AntiWindup,
+    /// Ki·∫e dt, in output units (pedal fraction).
+    integral: f64,
+}
+
+impl PiController {
+    /// A controller at rest (integral 0).
+    pub fn new(cfg: &DriverConfig) -> Self {
+        Self { kp: cfg.kp, ki: cfg.ki, anti_windup: cfg.anti_windup, integral: 0.0 }
+    }
+
+    /// One step: `error_kmh` = target - actual speed, `dt_s` since the last
+    /// step. Returns u in [-1, 1]. A non-finite error or time step gives the
+    /// last integral alone and leaves the state unchanged.
+    pub fn update(&mut self, error_kmh: f64, dt_s: f64) -> f64 {
+        if !(error_kmh.is_finite() && dt_s.is_finite() && dt_s >= 0.0) {
+            return self.integral.clamp(-1.0, 1.0);
+        }
+        let p = self.kp * error_kmh;
+        let candidate = self.integral + self.ki * error_kmh * dt_s;
+        self.integral = match self.anti_windup {
+            AntiWindup::None => candidate,
+            AntiWindup::ConditionalIntegration => {
+                let unsat = p + candidate;
+                // Integrating is allowed unless the output is saturated and
+                // the error pushes it further into saturation.
+                let winding = (unsat > 1.0 && error_kmh > 0.0) || (unsat < -1.0 && error_kmh < 0.0);
+                if winding {
+                    self.integral
+                } else {
+                    candidate.clamp(-1.0, 1.0)
+                }
+            }
+        };
+        (p + self.integral).clamp(-1.0, 1.0)
+    }
+
+    /// The integral part, pedal fraction.
+    pub fn integral(&self) -> f64 {
+        self.integral
+    }
+
+    /// Forgets the integral.
+    pub fn reset(&mut self) {
+        self.integral = 0.0;
+    }
+}
