@@ -1,0 +1,156 @@
+//! Starting, watching and stopping the node processes.
+//!
+//! `evsil run` starts `evsil-plant` and `evsil-ecu` as separate processes. If
+//! one of them dies, the other is stopped (SIGTERM, then SIGKILL) and the
+//! run says which one died and why, with the tail of its log.
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// Finds a sibling executable (`evsil-plant`, `evsil-ecu`): next to this
+/// executable first (the cargo target folder), then on PATH.
+pub fn sibling(name: &str) -> Result<PathBuf> {
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(dir) = exe.parent() {
+            let p = dir.join(name);
+            if p.is_file() {
+                return Ok(p);
+            }
+        }
+    }
+    if let Some(path) = std::env::var_os("PATH") {
+        for dir in std::env::split_paths(&path) {
+            let p = dir.join(name);
+            if p.is_file() {
+                return Ok(p);
+            }
+        }
+    }
+    bail!("{name} not found next to evsil or on PATH: build it with `cargo build --release` (it is part of the workspace)")
+}
+
+/// A running node process.
+pub struct Proc {
+    /// "plant" or "vcu".
+    pub name: &'static str,
+    child: Child,
+    /// Its stderr log.
+    pub log: PathBuf,
+    /// Its exit report (JSON), once written.
+    pub report: PathBuf,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    /// Starts `exe args...` with stderr (and stdout) to `log`.
+    pub fn start(name: &'static str, exe: &Path, args: &[String], log: PathBuf, report: PathBuf) -> Result<Self> {
+        let f = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
+        let f2 = f.try_clone().with_context(|| format!("cannot reopen {}", log.display()))?;
+        let child = Command::new(exe)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(f2))
+            .stderr(Stdio::from(f))
+            .spawn()
+            .with_context(|| format!("cannot start {}", exe.display()))?;
+        Ok(Self { name, child, log, report, status: None })
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The exit status, if it has exited (non-blocking).
+    pub fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            if let Ok(Some(st)) = self.child.try_wait() {
+                self.status = Some(st);
+            }
+        }
+        self.status
+    }
+
+    /// True once exited.
+    pub fn exited(&mut self) -> bool {
+        self.poll().is_some()
+    }
+
+    /// Sends a signal (SIGTERM to ask it to stop).
+    pub fn signal(&self, sig: i32) {
+        if self.status.is_none() {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(self.child.id() as libc::pid_t, sig);
+            }
+        }
+    }
+
+    /// Asks it to stop, then kills it after `grace`.
+    pub fn stop(&mut self, grace: Duration) {
+        if self.exited() {
+            return;
+        }
+        self.signal(libc::SIGTERM);
+        let t = Instant::now();
+        while t.elapsed() < grace {
+            if self.exited() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.child.kill();
+        if let Ok(st) = self.child.wait() {
+            self.status = Some(st);
+        }
+    }
+
+    /// A description of how it ended, for messages.
+    pub fn describe_exit(&mut self) -> String {
+        match self.poll() {
+            None => "still running".into(),
+            Some(st) => describe_status(st),
+        }
+    }
+
+    /// The last `n` lines of its log.
+    pub fn log_tail(&self, n: usize) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(n)..].join("\n")
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.stop(Duration::from_millis(500));
+    }
+}
+
+/// "exited with status 3", "was killed by signal 9 (SIGKILL)".
+pub fn describe_status(st: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    if let Some(code) = st.code() {
+        format!("exited with status {code}")
+    } else if let Some(sig) = st.signal() {
+        format!("was killed by signal {sig} ({})", signal_name(sig))
+    } else {
+        "ended".into()
+    }
+}
+
+fn signal_name(sig: i32) -> &'static str {
+    match sig {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGHUP => "SIGHUP",
+        libc::SIGPIPE => "SIGPIPE",
+        _ => "signal",
+    }
+}

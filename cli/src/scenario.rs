@@ -1,0 +1,202 @@
+//! Scenarios: `scenarios/<name>.toml` or a path, with `--set KEY=VALUE`
+//! overrides, checked before anything starts.
+//!
+//! A scenario is one TOML document. Its sections belong to the parts that read
+//! them: `[cycle]`, `[driver]`, `[vcu]` to the VCU (`evsil_ecu`), `[road]` and
+//! `[plant]` (parameter overrides) to the plant (`evsil_plant`), `[pass]` to
+//! the report. The launcher checks every section with its owner's strict
+//! (unknown-key rejecting) types, resolves the duration, and hands the
+//! resolved document to both processes.
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use toml::{Table, Value};
+
+/// Top-level keys a scenario may have.
+pub const TOP_KEYS: &[&str] =
+    &["name", "description", "duration", "cycle", "driver", "vcu", "road", "plant", "pass", "tags"];
+
+/// A scenario as loaded: its document and where it came from.
+#[derive(Debug, Clone)]
+pub struct ScenarioDoc {
+    /// The scenario's name (its `name` key, else the file stem).
+    pub name: String,
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// The document, with overrides applied.
+    pub doc: Table,
+}
+
+/// Folders searched for scenarios by name: `EVSIL_SCENARIO_PATH` (colon
+/// separated), then `scenarios/` in the working directory, then the
+/// repository's `scenarios/` next to the executable's build tree.
+pub fn search_path() -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::env::var("EVSIL_SCENARIO_PATH")
+        .map(|v| v.split(':').filter(|s| !s.is_empty()).map(PathBuf::from).collect())
+        .unwrap_or_default();
+    dirs.push(PathBuf::from("scenarios"));
+    if let Some(repo) = repo_root() {
+        dirs.push(repo.join("scenarios"));
+    }
+    dirs
+}
+
+/// The repository root, when the executable runs from its `target/` tree.
+pub fn repo_root() -> Option<PathBuf> {
+    let exe = std::env::current_exe().ok()?;
+    let mut dir = exe.parent()?;
+    loop {
+        if dir.join("Cargo.toml").is_file() && dir.join("scenarios").is_dir() {
+            return Some(dir.to_path_buf());
+        }
+        dir = dir.parent()?;
+    }
+}
+
+/// Finds a scenario by name or path.
+pub fn locate(spec: &str) -> Result<PathBuf> {
+    let as_path = Path::new(spec);
+    if spec.ends_with(".toml") || spec.contains('/') {
+        if as_path.is_file() {
+            return Ok(as_path.to_path_buf());
+        }
+        bail!("scenario file {spec} does not exist");
+    }
+    for dir in search_path() {
+        let p = dir.join(format!("{spec}.toml"));
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    let known: Vec<String> = list().into_iter().map(|(n, _)| n).collect();
+    bail!("no scenario named '{spec}' (known: {}); give a name from `evsil scenarios` or a path to a .toml file", known.join(", "))
+}
+
+/// Every scenario on the search path: (name, path), first one of a name wins.
+pub fn list() -> Vec<(String, PathBuf)> {
+    let mut out: Vec<(String, PathBuf)> = Vec::new();
+    for dir in search_path() {
+        let Ok(rd) = std::fs::read_dir(&dir) else { continue };
+        let mut files: Vec<PathBuf> =
+            rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect();
+        files.sort();
+        for p in files {
+            let Some(stem) = p.file_stem().and_then(|s| s.to_str()) else { continue };
+            if !out.iter().any(|(n, _)| n == stem) {
+                out.push((stem.to_string(), p));
+            }
+        }
+    }
+    out
+}
+
+/// Loads a scenario and applies `--set` overrides.
+pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc> {
+    let path = locate(spec)?;
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut doc: Table =
+        toml::from_str(&text).with_context(|| format!("{} is not valid TOML", path.display()))?;
+    for key in doc.keys() {
+        if !TOP_KEYS.contains(&key.as_str()) {
+            bail!("{}: unknown key '{key}' (valid: {})", path.display(), TOP_KEYS.join(", "));
+        }
+    }
+    for s in sets {
+        apply_set(&mut doc, s)?;
+    }
+    let name = match doc.get("name") {
+        Some(Value::String(n)) => n.clone(),
+        _ => path.file_stem().and_then(|s| s.to_str()).unwrap_or("scenario").to_string(),
+    };
+    Ok(ScenarioDoc { name, path, doc })
+}
+
+/// Applies one `KEY=VALUE` override. KEY is a dotted path (`driver.kp`,
+/// `plant.SOCIni`, `duration`); VALUE is read as TOML (`0.01`, `true`,
+/// `"nedc"`, `[1, 2]`), or taken as a plain string when it is not TOML.
+pub fn apply_set(doc: &mut Table, set: &str) -> Result<()> {
+    let Some((key, raw)) = set.split_once('=') else {
+        bail!("--set {set}: expected KEY=VALUE, for example --set driver.kp=0.01");
+    };
+    let key = key.trim();
+    let raw = raw.trim();
+    if key.is_empty() {
+        bail!("--set {set}: empty key");
+    }
+    let value = parse_value(raw);
+    let parts: Vec<&str> = key.split('.').collect();
+    if let Some(first) = parts.first() {
+        if !TOP_KEYS.contains(first) {
+            bail!("--set {set}: unknown key '{first}' (valid: {})", TOP_KEYS.join(", "));
+        }
+    }
+    let mut table = doc;
+    for (i, part) in parts.iter().enumerate() {
+        if i + 1 == parts.len() {
+            table.insert((*part).to_string(), value);
+            return Ok(());
+        }
+        let entry = table.entry((*part).to_string()).or_insert_with(|| Value::Table(Table::new()));
+        match entry {
+            Value::Table(t) => table = t,
+            _ => bail!("--set {set}: '{}' is not a table", parts[..=i].join(".")),
+        }
+    }
+    Ok(())
+}
+
+fn parse_value(raw: &str) -> Value {
+    let wrapped = format!("v = {raw}");
+    match toml::from_str::<Table>(&wrapped) {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| Value::String(raw.to_string())),
+        Err(_) => Value::String(raw.to_string()),
+    }
+}
+
+/// A section of the document (empty if absent).
+pub fn section(doc: &Table, name: &str) -> Table {
+    match doc.get(name) {
+        Some(Value::Table(t)) => t.clone(),
+        _ => Table::new(),
+    }
+}
+
+/// A number from the document.
+pub fn number(doc: &Table, key: &str) -> Option<f64> {
+    match doc.get(key) {
+        Some(Value::Float(f)) => Some(*f),
+        Some(Value::Integer(i)) => Some(*i as f64),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_parses_toml_values_and_creates_tables() -> Result<()> {
+        let mut doc = Table::new();
+        apply_set(&mut doc, "driver.kp=0.01")?;
+        apply_set(&mut doc, "duration=20")?;
+        apply_set(&mut doc, "cycle.name=nedc")?;
+        apply_set(&mut doc, "plant.SOCIni = 80.5")?;
+        assert_eq!(number(&section(&doc, "driver"), "kp"), Some(0.01));
+        assert_eq!(number(&doc, "duration"), Some(20.0));
+        assert_eq!(section(&doc, "cycle").get("name"), Some(&Value::String("nedc".into())));
+        assert_eq!(number(&section(&doc, "plant"), "SOCIni"), Some(80.5));
+        Ok(())
+    }
+
+    #[test]
+    fn set_rejects_unknown_top_keys_and_bad_syntax() {
+        let mut doc = Table::new();
+        let e = apply_set(&mut doc, "drivr.kp=1").err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("unknown key 'drivr'"), "{e}");
+        let e = apply_set(&mut doc, "kp").err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("KEY=VALUE"), "{e}");
+        apply_set(&mut doc, "duration=5").ok();
+        let e = apply_set(&mut doc, "duration.x=5").err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("not a table"), "{e}");
+    }
+}
