@@ -1,0 +1,110 @@
+//! Configuration of the plant node, and the scenario's `[plant]` section.
+//!
+//! ```toml
+//! [plant]
+//! params = "my_vehicle.toml"   # optional base file (relative to the scenario); default: the embedded one
+//! SOCIni = 80                  # any parameter key overrides the base file's value
+//! ```
+
+use crate::params::{ParamError, PlantParams, DEFAULT_PARAMS_TOML};
+use crate::road::Road;
+use evsil_dbc::e2e::E2eConfig;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// The scenario's `[plant]` section: an optional base parameter file and
+/// single-key overrides (validated against [`crate::params::KEYS`]).
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+pub struct PlantSection {
+    /// Base parameter file; relative paths are relative to the scenario file.
+    #[serde(default)]
+    pub params: Option<PathBuf>,
+    /// Every other key: a parameter override.
+    #[serde(flatten)]
+    pub overrides: toml::Table,
+}
+
+/// Why the `[plant]` section could not be resolved.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantSectionError {
+    /// The base file could not be read.
+    #[error("[plant] params = {path:?}: cannot read the file: {source}")]
+    Read {
+        /// The path tried.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The parameters are invalid.
+    #[error("[plant]{}: {source}", .path.as_ref().map(|p| format!(" (base file {})", p.display())).unwrap_or_default())]
+    Params {
+        /// The base file, if one was given.
+        path: Option<PathBuf>,
+        /// What is wrong.
+        source: ParamError,
+    },
+}
+
+impl PlantSection {
+    /// The parameters from a base file's text and this section's overrides (pure).
+    pub fn resolve_with(&self, base_toml: &str) -> Result<PlantParams, ParamError> {
+        PlantParams::from_toml_str(base_toml, &self.overrides)
+    }
+
+    /// The parameters: reads the base file if one is named (relative to
+    /// `scenario_dir`), else the embedded default, then applies the overrides.
+    pub fn load(&self, scenario_dir: &Path) -> Result<PlantParams, PlantSectionError> {
+        match &self.params {
+            None => self.resolve_with(DEFAULT_PARAMS_TOML).map_err(|source| PlantSectionError::Params { path: None, source }),
+            Some(p) => {
+                let path = if p.is_absolute() { p.clone() } else { scenario_dir.join(p) };
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|source| PlantSectionError::Read { path: path.clone(), source })?;
+                self.resolve_with(&text).map_err(|source| PlantSectionError::Params { path: Some(path), source })
+            }
+        }
+    }
+}
+
+/// Everything a [`crate::PlantNode`] is built from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantNodeConfig {
+    /// Vehicle parameters.
+    pub params: PlantParams,
+    /// The road.
+    pub road: Road,
+    /// Scenario length: `finished()` once reached. None: run until stopped.
+    pub duration: Option<Duration>,
+    /// End the run when SOC reaches `SOCMin` (default true).
+    pub stop_at_soc_min: bool,
+    /// Consecutive cycles with a valid `VCU_MotorCmd` (and no sequence error)
+    /// before the MCU leaves safe torque off (default 2).
+    pub resume_valid_cycles: u32,
+    /// E2E receive settings for the VCU's messages (default: max counter
+    /// step 2, timeout after 3 cycles).
+    pub e2e: E2eConfig,
+    /// Below this speed magnitude (m/s) the ESC treats the vehicle as at
+    /// standstill for its brake-timeout policy (default 0.05 m/s = 0.18 km/h).
+    pub standstill_mps: f64,
+}
+
+impl PlantNodeConfig {
+    /// Defaults around these parameters and road.
+    pub fn new(params: PlantParams, road: Road) -> Self {
+        Self {
+            params,
+            road,
+            duration: None,
+            stop_at_soc_min: true,
+            resume_valid_cycles: 2,
+            e2e: E2eConfig::default(),
+            standstill_mps: 0.05,
+        }
+    }
+
+    /// The seed's default vehicle on a flat road.
+    pub fn seed_default() -> Self {
+        Self::new(PlantParams::seed_default(), Road::flat())
+    }
+}
