@@ -1,0 +1,224 @@
+//! CSV drive cycles, the search path and the listing.
+
+use evsil_ecu::cycle::search::{self, CycleSource};
+use evsil_ecu::cycle::{csv, CycleError, DriveCycle};
+use evsil_ecu::CycleConfig;
+use std::path::{Path, PathBuf};
+
+/// The shared reference tables, found relative to this crate.
+fn shared_cycles() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/cycles")
+}
+
+/// A scratch folder for this test binary and test name.
+fn scratch(name: &str) -> Result<PathBuf, std::io::Error> {
+    let d = std::env::temp_dir().join(format!("evsil-ecu-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
+#[test]
+fn cltc_p_distance_matches_the_reference_to_1_m() -> Result<(), CycleError> {
+    let c = csv::load(&shared_cycles().join("cltc_p.csv"))?;
+    assert!((c.distance_m() - 14480.0).abs() <= 1.0, "{}", c.distance_m());
+    assert_eq!(c.duration_s(), 1800.0);
+    assert!((c.max_speed_kmh() - 114.0).abs() < 1e-9);
+    Ok(())
+}
+
+#[test]
+fn wltc_3b_distance_matches_the_reference_to_1_m() -> Result<(), CycleError> {
+    let c = csv::load(&shared_cycles().join("wltc_class3b.csv"))?;
+    assert!((c.distance_m() - 23266.0).abs() <= 1.0, "{}", c.distance_m());
+    assert_eq!(c.duration_s(), 1800.0);
+    assert!((c.max_speed_kmh() - 131.3).abs() < 1e-9);
+    Ok(())
+}
+
+#[test]
+fn fastsim_layout_loads_in_mps_with_extra_columns() -> Result<(), CycleError> {
+    let text = "cycSecs,cycMps,cycGrade,cycRoadType\n0,0,0,0\n1,2.5,0,0\n2,5,0.01,0\n3,0,0,0\n";
+    let c = csv::parse("fastsim.csv", text)?;
+    assert_eq!(c.samples().len(), 4);
+    assert!((c.max_speed_kmh() - 18.0).abs() < 1e-12);
+    // 0 -> 2.5 -> 5 -> 0 m/s, 1 s apart: 1.25 + 3.75 + 2.5 = 7.5 m.
+    assert!((c.distance_m() - 7.5).abs() < 1e-12);
+    Ok(())
+}
+
+#[test]
+fn columns_in_any_order_comments_blank_lines_and_crlf() -> Result<(), CycleError> {
+    let text = "\u{feff}# exported by hand\r\nspeed_kmh, time_s\r\n\r\n0,0\r\n36,10\r\n";
+    let c = csv::parse("x.csv", text)?;
+    assert_eq!(c.speed_at(5.0), 18.0);
+    assert!((c.distance_m() - 50.0).abs() < 1e-12);
+    Ok(())
+}
+
+fn err(text: &str) -> CycleError {
+    match csv::parse("bad.csv", text) {
+        Ok(c) => panic!("expected an error, got a cycle of {} samples", c.samples().len()),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn non_monotonic_time_names_the_line() {
+    let e = err("time_s,speed_kmh\n0,0\n1,5\n1,6\n");
+    assert!(matches!(e, CycleError::NonMonotonicTime { line: 4, .. }), "{e:?}");
+    assert!(e.to_string().contains("bad.csv:4"), "{e}");
+    let e = err("time_s,speed_kmh\n0,0\n2,5\n1,6\n");
+    assert!(matches!(e, CycleError::NonMonotonicTime { line: 4, .. }), "{e:?}");
+}
+
+#[test]
+fn negative_speed_names_the_line() {
+    let e = err("time_s,speed_kmh\n0,0\n1,-0.5\n");
+    assert!(matches!(e, CycleError::NegativeSpeed { line: 3, .. }), "{e:?}");
+    assert!(e.to_string().contains("bad.csv:3"), "{e}");
+}
+
+#[test]
+fn missing_columns_name_the_header_line() {
+    let e = err("# comment\ntime_s,velocity\n0,0\n");
+    assert!(
+        matches!(e, CycleError::MissingColumn { line: 2, missing, .. } if missing.starts_with("speed")),
+        "{e:?}"
+    );
+    let e = err("t,speed_kmh\n0,0\n");
+    assert!(
+        matches!(e, CycleError::MissingColumn { line: 1, missing, .. } if missing.starts_with("time")),
+        "{e:?}"
+    );
+    // A headerless file is a missing header, not data.
+    let e = err("0,0\n1,5\n");
+    assert!(matches!(e, CycleError::MissingColumn { line: 1, .. }), "{e:?}");
+    // A short row.
+    let e = err("time_s,speed_kmh\n0,0\n1\n");
+    assert!(matches!(e, CycleError::MissingCell { line: 3, .. }), "{e:?}");
+}
+
+#[test]
+fn non_numeric_cells_name_the_line_and_the_cell() {
+    let e = err("time_s,speed_kmh\n0,0\n1,fast\n");
+    assert!(matches!(&e, CycleError::NotNumeric { line: 3, cell, .. } if cell == "fast"), "{e:?}");
+    // Rust parses "NaN" and "inf" as floats; a cycle table must not.
+    let e = err("time_s,speed_kmh\n0,0\n1,NaN\n");
+    assert!(matches!(e, CycleError::NotNumeric { line: 3, .. }), "{e:?}");
+    let e = err("time_s,speed_kmh\ninf,0\n1,0\n");
+    assert!(matches!(e, CycleError::NotNumeric { line: 2, .. }), "{e:?}");
+}
+
+#[test]
+fn empty_files_and_single_samples_are_refused() {
+    assert!(matches!(err(""), CycleError::Empty { .. }));
+    assert!(matches!(err("\n  \n# only a comment\n"), CycleError::Empty { .. }));
+    assert!(matches!(err("time_s,speed_kmh\n"), CycleError::TooFewSamples { samples: 0, .. }));
+    assert!(matches!(err("time_s,speed_kmh\n0,0\n"), CycleError::TooFewSamples { samples: 1, .. }));
+}
+
+#[test]
+fn unreadable_file_names_the_path() {
+    let p = Path::new("/nonexistent/evsil/none.csv");
+    match csv::load(p) {
+        Err(CycleError::Io { path, .. }) => assert_eq!(path, p),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn names_resolve_on_the_search_path() -> Result<(), Box<dyn std::error::Error>> {
+    let dirs = vec![PathBuf::from("/nonexistent/first"), shared_cycles()];
+    assert_eq!(search::resolve("nedc", &dirs)?, CycleSource::BuiltIn("nedc"));
+    assert_eq!(search::resolve("cltc", &dirs)?, CycleSource::File(shared_cycles().join("cltc_p.csv")));
+    assert_eq!(search::resolve("wltc", &dirs)?, CycleSource::File(shared_cycles().join("wltc_class3b.csv")));
+    assert_eq!(search::resolve("cltc_p", &dirs)?, CycleSource::File(shared_cycles().join("cltc_p.csv")));
+    let c = search::load_named("wltc", &dirs)?;
+    assert_eq!(c.name(), "wltc");
+    assert!((c.distance_m() - 23266.0).abs() <= 1.0);
+    // Not found: the message lists the folders.
+    match search::resolve("ftp75", &dirs) {
+        Err(e @ CycleError::NotFound { .. }) => {
+            let m = e.to_string();
+            assert!(m.contains("ftp75.csv") && m.contains("/nonexistent/first"), "{m}");
+        }
+        other => panic!("{other:?}"),
+    }
+    // Path-like names are not looked up.
+    assert!(search::resolve("../cycles/cltc_p", &dirs).is_err());
+    Ok(())
+}
+
+#[test]
+fn earlier_folders_shadow_later_ones() -> Result<(), Box<dyn std::error::Error>> {
+    let d = scratch("shadow")?;
+    std::fs::write(d.join("cltc_p.csv"), "time_s,speed_kmh\n0,0\n10,36\n")?;
+    std::fs::write(d.join("broken.csv"), "time_s,speed_kmh\n0,0\n0,1\n")?;
+    let dirs = vec![d.clone(), shared_cycles()];
+    let c = search::load_named("cltc", &dirs)?;
+    assert!((c.distance_m() - 50.0).abs() < 1e-12);
+    let listing = search::list(&dirs);
+    let names: Vec<&str> = listing.cycles.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(names, ["nedc", "ece15", "eudc", "cltc", "wltc"]);
+    let cltc = listing.cycles.iter().find(|c| c.name == "cltc").ok_or("no cltc")?;
+    assert_eq!(cltc.source.as_deref(), Some(d.join("cltc_p.csv").as_path()));
+    assert_eq!(listing.errors.len(), 1, "{:?}", listing.errors);
+    std::fs::remove_dir_all(&d)?;
+    Ok(())
+}
+
+#[test]
+fn listing_reports_duration_distance_and_max_speed() {
+    let listing = search::list(&[shared_cycles()]);
+    let find = |n: &str| listing.cycles.iter().find(|c| c.name == n).cloned();
+    let (Some(nedc), Some(cltc), Some(wltc)) = (find("nedc"), find("cltc"), find("wltc")) else {
+        panic!("{listing:?}");
+    };
+    assert_eq!((nedc.duration_s, nedc.max_speed_kmh), (1180.0, 120.0));
+    assert!((cltc.distance_m - 14480.0).abs() <= 1.0 && cltc.duration_s == 1800.0);
+    assert!((wltc.distance_m - 23266.0).abs() <= 1.0 && wltc.max_speed_kmh == 131.3);
+    assert!(listing.errors.is_empty());
+}
+
+#[test]
+fn search_path_is_env_entries_then_cycles() {
+    assert_eq!(search::search_path(None), vec![PathBuf::from("cycles")]);
+    assert_eq!(
+        search::search_path(Some("/a::/b/c:")),
+        vec![PathBuf::from("/a"), PathBuf::from("/b/c"), PathBuf::from("cycles")]
+    );
+}
+
+#[test]
+fn step_targets_and_repeats() -> Result<(), CycleError> {
+    let s = DriveCycle::step(50.0, 10.0)?;
+    assert_eq!((s.speed_at(0.0), s.speed_at(7.3), s.duration_s()), (50.0, 50.0, 10.0));
+    assert!(DriveCycle::step(-1.0, 10.0).is_err());
+    assert!(DriveCycle::step(50.0, 0.0).is_err());
+    let n = evsil_ecu::cycle::nedc::nedc();
+    let r = n.repeat(3)?;
+    assert_eq!(r.duration_s(), 3540.0);
+    assert!((r.distance_m() - 3.0 * n.distance_m()).abs() < 1e-6);
+    // The second repetition is the first, shifted.
+    for t in [0.0, 13.0, 150.0, 1116.0] {
+        assert_eq!(r.speed_at(1180.0 + t), n.speed_at(t));
+    }
+    assert!(n.repeat(0).is_err());
+    Ok(())
+}
+
+#[test]
+fn cycle_config_picks_one_source() -> Result<(), Box<dyn std::error::Error>> {
+    let dirs = vec![shared_cycles()];
+    let parse = |s: &str| toml::from_str::<CycleConfig>(s);
+    assert_eq!(parse("")?.load(&dirs)?.duration_s(), 1180.0);
+    assert_eq!(parse("name = \"cltc\"\nrepeat = 2")?.load(&dirs)?.duration_s(), 3600.0);
+    let step = parse("step_kmh = 250.0\nduration_s = 100.0")?.load(&dirs)?;
+    assert_eq!((step.max_speed_kmh(), step.duration_s()), (250.0, 100.0));
+    let path = format!("path = \"{}\"", shared_cycles().join("wltc_class3b.csv").display());
+    assert!((parse(&path)?.load(&dirs)?.distance_m() - 23266.0).abs() <= 1.0);
+    assert!(parse("step_kmh = 50.0")?.load(&dirs).is_err());
+    assert!(parse("name = \"nedc\"\nstep_kmh = 50.0\nduration_s = 1.0")?.load(&dirs).is_err());
+    assert!(parse("nmae = \"nedc\"").is_err(), "unknown fields are refused");
+    Ok(())
+}
