@@ -1,0 +1,283 @@
+#!/usr/bin/env bash
+# Run a command (default: the vcan smoke test) inside a throw-away Linux VM
+# that has real SocketCAN: a Debian kernel booted by virtme-ng under qemu
+# software emulation, sharing the host's root file system read-only, with
+# vcan0 and vcan1 up. Exits with the command's status; see docs/vm.md.
+set -euo pipefail
+
+REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd -P)
+
+# virtme-ng version tested with this script (see docs/vm.md before bumping).
+VNG_VERSION=1.42
+APT_PACKAGES=(qemu-system-x86 linux-image-amd64 can-utils busybox-static iproute2 kmod python3-venv)
+
+# Exit statuses of our own (a command's own status is passed through).
+readonly EXIT_USAGE=2 EXIT_TIMEOUT=124 EXIT_VM=125
+
+timeout_s=${EVSIL_VM_TIMEOUT:-480}
+memory=${EVSIL_VM_MEMORY:-2G}
+cpus=${EVSIL_VM_CPUS:-}
+kernel=${EVSIL_VM_KERNEL:-}
+venv=${EVSIL_VM_VENV:-$REPO/.venv-vm}
+install=1
+install_only=0
+verbose=0
+keep=0
+repo_rw=1
+extra_rw=()
+log_lines=40
+
+usage() {
+  cat <<EOF
+Usage: scripts/vm-test.sh [OPTIONS] [--] [CMD [ARGS...]]
+
+Boot a Debian kernel under qemu (virtme-ng, software emulation) with the
+host's file system, load vcan/can/can-raw/can-gw, bring up vcan0 and vcan1,
+then run CMD as root in $REPO with the caller's
+environment. Without CMD, run the built-in smoke test (scripts/vm/smoke.sh).
+Exits with CMD's status; $EXIT_TIMEOUT if the VM ran out of time, $EXIT_VM if
+it failed to boot or died, $EXIT_USAGE on a usage error.
+
+Options:
+  -t, --timeout SEC   hard limit for the whole VM, boot included (default $timeout_s;
+                      env EVSIL_VM_TIMEOUT); qemu is killed when it runs out
+  -m, --memory SIZE   guest memory, qemu syntax (default $memory; env EVSIL_VM_MEMORY)
+  -c, --cpus N        guest CPUs (default: host CPUs, at most 2; env EVSIL_VM_CPUS)
+  -k, --kernel PATH   kernel image (default: newest /boot/vmlinuz-* that has vcan.ko;
+                      env EVSIL_VM_KERNEL)
+  -w, --rwdir DIR     also make host folder DIR writable in the guest (repeatable)
+      --ro-repo       do not make the repository writable in the guest
+      --no-install    fail instead of installing missing packages
+      --install-only  install what is missing, then exit
+  -v, --verbose       stream the guest kernel console to stderr
+      --keep          keep the run folder (console log, output log) on success
+  -h, --help          this help
+EOF
+}
+
+die() { echo "vm-test: error: $*" >&2; exit "$EXIT_USAGE"; }
+
+while [ $# -gt 0 ]; do
+  case $1 in
+    -t|--timeout) [ $# -ge 2 ] || die "$1 needs a value"; timeout_s=$2; shift 2 ;;
+    -m|--memory) [ $# -ge 2 ] || die "$1 needs a value"; memory=$2; shift 2 ;;
+    -c|--cpus) [ $# -ge 2 ] || die "$1 needs a value"; cpus=$2; shift 2 ;;
+    -k|--kernel) [ $# -ge 2 ] || die "$1 needs a value"; kernel=$2; shift 2 ;;
+    -w|--rwdir) [ $# -ge 2 ] || die "$1 needs a value"; extra_rw+=("$2"); shift 2 ;;
+    --ro-repo) repo_rw=0; shift ;;
+    --no-install) install=0; shift ;;
+    --install-only) install_only=1; shift ;;
+    -v|--verbose) verbose=1; shift ;;
+    --keep) keep=1; shift ;;
+    -h|--help) usage; exit 0 ;;
+    --) shift; break ;;
+    -*) die "unknown option '$1' (see --help)" ;;
+    *) break ;;
+  esac
+done
+
+[[ $timeout_s =~ ^[1-9][0-9]*$ ]] || die "--timeout must be a whole number of seconds, got '$timeout_s'"
+if [ -z "$cpus" ]; then
+  cpus=$(nproc 2>/dev/null || echo 1)
+  [ "$cpus" -le 2 ] || cpus=2
+fi
+[[ $cpus =~ ^[1-9][0-9]*$ ]] || die "--cpus must be a positive whole number, got '$cpus'"
+for d in "${extra_rw[@]}"; do
+  [ -d "$d" ] || die "--rwdir '$d' is not a folder on the host"
+done
+
+now() { date +%s.%N; }
+elapsed() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1f", b - a }'; }
+
+# --- installation -----------------------------------------------------------
+
+# Newest kernel image under /boot whose modules include vcan (the guest loads
+# its modules from the host's /lib/modules/<version>).
+find_kernel() {
+  local img ver
+  while read -r img; do
+    ver=${img#/boot/vmlinuz-}
+    if [ -r "$img" ] && find "/lib/modules/$ver" -name 'vcan.ko*' 2>/dev/null | grep -q .; then
+      echo "$img"
+      return 0
+    fi
+  done < <(ls /boot/vmlinuz-* 2>/dev/null | sort -rV)
+  return 1
+}
+
+missing_packages() {
+  local p
+  for p in "${APT_PACKAGES[@]}"; do
+    case $p in
+      # Any kernel with vcan will do, not only Debian's meta-package.
+      linux-image-amd64) [ -n "$kernel" ] || find_kernel >/dev/null || echo "$p" ;;
+      *) dpkg -s "$p" >/dev/null 2>&1 || echo "$p" ;;
+    esac
+  done
+}
+
+install_packages() {
+  local missing
+  mapfile -t missing < <(missing_packages)
+  [ ${#missing[@]} -gt 0 ] || return 0
+  if [ "$install" -eq 0 ]; then
+    echo "vm-test: error: missing packages ${missing[*]} (run without --no-install, or apt-get install them)" >&2
+    exit "$EXIT_VM"
+  fi
+  local sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  echo "vm-test: installing ${missing[*]} (apt)" >&2
+  $sudo apt-get -o DPkg::Lock::Timeout=300 update -qq || true
+  if ! DEBIAN_FRONTEND=noninteractive $sudo apt-get -o DPkg::Lock::Timeout=300 install -y -qq \
+    --no-install-recommends "${missing[@]}" >&2; then
+    echo "vm-test: error: could not install ${missing[*]}; install them by hand and retry" >&2
+    exit "$EXIT_VM"
+  fi
+}
+
+install_vng() {
+  if [ -x "$venv/bin/vng" ] && [ "$("$venv/bin/vng" --version 2>/dev/null | awk '{print $NF}')" = "$VNG_VERSION" ]; then
+    return 0
+  fi
+  if [ "$install" -eq 0 ]; then
+    echo "vm-test: error: virtme-ng $VNG_VERSION is not installed in $venv (run without --no-install)" >&2
+    exit "$EXIT_VM"
+  fi
+  echo "vm-test: installing virtme-ng $VNG_VERSION into $venv (pip)" >&2
+  [ -x "$venv/bin/python" ] || python3 -m venv "$venv" >&2
+  # Keep the venv out of `git status` without touching the repo's .gitignore.
+  [ -e "$venv/.gitignore" ] || echo '*' >"$venv/.gitignore"
+  if ! "$venv/bin/python" -m pip install -q --disable-pip-version-check "virtme-ng==$VNG_VERSION" >&2; then
+    echo "vm-test: error: pip could not install virtme-ng==$VNG_VERSION into $venv" >&2
+    exit "$EXIT_VM"
+  fi
+}
+
+t_install0=$(now)
+install_packages
+install_vng
+if [ -z "$kernel" ]; then
+  kernel=$(find_kernel) || {
+    echo "vm-test: error: no /boot/vmlinuz-* with a matching /lib/modules/<version> containing vcan.ko;" \
+      "install linux-image-amd64 or pass --kernel" >&2
+    exit "$EXIT_VM"
+  }
+fi
+[ -r "$kernel" ] || die "kernel image '$kernel' is not readable"
+t_install=$(elapsed "$t_install0" "$(now)")
+if [ "$install_only" -eq 1 ]; then
+  echo "vm-test: installed (kernel $kernel, virtme-ng $VNG_VERSION in $venv) in ${t_install} s"
+  exit 0
+fi
+
+# --- the run ------------------------------------------------------------------
+
+[ $# -gt 0 ] || set -- bash "$REPO/scripts/vm/smoke.sh"
+
+run=$(mktemp -d "${TMPDIR:-/tmp}/evsil-vm.XXXXXX")
+CMD=("$@")
+declare -p CMD >"$run/cmd"
+
+# The caller's environment, replayed in the guest (virtme-ng gives the guest a
+# minimal one). Shell-private and per-process variables stay behind.
+while IFS= read -r name; do
+  case $name in
+    PWD|OLDPWD|SHLVL|_|BASHOPTS|SHELLOPTS|BASH_*|COLUMNS|LINES) continue ;;
+  esac
+  [[ $name =~ ^[A-Za-z_][A-Za-z0-9_]*$ ]] || continue
+  printf 'export %s=%q\n' "$name" "${!name}"
+done < <(compgen -e) >"$run/env"
+printf 'export EVSIL_VM=1 EVSIL_VM_REPO=%q\n' "$REPO" >>"$run/env"
+
+vng_args=(--disable-kvm -r "$kernel" --cpus "$cpus" --memory "$memory" --cwd "$REPO" --rwdir "$run")
+[ "$repo_rw" -eq 0 ] || vng_args+=(--rwdir "$REPO")
+for d in "${extra_rw[@]}"; do vng_args+=(--rwdir "$(cd "$d" && pwd -P)"); done
+# The guest root is read-only; /home and /tmp get a throw-away overlay, other
+# homes (root's /root) do not, and tools that write ~/.cache would fail.
+case ${HOME:-/} in
+  /|/home|/home/*|/tmp|/tmp/*) ;;
+  *) [ -d "$HOME" ] && vng_args+=(--overlay-rwdir "$HOME") ;;
+esac
+# --verbose makes virtme-ng send the kernel console to our stderr, which
+# we keep in console.log: it is what explains a failed boot.
+vng_args+=(--verbose)
+
+# qemu opens /proc/self/fd/{1,2} itself, several times, with O_TRUNC: on a
+# regular file the writers would overwrite each other, and on a shared pipe it
+# leaves O_NONBLOCK behind. Give it private FIFOs and copy from them.
+mkfifo "$run/out.fifo" "$run/console.fifo"
+tee "$run/output.log" <"$run/out.fifo" &
+out_pid=$!
+if [ "$verbose" -eq 1 ]; then
+  tee "$run/console.log" <"$run/console.fifo" >&2 &
+else
+  cat <"$run/console.fifo" >"$run/console.log" &
+fi
+console_pid=$!
+
+echo "vm-test: booting $(basename "$kernel") (qemu TCG, $cpus CPU, $memory, timeout ${timeout_s} s)" >&2
+t_boot0=$(now)
+# timeout(1) puts itself and everything below it (vng, virtme-run, qemu) in a
+# process group of its own; we signal that whole group on timeout or Ctrl-C.
+PATH="$venv/bin:$PATH" timeout --kill-after=15 "$timeout_s" \
+  vng "${vng_args[@]}" -- "bash $(printf %q "$REPO/scripts/vm/guest.sh") $(printf %q "$run")" \
+  <"/dev/null" >"$run/out.fifo" 2>"$run/console.fifo" &
+vm_pid=$!
+
+stop_vm() {
+  kill -TERM -- "-$vm_pid" 2>/dev/null || true
+  sleep 2
+  kill -KILL -- "-$vm_pid" 2>/dev/null || true
+}
+trap 'echo "vm-test: interrupted, stopping the VM" >&2; stop_vm; wait; exit 130' INT TERM HUP
+
+set +e
+wait "$vm_pid"
+vm_status=$?
+set -e
+trap - INT TERM HUP
+# Nothing of the VM may outlive us (qemu ignores nothing, but be sure).
+kill -KILL -- "-$vm_pid" 2>/dev/null || true
+wait "$out_pid" "$console_pid" 2>/dev/null || true
+t_end=$(now)
+
+mtime() { stat -c %.3Y "$1" 2>/dev/null; }
+t_started=$(mtime "$run/started" || true)
+t_finished=$(mtime "$run/status" || true)
+boot_s=-
+cmd_s=-
+[ -z "$t_started" ] || boot_s=$(elapsed "$t_boot0" "$t_started")
+[ -z "$t_started" ] || [ -z "$t_finished" ] || cmd_s=$(elapsed "$t_started" "$t_finished")
+total_s=$(elapsed "$t_install0" "$t_end")
+
+console_tail() {
+  echo "vm-test: last $log_lines lines of the guest console ($run/console.log):" >&2
+  tail -n "$log_lines" "$run/console.log" | sed 's/^/  | /' >&2
+  echo "vm-test: run folder kept: $run" >&2
+}
+
+if [ -s "$run/status" ]; then
+  status=$(cat "$run/status")
+  echo "vm-test: exit $status; install ${t_install} s, boot ${boot_s} s, command ${cmd_s} s, total ${total_s} s" >&2
+  if [ "$keep" -eq 1 ]; then echo "vm-test: run folder kept: $run" >&2; else rm -rf "$run"; fi
+  exit "$status"
+fi
+
+if [ "$vm_status" -eq 124 ] || [ "$vm_status" -eq 137 ]; then
+  if [ -n "$t_started" ]; then
+    echo "vm-test: TIMEOUT: the command was still running after ${timeout_s} s (boot took ${boot_s} s); qemu killed" >&2
+  else
+    echo "vm-test: TIMEOUT: the VM had not started the command after ${timeout_s} s; qemu killed" >&2
+  fi
+  console_tail
+  exit "$EXIT_TIMEOUT"
+fi
+
+if [ -n "$t_started" ]; then
+  echo "vm-test: VM FAILED: the command started but the VM stopped without its status (vng exit $vm_status:" \
+    "kernel panic, out of memory?)" >&2
+else
+  echo "vm-test: VM FAILED: the VM stopped before running the command (vng exit $vm_status)" >&2
+fi
+console_tail
+exit "$EXIT_VM"
