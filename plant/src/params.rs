@@ -536,9 +536,7 @@ impl Validator {
     /// `lo < x <= hi` (or `lo <= x` when `closed_low`).
     fn range(&mut self, field: &'static str, x: f64, lo: f64, hi: f64, closed_low: bool, allowed: &'static str) {
         let low_ok = if closed_low { x >= lo } else { x > lo };
-        if !x.is_finite() {
-            self.push(field, Problem::NotFinite { index: 0 });
-        } else if !low_ok || x > hi {
+        if !x.is_finite() || !low_ok || x > hi {
             self.push(field, Problem::OutOfRange { value: x, allowed });
         }
     }
