@@ -4,6 +4,7 @@
 //! validation targets, replay divergence), 2 usage or setup error.
 
 mod cmd;
+mod report;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

@@ -1,0 +1,100 @@
+//! `report.md`: the run at a glance, for people (summary.json is for machines).
+
+use super::criteria::{MetricValue, METRICS};
+use super::meta::{Percentiles, Side};
+use super::summary::Summary;
+use std::fmt::Write;
+
+fn opt_count(v: Option<u64>) -> String {
+    v.map_or_else(|| "n/a".to_string(), |n| n.to_string())
+}
+
+fn jitter(p: Option<Percentiles>) -> String {
+    p.map_or_else(
+        || "n/a".to_string(),
+        |p| {
+            let n = |x: f64| MetricValue::Number(x).to_string();
+            format!("{} / {} / {}", n(p.p50), n(p.p99), n(p.max))
+        },
+    )
+}
+
+/// Escapes the characters that would break a table cell.
+fn cell(s: &str) -> String {
+    s.replace('|', "\\|").replace('\n', " ")
+}
+
+/// The Markdown text. `plots` are (name, file name) of the plots that exist;
+/// `notes` are shown in the order given.
+pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> String {
+    let mut md = String::new();
+    let s = summary;
+    let _ = writeln!(md, "# Run report: {}\n", s.scenario);
+    let kind = if s.kind.is_empty() { String::new() } else { format!(" ({})", s.kind) };
+    let _ = writeln!(md, "Scenario **{}**{kind}, mode **{}**, bus `{}`.\n", s.scenario, s.mode, s.bus);
+    let passed = s.criteria.iter().filter(|v| v.pass).count();
+    if s.criteria.is_empty() {
+        let _ = writeln!(md, "Result: **no pass criteria** set by the scenario.\n");
+    } else {
+        let verdict = if s.pass { "PASS" } else { "FAIL" };
+        let _ = writeln!(md, "Result: **{verdict}** ({passed} of {} criteria passed).\n", s.criteria.len());
+    }
+
+    let _ = writeln!(md, "## Summary\n\n| metric | value | unit |\n|---|---:|---|");
+    for m in METRICS.iter().filter(|m| !m.name.contains('.')) {
+        let _ = writeln!(md, "| {} | {} | {} |", m.name, (m.get)(s), m.unit);
+    }
+
+    if !s.criteria.is_empty() {
+        let _ =
+            writeln!(md, "\n## Pass criteria\n\n| metric | value | limit | verdict |\n|---|---:|---|---|");
+        for v in &s.criteria {
+            let verdict = if v.pass { "pass" } else { "**FAIL**" };
+            let _ = writeln!(md, "| {} | {} | {} | {verdict} |", v.metric, v.value, v.limit);
+        }
+    }
+
+    let _ = writeln!(
+        md,
+        "\n## Nodes\n\n| node | frames sent | frames logged | E2E rejected | deadline misses | tick lateness p50 / p99 / max [us] |\n|---|---:|---:|---:|---:|---|"
+    );
+    for side in Side::ALL {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} |",
+            side.name(),
+            opt_count(*s.frames_sent.get(side)),
+            match side {
+                Side::Plant => s.frames_logged.plant,
+                Side::Vcu => s.frames_logged.vcu,
+            },
+            opt_count(*s.e2e_rejected.get(side)),
+            opt_count(*s.deadline_misses.get(side)),
+            jitter(*s.tick_jitter_us.get(side)),
+        );
+    }
+    let _ = writeln!(md, "| other senders | n/a | {} | n/a | n/a | n/a |", s.frames_logged.other);
+    let _ = writeln!(
+        md,
+        "\nFrames in the log: {} ({} undecodable, {} with a wrong E2E CRC). Log complete: **{}**.",
+        s.frames_total,
+        s.frames_undecodable,
+        s.frames_e2e_invalid,
+        if s.log_complete { "yes" } else { "no" }
+    );
+
+    if !plots.is_empty() {
+        let _ = writeln!(md, "\n## Plots\n");
+        for (name, file) in plots {
+            let _ = writeln!(md, "![{name}]({file})\n");
+        }
+    }
+
+    if !notes.is_empty() {
+        let _ = writeln!(md, "\n## Notes\n");
+        for n in notes {
+            let _ = writeln!(md, "- {}", cell(n));
+        }
+    }
+    md
+}

@@ -1,0 +1,264 @@
+//! Run analysis: from the recorded CAN frames of a run to its results.
+//!
+//! `evsil run` records every frame of the bus and, at the end, hands them to
+//! [`analyze`] with the run's metadata ([`RunMeta`]) and the nodes' exit
+//! reports ([`NodeReport`]). [`Analysis::write`] then writes, into the run
+//! directory:
+//!
+//! * `trace.csv`: one row per plant tick (the plant state of tick k and the
+//!   VCU's answer to it), see [`trace`] and [`csv`];
+//! * `summary.json`: the metrics ([`Summary`]) and pass-criteria verdicts;
+//! * `speed.png`, `pedals.png`, `torque.png`, `battery.png` and, for
+//!   scenarios with a target speed, `accel.png`;
+//! * `report.md`: all of it for people.
+//!
+//! Nothing here touches a process, a socket or a clock: the same frames give
+//! the same trace.csv and summary.json, byte for byte. Frames that are
+//! missing, corrupted or foreign are counted, never fatal. Field definitions:
+//! `docs/report.md`.
+
+// `evsil run` and the report tests (which include this module by path) each
+// use a part of the API.
+#![allow(dead_code)]
+
+pub mod criteria;
+pub mod csv;
+pub mod error;
+pub mod fixed;
+pub mod frames;
+pub mod markdown;
+pub mod meta;
+pub mod plot;
+pub mod summary;
+pub mod trace;
+
+// The API as `evsil run` and the tests see it.
+#[allow(unused_imports)]
+pub use criteria::{check, load_criteria, Criteria, Criterion, Expect, MetricValue, Verdict, METRICS};
+#[allow(unused_imports)]
+pub use error::ReportError;
+#[allow(unused_imports)]
+pub use meta::{Mode, NodeReport, PerSide, Percentiles, RunMeta, Side};
+#[allow(unused_imports)]
+pub use summary::Summary;
+#[allow(unused_imports)]
+pub use trace::{Trace, TraceBuilder, TraceRow};
+
+use evsil_dbc::{CanFrame, Timestamp};
+use std::path::{Path, PathBuf};
+
+/// A run, analysed: the trace, its summary and the notes for the report.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    /// The trace and the frame counts.
+    pub trace: Trace,
+    /// Metrics and verdicts.
+    pub summary: Summary,
+    /// Observations about the run (incomplete log, bad frames, missing reports, ...).
+    pub notes: Vec<String>,
+}
+
+/// Analyses a run's recorded frames, in recording order.
+pub fn analyze(
+    frames: impl IntoIterator<Item = (Timestamp, CanFrame)>,
+    meta: &RunMeta,
+    reports: &[NodeReport],
+) -> Analysis {
+    let frames = frames.into_iter();
+    // The plant sends about 6 frames a tick and the VCU 3-4: reserve the rows once.
+    let mut builder = TraceBuilder::with_capacity(frames.size_hint().0 / 9);
+    for (_, frame) in frames {
+        builder.push(&frame);
+    }
+    analyze_trace(builder.finish(), meta, reports)
+}
+
+/// Completes the analysis of a trace built frame by frame (e.g. while recording).
+pub fn analyze_trace(trace: Trace, meta: &RunMeta, reports: &[NodeReport]) -> Analysis {
+    let mut summary = summary::summarize(&trace, meta, reports);
+    summary.criteria = check(&meta.criteria, &summary);
+    summary.pass = summary.criteria.iter().all(|v| v.pass);
+    let notes = notes(&trace, &summary, reports);
+    Analysis { trace, summary, notes }
+}
+
+fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
+    let mut n = Vec::new();
+    if trace.rows.is_empty() {
+        n.push("no plant tick (SIL_Tick) in the log: the trace is empty and no plot was drawn".to_string());
+    }
+    let by = summary::reports_by_side(reports);
+    for side in Side::ALL {
+        let name = side.name();
+        let logged = *trace.frames.logged.get(side);
+        match (by.get(side), s.frames_sent.get(side)) {
+            (Some(_), Some(sent)) if *sent > logged => {
+                n.push(format!("log incomplete: {name} sent {sent} frames, {logged} logged"));
+            }
+            (Some(_), Some(sent)) if *sent < logged => n.push(format!(
+                "{name}: {logged} frames logged with its IDs but it sent only {sent}: another sender used them"
+            )),
+            (None, _) => {
+                let in_log = match side {
+                    Side::Plant => trace.in_log.plant_stats.map(|x| x.plant_frames_sent),
+                    Side::Vcu => trace.in_log.vcu_stats.map(|x| x.vcu_frames_sent),
+                };
+                let last = in_log.map_or(String::new(), |c| format!("; its last SIL_ stats frame counted {c} sent"));
+                n.push(format!(
+                    "{name} wrote no node report (did it crash?): its frames sent, E2E rejections and deadline \
+                     misses are unknown{last}"
+                ));
+            }
+            _ => {}
+        }
+    }
+    for r in reports {
+        if r.side().is_none() {
+            n.push(format!("ignored a node report from unknown node {:?}", r.node));
+        }
+    }
+    for side in Side::ALL {
+        let count = reports.iter().filter(|r| r.side() == Some(side)).count();
+        if count > 1 {
+            n.push(format!("{count} reports from {}: used the first", side.name()));
+        }
+    }
+    let f = &trace.frames;
+    if f.foreign > 0 {
+        n.push(format!("{} frames with IDs outside the DBC (another sender on the bus)", f.foreign));
+    }
+    if s.frames_undecodable > 0 {
+        n.push(format!(
+            "{} frames with DBC IDs did not decode (plant {}, vcu {}): wrong length, not data, or a value \
+             outside its value table; skipped",
+            s.frames_undecodable, f.undecodable.plant, f.undecodable.vcu
+        ));
+    }
+    if s.frames_e2e_invalid > 0 {
+        n.push(format!(
+            "{} frames failed their E2E CRC (plant {}, vcu {}): corrupted or forged; skipped",
+            s.frames_e2e_invalid, f.e2e_invalid.plant, f.e2e_invalid.vcu
+        ));
+    }
+    if trace.ticks.missing > 0 {
+        n.push(format!("{} tick markers (SIL_Tick) missing: those ticks have no row", trace.ticks.missing));
+    }
+    if trace.ticks.out_of_order > 0 {
+        n.push(format!(
+            "{} SIL_Tick frames did not advance the tick index (repeated or forged) and were ignored",
+            trace.ticks.out_of_order
+        ));
+    }
+    if trace.ticks.unanswered > 0 {
+        n.push(format!(
+            "{} ticks got no VCU frame in answer: their VCU columns hold earlier values (see the missing column)",
+            trace.ticks.unanswered
+        ));
+    }
+    if !trace.rows.is_empty() && !s.scenario_completed {
+        n.push(
+            "the log ends before the scenario's last tick (no TickEnd): the run was cut short".to_string(),
+        );
+    }
+    if let (Some(target), Some(false)) = (s.target_kmh, s.target_reached) {
+        let v = s.v_max_kmh.map_or("no speed".to_string(), |v| format!("{} km/h", MetricValue::Number(v)));
+        n.push(format!("target speed {target} km/h not reached (highest: {v})"));
+    }
+    for v in s.criteria.iter().filter(|v| !v.pass) {
+        n.push(format!("criterion failed: {} = {} (limit {})", v.metric, v.value, v.limit));
+    }
+    n
+}
+
+/// What [`Analysis::write_with`] writes.
+#[derive(Debug, Clone, Copy)]
+pub struct WriteOptions {
+    /// Draw the PNG plots.
+    pub plots: bool,
+    /// `None`: text in plots if a font is found; `Some(false)`: never.
+    pub plot_text: Option<bool>,
+}
+
+impl Default for WriteOptions {
+    fn default() -> Self {
+        Self { plots: true, plot_text: None }
+    }
+}
+
+/// The summary with the analysis notes, as written to summary.json.
+#[derive(serde::Serialize)]
+struct SummaryFile<'a> {
+    #[serde(flatten)]
+    summary: &'a Summary,
+    notes: &'a [String],
+}
+
+fn write_file(
+    path: &Path,
+    f: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> Result<(), ReportError> {
+    let io = |source| ReportError::Write { path: path.to_path_buf(), source };
+    let mut file = std::fs::File::create(path).map_err(io)?;
+    f(&mut file).map_err(io)
+}
+
+impl Analysis {
+    /// The trace rows.
+    pub fn rows(&self) -> &[TraceRow] {
+        &self.trace.rows
+    }
+
+    /// summary.json's text (pretty JSON, newline-terminated).
+    pub fn summary_json(&self) -> Result<String, ReportError> {
+        let file = SummaryFile { summary: &self.summary, notes: &self.notes };
+        Ok(serde_json::to_string_pretty(&file)? + "\n")
+    }
+
+    /// Writes trace.csv to any writer.
+    pub fn write_trace_csv<W: std::io::Write>(&self, out: W) -> std::io::Result<()> {
+        csv::write_trace(&self.trace.rows, out)
+    }
+
+    /// Writes trace.csv, summary.json, the plots and report.md into `dir`
+    /// (which must exist). Returns the files written. A plot that cannot be
+    /// drawn is left out (and noted in report.md); any other failure is an error.
+    pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
+        self.write_with(dir, WriteOptions::default())
+    }
+
+    /// [`Analysis::write`] with options.
+    pub fn write_with(&self, dir: &Path, opts: WriteOptions) -> Result<Vec<PathBuf>, ReportError> {
+        let mut written = Vec::new();
+
+        let trace_path = dir.join("trace.csv");
+        write_file(&trace_path, |f| self.write_trace_csv(f))?;
+        written.push(trace_path);
+
+        let summary_path = dir.join("summary.json");
+        let json = self.summary_json()?;
+        write_file(&summary_path, |f| std::io::Write::write_all(f, json.as_bytes()))?;
+        written.push(summary_path);
+
+        let mut notes = self.notes.clone();
+        let mut plot_files = Vec::new();
+        if opts.plots {
+            let plots = plot::write_plots(dir, &self.trace.rows, &self.summary, opts.plot_text);
+            if !plots.text && !plots.written.is_empty() {
+                notes.push("the plots have no text: no TrueType font was found (set EVSIL_FONT)".to_string());
+            }
+            for (name, e) in &plots.failed {
+                notes.push(format!("{name}.png could not be drawn: {e}"));
+            }
+            for (name, path) in plots.written {
+                plot_files.push((name, format!("{name}.png")));
+                written.push(path);
+            }
+        }
+
+        let md_path = dir.join("report.md");
+        let md = markdown::render(&self.summary, &plot_files, &notes);
+        write_file(&md_path, |f| std::io::Write::write_all(f, md.as_bytes()))?;
+        written.push(md_path);
+        Ok(written)
+    }
+}

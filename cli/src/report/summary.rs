@@ -1,0 +1,229 @@
+//! `summary.json`: the run's metrics, computed from the trace rows, the frame
+//! counts and the node reports.
+//!
+//! Field order is the struct's. Between two identical lockstep runs only
+//! `wall_time_s`, `mode`, `bus` and `tick_jitter_us` may differ (and the
+//! `criteria` verdicts that use them); everything else is a function of the
+//! recorded frames and the node reports' frame counts.
+
+use super::criteria::Verdict;
+use super::meta::{Mode, NodeReport, PerSide, Percentiles, RunMeta, Side};
+use super::trace::{Trace, TraceRow};
+
+/// Speed a target counts as reached at: this far below it, km/h.
+pub const TARGET_TOLERANCE_KMH: f64 = 0.5;
+/// The part of the time after reaching the target over which the cruise throttle is averaged.
+pub const CRUISE_WINDOW_FRACTION: f64 = 0.2;
+
+/// Frames in the log by the side the DBC names as transmitter, plus IDs outside the DBC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct FramesLogged {
+    /// Decoded frames of MCU, BMS and ESC messages (the plant).
+    pub plant: u64,
+    /// Decoded frames of VCU messages.
+    pub vcu: u64,
+    /// Frames with IDs the DBC does not define.
+    pub other: u64,
+}
+
+/// The run's metrics. See `docs/report.md` for each field.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Scenario kind.
+    pub kind: String,
+    /// Run mode.
+    pub mode: Mode,
+    /// Bus URL.
+    pub bus: String,
+    /// Scenario time of the last row, s.
+    pub sim_time_s: f64,
+    /// Wall-clock duration of the run, s.
+    pub wall_time_s: f64,
+    /// Rows in the trace.
+    pub ticks: u64,
+    /// Tick indices lost between `SIL_Tick` frames.
+    pub ticks_missing: u64,
+    /// Rows without any VCU frame answering them.
+    pub ticks_unanswered: u64,
+    /// The log holds the plant's last tick (`TickEnd = 1`).
+    pub scenario_completed: bool,
+    /// Distance at the last row, km.
+    pub distance_km: Option<f64>,
+    /// First time the speed reaches 50 km/h, s.
+    pub t_0_50_s: Option<f64>,
+    /// First time the speed reaches 100 km/h, s.
+    pub t_0_100_s: Option<f64>,
+    /// Highest speed, km/h.
+    pub v_max_kmh: Option<f64>,
+    /// RMS of target minus actual speed over all rows, km/h.
+    pub speed_rms_error_kmh: Option<f64>,
+    /// Net battery energy (out - in), kWh.
+    pub energy_kwh: Option<f64>,
+    /// Net battery energy per distance, kWh/100 km.
+    pub consumption_kwh_per_100km: Option<f64>,
+    /// Energy taken up by the battery, kWh.
+    pub regen_kwh: Option<f64>,
+    /// SOC of the first row, %.
+    pub soc_start: Option<f64>,
+    /// SOC of the last row, %.
+    pub soc_end: Option<f64>,
+    /// The scenario's target speed, km/h.
+    pub target_kmh: Option<f64>,
+    /// Speed reached target - 0.5 km/h.
+    pub target_reached: Option<bool>,
+    /// First time the speed reaches target - 0.5 km/h, s.
+    pub t_target_s: Option<f64>,
+    /// Mean throttle over the last 20 % of the time after the target was reached, %.
+    pub throttle_at_target_pct: Option<f64>,
+    /// Frames in the log.
+    pub frames_total: u64,
+    /// Frames each node sent (its report), null without a report.
+    pub frames_sent: PerSide<Option<u64>>,
+    /// Frames in the log per transmitting side.
+    pub frames_logged: FramesLogged,
+    /// Frames with a DBC ID that do not decode.
+    pub frames_undecodable: u64,
+    /// E2E-protected frames with a wrong CRC.
+    pub frames_e2e_invalid: u64,
+    /// Frames each node rejected in its E2E checks (its report).
+    pub e2e_rejected: PerSide<Option<u64>>,
+    /// Late ticks per node (its report).
+    pub deadline_misses: PerSide<Option<u64>>,
+    /// Tick wake-up lateness per node (its report, real time), us.
+    pub tick_jitter_us: PerSide<Option<Percentiles>>,
+    /// Every node that reported: frames logged == frames sent.
+    pub log_complete: bool,
+    /// Every criterion passed.
+    pub pass: bool,
+    /// The criteria with their values and verdicts.
+    pub criteria: Vec<Verdict>,
+}
+
+/// The first report of each side (later duplicates are ignored).
+pub fn reports_by_side(reports: &[NodeReport]) -> PerSide<Option<&NodeReport>> {
+    let mut by: PerSide<Option<&NodeReport>> = PerSide::default();
+    for r in reports {
+        if let Some(side) = r.side() {
+            let slot = by.get_mut(side);
+            if slot.is_none() {
+                *slot = Some(r);
+            }
+        }
+    }
+    by
+}
+
+/// Time the speed first reaches `threshold` km/h: linear interpolation between
+/// the last row below it and the first row at or above it (the first row's
+/// time if it already is).
+pub fn first_reach(rows: &[TraceRow], threshold: f64) -> Option<f64> {
+    let mut prev: Option<(f64, f64)> = None;
+    for r in rows {
+        let Some(v) = r.speed_kmh() else { continue };
+        let t = r.time_s();
+        if v >= threshold {
+            return Some(match prev {
+                // prev is below the threshold, so v > vp.
+                Some((tp, vp)) => tp + (threshold - vp) / (v - vp) * (t - tp),
+                None => t,
+            });
+        }
+        prev = Some((t, v));
+    }
+    None
+}
+
+fn kwh(wh: Option<f64>) -> Option<f64> {
+    wh.map(|x| x / 1000.0)
+}
+
+/// Mean throttle over the rows in the last `CRUISE_WINDOW_FRACTION` of [t_target, t_end].
+fn cruise_throttle(rows: &[TraceRow], t_target: f64) -> Option<f64> {
+    let t_end = rows.last()?.time_s();
+    let from = t_end - CRUISE_WINDOW_FRACTION * (t_end - t_target).max(0.0);
+    let start = rows.partition_point(|r| r.time_s() < from);
+    let (sum, n) = rows
+        .get(start..)?
+        .iter()
+        .filter_map(TraceRow::throttle_pct)
+        .fold((0.0, 0u64), |(s, n), x| (s + x, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// Computes the summary (criteria verdicts empty, `pass` true: see [`super::analyze`]).
+pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summary {
+    let rows = &trace.rows;
+    let mut v_max: Option<f64> = None;
+    let (mut sq, mut n_err) = (0.0f64, 0u64);
+    for r in rows {
+        if let Some(v) = r.speed_kmh() {
+            v_max = Some(v_max.map_or(v, |m| m.max(v)));
+            if let Some(target) = r.target_speed_kmh() {
+                sq += (target - v) * (target - v);
+                n_err += 1;
+            }
+        }
+    }
+    let last = rows.last();
+    let distance_km = last.and_then(TraceRow::distance_m).map(|m| m / 1000.0);
+    let e_out = kwh(last.and_then(TraceRow::energy_out_wh));
+    let e_in = kwh(last.and_then(TraceRow::energy_in_wh));
+    let energy_kwh = e_out.zip(e_in).map(|(o, i)| o - i);
+    let consumption = match (energy_kwh, distance_km) {
+        (Some(e), Some(d)) if d > 0.0 => Some(e / d * 100.0),
+        _ => None,
+    };
+    let target = meta.target_kmh.filter(|t| t.is_finite());
+    let t_target = target.and_then(|t| first_reach(rows, t - TARGET_TOLERANCE_KMH));
+
+    let by = reports_by_side(reports);
+    let from_report = |f: fn(&NodeReport) -> u64| PerSide { plant: by.plant.map(f), vcu: by.vcu.map(f) };
+    let frames_sent = from_report(|r| r.frames_sent);
+    let logged = trace.frames.logged;
+    let log_complete =
+        Side::ALL.iter().all(|&s| frames_sent.get(s).is_none_or(|sent| sent == *logged.get(s)));
+    let f = &trace.frames;
+
+    Summary {
+        scenario: meta.scenario.clone(),
+        kind: meta.kind.clone(),
+        mode: meta.mode,
+        bus: meta.bus.clone(),
+        sim_time_s: last.map_or(0.0, TraceRow::time_s),
+        wall_time_s: meta.wall_time_s,
+        ticks: rows.len() as u64,
+        ticks_missing: trace.ticks.missing,
+        ticks_unanswered: trace.ticks.unanswered,
+        scenario_completed: trace.ticks.end_seen,
+        distance_km,
+        t_0_50_s: first_reach(rows, 50.0),
+        t_0_100_s: first_reach(rows, 100.0),
+        v_max_kmh: v_max,
+        speed_rms_error_kmh: (n_err > 0).then(|| (sq / n_err as f64).sqrt()),
+        energy_kwh,
+        consumption_kwh_per_100km: consumption,
+        regen_kwh: e_in,
+        soc_start: rows.iter().find_map(TraceRow::soc_pct),
+        soc_end: last.and_then(TraceRow::soc_pct),
+        target_kmh: target,
+        target_reached: target.map(|_| t_target.is_some()),
+        t_target_s: t_target,
+        throttle_at_target_pct: t_target.and_then(|t| cruise_throttle(rows, t)),
+        frames_total: f.total,
+        frames_sent,
+        frames_logged: FramesLogged { plant: logged.plant, vcu: logged.vcu, other: f.foreign },
+        frames_undecodable: f.undecodable.plant + f.undecodable.vcu,
+        frames_e2e_invalid: f.e2e_invalid.plant + f.e2e_invalid.vcu,
+        e2e_rejected: from_report(|r| r.e2e_rejected),
+        deadline_misses: from_report(|r| r.deadline_misses),
+        tick_jitter_us: PerSide {
+            plant: by.plant.and_then(|r| r.tick_lateness_us),
+            vcu: by.vcu.and_then(|r| r.tick_lateness_us),
+        },
+        log_complete,
+        pass: true,
+        criteria: Vec::new(),
+    }
+}
