@@ -52,15 +52,17 @@ impl PiController {
         self.integral = match self.anti_windup {
             AntiWindup::None => candidate,
             AntiWindup::ConditionalIntegration => {
-                let unsat = p + candidate;
-                // Integrating is allowed unless the output is saturated and
-                // the error pushes it further into saturation.
-                let winding = (unsat > 1.0 && error_kmh > 0.0) || (unsat < -1.0 && error_kmh < 0.0);
-                if winding {
-                    self.integral
+                // Integrate only up to the point where the output saturates;
+                // beyond it the integral is frozen (it never moves further
+                // into saturation, but may always move out of it).
+                let held = if candidate + p > 1.0 && error_kmh > 0.0 {
+                    self.integral.max(candidate.min(1.0 - p))
+                } else if candidate + p < -1.0 && error_kmh < 0.0 {
+                    self.integral.min(candidate.max(-1.0 - p))
                 } else {
-                    candidate.clamp(-1.0, 1.0)
-                }
+                    candidate
+                };
+                held.clamp(-1.0, 1.0)
             }
         };
         (p + self.integral).clamp(-1.0, 1.0)
