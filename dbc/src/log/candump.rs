@@ -1,0 +1,540 @@
+//! The can-utils log format, as `candump -l` writes and `canplayer` reads it.
+//!
+//! ```text
+//! (1436509052.249713) vcan0 044#2A366C2BBA
+//! (1436509052.259713) vcan0 12345678#DEADBEEF      extended ID: 8 hex digits
+//! (1436509052.269713) vcan0 123#R                  remote request, DLC 0
+//! (1436509052.279713) vcan0 123#R5                 remote request, DLC 5
+//! (1436509052.289713) vcan0 20000004#0004000000000000   error frame (CAN_ERR_FLAG)
+//! ```
+//!
+//! The writer produces exactly what can-utils' `candump -l` does for one
+//! interface: seconds zero-padded to 10 digits, microseconds to 6, upper-case
+//! hex, no separators. The reader accepts that and what can-utils'
+//! `parse_canframe` and python-can's `can.Logger` write besides: any number
+//! of fraction digits, unpadded seconds, lower-case hex, `.` between data
+//! bytes, the raw-DLC suffix `_X` of 8-byte frames (ignored), a trailing
+//! direction `R`/`T` (python-can). CAN FD lines (`123##1...`) are reported as
+//! [`LogError::Unsupported`]: skip them or stop, the reader goes on either way.
+//! Every malformed line is a [`LogError::Line`] naming its number; no input
+//! makes the reader panic.
+
+use crate::{CanFrame, CanId, Timestamp};
+use std::fmt;
+use std::fs::File;
+use std::io::{self, BufRead, BufWriter, Write};
+use std::path::Path;
+
+/// `CAN_ERR_FLAG` in an 8-digit ID: an error frame.
+const CAN_ERR_FLAG: u32 = 0x2000_0000;
+/// `CAN_EFF_FLAG | CAN_RTR_FLAG`: never written in a log's ID.
+const OTHER_FLAGS: u32 = 0xC000_0000;
+/// Longest line the reader takes (a classic frame needs under 60 bytes; an FD
+/// frame under 200). Longer ones are malformed, and are not held in memory.
+pub const MAX_LINE: usize = 1024;
+
+/// One line of a log.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LogRecord {
+    /// When the frame was seen.
+    pub timestamp: Timestamp,
+    /// The interface (`vcan0`, `can0`; python-can writes its channel).
+    pub interface: String,
+    /// The frame.
+    pub frame: CanFrame,
+}
+
+impl fmt::Display for LogRecord {
+    /// The line as `candump -l` writes it, without the newline.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (s, us) = self.timestamp.secs_micros();
+        write!(f, "({s:010}.{us:06}) {} {}", self.interface, self.frame)
+    }
+}
+
+/// Why a log could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    /// A line that is not a candump frame.
+    #[error("line {line}: {reason}")]
+    Line {
+        /// 1-based line number.
+        line: u64,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A well-formed line this bench does not carry (CAN FD).
+    #[error("line {line}: {what} frame skipped (evsil carries classic CAN only)")]
+    Unsupported {
+        /// 1-based line number.
+        line: u64,
+        /// What kind of frame.
+        what: &'static str,
+    },
+    /// Reading failed.
+    #[error("reading the log: {0}")]
+    Io(#[from] io::Error),
+}
+
+impl LogError {
+    /// True for lines that are well formed but not classic CAN (skip them).
+    pub fn is_unsupported(&self) -> bool {
+        matches!(self, Self::Unsupported { .. })
+    }
+}
+
+/// Why one line failed (before it has a number).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LineError {
+    /// Malformed, with the reason.
+    Malformed(String),
+    /// CAN FD.
+    CanFd,
+}
+
+fn malformed<T>(reason: impl Into<String>) -> Result<T, LineError> {
+    Err(LineError::Malformed(reason.into()))
+}
+
+fn nibble(c: u8) -> Option<u8> {
+    match c {
+        b'0'..=b'9' => Some(c - b'0'),
+        b'a'..=b'f' => Some(c - b'a' + 10),
+        b'A'..=b'F' => Some(c - b'A' + 10),
+        _ => None,
+    }
+}
+
+fn parse_timestamp(tok: &str) -> Result<Timestamp, LineError> {
+    let inner = tok.strip_prefix('(').and_then(|t| t.strip_suffix(')')).ok_or_else(|| {
+        LineError::Malformed(format!("{tok:?} is not a timestamp like (1436509052.249713)"))
+    })?;
+    let (secs, frac) = inner.split_once('.').unwrap_or((inner, ""));
+    let bad = || LineError::Malformed(format!("{tok:?} is not a timestamp like (1436509052.249713)"));
+    if secs.is_empty()
+        || !secs.bytes().all(|b| b.is_ascii_digit())
+        || !frac.bytes().all(|b| b.is_ascii_digit())
+    {
+        return Err(bad());
+    }
+    let s: u64 = secs.parse().map_err(|_| bad())?;
+    // Nanoseconds from up to 9 fraction digits; further digits are below 1 ns.
+    let mut ns: u64 = 0;
+    for i in 0..9 {
+        let d = frac.as_bytes().get(i).map(|b| u64::from(b - b'0')).unwrap_or(0);
+        ns = ns * 10 + d;
+    }
+    s.checked_mul(1_000_000_000).and_then(|x| x.checked_add(ns)).map(Timestamp).ok_or_else(bad)
+}
+
+fn parse_hex_id(s: &str) -> Option<u32> {
+    s.bytes().try_fold(0u32, |acc, c| nibble(c).map(|n| (acc << 4) | u32::from(n)))
+}
+
+/// Parses `ID#DATA` as can-utils' `cansend` and log files write it:
+/// `123#11223344`, `12345678#11.22`, `123#R`, `123#R3`, `20000004#00...`
+/// (error frame). CAN FD (`123##1...`) is [`LineError::CanFd`].
+pub fn parse_frame(s: &str) -> Result<CanFrame, LineError> {
+    let Some((id_str, rest)) = s.split_once('#') else {
+        return malformed(format!("{s:?} has no '#' between ID and data"));
+    };
+    let Some(raw) = parse_hex_id(id_str) else {
+        return malformed(format!("{id_str:?} is not a hexadecimal CAN ID"));
+    };
+    let (id, error) = match id_str.len() {
+        3 => match CanId::standard(raw as u16) {
+            Some(id) if raw <= 0x7FF => (id, false),
+            _ => return malformed(format!("standard ID {id_str} is above 7FF")),
+        },
+        8 if raw & OTHER_FLAGS != 0 => {
+            return malformed(format!(
+                "ID {id_str} has flag bits set (only 20000000, the error flag, may be)"
+            ))
+        }
+        8 if raw & CAN_ERR_FLAG != 0 => (CanId::Extended(raw & !CAN_ERR_FLAG), true),
+        8 => (CanId::Extended(raw), false),
+        n => return malformed(format!("ID {id_str:?} has {n} digits: 3 for standard, 8 for extended IDs")),
+    };
+    if rest.starts_with('#') {
+        return Err(LineError::CanFd);
+    }
+    let b = rest.as_bytes();
+    if let Some(after) = rest.strip_prefix(['R', 'r']) {
+        if error {
+            return malformed("an error frame cannot be a remote request");
+        }
+        let a = after.as_bytes();
+        let (dlc, tail) = match a.first() {
+            None => (0, &[][..]),
+            Some(&c) => match nibble(c) {
+                Some(d) if d <= 8 => (d, a.get(1..).unwrap_or(&[])),
+                _ => return malformed(format!("remote request DLC {after:?} is not 0 to 8")),
+            },
+        };
+        check_raw_dlc(tail, dlc)?;
+        return Ok(CanFrame::remote(id, dlc));
+    }
+    let mut data = [0u8; 8];
+    let mut n = 0usize;
+    let mut i = 0usize;
+    while i < b.len() {
+        match b.get(i) {
+            Some(b'.') => {
+                i += 1;
+                continue;
+            }
+            Some(b'_') => {
+                check_raw_dlc(b.get(i..).unwrap_or(&[]), n as u8)?;
+                break;
+            }
+            _ => {}
+        }
+        let (Some(hi), Some(lo)) =
+            (b.get(i).copied().and_then(nibble), b.get(i + 1).copied().and_then(nibble))
+        else {
+            return malformed(format!("data {rest:?} is not pairs of hex digits"));
+        };
+        let Some(slot) = data.get_mut(n) else {
+            return malformed(format!("data {rest:?} has more than 8 bytes"));
+        };
+        *slot = (hi << 4) | lo;
+        n += 1;
+        i += 2;
+    }
+    if error {
+        // Error frames always carry 8 detail bytes; a shorter line is padded.
+        return Ok(CanFrame::error(id.raw(), data));
+    }
+    CanFrame::new(id, data.get(..n).unwrap_or(&[])).map_err(|e| LineError::Malformed(e.to_string()))
+}
+
+/// `_X`: the raw DLC 9..F of an 8-byte classic frame (len8_dlc), accepted
+/// and dropped (evsil frames carry the length only).
+fn check_raw_dlc(tail: &[u8], len: u8) -> Result<(), LineError> {
+    match tail {
+        [] => Ok(()),
+        [b'_', c] if len == 8 && nibble(*c).is_some_and(|d| d > 8) => Ok(()),
+        _ => malformed(format!("unexpected {:?} after the data", String::from_utf8_lossy(tail))),
+    }
+}
+
+/// Parses one line (without its newline). `Ok(None)` for a blank line.
+pub fn parse_line(line: &str) -> Result<Option<LogRecord>, LineError> {
+    let mut toks = line.split_ascii_whitespace();
+    let Some(ts) = toks.next() else {
+        return Ok(None);
+    };
+    let timestamp = parse_timestamp(ts)?;
+    let Some(interface) = toks.next() else {
+        return malformed("missing interface and frame after the timestamp");
+    };
+    let Some(frame) = toks.next() else {
+        return malformed("missing frame after the interface");
+    };
+    let frame = parse_frame(frame)?;
+    match (toks.next(), toks.next()) {
+        (None, _) => {}
+        // python-can's Logger appends the direction.
+        (Some("R" | "T" | "r" | "t"), None) => {}
+        (Some(extra), _) => return malformed(format!("unexpected {extra:?} after the frame")),
+    }
+    Ok(Some(LogRecord { timestamp, interface: interface.to_string(), frame }))
+}
+
+/// Reads records from a log. An iterator of `Result`s: a bad line is one
+/// `Err` (with its number) and reading goes on with the next line; an I/O
+/// error ends it.
+#[derive(Debug)]
+pub struct Reader<R> {
+    inner: R,
+    line_no: u64,
+    buf: Vec<u8>,
+    done: bool,
+}
+
+impl Reader<io::BufReader<File>> {
+    /// Opens a log file.
+    pub fn open(path: impl AsRef<Path>) -> io::Result<Self> {
+        Ok(Self::new(io::BufReader::new(File::open(path)?)))
+    }
+}
+
+impl<R: BufRead> Reader<R> {
+    /// Reads from any buffered reader.
+    pub fn new(inner: R) -> Self {
+        Self { inner, line_no: 0, buf: Vec::with_capacity(128), done: false }
+    }
+
+    /// Lines read so far.
+    pub fn lines_read(&self) -> u64 {
+        self.line_no
+    }
+
+    /// Reads one line into `buf` (at most MAX_LINE bytes kept); `Ok(false)` at
+    /// the end, `Ok(true)` with `too_long` set when the line was cut.
+    fn next_line(&mut self, too_long: &mut bool) -> io::Result<bool> {
+        self.buf.clear();
+        *too_long = false;
+        let mut any = false;
+        loop {
+            let avail = match self.inner.fill_buf() {
+                Ok(a) => a,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e),
+            };
+            if avail.is_empty() {
+                return Ok(any);
+            }
+            any = true;
+            let (chunk, used, end) = match avail.iter().position(|&b| b == b'\n') {
+                Some(i) => (avail.get(..i).unwrap_or(&[]), i + 1, true),
+                None => (avail, avail.len(), false),
+            };
+            let room = MAX_LINE.saturating_sub(self.buf.len());
+            if chunk.len() > room {
+                *too_long = true;
+            }
+            self.buf.extend_from_slice(chunk.get(..chunk.len().min(room)).unwrap_or(&[]));
+            self.inner.consume(used);
+            if end {
+                return Ok(true);
+            }
+        }
+    }
+}
+
+impl<R: BufRead> Iterator for Reader<R> {
+    type Item = Result<LogRecord, LogError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if self.done {
+                return None;
+            }
+            let mut too_long = false;
+            match self.next_line(&mut too_long) {
+                Ok(false) => {
+                    self.done = true;
+                    return None;
+                }
+                Ok(true) => {}
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(LogError::Io(e)));
+                }
+            }
+            self.line_no += 1;
+            let line = self.line_no;
+            if too_long {
+                return Some(Err(LogError::Line { line, reason: format!("longer than {MAX_LINE} bytes") }));
+            }
+            let text = match std::str::from_utf8(&self.buf) {
+                Ok(t) => t.strip_suffix('\r').unwrap_or(t),
+                Err(_) => return Some(Err(LogError::Line { line, reason: "not UTF-8 text".into() })),
+            };
+            match parse_line(text) {
+                Ok(None) => continue,
+                Ok(Some(r)) => return Some(Ok(r)),
+                Err(LineError::CanFd) => return Some(Err(LogError::Unsupported { line, what: "CAN FD" })),
+                Err(LineError::Malformed(reason)) => return Some(Err(LogError::Line { line, reason })),
+            }
+        }
+    }
+}
+
+/// Writes a log. Buffered; [`Writer::finish`] flushes and reports the last
+/// error, and dropping the writer flushes too (logging any error, since drop
+/// cannot return it): nothing written is lost on a clean stop.
+#[derive(Debug)]
+pub struct Writer<W: Write> {
+    out: Option<BufWriter<W>>,
+    written: u64,
+}
+
+impl Writer<File> {
+    /// Creates (or truncates) a log file.
+    pub fn create(path: impl AsRef<Path>) -> io::Result<Self> {
+        Ok(Self::new(File::create(path)?))
+    }
+}
+
+impl<W: Write> Writer<W> {
+    /// Writes to any writer.
+    pub fn new(inner: W) -> Self {
+        Self { out: Some(BufWriter::with_capacity(64 * 1024, inner)), written: 0 }
+    }
+
+    /// Appends one frame. The interface name must be a non-empty word.
+    pub fn write(&mut self, timestamp: Timestamp, interface: &str, frame: &CanFrame) -> io::Result<()> {
+        if interface.is_empty() || interface.chars().any(|c| c.is_whitespace() || c.is_control()) {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("interface name {interface:?} must be one word (like vcan0)"),
+            ));
+        }
+        let out = self.out.as_mut().ok_or_else(|| io::Error::other("log writer already finished"))?;
+        let (s, us) = timestamp.secs_micros();
+        writeln!(out, "({s:010}.{us:06}) {interface} {frame}")?;
+        self.written += 1;
+        Ok(())
+    }
+
+    /// Appends one record.
+    pub fn write_record(&mut self, r: &LogRecord) -> io::Result<()> {
+        self.write(r.timestamp, &r.interface, &r.frame)
+    }
+
+    /// Frames written so far.
+    pub fn frames_written(&self) -> u64 {
+        self.written
+    }
+
+    /// Pushes everything buffered to the underlying writer.
+    pub fn flush(&mut self) -> io::Result<()> {
+        match self.out.as_mut() {
+            Some(o) => o.flush(),
+            None => Ok(()),
+        }
+    }
+
+    /// Flushes and returns the underlying writer.
+    pub fn finish(mut self) -> io::Result<W> {
+        let out = self.out.take().ok_or_else(|| io::Error::other("log writer already finished"))?;
+        out.into_inner().map_err(|e| e.into_error())
+    }
+}
+
+impl<W: Write> Drop for Writer<W> {
+    fn drop(&mut self) {
+        if let Some(o) = self.out.as_mut() {
+            if let Err(e) = o.flush() {
+                tracing::error!(error = %e, frames = self.written, "could not flush the candump log");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::FrameError;
+
+    fn rec(line: &str) -> Result<LogRecord, String> {
+        match parse_line(line) {
+            Ok(Some(r)) => Ok(r),
+            other => Err(format!("{line:?}: {other:?}")),
+        }
+    }
+
+    #[test]
+    fn reads_can_utils_lines() -> Result<(), Box<dyn std::error::Error>> {
+        let r = rec("(1436509052.249713) vcan0 044#2A366C2BBA")?;
+        assert_eq!(r.timestamp, Timestamp(1_436_509_052_249_713_000));
+        assert_eq!(r.interface, "vcan0");
+        assert_eq!(r.frame, CanFrame::new(CanId::Standard(0x44), &[0x2A, 0x36, 0x6C, 0x2B, 0xBA])?);
+        assert_eq!(rec("(0.5) can1 12345678#")?.frame, CanFrame::new(CanId::Extended(0x1234_5678), &[])?);
+        assert_eq!(rec("(1.0) can1 00000123#11")?.frame.id(), CanId::Extended(0x123));
+        assert_eq!(rec("(1.0) vcan0 123#R")?.frame, CanFrame::remote(CanId::Standard(0x123), 0));
+        assert_eq!(rec("(1.0) vcan0 123#r5")?.frame, CanFrame::remote(CanId::Standard(0x123), 5));
+        assert_eq!(rec("(1.0) vcan0 123#R8_F")?.frame, CanFrame::remote(CanId::Standard(0x123), 8));
+        assert_eq!(
+            rec("(1.0) vcan0 123#11.22.33")?.frame,
+            CanFrame::new(CanId::Standard(0x123), &[0x11, 0x22, 0x33])?
+        );
+        assert_eq!(rec("(1.0) vcan0 123#0011223344556677_C")?.frame.len(), 8);
+        assert_eq!(
+            rec("(1.0) vcan0 20000004#0004000000000000")?.frame,
+            CanFrame::error(0x04, [0, 4, 0, 0, 0, 0, 0, 0])
+        );
+        // python-can's Logger: unpadded seconds and a direction.
+        assert_eq!(rec("(1700000000.100000) vcan0 120#0102 R")?.frame.data(), &[1, 2]);
+        assert_eq!(rec("  (1.000001)   vcan0   7FF#  T")?.timestamp, Timestamp(1_000_001_000));
+        Ok(())
+    }
+
+    #[test]
+    fn names_what_is_wrong() {
+        for (line, needle) in [
+            ("1.0 vcan0 123#", "not a timestamp"),
+            ("(1.0x) vcan0 123#", "not a timestamp"),
+            ("(-1.0) vcan0 123#", "not a timestamp"),
+            ("(99999999999999999999.0) vcan0 123#", "not a timestamp"),
+            ("(1.0)", "missing interface"),
+            ("(1.0) vcan0", "missing frame"),
+            ("(1.0) vcan0 123", "no '#'"),
+            ("(1.0) vcan0 12#00", "3 for standard"),
+            ("(1.0) vcan0 800#00", "above 7FF"),
+            ("(1.0) vcan0 80000123#00", "flag bits"),
+            ("(1.0) vcan0 12G#00", "hexadecimal"),
+            ("(1.0) vcan0 123#123", "pairs of hex"),
+            ("(1.0) vcan0 123#001122334455667788", "more than 8"),
+            ("(1.0) vcan0 123#R9", "0 to 8"),
+            ("(1.0) vcan0 123#RR", "0 to 8"),
+            ("(1.0) vcan0 123#00_C", "unexpected"),
+            ("(1.0) vcan0 20000004#R", "cannot be a remote"),
+            ("(1.0) vcan0 123#00 X", "unexpected \"X\""),
+        ] {
+            match parse_line(line) {
+                Err(LineError::Malformed(m)) => assert!(m.contains(needle), "{line:?}: {m}"),
+                other => panic!("{line:?} gave {other:?}"),
+            }
+        }
+        assert_eq!(parse_line("(1.0) vcan0 123##1112233"), Err(LineError::CanFd));
+        assert_eq!(parse_line("   "), Ok(None));
+    }
+
+    #[test]
+    fn writes_what_candump_writes() -> Result<(), Box<dyn std::error::Error>> {
+        let mut w = Writer::new(Vec::new());
+        let t = Timestamp(1_436_509_052_249_713_000);
+        w.write(t, "vcan0", &CanFrame::new(CanId::Standard(0x44), &[0x2A, 0x36, 0x6C, 0x2B, 0xBA])?)?;
+        w.write(Timestamp(1_000_000), "can0", &CanFrame::new(CanId::Extended(0x1234), &[0xDE, 0xAD])?)?;
+        w.write(t, "vcan0", &CanFrame::remote(CanId::Standard(0x123), 0))?;
+        w.write(t, "vcan0", &CanFrame::remote(CanId::Standard(0x123), 5))?;
+        w.write(t, "vcan0", &CanFrame::error(0x04, [0, 4, 0, 0, 0, 0, 0, 0]))?;
+        assert!(w.write(t, "two words", &CanFrame::remote(CanId::Standard(1), 0)).is_err());
+        let text = String::from_utf8(w.finish()?)?;
+        assert_eq!(
+            text,
+            "(1436509052.249713) vcan0 044#2A366C2BBA\n\
+             (0000000000.001000) can0 00001234#DEAD\n\
+             (1436509052.249713) vcan0 123#R\n\
+             (1436509052.249713) vcan0 123#R5\n\
+             (1436509052.249713) vcan0 20000004#0004000000000000\n"
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn reader_numbers_lines_and_goes_on() -> Result<(), FrameError> {
+        let text =
+            b"(1.0) vcan0 123#01\n\n(2.0) vcan0 nonsense\n(3.0) vcan0 123##0\r\n\xff\xfe\n(4.0) vcan0 124#02";
+        let items: Vec<_> = Reader::new(&text[..]).collect();
+        assert_eq!(items.len(), 5);
+        assert!(
+            matches!(&items[0], Ok(r) if r.frame == CanFrame::new(CanId::Standard(0x123), &[1]).unwrap_or(r.frame))
+        );
+        assert!(matches!(&items[1], Err(LogError::Line { line: 3, .. })));
+        assert!(matches!(&items[2], Err(e @ LogError::Unsupported { line: 4, .. }) if e.is_unsupported()));
+        assert!(matches!(&items[3], Err(LogError::Line { line: 5, reason }) if reason.contains("UTF-8")));
+        assert!(matches!(&items[4], Ok(r) if r.frame.data() == [2]));
+        let long = format!("(1.0) vcan0 123#{}\n(2.0) vcan0 123#01\n", "0".repeat(100_000));
+        let items: Vec<_> = Reader::new(long.as_bytes()).collect();
+        assert!(matches!(&items[0], Err(LogError::Line { line: 1, reason }) if reason.contains("longer")));
+        assert!(items[1].is_ok());
+        Ok(())
+    }
+
+    #[test]
+    fn dropping_the_writer_flushes() -> Result<(), Box<dyn std::error::Error>> {
+        let path = std::env::temp_dir().join(format!("evsil-candump-drop-{}.log", std::process::id()));
+        {
+            let mut w = Writer::create(&path)?;
+            w.write(Timestamp(1), "vcan0", &CanFrame::new(CanId::Standard(1), &[1])?)?;
+        }
+        let text = std::fs::read_to_string(&path)?;
+        std::fs::remove_file(&path)?;
+        assert_eq!(text, "(0000000000.000000) vcan0 001#01\n");
+        Ok(())
+    }
+}

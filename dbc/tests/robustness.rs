@@ -1,0 +1,142 @@
+//! Bad input is normal input: decoders and the candump reader take anything
+//! without panicking, and what the candump writer writes reads back to the
+//! same frames and the same bytes.
+
+use evsil_dbc::log::candump::{self, LogRecord, Reader, Writer};
+use evsil_dbc::msg::{self, MESSAGES};
+use evsil_dbc::{CanFrame, CanId, DecodeError, Message, Timestamp};
+use proptest::prelude::*;
+
+fn any_id() -> impl Strategy<Value = CanId> {
+    prop_oneof![(0u16..=0x7FF).prop_map(CanId::Standard), (0u32..=0x1FFF_FFFF).prop_map(CanId::Extended)]
+}
+
+/// Any classic frame: data, remote or error.
+fn any_frame() -> impl Strategy<Value = CanFrame> {
+    prop_oneof![
+        6 => (any_id(), proptest::collection::vec(any::<u8>(), 0..=8))
+            .prop_map(|(id, d)| CanFrame::new(id, &d).unwrap_or(CanFrame::remote(id, 0))),
+        1 => (any_id(), 0u8..=8).prop_map(|(id, n)| CanFrame::remote(id, n)),
+        1 => (0u32..=0x1FFF_FFFF, any::<[u8; 8]>()).prop_map(|(c, d)| CanFrame::error(c, d)),
+    ]
+}
+
+/// Decodes a frame with the typed decoder of its message, if the DBC has one.
+fn typed_decode(frame: &CanFrame) -> Option<Result<(), DecodeError>> {
+    macro_rules! try_all {
+        ($($m:ident),*) => {
+            $(if frame.id() == msg::$m::ID { return Some(msg::$m::decode(frame).map(|_| ())); })*
+        };
+    }
+    try_all!(
+        VcuMotorCmd,
+        VcuBrakeCmd,
+        VcuStatus,
+        McuState,
+        BmsState,
+        EscState,
+        SilTick,
+        SilTickAck,
+        SilPlantTruth,
+        SilPlantEnergy,
+        SilPlantStats,
+        SilPlantRejects,
+        SilVcuStats,
+        SilVcuRejects
+    );
+    None
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2048))]
+
+    /// Any payload of any length under any DBC ID: the typed and generic
+    /// decoders answer (Ok or a DecodeError), and a payload of the right
+    /// length decodes unless a value-table signal holds an undefined value.
+    #[test]
+    fn decoders_take_any_bytes(idx in 0..MESSAGES.len(), data in proptest::collection::vec(any::<u8>(), 0..=8),
+                               remote in any::<bool>()) {
+        let def = MESSAGES[idx];
+        let frame = if remote {
+            CanFrame::remote(def.id, data.len() as u8)
+        } else {
+            CanFrame::new(def.id, &data).map_err(|e| TestCaseError::fail(e.to_string()))?
+        };
+        let typed = typed_decode(&frame);
+        prop_assert!(typed.is_some(), "{} has no typed decoder", def.name);
+        let typed = typed.unwrap_or(Ok(()));
+        let generic = def.decode_values(frame.data());
+        if remote {
+            prop_assert_eq!(typed, Err(DecodeError::NotData { message: def.name }));
+        } else if data.len() != usize::from(def.dlc) {
+            let is_length_error = matches!(typed, Err(DecodeError::Length { .. }));
+            prop_assert!(is_length_error, "{:?}", typed);
+            prop_assert!(generic.is_err());
+        } else {
+            prop_assert!(generic.is_ok());
+            let undefined_enum = def.signals.iter().any(|s| !s.values.is_empty() && s.value_name(s.extract_raw(&data)).is_none());
+            prop_assert_eq!(typed.is_ok(), !undefined_enum, "{:?}", typed);
+        }
+    }
+
+    /// Arbitrary text, and arbitrary bytes, never make the reader panic; it
+    /// yields one item per non-blank line at most.
+    #[test]
+    fn candump_reader_takes_any_text(text in ".{0,400}", bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        let lines = text.lines().filter(|l| !l.trim().is_empty()).count();
+        prop_assert!(Reader::new(text.as_bytes()).count() <= lines);
+        let _ = Reader::new(&bytes[..]).count();
+    }
+
+    /// Text that looks like candump lines reaches deep into the parser.
+    #[test]
+    fn candump_reader_takes_near_miss_lines(
+        lines in proptest::collection::vec(
+            "\\(?[0-9]{0,12}\\.?[0-9]{0,10}\\)? {1,2}[a-z]{0,4}[0-9]? [0-9A-Fa-fRr#._]{0,24}( [RTX])?", 0..20)
+    ) {
+        let text = lines.join("\n");
+        for r in Reader::new(text.as_bytes()).flatten() {
+            {
+                // Whatever it accepted, it can write, and reads back the same
+                // (to the microsecond the format keeps).
+                let line = r.to_string();
+                match candump::parse_line(&line) {
+                    Ok(Some(again)) => {
+                        prop_assert_eq!(&again.frame, &r.frame, "{}", line);
+                        prop_assert_eq!(&again.interface, &r.interface, "{}", line);
+                        prop_assert!(again.timestamp.0.abs_diff(r.timestamp.0) <= 500, "{}", line);
+                    }
+                    other => prop_assert!(false, "{} did not read back: {:?}", line, other),
+                }
+            }
+        }
+    }
+
+    /// Writer then reader then writer: the same frames, the same bytes.
+    #[test]
+    fn candump_round_trip_is_byte_exact(
+        recs in proptest::collection::vec(
+            (0u64..=9_999_999_999_999_999, "[a-z]{1,6}[0-9]{0,2}", any_frame()), 0..50)
+    ) {
+        let mut w = Writer::new(Vec::new());
+        for (us, iface, f) in &recs {
+            w.write(Timestamp(us * 1000), iface, f).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        }
+        let first = w.finish().map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let read: Vec<LogRecord> = Reader::new(&first[..])
+            .collect::<Result<_, _>>()
+            .map_err(|e| TestCaseError::fail(e.to_string()))?;
+        prop_assert_eq!(read.len(), recs.len());
+        for (r, (us, iface, f)) in read.iter().zip(&recs) {
+            prop_assert_eq!(r.timestamp, Timestamp(us * 1000));
+            prop_assert_eq!(&r.interface, iface);
+            prop_assert_eq!(&r.frame, f);
+        }
+        let mut w = Writer::new(Vec::new());
+        for r in &read {
+            w.write_record(r).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        }
+        let second = w.finish().map_err(|e| TestCaseError::fail(e.to_string()))?;
+        prop_assert_eq!(first, second);
+    }
+}
