@@ -56,12 +56,15 @@ impl PlantSection {
     /// `scenario_dir`), else the embedded default, then applies the overrides.
     pub fn load(&self, scenario_dir: &Path) -> Result<PlantParams, PlantSectionError> {
         match &self.params {
-            None => self.resolve_with(DEFAULT_PARAMS_TOML).map_err(|source| PlantSectionError::Params { path: None, source }),
+            None => self
+                .resolve_with(DEFAULT_PARAMS_TOML)
+                .map_err(|source| PlantSectionError::Params { path: None, source }),
             Some(p) => {
                 let path = if p.is_absolute() { p.clone() } else { scenario_dir.join(p) };
                 let text = std::fs::read_to_string(&path)
                     .map_err(|source| PlantSectionError::Read { path: path.clone(), source })?;
-                self.resolve_with(&text).map_err(|source| PlantSectionError::Params { path: Some(path), source })
+                self.resolve_with(&text)
+                    .map_err(|source| PlantSectionError::Params { path: Some(path), source })
             }
         }
     }

@@ -256,7 +256,10 @@ mod tests {
             Table1::new(vec![0.0, 1.0, 1.0], vec![0.0; 3]),
             Err(TableError::NotIncreasing { index: 2, value: 1.0 })
         );
-        assert_eq!(Table1::new(vec![0.0, 1.0], vec![0.0; 3]), Err(TableError::LengthMismatch { axis: 2, values: 3 }));
+        assert_eq!(
+            Table1::new(vec![0.0, 1.0], vec![0.0; 3]),
+            Err(TableError::LengthMismatch { axis: 2, values: 3 })
+        );
         assert_eq!(Table1::new(vec![], vec![]), Err(TableError::TooShort { len: 0, min: 1 }));
         assert_eq!(Table1::new(vec![0.0, f64::NAN], vec![0.0; 2]), Err(TableError::NotFinite { index: 1 }));
     }

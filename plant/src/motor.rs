@@ -169,7 +169,13 @@ impl Motor {
     /// The torque the motor delivers for a command: `min(T_cmd, T_drv(n))`
     /// when driving, `max(T_cmd, T_gen(n))` when generating, then within the
     /// battery's power limits; with its electrical power.
-    pub fn operate(&self, torque_cmd_nm: f64, speed_rpm: f64, discharge_kw: f64, charge_kw: f64) -> MotorPoint {
+    pub fn operate(
+        &self,
+        torque_cmd_nm: f64,
+        speed_rpm: f64,
+        discharge_kw: f64,
+        charge_kw: f64,
+    ) -> MotorPoint {
         let cmd = if torque_cmd_nm.is_finite() { torque_cmd_nm } else { 0.0 };
         let t = if cmd >= 0.0 {
             cmd.min(self.drive_limit(speed_rpm))

@@ -45,7 +45,7 @@ use crate::params::ParamError;
 use crate::plant::{Plant, PlantInputs, PlantOutputs};
 use evsil_dbc::e2e::{E2eChecker, E2eCounts, E2eSender, E2eStatus};
 use evsil_dbc::msg::{self, defs, val};
-use evsil_dbc::{CanFrame, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
+use evsil_dbc::{CanFrame, FrameKind, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
 use std::time::Duration;
 
 /// Plant nodes on the network: frames with these transmitters are the plant's own.
@@ -69,8 +69,10 @@ pub struct PlantNodeCounters {
     pub rx_own_id: u64,
     /// Other nodes' frames the plant does not read (the VCU's SIL_ frames).
     pub rx_ignored: u64,
-    /// Remote or error frames with a command ID.
+    /// Remote frames with a command ID.
     pub rx_not_data: u64,
+    /// Error frames (the bus reporting errors; their ID is the error class).
+    pub rx_error_frames: u64,
     /// Command frames whose length differs from the DBC.
     pub rx_wrong_length: u64,
     /// E2E-valid frames that still could not be decoded (undefined enum value).
@@ -227,6 +229,10 @@ impl PlantNode {
 
     /// Reads one frame. Returns what it carried, if valid.
     fn receive(&mut self, frame: &CanFrame, rx: &mut Received) {
+        if frame.kind() == FrameKind::Error {
+            self.counters.rx_error_frames += 1;
+            return;
+        }
         let id = frame.id();
         if id == defs::VCU_MOTOR_CMD.id {
             self.counters.rx_motor_cmd += 1;
@@ -336,7 +342,10 @@ impl PlantNode {
             if !standstill && self.brake_req_nm != 0.0 {
                 self.brake_req_nm = 0.0;
                 self.counters.brake_timeout_releases += 1;
-                tracing::warn!(time_s = self.now.as_secs_f64(), "ESC: VCU_BrakeCmd lost while moving, brake released");
+                tracing::warn!(
+                    time_s = self.now.as_secs_f64(),
+                    "ESC: VCU_BrakeCmd lost while moving, brake released"
+                );
             }
         }
         self.brake_req_nm
@@ -410,7 +419,7 @@ impl PlantNode {
             battery_energy_in: sat(&defs::SIL_PLANT_ENERGY, "BatteryEnergyIn", o.energy.battery_in_wh),
         };
         self.send(&energy, None, tx);
-        if tick.index % STATS_EVERY == 0 {
+        if tick.index.is_multiple_of(STATS_EVERY) {
             let sent_so_far = tick.frames_sent.wrapping_add((tx.len() - start) as u64);
             let stats = msg::SilPlantStats {
                 plant_frames_sent: sent_so_far as u32,
@@ -431,7 +440,9 @@ impl PlantNode {
 
     fn mcu_state_reported(&self) -> val::McuState {
         match (self.mcu_state, self.last_cmd) {
-            (val::McuState::Run, Some(c)) if matches!(c.motor_mode, val::MotorMode::Drive | val::MotorMode::Regen) => {
+            (val::McuState::Run, Some(c))
+                if matches!(c.motor_mode, val::MotorMode::Drive | val::MotorMode::Regen) =>
+            {
                 val::McuState::Run
             }
             (val::McuState::Run, _) => val::McuState::Standby,
@@ -503,6 +514,7 @@ impl Node for PlantNode {
             ("rx_own_id", c.rx_own_id),
             ("rx_ignored", c.rx_ignored),
             ("rx_not_data", c.rx_not_data),
+            ("rx_error_frames", c.rx_error_frames),
             ("rx_wrong_length", c.rx_wrong_length),
             ("decode_errors", c.decode_errors),
             ("e2e_ok", m.ok + b.ok + s.ok),

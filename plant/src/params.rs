@@ -231,7 +231,11 @@ impl fmt::Display for FieldProblem {
         match &self.problem {
             Problem::OutOfRange { value, allowed } => write!(f, "{k} = {value}: must be in {allowed}"),
             Problem::NotIncreasing { index } => {
-                write!(f, "{k}: the axis must strictly increase, but entry {index} does not exceed entry {}", index - 1)
+                write!(
+                    f,
+                    "{k}: the axis must strictly increase, but entry {index} does not exceed entry {}",
+                    index - 1
+                )
             }
             Problem::LengthMismatch { other, len, other_len } => {
                 write!(f, "{k} has {len} entries but {other} has {other_len}: they must be the same length")
@@ -343,7 +347,8 @@ impl PlantParams {
     /// Parses a parameter file and applies `overrides` (single keys replacing
     /// the file's), then validates everything.
     pub fn from_toml_str(base: &str, overrides: &toml::Table) -> Result<Self, ParamError> {
-        let mut table: toml::Table = base.parse().map_err(|e: toml::de::Error| ParamError::Syntax(e.to_string()))?;
+        let mut table: toml::Table =
+            base.parse().map_err(|e: toml::de::Error| ParamError::Syntax(e.to_string()))?;
         check_keys(&table)?;
         check_keys(overrides)?;
         for (k, v) in overrides {
@@ -360,9 +365,9 @@ impl PlantParams {
     /// Parameters from an already parsed table.
     pub fn from_table(table: toml::Table) -> Result<Self, ParamError> {
         check_keys(&table)?;
-        let p: Self = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| {
-            ParamError::Type(e.to_string().trim().replace('\n', " "))
-        })?;
+        let p: Self = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| ParamError::Type(e.to_string().trim().replace('\n', " ")))?;
         p.validate()?;
         Ok(p)
     }
@@ -384,7 +389,13 @@ impl PlantParams {
         v.axis_from_zero("MDrv_1X_rpm", &self.drive_speed_rpm);
         v.axis_from_zero("MGen_1X_rpm", &self.gen_speed_rpm);
         v.each("MDrv_1Y_Trq", &self.drive_torque_nm, 0.0, 1e4, "[0, 10000] Nm (drive torque is positive)");
-        v.each("MGen_1Y_Trq", &self.gen_torque_nm, -1e4, 0.0, "[-10000, 0] Nm (generating torque is negative, ERRATA 6)");
+        v.each(
+            "MGen_1Y_Trq",
+            &self.gen_torque_nm,
+            -1e4,
+            0.0,
+            "[-10000, 0] Nm (generating torque is negative, ERRATA 6)",
+        );
         v.table("OCV_1X_Pot", &self.ocv_soc_pct, "OCV_1Y_V", &self.ocv_v, 2);
         v.each("OCV_1X_Pot", &self.ocv_soc_pct, 0.0, 100.0, "[0, 100] %");
         v.each_open("OCV_1Y_V", &self.ocv_v, 0.0, 10.0, "(0, 10] V");
@@ -495,7 +506,10 @@ impl PlantParams {
                         }
                         for &e in rows.iter().flatten() {
                             if !(e > 0.0 && e <= 1.0) {
-                                v.push("MotEffMap_2Z_Eff", Problem::OutOfRange { value: e, allowed: "(0, 1]" });
+                                v.push(
+                                    "MotEffMap_2Z_Eff",
+                                    Problem::OutOfRange { value: e, allowed: "(0, 1]" },
+                                );
                                 break;
                             }
                         }
@@ -534,7 +548,15 @@ impl Validator {
     }
 
     /// `lo < x <= hi` (or `lo <= x` when `closed_low`).
-    fn range(&mut self, field: &'static str, x: f64, lo: f64, hi: f64, closed_low: bool, allowed: &'static str) {
+    fn range(
+        &mut self,
+        field: &'static str,
+        x: f64,
+        lo: f64,
+        hi: f64,
+        closed_low: bool,
+        allowed: &'static str,
+    ) {
         let low_ok = if closed_low { x >= lo } else { x > lo };
         if !x.is_finite() || !low_ok || x > hi {
             self.push(field, Problem::OutOfRange { value: x, allowed });

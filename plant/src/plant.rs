@@ -178,7 +178,10 @@ pub struct Plant {
 }
 
 fn table_problem(field: &'static str, e: crate::lookup::TableError) -> ParamError {
-    ParamError::Invalid(vec![crate::params::FieldProblem { field, problem: Problem::Inconsistent(e.to_string()) }])
+    ParamError::Invalid(vec![crate::params::FieldProblem {
+        field,
+        problem: Problem::Inconsistent(e.to_string()),
+    }])
 }
 
 impl Plant {

@@ -160,7 +160,8 @@ mod tests {
         let r = parse("grade_pct = 30.0")?.build()?;
         assert_eq!(r.grade_pct(123.0, 4.0), 30.0);
         assert!(!r.allow_rollback);
-        let r = parse("allow_rollback = true\n[profile]\ndistance_m = [0, 100]\ngrade_pct = [0, 10]")?.build()?;
+        let r =
+            parse("allow_rollback = true\n[profile]\ndistance_m = [0, 100]\ngrade_pct = [0, 10]")?.build()?;
         assert_eq!(r.grade_pct(50.0, 0.0), 5.0);
         assert!(r.allow_rollback);
         let r = parse("[profile]\ntime_s = [0, 10]\ngrade_pct = [0, -10]")?.build()?;

@@ -46,8 +46,12 @@ fn overrides_replace_single_keys() -> Result<(), ParamError> {
 #[test]
 fn unknown_keys_are_named_with_a_suggestion() {
     let Err(e) = with("SOCini = 80") else { panic!("accepted an unknown key") };
-    assert!(matches!(&e, ParamError::UnknownKey { key, hint } if key == "SOCini" && hint.contains("SOCIni")), "{e}");
-    let Err(e) = PlantParams::from_toml_str(&format!("{DEFAULT_PARAMS_TOML}\nBatteryColour = 3"), &toml::Table::new())
+    assert!(
+        matches!(&e, ParamError::UnknownKey { key, hint } if key == "SOCini" && hint.contains("SOCIni")),
+        "{e}"
+    );
+    let Err(e) =
+        PlantParams::from_toml_str(&format!("{DEFAULT_PARAMS_TOML}\nBatteryColour = 3"), &toml::Table::new())
     else {
         panic!("accepted an unknown key in the file")
     };
@@ -68,7 +72,9 @@ fn wrong_types_and_missing_keys_are_reported() {
     println!("{e}");
     assert!(matches!(&e, ParamError::Type(m) if m.contains("CVW")), "{e}");
     let base = DEFAULT_PARAMS_TOML.replace("CellCap = 70.8", "");
-    let Err(e) = PlantParams::from_toml_str(&base, &toml::Table::new()) else { panic!("accepted a missing key") };
+    let Err(e) = PlantParams::from_toml_str(&base, &toml::Table::new()) else {
+        panic!("accepted a missing key")
+    };
     assert!(matches!(&e, ParamError::Type(m) if m.contains("CellCap")), "{e}");
     let Err(e) = with("BatNum_S = -3") else { panic!("accepted negative cells") };
     assert!(e.to_string().contains("BatNum_S"), "{e}");
@@ -77,7 +83,10 @@ fn wrong_types_and_missing_keys_are_reported() {
 #[test]
 fn negative_mass_is_out_of_range() {
     let Err(e) = with("CVW = -1800.0") else { panic!("accepted a negative mass") };
-    assert!(matches!(problem_of(&e, "CVW"), Some(Problem::OutOfRange { value, .. }) if value == -1800.0), "{e}");
+    assert!(
+        matches!(problem_of(&e, "CVW"), Some(Problem::OutOfRange { value, .. }) if value == -1800.0),
+        "{e}"
+    );
     assert!(e.to_string().contains("CVW = -1800: must be in (0, 1e6] kg"), "{e}");
 }
 
@@ -117,7 +126,11 @@ fn soc_min_at_or_above_soc_ini_is_inconsistent() {
 
 #[test]
 fn efficiencies_outside_0_1_are_rejected() {
-    for (key, text) in [("GeatE", "GeatE = 1.2"), ("GeatE", "GeatE = 0.0"), ("MotEff", "MotEffModel = \"constant\"\nMotEff = 1.5")] {
+    for (key, text) in [
+        ("GeatE", "GeatE = 1.2"),
+        ("GeatE", "GeatE = 0.0"),
+        ("MotEff", "MotEffModel = \"constant\"\nMotEff = 1.5"),
+    ] {
         let Err(e) = with(text) else { panic!("accepted {text}") };
         assert!(
             matches!(problem_of(&e, key), Some(Problem::OutOfRange { allowed: "(0, 1]", .. })),
@@ -135,7 +148,9 @@ fn efficiencies_outside_0_1_are_rejected() {
 fn efficiency_keys_must_match_the_model() {
     let Err(e) = with("MotEff = 0.9") else { panic!("accepted MotEff with the lossless model") };
     assert!(matches!(problem_of(&e, "MotEff"), Some(Problem::Inconsistent(_))), "{e}");
-    let Err(e) = with("MotEffModel = \"constant\"") else { panic!("accepted a constant model without MotEff") };
+    let Err(e) = with("MotEffModel = \"constant\"") else {
+        panic!("accepted a constant model without MotEff")
+    };
     assert!(matches!(problem_of(&e, "MotEff"), Some(Problem::Missing(_))), "{e}");
     let Err(e) = with("MotEffModel = \"map\"") else { panic!("accepted a map model without a map") };
     assert!(e.concerns("MotEffMap_2Z_Eff"), "{e}");
@@ -145,7 +160,9 @@ fn efficiency_keys_must_match_the_model() {
 
 #[test]
 fn every_problem_is_reported_at_once() {
-    let Err(e) = with("CVW = -1.0\nCd = -0.3\nGeatE = 2.0\nSubStep = 0.0\nf = nan") else { panic!("accepted") };
+    let Err(e) = with("CVW = -1.0\nCd = -0.3\nGeatE = 2.0\nSubStep = 0.0\nf = nan") else {
+        panic!("accepted")
+    };
     println!("{e}");
     for k in ["CVW", "Cd", "GeatE", "SubStep", "f"] {
         assert!(e.concerns(k), "{k} not reported: {e}");

@@ -121,8 +121,8 @@ fn energy_balances_over_accelerate_cruise_regen() -> TestResult {
         |o| {
             tick += 1;
             let t = match tick {
-                0..=1500 => 200.0,                                             // accelerate 15 s
-                1501..=3500 => 30.0,                                           // cruise-ish 20 s
+                0..=1500 => 200.0,                                            // accelerate 15 s
+                1501..=3500 => 30.0,                                          // cruise-ish 20 s
                 _ if o.speed_mps > 1.0 => -0.9 * o.motor_torque_max_regen_nm, // regenerate to a stop
                 _ => 0.0,
             };
@@ -148,13 +148,19 @@ fn energy_balances_over_accelerate_cruise_regen() -> TestResult {
     assert!((term / sum - 1.0).abs() < 5e-3);
     // The model's integrals against the test's own integration of its outputs.
     assert!((e_term / 3600.0 / term - 1.0).abs() < 5e-3, "terminal: {} vs {term}", e_term / 3600.0);
-    assert!((e_wheel / 3600.0 / e.wheel_wh - 1.0).abs() < 5e-3, "wheel: {} vs {}", e_wheel / 3600.0, e.wheel_wh);
+    assert!(
+        (e_wheel / 3600.0 / e.wheel_wh - 1.0).abs() < 5e-3,
+        "wheel: {} vs {}",
+        e_wheel / 3600.0,
+        e.wheel_wh
+    );
     // Internal resistive loss = OCV energy - terminal energy.
     println!("OCV {:.3} Wh - terminal {term:.3} Wh = resistive {:.3} Wh", e.ocv_wh, e.resistive_wh);
     assert!(e.resistive_wh > 0.0);
     assert!(((e.ocv_wh - term) / e.resistive_wh - 1.0).abs() < 5e-3);
     // Vehicle side: wheel energy = kinetic + road losses + brake + potential.
-    let kinetic = 0.5 * p.mass_factor * p.mass_kg * (end.speed_mps.powi(2) - start.speed_mps.powi(2)) / 3600.0;
+    let kinetic =
+        0.5 * p.mass_factor * p.mass_kg * (end.speed_mps.powi(2) - start.speed_mps.powi(2)) / 3600.0;
     let vehicle = kinetic + e.road_loss_wh + e.brake_wh + e.grade_wh;
     assert!((e.wheel_wh / vehicle - 1.0).abs() < 5e-3, "wheel {} vs vehicle {vehicle}", e.wheel_wh);
     // SOC drop matches the Ah drawn (test's own integration of the current).
@@ -241,12 +247,18 @@ fn standstill_on_a_grade_holds_without_rollback_and_rolls_back_with_it() -> Test
     // Not allowed: held at exactly zero, nothing drifts, nothing is NaN.
     let mut plant = Plant::new(&p, Road::constant(20.0, false))?;
     let mut speeds = Vec::new();
-    let out = run(&mut plant, 1000, |_| PlantInputs::default(), |_, o, _| speeds.push((o.speed_mps, o.accel_mps2)));
+    let out =
+        run(&mut plant, 1000, |_| PlantInputs::default(), |_, o, _| speeds.push((o.speed_mps, o.accel_mps2)));
     assert!(speeds.iter().all(|&(v, a)| v == 0.0 && a == 0.0), "held vehicle moved");
     assert_eq!(out.position_m, 0.0);
     assert!(out.energy.wheel_wh == 0.0 && out.soc_pct.is_finite());
     // A little forward torque that cannot climb the grade: still held.
-    let out = run(&mut plant, 300, |_| PlantInputs { motor_torque_cmd_nm: 100.0, ..Default::default() }, |_, _, _| {});
+    let out = run(
+        &mut plant,
+        300,
+        |_| PlantInputs { motor_torque_cmd_nm: 100.0, ..Default::default() },
+        |_, _, _| {},
+    );
     assert_eq!(out.speed_mps, 0.0);
 
     // Allowed: it rolls back; a strong brake holds it again.
@@ -263,7 +275,12 @@ fn standstill_on_a_grade_holds_without_rollback_and_rolls_back_with_it() -> Test
     );
     assert_eq!(out.speed_mps, 0.0, "brake must stop and hold the vehicle");
     let pos = out.position_m;
-    let out = run(&mut plant, 300, |_| PlantInputs { brake_torque_req_nm: 6000.0, ..Default::default() }, |_, _, _| {});
+    let out = run(
+        &mut plant,
+        300,
+        |_| PlantInputs { brake_torque_req_nm: 6000.0, ..Default::default() },
+        |_, _, _| {},
+    );
     assert_eq!((out.speed_mps, out.position_m), (0.0, pos), "held vehicle must not creep");
     Ok(())
 }
@@ -352,7 +369,8 @@ fn discharge_stops_at_soc_min_and_charging_near_full() -> TestResult {
     // Full battery: no regeneration at all.
     let mut plant = Plant::new(&PlantParams::seed_default(), Road::flat())?;
     plant.set_speed(20.0);
-    let out = plant.step(Duration::ZERO, TICK, &PlantInputs { motor_torque_cmd_nm: -200.0, ..Default::default() });
+    let out =
+        plant.step(Duration::ZERO, TICK, &PlantInputs { motor_torque_cmd_nm: -200.0, ..Default::default() });
     assert_eq!(out.charge_limit_kw, 0.0);
     assert_eq!(out.motor_torque_nm, 0.0);
     Ok(())
@@ -367,7 +385,8 @@ fn time_and_distance_profiles_change_the_grade() -> TestResult {
     let out = run(&mut plant, 150, |_| PlantInputs::default(), |_, _, _| {});
     assert!(out.position_m > 14.0 && out.position_m < 16.0);
     assert!((out.grade_pct - (out.position_m - 10.0)).abs() < 1e-9);
-    let road: evsil_plant::RoadConfig = toml::from_str("[profile]\ntime_s = [0.0, 10.0]\ngrade_pct = [0.0, 10.0]")?;
+    let road: evsil_plant::RoadConfig =
+        toml::from_str("[profile]\ntime_s = [0.0, 10.0]\ngrade_pct = [0.0, 10.0]")?;
     let mut plant = Plant::new(&PlantParams::seed_default(), road.build()?)?;
     let out = run(&mut plant, 500, |_| PlantInputs::default(), |_, _, _| {});
     assert!((out.grade_pct - 5.0).abs() < 1e-9);
@@ -384,7 +403,10 @@ fn same_inputs_same_outputs_bit_for_bit() -> TestResult {
             2000,
             |_| {
                 k += 1;
-                PlantInputs { motor_torque_cmd_nm: f64::from(k % 300) - 50.0, brake_torque_req_nm: f64::from(k % 7) * 10.0 }
+                PlantInputs {
+                    motor_torque_cmd_nm: f64::from(k % 300) - 50.0,
+                    brake_torque_req_nm: f64::from(k % 7) * 10.0,
+                }
             },
             |_, _, _| {},
         ))
