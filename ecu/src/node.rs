@@ -32,8 +32,10 @@ pub struct NodeCounters {
     pub rx_esc_state: u64,
     /// Plant frames accepted (E2E OK and decoded).
     pub accepted: u64,
-    /// Plant frames rejected with E2E CRC_ERROR (bad CRC, wrong length, not data).
+    /// Plant frames rejected with E2E CRC_ERROR (bad CRC or wrong length).
     pub rejected_crc: u64,
+    /// Of those, frames whose length differs from the DBC.
+    pub rejected_length: u64,
     /// Plant frames rejected as REPEATED.
     pub rejected_repeated: u64,
     /// Plant frames rejected as WRONG_SEQUENCE.
@@ -91,6 +93,9 @@ impl<T> PlantRx<T> {
             E2eStatus::CrcError => {
                 self.link.crc_errors = self.link.crc_errors.saturating_add(1);
                 c.rejected_crc += 1;
+                if frame.len() != usize::from(self.checker.def().dlc) {
+                    c.rejected_length += 1;
+                }
             }
             E2eStatus::Repeated => {
                 self.link.sequence_errors = self.link.sequence_errors.saturating_add(1);
@@ -201,6 +206,11 @@ impl VcuNode {
     fn classify(&mut self, frame: &CanFrame) {
         let c = &mut self.counters;
         let id = frame.id();
+        // Remote and error frames carry no signal values: never plant data.
+        if !frame.is_data() {
+            c.non_data += 1;
+            return;
+        }
         if id == defs::MCU_STATE.id {
             c.rx_mcu_state += 1;
             self.mcu.receive::<msg::McuState>(frame, c);
@@ -210,15 +220,12 @@ impl VcuNode {
         } else if id == defs::ESC_STATE.id {
             c.rx_esc_state += 1;
             self.esc.receive::<msg::EscState>(frame, c);
-        } else if !frame.is_data() {
-            c.non_data += 1;
         } else {
             match msg::MESSAGES.iter().find(|m| m.id == id) {
                 Some(m) if m.transmitter == "VCU" => c.own_id += 1,
                 Some(m) if m.name.starts_with("SIL_") => c.sil_ignored += 1,
-                // Defined, not for the VCU, not bench-only: nothing uses it.
-                Some(_) => c.unknown_id += 1,
-                None => c.unknown_id += 1,
+                // Defined, but neither the VCU's input nor bench-only.
+                Some(_) | None => c.unknown_id += 1,
             }
         }
     }
@@ -349,6 +356,7 @@ impl Node for VcuNode {
             ("rx_esc_state", c.rx_esc_state),
             ("accepted", c.accepted),
             ("rejected_crc", c.rejected_crc),
+            ("rejected_length", c.rejected_length),
             ("rejected_repeated", c.rejected_repeated),
             ("rejected_wrong_sequence", c.rejected_wrong_sequence),
             ("rejected_content", c.rejected_content),
