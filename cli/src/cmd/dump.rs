@@ -1,12 +1,277 @@
-//! `evsil dump` (to be written).
+//! `evsil dump`: frames from a bus, in candump's log format.
+//!
+//! ```text
+//! evsil dump --bus udp                         # every frame, as `candump -L` prints them
+//! evsil dump --bus socketcan:vcan0 --decode    # with the DBC's signal values, like `candump | cantools decode`
+//! evsil dump --bus udp --log run.log --quiet   # record (Ctrl-C stops and flushes)
+//! evsil dump --bus udp --count 100 --duration 5
+//! ```
+//!
+//! At the end it prints to stderr the frames received and the transport's
+//! statistics (own echoes skipped, malformed datagrams, ...).
 
+use anyhow::Context;
+use evsil_bus::{Bus, BusUrl, IdFilter, OpenOptions};
+use evsil_dbc::log::candump::Writer;
+use evsil_dbc::network::message_by_id;
+use evsil_dbc::{e2e, CanFrame, CanId, RxFrame};
+use std::io::{self, Write};
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 /// Arguments of `evsil dump`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT[@IFACE_ADDR], mem:NAME or auto.
+    #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
+    bus: String,
+    /// Stop after this many frames.
+    #[arg(long, short = 'n')]
+    count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// After each frame, the signal values the DBC defines for it.
+    #[arg(long)]
+    decode: bool,
+    /// Also record the frames to this candump log file.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Print no frames (with --log: record only).
+    #[arg(long, short)]
+    quiet: bool,
+    /// Only these IDs (hex: 120, 1ABCDEF0 for extended; repeat or comma-separate).
+    #[arg(long = "id", value_delimiter = ',')]
+    ids: Vec<String>,
+    /// Leave out error frames (shown by default).
+    #[arg(long)]
+    no_error_frames: bool,
+    /// Interface name written in the log lines (default: the SocketCAN
+    /// interface, `vcan0` for other buses, as python-can's Logger does).
+    #[arg(long)]
+    interface: Option<String>,
+}
+
+fn parse_id(s: &str) -> anyhow::Result<CanId> {
+    let t = s.trim().trim_start_matches("0x");
+    let v = u32::from_str_radix(t, 16).with_context(|| format!("--id {s:?} is not a hexadecimal CAN ID"))?;
+    let id = if t.len() > 3 { CanId::extended(v) } else { CanId::standard(v as u16).filter(|_| v <= 0x7FF) };
+    id.with_context(|| format!("--id {s:?} is out of range (7FF standard, 1FFFFFFF extended)"))
+}
+
+/// Decimals that show every step of `factor` (0.25 → 2, 4 → 0).
+fn decimals(factor: f64) -> usize {
+    (0..=9)
+        .find(|d| {
+            let x = factor.abs() * 10f64.powi(*d as i32);
+            (x - x.round()).abs() < 1e-6 * x.max(1.0)
+        })
+        .unwrap_or(9)
+}
+
+/// The signal values of a frame, cantools style, one per line after the frame.
+fn decode_lines(frame: &CanFrame, out: &mut impl Write) -> io::Result<()> {
+    if !frame.is_data() {
+        return Ok(());
+    }
+    let Some(def) = message_by_id(frame.id()) else {
+        return Ok(());
+    };
+    let values = match def.decode_values(frame.data()) {
+        Ok(v) => v,
+        Err(e) => return writeln!(out, "    {}: decode error: {e}", def.name),
+    };
+    writeln!(out, "    {}(", def.name)?;
+    let n = values.len();
+    for (i, (s, v)) in values.iter().enumerate() {
+        let sep = if i + 1 < n { "," } else { "" };
+        let raw = s.extract_raw(frame.data());
+        if let Some(name) = (!s.values.is_empty()).then(|| s.value_name(raw)).flatten() {
+            writeln!(out, "        {}: {}{sep}", s.name, name)?;
+        } else {
+            let unit = if s.unit.is_empty() { String::new() } else { format!(" {}", s.unit) };
+            writeln!(out, "        {}: {:.*}{unit}{sep}", s.name, decimals(s.factor), v)?;
+        }
+    }
+    writeln!(out, "    )")?;
+    if let Some(crc_sig) = def.crc_signal() {
+        let crc_byte = usize::from(crc_sig.start_bit / 8);
+        let want = e2e::crc(frame.id().data_id(), frame.data(), crc_byte);
+        let got = frame.data().get(crc_byte).copied();
+        if got == Some(want) {
+            writeln!(out, "    E2E: CRC ok")?;
+        } else {
+            writeln!(out, "    E2E: CRC WRONG (0x{:02X}, expected 0x{want:02X})", got.unwrap_or(0))?;
+        }
+    }
+    Ok(())
+}
+
+enum Stop {
+    Count,
+    Duration,
+    Signal(&'static str),
+    StdoutClosed,
+}
 
 /// Runs `evsil dump`.
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("evsil dump is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let url: BusUrl = args.bus.parse()?;
+    if let Some(d) = args.duration {
+        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration must be a positive number of seconds, not {d}");
+    }
+    let filters =
+        args.ids.iter().map(|s| parse_id(s).map(IdFilter::exact)).collect::<anyhow::Result<Vec<_>>>()?;
+    let opts = OpenOptions { filters, error_frames: !args.no_error_frames, ..OpenOptions::default() };
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    rt.block_on(dump(args, url, opts))
+}
+
+async fn dump(args: Args, url: BusUrl, opts: OpenOptions) -> anyhow::Result<ExitCode> {
+    let bus = Bus::open_with(&url, &opts)?;
+    let iface = args.interface.clone().unwrap_or_else(|| match bus.url() {
+        BusUrl::SocketCan { iface } => iface.clone(),
+        _ => "vcan0".to_string(),
+    });
+    let description = bus.description().to_string();
+    let (_tx, mut rx) = bus.split();
+    let mut log = match &args.log {
+        Some(p) => Some(Writer::create(p).with_context(|| format!("cannot create the log {}", p.display()))?),
+        None => None,
+    };
+    // Installed before anything is received, so no signal is lost between batches.
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut sigint = signal(SignalKind::interrupt()).context("cannot handle SIGINT")?;
+    let mut sigterm = signal(SignalKind::terminate()).context("cannot handle SIGTERM")?;
+    eprintln!("evsil dump: listening on {description}");
+    let stdout = io::stdout();
+    let mut out = io::BufWriter::with_capacity(64 * 1024, stdout.lock());
+    let limit = args.count.unwrap_or(u64::MAX);
+    let deadline = args.duration.map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d));
+    let mut frames: u64 = 0;
+    let mut batch: Vec<RxFrame> = Vec::with_capacity(256);
+    let mut log_error: Option<io::Error> = None;
+    let stop = 'outer: loop {
+        if frames >= limit {
+            break Stop::Count;
+        }
+        let sleep = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d).await,
+                None => std::future::pending().await,
+            }
+        };
+        batch.clear();
+        tokio::select! {
+            r = rx.recv() => batch.push(r?),
+            _ = sleep => break Stop::Duration,
+            _ = sigint.recv() => break Stop::Signal("SIGINT"),
+            _ = sigterm.recv() => break Stop::Signal("SIGTERM"),
+        }
+        // Whatever else is queued, without going back to the reactor.
+        let room = (limit - frames).saturating_sub(1) as usize;
+        while batch.len() <= room {
+            match rx.try_recv()? {
+                Some(f) => batch.push(f),
+                None => break,
+            }
+        }
+        for f in &batch {
+            frames += 1;
+            if let (Some(w), None) = (log.as_mut(), log_error.as_ref()) {
+                if let Err(e) = w.write(f.timestamp, &iface, &f.frame) {
+                    log_error = Some(e);
+                }
+            }
+            if !args.quiet {
+                let (s, us) = f.timestamp.secs_micros();
+                let r = writeln!(out, "({s:010}.{us:06}) {iface} {}", f.frame).and_then(|_| {
+                    if args.decode {
+                        decode_lines(&f.frame, &mut out)
+                    } else {
+                        Ok(())
+                    }
+                });
+                if r.is_err() {
+                    break 'outer Stop::StdoutClosed;
+                }
+            }
+        }
+        if out.flush().is_err() {
+            break Stop::StdoutClosed;
+        }
+    };
+    let _ = out.flush();
+    drop(out);
+    let log_result = match log.take() {
+        Some(w) => match log_error {
+            Some(e) => Err(e),
+            None => w.finish().map(|_| ()),
+        },
+        None => Ok(()),
+    };
+    let why = match stop {
+        Stop::Count => "count reached".to_string(),
+        Stop::Duration => "duration over".to_string(),
+        Stop::Signal(s) => s.to_string(),
+        Stop::StdoutClosed => "stdout closed".to_string(),
+    };
+    eprintln!("evsil dump: {frames} frames received ({why}); {}", rx.stats());
+    if let (Some(p), Err(e)) = (&args.log, &log_result) {
+        anyhow::bail!("writing the log {} failed: {e}; it may be incomplete", p.display());
+    }
+    if let Some(p) = &args.log {
+        eprintln!("evsil dump: log written to {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use evsil_dbc::msg;
+    use evsil_dbc::Message;
+
+    #[test]
+    fn decimals_follow_the_factor() {
+        assert_eq!(decimals(1.0), 0);
+        assert_eq!(decimals(4.0), 0);
+        assert_eq!(decimals(0.5), 1);
+        assert_eq!(decimals(0.25), 2);
+        assert_eq!(decimals(0.01), 2);
+        assert_eq!(decimals(0.001), 3);
+    }
+
+    #[test]
+    fn decodes_like_cantools() -> anyhow::Result<()> {
+        let m = msg::McuState {
+            mcu_state: msg::val::McuState::Run,
+            motor_speed: 1200.0,
+            motor_torque: -12.5,
+            ..Default::default()
+        };
+        let mut f = m.encode()?;
+        e2e::protect_with_counter(msg::McuState::DEF, &mut f, 3)?;
+        let mut out = Vec::new();
+        decode_lines(&f, &mut out)?;
+        let text = String::from_utf8(out)?;
+        assert!(text.starts_with("    MCU_State(\n"), "{text}");
+        assert!(text.contains("        McuState: RUN,\n"), "{text}");
+        assert!(text.contains("        MotorSpeed: 1200 rpm,\n"), "{text}");
+        assert!(text.contains("        MotorTorque: -12.5 Nm,\n"), "{text}");
+        assert!(text.contains("        MCU_State_Counter: 3,\n"), "{text}");
+        assert!(text.ends_with("    )\n    E2E: CRC ok\n"), "{text}");
+        Ok(())
+    }
+
+    #[test]
+    fn ids_parse_as_candump_writes_them() -> anyhow::Result<()> {
+        assert_eq!(parse_id("120")?, CanId::Standard(0x120));
+        assert_eq!(parse_id("0x7ff")?, CanId::Standard(0x7FF));
+        assert_eq!(parse_id("00000120")?, CanId::Extended(0x120));
+        assert!(parse_id("800").is_err());
+        assert!(parse_id("zz").is_err());
+        Ok(())
+    }
 }
