@@ -61,7 +61,10 @@ fn vcu_requests_throttle_times_max_drive() -> Result<(), Box<dyn std::error::Err
 
 /// Drives the toy vehicle after `cycle` for `seconds`; returns the trace of
 /// (time s, speed km/h, torque request Nm).
-fn drive(cycle: DriveCycle, seconds: f64) -> Result<Vec<(f64, f64, f64)>, Box<dyn std::error::Error>> {
+/// (time s, speed km/h, motor torque request Nm) per tick.
+type Trace = Vec<(f64, f64, f64)>;
+
+fn drive(cycle: DriveCycle, seconds: f64) -> Result<Trace, Box<dyn std::error::Error>> {
     let mut vcu = Vcu::new(cycle, &DriverConfig::default(), &VcuConfig::default())?;
     let mut car = ToyVehicle::default();
     let mut trace = Vec::new();
