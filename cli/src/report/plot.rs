@@ -237,7 +237,8 @@ fn torque_png(path: &Path, rows: &[TraceRow], s: &Summary, text: bool) -> DrawRe
     let motor = [
         Line { dashed: true, ..line("request", GREY, series(rows, TraceRow::torque_req_nm)) },
         line("drive (actual)", BLUE_, series(rows, TraceRow::torque_drive_nm)),
-        line("regen (actual, magnitude)", GREEN_, series(rows, TraceRow::torque_regen_nm)),
+        // Regen drawn negative, in the request's sign convention.
+        line("regen (actual)", GREEN_, series(rows, |r| r.torque_regen_nm().map(|t| -t))),
     ];
     let hyd = [
         Line { dashed: true, ..line("request", GREY, series(rows, TraceRow::hyd_brake_req_nm)) },

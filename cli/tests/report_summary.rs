@@ -1,0 +1,358 @@
+//! Summary metrics on known signals, pass criteria, and the files a run
+//! directory gets (every plot report.md references exists; docs cover every
+//! column and field).
+
+#[allow(unused_imports)]
+#[path = "../src/report/mod.rs"]
+mod report;
+#[path = "report_support.rs"]
+mod support;
+
+use report::analyze;
+use report::{check, load_criteria, Expect, MetricValue, Mode, NodeReport, ReportError, RunMeta, Summary};
+use std::path::PathBuf;
+use support::*;
+
+fn meta(target: Option<f64>) -> RunMeta {
+    let mut m = RunMeta::new("accel_0_100", Mode::Lockstep, "udp://239.0.0.1:51234");
+    m.kind = "acceleration".into();
+    m.target_kmh = target;
+    m
+}
+
+/// Speed 0.37 km/h per tick (37 km/h/s) up to 120 km/h, then held: reaches 50 km/h at exactly 50/37 s.
+fn ramp() -> Profile {
+    Profile {
+        speed_kmh: |k| (f64::from(k) * 0.37).min(120.0),
+        target_kmh: |_| 120.0,
+        throttle_pct: |k| if k < 400 { 100.0 } else { 20.0 + f64::from(k % 2) * 10.0 },
+        ..Profile::default()
+    }
+}
+
+#[test]
+fn t_0_50_and_t_0_100_are_interpolated_between_ticks() {
+    let (frames, _, _) = clean_run(ramp(), 1000, true);
+    let s = analyze(frames, &meta(Some(120.0)), &[]).summary;
+    // Encoded speeds are exact multiples of the 0.01 km/h LSB here: 49.95 at tick 135, 50.32 at 136.
+    let t50 = s.t_0_50_s.unwrap_or(f64::NAN);
+    assert!((t50 - 50.0 / 37.0).abs() < 1e-9, "t_0_50 = {t50}");
+    let t100 = s.t_0_100_s.unwrap_or(f64::NAN);
+    assert!((t100 - 100.0 / 37.0).abs() < 1e-9, "t_0_100 = {t100}");
+    assert_eq!(s.v_max_kmh, Some(120.0));
+    // Target 120 counts as reached at 119.5 km/h.
+    assert_eq!(s.target_reached, Some(true));
+    let tt = s.t_target_s.unwrap_or(f64::NAN);
+    assert!((tt - 119.5 / 37.0).abs() < 1e-9, "t_target = {tt}");
+    // Last 20 % of [t_target, 9.99 s]: ticks 864..=999, throttle alternating 20 / 30 %.
+    let thr = s.throttle_at_target_pct.unwrap_or(f64::NAN);
+    assert!((thr - 25.0).abs() < 0.1, "throttle at target = {thr}");
+    assert_eq!(s.sim_time_s, 9.99);
+    assert_eq!(s.ticks, 1000);
+
+    // A target never reached, and a run that never gets to 100 km/h.
+    let slow = Profile { speed_kmh: |k| (f64::from(k) * 0.05).min(60.0), ..ramp() };
+    let (frames, _, _) = clean_run(slow, 1000, true);
+    let a = analyze(frames, &meta(Some(120.0)), &[]);
+    assert_eq!(a.summary.t_0_100_s, None);
+    assert_eq!(a.summary.target_reached, Some(false));
+    assert_eq!(a.summary.t_target_s, None);
+    assert_eq!(a.summary.throttle_at_target_pct, None);
+    assert!(a.notes.iter().any(|n| n.contains("not reached")), "{:?}", a.notes);
+    // No target: the target fields are null.
+    let (frames, _, _) = clean_run(ramp(), 100, true);
+    let s = analyze(frames, &meta(None), &[]).summary;
+    assert_eq!((s.target_kmh, s.target_reached, s.t_target_s), (None, None, None));
+}
+
+#[test]
+fn rms_speed_error_of_a_known_signal() {
+    // target - speed = 3 sin(2 pi k / 100) over 20 whole periods: RMS = 3 / sqrt(2).
+    let p = Profile {
+        speed_kmh: |_| 60.0,
+        target_kmh: |k| 60.0 + 3.0 * (2.0 * std::f64::consts::PI * f64::from(k) / 100.0).sin(),
+        ..Profile::default()
+    };
+    let (frames, _, _) = clean_run(p, 2000, true);
+    let s = analyze(frames, &meta(None), &[]).summary;
+    let rms = s.speed_rms_error_kmh.unwrap_or(f64::NAN);
+    // The 0.01 km/h quantisation of TargetSpeed moves it by well under 0.005.
+    assert!((rms - 3.0 / 2f64.sqrt()).abs() < 0.005, "rms = {rms}");
+}
+
+#[test]
+fn energy_comes_from_the_energy_counters() {
+    // 2.5 Wh out and 0.5 Wh in per tick, 0.5 m per tick; last tick 999.
+    let (frames, _, _) = clean_run(Profile::default(), 1000, true);
+    let s = analyze(frames, &meta(None), &[]).summary;
+    let close = |name: &str, got: Option<f64>, want: f64| {
+        let got = got.unwrap_or(f64::NAN);
+        assert!((got - want).abs() < 1e-9, "{name} = {got}, want {want}");
+    };
+    close("energy_kwh", s.energy_kwh, (2497.5 - 499.5) / 1000.0);
+    close("regen_kwh", s.regen_kwh, 0.4995);
+    close("distance_km", s.distance_km, 0.4995);
+    close("consumption", s.consumption_kwh_per_100km, 1.998 / 0.4995 * 100.0);
+    close("soc_start", s.soc_start, 100.0);
+    close("soc_end", s.soc_end, 0.1);
+
+    // Standing still: consumption is null, not infinite.
+    let still = Profile { distance_m: |_| 0.0, ..Profile::default() };
+    let (frames, _, _) = clean_run(still, 50, true);
+    let s = analyze(frames, &meta(None), &[]).summary;
+    assert_eq!(s.distance_km, Some(0.0));
+    assert_eq!(s.consumption_kwh_per_100km, None);
+}
+
+fn criteria(text: &str) -> Result<report::Criteria, ReportError> {
+    let table: toml::Table = match text.parse() {
+        Ok(t) => t,
+        Err(e) => panic!("test TOML: {e}"),
+    };
+    load_criteria(&table)
+}
+
+fn run_summary() -> Summary {
+    let (frames, plant, vcu) = clean_run(ramp(), 1000, true);
+    let reports = [
+        NodeReport { node: "plant".into(), frames_sent: plant, deadline_misses: 0, ..Default::default() },
+        NodeReport {
+            node: "vcu".into(),
+            frames_sent: vcu,
+            deadline_misses: 3,
+            e2e_rejected: 1,
+            ..Default::default()
+        },
+    ];
+    analyze(frames, &meta(Some(120.0)), &reports).summary
+}
+
+#[test]
+fn criteria_verdicts_for_min_max_and_equality() -> Result<(), ReportError> {
+    let s = run_summary();
+    let c = criteria(
+        r#"
+        t_0_50_s = { min = 1.3, max = 1.4 }      # 1.351: pass
+        v_max_kmh = { min = 121.0 }              # 120: fail
+        speed_rms_error_kmh = { max = 1000 }     # pass (integer bound)
+        target_reached = true                    # pass
+        log_complete = false                     # fail: it is complete
+        ticks = 1000                             # pass (number equality)
+        deadline_misses.vcu = { max = 0 }        # 3: fail (nested dotted key)
+        "e2e_rejected.vcu" = 1                   # pass (quoted dotted key)
+        "tick_jitter_us.plant.p99" = { max = 1 } # null (lockstep): fail
+        "#,
+    )?;
+    let verdicts = check(&c, &s);
+    let got: Vec<(&str, bool)> = verdicts.iter().map(|v| (v.metric, v.pass)).collect();
+    // toml::Table keeps keys sorted.
+    assert_eq!(
+        got,
+        [
+            ("deadline_misses.vcu", false),
+            ("e2e_rejected.vcu", true),
+            ("log_complete", false),
+            ("speed_rms_error_kmh", true),
+            ("t_0_50_s", true),
+            ("target_reached", true),
+            ("tick_jitter_us.plant.p99", false),
+            ("ticks", true),
+            ("v_max_kmh", false),
+        ]
+    );
+    let jitter = verdicts.iter().find(|v| v.metric == "tick_jitter_us.plant.p99");
+    assert_eq!(jitter.map(|v| v.value), Some(MetricValue::Null));
+    let t50 = verdicts.iter().find(|v| v.metric == "t_0_50_s");
+    assert_eq!(t50.map(|v| v.limit), Some(Expect::Range { min: Some(1.3), max: Some(1.4) }));
+
+    // Through analyze: the summary carries the verdicts and the overall result.
+    let mut m = meta(Some(120.0));
+    m.criteria = criteria("t_0_50_s = { max = 1.4 }\ntarget_reached = true")?;
+    let (frames, _, _) = clean_run(ramp(), 1000, true);
+    let a = analyze(frames.clone(), &m, &[]);
+    assert!(a.summary.pass);
+    assert_eq!(a.summary.criteria.len(), 2);
+    m.criteria = criteria("t_0_50_s = { max = 1.3 }")?;
+    let a = analyze(frames, &m, &[]);
+    assert!(!a.summary.pass);
+    let json: serde_json::Value = serde_json::from_str(&a.summary_json()?)?;
+    assert_eq!(json["pass"], serde_json::Value::Bool(false));
+    assert_eq!(json["criteria"][0]["limit"]["max"], serde_json::json!(1.3));
+    assert_eq!(json["criteria"][0]["pass"], serde_json::Value::Bool(false));
+    Ok(())
+}
+
+#[test]
+fn unknown_or_malformed_criteria_are_errors_that_say_why() {
+    let err = |text: &str| match criteria(text) {
+        Ok(c) => panic!("{text:?} was accepted: {c:?}"),
+        Err(e) => e.to_string(),
+    };
+    let e = err("t_0_60_s = { max = 5.0 }");
+    assert!(e.contains("t_0_60_s") && e.contains("t_0_50_s") && e.contains("log_complete"), "{e}");
+    assert!(
+        matches!(criteria("bogus = 1"), Err(ReportError::UnknownMetric { ref key, .. }) if key == "bogus")
+    );
+    let e = err("deadline_misses.ecu = { max = 0 }");
+    assert!(e.contains("deadline_misses.ecu") && e.contains("deadline_misses.vcu"), "{e}");
+    assert!(err("t_0_50_s = { min = 4, max = 3 }").contains("above max"));
+    assert!(err("t_0_50_s = { mn = 4 }").contains("unknown bound `mn`"));
+    assert!(err("t_0_50_s = {}").contains("empty"));
+    assert!(err("t_0_50_s = \"fast\"").contains("expected"));
+    assert!(err("target_reached = { min = 1 }").contains("true or false"));
+    assert!(err("t_0_50_s = { max = nan }").contains("finite"));
+    assert!(criteria("").is_ok_and(|c| c.is_empty()));
+}
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> std::io::Result<Self> {
+        let p = std::env::temp_dir().join(format!("evsil-report-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p)?;
+        Ok(Self(p))
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn referenced_images(md: &str) -> Vec<String> {
+    md.match_indices("](")
+        .filter_map(|(i, _)| md.get(i + 2..)?.split(')').next().map(str::to_string))
+        .collect()
+}
+
+fn check_run_dir(dir: &std::path::Path, want_plots: &[&str]) -> Result<(), Box<dyn std::error::Error>> {
+    let md = std::fs::read_to_string(dir.join("report.md"))?;
+    let images = referenced_images(&md);
+    assert_eq!(images, want_plots.iter().map(|p| format!("{p}.png")).collect::<Vec<_>>(), "{md}");
+    for img in &images {
+        let bytes = std::fs::read(dir.join(img))?;
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{img} is not a PNG");
+        assert!(bytes.len() > 2000, "{img}: {} bytes", bytes.len());
+    }
+    assert!(md.contains("| t_0_50_s | 1.351 | s |"), "{md}");
+    assert!(md.contains("## Pass criteria"));
+    assert!(md.contains("| plant |"));
+    Ok(())
+}
+
+#[test]
+fn write_produces_every_file_report_md_references() -> Result<(), Box<dyn std::error::Error>> {
+    let dir = TempDir::new("write")?;
+    let mut m = meta(Some(120.0));
+    m.criteria = criteria("t_0_50_s = { max = 1.4 }")?;
+    let (frames, plant, vcu) = clean_run(ramp(), 1500, false);
+    let reports = [
+        NodeReport { node: "plant".into(), frames_sent: plant + 2, ..Default::default() },
+        NodeReport { node: "vcu".into(), frames_sent: vcu, ..Default::default() },
+    ];
+    let a = analyze(frames, &m, &reports);
+    let files = a.write(&dir.0)?;
+    let names: Vec<String> =
+        files.iter().filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned())).collect();
+    assert_eq!(
+        names,
+        [
+            "trace.csv",
+            "summary.json",
+            "speed.png",
+            "pedals.png",
+            "torque.png",
+            "battery.png",
+            "accel.png",
+            "report.md"
+        ]
+    );
+    check_run_dir(&dir.0, &["speed", "pedals", "torque", "battery", "accel"])?;
+    let md = std::fs::read_to_string(dir.0.join("report.md"))?;
+    assert!(md.contains(&format!("log incomplete: plant sent {} frames, {plant} logged", plant + 2)), "{md}");
+    let csv = std::fs::read_to_string(dir.0.join("trace.csv"))?;
+    assert_eq!(csv.lines().count(), 1501);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json"))?)?;
+    assert_eq!(json["scenario"], "accel_0_100");
+    assert_eq!(json["log_complete"], false);
+    assert_eq!(json["frames_sent"]["plant"], serde_json::json!(plant + 2));
+    assert!(json["notes"].as_array().is_some_and(|n| !n.is_empty()));
+
+    // Without text (as when no font exists) the plots are still written; no target: no accel.png.
+    let dir2 = TempDir::new("notext")?;
+    let (frames, _, _) = clean_run(ramp(), 300, true);
+    let mut m = meta(None);
+    m.criteria = criteria("t_0_50_s = { max = 1.4 }")?;
+    let a = analyze(frames, &m, &[]);
+    a.write_with(&dir2.0, report::WriteOptions { plots: true, plot_text: Some(false) })?;
+    check_run_dir(&dir2.0, &["speed", "pedals", "torque", "battery"])?;
+    assert!(!dir2.0.join("accel.png").exists());
+    Ok(())
+}
+
+#[test]
+fn docs_define_every_column_and_field() -> Result<(), Box<dyn std::error::Error>> {
+    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/report.md"))?;
+    let documented = |name: &str| docs.contains(&format!("`{name}`"));
+    for c in report::csv::COLUMNS {
+        assert!(documented(c.name), "trace column {} is not in docs/report.md", c.name);
+    }
+    let (frames, _, _) = clean_run(ramp(), 10, true);
+    let json: serde_json::Value =
+        serde_json::from_str(&analyze(frames, &meta(Some(50.0)), &[]).summary_json()?)?;
+    for key in json.as_object().map(|o| o.keys().cloned().collect::<Vec<_>>()).unwrap_or_default() {
+        assert!(documented(&key), "summary field {key} is not in docs/report.md");
+    }
+    for m in report::METRICS {
+        assert!(documented(m.name), "metric {} is not in docs/report.md", m.name);
+    }
+    Ok(())
+}
+
+/// Figures for the report, not a pass/fail check (speed belongs in benchmarks):
+/// `EVSIL_REPORT_TICKS=4000000 EVSIL_REPORT_KEEP=/tmp/run cargo test --release -p evsil
+/// --test report_summary -- --ignored --nocapture large_run_figures`
+#[test]
+#[ignore]
+fn large_run_figures() -> Result<(), Box<dyn std::error::Error>> {
+    let n: u32 = std::env::var("EVSIL_REPORT_TICKS").ok().and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
+    let t = std::time::Instant::now();
+    let (frames, plant, vcu) = clean_run(ramp(), n, false);
+    eprintln!("synthetic log: {} frames, {n} ticks in {:.2} s", frames.len(), t.elapsed().as_secs_f64());
+    let reports = [
+        NodeReport { node: "plant".into(), frames_sent: plant, ..Default::default() },
+        NodeReport { node: "vcu".into(), frames_sent: vcu, ..Default::default() },
+    ];
+    let t = std::time::Instant::now();
+    let a = analyze(frames, &meta(Some(120.0)), &reports);
+    eprintln!(
+        "analyze: {:.2} s ({} rows of {} bytes)",
+        t.elapsed().as_secs_f64(),
+        a.rows().len(),
+        std::mem::size_of::<report::TraceRow>()
+    );
+    let keep = std::env::var("EVSIL_REPORT_KEEP").ok().map(PathBuf::from);
+    let tmp = TempDir::new("large")?;
+    let dir = keep.unwrap_or_else(|| tmp.0.clone());
+    std::fs::create_dir_all(&dir)?;
+    let t = std::time::Instant::now();
+    let mut csv = std::io::BufWriter::new(std::fs::File::create(dir.join("trace.csv"))?);
+    a.write_trace_csv(&mut csv)?;
+    drop(csv);
+    eprintln!("trace.csv: {:.2} s", t.elapsed().as_secs_f64());
+    let t = std::time::Instant::now();
+    let plots = report::plot::write_plots(&dir, a.rows(), &a.summary, None);
+    eprintln!(
+        "plots: {:.2} s ({} written, text: {})",
+        t.elapsed().as_secs_f64(),
+        plots.written.len(),
+        plots.text
+    );
+    let t = std::time::Instant::now();
+    a.write(&dir)?;
+    eprintln!("write (all files): {:.2} s", t.elapsed().as_secs_f64());
+    Ok(())
+}
