@@ -5,6 +5,7 @@
 //! evsil dump --bus socketcan:vcan0 --decode    # with the DBC's signal values, like `candump | cantools decode`
 //! evsil dump --bus udp --log run.log --quiet   # record (Ctrl-C stops and flushes)
 //! evsil dump --bus udp --count 100 --duration 5
+//! evsil dump --from run.log --decode           # a recorded log instead of a bus
 //! ```
 //!
 //! At the end it prints to stderr the frames received and the transport's
@@ -12,7 +13,7 @@
 
 use anyhow::Context;
 use evsil_bus::{Bus, BusUrl, IdFilter, OpenOptions};
-use evsil_dbc::log::candump::Writer;
+use evsil_dbc::log::candump::{LogError, Reader, Writer};
 use evsil_dbc::network::message_by_id;
 use evsil_dbc::{e2e, CanFrame, CanId, RxFrame};
 use std::io::{self, Write};
@@ -47,6 +48,9 @@ pub struct Args {
     /// Leave out error frames (shown by default).
     #[arg(long)]
     no_error_frames: bool,
+    /// Read this candump log file instead of a bus (python-can `.log` files too).
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["bus", "duration", "log"])]
+    from: Option<PathBuf>,
     /// Interface name written in the log lines (default: the SocketCAN
     /// interface, `vcan0` for other buses, as python-can's Logger does).
     #[arg(long)]
@@ -108,6 +112,56 @@ fn decode_lines(frame: &CanFrame, out: &mut impl Write) -> io::Result<()> {
     Ok(())
 }
 
+/// Prints the frames of a log file; bad lines are reported (with their
+/// number) and skipped.
+fn from_log(args: &Args, path: &std::path::Path, opts: &OpenOptions) -> anyhow::Result<ExitCode> {
+    let reader = Reader::open(path).with_context(|| format!("cannot open the log {}", path.display()))?;
+    let stdout = io::stdout();
+    let mut out = io::BufWriter::with_capacity(64 * 1024, stdout.lock());
+    let limit = args.count.unwrap_or(u64::MAX);
+    let (mut frames, mut skipped, mut filtered) = (0u64, 0u64, 0u64);
+    for item in reader {
+        if frames >= limit {
+            break;
+        }
+        let rec = match item {
+            Ok(r) => r,
+            Err(e @ LogError::Io(_)) => return Err(e).with_context(|| format!("reading {}", path.display())),
+            Err(e) => {
+                skipped += 1;
+                eprintln!("evsil dump: {}: {e}", path.display());
+                continue;
+            }
+        };
+        if !opts.accepts(&rec.frame) {
+            filtered += 1;
+            continue;
+        }
+        frames += 1;
+        if args.quiet {
+            continue;
+        }
+        let iface = args.interface.as_deref().unwrap_or(&rec.interface);
+        let (s, us) = rec.timestamp.secs_micros();
+        let r = writeln!(out, "({s:010}.{us:06}) {iface} {}", rec.frame).and_then(|_| {
+            if args.decode {
+                decode_lines(&rec.frame, &mut out)
+            } else {
+                Ok(())
+            }
+        });
+        if r.is_err() {
+            break;
+        }
+    }
+    let _ = out.flush();
+    eprintln!(
+        "evsil dump: {frames} frames read from {} ({skipped} lines skipped, {filtered} frames filtered)",
+        path.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 enum Stop {
     Count,
     Duration,
@@ -124,6 +178,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let filters =
         args.ids.iter().map(|s| parse_id(s).map(IdFilter::exact)).collect::<anyhow::Result<Vec<_>>>()?;
     let opts = OpenOptions { filters, error_frames: !args.no_error_frames, ..OpenOptions::default() };
+    if let Some(path) = args.from.clone() {
+        return from_log(&args, &path, &opts);
+    }
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     rt.block_on(dump(args, url, opts))
 }

@@ -74,7 +74,7 @@ pub(crate) fn open(
     counters: Arc<Counters>,
 ) -> Result<(CanTx, CanRx, String), BusError> {
     probe_af_can()?;
-    if !std::path::Path::new("/sys/class/net").join(iface).exists() {
+    if !crate::url::interface_exists(iface) {
         return Err(BusError::NoSuchInterface { iface: iface.to_string() });
     }
     let sock = socketcan::CanSocket::open(iface).map_err(|e| open_error(iface, e))?;

@@ -90,12 +90,12 @@ impl BusUrl {
         Self::Udp(UdpConfig::default())
     }
 
-    /// `auto` becomes `socketcan:vcan0` when `/sys/class/net/vcan0` exists,
-    /// else `udp`; every other URL stays as it is.
+    /// `auto` becomes `socketcan:vcan0` when this network namespace has an
+    /// interface `vcan0`, else `udp`; every other URL stays as it is.
     pub fn resolve(&self) -> BusUrl {
         match self {
             Self::Auto => {
-                if std::path::Path::new("/sys/class/net").join(AUTO_SOCKETCAN_IFACE).exists() {
+                if interface_exists(AUTO_SOCKETCAN_IFACE) {
                     Self::SocketCan { iface: AUTO_SOCKETCAN_IFACE.to_string() }
                 } else {
                     Self::udp_default()
@@ -103,6 +103,16 @@ impl BusUrl {
             }
             other => other.clone(),
         }
+    }
+}
+
+/// True if this network namespace has an interface of that name (sysfs may
+/// show another namespace's, so ask the kernel).
+pub(crate) fn interface_exists(name: &str) -> bool {
+    match std::ffi::CString::new(name) {
+        // SAFETY: a valid NUL-terminated string for the duration of the call.
+        Ok(c) => (unsafe { libc::if_nametoindex(c.as_ptr()) }) != 0,
+        Err(_) => false,
     }
 }
 
