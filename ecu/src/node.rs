@@ -16,7 +16,7 @@ use crate::monitor::LinkStatus;
 use crate::vcu::{BmsValues, EscValues, McuValues, Vcu, VcuInputs, VcuOutputs};
 use evsil_dbc::e2e::{E2eChecker, E2eConfig, E2eSender, E2eStatus};
 use evsil_dbc::msg::{self, defs};
-use evsil_dbc::{CanFrame, CanId, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
+use evsil_dbc::{CanFrame, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
 
 /// Ticks between two `SIL_VcuStats` / `SIL_VcuRejects` frames (1 s).
 pub const STATS_PERIOD_TICKS: u64 = 100;
@@ -370,9 +370,4 @@ impl Node for VcuNode {
             ("sent", c.sent),
         ]
     }
-}
-
-/// Whether an ID is one of the plant messages the VCU reads.
-pub fn is_plant_input(id: CanId) -> bool {
-    id == defs::MCU_STATE.id || id == defs::BMS_STATE.id || id == defs::ESC_STATE.id
 }

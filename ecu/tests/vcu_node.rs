@@ -354,3 +354,24 @@ proptest! {
         prop_assert_eq!(c.encode_errors, 0);
     }
 }
+
+#[test]
+fn rejects_frame_reports_the_counts() -> R {
+    let mut b = Bench::new()?;
+    b.healthy(20)?;
+    let mut f = b.plant.all()?;
+    f[1].data_mut()[0] ^= 0xFF;
+    let replay = f[2];
+    f.push(replay);
+    b.tick(&f)?;
+    // Run to tick 100, where the once-a-second frames go out.
+    while b.index < 100 {
+        b.healthy(1)?;
+    }
+    let f = b.plant.all()?;
+    let s = b.tick(&f)?;
+    let rej = msg::SilVcuRejects::decode(s.frames.get(4).ok_or("no rejects frame")?)?;
+    assert_eq!((rej.vcu_rejected_crc, rej.vcu_rejected_sequence, rej.vcu_safe_entries), (1, 1, 1));
+    assert_eq!(s.status.vcu_state, VcuState::Degraded, "recovered, ramping in");
+    Ok(())
+}

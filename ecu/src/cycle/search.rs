@@ -98,7 +98,9 @@ pub fn resolve(name: &str, dirs: &[PathBuf]) -> Result<CycleSource, CycleError> 
 /// Loads a cycle by name from `dirs`.
 pub fn load_named(name: &str, dirs: &[PathBuf]) -> Result<DriveCycle, CycleError> {
     match resolve(name, dirs)? {
-        CycleSource::BuiltIn(b) => built_in(b).ok_or_else(|| CycleError::BadParameter(format!("{b}?"))),
+        CycleSource::BuiltIn(b) => built_in(b).ok_or_else(|| {
+            CycleError::BadParameter(format!("built-in cycle `{b}` is listed but not generated"))
+        }),
         CycleSource::File(p) => {
             let mut c = csv::load(&p)?;
             // Keep the name the user asked for (`cltc`, not `cltc_p`).
