@@ -154,3 +154,17 @@ def test_socketcan_without_kernel_support_fails_clearly(evsil):
         assert "vcan0 does not exist: create it with scripts/vcan-up.sh vcan0, or use --bus udp" in r.stderr
     else:
         assert "this kernel has no CAN support (AF_CAN refused): use --bus udp, or run inside scripts/vm-test.sh" in r.stderr
+
+
+def test_recorder_loses_nothing_in_a_burst(evsil, pycan_bus, tmp_path):
+    """4000 frames as fast as python-can sends them (2 s of a 2000 frames/s bench)."""
+    n = 4000
+    log = tmp_path / "burst.log"
+    dump = evsil.start_dump("--bus", "udp", "--count", str(n), "--quiet", "--log", str(log), "--duration", "20")
+    for i in range(n):
+        pycan_bus.send(can.Message(arbitration_id=0x100 + i % 16, is_extended_id=False, data=i.to_bytes(4, "little")))
+    _, err, code = evsil.finish(dump, timeout=25)
+    assert code == 0, err
+    assert f"{n} frames received (count reached)" in err, err
+    got = [int.from_bytes(bytes.fromhex(l.split("#")[1]), "little") for l in log.read_text().splitlines()]
+    assert got == list(range(n)), "frames lost or reordered"
