@@ -117,6 +117,11 @@ impl Motor {
     /// The largest torque magnitude, in the direction of `torque_nm`, whose
     /// electrical power stays within the battery's limits (kW, both >= 0).
     fn power_limited(&self, torque_nm: f64, speed_rpm: f64, discharge_kw: f64, charge_kw: f64) -> f64 {
+        if speed_rpm == 0.0 && torque_nm != 0.0 && discharge_kw <= 0.0 {
+            // At standstill the torque costs no power yet, but any motion it
+            // causes would draw power the pack does not have: none.
+            return 0.0;
+        }
         let p = self.power_elec_kw(torque_nm, speed_rpm);
         let limit = if p > discharge_kw {
             discharge_kw

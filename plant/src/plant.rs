@@ -286,7 +286,11 @@ impl Plant {
     /// The right-hand side. `dir` is the direction of motion the resistive
     /// forces oppose (+1, -1), or 0 at rest (speed and position frozen).
     fn eval(&self, t: f64, y: &State, u: &PlantInputs, dir: f64) -> Eval {
-        let v = y[SPEED];
+        // Inside a step of fixed direction an RK4 stage may overshoot the
+        // stop; the step is cut there anyway, and the forces are evaluated as
+        // at the stop so that nothing beyond it (a forward torque that looks
+        // like regeneration when rolling backwards) can push the stage back.
+        let v = if dir * y[SPEED] < 0.0 { 0.0 } else { y[SPEED] };
         let soc = y[SOC];
         let grade_pct = self.road.grade_pct(y[POS], t);
         let loads = self.body.loads(v, grade_pct);

@@ -3,6 +3,7 @@
 //! energy balances, the prototype's acceleration and gradability, standstill.
 
 use evsil_plant::{EfficiencyModel, Plant, PlantInputs, PlantOutputs, PlantParams, Road};
+use proptest::prelude::*;
 use std::time::Duration;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
@@ -290,13 +291,24 @@ fn braking_never_reverses_the_vehicle() -> TestResult {
     let mut plant = Plant::new(&PlantParams::seed_default(), Road::flat())?;
     plant.set_speed(10.0);
     let mut min_v = f64::INFINITY;
+    let mut stopped_at = None;
+    let mut k = 0;
     let out = run(
         &mut plant,
         500,
-        |_| PlantInputs { motor_torque_cmd_nm: 0.0, brake_torque_req_nm: 8000.0 },
-        |_, o, _| min_v = min_v.min(o.speed_mps),
+        |_| PlantInputs { motor_torque_cmd_nm: 20.0, brake_torque_req_nm: 8000.0 },
+        |_, o, _| {
+            k += 1;
+            min_v = min_v.min(o.speed_mps);
+            if o.speed_mps == 0.0 && stopped_at.is_none() {
+                stopped_at = Some(k);
+            }
+            // Once stopped, it stays stopped: no bounce, no creep.
+            assert!(stopped_at.is_none() || o.speed_mps == 0.0, "moved again at tick {k}: {}", o.speed_mps);
+        },
     );
     assert_eq!(out.speed_mps, 0.0);
+    assert!(stopped_at.is_some_and(|k| k < 200), "stopped at tick {stopped_at:?}");
     assert!(min_v >= 0.0);
     assert!(out.brake_torque_nm > 7999.0, "lagged brake settles at the request: {}", out.brake_torque_nm);
     Ok(())
@@ -366,6 +378,25 @@ fn discharge_stops_at_soc_min_and_charging_near_full() -> TestResult {
     assert_eq!(out.discharge_limit_kw, 0.0);
     assert_eq!(out.motor_torque_max_drive_nm, 0.0);
     assert!(out.soc_pct > 14.99, "SOC stops at SOCMin: {}", out.soc_pct);
+    // The empty pack cannot move the car off either: no creeping from standstill.
+    let out = run(
+        &mut plant,
+        6000,
+        |o| PlantInputs {
+            motor_torque_cmd_nm: 295.0_f64.min(o.motor_torque_max_drive_nm + 295.0),
+            brake_torque_req_nm: 0.0,
+        },
+        |_, _, _| {},
+    );
+    assert_eq!((out.speed_mps, out.motor_torque_nm, out.motor_torque_max_drive_nm), (0.0, 0.0, 0.0));
+    let pos = out.position_m;
+    let out = run(
+        &mut plant,
+        100,
+        |_| PlantInputs { motor_torque_cmd_nm: 295.0, ..Default::default() },
+        |_, _, _| {},
+    );
+    assert_eq!((out.speed_mps, out.position_m), (0.0, pos));
     // Full battery: no regeneration at all.
     let mut plant = Plant::new(&PlantParams::seed_default(), Road::flat())?;
     plant.set_speed(20.0);
@@ -413,4 +444,46 @@ fn same_inputs_same_outputs_bit_for_bit() -> TestResult {
     };
     assert_eq!(go()?, go()?);
     Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    /// Any command sequence on any grade: finite state, no backwards motion
+    /// unless allowed, the energy balance holds, the brake never pushes.
+    #[test]
+    fn random_drives_keep_the_invariants(
+        cmds in prop::collection::vec((-600.0f64..600.0, 0.0f64..20000.0, 1u64..60), 1..12),
+        grade in -30.0f64..30.0,
+        rollback in any::<bool>(),
+        v0 in 0.0f64..40.0,
+        soc in 16.0f64..100.0,
+    ) {
+        let Ok(mut plant) = Plant::new(&PlantParams::seed_default(), Road::constant(grade, rollback)) else {
+            return Err(TestCaseError::fail("plant"));
+        };
+        plant.set_speed(v0);
+        plant.set_soc(soc);
+        let mut last_pos = 0.0;
+        for (torque, brake, ticks) in cmds {
+            let u = PlantInputs { motor_torque_cmd_nm: torque, brake_torque_req_nm: brake };
+            for _ in 0..ticks {
+                let o = plant.step(Duration::from_secs_f64(plant.time_s()), TICK, &u);
+                prop_assert!(o.speed_mps.is_finite() && o.position_m.is_finite() && o.soc_pct.is_finite());
+                prop_assert!(o.accel_mps2.is_finite() && o.pack_voltage_v > 0.0);
+                if !rollback {
+                    prop_assert!(o.speed_mps >= 0.0 && o.position_m >= last_pos);
+                }
+                last_pos = o.position_m;
+                prop_assert!(o.motor_torque_nm <= o.motor_torque_max_drive_nm + 1e-9);
+                prop_assert!(-o.motor_torque_nm <= o.motor_torque_max_regen_nm + 1e-9);
+                prop_assert!(o.motor_power_elec_kw <= o.discharge_limit_kw + 1e-9);
+                prop_assert!(-o.motor_power_elec_kw <= o.charge_limit_kw + 1e-9);
+                prop_assert!(o.brake_torque_nm >= 0.0);
+            }
+        }
+        let e = plant.outputs(&PlantInputs::default()).energy;
+        let sum = e.wheel_wh + e.reducer_loss_wh + e.motor_loss_wh;
+        prop_assert!((e.battery_net_wh() - sum).abs() <= 1e-6 * (1.0 + e.battery_out_wh + e.battery_in_wh));
+        prop_assert!(e.reducer_loss_wh >= -1e-9 && e.brake_wh >= 0.0 && e.road_loss_wh >= -1e-9);
+    }
 }
