@@ -1,10 +1,11 @@
 //! The UDP transport's costs: the python-can datagram codec, and one tick's
 //! frames through `send_batch` (sendmmsg) or one `send` each, on loopback.
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
 use evsil_bus::udp::wire;
 use evsil_bus::{Bus, BusUrl, UdpConfig};
 use evsil_dbc::{CanFrame, CanId};
+use std::hint::black_box;
 use std::net::Ipv4Addr;
 
 fn frames(n: usize) -> Vec<CanFrame> {
