@@ -15,11 +15,9 @@ use report::{analyze, Mode, NodeReport, RunMeta};
 use std::time::Duration;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
+type Run = (Vec<(Timestamp, CanFrame)>, Vec<NodeReport>);
 
-fn run(
-    cycle: DriveCycle,
-    seconds: u64,
-) -> Result<(Vec<(Timestamp, CanFrame)>, Vec<NodeReport>), Box<dyn std::error::Error>> {
+fn run(cycle: DriveCycle, seconds: u64) -> Result<Run, Box<dyn std::error::Error>> {
     let mut cfg = PlantNodeConfig::seed_default();
     cfg.duration = Some(Duration::from_secs(seconds));
     let mut plant = PlantNode::new(cfg)?;

@@ -319,20 +319,21 @@ fn docs_define_every_column_and_field() -> Result<(), Box<dyn std::error::Error>
 #[ignore]
 fn large_run_figures() -> Result<(), Box<dyn std::error::Error>> {
     let n: u32 = std::env::var("EVSIL_REPORT_TICKS").ok().and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
+    // Frames are generated while the analysis consumes them: memory is the trace's alone.
+    let mut bench = FakeBench::new(ramp(), false);
     let t = std::time::Instant::now();
-    let (frames, plant, vcu) = clean_run(ramp(), n, false);
-    eprintln!("synthetic log: {} frames, {n} ticks in {:.2} s", frames.len(), t.elapsed().as_secs_f64());
-    let reports = [
-        NodeReport { node: "plant".into(), frames_sent: plant, ..Default::default() },
-        NodeReport { node: "vcu".into(), frames_sent: vcu, ..Default::default() },
-    ];
-    let t = std::time::Instant::now();
-    let a = analyze(frames, &meta(Some(120.0)), &reports);
+    let frames = (0..n).flat_map(|k| {
+        let mut v = bench.plant_tick(k, k + 1 == n);
+        v.extend(bench.vcu_tick(k));
+        v.into_iter().map(|f| (evsil_dbc::Timestamp(0), f))
+    });
+    let a = analyze(frames, &meta(Some(120.0)), &[]);
     eprintln!(
-        "analyze: {:.2} s ({} rows of {} bytes)",
+        "generate + analyze: {:.2} s ({} rows of {} bytes, {} frames)",
         t.elapsed().as_secs_f64(),
         a.rows().len(),
-        std::mem::size_of::<report::TraceRow>()
+        std::mem::size_of::<report::TraceRow>(),
+        a.summary.frames_total
     );
     let keep = std::env::var("EVSIL_REPORT_KEEP").ok().map(PathBuf::from);
     let tmp = TempDir::new("large")?;

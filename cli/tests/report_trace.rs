@@ -283,3 +283,35 @@ fn truncated_and_empty_logs_never_panic() {
             + s.frames_e2e_invalid
     );
 }
+
+#[test]
+fn a_recorded_log_file_gives_the_same_trace_as_its_frames() -> Result<(), Box<dyn std::error::Error>> {
+    let (frames, plant_sent, vcu_sent) = clean_run(Profile::default(), 500, false);
+    let path = std::env::temp_dir().join(format!("evsil-report-bus-{}.log", std::process::id()));
+    let mut w = evsil_dbc::log::candump::Writer::create(&path)?;
+    for (i, (ts, f)) in frames.iter().enumerate() {
+        w.write(*ts, "vcan0", f)?;
+        if i == 100 {
+            w.flush()?;
+            drop(w);
+            // A line a fault script might leave in the middle of a log.
+            let mut file = std::fs::OpenOptions::new().append(true).open(&path)?;
+            std::io::Write::write_all(&mut file, b"(1700000000.000000) vcan0 not-a-frame\n")?;
+            w = evsil_dbc::log::candump::Writer::new(std::io::BufWriter::new(file).into_inner()?);
+        }
+    }
+    w.finish()?;
+    let reports = [report("plant", plant_sent), report("vcu", vcu_sent)];
+    let from_file = report::analyze_log(&path, &meta(), &reports);
+    let _ = std::fs::remove_file(&path);
+    let from_file = from_file?;
+    let direct = analyze(frames, &meta(), &reports);
+    assert_eq!(from_file.rows(), direct.rows());
+    assert_eq!(from_file.summary, direct.summary);
+    assert!(from_file.notes.iter().any(|n| n.contains("1 lines skipped")), "{:?}", from_file.notes);
+    assert!(matches!(
+        report::analyze_log(std::path::Path::new("/nonexistent/bus.log"), &meta(), &[]),
+        Err(report::ReportError::Read { .. })
+    ));
+    Ok(())
+}

@@ -197,3 +197,37 @@ impl<T> PerSide<T> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_the_shell_report_json_and_ignores_extra_fields() -> Result<(), ReportError> {
+        let text = r#"{
+            "node": "vcu", "mode": "realtime", "bus": "udp://239.0.0.1:5000", "ticks": 1000,
+            "frames_sent": 3010, "frames_received": 6020, "deadline_misses": 2, "e2e_rejected": 5,
+            "tick_lateness_us": { "p50": 41.0, "p99": 180.0, "max": 912.5, "count": 1000 },
+            "counters": { "rejected_crc": 5, "safe_entries": 1 }, "exit_reason": "scenario end"
+        }"#;
+        let r = NodeReport::from_json(text)?;
+        assert_eq!(r.side(), Some(Side::Vcu));
+        assert_eq!((r.frames_sent, r.frames_received, r.deadline_misses, r.e2e_rejected), (3010, 6020, 2, 5));
+        assert_eq!(r.tick_lateness_us, Some(Percentiles { p50: 41.0, p99: 180.0, max: 912.5 }));
+        assert_eq!(r.counters.get("safe_entries"), Some(&1));
+        let lockstep = NodeReport::from_json(
+            r#"{"node":"plant","frames_sent":1,"frames_received":0,"deadline_misses":0,"e2e_rejected":0,"tick_lateness_us":null}"#,
+        )?;
+        assert_eq!((lockstep.side(), lockstep.tick_lateness_us), (Some(Side::Plant), None));
+        Ok(())
+    }
+
+    #[test]
+    fn a_report_without_frame_counts_is_an_error() {
+        let e = NodeReport::from_json(r#"{"node":"plant"}"#).map(|_| ()).map_err(|e| e.to_string());
+        assert!(e.as_ref().is_err_and(|m| m.contains("frames_sent")), "{e:?}");
+        assert!(NodeReport::from_json("not json").is_err());
+        assert!(matches!("rt".parse::<Mode>(), Err(ReportError::BadMode(_))));
+        assert_eq!("realtime".parse::<Mode>().ok(), Some(Mode::Realtime));
+    }
+}

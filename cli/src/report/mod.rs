@@ -73,6 +73,34 @@ pub fn analyze(
     analyze_trace(builder.finish(), meta, reports)
 }
 
+/// Analyses a recorded candump log (`bus.log`). Lines that are not classic CAN
+/// frames are skipped and noted; a read error ends the log early (noted too),
+/// so whatever was recorded is still analysed. Fails only if the file cannot be opened.
+pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Result<Analysis, ReportError> {
+    let reader = evsil_dbc::log::candump::Reader::open(path)
+        .map_err(|source| ReportError::Read { path: path.to_path_buf(), source })?;
+    let mut builder = TraceBuilder::new();
+    let (mut skipped, mut first_bad, mut io_error) = (0u64, None, None);
+    for record in reader {
+        match record {
+            Ok(r) => builder.push(&r.frame),
+            Err(evsil_dbc::log::LogError::Io(e)) => io_error = Some(e),
+            Err(e) => {
+                skipped += 1;
+                first_bad.get_or_insert_with(|| e.to_string());
+            }
+        }
+    }
+    let mut a = analyze_trace(builder.finish(), meta, reports);
+    if let Some(first) = first_bad {
+        a.notes.push(format!("{}: {skipped} lines skipped (first: {first})", path.display()));
+    }
+    if let Some(e) = io_error {
+        a.notes.push(format!("{}: reading stopped early: {e}", path.display()));
+    }
+    Ok(a)
+}
+
 /// Completes the analysis of a trace built frame by frame (e.g. while recording).
 pub fn analyze_trace(trace: Trace, meta: &RunMeta, reports: &[NodeReport]) -> Analysis {
     let mut summary = summary::summarize(&trace, meta, reports);
@@ -243,7 +271,7 @@ impl Analysis {
         let mut plot_files = Vec::new();
         if opts.plots {
             let plots = plot::write_plots(dir, &self.trace.rows, &self.summary, opts.plot_text);
-            if !plots.text && !plots.written.is_empty() {
+            if !plots.text && !plots.written.is_empty() && opts.plot_text != Some(false) {
                 notes.push("the plots have no text: no TrueType font was found (set EVSIL_FONT)".to_string());
             }
             for (name, e) in &plots.failed {
