@@ -145,7 +145,7 @@ fn criteria_verdicts_for_min_max_and_equality() -> Result<(), ReportError> {
     )?;
     let verdicts = check(&c, &s);
     let got: Vec<(&str, bool)> = verdicts.iter().map(|v| (v.metric, v.pass)).collect();
-    // toml::Table keeps keys sorted.
+    // Sorted by metric name.
     assert_eq!(
         got,
         [

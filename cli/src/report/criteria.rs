@@ -198,7 +198,7 @@ pub struct Criterion {
     pub expect: Expect,
 }
 
-/// A scenario's pass criteria, in the order of the `[pass]` table's keys.
+/// A scenario's pass criteria, sorted by metric name.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Criteria {
     /// The criteria.
@@ -297,6 +297,8 @@ pub fn load_criteria(table: &toml::Table) -> Result<Criteria, ReportError> {
     for (k, v) in table {
         load_into(k.clone(), v, &mut items)?;
     }
+    // By name, whatever map order the toml build has (summary.json must not depend on it).
+    items.sort_by(|a, b| a.metric.cmp(b.metric));
     Ok(Criteria { items })
 }
 
