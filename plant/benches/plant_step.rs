@@ -23,8 +23,9 @@ fn plant_step(c: &mut Criterion) {
             let out = plant.step(now, TICK, black_box(&u));
             now += TICK;
             // Keep cruising: don't let the state run away over millions of iterations.
-            if out.speed_mps > 40.0 {
+            if out.speed_mps > 40.0 || out.soc_pct < 50.0 {
                 plant.set_speed(20.0);
+                plant.set_soc(90.0);
             }
             black_box(out)
         })
@@ -59,6 +60,11 @@ fn node_tick(c: &mut Criterion) {
             tx.clear();
             node.tick(&Tick::nominal(index), black_box(&rx), &mut tx);
             index += 1;
+            // Millions of iterations would drain the pack: stay in the driving regime.
+            if index.is_multiple_of(10_000) {
+                node.plant_mut().set_soc(90.0);
+                node.plant_mut().set_speed(20.0);
+            }
             black_box(tx.len());
             let _: &[CanFrame] = &tx;
         })
