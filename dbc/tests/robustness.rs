@@ -96,18 +96,16 @@ proptest! {
     ) {
         let text = lines.join("\n");
         for r in Reader::new(text.as_bytes()).flatten() {
-            {
-                // Whatever it accepted, it can write, and reads back the same
-                // (to the microsecond the format keeps).
-                let line = r.to_string();
-                match candump::parse_line(&line) {
-                    Ok(Some(again)) => {
-                        prop_assert_eq!(&again.frame, &r.frame, "{}", line);
-                        prop_assert_eq!(&again.interface, &r.interface, "{}", line);
-                        prop_assert!(again.timestamp.0.abs_diff(r.timestamp.0) <= 500, "{}", line);
-                    }
-                    other => prop_assert!(false, "{} did not read back: {:?}", line, other),
+            // Whatever it accepted, it can write, and reads back the same
+            // (to the microsecond the format keeps).
+            let line = r.to_string();
+            match candump::parse_line(&line) {
+                Ok(Some(again)) => {
+                    prop_assert_eq!(&again.frame, &r.frame, "{}", line);
+                    prop_assert_eq!(&again.interface, &r.interface, "{}", line);
+                    prop_assert!(again.timestamp.0.abs_diff(r.timestamp.0) <= 500, "{}", line);
                 }
+                other => prop_assert!(false, "{} did not read back: {:?}", line, other),
             }
         }
     }

@@ -129,6 +129,11 @@ impl Bus {
         let url = url.resolve();
         let name: Arc<str> = url.to_string().into();
         let counters = Arc::new(Counters::default());
+        if matches!(url, BusUrl::Udp(_) | BusUrl::SocketCan { .. })
+            && tokio::runtime::Handle::try_current().is_err()
+        {
+            return Err(BusError::NoRuntime { bus: name.to_string() });
+        }
         let (tx, rx, description) = match &url {
             BusUrl::Udp(cfg) => {
                 let (t, r, d) = udp::open(cfg, opts, name.clone(), counters.clone())?;
@@ -259,5 +264,20 @@ impl BusRx {
     /// The (resolved) URL.
     pub fn url(&self) -> &BusUrl {
         &self.url
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn send_sync<T: Send + Sync>() {}
+    fn send<T: Send>() {}
+
+    #[test]
+    fn halves_can_move_to_threads_and_tasks() {
+        send_sync::<BusTx>();
+        send::<BusRx>();
+        send::<Bus>();
     }
 }
