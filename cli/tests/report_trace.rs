@@ -193,12 +193,19 @@ fn bad_frames_are_counted_and_do_not_shift_the_pairing() -> Result<(), String> {
     tick(&mut t, 250).plant.insert(2, replay);
     // Tick 300: the VCU does not answer at all.
     tick(&mut t, 300).vcu.clear();
+    // Forged future SIL_Ticks: after the VCU's answer to 350, and before the VCU's answer to 360
+    // (with TickEnd set). The plant's next tick continues from before each: both are dropped.
+    let forged = |index: u32, end: bool| {
+        SilTick { tick_index: index, tick_frames: 5, tick_lockstep: true, tick_end: end }.encode()
+    };
+    tick(&mut t, 350).vcu.push(forged(4_000_000_000, false).map_err(|e| e.to_string())?);
+    tick(&mut t, 360).vcu.insert(0, forged(1_000_000, true).map_err(|e| e.to_string())?);
 
     let a = analyze(log(&t), &meta(), &[report("plant", plant_sent), report("vcu", vcu_sent)]);
     let rows = a.rows();
     assert_eq!(rows.len(), 399, "one row per tick marker");
     assert_eq!(a.trace.ticks.missing, 1);
-    assert_eq!(a.trace.ticks.out_of_order, 1);
+    assert_eq!(a.trace.ticks.out_of_order, 3, "one replayed, two forged");
     assert_eq!(a.trace.ticks.unanswered, 1);
     let row = |k: u32| -> &TraceRow {
         match rows.iter().find(|r| r.tick == k) {
@@ -241,10 +248,14 @@ fn bad_frames_are_counted_and_do_not_shift_the_pairing() -> Result<(), String> {
     assert_eq!(s.frames_undecodable, 1);
     assert_eq!(s.frames_logged.other, 3);
     // The plant lost MCU_State(70) and SIL_Tick(200), plus the corrupted BMS_State; the replayed
-    // SIL_Tick is logged with a plant ID: logged = sent - 3 + 1.
-    assert_eq!(s.frames_logged.plant, plant_sent - 2);
+    // and the two forged SIL_Ticks are logged with a plant ID: logged = sent - 3 + 3.
+    assert_eq!(s.frames_logged.plant, plant_sent);
+    assert!(!s.scenario_completed || rows.last().map(|r| r.tick) == Some(399));
     assert!(!s.log_complete);
-    assert!(a.notes.iter().any(|n| n.starts_with("log incomplete: plant sent")), "{:?}", a.notes);
+    // The VCU lost VCU_Status(50), its corrupted VCU_MotorCmd(110) and all 6 frames of tick 300.
+    assert_eq!(s.frames_logged.vcu, vcu_sent - 8);
+    let note = format!("log incomplete: vcu sent {vcu_sent} frames, {} logged", vcu_sent - 8);
+    assert!(a.notes.contains(&note), "{:?}", a.notes);
     assert!(a.notes.iter().any(|n| n.contains("E2E CRC")), "{:?}", a.notes);
     Ok(())
 }

@@ -173,7 +173,7 @@ fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
     }
     if trace.ticks.out_of_order > 0 {
         n.push(format!(
-            "{} SIL_Tick frames did not advance the tick index (repeated or forged) and were ignored",
+            "{} SIL_Tick frames out of sequence (repeated, replayed or forged) were ignored",
             trace.ticks.out_of_order
         ));
     }

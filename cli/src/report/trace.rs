@@ -12,7 +12,10 @@
 //! it missed). When a `SIL_Tick` itself is lost (its index jumps), the VCU
 //! part of the open row is taken as it was when the plant's next tick began
 //! (its first frame after the open `SIL_Tick`), i.e. before the VCU answered
-//! the lost tick; the lost ticks get no row and are counted.
+//! the lost tick; the lost ticks get no row and are counted. If the next
+//! `SIL_Tick` after a jump continues from before it, the jump was a stray or
+//! forged frame: its row is dropped (counted as out of order) and the pairing
+//! goes on as if it had never been there.
 //!
 //! Rows hold every value as an integer number of its signal's LSB (see
 //! [`super::fixed`]): about 60 bytes a row, exact and reproducible.
@@ -302,7 +305,8 @@ impl TraceRow {
 pub struct TickStats {
     /// Tick indices skipped between consecutive `SIL_Tick` frames (lost tick markers).
     pub missing: u64,
-    /// `SIL_Tick` frames whose index did not advance (repeated, replayed or forged); ignored.
+    /// `SIL_Tick` frames out of sequence (repeated, replayed or forged); ignored. An index that
+    /// did not advance, or a jump ahead that the next `SIL_Tick` did not continue.
     pub out_of_order: u64,
     /// A `SIL_Tick` with `TickEnd = 1` was logged: the scenario ran to its end.
     pub end_seen: bool,
@@ -359,7 +363,20 @@ pub struct TraceBuilder {
     /// VCU values when the plant began its next tick after `open`.
     vcu_at_next_tick: Option<VcuSnapshot>,
     last_tick: Option<u32>,
+    /// Set while the open row's tick jumped ahead: the jump to confirm.
+    jump: Option<Jump>,
     out: Trace,
+}
+
+/// A forward jump of the tick index, kept until the next `SIL_Tick` confirms it.
+#[derive(Debug, Clone, Copy)]
+struct Jump {
+    /// The tick before the jump.
+    from: u32,
+    /// Ticks the jump skipped.
+    skipped: u64,
+    /// `end_seen` before the jump.
+    end_seen: bool,
 }
 
 impl TraceBuilder {
@@ -493,7 +510,37 @@ impl TraceBuilder {
         }
     }
 
+    /// The open row came from a `SIL_Tick` that jumped ahead, and the plant's
+    /// next tick continues from before the jump: the jump was a stray or
+    /// forged frame. Drop its row and reopen the row it closed, whose VCU
+    /// answer may have come after it.
+    fn retract_jump(&mut self, jump: Jump) {
+        if let Some(forged) = self.open.take() {
+            self.plant_received |= forged.received & msg_bit::PLANT;
+        }
+        self.out.ticks.missing = self.out.ticks.missing.saturating_sub(jump.skipped);
+        self.out.ticks.out_of_order += 1;
+        self.out.ticks.end_seen = jump.end_seen;
+        self.last_tick = Some(jump.from);
+        if self.out.rows.last().is_some_and(|r| r.tick == jump.from) {
+            if let Some(mut row) = self.out.rows.pop() {
+                if row.received & msg_bit::VCU == 0 {
+                    self.out.ticks.unanswered = self.out.ticks.unanswered.saturating_sub(1);
+                }
+                self.vcu_received |= row.received & msg_bit::VCU;
+                row.received &= !msg_bit::VCU;
+                row.known &= !msg_bit::VCU;
+                self.open = Some(row);
+            }
+        }
+    }
+
     fn tick(&mut self, index: u32, end: bool) {
+        if let Some(jump) = self.jump.take() {
+            if jump.from.checked_add(1) == Some(index) {
+                self.retract_jump(jump);
+            }
+        }
         let lost = match self.last_tick {
             Some(last) if index <= last => {
                 self.out.ticks.out_of_order += 1;
@@ -503,6 +550,9 @@ impl TraceBuilder {
             None => 0,
         };
         self.out.ticks.missing += lost;
+        if let (Some(from), true) = (self.last_tick, lost > 0) {
+            self.jump = Some(Jump { from, skipped: lost, end_seen: self.out.ticks.end_seen });
+        }
         let answer = match (lost, self.vcu_at_next_tick) {
             (0, _) | (_, None) => self.vcu_snapshot(),
             (_, Some(at_next)) => at_next,
