@@ -100,7 +100,7 @@ fn encode(obj: &Map<String, Value>) -> Result<Value, String> {
 
 fn unhex(s: &str) -> Result<Vec<u8>, String> {
     let b = s.as_bytes();
-    if b.len() % 2 != 0 {
+    if !b.len().is_multiple_of(2) {
         return Err(format!("data {s:?} has an odd number of hex digits"));
     }
     b.chunks(2)
