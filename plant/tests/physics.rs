@@ -243,6 +243,32 @@ fn holds_100_kmh_on_30_percent_but_not_on_31() -> TestResult {
 }
 
 #[test]
+fn the_capability_as_published_still_climbs_30_percent_at_100_kmh() -> TestResult {
+    // The VCU sees MotorTorqueMaxDrive rounded down to 2 Nm, one tick late.
+    for (grade, reachable) in [(30.0, true), (31.0, false)] {
+        let mut plant = Plant::new(&PlantParams::seed_default(), Road::constant(grade, false))?;
+        let mut t100 = None;
+        let out = run(
+            &mut plant,
+            30_000,
+            |o| PlantInputs {
+                motor_torque_cmd_nm: (o.motor_torque_max_drive_nm / 2.0).floor() * 2.0,
+                brake_torque_req_nm: 0.0,
+            },
+            |_, o, _| {
+                if t100.is_none() && o.speed_kmh >= 100.0 {
+                    t100 = Some(o.time_s);
+                }
+            },
+        );
+        println!("{grade} % with the published (rounded-down) capability: 0-100 km/h {t100:?} s, {:.2} km/h after 300 s", out.speed_kmh);
+        assert_eq!(t100.is_some(), reachable);
+        assert_eq!(out.speed_kmh > 100.0, reachable);
+    }
+    Ok(())
+}
+
+#[test]
 fn standstill_on_a_grade_holds_without_rollback_and_rolls_back_with_it() -> TestResult {
     let p = PlantParams::seed_default();
     // Not allowed: held at exactly zero, nothing drifts, nothing is NaN.
