@@ -326,3 +326,52 @@ fn a_recorded_log_file_gives_the_same_trace_as_its_frames() -> Result<(), Box<dy
     ));
     Ok(())
 }
+
+#[test]
+fn random_frames_never_panic_and_rows_stay_in_tick_order() {
+    // A deterministic generator (64-bit LCG): IDs of the DBC and around it, any length, any bytes,
+    // mixed into a clean run so that valid and invalid frames interleave.
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut next = move || {
+        state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        (state >> 33) as u32
+    };
+    let ids = [
+        0xA0u16, 0xA1, 0xA2, 0x120, 0x130, 0x140, 0x700, 0x701, 0x710, 0x711, 0x720, 0x721, 0x730, 0x731,
+        0x7FF,
+    ];
+    let (clean, _, _) = clean_run(Profile::default(), 3000, true);
+    let mut frames = Vec::new();
+    for (ts, f) in clean {
+        frames.push((ts, f));
+        if next() % 3 == 0 {
+            let id = ids.get(next() as usize % ids.len()).copied().unwrap_or(0);
+            let len = (next() % 9) as usize;
+            let data: Vec<u8> = (0..len).map(|_| next() as u8).collect();
+            let f = match next() % 10 {
+                0 => CanFrame::remote(CanId::Standard(id), len as u8),
+                1 => CanFrame::error(next() & 0x1FFF_FFFF, [next() as u8; 8]),
+                2 => CanFrame::new(CanId::Extended(u32::from(id)), &data).unwrap_or(f),
+                _ => CanFrame::new(CanId::Standard(id), &data).unwrap_or(f),
+            };
+            frames.push((ts, f));
+        }
+    }
+    let a = analyze(frames, &meta(), &[]);
+    let s = &a.summary;
+    assert_eq!(
+        s.frames_total,
+        s.frames_logged.plant
+            + s.frames_logged.vcu
+            + s.frames_logged.other
+            + s.frames_undecodable
+            + s.frames_e2e_invalid
+    );
+    assert!(a.rows().windows(2).all(|w| w[0].tick < w[1].tick), "rows out of tick order");
+    // The random SIL_Tick frames (stale or future indices) cost no genuine tick its row.
+    assert_eq!(a.rows().len(), 3000, "{:?}", a.trace.ticks);
+    assert_eq!(a.trace.ticks.missing, 0);
+    assert!(a.trace.ticks.out_of_order > 10, "{:?}", a.trace.ticks);
+    let mut csv = Vec::new();
+    assert!(a.write_trace_csv(&mut csv).is_ok());
+}
