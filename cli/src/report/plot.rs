@@ -272,8 +272,8 @@ fn battery_png(path: &Path, rows: &[TraceRow], s: &Summary, text: bool) -> DrawR
     })
 }
 
-fn secs(v: Option<f64>) -> String {
-    format!("{} s", MetricValue::Number(v.unwrap_or(f64::NAN)))
+fn secs(t: f64) -> String {
+    format!("{} s", MetricValue::Number(t))
 }
 
 fn accel_png(path: &Path, rows: &[TraceRow], s: &Summary, text: bool) -> DrawResult {
@@ -286,7 +286,7 @@ fn accel_png(path: &Path, rows: &[TraceRow], s: &Summary, text: bool) -> DrawRes
     let mut lines = vec![line("speed", BLUE_, speed)];
     if let Some(target) = s.target_kmh {
         let label = match s.t_target_s {
-            Some(t) => format!("target {target} km/h, reached at {}", secs(Some(t))),
+            Some(t) => format!("target {target} km/h, reached at {}", secs(t)),
             None => format!("target {target} km/h, not reached"),
         };
         lines.push(Line { dashed: true, ..line(&label, ORANGE, horizontal(target)) });
@@ -296,7 +296,7 @@ fn accel_png(path: &Path, rows: &[TraceRow], s: &Summary, text: bool) -> DrawRes
     }
     for (v, t, color) in [(50.0, s.t_0_50_s, GREEN_), (100.0, s.t_0_100_s, PURPLE)] {
         if let Some(t) = t {
-            let label = format!("t(0-{v}) = {}", secs(Some(t)));
+            let label = format!("t(0-{v}) = {}", secs(t));
             lines.push(Line { dashed: true, ..line(&label, color, vertical(t)) });
             lines.push(Line { dashed: true, ..line("", color, vec![(xr.0, v), (t, v)]) });
         }
