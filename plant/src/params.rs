@@ -234,7 +234,7 @@ impl fmt::Display for FieldProblem {
                 write!(
                     f,
                     "{k}: the axis must strictly increase, but entry {index} does not exceed entry {}",
-                    index - 1
+                    index.saturating_sub(1)
                 )
             }
             Problem::LengthMismatch { other, len, other_len } => {
