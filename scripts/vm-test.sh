@@ -15,6 +15,7 @@ APT_PACKAGES=(qemu-system-x86 linux-image-amd64 can-utils busybox-static iproute
 readonly EXIT_USAGE=2 EXIT_TIMEOUT=124 EXIT_VM=125
 
 timeout_s=${EVSIL_VM_TIMEOUT:-480}
+boot_timeout_s=${EVSIL_VM_BOOT_TIMEOUT:-180}
 memory=${EVSIL_VM_MEMORY:-2G}
 cpus=${EVSIL_VM_CPUS:-}
 kernel=${EVSIL_VM_KERNEL:-}
@@ -41,6 +42,8 @@ it failed to boot or died, $EXIT_USAGE on a usage error.
 Options:
   -t, --timeout SEC   hard limit for the whole VM, boot included (default $timeout_s;
                       env EVSIL_VM_TIMEOUT); qemu is killed when it runs out
+  -b, --boot-timeout SEC  give up if the guest has not started CMD after SEC
+                      (default $boot_timeout_s; env EVSIL_VM_BOOT_TIMEOUT)
   -m, --memory SIZE   guest memory, qemu syntax (default $memory; env EVSIL_VM_MEMORY)
   -c, --cpus N        guest CPUs (default: host CPUs, at most 2; env EVSIL_VM_CPUS)
   -k, --kernel PATH   kernel image (default: newest /boot/vmlinuz-* that has vcan.ko;
@@ -60,6 +63,7 @@ die() { echo "vm-test: error: $*" >&2; exit "$EXIT_USAGE"; }
 while [ $# -gt 0 ]; do
   case $1 in
     -t|--timeout) [ $# -ge 2 ] || die "$1 needs a value"; timeout_s=$2; shift 2 ;;
+    -b|--boot-timeout) [ $# -ge 2 ] || die "$1 needs a value"; boot_timeout_s=$2; shift 2 ;;
     -m|--memory) [ $# -ge 2 ] || die "$1 needs a value"; memory=$2; shift 2 ;;
     -c|--cpus) [ $# -ge 2 ] || die "$1 needs a value"; cpus=$2; shift 2 ;;
     -k|--kernel) [ $# -ge 2 ] || die "$1 needs a value"; kernel=$2; shift 2 ;;
@@ -77,6 +81,7 @@ while [ $# -gt 0 ]; do
 done
 
 [[ $timeout_s =~ ^[1-9][0-9]*$ ]] || die "--timeout must be a whole number of seconds, got '$timeout_s'"
+[[ $boot_timeout_s =~ ^[1-9][0-9]*$ ]] || die "--boot-timeout must be a whole number of seconds, got '$boot_timeout_s'"
 if [ -z "$cpus" ]; then
   cpus=$(nproc 2>/dev/null || echo 1)
   [ "$cpus" -le 2 ] || cpus=2
@@ -101,7 +106,7 @@ find_kernel() {
       echo "$img"
       return 0
     fi
-  done < <(ls /boot/vmlinuz-* 2>/dev/null | sort -rV)
+  done < <(printf "%s\n" /boot/vmlinuz-* | sort -rV)
   return 1
 }
 
@@ -189,7 +194,7 @@ while IFS= read -r name; do
 done < <(compgen -e) >"$run/env"
 printf 'export EVSIL_VM=1 EVSIL_VM_REPO=%q\n' "$REPO" >>"$run/env"
 
-vng_args=(--disable-kvm -r "$kernel" --cpus "$cpus" --memory "$memory" --cwd "$REPO" --rwdir "$run")
+vng_args=(--disable-kvm --force-9p -r "$kernel" --cpus "$cpus" --memory "$memory" --cwd "$REPO" --rwdir "$run")
 [ "$repo_rw" -eq 0 ] || vng_args+=(--rwdir "$REPO")
 for d in "${extra_rw[@]}"; do vng_args+=(--rwdir "$(cd "$d" && pwd -P)"); done
 # The guest root is read-only; /home and /tmp get a throw-away overlay, other
@@ -229,13 +234,29 @@ stop_vm() {
   sleep 2
   kill -KILL -- "-$vm_pid" 2>/dev/null || true
 }
-trap 'echo "vm-test: interrupted, stopping the VM" >&2; stop_vm; wait; exit 130' INT TERM HUP
+
+# A guest that never reaches the command (a kernel that does not boot, a
+# hung init) is given up on early rather than at the overall timeout.
+(
+  boot_deadline=$((SECONDS + boot_timeout_s))
+  while [ ! -e "$run/started" ] && kill -0 "$vm_pid" 2>/dev/null; do
+    if [ "$SECONDS" -ge "$boot_deadline" ]; then
+      : >"$run/boot-timeout"
+      stop_vm
+      exit 0
+    fi
+    sleep 1
+  done
+) &
+watchdog_pid=$!
+trap 'echo "vm-test: interrupted, stopping the VM" >&2; kill "$watchdog_pid" 2>/dev/null; stop_vm; wait; exit 130' INT TERM HUP
 
 set +e
 wait "$vm_pid"
 vm_status=$?
 set -e
 trap - INT TERM HUP
+kill "$watchdog_pid" 2>/dev/null || true
 # Nothing of the VM may outlive us (qemu ignores nothing, but be sure).
 kill -KILL -- "-$vm_pid" 2>/dev/null || true
 wait "$out_pid" "$console_pid" 2>/dev/null || true
@@ -261,6 +282,13 @@ if [ -s "$run/status" ]; then
   echo "vm-test: exit $status; install ${t_install} s, boot ${boot_s} s, command ${cmd_s} s, total ${total_s} s" >&2
   if [ "$keep" -eq 1 ]; then echo "vm-test: run folder kept: $run" >&2; else rm -rf "$run"; fi
   exit "$status"
+fi
+
+if [ -e "$run/boot-timeout" ]; then
+  echo "vm-test: VM FAILED: the guest had not started the command after ${boot_timeout_s} s" \
+    "(--boot-timeout); qemu killed. Not a bootable kernel, or a hung init?" >&2
+  console_tail
+  exit "$EXIT_VM"
 fi
 
 if [ "$vm_status" -eq 124 ] || [ "$vm_status" -eq 137 ]; then

@@ -31,10 +31,10 @@ check_link() {
 # SEND_DEV until candump has its frame (it may not be bound yet at the first
 # send); 5 s at most.
 dump_one() {
-  local dev=$1 file=$2 send_dev=$3 frame=$4 i
+  local dev=$1 file=$2 send_dev=$3 frame=$4
   timeout 5 candump -L -n 1 "$dev" >"$file" 2>&1 &
   local pid=$!
-  for i in $(seq 50); do
+  for _ in $(seq 50); do
     kill -0 "$pid" 2>/dev/null || break
     cansend "$send_dev" "$frame" 2>>"$file.send" || true
     sleep 0.1
@@ -93,7 +93,11 @@ fi
 # python-can checks: the repo's venv if it has python-can, else /tmp/venv.
 py=""
 for cand in .venv/bin/python /tmp/venv/bin/python python3; do
-  if "$cand" -c 'import can' 2>/dev/null; then py=$cand; break; fi
+  # find_spec, not import: importing python-can costs seconds under emulation.
+  if "$cand" -c 'import importlib.util, sys; sys.exit(importlib.util.find_spec("can") is None)' 2>/dev/null; then
+    py=$cand
+    break
+  fi
 done
 if [ -z "$py" ]; then
   fail "python-can" "no python with python-can (run scripts/setup.sh to create .venv)"
