@@ -54,6 +54,10 @@ pub struct ShellArgs {
     /// Stop after this much scenario time, s (a safety net; the scenario normally ends the run).
     #[arg(long)]
     pub max_time: Option<f64>,
+    /// Lockstep, plant: run at most this many ticks ahead of the launcher's recorder
+    /// (SIL_RecorderAck); `evsil run` sets it. Without it no recorder takes part.
+    #[arg(long)]
+    pub recorder_window: Option<u32>,
     /// Lockstep: give up when the peer has not answered for this long, s.
     #[arg(long, default_value_t = 10.0)]
     pub peer_timeout: f64,

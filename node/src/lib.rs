@@ -18,10 +18,13 @@ pub mod gate;
 pub mod inproc;
 pub mod link;
 pub mod lockstep;
+pub mod process;
 pub mod realtime;
 pub mod report;
 
 pub use args::{Mode, ShellArgs};
+pub use gate::Role;
+pub use process::run_process;
 pub use report::ShellReport;
 
 /// Why a shell stopped with an error.
@@ -39,9 +42,20 @@ pub enum ShellError {
         /// How long we waited.
         waited_s: f64,
     },
+    /// The launcher's recorder stopped confirming ticks.
+    #[error("the recorder has not confirmed tick {tick} for {waited_s} s: is `evsil run` still alive?")]
+    RecorderStalled {
+        /// The tick waiting to run.
+        tick: u64,
+        /// How long we waited.
+        waited_s: f64,
+    },
     /// The transport closed.
     #[error("the bus was closed")]
     BusClosed,
+    /// The bus could not be opened.
+    #[error("{0}")]
+    Bus(#[from] evsil_bus::BusError),
     /// The async runtime or signal handling could not be set up.
     #[error("cannot set up the runtime: {0}")]
     Runtime(String),
@@ -75,4 +89,13 @@ impl Stop {
             _ = self.int.recv() => {}
         }
     }
+}
+
+/// The single-threaded tokio runtime a node process opens its bus in and
+/// receives with.
+pub fn runtime() -> Result<tokio::runtime::Runtime, ShellError> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| ShellError::Runtime(e.to_string()))
 }

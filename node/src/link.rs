@@ -89,3 +89,46 @@ pub mod mem {
         }
     }
 }
+
+/// The shells over a real transport (`evsil-bus`).
+mod bus {
+    use super::*;
+    use evsil_bus::{BusRx, BusTx};
+
+    impl TxLink for BusTx {
+        fn send_batch(&self, frames: &[CanFrame]) -> usize {
+            let before = self.stats().sent;
+            if let Err(e) = BusTx::send_batch(self, frames) {
+                tracing::warn!("send: {e}");
+            }
+            (self.stats().sent - before) as usize
+        }
+    }
+
+    impl RxLink for BusRx {
+        async fn recv(&mut self) -> Option<RxFrame> {
+            match BusRx::recv(self).await {
+                Ok(f) => Some(f),
+                Err(e) => {
+                    tracing::error!("receive: {e}");
+                    None
+                }
+            }
+        }
+
+        fn stats(&self) -> Vec<(String, u64)> {
+            let s = BusRx::stats(self);
+            vec![
+                ("received".into(), s.received),
+                ("own_echoes".into(), s.own_echoes),
+                ("malformed".into(), s.malformed),
+                ("unsupported".into(), s.unsupported),
+                ("filtered".into(), s.filtered),
+                ("overruns".into(), s.overruns),
+                ("sent".into(), s.sent),
+                ("send_errors".into(), s.send_errors),
+                ("tx_buffer_full".into(), s.tx_buffer_full),
+            ]
+        }
+    }
+}

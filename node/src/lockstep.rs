@@ -5,7 +5,7 @@ use crate::gate::{ack_frame, tick_frame, Gate, Role, HELLO, HELLO_PERIOD, PLANT_
 use crate::link::{RxLink, TxLink};
 use crate::report::{peak_rss_kb, ShellReport, UsHistogram};
 use crate::{ShellError, Stop};
-use evsil_dbc::msg::{defs, SilTickAck};
+use evsil_dbc::msg::{defs, SilRecorderAck, SilTickAck};
 use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick, TICK};
 use std::time::{Duration, Instant};
 
@@ -25,22 +25,23 @@ pub struct LockstepConfig {
     pub max_time: Option<Duration>,
     /// Bus description for the report.
     pub bus: String,
+    /// Master only: run at most this many ticks ahead of the launcher's
+    /// recorder (`SIL_RecorderAck`), so it never has to drop frames. None: no
+    /// recorder takes part.
+    pub recorder_window: Option<u32>,
 }
 
 /// Runs `node` in lockstep until the scenario ends (the master's node is
 /// finished, or the follower sees the master's last tick), the peer falls
-/// silent, or SIGINT/SIGTERM. Must be called outside a tokio runtime: it
-/// builds its own single-threaded one.
+/// silent, or SIGINT/SIGTERM. `rt` is the runtime the bus was opened in
+/// (see [`crate::runtime`]); this blocks on it.
 pub fn run<N: Node, T: TxLink, R: RxLink>(
     node: &mut N,
     tx: &T,
     rx: &mut R,
     cfg: &LockstepConfig,
+    rt: &tokio::runtime::Runtime,
 ) -> Result<ShellReport, ShellError> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| ShellError::Runtime(e.to_string()))?;
     rt.block_on(run_async(node, tx, rx, cfg))
 }
 
@@ -51,8 +52,11 @@ struct Loop<'a, T: TxLink, R: RxLink> {
     report: ShellReport,
     out: Vec<CanFrame>,
     work: UsHistogram,
-    /// Handshake frames (sent, received): outside the deterministic counts.
+    /// Handshake and recorder frames (sent, received): outside the
+    /// deterministic counts.
     handshake: (u64, u64),
+    /// Last tick the recorder confirmed.
+    recorder: Option<u32>,
 }
 
 enum Wait {
@@ -69,6 +73,13 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
 
     fn take(&mut self, f: RxFrame) {
         self.report.frames_received += 1;
+        if f.frame.id() == defs::SIL_RECORDER_ACK.id {
+            if let Ok(a) = SilRecorderAck::decode(&f.frame) {
+                self.recorder = Some(self.recorder.map_or(a.recorder_index, |r| r.max(a.recorder_index)));
+            }
+            self.handshake.1 += 1;
+            return;
+        }
         if is_handshake(&f.frame) {
             // A late announcement: never part of a tick.
             self.handshake.1 += 1;
@@ -88,6 +99,32 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
             frames_received: self.report.frames_received - self.handshake.1,
             deadline_misses: 0,
         }
+    }
+
+    /// Waits until the recorder is at most `window` ticks behind tick `k`.
+    async fn wait_recorder(
+        &mut self,
+        k: u64,
+        window: u64,
+        timeout: Duration,
+        stop: &mut Stop,
+    ) -> Result<(), ShellError> {
+        let started = Instant::now();
+        while k > window && self.recorder.is_none_or(|r| u64::from(r) + window < k) {
+            let left = timeout.saturating_sub(started.elapsed());
+            if left.is_zero() {
+                return Err(ShellError::RecorderStalled { tick: k, waited_s: timeout.as_secs_f64() });
+            }
+            tokio::select! {
+                f = self.rx.recv() => match f {
+                    Some(f) => self.take(f),
+                    None => return Err(ShellError::BusClosed),
+                },
+                _ = tokio::time::sleep(left) => {}
+                _ = stop.recv() => return Ok(()),
+            }
+        }
+        Ok(())
     }
 
     /// Waits for the peer's marker and announced frames.
@@ -153,6 +190,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         out: Vec::with_capacity(16),
         work: UsHistogram::new(),
         handshake: (0, 0),
+        recorder: None,
     };
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
     let result = match cfg.role {
@@ -212,6 +250,9 @@ async fn master<N: Node, T: TxLink, R: RxLink>(
     let mut frames = Vec::new();
     let mut k: u64 = 0;
     loop {
+        if let Some(w) = cfg.recorder_window {
+            lp.wait_recorder(k, u64::from(w.max(1)), cfg.peer_timeout, stop).await?;
+        }
         let t0 = Instant::now();
         let tick = lp.tick_ctx(k);
         lp.out.clear();

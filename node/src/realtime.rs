@@ -57,13 +57,15 @@ fn lock(m: &Mutex<Vec<RxFrame>>) -> std::sync::MutexGuard<'_, Vec<RxFrame>> {
     }
 }
 
-/// Runs `node` in real time. The receiver moves to its own thread; the
-/// calling thread ticks.
+/// Runs `node` in real time. The receiver and `rt` (the runtime the bus was
+/// opened in, see [`crate::runtime`]) move to a receive thread; the calling
+/// thread ticks.
 pub fn run<N: Node, T: TxLink, R: RxLink + 'static>(
     node: &mut N,
     tx: &T,
     rx: R,
     cfg: &RealtimeConfig,
+    rt: tokio::runtime::Runtime,
 ) -> Result<ShellReport, ShellError> {
     let shared = Arc::new(Shared {
         queue: Mutex::new(Vec::with_capacity(256)),
@@ -75,7 +77,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink + 'static>(
     let rx_shared = shared.clone();
     let rx_thread = std::thread::Builder::new()
         .name("evsil-rx".into())
-        .spawn(move || receive(rx, rx_shared, stats_tx))
+        .spawn(move || receive(rx, rx_shared, stats_tx, rt))
         .map_err(|e| ShellError::Runtime(e.to_string()))?;
 
     let mut report = ShellReport {
@@ -189,15 +191,12 @@ fn role_follower_sees_end(role: Role, frames: &[RxFrame]) -> bool {
             .any(|f| f.frame.id() == defs::SIL_TICK.id && SilTick::decode(&f.frame).is_ok_and(|t| t.tick_end))
 }
 
-fn receive<R: RxLink>(mut rx: R, shared: Arc<Shared>, stats: std::sync::mpsc::Sender<Vec<(String, u64)>>) {
-    let rt = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
-        Ok(rt) => rt,
-        Err(e) => {
-            tracing::error!("receive thread: cannot build a runtime: {e}");
-            shared.stop.store(true, Ordering::Relaxed);
-            return;
-        }
-    };
+fn receive<R: RxLink>(
+    mut rx: R,
+    shared: Arc<Shared>,
+    stats: std::sync::mpsc::Sender<Vec<(String, u64)>>,
+    rt: tokio::runtime::Runtime,
+) {
     rt.block_on(async {
         let mut stop = match Stop::new() {
             Ok(s) => Some(s),

@@ -69,14 +69,15 @@ fn one_run_counts() -> (Seen, Seen, Counts) {
         peer_timeout: Duration::from_secs(5),
         max_time: None,
         bus: "mem".into(),
+        recorder_window: None,
     };
     let follower = std::thread::spawn(move || {
         let mut node = Probe { name: "vcu", master: false, ticks: 0, seen: Vec::new(), counts: Vec::new() };
-        let r = run(&mut node, &ftx, &mut frx, &cfg(Role::Follower));
+        let r = run(&mut node, &ftx, &mut frx, &cfg(Role::Follower), &rt());
         (node.seen, node.counts, r.map(|r| r.frames_sent))
     });
     let mut node = Probe { name: "plant", master: true, ticks: 200, seen: Vec::new(), counts: Vec::new() };
-    let rep = match run(&mut node, &mtx, &mut mrx, &cfg(Role::Master)) {
+    let rep = match run(&mut node, &mtx, &mut mrx, &cfg(Role::Master), &rt()) {
         Ok(r) => r,
         Err(e) => panic!("master: {e}"),
     };
@@ -127,4 +128,11 @@ fn in_process_engine_gives_the_same_ticks_as_lockstep_over_a_bus() {
     assert_eq!((m.counts, f.counts), counts, "in-band frame counters differ");
     assert_eq!(rep.master.frames_sent, 600);
     assert_eq!(frames, rep.master.frames_sent + rep.follower.frames_sent);
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    match evsil_node::runtime() {
+        Ok(rt) => rt,
+        Err(e) => panic!("runtime: {e}"),
+    }
 }

@@ -66,11 +66,11 @@ fn follower_answers_the_same_tick_and_stops_with_the_master() {
     let fcfg = cfg(Role::Follower, 5);
     let follower = std::thread::spawn(move || {
         let mut node = Probe { master: false, ticks: 0, seen: Vec::new() };
-        let r = run(&mut node, &ftx, frx, &fcfg);
+        let r = run(&mut node, &ftx, frx, &fcfg, rt());
         (node.seen, r)
     });
     let mut plant = Probe { master: true, ticks: 50, seen: Vec::new() };
-    let rep = match run(&mut plant, &mtx, mrx, &cfg(Role::Master, 0)) {
+    let rep = match run(&mut plant, &mtx, mrx, &cfg(Role::Master, 0), rt()) {
         Ok(r) => r,
         Err(e) => panic!("master: {e}"),
     };
@@ -92,4 +92,11 @@ fn follower_answers_the_same_tick_and_stops_with_the_master() {
     let aligned = seen.iter().filter(|(k, got)| got == &vec![*k as f64]).count();
     assert!(aligned >= 45, "only {aligned} of {} VCU ticks saw the plant's same-tick frame", seen.len());
     assert!(rep.tick_lateness_us.is_some());
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    match evsil_node::runtime() {
+        Ok(rt) => rt,
+        Err(e) => panic!("runtime: {e}"),
+    }
 }

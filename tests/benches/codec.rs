@@ -21,9 +21,17 @@ fn codecs(c: &mut Criterion) {
     encode_decode(c, msg::VcuStatus { target_speed: 50.0, throttle_pedal: 12.3, ..Default::default() });
     encode_decode(
         c,
-        msg::McuState { motor_speed: 4636.0, motor_torque: 295.0, motor_torque_max_drive: 294.0, ..Default::default() },
+        msg::McuState {
+            motor_speed: 4636.0,
+            motor_torque: 295.0,
+            motor_torque_max_drive: 294.0,
+            ..Default::default()
+        },
     );
-    encode_decode(c, msg::BmsState { pack_voltage: 790.25, pack_current: 180.5, pack_soc: 95.5, ..Default::default() });
+    encode_decode(
+        c,
+        msg::BmsState { pack_voltage: 790.25, pack_current: 180.5, pack_soc: 95.5, ..Default::default() },
+    );
     encode_decode(c, msg::EscState { vehicle_speed: 49.87, hyd_brake_torque: 0.0, ..Default::default() });
     encode_decode(c, msg::SilTick { tick_index: 123_456, tick_frames: 5, ..Default::default() });
     encode_decode(c, msg::SilPlantTruth { road_grade: 30.0, distance: 1234.56, ..Default::default() });

@@ -1,0 +1,80 @@
+//! The body of a node process: open the bus its URL names, run the node in
+//! the chosen mode, write the exit report.
+
+use crate::args::{Mode, ShellArgs};
+use crate::gate::{Role, PLANT_NODES, VCU_NODES};
+use crate::report::ShellReport;
+use crate::{lockstep, realtime, ShellError};
+use evsil_bus::{Bus, BusUrl, IdFilter, OpenOptions};
+use evsil_dbc::msg::MESSAGES;
+use evsil_dbc::Node;
+use std::time::Duration;
+
+/// Receive filters for a node: every message of the DBC that it does not
+/// send itself (SocketCAN applies them in the kernel, CAN_RAW_FILTER).
+pub fn filters_for(role: Role) -> Vec<IdFilter> {
+    let own = match role {
+        Role::Master => PLANT_NODES,
+        Role::Follower => VCU_NODES,
+    };
+    MESSAGES.iter().filter(|d| !own.contains(&d.transmitter)).map(|d| IdFilter::exact(d.id)).collect()
+}
+
+/// Runs `node` as a process of the bench, as `args` say. On success or
+/// failure the report goes to `args.report` if given.
+pub fn run_process<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<ShellReport, ShellError> {
+    let result = run_inner(node, role, args);
+    let report = match &result {
+        Ok(r) => Some(r),
+        Err(ShellError::Failed { report, .. }) => Some(report.as_ref()),
+        Err(_) => None,
+    };
+    if let (Some(path), Some(r)) = (&args.report, report) {
+        if let Err(e) = r.write(path) {
+            tracing::error!("cannot write the report {}: {e}", path.display());
+        }
+    }
+    result
+}
+
+fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<ShellReport, ShellError> {
+    let url: BusUrl = args.bus.parse().map_err(ShellError::Bus)?;
+    let rt = crate::runtime()?;
+    let opts = OpenOptions { filters: filters_for(role), ..OpenOptions::default() };
+    let bus = {
+        let _guard = rt.enter();
+        Bus::open_with(&url, &opts).map_err(ShellError::Bus)?
+    };
+    let description = bus.description().to_string();
+    tracing::info!(node = node.name(), bus = %description, mode = args.mode().name(), "starting");
+    let (tx, mut rx) = bus.split();
+    let max_time = args.max_time.filter(|t| t.is_finite() && *t > 0.0).map(Duration::from_secs_f64);
+    match args.mode() {
+        Mode::Lockstep => {
+            let cfg = lockstep::LockstepConfig {
+                role,
+                peer_timeout: Duration::from_secs_f64(args.peer_timeout.clamp(0.1, 3600.0)),
+                max_time,
+                bus: description,
+                recorder_window: if role == Role::Master { args.recorder_window } else { None },
+            };
+            lockstep::run(node, &tx, &mut rx, &cfg, &rt)
+        }
+        Mode::Realtime => {
+            let start_at_ns = args.start_at_ns.unwrap_or_else(|| crate::clock::monotonic_ns() + 100_000_000);
+            let phase_us = args.phase_us.unwrap_or(match role {
+                Role::Master => 0,
+                Role::Follower => 5_000,
+            });
+            let cfg = realtime::RealtimeConfig {
+                role,
+                start_at_ns,
+                phase: Duration::from_micros(phase_us.min(9_999)),
+                rt_priority: args.rt.then_some(args.rt_priority),
+                max_time,
+                bus: description,
+            };
+            realtime::run(node, &tx, rx, &cfg, rt)
+        }
+    }
+}
