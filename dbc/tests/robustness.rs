@@ -37,6 +37,7 @@ fn typed_decode(frame: &CanFrame) -> Option<Result<(), DecodeError>> {
         EscState,
         SilTick,
         SilTickAck,
+        SilRecorderAck,
         SilPlantTruth,
         SilPlantEnergy,
         SilPlantStats,
