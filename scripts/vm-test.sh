@@ -91,6 +91,15 @@ for d in "${extra_rw[@]}"; do
   [ -d "$d" ] || die "--rwdir '$d' is not a folder on the host"
 done
 
+# virtme-ng hands shared folders to the guest on the kernel command line.
+check_shareable() {
+  case $1 in
+    *[[:space:],=\`\"\']*) die "$2 '$1' has a space or one of , = \` \" ' in its path; virtme-ng cannot share it" ;;
+  esac
+}
+check_shareable "$REPO" "the repository"
+for d in "${extra_rw[@]}"; do check_shareable "$(cd "$d" && pwd -P)" "--rwdir"; done
+
 now() { date +%s.%N; }
 elapsed() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1f", b - a }'; }
 
@@ -131,11 +140,13 @@ install_packages() {
   fi
   local sudo=""
   [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  echo "vm-test: installing ${missing[*]} (apt)" >&2
-  $sudo apt-get -o DPkg::Lock::Timeout=300 update -qq || true
+  local log="${TMPDIR:-/tmp}/evsil-vm-install.log"
+  echo "vm-test: installing ${missing[*]} (apt, log in $log)" >&2
+  $sudo apt-get -o DPkg::Lock::Timeout=300 update -qq >"$log" 2>&1 || true
   if ! DEBIAN_FRONTEND=noninteractive $sudo apt-get -o DPkg::Lock::Timeout=300 install -y -qq \
-    --no-install-recommends "${missing[@]}" >&2; then
-    echo "vm-test: error: could not install ${missing[*]}; install them by hand and retry" >&2
+    --no-install-recommends "${missing[@]}" >>"$log" 2>&1; then
+    tail -n 20 "$log" | sed 's/^/  | /' >&2
+    echo "vm-test: error: could not install ${missing[*]} (log: $log); install them by hand and retry" >&2
     exit "$EXIT_VM"
   fi
 }
@@ -179,6 +190,7 @@ fi
 
 [ $# -gt 0 ] || set -- bash "$REPO/scripts/vm/smoke.sh"
 
+check_shareable "${TMPDIR:-/tmp}" "TMPDIR (where the run folder goes)"
 run=$(mktemp -d "${TMPDIR:-/tmp}/evsil-vm.XXXXXX")
 CMD=("$@")
 declare -p CMD >"$run/cmd"
