@@ -45,7 +45,13 @@ pub struct Proc {
 
 impl Proc {
     /// Starts `exe args...` with stderr (and stdout) to `log`.
-    pub fn start(name: &'static str, exe: &Path, args: &[String], log: PathBuf, report: PathBuf) -> Result<Self> {
+    pub fn start(
+        name: &'static str,
+        exe: &Path,
+        args: &[String],
+        log: PathBuf,
+        report: PathBuf,
+    ) -> Result<Self> {
         let f = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
         let f2 = f.try_clone().with_context(|| format!("cannot reopen {}", log.display()))?;
         let child = Command::new(exe)

@@ -4,7 +4,11 @@
 //! validation targets, replay divergence), 2 usage or setup error.
 
 mod cmd;
+mod launch;
+mod record;
 mod report;
+mod scenario;
+mod timefmt;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -19,11 +23,13 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run a scenario end to end: the plant and the VCU on the bus, recorded, with report and plots.
+    Run(cmd::run::Args),
     /// Print the vehicle network: messages, senders, cycle times and bus load.
     Network(cmd::network::Args),
     /// Print frames from a bus in candump log format (optionally decoded), or record them to a log.
     Dump(cmd::dump::Args),
-    /// Send one frame (`ID#DATA`, as cansend takes it).
+    /// Send frames (`ID#DATA ...`, as cansend takes them).
     Send(cmd::send::Args),
     /// Encode or decode signal values through the DBC (JSON lines; used by the cantools cross-check).
     #[command(hide = true)]
@@ -40,6 +46,7 @@ fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
+        Command::Run(a) => cmd::run::run(a),
         Command::Network(a) => cmd::network::run(a),
         Command::Dump(a) => cmd::dump::run(a),
         Command::Send(a) => cmd::send::run(a),

@@ -6,18 +6,24 @@ use crate::gate::{Role, PLANT_NODES, VCU_NODES};
 use crate::report::ShellReport;
 use crate::{lockstep, realtime, ShellError};
 use evsil_bus::{Bus, BusUrl, IdFilter, OpenOptions};
-use evsil_dbc::msg::MESSAGES;
+use evsil_dbc::msg::{defs, MESSAGES};
 use evsil_dbc::Node;
 use std::time::Duration;
 
 /// Receive filters for a node: every message of the DBC that it does not
-/// send itself (SocketCAN applies them in the kernel, CAN_RAW_FILTER).
+/// send itself, except the recorder's flow control, which only the plant
+/// reads (SocketCAN applies them in the kernel, CAN_RAW_FILTER).
 pub fn filters_for(role: Role) -> Vec<IdFilter> {
     let own = match role {
         Role::Master => PLANT_NODES,
         Role::Follower => VCU_NODES,
     };
-    MESSAGES.iter().filter(|d| !own.contains(&d.transmitter)).map(|d| IdFilter::exact(d.id)).collect()
+    MESSAGES
+        .iter()
+        .filter(|d| !own.contains(&d.transmitter))
+        .filter(|d| role == Role::Master || d.id != defs::SIL_RECORDER_ACK.id)
+        .map(|d| IdFilter::exact(d.id))
+        .collect()
 }
 
 /// Runs `node` as a process of the bench, as `args` say. On success or

@@ -1,6 +1,7 @@
 //! Encode, decode and E2E check of every message, through the generated codecs.
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
 use evsil_dbc::e2e::{E2eChecker, E2eConfig, E2eSender};
 use evsil_dbc::msg::{self, defs};
 use evsil_dbc::{CanFrame, Message};

@@ -3,4 +3,5 @@
 pub mod codec;
 pub mod dump;
 pub mod network;
+pub mod run;
 pub mod send;

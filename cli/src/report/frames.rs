@@ -11,8 +11,8 @@
 
 use super::meta::{PerSide, Side};
 use evsil_dbc::msg::{
-    BmsState, EscState, McuState, SilPlantEnergy, SilPlantRejects, SilPlantStats, SilPlantTruth, SilTick,
-    SilTickAck, SilVcuRejects, SilVcuStats, VcuBrakeCmd, VcuMotorCmd, VcuStatus,
+    BmsState, EscState, McuState, SilPlantEnergy, SilPlantRejects, SilPlantStats, SilPlantTruth,
+    SilRecorderAck, SilTick, SilTickAck, SilVcuRejects, SilVcuStats, VcuBrakeCmd, VcuMotorCmd, VcuStatus,
 };
 use evsil_dbc::{CanFrame, Message, MessageDef};
 
@@ -60,6 +60,8 @@ pub enum Classified {
     E2eInvalid(Side),
     /// An ID the DBC does not define (or error frames).
     Foreign,
+    /// A bench tool's frame of the DBC (`SIL_RecorderAck`, sent by the recorder itself).
+    Tester,
 }
 
 /// Sorts one frame.
@@ -93,6 +95,8 @@ pub fn classify(frame: &CanFrame) -> Classified {
         take(frame, Decoded::VcuStats)
     } else if id == SilVcuRejects::ID {
         take(frame, Decoded::VcuRejects)
+    } else if id == SilRecorderAck::ID {
+        Classified::Tester
     } else {
         Classified::Foreign
     }
@@ -128,7 +132,7 @@ fn crc_ok(def: &MessageDef, frame: &CanFrame) -> bool {
 }
 
 /// How the recorded frames sorted out. Every frame lands in exactly one of
-/// `logged`, `foreign`, `undecodable`, `e2e_invalid`.
+/// `logged`, `tester`, `foreign`, `undecodable`, `e2e_invalid`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct FrameCounts {
     /// Every frame of the log.
@@ -137,6 +141,8 @@ pub struct FrameCounts {
     pub logged: PerSide<u64>,
     /// Frames with IDs the DBC does not define.
     pub foreign: u64,
+    /// The recorder's own flow-control frames.
+    pub tester: u64,
     /// Frames with a DBC ID that do not decode, by side.
     pub undecodable: PerSide<u64>,
     /// E2E-protected frames with a wrong CRC, by side.
@@ -152,6 +158,7 @@ impl FrameCounts {
             Classified::Undecodable(side) => *self.undecodable.get_mut(side) += 1,
             Classified::E2eInvalid(side) => *self.e2e_invalid.get_mut(side) += 1,
             Classified::Foreign => self.foreign += 1,
+            Classified::Tester => self.tester += 1,
         }
     }
 }

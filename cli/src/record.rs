@@ -1,0 +1,269 @@
+//! The run's recorder: every frame of the bus into `bus.log` (candump format).
+//!
+//! It runs on its own thread with its own runtime and joins the bus before
+//! the nodes start, so nothing they send is missed. In lockstep it takes part
+//! in the flow control: every [`ACK_STRIDE`] ticks it confirms, with
+//! `SIL_RecorderAck`, the tick it has logged, and the plant never runs more
+//! than [`WINDOW`] ticks ahead of it. A recorder that falls behind slows the
+//! run down instead of losing frames (UDP drops silently when a receive
+//! buffer overflows). Its own acks are logged where it sent them.
+//!
+//! Lockstep logs carry virtual timestamps (start time + scenario time, see
+//! [`evsil_node::inproc::VirtualStamp`]) so they replay at real-time pace;
+//! real-time logs carry receive timestamps.
+
+use anyhow::{Context, Result};
+use evsil_bus::{Bus, BusUrl, OpenOptions};
+use evsil_dbc::log::candump::Writer;
+use evsil_dbc::msg::{defs, EscState, SilRecorderAck, SilTick};
+use evsil_dbc::{CanFrame, Message, Timestamp};
+use evsil_node::clock::monotonic_ns;
+use evsil_node::inproc::VirtualStamp;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Ticks the plant may run ahead of the recorder (fits a 256 KiB socket buffer).
+pub const WINDOW: u32 = 16;
+/// The recorder confirms every this many ticks.
+pub const ACK_STRIDE: u32 = 4;
+
+/// What the launcher watches while the run goes.
+#[derive(Debug, Default)]
+pub struct Progress {
+    /// Last plant tick seen (+1; 0 = none yet).
+    pub ticks: AtomicU64,
+    /// Vehicle speed from ESC_State, 0.01 km/h.
+    pub speed_centi_kmh: AtomicI64,
+    /// Frames logged.
+    pub frames: AtomicU64,
+    /// CLOCK_MONOTONIC ns when the first and the last SIL_Tick arrived.
+    pub first_tick_ns: AtomicU64,
+    /// See `first_tick_ns`.
+    pub last_tick_ns: AtomicU64,
+    /// The plant's last tick (TickEnd) was seen.
+    pub ended: AtomicBool,
+}
+
+/// How to record.
+#[derive(Debug, Clone)]
+pub struct RecorderConfig {
+    /// The bus.
+    pub url: BusUrl,
+    /// Where the log goes.
+    pub log: PathBuf,
+    /// Lockstep: virtual timestamps and flow control.
+    pub lockstep: bool,
+    /// Wall-clock start of the run (origin of virtual timestamps).
+    pub t0: Timestamp,
+}
+
+/// What the recorder saw.
+#[derive(Debug, Clone, Default)]
+pub struct RecorderResult {
+    /// Frames written to the log (its own acks included).
+    pub frames_logged: u64,
+    /// Transport counters.
+    pub bus_stats: String,
+}
+
+/// A running recorder.
+pub struct Recorder {
+    stop: Arc<AtomicBool>,
+    /// Live progress.
+    pub progress: Arc<Progress>,
+    handle: Option<JoinHandle<Result<RecorderResult>>>,
+}
+
+impl Recorder {
+    /// Opens the bus and starts recording; returns once the recorder listens.
+    pub fn start(cfg: RecorderConfig) -> Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let progress = Arc::new(Progress::default());
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<String, String>>();
+        let (s, p) = (stop.clone(), progress.clone());
+        let handle = std::thread::Builder::new()
+            .name("evsil-recorder".into())
+            .spawn(move || record(cfg, s, p, ready_tx))
+            .context("cannot start the recorder thread")?;
+        match ready_rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(description)) => {
+                tracing::info!(bus = %description, "recording");
+                Ok(Self { stop, progress, handle: Some(handle) })
+            }
+            Ok(Err(e)) => {
+                let _ = handle.join();
+                anyhow::bail!("{e}")
+            }
+            Err(_) => anyhow::bail!("the recorder did not start within 10 s"),
+        }
+    }
+
+    /// Stops after the bus has been quiet briefly, flushes the log, and
+    /// returns what was recorded.
+    pub fn finish(mut self) -> Result<RecorderResult> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.handle.take() {
+            Some(h) => match h.join() {
+                Ok(r) => r,
+                Err(_) => anyhow::bail!("the recorder thread panicked"),
+            },
+            None => Ok(RecorderResult::default()),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn interface_name(url: &BusUrl) -> String {
+    match url {
+        BusUrl::SocketCan { iface } => iface.clone(),
+        // What python-can's Logger and `evsil dump` write for non-SocketCAN buses.
+        _ => "vcan0".into(),
+    }
+}
+
+struct Sink {
+    writer: Writer<std::fs::File>,
+    iface: String,
+    stamp: Option<VirtualStamp>,
+    progress: Arc<Progress>,
+    tx: evsil_bus::BusTx,
+    lockstep: bool,
+}
+
+impl Sink {
+    fn log(&mut self, ts: Timestamp, f: &CanFrame) -> Result<()> {
+        let ts = match self.stamp.as_mut() {
+            Some(v) => v.stamp(f),
+            None => ts,
+        };
+        self.writer.write(ts, &self.iface, f).context("cannot write the log")?;
+        self.progress.frames.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    fn take(&mut self, ts: Timestamp, f: &CanFrame) -> Result<()> {
+        self.log(ts, f)?;
+        if f.id() == defs::SIL_TICK.id {
+            if let Ok(t) = SilTick::decode(f) {
+                let now = monotonic_ns();
+                let _ = self.progress.first_tick_ns.compare_exchange(
+                    0,
+                    now,
+                    Ordering::Relaxed,
+                    Ordering::Relaxed,
+                );
+                self.progress.last_tick_ns.store(now, Ordering::Relaxed);
+                self.progress.ticks.store(u64::from(t.tick_index) + 1, Ordering::Relaxed);
+                if t.tick_end {
+                    self.progress.ended.store(true, Ordering::Relaxed);
+                }
+                if self.lockstep && (t.tick_index % ACK_STRIDE == 0 || t.tick_end) {
+                    if let Ok(ack) = (SilRecorderAck { recorder_index: t.tick_index }).encode() {
+                        match self.tx.send(&ack) {
+                            Ok(()) => self.log(ts, &ack)?,
+                            Err(e) => tracing::warn!("recorder ack: {e}"),
+                        }
+                    }
+                }
+            }
+        } else if f.id() == defs::ESC_STATE.id {
+            if let Ok(e) = EscState::decode(f) {
+                self.progress
+                    .speed_centi_kmh
+                    .store((e.vehicle_speed * 100.0).round() as i64, Ordering::Relaxed);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn record(
+    cfg: RecorderConfig,
+    stop: Arc<AtomicBool>,
+    progress: Arc<Progress>,
+    ready: std::sync::mpsc::Sender<Result<String, String>>,
+) -> Result<RecorderResult> {
+    let rt = match evsil_node::runtime() {
+        Ok(rt) => rt,
+        Err(e) => {
+            let _ = ready.send(Err(e.to_string()));
+            anyhow::bail!("{e}");
+        }
+    };
+    let bus = {
+        let _g = rt.enter();
+        Bus::open_with(&cfg.url, &OpenOptions::default())
+    };
+    let bus = match bus {
+        Ok(b) => b,
+        Err(e) => {
+            let _ = ready.send(Err(e.to_string()));
+            anyhow::bail!("{e}");
+        }
+    };
+    let writer = match Writer::create(&cfg.log) {
+        Ok(w) => w,
+        Err(e) => {
+            let msg = format!("cannot create {}: {e}", cfg.log.display());
+            let _ = ready.send(Err(msg.clone()));
+            anyhow::bail!(msg);
+        }
+    };
+    let description = bus.description().to_string();
+    let (tx, mut rx) = bus.split();
+    let mut sink = Sink {
+        writer,
+        iface: interface_name(&cfg.url),
+        stamp: cfg.lockstep.then(|| VirtualStamp::new(cfg.t0)),
+        progress,
+        tx,
+        lockstep: cfg.lockstep,
+    };
+    let _ = ready.send(Ok(description));
+    let mut batch = Vec::with_capacity(1024);
+    let result: Result<()> = rt.block_on(async {
+        let mut quiet_since: Option<std::time::Instant> = None;
+        loop {
+            tokio::select! {
+                f = rx.recv() => match f {
+                    Ok(f) => {
+                        quiet_since = None;
+                        sink.take(f.timestamp, &f.frame)?;
+                        batch.clear();
+                        if rx.drain(&mut batch).is_ok() {
+                            for f in &batch {
+                                sink.take(f.timestamp, &f.frame)?;
+                            }
+                        }
+                    }
+                    Err(e) => anyhow::bail!("recorder: {e}"),
+                },
+                _ = tokio::time::sleep(Duration::from_millis(20)) => {
+                    if stop.load(Ordering::Relaxed) {
+                        // Stop once the bus has been quiet for 100 ms.
+                        let since = *quiet_since.get_or_insert_with(std::time::Instant::now);
+                        if since.elapsed() >= Duration::from_millis(100) {
+                            return Ok(());
+                        }
+                    }
+                }
+            }
+        }
+    });
+    let frames_logged = sink.writer.frames_written();
+    let stats = rx.stats().to_string();
+    sink.writer.finish().context("cannot finish the log")?;
+    result?;
+    Ok(RecorderResult { frames_logged, bus_stats: stats })
+}
