@@ -25,6 +25,12 @@ struct Cli {
 enum Command {
     /// Run a scenario end to end: the plant and the VCU on the bus, recorded, with report and plots.
     Run(cmd::run::Args),
+    /// Run the seed document's experiments and compare with the prototype's figures (validation.md).
+    Validate(cmd::validate::Args),
+    /// List the scenarios `evsil run` can run, with duration, distance and maximum speed.
+    Scenarios(cmd::scenarios::Args),
+    /// List the drive cycles (built in and on the cycle path).
+    Cycles(cmd::cycles::Args),
     /// Print the vehicle network: messages, senders, cycle times and bus load.
     Network(cmd::network::Args),
     /// Print frames from a bus in candump log format (optionally decoded), or record them to a log.
@@ -47,6 +53,9 @@ fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Run(a) => cmd::run::run(a),
+        Command::Validate(a) => cmd::validate::run(a),
+        Command::Scenarios(a) => cmd::scenarios::run(a),
+        Command::Cycles(a) => cmd::cycles::run(a),
         Command::Network(a) => cmd::network::run(a),
         Command::Dump(a) => cmd::dump::run(a),
         Command::Send(a) => cmd::send::run(a),

@@ -8,7 +8,6 @@ pub fn compact_utc(secs: u64) -> String {
 }
 
 /// `YYYY-MM-DD HH:MM:SS UTC`.
-#[allow(dead_code)] // used by the tests and kept next to its sibling
 pub fn iso_utc(secs: u64) -> String {
     let (y, m, d) = civil_from_days((secs / 86_400) as i64);
     let s = secs % 86_400;

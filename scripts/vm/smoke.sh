@@ -27,20 +27,24 @@ check_link() {
   fi
 }
 
-# dump_one DEV FILE SEND_DEV FRAME: start `candump -n 1 DEV`, then send FRAME on
-# SEND_DEV until candump has its frame (it may not be bound yet at the first
-# send); 5 s at most.
-dump_one() {
-  local dev=$1 file=$2 send_dev=$3 frame=$4
-  timeout 5 candump -L -n 1 "$dev" >"$file" 2>&1 &
+# recv_one FILE SENDER... -- RECEIVER...: start RECEIVER (which must exit after
+# one frame) with its output in FILE, then run SENDER every 0.1 s until the
+# receiver has its frame (it may not be bound yet at the first send); 10 s at most.
+recv_one() {
+  local file=$1 sender=()
+  shift
+  while [ $# -gt 0 ] && [ "$1" != "--" ]; do sender+=("$1"); shift; done
+  shift
+  timeout 10 "$@" >"$file" 2>&1 &
   local pid=$!
-  for _ in $(seq 50); do
+  for _ in $(seq 100); do
     kill -0 "$pid" 2>/dev/null || break
-    cansend "$send_dev" "$frame" 2>>"$file.send" || true
+    "${sender[@]}" >>"$file.send" 2>&1 || true
     sleep 0.1
   done
   wait "$pid"
 }
+dump_one() { recv_one "$2" cansend "$3" "$4" -- candump -L -n 1 "$1"; }
 
 check_link vcan0
 check_link vcan1
@@ -55,12 +59,12 @@ elif dump_one vcan0 "$tmp/dump" vcan0 123#DEADBEEF; then
     fail "candump receives cansend" "unexpected candump output: $(cat "$tmp/dump")"
   fi
 else
-  fail "candump receives cansend" "no frame within 5 s: $(cat "$tmp/dump" "$tmp/dump.send" 2>/dev/null)"
+  fail "candump receives cansend" "no frame (10 s at most): $(cat "$tmp/dump" "$tmp/dump.send" 2>/dev/null)"
 fi
 
 if ! command -v cangw >/dev/null; then
   skip "cangw vcan0 -> vcan1" "cangw not installed"
-elif ! grep -q '^can_gw ' /proc/modules; then
+elif [ ! -d /sys/module/can_gw ]; then
   skip "cangw vcan0 -> vcan1" "can-gw module not loaded"
 elif ! out=$(cangw -A -s vcan0 -d vcan1 -e 2>&1); then
   fail "cangw vcan0 -> vcan1" "cangw -A failed: $out"
@@ -72,6 +76,28 @@ else
     fail "cangw vcan0 -> vcan1" "nothing forwarded: $(cat "$tmp/gw")"
   fi
   cangw -F >/dev/null 2>&1 || true
+fi
+
+# evsil's own SocketCAN transport, when the host has built it.
+evsil=""
+for cand in target/release/evsil target/debug/evsil; do
+  if [ -x "$cand" ]; then evsil=$cand; break; fi
+done
+if [ -z "$evsil" ]; then
+  skip "evsil over socketcan:vcan0" "evsil not built (cargo build --release -p evsil)"
+else
+  if recv_one "$tmp/evsil-dump" cansend vcan0 1AB#0102 -- "$evsil" dump --bus socketcan:vcan0 -n 1 \
+    && grep -qE ' vcan0 1AB#0102$' "$tmp/evsil-dump"; then
+    pass "$evsil dump --bus socketcan:vcan0 receives cansend 1AB#0102"
+  else
+    fail "evsil dump over socketcan" "$(cat "$tmp/evsil-dump" "$tmp/evsil-dump.send" 2>/dev/null)"
+  fi
+  if recv_one "$tmp/evsil-send" "$evsil" send --bus socketcan:vcan0 18DAF110#CAFE -- candump -L -n 1 vcan0 \
+    && grep -qE ' vcan0 18DAF110#CAFE$' "$tmp/evsil-send"; then
+    pass "$evsil send --bus socketcan:vcan0 18DAF110#CAFE reaches candump"
+  else
+    fail "evsil send over socketcan" "$(cat "$tmp/evsil-send" "$tmp/evsil-send.send" 2>/dev/null)"
+  fi
 fi
 
 # The project's UDP tests run in a private network namespace.

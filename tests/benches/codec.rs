@@ -1,10 +1,10 @@
 //! Encode, decode and E2E check of every message, through the generated codecs.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use std::hint::black_box;
 use evsil_dbc::e2e::{E2eChecker, E2eConfig, E2eSender};
 use evsil_dbc::msg::{self, defs};
 use evsil_dbc::{CanFrame, Message};
+use std::hint::black_box;
 
 fn encode_decode<M: Message + Default + Copy>(c: &mut Criterion, value: M) {
     let name = M::DEF.name;

@@ -1,7 +1,10 @@
 //! One module per subcommand: each has `Args` (clap) and `run(Args)`.
 
 pub mod codec;
+pub mod cycles;
 pub mod dump;
 pub mod network;
 pub mod run;
+pub mod scenarios;
 pub mod send;
+pub mod validate;

@@ -134,6 +134,75 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
     })
 }
 
+/// Clocking and transport of one run.
+pub struct RunRequest<'a> {
+    /// The scenario.
+    pub resolved: &'a Resolved,
+    /// The run directory.
+    pub out: PathBuf,
+    /// Lockstep, real time, or in process.
+    pub mode: Mode,
+    /// The bus URL (ignored for `Mode::Mem`).
+    pub bus: String,
+    /// SCHED_FIFO + mlockall in real time.
+    pub rt: bool,
+    /// Show a progress bar.
+    pub interactive: bool,
+}
+
+/// What one run produced.
+pub struct RunResult {
+    /// The analysis (already written to the run directory).
+    pub analysis: report::Analysis,
+    /// Why the run failed, if a process died or stalled.
+    pub failure: Option<String>,
+    /// Files written.
+    pub written: Vec<PathBuf>,
+}
+
+/// The mode a `--bus` and `--realtime` pair asks for.
+pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode> {
+    if bus == "mem" {
+        if realtime {
+            bail!("--bus mem runs both nodes in this process in virtual time: drop --realtime, or pick a real bus");
+        }
+        Ok(Mode::Mem)
+    } else if realtime {
+        Ok(Mode::Realtime)
+    } else {
+        Ok(Mode::Lockstep)
+    }
+}
+
+/// Runs one resolved scenario and writes its run directory.
+pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
+    let resolved = req.resolved;
+    let out = &req.out;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create the run directory {}", out.display()))?;
+    let scenario_path = out.join("scenario.toml");
+    let text = toml::to_string_pretty(&resolved.doc.doc).context("cannot write the resolved scenario")?;
+    std::fs::write(&scenario_path, text)
+        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    let outcome = match req.mode {
+        Mode::Mem => run_in_process(resolved, out, req.interactive)?,
+        _ => run_processes(req, &scenario_path)?,
+    };
+    let meta = RunMeta {
+        scenario: resolved.doc.name.clone(),
+        kind: kind_of(resolved),
+        mode: req.mode,
+        bus: outcome.bus.clone(),
+        wall_time_s: outcome.wall_time_s,
+        target_kmh: resolved.target_kmh,
+        criteria: resolved.criteria.clone(),
+    };
+    let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
+        .map_err(|e| anyhow::anyhow!("cannot analyse the run: {e}"))?;
+    let written = analysis.write(out).map_err(|e| anyhow::anyhow!("cannot write the results: {e}"))?;
+    Ok(RunResult { analysis, failure: outcome.failure, written })
+}
+
 /// Runs `evsil run`.
 pub fn run(args: Args) -> Result<ExitCode> {
     let resolved = resolve(&args.scenario, &args.set)?;
@@ -142,23 +211,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         Some(o) => o.clone(),
         None => PathBuf::from("runs").join(format!("{name}-{}", timefmt::compact_utc(timefmt::now_secs()))),
     };
-    std::fs::create_dir_all(&out)
-        .with_context(|| format!("cannot create the run directory {}", out.display()))?;
-    let scenario_path = out.join("scenario.toml");
-    let text = toml::to_string_pretty(&resolved.doc.doc).context("cannot write the resolved scenario")?;
-    std::fs::write(&scenario_path, text)
-        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
-
-    let mode = if args.bus == "mem" {
-        if args.realtime {
-            bail!("--bus mem runs both nodes in this process in virtual time: drop --realtime, or pick a real bus");
-        }
-        Mode::Mem
-    } else if args.realtime {
-        Mode::Realtime
-    } else {
-        Mode::Lockstep
-    };
+    let mode = mode_for(&args.bus, args.realtime)?;
     let interactive = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
     eprintln!(
         "evsil run {name}: {} s of {} ({}), {} -> {}",
@@ -168,29 +221,22 @@ pub fn run(args: Args) -> Result<ExitCode> {
         if mode == Mode::Mem { "mem".to_string() } else { args.bus.clone() },
         out.display()
     );
-    let outcome = match mode {
-        Mode::Mem => run_in_process(&resolved, &out, interactive)?,
-        _ => run_processes(&args, &resolved, &scenario_path, &out, mode, interactive)?,
-    };
-    let meta = RunMeta {
-        scenario: name.clone(),
-        kind: kind_of(&resolved),
+    let req = RunRequest {
+        resolved: &resolved,
+        out: out.clone(),
         mode,
-        bus: outcome.bus.clone(),
-        wall_time_s: outcome.wall_time_s,
-        target_kmh: resolved.target_kmh,
-        criteria: resolved.criteria.clone(),
+        bus: args.bus.clone(),
+        rt: args.rt,
+        interactive,
     };
-    let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
-        .map_err(|e| anyhow::anyhow!("cannot analyse the run: {e}"))?;
-    let written = analysis.write(&out).map_err(|e| anyhow::anyhow!("cannot write the results: {e}"))?;
-    print_summary(&analysis, &out, &written);
-    if let Some(why) = &outcome.failure {
+    let result = execute(&req)?;
+    print_summary(&result.analysis, &out, &result.written);
+    if let Some(why) = &result.failure {
         eprintln!("evsil run {name}: FAILED: {why}");
         eprintln!("  partial results in {}", out.display());
         return Ok(ExitCode::from(1));
     }
-    if !analysis.summary.pass {
+    if !result.analysis.summary.pass {
         eprintln!("evsil run {name}: pass criteria not met (see {}/report.md)", out.display());
         return Ok(ExitCode::from(1));
     }
@@ -327,18 +373,12 @@ fn progress_bar(interactive: bool, duration_s: f64) -> Option<indicatif::Progres
 }
 
 /// The two node processes on a real bus, with the recorder.
-fn run_processes(
-    args: &Args,
-    r: &Resolved,
-    scenario_path: &Path,
-    out: &Path,
-    mode: Mode,
-    interactive: bool,
-) -> Result<Outcome> {
-    let url: BusUrl = args.bus.parse().map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
+fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> {
+    let (r, out, mode, interactive) = (req.resolved, req.out.as_path(), req.mode, req.interactive);
+    let url: BusUrl = req.bus.parse().map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
     let url = url.resolve();
     if matches!(url, BusUrl::Mem { .. }) {
-        bail!("--bus {}: an in-process bus cannot reach other processes; use --bus mem", args.bus);
+        bail!("--bus {}: an in-process bus cannot reach other processes; use --bus mem", req.bus);
     }
     let plant_exe = sibling("evsil-plant")?;
     let ecu_exe = sibling("evsil-ecu")?;
@@ -362,7 +402,7 @@ fn run_processes(
         // Both grids start at the same instant, far enough ahead for both processes to be up.
         common.push("--start-at-ns".into());
         common.push((monotonic_ns() + 500_000_000).to_string());
-        if args.rt {
+        if req.rt {
             common.push("--rt".into());
         }
     }

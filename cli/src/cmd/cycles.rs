@@ -1,0 +1,32 @@
+//! `evsil cycles`: the drive cycles a scenario can name.
+
+use evsil_ecu::cycle::search;
+use std::process::ExitCode;
+
+/// Arguments of `evsil cycles`.
+#[derive(clap::Args, Debug)]
+pub struct Args {}
+
+/// Lists the built-in cycles and the tables on the cycle path
+/// (`EVSIL_CYCLE_PATH`, then `cycles/`), with duration, distance and maximum speed.
+pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
+    let dirs = search::path_from_env();
+    let listing = search::list(&dirs);
+    println!("{:<16} {:>8} {:>10} {:>10}  source", "cycle", "duration", "distance", "max speed");
+    for c in &listing.cycles {
+        let src = c.source.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "built in".into());
+        println!(
+            "{:<16} {:>6.0} s {:>7.3} km {:>5.1} km/h  {src}",
+            c.name,
+            c.duration_s,
+            c.distance_m / 1000.0,
+            c.max_speed_kmh
+        );
+    }
+    for e in &listing.errors {
+        eprintln!("warning: {e}");
+    }
+    let path: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
+    eprintln!("cycle path: {} (set EVSIL_CYCLE_PATH to add folders, e.g. ../shared/cycles)", path.join(":"));
+    Ok(ExitCode::SUCCESS)
+}

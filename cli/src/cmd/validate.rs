@@ -1,0 +1,211 @@
+//! `evsil validate`: the seed document's experiments, against the
+//! prototype's measured figures.
+
+use crate::cmd::run::{execute, mode_for, resolve, RunRequest};
+use crate::report::Summary;
+use crate::timefmt;
+use anyhow::{Context, Result};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Arguments of `evsil validate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The bus (as for `evsil run`; `mem` runs everything in this process).
+    #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
+    pub bus: String,
+    /// Where the runs and validation.md go (default runs/validate-<UTC time>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// No progress bars.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// The experiments: scenario and why.
+const RUNS: &[&str] = &["accel-50", "accel-250", "hill-30", "hill-31", "nedc", "nedc-kp001"];
+
+struct Row {
+    metric: &'static str,
+    seed: &'static str,
+    prototype: &'static str,
+    target: &'static str,
+    value: String,
+    /// None: reported only.
+    pass: Option<bool>,
+}
+
+fn num(v: Option<f64>, digits: usize) -> String {
+    v.map(|x| format!("{x:.digits$}")).unwrap_or_else(|| "-".into())
+}
+
+/// Runs the experiments and prints the table; exit 0 only when every target holds.
+pub fn run(args: Args) -> Result<ExitCode> {
+    let mode = mode_for(&args.bus, false)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("validate-{}", timefmt::compact_utc(timefmt::now_secs())))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let interactive = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut results: Vec<(&str, Summary, Option<String>)> = Vec::new();
+    for name in RUNS {
+        let resolved = resolve(name, &[])?;
+        eprintln!("evsil validate: {name} ({} s, {})", resolved.duration_s, mode.name());
+        let req = RunRequest {
+            resolved: &resolved,
+            out: out.join(name),
+            mode,
+            bus: args.bus.clone(),
+            rt: false,
+            interactive,
+        };
+        let r = execute(&req)?;
+        results.push((name, r.analysis.summary, r.failure));
+    }
+    let get = |n: &str| results.iter().find(|(name, _, _)| *name == n).map(|(_, s, f)| (s, f.clone()));
+    let mut rows = Vec::new();
+    let mut failures = Vec::new();
+    for (name, _, f) in &results {
+        if let Some(f) = f {
+            failures.push(format!("{name}: {f}"));
+        }
+    }
+    if let Some((s, _)) = get("accel-50") {
+        let t = s.t_0_50_s;
+        rows.push(Row {
+            metric: "0-50 km/h (s)",
+            seed: "3.5",
+            prototype: "3.1",
+            target: "3.1 +/- 0.2",
+            value: num(t, 2),
+            pass: Some(t.is_some_and(|t| (t - 3.1).abs() <= 0.2)),
+        });
+    }
+    if let Some((s, _)) = get("accel-250") {
+        let v = s.v_max_kmh;
+        rows.push(Row {
+            metric: "maximum speed (km/h)",
+            seed: "190",
+            prototype: "180",
+            target: "180 +/- 2",
+            value: num(v, 1),
+            pass: Some(v.is_some_and(|v| (v - 180.0).abs() <= 2.0)),
+        });
+    }
+    if let Some((s, _)) = get("hill-30") {
+        let reached = s.target_reached == Some(true);
+        rows.push(Row {
+            metric: "100 km/h on 30 % grade",
+            seed: "achievable (about 45 s)",
+            prototype: "achievable",
+            target: "reached",
+            value: if reached {
+                format!("reached in {} s", num(s.t_target_s, 1))
+            } else {
+                format!("not reached (v_max {} km/h)", num(s.v_max_kmh, 2))
+            },
+            pass: Some(reached),
+        });
+    }
+    if let Some((s, _)) = get("hill-31") {
+        let reached = s.target_reached == Some(true);
+        rows.push(Row {
+            metric: "100 km/h on 31 % grade",
+            seed: "not held",
+            prototype: "-",
+            target: "not reached",
+            value: if reached {
+                format!("reached in {} s", num(s.t_target_s, 1))
+            } else {
+                format!("not reached (v_max {} km/h)", num(s.v_max_kmh, 2))
+            },
+            pass: Some(!reached && s.target_reached.is_some()),
+        });
+    }
+    let rms5 = get("nedc").and_then(|(s, _)| s.speed_rms_error_kmh);
+    if get("nedc").is_some() {
+        rows.push(Row {
+            metric: "NEDC speed tracking, Kp 5 Ki 0 (RMS error, km/h)",
+            seed: "good",
+            prototype: "-",
+            target: "RMS error <= 1 km/h",
+            value: num(rms5, 3),
+            pass: Some(rms5.is_some_and(|r| r <= 1.0)),
+        });
+    }
+    if let Some((s, _)) = get("nedc-kp001") {
+        let rms = s.speed_rms_error_kmh;
+        let ratio = match (rms, rms5) {
+            (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+            _ => None,
+        };
+        rows.push(Row {
+            metric: "NEDC speed tracking, Kp 0.01 (RMS error, km/h)",
+            seed: "poor",
+            prototype: "-",
+            target: "RMS error >= 3 x the Kp 5 value",
+            value: format!("{} ({} x)", num(rms, 3), num(ratio, 0)),
+            pass: Some(ratio.is_some_and(|r| r >= 3.0)),
+        });
+    }
+    if let Some((s, _)) = get("accel-50") {
+        rows.push(Row {
+            metric: "throttle at 50 km/h cruise (%)",
+            seed: "about 4",
+            prototype: "-",
+            target: "reported",
+            value: num(s.throttle_at_target_pct, 1),
+            pass: None,
+        });
+    }
+    if let Some((s, _)) = get("accel-250") {
+        rows.push(Row {
+            metric: "0-100 km/h (s)",
+            seed: "about 12",
+            prototype: "-",
+            target: "reported",
+            value: num(s.t_0_100_s, 2),
+            pass: None,
+        });
+    }
+    let all_pass = failures.is_empty() && rows.iter().all(|r| r.pass != Some(false));
+    let mut md = String::new();
+    let _ = writeln!(md, "# evsil validation against the seed\n");
+    let _ = writeln!(
+        md,
+        "Runs: {} ({}; bus {}), {}. Each run's report is in its folder.\n",
+        RUNS.join(", "),
+        mode.name(),
+        args.bus,
+        timefmt::iso_utc(timefmt::now_secs())
+    );
+    let _ =
+        writeln!(md, "| metric | seed simulation | prototype test | target for evsil | evsil | verdict |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    for r in &rows {
+        let verdict = match r.pass {
+            Some(true) => "ok",
+            Some(false) => "**FAIL**",
+            None => "reported",
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {verdict} |",
+            r.metric, r.seed, r.prototype, r.target, r.value
+        );
+    }
+    if !failures.is_empty() {
+        let _ = writeln!(md, "\nRuns that failed:\n");
+        for f in &failures {
+            let _ = writeln!(md, "- {f}");
+        }
+    }
+    let _ =
+        writeln!(md, "\n{}", if all_pass { "Every target holds." } else { "**Some targets do not hold.**" });
+    print!("{md}");
+    let path = out.join("validation.md");
+    std::fs::write(&path, &md).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("evsil validate: wrote {}", path.display());
+    Ok(if all_pass { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
