@@ -12,6 +12,8 @@ trap 'rm -rf "$tmp"' EXIT
 pass() { echo "PASS $1"; passed=$((passed + 1)); }
 fail() { echo "FAIL $1: $2"; failed=$((failed + 1)); }
 skip() { echo "SKIP $1: $2"; skipped=$((skipped + 1)); }
+# The first lines of the files, on one line, for a FAIL message.
+show() { cat "$@" 2>/dev/null | head -n 4 | tr '\n' ' '; }
 
 # check_link DEV: the vcan interface exists, is a vcan and is up.
 check_link() {
@@ -56,10 +58,10 @@ elif dump_one vcan0 "$tmp/dump" vcan0 123#DEADBEEF; then
   if grep -qE '^\([0-9]+\.[0-9]{6}\) vcan0 123#DEADBEEF$' "$tmp/dump"; then
     pass "candump -n 1 receives cansend vcan0 123#DEADBEEF"
   else
-    fail "candump receives cansend" "unexpected candump output: $(cat "$tmp/dump")"
+    fail "candump receives cansend" "unexpected candump output: $(show "$tmp/dump")"
   fi
 else
-  fail "candump receives cansend" "no frame (10 s at most): $(cat "$tmp/dump" "$tmp/dump.send" 2>/dev/null)"
+  fail "candump receives cansend" "no frame (10 s at most): $(show "$tmp/dump" "$tmp/dump.send")"
 fi
 
 if ! command -v cangw >/dev/null; then
@@ -73,7 +75,7 @@ else
     && grep -qE ' vcan1 321#C0FFEE$' "$tmp/gw"; then
     pass "cangw forwards vcan0 321#C0FFEE to vcan1"
   else
-    fail "cangw vcan0 -> vcan1" "nothing forwarded: $(cat "$tmp/gw")"
+    fail "cangw vcan0 -> vcan1" "nothing forwarded: $(show "$tmp/gw")"
   fi
   cangw -F >/dev/null 2>&1 || true
 fi
@@ -90,13 +92,13 @@ else
     && grep -qE ' vcan0 1AB#0102$' "$tmp/evsil-dump"; then
     pass "$evsil dump --bus socketcan:vcan0 receives cansend 1AB#0102"
   else
-    fail "evsil dump over socketcan" "$(cat "$tmp/evsil-dump" "$tmp/evsil-dump.send" 2>/dev/null)"
+    fail "evsil dump over socketcan" "$(show "$tmp/evsil-dump" "$tmp/evsil-dump.send")"
   fi
   if recv_one "$tmp/evsil-send" "$evsil" send --bus socketcan:vcan0 18DAF110#CAFE -- candump -L -n 1 vcan0 \
     && grep -qE ' vcan0 18DAF110#CAFE$' "$tmp/evsil-send"; then
     pass "$evsil send --bus socketcan:vcan0 18DAF110#CAFE reaches candump"
   else
-    fail "evsil send over socketcan" "$(cat "$tmp/evsil-send" "$tmp/evsil-send.send" 2>/dev/null)"
+    fail "evsil send over socketcan" "$(show "$tmp/evsil-send" "$tmp/evsil-send.send")"
   fi
 fi
 
