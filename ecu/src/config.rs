@@ -191,6 +191,9 @@ pub struct VcuConfig {
     pub mcu_safe_off_cycles: u32,
     /// Fraction of drive torque left when the BMS reports SOC_LOW.
     pub soc_low_torque_limit: f64,
+    /// Cycles a recorded-only fault (a corrupted frame) keeps its flag in
+    /// `VCU_Status` after its last occurrence, so a tester sees it.
+    pub record_flag_hold_cycles: u32,
 }
 
 impl Default for VcuConfig {
@@ -216,6 +219,7 @@ impl Default for VcuConfig {
             ready_cycles: 1,
             mcu_safe_off_cycles: 3,
             soc_low_torque_limit: 0.5,
+            record_flag_hold_cycles: 100,
         }
     }
 }

@@ -33,6 +33,13 @@ pub enum Reaction {
     Safe,
     /// DEGRADED: torque limited while the condition lasts.
     Degrade,
+    /// Recorded and flagged, no change of state. A corrupted frame (CRC or
+    /// length) is dropped like a lost one; the stream is judged by the valid
+    /// frames that do arrive, and goes to SAFE through its timeout when none
+    /// arrive for `timeout_cycles`. So a burst of junk on the bus costs
+    /// frames, not the drive, while a replay or a second sender (a sequence
+    /// error with a valid CRC) still goes to SAFE at once.
+    Record,
 }
 
 impl FaultCode {
@@ -73,6 +80,7 @@ impl FaultCode {
     pub fn reaction(self) -> Reaction {
         match self {
             Self::SocLow | Self::McuSafeOff => Reaction::Degrade,
+            Self::E2eCrc => Reaction::Record,
             _ => Reaction::Safe,
         }
     }

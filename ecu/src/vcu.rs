@@ -215,6 +215,18 @@ impl Vcu {
         self.cycle.target_kmh(now.as_secs_f64(), &mut self.cursor)
     }
 
+    /// Recorded-only faults seen within the flag hold time.
+    fn recent_records(&self, now_s: f64, dt_s: f64) -> FaultSet {
+        let hold_s = f64::from(self.cal.record_flag_hold_cycles) * dt_s.max(0.01);
+        let mut set = FaultSet::EMPTY;
+        for r in self.diagnostics.iter() {
+            if r.code.reaction() == Reaction::Record && now_s - r.last_s <= hold_s {
+                set.insert(r.code);
+            }
+        }
+        set
+    }
+
     /// The faults present in this cycle, given the state before it.
     fn detect(&mut self, inp: &VcuInputs) -> FaultSet {
         let state = self.states.state();
@@ -299,7 +311,8 @@ impl Vcu {
         }
         self.latched = self.latched.union(detected.only(Reaction::Safe));
         self.diagnostics.update(now_s, detected);
-        let flags = FaultFlags::from_set(self.latched.union(detected.only(Reaction::Degrade)));
+        let recent = self.recent_records(now_s, dt_s);
+        let flags = FaultFlags::from_set(self.latched.union(detected.only(Reaction::Degrade)).union(recent));
 
         // Driver model: runs in every state, so the pedals are always reported.
         let pedals = Pedals::from_command(self.driver.update(target - speed, dt_s));

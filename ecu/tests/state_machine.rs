@@ -108,7 +108,7 @@ fn timeout_goes_safe_in_the_same_cycle() -> R {
     for _ in 0..2 {
         let out = b.step(&with_esc_link(LinkStatus::SILENT));
         assert_eq!(out.state, VcuState::Drive);
-        assert!(out.motor_torque_req_nm > 0.0);
+        assert_ne!(out.motor_mode, MotorMode::SafeOff);
     }
     // The checker reports TIMEOUT: SAFE now, torque off, brakes on.
     let out = b.step(&with_esc_link(LinkStatus { timed_out: true, ..LinkStatus::SILENT }));
@@ -145,21 +145,36 @@ fn each_link_timeout_sets_its_own_flag() -> R {
 }
 
 #[test]
-fn e2e_errors_go_safe() -> R {
-    let crc = LinkStatus { crc_errors: 1, ..LinkStatus::OK };
-    let seq = LinkStatus { sequence_errors: 1, ..LinkStatus::OK };
-    for (link, code) in [(crc, FaultCode::E2eCrc), (seq, FaultCode::E2eSequence)] {
-        let mut b = Bench::to_drive(VcuConfig::default())?;
-        let mut inp = common::healthy(50.0);
-        inp.mcu_link = link;
+fn sequence_errors_go_safe() -> R {
+    let mut b = Bench::to_drive(VcuConfig::default())?;
+    let mut inp = common::healthy(50.0);
+    inp.mcu_link = LinkStatus { sequence_errors: 1, ..LinkStatus::OK };
+    let out = b.step(&inp);
+    assert_eq!((out.state, out.motor_torque_req_nm), (VcuState::Safe, 0.0));
+    assert!(out.detected.contains(FaultCode::E2eSequence));
+    assert!(out.faults.e2e_sequence && !out.faults.e2e_crc);
+    Ok(())
+}
+
+#[test]
+fn crc_errors_are_recorded_and_flagged_but_control_continues() -> R {
+    let cal = VcuConfig::default();
+    let mut b = Bench::to_drive(cal.clone())?;
+    let mut inp = common::healthy(60.0);
+    // A corrupted frame next to a valid one, every cycle (junk on the bus).
+    inp.mcu_link = LinkStatus { crc_errors: 3, ..LinkStatus::OK };
+    for _ in 0..50 {
         let out = b.step(&inp);
-        assert_eq!((out.state, out.motor_torque_req_nm), (VcuState::Safe, 0.0));
-        assert!(out.detected.contains(code));
-        assert_eq!(
-            (out.faults.e2e_crc, out.faults.e2e_sequence),
-            (code == FaultCode::E2eCrc, code == FaultCode::E2eSequence)
-        );
+        assert_eq!(out.state, VcuState::Drive, "a corrupted frame costs a frame, not the drive");
+        assert_ne!(out.motor_mode, MotorMode::SafeOff);
+        assert!(out.detected.contains(FaultCode::E2eCrc) && out.faults.e2e_crc);
     }
+    // The flag is held for record_flag_hold_cycles after the last one, then clears.
+    for n in 1..=cal.record_flag_hold_cycles {
+        assert!(b.healthy(1).faults.e2e_crc, "flag held {n} cycles after the last corrupted frame");
+    }
+    assert!(!b.healthy(1).faults.e2e_crc);
+    assert_eq!(b.vcu.safe_entries(), 0);
     Ok(())
 }
 
@@ -191,7 +206,7 @@ fn recovery_after_exactly_ten_clean_cycles_then_ramp_without_step() -> R {
     let cal = VcuConfig::default();
     let mut b = Bench::to_drive(cal.clone())?;
     let mut inp = common::healthy(50.0);
-    inp.bms_link = LinkStatus { crc_errors: 2, ..LinkStatus::OK };
+    inp.bms_link = LinkStatus { sequence_errors: 2, ..LinkStatus::OK };
     assert_eq!(b.step(&inp).state, VcuState::Safe);
     // A dirty cycle in between restarts the count.
     for _ in 0..5 {
@@ -201,7 +216,7 @@ fn recovery_after_exactly_ten_clean_cycles_then_ramp_without_step() -> R {
     for n in 1..=9 {
         let out = b.healthy(1);
         assert_eq!(out.state, VcuState::Safe, "after {n} clean cycles");
-        assert!(out.faults.e2e_crc, "latched until recovery");
+        assert!(out.faults.e2e_sequence, "latched until recovery");
     }
     let out = b.healthy(1);
     assert_eq!(out.state, VcuState::Degraded, "the 10th clean cycle recovers");
@@ -283,7 +298,7 @@ fn diagnostic_records_latch_first_last_and_count() -> R {
     assert_eq!(r.count, 3);
     assert!(!r.active, "the fault is gone, the record stays");
     assert!(b.vcu.diagnostics().get(FaultCode::McuTimeout).is_none());
-    assert_eq!(b.vcu.safe_entries(), 1, "the later errors came while still SAFE: one entry");
+    assert_eq!(b.vcu.safe_entries(), 0, "corrupted frames are recorded, not a reason for SAFE");
     Ok(())
 }
 

@@ -199,22 +199,34 @@ fn missing_esc_frames_go_safe_in_the_tick_of_the_third_miss() -> R {
 }
 
 #[test]
-fn corrupted_frame_goes_safe_and_recovers_after_ten_clean_cycles() -> R {
+fn corrupted_frames_are_rejected_and_persistent_corruption_goes_safe_then_recovers() -> R {
     let mut b = Bench::new()?;
     b.healthy(20)?;
+    // One corrupted MCU_State: dropped like a lost frame, flagged, control continues.
     let mut f = b.plant.all()?;
     f[0].data_mut()[3] ^= 0x10;
     let s = b.tick(&f)?;
-    assert_eq!(s.status.vcu_state, VcuState::Safe);
+    assert_eq!(s.status.vcu_state, VcuState::Drive);
     assert!(s.status.fault_e2e_crc && !s.status.fault_e2e_sequence);
+    assert_eq!(b.node.node_counters().rejected_crc, 1);
+    b.healthy(5)?;
+    // Every MCU_State corrupted for 3 cycles: no valid frame, so the timeout takes it to SAFE.
+    let mut s = b.healthy(1)?;
+    for _ in 0..3 {
+        let mut f = b.plant.all()?;
+        f[0].data_mut()[3] ^= 0x10;
+        s = b.tick(&f)?;
+    }
+    assert_eq!(s.status.vcu_state, VcuState::Safe);
+    assert!(s.status.fault_mcu_timeout && s.status.fault_e2e_crc);
     assert_eq!(s.motor.motor_torque_req, 0.0);
+    assert_eq!(b.node.node_counters().rejected_crc, 4);
     for _ in 0..9 {
         assert_eq!(b.healthy(1)?.status.vcu_state, VcuState::Safe);
     }
     let s = b.healthy(1)?;
     assert_eq!(s.status.vcu_state, VcuState::Degraded);
-    assert!(!s.status.fault_e2e_crc);
-    assert_eq!(b.node.node_counters().rejected_crc, 1);
+    assert!(!s.status.fault_mcu_timeout);
     // The torque ramps back in; DRIVE after the ramp.
     let s = b.healthy(110)?;
     assert_eq!((s.status.vcu_state, s.motor.motor_torque_req), (VcuState::Drive, 100.0));
@@ -262,7 +274,7 @@ fn wrong_length_plant_frame_fails_the_length_check() -> R {
     let short = CanFrame::new(defs::ESC_STATE.id, f[2].data().get(..5).ok_or("short")?)?;
     f[2] = short;
     let s = b.tick(&f)?;
-    assert_eq!(s.status.vcu_state, VcuState::Safe);
+    assert_eq!(s.status.vcu_state, VcuState::Drive, "a malformed frame is dropped, not a reason for SAFE");
     assert!(s.status.fault_e2e_crc);
     assert_eq!((b.node.node_counters().rejected_crc, b.node.node_counters().rejected_length), (1, 1));
     Ok(())
