@@ -9,6 +9,9 @@ REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd -P)
 
 # virtme-ng version tested with this script (see docs/vm.md before bumping).
 VNG_VERSION=1.42
+# The Rust virtio-fs daemon (optional, --virtiofs): built from crates.io.
+VIRTIOFSD_VERSION=1.14.0
+VIRTIOFSD_BUILD_PACKAGES=(libseccomp-dev libcap-ng-dev)
 APT_PACKAGES=(qemu-system-x86 linux-image-amd64 can-utils busybox-static iproute2 kmod python3-venv)
 
 # Exit statuses of our own (a command's own status is passed through).
@@ -26,6 +29,8 @@ verbose=0
 keep=0
 repo_rw=1
 extra_rw=()
+# auto: virtio-fs if our virtiofsd is installed, else 9p; yes: install it; no: 9p.
+virtiofs=${EVSIL_VM_VIRTIOFS:-auto}
 log_lines=40
 
 usage() {
@@ -53,6 +58,11 @@ Options:
       --no-install    fail instead of installing missing packages
       --install-only  install what is missing, then exit
   -v, --verbose       stream the guest kernel console to stderr
+      --virtiofs      share files over virtio-fs (build virtiofsd $VIRTIOFSD_VERSION with cargo
+                      if missing, about 2 min once): boots ~10 s faster and opens
+                      files 2-3x faster than 9p (env EVSIL_VM_VIRTIOFS=yes).
+                      Default: virtio-fs if that virtiofsd is installed, else 9p
+      --9p            share files over 9p even if virtiofsd is installed
       --keep          keep the run folder (console log, output log) on success
   -h, --help          this help
 EOF
@@ -73,6 +83,8 @@ while [ $# -gt 0 ]; do
     --install-only) install_only=1; shift ;;
     -v|--verbose) verbose=1; shift ;;
     --keep) keep=1; shift ;;
+    --virtiofs) virtiofs=yes; shift ;;
+    --9p) virtiofs=no; shift ;;
     -h|--help) usage; exit 0 ;;
     --) shift; break ;;
     -*) die "unknown option '$1' (see --help)" ;;
@@ -119,9 +131,10 @@ find_kernel() {
   return 1
 }
 
+# missing_packages PACKAGE...: those not installed yet, one a line.
 missing_packages() {
   local p
-  for p in "${APT_PACKAGES[@]}"; do
+  for p in "$@"; do
     case $p in
       # Any kernel with vcan will do, not only Debian's meta-package.
       linux-image-amd64) [ -n "$kernel" ] || find_kernel >/dev/null || echo "$p" ;;
@@ -130,9 +143,10 @@ missing_packages() {
   done
 }
 
+# install_packages PACKAGE...: apt-get install the missing ones.
 install_packages() {
   local missing
-  mapfile -t missing < <(missing_packages)
+  mapfile -t missing < <(missing_packages "$@")
   [ ${#missing[@]} -gt 0 ] || return 0
   if [ "$install" -eq 0 ]; then
     echo "vm-test: error: missing packages ${missing[*]} (run without --no-install, or apt-get install them)" >&2
@@ -169,9 +183,36 @@ install_vng() {
   fi
 }
 
+# virtme-ng looks for virtiofsd on PATH; ours lives in the venv's bin.
+install_virtiofsd() {
+  [ ! -x "$venv/bin/virtiofsd" ] || return 0
+  if [ "$install" -eq 0 ]; then
+    echo "vm-test: error: --virtiofs: $venv/bin/virtiofsd is not installed (run without --no-install)" >&2
+    exit "$EXIT_VM"
+  fi
+  command -v cargo >/dev/null || {
+    echo "vm-test: error: --virtiofs needs cargo to build virtiofsd (or use --9p)" >&2
+    exit "$EXIT_VM"
+  }
+  install_packages "${VIRTIOFSD_BUILD_PACKAGES[@]}"
+  echo "vm-test: building virtiofsd $VIRTIOFSD_VERSION into $venv/bin (cargo install, once)" >&2
+  if ! CARGO_TARGET_DIR="$venv/virtiofsd-build" cargo install -q --locked --root "$venv" \
+    "virtiofsd@$VIRTIOFSD_VERSION" >&2; then
+    echo "vm-test: error: cargo could not build virtiofsd $VIRTIOFSD_VERSION; use --9p" >&2
+    exit "$EXIT_VM"
+  fi
+  rm -rf "$venv/virtiofsd-build"
+}
+
 t_install0=$(now)
-install_packages
+install_packages "${APT_PACKAGES[@]}"
 install_vng
+case $virtiofs in
+  yes) install_virtiofsd ;;
+  auto) if [ -x "$venv/bin/virtiofsd" ]; then virtiofs=yes; else virtiofs=no; fi ;;
+  no) ;;
+  *) die "EVSIL_VM_VIRTIOFS must be yes, no or auto, got '$virtiofs'" ;;
+esac
 if [ -z "$kernel" ]; then
   kernel=$(find_kernel) || {
     echo "vm-test: error: no /boot/vmlinuz-* with a matching /lib/modules/<version> containing vcan.ko;" \
@@ -206,7 +247,10 @@ while IFS= read -r name; do
 done < <(compgen -e) >"$run/env"
 printf 'export EVSIL_VM=1 EVSIL_VM_REPO=%q\n' "$REPO" >>"$run/env"
 
-vng_args=(--disable-kvm --force-9p -r "$kernel" --cpus "$cpus" --memory "$memory" --cwd "$REPO" --rwdir "$run")
+vng_args=(--disable-kvm -r "$kernel" --cpus "$cpus" --memory "$memory" --cwd "$REPO" --rwdir "$run")
+# Without our virtiofsd, 9p outright: virtme-ng would otherwise try qemu's old
+# C virtiofsd (it runs as root), wait ~3 s per shared folder and fall back anyway.
+[ "$virtiofs" = yes ] || vng_args+=(--force-9p)
 [ "$repo_rw" -eq 0 ] || vng_args+=(--rwdir "$REPO")
 for d in "${extra_rw[@]}"; do vng_args+=(--rwdir "$(cd "$d" && pwd -P)"); done
 # The guest root is read-only; /home and /tmp get a throw-away overlay, other
@@ -232,7 +276,9 @@ else
 fi
 console_pid=$!
 
-echo "vm-test: booting $(basename "$kernel") (qemu TCG, $cpus CPU, $memory, timeout ${timeout_s} s)" >&2
+fs=9p
+[ "$virtiofs" = no ] || fs=virtio-fs
+echo "vm-test: booting $(basename "$kernel") (qemu TCG, $cpus CPU, $memory, $fs, timeout ${timeout_s} s)" >&2
 t_boot0=$(now)
 # timeout(1) puts itself and everything below it (vng, virtme-run, qemu) in a
 # process group of its own; we signal that whole group on timeout or Ctrl-C.
