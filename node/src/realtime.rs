@@ -139,7 +139,8 @@ pub fn run<N: Node, T: TxLink, R: RxLink + 'static>(
         out.clear();
         node.tick(&tick, &frames, &mut out);
         let stopping = shared.stop.load(Ordering::Relaxed);
-        let end = node.finished() || stopping || max_ticks.is_some_and(|m| k + 1 >= m);
+        // TickEnd means the scenario's end: a stop by signal is not one.
+        let end = node.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
         if cfg.role == Role::Master {
             let n = out.len();
             if let Some(f) = crate::gate::tick_frame(k as u32, n, false, end) {

@@ -60,7 +60,7 @@ def test_every_message_is_covered(dbc, evsil):
     r = evsil.run("network")
     for msg in dbc.messages:
         assert msg.name in r.stdout, f"{msg.name} unknown to evsil"
-    assert len(dbc.messages) == 14
+    assert f"{len(dbc.messages)} messages" in r.stdout, "evsil and cantools count the same messages"
 
 
 def test_same_bytes_as_cantools(evsil, cases):
