@@ -6,6 +6,7 @@
 mod cmd;
 mod launch;
 mod record;
+mod replay;
 mod report;
 mod scenario;
 mod timefmt;
@@ -37,6 +38,8 @@ enum Command {
     Dump(cmd::dump::Args),
     /// Send frames (`ID#DATA ...`, as cansend takes them).
     Send(cmd::send::Args),
+    /// Replay a recorded log: onto a bus, or through the VCU or plant library with a signal comparison.
+    Replay(cmd::replay::Args),
     /// Encode or decode signal values through the DBC (JSON lines; used by the cantools cross-check).
     #[command(hide = true)]
     Codec(cmd::codec::Args),
@@ -59,6 +62,7 @@ fn main() -> ExitCode {
         Command::Network(a) => cmd::network::run(a),
         Command::Dump(a) => cmd::dump::run(a),
         Command::Send(a) => cmd::send::run(a),
+        Command::Replay(a) => cmd::replay::run(a),
         Command::Codec(a) => cmd::codec::run(a),
     };
     match result {

@@ -4,6 +4,7 @@ pub mod codec;
 pub mod cycles;
 pub mod dump;
 pub mod network;
+pub mod replay;
 pub mod run;
 pub mod scenarios;
 pub mod send;

@@ -1,0 +1,215 @@
+//! Regression replay: a node library driven by the frames of a log, tick by
+//! tick, as fast as it runs, its frames compared with the log's.
+//!
+//! The node is any [`evsil_dbc::Node`]: the VCU (`evsil_ecu::VcuNode`, open
+//! loop: its commands do not reach the plant frames it reads, those come
+//! from the log) or the plant (`evsil_plant::PlantNode`, driven by the
+//! recorded commands). Cutting and indexing follow [`super::cut`]; the
+//! comparison [`super::compare`].
+
+use super::compare::Comparator;
+use super::cut::{CutCounts, Cutter, IndexCounts, IndexOrigin, Indexer, RawTick, Side, SideKind, TickRule};
+use super::source::{LogSource, LogStats, SourceError};
+use evsil_dbc::msg::defs;
+use evsil_dbc::{CanFrame, Node, Timestamp};
+use std::io::BufRead;
+use std::time::Instant;
+
+/// Timing anomalies kept tick by tick (beyond this only counted).
+pub const MAX_ANOMALY_TICKS: usize = 100_000;
+
+/// Why a tick of the log looks different from a clean lockstep tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Anomaly {
+    /// The index advanced by more than one (the node skipped ticks, or frames were lost).
+    Gap,
+    /// VCU: no new `SIL_Tick` before its output (the plant's frames came late).
+    NoMarker,
+    /// VCU: several `SIL_Tick` in one input (the VCU ran late).
+    SeveralMarkers,
+    /// The input does not hold exactly one frame of each of the peer's cyclic messages.
+    PeerFrames,
+}
+
+impl Anomaly {
+    /// What it means, for people.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Gap => "tick index jumped (ticks skipped or lost)",
+            Self::NoMarker => "no new SIL_Tick before the VCU's output (the plant's frames came late)",
+            Self::SeveralMarkers => "several SIL_Tick in one VCU input (the VCU ran late)",
+            Self::PeerFrames => "input without exactly one of each of the peer's cyclic frames",
+        }
+    }
+}
+
+/// What a replay found.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// The node replayed.
+    pub side: Side,
+    /// What reading the log found.
+    pub log: LogStats,
+    /// What cutting set aside.
+    pub cut: CutCounts,
+    /// How ticks got their indices.
+    pub index: IndexCounts,
+    /// Ticks replayed.
+    pub ticks: u64,
+    /// First and last tick index.
+    pub tick_range: Option<(u64, u64)>,
+    /// The comparison.
+    pub comparison: Comparator,
+    /// Wall time of the replay, s.
+    pub wall_s: f64,
+    /// The replayed node's counters at the end.
+    pub counters: Vec<(&'static str, u64)>,
+    /// Ticks with a timing anomaly, with the first kind seen (at most [`MAX_ANOMALY_TICKS`]).
+    pub anomalies: Vec<(u64, Anomaly)>,
+    /// Anomalies per kind.
+    pub anomaly_counts: Vec<(Anomaly, u64)>,
+    /// Divergent ticks within two ticks of an anomaly.
+    pub divergent_near_anomaly: u64,
+}
+
+impl Outcome {
+    /// True when every compared signal matched within its tolerance.
+    pub fn matches(&self) -> bool {
+        self.comparison.matches()
+    }
+
+    /// Ticks replayed per second of wall time.
+    pub fn ticks_per_s(&self) -> f64 {
+        if self.wall_s > 0.0 {
+            self.ticks as f64 / self.wall_s
+        } else {
+            0.0
+        }
+    }
+
+    /// The anomaly at or next to a tick (within two ticks), if any.
+    pub fn anomaly_near(&self, tick: u64) -> Option<(u64, Anomaly)> {
+        let i = self.anomalies.partition_point(|(t, _)| *t + 2 < tick);
+        self.anomalies.get(i).copied().filter(|(t, _)| *t <= tick + 2)
+    }
+}
+
+/// The peer's cyclic application messages, one of each per tick in a clean log.
+fn peer_cyclic(side: SideKind) -> [evsil_dbc::CanId; 3] {
+    match side {
+        SideKind::Vcu => [defs::MCU_STATE.id, defs::BMS_STATE.id, defs::ESC_STATE.id],
+        SideKind::Plant => [defs::VCU_MOTOR_CMD.id, defs::VCU_BRAKE_CMD.id, defs::VCU_STATUS.id],
+    }
+}
+
+fn anomaly_of(
+    side: &Side,
+    raw: &RawTick,
+    index: u64,
+    origin: IndexOrigin,
+    prev: Option<u64>,
+) -> Option<Anomaly> {
+    let first = prev.is_none();
+    if prev.is_some_and(|p| index > p + 1) {
+        return Some(Anomaly::Gap);
+    }
+    if side.kind == SideKind::Vcu && raw.marker.is_some() && !first {
+        if raw.markers_in_input == 0 && origin != IndexOrigin::Marker {
+            return Some(Anomaly::NoMarker);
+        }
+        if raw.markers_in_input > 1 {
+            return Some(Anomaly::SeveralMarkers);
+        }
+    }
+    // The plant's first tick reads nothing: that is the protocol, not an anomaly.
+    if !(first && side.kind == SideKind::Plant) {
+        let ids = peer_cyclic(side.kind);
+        let clean = ids.iter().all(|id| raw.input.iter().filter(|f| f.frame.id() == *id).count() == 1);
+        if !clean {
+            return Some(Anomaly::PeerFrames);
+        }
+    }
+    None
+}
+
+/// Replays `node` against the frames of `source`, comparing with `comparator`.
+/// Fails only on a malformed line or a read error.
+pub fn run<N: Node, R: BufRead>(
+    side: Side,
+    source: &mut LogSource<R>,
+    node: &mut N,
+    rule: TickRule,
+    bookkeeping: bool,
+    mut comparator: Comparator,
+) -> Result<Outcome, SourceError> {
+    let started = Instant::now();
+    let mut cutter = Cutter::new(side);
+    let mut indexer = Indexer::new(rule, side.kind);
+    let mut out: Vec<CanFrame> = Vec::with_capacity(16);
+    let mut prev: Option<u64> = None;
+    let mut ticks = 0u64;
+    let mut range: Option<(u64, u64)> = None;
+    let mut anomalies: Vec<(u64, Anomaly)> = Vec::new();
+    let mut counts: std::collections::BTreeMap<Anomaly, u64> = Default::default();
+    let mut divergent: Vec<u64> = Vec::new();
+    let mut step = |raw: RawTick, origin_ts: Timestamp, comparator: &mut Comparator| {
+        let (index, origin) = indexer.index(&raw);
+        let tick = Indexer::tick(index, prev, &raw);
+        if let Some(a) = anomaly_of(&side, &raw, index, origin, prev) {
+            *counts.entry(a).or_default() += 1;
+            if anomalies.len() < MAX_ANOMALY_TICKS {
+                anomalies.push((index, a));
+            }
+        }
+        out.clear();
+        node.tick(&tick, &raw.input, &mut out);
+        if bookkeeping {
+            // The shell's marker, as lockstep sends it.
+            let n = out.len();
+            let marker = match side.kind {
+                SideKind::Vcu => evsil_node::gate::ack_frame(index as u32, n),
+                SideKind::Plant => raw
+                    .marker
+                    .and_then(|m| evsil_node::gate::tick_frame(index as u32, n, m.tick_lockstep, m.tick_end)),
+            };
+            out.extend(marker);
+        }
+        if comparator.compare_tick(index, &raw.output, &out, origin_ts) && divergent.len() < MAX_ANOMALY_TICKS
+        {
+            divergent.push(index);
+        }
+        ticks += 1;
+        range = Some(range.map_or((index, index), |(a, _)| (a, index)));
+        prev = Some(index);
+    };
+    let mut first_ts: Option<Timestamp> = None;
+    for rec in source.by_ref() {
+        let rec = rec?;
+        let origin = *first_ts.get_or_insert(rec.ts);
+        if let Some(raw) = cutter.push(&rec) {
+            step(raw, origin, &mut comparator);
+        }
+    }
+    let log = source.stats().clone();
+    if let Some(raw) = cutter.finish() {
+        step(raw, log.first_ts.unwrap_or(Timestamp(0)), &mut comparator);
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    let mut outcome = Outcome {
+        side,
+        log,
+        cut: cutter.counts(),
+        index: indexer.counts(),
+        ticks,
+        tick_range: range,
+        comparison: comparator,
+        wall_s,
+        counters: node.counters(),
+        anomalies,
+        anomaly_counts: counts.into_iter().collect(),
+        divergent_near_anomaly: 0,
+    };
+    outcome.divergent_near_anomaly =
+        divergent.iter().filter(|t| outcome.anomaly_near(**t).is_some()).count() as u64;
+    Ok(outcome)
+}

@@ -1,0 +1,162 @@
+//! The nodes a regression replay runs, built from a scenario as the node
+//! processes build them (`evsil-ecu`, `evsil-plant`): the VCU reads
+//! `[cycle]`, `[driver]` and `[vcu]`, the plant `duration`, `[road]` and
+//! `[plant]`; paths inside are relative to the scenario file.
+//!
+//! Which scenario: `--scenario FILE`, else `scenario.toml` next to the log
+//! (what `evsil run` writes into the run directory: the resolved scenario
+//! with its overrides), else the defaults (the VCU: NEDC with the seed's
+//! calibration; the plant: the seed's vehicle on a flat road).
+
+use anyhow::{Context, Result};
+use evsil_ecu::config::{CycleConfig, DriverConfig, VcuConfig};
+use evsil_ecu::VcuNode;
+use evsil_plant::{PlantNode, PlantNodeConfig, PlantSection, RoadConfig};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Where the calibration of a replay came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ScenarioSource {
+    /// `--scenario FILE`.
+    Given(PathBuf),
+    /// `scenario.toml` next to the log.
+    NextToLog(PathBuf),
+    /// None found: the defaults.
+    Default,
+}
+
+impl ScenarioSource {
+    /// Picks the scenario for a log.
+    pub fn pick(given: Option<&Path>, log: &Path) -> Self {
+        if let Some(p) = given {
+            return Self::Given(p.to_path_buf());
+        }
+        let next = log.parent().unwrap_or(Path::new(".")).join("scenario.toml");
+        if next.is_file() {
+            Self::NextToLog(next)
+        } else {
+            Self::Default
+        }
+    }
+
+    /// The file, if any.
+    pub fn path(&self) -> Option<&Path> {
+        match self {
+            Self::Given(p) | Self::NextToLog(p) => Some(p),
+            Self::Default => None,
+        }
+    }
+
+    /// For the summary.
+    pub fn describe(&self, defaults: &str) -> String {
+        match self {
+            Self::Given(p) => p.display().to_string(),
+            Self::NextToLog(p) => format!("{} (next to the log)", p.display()),
+            Self::Default => format!("none (no scenario.toml next to the log): {defaults}"),
+        }
+    }
+}
+
+fn read(path: &Path) -> Result<(String, PathBuf)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the scenario {}", path.display()))?;
+    Ok((text, path.parent().map(Path::to_path_buf).unwrap_or_default()))
+}
+
+/// The parts of a scenario the VCU reads.
+#[derive(Debug, Default, serde::Deserialize)]
+struct VcuView {
+    #[serde(default)]
+    cycle: CycleConfig,
+    #[serde(default)]
+    driver: DriverConfig,
+    #[serde(default)]
+    vcu: VcuConfig,
+}
+
+/// The parts of a scenario the plant reads.
+#[derive(Debug, Default, serde::Deserialize)]
+struct PlantView {
+    duration: Option<f64>,
+    #[serde(default)]
+    road: RoadConfig,
+    #[serde(default)]
+    plant: PlantSection,
+}
+
+/// The VCU as `evsil-ecu` would build it from this scenario.
+pub fn vcu(source: &ScenarioSource) -> Result<VcuNode> {
+    let (mut view, dir) = match source.path() {
+        None => (VcuView::default(), PathBuf::from(".")),
+        Some(p) => {
+            let (text, dir) = read(p)?;
+            let view: VcuView =
+                toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
+            (view, dir)
+        }
+    };
+    if let Some(cp) = view.cycle.path.as_mut() {
+        if cp.is_relative() {
+            *cp = dir.join(&*cp);
+        }
+    }
+    let cycle =
+        view.cycle.load(&evsil_ecu::cycle::search::path_from_env()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    VcuNode::new(cycle, &view.driver, &view.vcu).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The plant as `evsil-plant` would build it from this scenario.
+pub fn plant(source: &ScenarioSource) -> Result<PlantNode> {
+    let (view, dir) = match source.path() {
+        None => (PlantView::default(), PathBuf::from(".")),
+        Some(p) => {
+            let (text, dir) = read(p)?;
+            let view: PlantView =
+                toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
+            (view, dir)
+        }
+    };
+    let params = view.plant.load(&dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let road = view.road.build().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut cfg = PlantNodeConfig::new(params, road);
+    if let Some(d) = view.duration.filter(|d| d.is_finite() && *d > 0.0) {
+        cfg.duration = Some(Duration::from_secs_f64(d));
+    }
+    PlantNode::new(cfg).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scenario_next_to_the_log_wins_over_defaults() -> Result<()> {
+        let dir = std::env::temp_dir().join(format!("evsil-replay-nodes-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let log = dir.join("bus.log");
+        assert_eq!(ScenarioSource::pick(None, &log), ScenarioSource::Default);
+        std::fs::write(
+            dir.join("scenario.toml"),
+            "[cycle]\nstep_kmh = 30.0\nduration_s = 2.0\n[plant]\nSOCIni = 50\n",
+        )?;
+        let src = ScenarioSource::pick(None, &log);
+        assert_eq!(src, ScenarioSource::NextToLog(dir.join("scenario.toml")));
+        let v = vcu(&src)?;
+        assert_eq!(v.vcu().cycle().end_time_s(), 2.0);
+        let p = plant(&src)?;
+        assert!((p.outputs().soc_pct - 50.0).abs() < 1e-9, "{}", p.outputs().soc_pct);
+        let given = ScenarioSource::pick(Some(Path::new("/x/y.toml")), &log);
+        assert_eq!(given.path(), Some(Path::new("/x/y.toml")));
+        let e = vcu(&given).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("cannot read the scenario /x/y.toml"), "{e}");
+        std::fs::write(dir.join("bad.toml"), "[driver]\nkpp = 1\n")?;
+        let e = vcu(&ScenarioSource::Given(dir.join("bad.toml")))
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("bad.toml") && e.contains("kpp"), "{e}");
+        std::fs::remove_dir_all(&dir)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,221 @@
+//! Reading a log for replay: candump lines in, frames with their line number
+//! and timestamp out, every oddity of the input counted.
+//!
+//! * A malformed line stops the replay with its number: a regression replay
+//!   or a rest-bus that silently skipped part of a log would be worse than
+//!   none. Fix the line or delete it.
+//! * CAN FD lines are skipped and counted (the bench carries classic CAN only).
+//! * A timestamp earlier than one before it is a warning with its line (the
+//!   first [`WARN_LINES`]), counted; the frame is still used, in file order.
+//! * Everything else (unknown IDs, error frames) is for the consumer to judge.
+
+use evsil_dbc::log::candump::{LogError, Reader};
+use evsil_dbc::{CanFrame, Timestamp};
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+
+/// Lines with a backwards timestamp warned about one by one; the rest are counted.
+pub const WARN_LINES: usize = 5;
+
+/// One frame of the log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rec {
+    /// 1-based line number in the log.
+    pub line: u64,
+    /// The timestamp written in the log.
+    pub ts: Timestamp,
+    /// The frame.
+    pub frame: CanFrame,
+}
+
+/// Why a log could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// The file could not be opened.
+    #[error("cannot open the log {path}: {source}")]
+    Open {
+        /// The log.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A line that is not a candump frame.
+    #[error(
+        "{path}: line {line}: {reason}; fix or delete the line (expected the candump -l format, \
+         `(1436509052.249713) vcan0 123#DEADBEEF`; convert ASC/BLF logs with scripts/logconv.py)"
+    )]
+    Malformed {
+        /// The log.
+        path: PathBuf,
+        /// 1-based line number.
+        line: u64,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Reading failed part-way.
+    #[error("{path}: reading failed after line {line}: {source}")]
+    Io {
+        /// The log.
+        path: PathBuf,
+        /// Lines read before the failure.
+        line: u64,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// What reading the log found, besides the frames.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct LogStats {
+    /// Lines read (blank ones included).
+    pub lines: u64,
+    /// Frames delivered.
+    pub frames: u64,
+    /// CAN FD lines skipped.
+    pub fd_skipped: u64,
+    /// Frames whose timestamp is earlier than an earlier line's.
+    pub backwards: u64,
+    /// The first few of them: line number and how far back, in microseconds.
+    pub backwards_lines: Vec<(u64, u64)>,
+    /// Timestamp of the first frame.
+    pub first_ts: Option<Timestamp>,
+    /// Latest timestamp seen.
+    pub last_ts: Option<Timestamp>,
+}
+
+impl LogStats {
+    /// Seconds from the first frame to the latest timestamp.
+    pub fn span_s(&self) -> f64 {
+        match (self.first_ts, self.last_ts) {
+            (Some(a), Some(b)) => b.0.saturating_sub(a.0) as f64 / 1e9,
+            _ => 0.0,
+        }
+    }
+}
+
+/// The frames of a candump log, in file order.
+#[derive(Debug)]
+pub struct LogSource<R> {
+    reader: Reader<R>,
+    path: PathBuf,
+    stats: LogStats,
+    failed: bool,
+}
+
+impl LogSource<std::io::BufReader<std::fs::File>> {
+    /// Opens a log file.
+    pub fn open(path: &Path) -> Result<Self, SourceError> {
+        let reader =
+            Reader::open(path).map_err(|source| SourceError::Open { path: path.to_path_buf(), source })?;
+        Ok(Self::new(reader, path))
+    }
+}
+
+impl<R: BufRead> LogSource<R> {
+    /// Reads from any reader; `path` names it in messages.
+    pub fn new(reader: Reader<R>, path: &Path) -> Self {
+        Self { reader, path: path.to_path_buf(), stats: LogStats::default(), failed: false }
+    }
+
+    /// What has been read so far.
+    pub fn stats(&self) -> &LogStats {
+        &self.stats
+    }
+
+    fn note_time(&mut self, line: u64, ts: Timestamp) {
+        let s = &mut self.stats;
+        s.first_ts.get_or_insert(ts);
+        match s.last_ts {
+            Some(last) if ts < last => {
+                s.backwards += 1;
+                let back_us = (last.0 - ts.0) / 1000;
+                if s.backwards_lines.len() < WARN_LINES {
+                    s.backwards_lines.push((line, back_us));
+                    tracing::warn!(
+                        "{}: line {line}: timestamp {:.6} is {back_us} us before an earlier line's; \
+                         the frame is used in file order",
+                        self.path.display(),
+                        ts.as_secs_f64()
+                    );
+                } else if s.backwards as usize == WARN_LINES + 1 {
+                    tracing::warn!(
+                        "{}: more timestamps go backwards (counted, not shown)",
+                        self.path.display()
+                    );
+                }
+            }
+            _ => s.last_ts = Some(ts),
+        }
+    }
+}
+
+impl<R: BufRead> Iterator for LogSource<R> {
+    type Item = Result<Rec, SourceError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        loop {
+            let item = self.reader.next();
+            self.stats.lines = self.reader.lines_read();
+            match item? {
+                Ok(r) => {
+                    let line = self.reader.lines_read();
+                    self.note_time(line, r.timestamp);
+                    self.stats.frames += 1;
+                    return Some(Ok(Rec { line, ts: r.timestamp, frame: r.frame }));
+                }
+                Err(LogError::Unsupported { .. }) => self.stats.fd_skipped += 1,
+                Err(LogError::Line { line, reason }) => {
+                    self.failed = true;
+                    return Some(Err(SourceError::Malformed { path: self.path.clone(), line, reason }));
+                }
+                Err(LogError::Io(source)) => {
+                    self.failed = true;
+                    let line = self.reader.lines_read();
+                    return Some(Err(SourceError::Io { path: self.path.clone(), line, source }));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn source(text: &str) -> LogSource<&[u8]> {
+        LogSource::new(Reader::new(text.as_bytes()), Path::new("test.log"))
+    }
+
+    #[test]
+    fn numbers_frames_and_counts_fd_and_backwards_time() -> Result<(), SourceError> {
+        let mut s = source(
+            "(1.000000) vcan0 120#01\n\n(1.010000) vcan0 123##0112\n(0.990000) vcan0 130#02\n(1.020000) vcan0 140#\n",
+        );
+        let recs: Vec<Rec> = s.by_ref().collect::<Result<_, _>>()?;
+        assert_eq!(recs.iter().map(|r| r.line).collect::<Vec<_>>(), vec![1, 4, 5]);
+        let st = s.stats();
+        assert_eq!((st.lines, st.frames, st.fd_skipped, st.backwards), (5, 3, 1, 1));
+        assert_eq!(st.backwards_lines, vec![(4, 10_000)]);
+        assert_eq!(st.first_ts, Some(Timestamp(1_000_000_000)));
+        assert_eq!(st.last_ts, Some(Timestamp(1_020_000_000)));
+        assert!((st.span_s() - 0.02).abs() < 1e-12);
+        Ok(())
+    }
+
+    #[test]
+    fn a_malformed_line_stops_with_its_number() {
+        let mut s = source("(1.0) vcan0 120#01\n(1.1) vcan0 12#01\n(1.2) vcan0 120#01\n");
+        assert!(matches!(s.next(), Some(Ok(_))));
+        match s.next() {
+            Some(Err(e @ SourceError::Malformed { line: 2, .. })) => {
+                let m = e.to_string();
+                assert!(m.contains("test.log: line 2: ") && m.contains("3 for standard"), "{m}");
+            }
+            other => panic!("expected a line-2 error, got {other:?}"),
+        }
+        assert!(s.next().is_none(), "reading stops after the error");
+    }
+}
