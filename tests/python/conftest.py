@@ -146,3 +146,13 @@ def wait_until(pred, timeout: float = 5.0, step: float = 0.01) -> bool:
             return True
         time.sleep(step)
     return pred()
+
+
+# -- the evsil_harness package (tests/python/evsil_harness): fixtures and the figures summary ---------
+import sys as _sys  # noqa: E402
+
+_HERE = str(pathlib.Path(__file__).resolve().parent)
+if _HERE not in _sys.path:
+    _sys.path.insert(0, _HERE)
+
+from evsil_harness.fixtures import bench, bench_db, bench_transport, pytest_terminal_summary  # noqa: E402,F401

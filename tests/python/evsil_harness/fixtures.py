@@ -1,0 +1,91 @@
+"""pytest fixtures and hooks of the harness (imported by tests/python/conftest.py).
+
+* ``bench``: a factory, ``b = bench(topology="gateway", scenario={...})``, that
+  starts a :class:`~evsil_harness.bench.Bench` in a folder of the test's
+  ``tmp_path`` and always stops it at teardown, also when the test fails;
+* ``bench_db``: the cantools database of ``dbc/evsil.dbc``;
+* ``bench_transport``: skips unless the chosen transport can run here (UDP
+  needs the private namespace of scripts/netns-run; socketcan needs vcan0/vcan1);
+* :func:`run_scenario`: a module-scoped run with :func:`~evsil_harness.measure.retry_on_stall`;
+* a terminal summary listing every measured figure.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from . import measure
+from .bench import Bench, load_db
+from .udpbus import in_private_netns, socketcan_available
+
+
+def transport_skip_reason(topology: str = "gateway") -> str | None:
+    transport = os.environ.get("EVSIL_TEST_TRANSPORT", "udp")
+    if transport == "socketcan":
+        need = ["vcan0", "vcan1"] if topology == "gateway" else ["vcan0"]
+        missing = [i for i in need if not socketcan_available(i)]
+        if missing:
+            return f"{', '.join(missing)} missing: scripts/vcan-up.sh {' '.join(need)}"
+        return None
+    if not in_private_netns():
+        return ("not inside a private network namespace: the bench's UDP buses must never reach a real "
+                "interface; run the suite with scripts/netns-run")
+    return None
+
+
+@pytest.fixture
+def bench_transport():
+    reason = transport_skip_reason()
+    if reason:
+        pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def bench_db():
+    return load_db()
+
+
+@pytest.fixture
+def bench(tmp_path, bench_transport):
+    """``bench(**Bench kwargs) -> Bench`` (started); every bench made is stopped at teardown."""
+    made: list[Bench] = []
+
+    def make(**kw) -> Bench:
+        b = Bench(tmp_path / f"bench{len(made) + 1}", **kw)
+        made.append(b)
+        return b.start()
+
+    yield make
+    for b in made:
+        b.stop()
+
+
+def run_scenario(tmp_path_factory, name: str, drive, analyze, attempts: int = 3, **bench_kw):
+    """Runs ``drive(bench)`` on a fresh bench, stops it, returns ``analyze(bench, drive's result)``.
+
+    Repeated (at most ``attempts`` times) when the analysis raises
+    :class:`~evsil_harness.measure.PlatformStall`. Skips when the transport is
+    not available. Logs of every attempt stay in ``<basetemp>/<name>-<n>``.
+    """
+    reason = transport_skip_reason(bench_kw.get("topology", "direct"))
+    if reason:
+        pytest.skip(reason)
+
+    def attempt(a: int):
+        b = Bench(tmp_path_factory.mktemp(f"{name}-{a}", numbered=False), **bench_kw)
+        with b:
+            info = drive(b)
+        return analyze(b, info)
+
+    return measure.retry_on_stall(attempt, attempts)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if not measure.FIGURES:
+        return
+    terminalreporter.section("evsil fault campaign: measured figures")
+    for test, fig in measure.FIGURES:
+        mark = "ok " if fig.ok() else "MISS"
+        terminalreporter.write_line(f"{mark} {test}: {fig}")

@@ -1,0 +1,189 @@
+"""Reaction times from the recorders' kernel time stamps, and the checks behind each requirement.
+
+Every figure is a difference of two time stamps in one recorder's log (the
+kernel's receive times): the cause (e.g. the last valid ``MCU_State`` the VCU
+could see) and the effect (the first ``VCU_MotorCmd`` with zero torque). Python
+is never between the two.
+
+Platform stalls. The bench runs on wall-clock time; when the machine does not
+run a node on time (a whole-VM stall, a CPU-starved receive thread), the node's
+frames leave its 10 ms grid. :func:`check_on_grid` looks at the reacting
+node's own frames over the measured interval: if one is more than
+``GRID_TOLERANCE_S`` late or a tick is missing, the measurement says nothing
+about the control software and :class:`PlatformStall` is raised, so that
+:func:`retry_on_stall` repeats the scenario. The limits themselves (40 ms, ...)
+are never widened.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import statistics
+import time
+from typing import Callable
+
+from .canlog import Log, Record
+
+TICK_S = 0.010
+#: A node frame later than this after its grid slot means the node did not run on time.
+GRID_TOLERANCE_S = 0.004
+PHASE_S = {"plant": 0.0, "vcu": 0.005}
+#: The periodic frame that marks each node's ticks.
+TICK_MESSAGE = {"plant": "MCU_State", "vcu": "VCU_Status"}
+
+
+class PlatformStall(AssertionError):
+    """The bench itself missed real time during a measurement (not a finding about the node under test)."""
+
+
+@dataclasses.dataclass
+class Figure:
+    """One measured value and its requirement."""
+
+    name: str
+    value: float
+    unit: str = "ms"
+    limit: float | None = None
+    op: str = "<="
+    detail: str = ""
+
+    def ok(self) -> bool:
+        if self.limit is None:
+            return True
+        return {"<=": self.value <= self.limit, ">=": self.value >= self.limit, "==": self.value == self.limit,
+                "<": self.value < self.limit}[self.op]
+
+    def __str__(self) -> str:
+        lim = "" if self.limit is None else f" (requirement {self.op} {self.limit:g} {self.unit})"
+        return f"{self.name}: {self.value:.3f} {self.unit}{lim}{'; ' + self.detail if self.detail else ''}"
+
+
+#: Figures measured in this pytest session (printed at the end, appended to $EVSIL_FAULT_FIGURES).
+FIGURES: list[tuple[str, Figure]] = []
+
+
+def record(test: str, fig: Figure) -> Figure:
+    FIGURES.append((test, fig))
+    print(fig)
+    path = os.environ.get("EVSIL_FAULT_FIGURES")
+    if path:
+        with open(path, "a") as f:
+            f.write(json.dumps({"test": test, **dataclasses.asdict(fig), "time": time.time()}) + "\n")
+    return fig
+
+
+def require(test: str, fig: Figure) -> Figure:
+    """Records the figure and fails, with the measured value, when it misses its requirement."""
+    record(test, fig)
+    if not fig.ok():
+        raise AssertionError(f"requirement missed: {fig}")
+    return fig
+
+
+# -- grid --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """A node's tick grid in wall-clock time: slot k starts at ``t0 + phase + k * 10 ms``.
+
+    A frame belongs to the slot it follows by less than 8 ms (up to 2 ms early
+    is tolerated: the fitted phase is approximate).
+    """
+
+    t0: float
+    phase: float
+
+    def slot(self, t: float) -> int:
+        return int((t - self.t0 - self.phase + 0.002) // TICK_S)
+
+    def lateness(self, t: float) -> float:
+        return (t - self.t0 - self.phase) - self.slot(t) * TICK_S
+
+
+def grid_of(log: Log, node: str, t0: float) -> Grid:
+    """The node's grid, with the phase fitted to its own frames (the median offset, robust to stalls).
+
+    ``t0`` (tick 0 in wall-clock time) is known to some microseconds from the
+    start; fitting absorbs that error and the send latency.
+    """
+    base = PHASE_S[node]
+    rs = log.of(TICK_MESSAGE[node])
+    if not rs:
+        return Grid(t0, base)
+    off = sorted(((r.t - t0 - base + 0.005) % TICK_S) - 0.005 for r in rs[: min(len(rs), 400)])
+    return Grid(t0, base + off[len(off) // 2] - 0.0005)
+
+
+def check_on_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float, what: str) -> None:
+    """Raises :class:`PlatformStall` if ``node`` ticked late or skipped a tick in [t_from, t_to]."""
+    rs = log.of(TICK_MESSAGE[node], after=t_from - 1e-6, before=t_to + 1e-6)
+    problems = []
+    prev = None
+    for r in rs:
+        k, late = grid.slot(r.t), grid.lateness(r.t)
+        if late > GRID_TOLERANCE_S:
+            problems.append(f"slot {k} {late * 1e3:.1f} ms late")
+        if prev is not None and k > prev + 1:
+            problems.append(f"slots {prev + 1}..{k - 1} missing")
+        prev = k
+    if problems:
+        raise PlatformStall(f"{what}: the {node} did not run on time between {t_from:.3f} and {t_to:.3f} "
+                            f"({'; '.join(problems[:6])}): the bench missed real time, not a finding")
+
+
+def retry_on_stall(run: Callable[[int], object], attempts: int = 3):
+    """Runs ``run(attempt)`` until it does not raise :class:`PlatformStall` (at most ``attempts`` times)."""
+    stalls = []
+    for a in range(1, attempts + 1):
+        try:
+            return run(a)
+        except PlatformStall as e:
+            stalls.append(f"attempt {a}: {e}")
+            print(f"platform stall, repeating the scenario: {e}")
+    raise AssertionError("the bench missed real time in every attempt, the requirement could not be measured:\n"
+                         + "\n".join(stalls))
+
+
+# -- helpers for the required reactions ----------------------------------------------------------------
+def valid(r: Record) -> bool:
+    return r.e2e_ok is not False
+
+
+def last_valid(log: Log, names: list[str], before: float, after: float | None = None) -> Record | None:
+    """The latest E2E-valid frame of any of ``names`` before ``before``."""
+    cands = [log.last(n, valid, before=before, after=after) for n in names]
+    cands = [c for c in cands if c is not None]
+    return max(cands, key=lambda r: r.t) if cands else None
+
+
+def first_valid(log: Log, names: list[str], after: float) -> Record | None:
+    cands = [log.first(n, valid, after=after) for n in names]
+    cands = [c for c in cands if c is not None]
+    return min(cands, key=lambda r: r.t) if cands else None
+
+
+def ms(a: float, b: float) -> float:
+    return (b - a) * 1e3
+
+
+def vcu_safe(r: Record) -> bool:
+    return r["MotorMode"] == "SAFE_OFF" and abs(r["MotorTorqueReq"]) < 1e-9
+
+
+def summarize(values: list[float]) -> str:
+    if not values:
+        return "-"
+    return f"min {min(values):.2f} / median {statistics.median(values):.2f} / max {max(values):.2f}"
+
+
+def summary_table(path: str | pathlib.Path) -> str:
+    """min/median/max per figure over every run appended to a figures file."""
+    rows: dict[str, list[float]] = {}
+    units: dict[str, str] = {}
+    for ln in pathlib.Path(path).read_text().splitlines():
+        d = json.loads(ln)
+        rows.setdefault(d["name"], []).append(d["value"])
+        units[d["name"]] = d["unit"]
+    return "\n".join(f"{name} [{units[name]}]: {summarize(v)} (n={len(v)})" for name, v in sorted(rows.items()))

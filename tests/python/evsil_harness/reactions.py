@@ -1,0 +1,164 @@
+"""The required reactions, measured from a finished bench's logs.
+
+Each function takes a stopped :class:`~evsil_harness.bench.Bench` and the
+wall-clock time the fault began, and returns what it measured (a
+:class:`types.SimpleNamespace`). Times are kernel receive times of one
+recorder; the reacting node's own frames are checked to be on its tick grid
+over the measured interval (else :class:`~evsil_harness.measure.PlatformStall`).
+"""
+
+from __future__ import annotations
+
+import types
+
+from . import e2e
+from .bench import Bench
+from .canlog import Log, Record
+from .measure import Grid, PlatformStall, check_on_grid, first_valid, grid_of, last_valid, ms, valid, vcu_safe
+
+PLANT_MESSAGES = ("MCU_State", "BMS_State", "ESC_State")
+FLAG_OF = {"MCU_State": "FaultMcuTimeout", "BMS_State": "FaultBmsTimeout", "ESC_State": "FaultEscTimeout"}
+
+
+def _require(rec: Record | None, what: str, log: Log, name: str) -> Record:
+    if rec is None:
+        raise AssertionError(f"{what} not found in {log.path}; the last {name} frames:\n{log.tail(name, 8)}")
+    return rec
+
+
+def clean_cycles(log: Log, statuses: list[Record]) -> list[bool]:
+    """For each VCU tick (its ``VCU_Status``), whether the interval before it was a clean cycle for the VCU:
+    each plant message delivered a valid frame and none was rejected."""
+    out = []
+    for prev, cur in zip(statuses, statuses[1:]):
+        ok = True
+        for n in PLANT_MESSAGES:
+            rs = log.of(n, after=prev.t, before=cur.t)
+            if not rs or not all(valid(r) for r in rs):
+                ok = False
+        out.append(ok)
+    return out
+
+
+def predicted_timeout_cycles(log: Log, statuses: list[Record], timeout_cycles: int = 3) -> int:
+    """The VCU's ``timeout_cycles`` counter as the log shows it: per plant message, the VCU ticks
+    that ended a third (or later) consecutive interval without a valid frame of it."""
+    total = 0
+    for n in PLANT_MESSAGES:
+        streak = 0
+        for prev, cur in zip(statuses, statuses[1:]):
+            if any(valid(r) for r in log.of(n, after=prev.t, before=cur.t)):
+                streak = 0
+            else:
+                streak += 1
+                if streak >= timeout_cycles:
+                    total += 1
+    return total
+
+
+def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_MESSAGES,
+                                         recovery_cycles: int = 10, ramp_s: float = 1.0):
+    """Plant frames missing: zero torque within the limit, SAFE, flags, recovery, ramp-in. On the VCU's bus."""
+    log = b.log("vcu")
+    grid = grid_of(log, "vcu", b.t0)
+    react = _require(log.first("VCU_MotorCmd", vcu_safe, after=t_fault), "no zero-torque SAFE_OFF command after the fault",
+                     log, "VCU_MotorCmd")
+    last = _require(last_valid(log, list(names), before=react.t), "no valid plant frame before the reaction", log,
+                    names[0])
+    check_on_grid(log, "vcu", grid, last.t, react.t, "VCU reaction to missing plant frames")
+    status = _require(log.first("VCU_Status", lambda r: r["VcuState"] == "SAFE", after=t_fault),
+                      "no VCU_Status SAFE after the fault", log, "VCU_Status")
+    back = _require(first_valid(log, list(names), after=react.t), "the plant frames never came back", log, names[0])
+    # Recovery: the VCU ticks from the one that got the first returned frame.
+    sts = log.of("VCU_Status", after=back.t - 1e-6)
+    prev = log.last("VCU_Status", before=back.t)
+    clean = clean_cycles(log, ([prev] if prev else []) + sts)
+    streak, predicted = 0, None
+    for i, c in enumerate(clean):
+        streak = streak + 1 if c else 0
+        if streak >= recovery_cycles:
+            predicted = i
+            break
+    actual = next((i for i, s in enumerate(sts) if s["VcuState"] != "SAFE"), None)
+    degraded = sts[actual] if actual is not None else None
+    # Ramp-in: the torque limit rises from 0 to 100 % over ramp_s after the transition, so no request may
+    # exceed that envelope (times the drive capability the MCU publishes); a step would.
+    ramp, excess, t_max = [], [], None
+    if degraded is not None:
+        mcu = log.last("MCU_State", valid, before=degraded.t)
+        t_max = mcu["MotorTorqueMaxDrive"] if mcu is not None else 295.0
+        k0 = grid.slot(degraded.t)
+        for c in log.of("VCU_MotorCmd", after=degraded.t - 0.004, before=degraded.t + ramp_s):
+            n = grid.slot(c.t) - k0
+            envelope = t_max * min(1.0, n * 0.010 / ramp_s)
+            ramp.append(c["MotorTorqueReq"])
+            excess.append(c["MotorTorqueReq"] - envelope)
+    timeouts = predicted_timeout_cycles(log, log.of("VCU_Status"))
+    return types.SimpleNamespace(
+        last=last, react=react, status=status, back=back, degraded=degraded,
+        reaction_ms=ms(last.t, react.t), state_ms=ms(last.t, status.t),
+        flags={f: status[f] for f in ("FaultMcuTimeout", "FaultBmsTimeout", "FaultEscTimeout", "FaultE2eCrc",
+                                      "FaultE2eSequence")},
+        recovery_cycles=None if actual is None else actual + 1,
+        predicted_cycles=None if predicted is None else predicted + 1,
+        ramp=ramp, ramp_max_excess=max(excess) if excess else None, ramp_peak=max(ramp) if ramp else None,
+        t_max=t_max, grid=grid, log=log, predicted_timeouts=timeouts,
+    )
+
+
+def mcu_reaction_to_missing_commands(b: Bench, t_fault: float):
+    """VCU commands missing: safe torque off within the limit. On the plant's bus."""
+    log = b.log("plant")
+    grid = grid_of(log, "plant", b.t0)
+    sto = _require(log.first("MCU_State", lambda r: r["McuState"] == "SAFE_TORQUE_OFF", after=t_fault),
+                   "no MCU_State SAFE_TORQUE_OFF after the fault", log, "MCU_State")
+    last = _require(log.last("VCU_MotorCmd", valid, before=sto.t), "no valid VCU_MotorCmd before the reaction", log,
+                    "VCU_MotorCmd")
+    check_on_grid(log, "plant", grid, last.t, sto.t, "MCU reaction to missing commands")
+    return types.SimpleNamespace(last=last, sto=sto, reaction_ms=ms(last.t, sto.t), grid=grid, log=log)
+
+
+def plant_follows_commands(log: Log, after: float, before: float | None = None, tol_nm: float = 0.5):
+    """For every MCU_State in RUN after ``after``: MotorTorque is the last valid command's torque before it,
+    clamped to the capability the MCU published the tick before (motor torque resolution 0.5 Nm).
+
+    Returns (checked, mismatches).
+    """
+    checked, bad = 0, []
+    prev_mcu = None
+    for m in log.of("MCU_State", after=after, before=before):
+        if not valid(m):
+            continue
+        if m["McuState"] == "RUN" and prev_mcu is not None:
+            cmd = log.last("VCU_MotorCmd", valid, before=m.t)
+            if cmd is not None and cmd["MotorMode"] in ("DRIVE", "REGEN"):
+                want = min(max(cmd["MotorTorqueReq"], -prev_mcu["MotorTorqueMaxRegen"] - 2.0),
+                           prev_mcu["MotorTorqueMaxDrive"] + 2.0)
+                checked += 1
+                if abs(m["MotorTorque"] - want) > tol_nm + 2.0 * (abs(want) >= prev_mcu["MotorTorqueMaxDrive"]):
+                    bad.append((m, cmd))
+        prev_mcu = m
+    return checked, bad
+
+
+def e2e_prediction(log: Log, message: str, reset_after_timeout: bool = False) -> dict:
+    """What an E2E checker (the Rust one, modelled in :class:`e2e.Checker`) concludes over a message's
+    frames in this log's order: counts per status."""
+    msg = log.records[0]._db.get_message_by_name(message) if log.records else None
+    if msg is None:
+        return {}
+    chk = e2e.Checker(msg.frame_id, msg.length)
+    for r in log.of(message):
+        chk.check(r.data)
+    return {s.value: n for s, n in chk.counts.items()}
+
+
+def stall_gap(log: Log, node_message: str, t_from: float, t_to: float, limit_s: float = 0.025) -> float:
+    """The largest gap (s) between a node's consecutive frames of ``node_message`` in the window."""
+    rs = log.of(node_message, after=t_from, before=t_to)
+    gaps = [b.t - a.t for a, b in zip(rs, rs[1:])]
+    return max(gaps) if gaps else 0.0
+
+
+__all__ = ["Grid", "PlatformStall", "clean_cycles", "vcu_reaction_to_missing_plant_frames",
+           "mcu_reaction_to_missing_commands", "plant_follows_commands", "e2e_prediction", "stall_gap"]
