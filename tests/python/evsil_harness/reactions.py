@@ -118,24 +118,73 @@ def mcu_reaction_to_missing_commands(b: Bench, t_fault: float):
     return types.SimpleNamespace(last=last, sto=sto, reaction_ms=ms(last.t, sto.t), grid=grid, log=log)
 
 
-def plant_follows_commands(log: Log, after: float, before: float | None = None, tol_nm: float = 0.5):
-    """For every MCU_State in RUN after ``after``: MotorTorque is the last valid command's torque before it,
-    clamped to the capability the MCU published the tick before (motor torque resolution 0.5 Nm).
+def plant_cycles(log: Log) -> list[tuple[Record, str]]:
+    """Each plant tick (its ``MCU_State``) with what the interval before it brought of ``VCU_MotorCmd``,
+    classified in bus order by a model of the plant's checker (no reset after a timeout, as the plant
+    does): "seq" (a repeated or out-of-sequence frame), "valid" (a valid frame, no sequence error), "none"."""
+    db = log.records[0]._db if log.records else None
+    if db is None:
+        return []
+    msg = db.get_message_by_name("VCU_MotorCmd")
+    chk = e2e.Checker(msg.frame_id, msg.length)
+    status = {id(r): chk.check(r.data) for r in log.of("VCU_MotorCmd")}
+    out = []
+    mcus = log.of("MCU_State")
+    for prev, cur in zip(mcus, mcus[1:]):
+        got = [status[id(r)] for r in log.of("VCU_MotorCmd", after=prev.t, before=cur.t)]
+        if any(g in (e2e.Status.REPEATED, e2e.Status.WRONG_SEQUENCE) for g in got):
+            out.append((cur, "seq"))
+        elif e2e.Status.OK in got:
+            out.append((cur, "valid"))
+        else:
+            out.append((cur, "none"))
+    return out
 
-    Returns (checked, mismatches).
+
+def mcu_resume(log: Log, sto_t: float, resume_cycles: int = 2):
+    """After safe torque off at ``sto_t``: (actual, predicted) plant ticks from the first valid command back
+    to the tick where the MCU left SAFE_TORQUE_OFF, and that first tick's record."""
+    cyc = [(m, c) for m, c in plant_cycles(log) if m.t > sto_t]
+    first = next((i for i, (_, c) in enumerate(cyc) if c == "valid"), None)
+    if first is None:
+        return None, None, None
+    streak, predicted = 0, None
+    for i, (_, c) in enumerate(cyc):
+        streak = streak + 1 if c == "valid" else 0
+        if streak >= resume_cycles:
+            predicted = i
+            break
+    actual = next((i for i, (m, _) in enumerate(cyc) if m["McuState"] != "SAFE_TORQUE_OFF"), None)
+    if actual is None:
+        return None, None if predicted is None else predicted - first + 1, None
+    return actual - first + 1, None if predicted is None else predicted - first + 1, cyc[actual][0]
+
+
+def plant_follows_commands(log: Log, after: float, before: float | None = None, tol_nm: float = 0.5):
+    """For every MCU_State not in SAFE_TORQUE_OFF after ``after``: MotorTorque is what the last valid
+    command before it asks for (DRIVE/REGEN: its torque, clamped to the capability the MCU published
+    the tick before; STANDBY/SAFE_OFF: zero). Motor torque resolution 0.5 Nm.
+
+    Returns (checked, mismatches as (MCU_State, VCU_MotorCmd) pairs).
     """
     checked, bad = 0, []
     prev_mcu = None
     for m in log.of("MCU_State", after=after, before=before):
         if not valid(m):
             continue
-        if m["McuState"] == "RUN" and prev_mcu is not None:
+        if m["McuState"] in ("RUN", "STANDBY") and prev_mcu is not None:
             cmd = log.last("VCU_MotorCmd", valid, before=m.t)
-            if cmd is not None and cmd["MotorMode"] in ("DRIVE", "REGEN"):
-                want = min(max(cmd["MotorTorqueReq"], -prev_mcu["MotorTorqueMaxRegen"] - 2.0),
-                           prev_mcu["MotorTorqueMaxDrive"] + 2.0)
+            if cmd is not None:
+                at_limit = False
+                if cmd["MotorMode"] in ("DRIVE", "REGEN"):
+                    lo, hi = -prev_mcu["MotorTorqueMaxRegen"], prev_mcu["MotorTorqueMaxDrive"]
+                    want = min(max(cmd["MotorTorqueReq"], lo), hi)
+                    at_limit = not lo + 2.0 < cmd["MotorTorqueReq"] < hi - 2.0
+                else:
+                    want = 0.0
                 checked += 1
-                if abs(m["MotorTorque"] - want) > tol_nm + 2.0 * (abs(want) >= prev_mcu["MotorTorqueMaxDrive"]):
+                # At the capability the MCU may deliver up to one capability LSB (2 Nm) more than it published.
+                if abs(m["MotorTorque"] - want) > tol_nm + (2.0 if at_limit else 0.0):
                     bad.append((m, cmd))
         prev_mcu = m
     return checked, bad
