@@ -279,6 +279,12 @@ console_pid=$!
 fs=9p
 [ "$virtiofs" = no ] || fs=virtio-fs
 echo "vm-test: booting $(basename "$kernel") (qemu TCG, $cpus CPU, $memory, $fs, timeout ${timeout_s} s)" >&2
+stop_vm() {
+  kill -TERM -- "-$vm_pid" 2>/dev/null || true
+  sleep 2
+  kill -KILL -- "-$vm_pid" 2>/dev/null || true
+}
+
 t_boot0=$(now)
 # timeout(1) puts itself and everything below it (vng, virtme-run, qemu) in a
 # process group of its own; we signal that whole group on timeout or Ctrl-C.
@@ -286,12 +292,9 @@ PATH="$venv/bin:$PATH" timeout --kill-after=15 "$timeout_s" \
   vng "${vng_args[@]}" -- "bash $(printf %q "$REPO/scripts/vm/guest.sh") $(printf %q "$run")" \
   <"/dev/null" >"$run/out.fifo" 2>"$run/console.fifo" &
 vm_pid=$!
-
-stop_vm() {
-  kill -TERM -- "-$vm_pid" 2>/dev/null || true
-  sleep 2
-  kill -KILL -- "-$vm_pid" 2>/dev/null || true
-}
+watchdog_pid=""
+trap 'echo "vm-test: interrupted, stopping the VM" >&2; [ -z "$watchdog_pid" ] || kill "$watchdog_pid" 2>/dev/null
+  stop_vm; wait; exit 130' INT TERM HUP
 
 # A guest that never reaches the command (a kernel that does not boot, a
 # hung init) is given up on early rather than at the overall timeout.
@@ -307,7 +310,6 @@ stop_vm() {
   done
 ) &
 watchdog_pid=$!
-trap 'echo "vm-test: interrupted, stopping the VM" >&2; kill "$watchdog_pid" 2>/dev/null; stop_vm; wait; exit 130' INT TERM HUP
 
 set +e
 wait "$vm_pid"
@@ -315,8 +317,15 @@ vm_status=$?
 set -e
 trap - INT TERM HUP
 kill "$watchdog_pid" 2>/dev/null || true
-# Nothing of the VM may outlive us (qemu ignores nothing, but be sure).
+# Nothing of the VM may outlive us, not even a helper that ignored SIGTERM.
 kill -KILL -- "-$vm_pid" 2>/dev/null || true
+# The copiers end when the last writer of their FIFO is gone; should one
+# have escaped the process group, give up on them after 10 s rather than hang.
+for _ in $(seq 100); do
+  kill -0 "$out_pid" 2>/dev/null || kill -0 "$console_pid" 2>/dev/null || break
+  sleep 0.1
+done
+kill "$out_pid" "$console_pid" 2>/dev/null || true
 wait "$out_pid" "$console_pid" 2>/dev/null || true
 t_end=$(now)
 
