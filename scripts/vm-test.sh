@@ -293,7 +293,7 @@ PATH="$venv/bin:$PATH" timeout --kill-after=15 "$timeout_s" \
   <"/dev/null" >"$run/out.fifo" 2>"$run/console.fifo" &
 vm_pid=$!
 watchdog_pid=""
-trap 'echo "vm-test: interrupted, stopping the VM" >&2; [ -z "$watchdog_pid" ] || kill "$watchdog_pid" 2>/dev/null
+trap 'echo "vm-test: interrupted, stopping the VM (logs kept in $run)" >&2; [ -z "$watchdog_pid" ] || kill "$watchdog_pid" 2>/dev/null
   stop_vm; wait; exit 130' INT TERM HUP
 
 # A guest that never reaches the command (a kernel that does not boot, a
