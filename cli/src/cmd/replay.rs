@@ -270,7 +270,7 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
         print!("{}", summary::text(&outcome, &ctx));
     }
     if let Some(report) = &a.report {
-        let plots = draw_plots(&outcome, report, |c| run_pass(c), &side, &opts)?;
+        let plots = draw_plots(&outcome, report, run_pass, &side, &opts)?;
         let md = summary::markdown(&outcome, &ctx, &plots);
         std::fs::write(report, md)
             .with_context(|| format!("cannot write the report {}", report.display()))?;

@@ -29,7 +29,8 @@
 //!    else the index step times 10 ms, at most 50 ms (the real-time shell's
 //!    cap); `frames_sent` and `frames_received` are the node's frames logged
 //!    before this tick and the input frames logged up to it, as the shells
-//!    count them; `deadline_misses = 0` (a log does not show them).
+//!    count them; `deadline_misses` the ticks skipped so far (index steps
+//!    beyond one: what the real-time shell counts; 0 in lockstep).
 //!
 //! In lockstep this reproduces exactly what each node received; in real time
 //! it is what the recorder saw, which differs from what a node saw where a
@@ -140,6 +141,9 @@ pub enum Ignored {
     RecorderAck,
     /// The VCU's lockstep announcement before the first tick.
     Handshake,
+    /// A remote request for one of the node's own messages (a tester's; the
+    /// node sends no remote frames and does not receive its own IDs).
+    OwnRemote,
 }
 
 /// Classifies one frame for `side`.
@@ -157,6 +161,9 @@ pub fn classify(side: &Side, frame: &evsil_dbc::CanFrame) -> Class {
         return Class::Ignored(Ignored::Handshake);
     }
     if side.sends(def) {
+        if frame.kind() == FrameKind::Remote {
+            return Class::Ignored(Ignored::OwnRemote);
+        }
         Class::Own(def)
     } else {
         Class::Input(def)
@@ -174,6 +181,8 @@ pub struct CutCounts {
     pub recorder_acks: u64,
     /// Lockstep announcements.
     pub handshake: u64,
+    /// Remote requests for the node's own messages.
+    pub own_remote: u64,
     /// Own frames before the first start message (the log began mid-tick).
     pub orphan_own: u64,
     /// Input frames after the last tick (nothing answered them).
@@ -251,6 +260,7 @@ impl Cutter {
                     Ignored::ErrorFrame => c.error_frames += 1,
                     Ignored::RecorderAck => c.recorder_acks += 1,
                     Ignored::Handshake => c.handshake += 1,
+                    Ignored::OwnRemote => c.own_remote += 1,
                 }
                 None
             }
@@ -422,8 +432,9 @@ impl Indexer {
         (index, origin)
     }
 
-    /// The tick context for a tick with this index (call after [`Indexer::index`]).
-    pub fn tick(index: u64, previous: Option<u64>, raw: &RawTick) -> Tick {
+    /// The tick context for a tick with this index (call after [`Indexer::index`],
+    /// `previous` being the index before it).
+    pub fn tick(&self, index: u64, previous: Option<u64>, raw: &RawTick) -> Tick {
         let dt = match previous {
             None => Duration::ZERO,
             Some(p) => {
@@ -437,7 +448,7 @@ impl Indexer {
             dt,
             frames_sent: raw.frames_sent,
             frames_received: raw.frames_received,
-            deadline_misses: 0,
+            deadline_misses: self.counts.skipped,
         }
     }
 }
@@ -583,10 +594,11 @@ mod tests {
         assert_eq!(ticks.get(2).map(|t| t.2.input.len()), Some(10), "both plant ticks");
         assert_eq!((ix.without_marker, ix.several_markers, ix.gaps, ix.skipped), (1, 2, 1, 1));
         // dt follows the index step.
-        let t = Indexer::tick(4, Some(2), &ticks[3].2);
+        let ixr = Indexer::new(TickRule::Auto, SideKind::Vcu);
+        let t = ixr.tick(4, Some(2), &ticks[3].2);
         assert_eq!((t.now, t.dt), (Duration::from_millis(40), Duration::from_millis(20)));
-        assert_eq!(Indexer::tick(100, Some(2), &ticks[3].2).dt, MAX_DT);
-        assert_eq!(Indexer::tick(0, None, &ticks[0].2).dt, Duration::ZERO);
+        assert_eq!(ixr.tick(100, Some(2), &ticks[3].2).dt, MAX_DT);
+        assert_eq!(ixr.tick(0, None, &ticks[0].2).dt, Duration::ZERO);
     }
 
     #[test]
@@ -656,5 +668,8 @@ mod tests {
         // A remote frame with a DBC ID is delivered (the node counts it as not data).
         let rtr = CanFrame::remote(defs::ESC_STATE.id, 6);
         assert_eq!(classify(&v, &rtr), Class::Input(&defs::ESC_STATE));
+        // A remote request for the node's own message is no output of it.
+        let own = CanFrame::remote(defs::VCU_MOTOR_CMD.id, 8);
+        assert_eq!(classify(&v, &own), Class::Ignored(Ignored::OwnRemote));
     }
 }

@@ -154,7 +154,7 @@ pub fn run<N: Node, R: BufRead>(
     let mut divergent: Vec<u64> = Vec::new();
     let mut step = |raw: RawTick, origin_ts: Timestamp, comparator: &mut Comparator| {
         let (index, origin) = indexer.index(&raw);
-        let tick = Indexer::tick(index, prev, &raw);
+        let tick = indexer.tick(index, prev, &raw);
         if let Some(a) = anomaly_of(&side, &raw, index, origin, prev) {
             *counts.entry(a).or_default() += 1;
             if anomalies.len() < MAX_ANOMALY_TICKS {
@@ -212,4 +212,100 @@ pub fn run<N: Node, R: BufRead>(
     outcome.divergent_near_anomaly =
         divergent.iter().filter(|t| outcome.anomaly_near(**t).is_some()).count() as u64;
     Ok(outcome)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::compare::CompareOptions;
+    use evsil_dbc::log::candump::{Reader, Writer};
+    use evsil_dbc::msg::MESSAGES;
+    use evsil_dbc::CanId;
+    use proptest::prelude::*;
+    use std::path::Path;
+
+    fn vcu() -> evsil_ecu::VcuNode {
+        match evsil_ecu::VcuNode::new(
+            evsil_ecu::DriveCycle::step(50.0, 10.0).unwrap_or_else(|e| panic!("{e}")),
+            &Default::default(),
+            &Default::default(),
+        ) {
+            Ok(n) => n,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn plant() -> evsil_plant::PlantNode {
+        match evsil_plant::PlantNode::new(evsil_plant::PlantNodeConfig::seed_default()) {
+            Ok(n) => n,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn replay_text<N: Node>(side: Side, text: &[u8], node: &mut N) -> Result<Outcome, SourceError> {
+        let mut src = LogSource::new(Reader::new(text), Path::new("garbage.log"));
+        let opts = CompareOptions { e2e: true, bookkeeping: true, ..Default::default() };
+        run(side, &mut src, node, TickRule::Auto, true, Comparator::new(&side, &opts))
+    }
+
+    /// A frame: mostly DBC IDs (the rest random), any length, sometimes remote or error.
+    fn frame() -> impl Strategy<Value = CanFrame> {
+        let ids: Vec<u16> = MESSAGES.iter().map(|d| d.id.raw() as u16).collect();
+        (0usize..ids.len() + 3, any::<u16>(), proptest::collection::vec(any::<u8>(), 0..=8), 0u8..20)
+            .prop_map(move |(pick, raw, data, kind)| {
+                let id = ids.get(pick).copied().unwrap_or(raw & 0x7FF);
+                match kind {
+                    0 => CanFrame::remote(CanId::Standard(id), data.len() as u8),
+                    1 => CanFrame::error(u32::from(raw), [0; 8]),
+                    _ => CanFrame::new(CanId::Standard(id), &data)
+                        .unwrap_or(CanFrame::remote(CanId::Standard(id), 0)),
+                }
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+        /// Random frames at random (also backwards) times: no panic, and the
+        /// counts add up.
+        #[test]
+        fn random_logs_never_panic(frames in proptest::collection::vec((frame(), 0u64..30_000_000), 0..400)) {
+            let mut w = Writer::new(Vec::new());
+            let mut t: u64 = 1_700_000_000_000_000_000;
+            for (f, dt) in &frames {
+                // Every fourth step goes back in time.
+                t = if dt % 4 == 0 { t.saturating_sub(*dt) } else { t + dt };
+                prop_assert!(w.write(Timestamp(t), "vcan0", f).is_ok());
+            }
+            let text = w.finish().unwrap_or_default();
+            for side in [Side::vcu(), Side::plant()] {
+                let o = match side.kind {
+                    SideKind::Vcu => replay_text(side, &text, &mut vcu()),
+                    SideKind::Plant => replay_text(side, &text, &mut plant()),
+                };
+                let o = match o { Ok(o) => o, Err(e) => return Err(TestCaseError::fail(e.to_string())) };
+                let starts = frames.iter().filter(|(f, _)| f.id() == side.start.id && f.is_data()).count() as u64;
+                prop_assert_eq!(o.ticks, starts);
+                prop_assert_eq!(o.log.frames, frames.len() as u64);
+                for m in &o.comparison.messages {
+                    prop_assert!(m.compared + m.missing_in_replay <= m.in_log);
+                    prop_assert!(m.in_log <= o.ticks && m.identical <= m.compared);
+                }
+                if let Some((a, b)) = o.tick_range {
+                    prop_assert!(a <= b);
+                }
+            }
+        }
+
+        /// Bytes that are not a log: a clear error with a line number, or
+        /// (blank input) no ticks; never a panic.
+        #[test]
+        fn garbage_bytes_fail_cleanly(bytes in proptest::collection::vec(any::<u8>(), 0..2000)) {
+            match replay_text(Side::vcu(), &bytes, &mut vcu()) {
+                Ok(o) => prop_assert_eq!(o.ticks, o.index.from_marker + o.index.from_time + o.index.repaired),
+                Err(SourceError::Malformed { line, .. }) => prop_assert!(line >= 1),
+                Err(e) => return Err(TestCaseError::fail(e.to_string())),
+            }
+        }
+    }
 }

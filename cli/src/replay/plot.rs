@@ -39,6 +39,21 @@ fn span(points: &[(f64, f64, f64)]) -> ((f64, f64), (f64, f64)) {
     (pad(x, 0.0), pad(y, 0.08))
 }
 
+/// CAN values hold until the next frame: draw them as steps.
+fn steps(points: &[(f64, f64, f64)], pick: fn(&(f64, f64, f64)) -> f64) -> Vec<(f64, f64)> {
+    let mut out = Vec::with_capacity(points.len() * 2);
+    for w in points.windows(2) {
+        if let [a, b] = w {
+            out.push((a.0, pick(a)));
+            out.push((b.0, pick(a)));
+        }
+    }
+    if let Some(last) = points.last() {
+        out.push((last.0, pick(last)));
+    }
+    out
+}
+
 fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     caption: &str,
@@ -71,15 +86,14 @@ where
             .draw_series(DashedLineSeries::new(vec![(t, yr.0), (t, yr.1)], 6, 6, MARK.stroke_width(1)))
             .map_err(err)?;
     }
-    let rec = chart
-        .draw_series(LineSeries::new(points.iter().map(|p| (p.0, p.1)), RECORDED.stroke_width(3)))
-        .map_err(err)?;
+    let rec =
+        chart.draw_series(LineSeries::new(steps(points, |p| p.1), RECORDED.stroke_width(3))).map_err(err)?;
     if text {
         rec.label("recorded (log)")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RECORDED.stroke_width(3)));
     }
     let rep = chart
-        .draw_series(DashedLineSeries::new(points.iter().map(|p| (p.0, p.2)), 7, 4, REPLAYED.stroke_width(2)))
+        .draw_series(DashedLineSeries::new(steps(points, |p| p.2), 7, 4, REPLAYED.stroke_width(2)))
         .map_err(err)?;
     if text {
         rep.label("replayed")

@@ -186,6 +186,12 @@ pub fn notes(o: &Outcome) -> Vec<String> {
     if c.error_frames > 0 {
         n.push(format!("{} ignored", plural(c.error_frames, "error frame", "error frames")));
     }
+    if c.own_remote > 0 {
+        n.push(format!(
+            "{} for the {side}'s own messages ignored",
+            plural(c.own_remote, "remote request", "remote requests")
+        ));
+    }
     if c.orphan_own > 0 {
         n.push(format!(
             "{} {side} frames before the first {} dropped (the log begins mid-tick)",
@@ -388,6 +394,7 @@ pub fn text(o: &Outcome, ctx: &Context) -> String {
 }
 
 fn md_table<const N: usize>(out: &mut String, head: [&str; N], rows: &[[String; N]]) {
+    let head: Vec<String> = head.iter().map(|h| h.replace('|', "\\|")).collect();
     let _ = writeln!(out, "| {} |", head.join(" | "));
     let _ = writeln!(out, "|{}", "---|".repeat(N));
     for r in rows {

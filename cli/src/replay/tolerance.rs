@@ -123,23 +123,49 @@ pub enum Target {
     AnySignal(&'static str),
 }
 
-fn suggestions(name: &str) -> String {
-    let lower = name.to_ascii_lowercase();
-    let short = lower.rsplit('.').next().unwrap_or(&lower).to_string();
-    let mut hits: Vec<String> = Vec::new();
-    for m in MESSAGES {
-        for s in m.signals {
-            let sl = s.name.to_ascii_lowercase();
-            if !short.is_empty() && (sl.contains(&short) || short.contains(&sl)) {
-                hits.push(format!("{}.{}", m.name, s.name));
+/// Edit distance (insertions, deletions, substitutions), for suggestions.
+fn distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diag = row.first().copied().unwrap_or(0);
+        if let Some(r0) = row.first_mut() {
+            *r0 = i + 1;
+        }
+        for (j, cb) in b.iter().enumerate() {
+            let up = row.get(j + 1).copied().unwrap_or(usize::MAX);
+            let left = row.get(j).copied().unwrap_or(usize::MAX);
+            let v = (diag + usize::from(ca != *cb)).min(up.saturating_add(1)).min(left.saturating_add(1));
+            diag = up;
+            if let Some(r) = row.get_mut(j + 1) {
+                *r = v;
             }
         }
     }
-    hits.truncate(5);
-    if hits.is_empty() {
+    row.last().copied().unwrap_or(0)
+}
+
+fn suggestions(name: &str) -> String {
+    let lower = name.to_ascii_lowercase();
+    let short = lower.rsplit('.').next().unwrap_or(&lower).to_string();
+    let mut hits: Vec<(usize, String)> = Vec::new();
+    for m in MESSAGES {
+        for s in m.signals {
+            let sl = s.name.to_ascii_lowercase();
+            let d = distance(&short, &sl);
+            let close = d <= (sl.len() / 4).max(2)
+                || (short.len() >= 4 && (sl.contains(&short) || short.contains(&sl)));
+            if !short.is_empty() && close {
+                hits.push((d, format!("{}.{}", m.name, s.name)));
+            }
+        }
+    }
+    hits.sort();
+    let names: Vec<String> = hits.into_iter().take(5).map(|(_, n)| n).collect();
+    if names.is_empty() {
         String::new()
     } else {
-        format!("; did you mean {}?", hits.join(", "))
+        format!("; did you mean {}?", names.join(", "))
     }
 }
 
@@ -382,6 +408,15 @@ mod tests {
         assert!(msg(t.parse_toml("f.toml", "PackSoc = ")).contains("f.toml"));
         assert!(msg(t.load_file(Path::new("/nonexistent/tol.toml"))).contains("cannot read"));
         assert_eq!(t, Tolerances::new(), "nothing half-added");
+    }
+
+    #[test]
+    fn suggestions_are_close_names() {
+        assert_eq!(distance("kitten", "sitting"), 3);
+        assert_eq!(distance("", "abc"), 3);
+        assert!(suggestions("MotorTorqReq").contains("VCU_MotorCmd.MotorTorqueReq"));
+        assert!(suggestions("packsoc").contains("BMS_State.PackSoc"));
+        assert_eq!(suggestions("Zzzzzzzzzzzz"), "");
     }
 
     #[test]
