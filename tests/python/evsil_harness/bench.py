@@ -65,7 +65,7 @@ CAN_URLS = {"vcu": "socketcan:vcan0", "plant": "socketcan:vcan1"}
 # SCHED_FIFO priorities: the tick threads raise themselves to 50 (--rt); receive threads,
 # gateway and recorders run under these (see procs.py for why).
 PRIO_NODE = 40
-PRIO_GATEWAY = 45
+PRIO_GATEWAY = 35
 PRIO_RECORDER = 30
 
 

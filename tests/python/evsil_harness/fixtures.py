@@ -83,6 +83,10 @@ def run_scenario(tmp_path_factory, name: str, drive, analyze, attempts: int = 3,
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if measure.STALLS:
+        terminalreporter.section("evsil fault campaign: scenarios repeated after a platform stall")
+        for s in measure.STALLS:
+            terminalreporter.write_line(s)
     if not measure.FIGURES:
         return
     terminalreporter.section("evsil fault campaign: measured figures")

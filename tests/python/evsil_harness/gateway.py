@@ -9,7 +9,9 @@
     evsil-plant <-> plant bus (udp:239.74.163.3:43114 | vcan1)
 
 Every frame received on one bus is sent on the other, unchanged, unless an
-active rule says otherwise. Rules (each for a duration, on frames *from* one
+active rule says otherwise, routed by ID as a CAN gateway does: a frame whose
+ID the DBC gives to a node on the destination side (a ``VCU_MotorCmd`` spoofed
+on the plant's bus) is not sent there (``--route-all`` forwards everything). Rules (each for a duration, on frames *from* one
 side or both, on chosen IDs or all):
 
 * ``drop``: the frame is not forwarded;
@@ -107,11 +109,22 @@ class Gateway:
     """Forwards between two buses under fault rules. Single-threaded: one select() loop."""
 
     def __init__(self, vcu_url: str, plant_url: str, control: str = DEFAULT_CONTROL, events_path: str | None = None,
-                 db=None):
+                 db=None, route_all: bool = False):
         self.urls = {"vcu": vcu_url, "plant": plant_url}
         self.buses = {s: open_bus(u) for s, u in self.urls.items()}
         self.raw = {s: isinstance(b, EvsilUdpBus) for s, b in self.buses.items()}
         self.db = db
+        # Routing as a CAN gateway does it, by ID: a frame whose ID the DBC gives to a node of the
+        # destination side (e.g. a VCU_MotorCmd spoofed on the plant's bus) is not forwarded there.
+        self.route_all = route_all or db is None
+        self.not_routed = {s: 0 for s in SIDES}
+        self._owned = {s: set() for s in SIDES}
+        if db is not None:
+            for m in db.messages:
+                if "VCU" in m.senders:
+                    self._owned["vcu"].add(m.frame_id)
+                if set(m.senders) & {"MCU", "BMS", "ESC"}:
+                    self._owned["plant"].add(m.frame_id)
         self.rules: list[Rule] = []
         self._next_rule = 1
         self.forwarded = {s: 0 for s in SIDES}  # frames from side s sent on to the other side
@@ -194,6 +207,9 @@ class Gateway:
 
     def handle(self, side: str, ts: float, can_id: int, data: bytes, payload, make) -> None:
         """One frame from ``side``: apply the rules, forward (now or later)."""
+        if not self.route_all and can_id in self._owned[other(side)]:
+            self.not_routed[side] += 1
+            return
         now = time.monotonic()
         delay = 0.0
         out = data
@@ -308,7 +324,8 @@ class Gateway:
 
     # -- control -----------------------------------------------------------------------------------
     def stats(self) -> dict:
-        return {"received": dict(self.received), "forwarded": dict(self.forwarded), "errors": self.errors,
+        return {"received": dict(self.received), "forwarded": dict(self.forwarded),
+                "not_routed": dict(self.not_routed), "errors": self.errors,
                 "pending": len(self._pending), "rules": [r.summary() for r in self.rules]}
 
     def _control(self) -> None:
@@ -465,14 +482,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="control socket: an abstract name (default %(default)s) or a path")
     ap.add_argument("--events", help="append every frame a rule acted on to this file (JSON lines)")
     ap.add_argument("--stats", help="write the final counters to this file (JSON) at exit")
-    ap.add_argument("--dbc", default=str(DBC_PATH), help="the DBC, for message names and rewrite")
+    ap.add_argument("--dbc", default=str(DBC_PATH), help="the DBC, for message names, routing and rewrite")
+    ap.add_argument("--route-all", action="store_true",
+                    help="forward every frame both ways (default: not to the side whose node sends that ID)")
     args = ap.parse_args(argv)
 
     import cantools
 
     db = cantools.database.load_file(args.dbc)
     try:
-        gw = Gateway(args.vcu_bus, args.plant_bus, args.control, args.events, db)
+        gw = Gateway(args.vcu_bus, args.plant_bus, args.control, args.events, db, route_all=args.route_all)
     except (OSError, can.CanError, ValueError) as e:
         print(f"gateway: {e}", file=sys.stderr)
         return 2

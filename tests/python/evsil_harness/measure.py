@@ -63,6 +63,8 @@ class Figure:
 
 #: Figures measured in this pytest session (printed at the end, appended to $EVSIL_FAULT_FIGURES).
 FIGURES: list[tuple[str, Figure]] = []
+#: Scenarios repeated because the bench missed real time (printed at the end).
+STALLS: list[str] = []
 
 
 def record(test: str, fig: Figure) -> Figure:
@@ -141,6 +143,7 @@ def retry_on_stall(run: Callable[[int], object], attempts: int = 3):
             return run(a)
         except PlatformStall as e:
             stalls.append(f"attempt {a}: {e}")
+            STALLS.append(str(e))
             print(f"platform stall, repeating the scenario: {e}")
     raise AssertionError("the bench missed real time in every attempt, the requirement could not be measured:\n"
                          + "\n".join(stalls))

@@ -160,32 +160,50 @@ def mcu_resume(log: Log, sto_t: float, resume_cycles: int = 2):
     return actual - first + 1, None if predicted is None else predicted - first + 1, cyc[actual][0]
 
 
-def plant_follows_commands(log: Log, after: float, before: float | None = None, tol_nm: float = 0.5):
+def plant_follows_commands(log: Log, after: float, before: float | None = None, tol_nm: float = 0.5,
+                           t0: float | None = None):
     """For every MCU_State not in SAFE_TORQUE_OFF after ``after``: MotorTorque is what the last valid
-    command before it asks for (DRIVE/REGEN: its torque, clamped to the capability the MCU published
-    the tick before; STANDBY/SAFE_OFF: zero). Motor torque resolution 0.5 Nm.
+    command before that plant tick asks for (DRIVE/REGEN: its torque, clamped to the capability the MCU
+    published the tick before; STANDBY/SAFE_OFF: zero). Motor torque resolution 0.5 Nm.
+
+    The tick drains its frames when it wakes, between the start of its slot and its first frame: a
+    command that arrived in between may or may not be in it, so either is accepted there (with ``t0``,
+    the bench's tick 0 in wall-clock time, to place the slots).
 
     Returns (checked, mismatches as (MCU_State, VCU_MotorCmd) pairs).
     """
     checked, bad = 0, []
     prev_mcu = None
+    grid = None
+    if t0 is not None:
+        from .measure import grid_of
+
+        grid = grid_of(log, "plant", t0)
+
+    def wanted(cmd, prev):
+        if cmd["MotorMode"] not in ("DRIVE", "REGEN"):
+            return 0.0, False
+        lo, hi = -prev["MotorTorqueMaxRegen"], prev["MotorTorqueMaxDrive"]
+        return min(max(cmd["MotorTorqueReq"], lo), hi), not lo + 2.0 < cmd["MotorTorqueReq"] < hi - 2.0
+
     for m in log.of("MCU_State", after=after, before=before):
         if not valid(m):
             continue
         if m["McuState"] in ("RUN", "STANDBY") and prev_mcu is not None:
-            cmd = log.last("VCU_MotorCmd", valid, before=m.t)
-            if cmd is not None:
-                at_limit = False
-                if cmd["MotorMode"] in ("DRIVE", "REGEN"):
-                    lo, hi = -prev_mcu["MotorTorqueMaxRegen"], prev_mcu["MotorTorqueMaxDrive"]
-                    want = min(max(cmd["MotorTorqueReq"], lo), hi)
-                    at_limit = not lo + 2.0 < cmd["MotorTorqueReq"] < hi - 2.0
-                else:
-                    want = 0.0
+            cmds = [log.last("VCU_MotorCmd", valid, before=m.t)]
+            if grid is not None:
+                slot_start = grid.t0 + grid.phase + grid.slot(m.t) * 0.010
+                cmds.append(log.last("VCU_MotorCmd", valid, before=slot_start))
+            cmds = [c for c in cmds if c is not None]
+            if cmds:
                 checked += 1
-                # At the capability the MCU may deliver up to one capability LSB (2 Nm) more than it published.
-                if abs(m["MotorTorque"] - want) > tol_nm + (2.0 if at_limit else 0.0):
-                    bad.append((m, cmd))
+                ok = False
+                for cmd in cmds:
+                    want, at_limit = wanted(cmd, prev_mcu)
+                    # At the capability the MCU may deliver up to one capability LSB (2 Nm) more than published.
+                    ok |= abs(m["MotorTorque"] - want) <= tol_nm + (2.0 if at_limit else 0.0)
+                if not ok:
+                    bad.append((m, cmds[0]))
         prev_mcu = m
     return checked, bad
 
@@ -211,3 +229,67 @@ def stall_gap(log: Log, node_message: str, t_from: float, t_to: float, limit_s: 
 
 __all__ = ["Grid", "PlatformStall", "clean_cycles", "vcu_reaction_to_missing_plant_frames",
            "mcu_reaction_to_missing_commands", "plant_follows_commands", "e2e_prediction", "stall_gap"]
+
+
+def valid_gaps(log: Log, message: str, after: float, before: float, min_gap: float = 0.025):
+    """Intervals (a, b) longer than ``min_gap`` s without a valid ``message`` frame on this bus."""
+    rs = [r for r in log.of(message, after=after - 1.0, before=before) if valid(r)]
+    ts = [r.t for r in rs if r.t >= after] or []
+    prev = [r.t for r in rs if r.t < after][-1:]  # the gap running into the window counts too
+    ts = prev + ts + [before]
+    return [(a, b) for a, b in zip(ts, ts[1:]) if b - a > min_gap]
+
+
+def _off_grid(log: Log, node: str, t0: float, a: float, b: float) -> str:
+    try:
+        check_on_grid(log, node, grid_of(log, node, t0), a, b, "")
+    except PlatformStall as e:
+        return str(e).split("(", 1)[-1].split(")")[0]
+    return ""
+
+
+def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = True, vcu: bool = True,
+                           injected_gaps: bool = False) -> list[str]:
+    """Safe states the scenario did not ask for, between ``t_from`` and ``t_to``.
+
+    An entry that follows a gap of 3 cycles or more in the valid frames the
+    receiver gets (the sender, or the gateway between, did not run on time) is
+    the correct reaction to a fault the test did not inject: the scenario is
+    void and :class:`PlatformStall` is raised so that it is repeated. Those
+    left are returned (as text) for the test to fail on. ``injected_gaps``:
+    the fault itself removes valid frames (corruption), so a gap is expected.
+    """
+    found, stalls = [], []
+    if mcu:
+        log = b.log("plant")
+        prev = None
+        for m in log.of("MCU_State", after=t_from, before=t_to):
+            if m["McuState"] == "SAFE_TORQUE_OFF" and (prev is None or prev["McuState"] != "SAFE_TORQUE_OFF"):
+                gaps = valid_gaps(log, "VCU_MotorCmd", m.t - 0.06, m.t + 1e-6)
+                late = _off_grid(log, "plant", b.t0, m.t - 0.05, m.t)
+                if gaps and not injected_gaps:
+                    stalls.append(f"safe torque off at {m.t:.6f} after {max(g[1] - g[0] for g in gaps) * 1e3:.1f} ms "
+                                  f"without a valid VCU_MotorCmd on the plant's bus")
+                elif late:
+                    stalls.append(f"safe torque off at {m.t:.6f}, the plant off its grid: {late}")
+                else:
+                    found.append(f"MCU safe torque off: {m!r}")
+            prev = m
+    if vcu:
+        log = b.log("vcu")
+        prev = None
+        for s in log.of("VCU_Status", after=t_from, before=t_to):
+            if s["VcuState"] == "SAFE" and (prev is None or prev["VcuState"] != "SAFE"):
+                gaps = [g for n in PLANT_MESSAGES for g in valid_gaps(log, n, s.t - 0.06, s.t + 1e-6)]
+                late = _off_grid(log, "vcu", b.t0, s.t - 0.05, s.t)
+                if gaps and not injected_gaps:
+                    stalls.append(f"VCU SAFE at {s.t:.6f} after {max(g[1] - g[0] for g in gaps) * 1e3:.1f} ms "
+                                  f"without a valid plant frame on the VCU's bus")
+                elif late:
+                    stalls.append(f"VCU SAFE at {s.t:.6f}, the VCU off its grid: {late}")
+                else:
+                    found.append(f"VCU SAFE: {s!r}")
+            prev = s
+    if stalls and not found:
+        raise PlatformStall("; ".join(stalls))
+    return found

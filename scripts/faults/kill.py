@@ -1,0 +1,12 @@
+#!/usr/bin/env python3
+"""kill: SIGKILL a process, optionally start a command again after a pause.
+    scripts/faults/kill.py PID --restart-after 0.3 -- target/release/evsil-ecu --realtime --start-at-ns T ...
+
+Inside scripts/netns-run for UDP buses. Prints one JSON summary line. See docs/faults.md.
+"""
+
+import _harness  # noqa: F401
+
+from evsil_harness.faults import cli
+
+raise SystemExit(cli("kill"))
