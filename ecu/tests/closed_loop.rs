@@ -6,7 +6,6 @@ mod common;
 use common::ToyVehicle;
 use evsil_ecu::cycle::{csv, nedc, DriveCycle};
 use evsil_ecu::{DriverConfig, Vcu, VcuConfig, VcuState};
-use std::path::Path;
 use std::time::Duration;
 
 const DT: Duration = Duration::from_millis(10);
@@ -57,7 +56,7 @@ fn nedc_is_tracked_closely() -> Result<(), Box<dyn std::error::Error>> {
 
 #[test]
 fn wltc_is_tracked_closely() -> Result<(), Box<dyn std::error::Error>> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/cycles/wltc_class3b.csv");
+    let path = common::shared_cycles().join("wltc_class3b.csv");
     let c = csv::load(&path)?;
     let want = c.distance_m();
     let r = follow(c)?;

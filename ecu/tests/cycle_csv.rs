@@ -5,10 +5,8 @@ use evsil_ecu::cycle::{csv, CycleError, DriveCycle};
 use evsil_ecu::CycleConfig;
 use std::path::{Path, PathBuf};
 
-/// The shared reference tables, found relative to this crate.
-fn shared_cycles() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/cycles")
-}
+mod common;
+use common::shared_cycles;
 
 /// A scratch folder for this test binary and test name.
 fn scratch(name: &str) -> Result<PathBuf, std::io::Error> {

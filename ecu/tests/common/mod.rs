@@ -106,3 +106,21 @@ impl ToyVehicle {
         self.v = v_next;
     }
 }
+
+/// The shared reference cycle tables (CLTC-P, WLTC 3b), which live outside the
+/// repository: `$EVSIL_SHARED_CYCLES`, else `../shared/cycles` beside the
+/// repository, else `/work/shared/cycles`.
+#[allow(dead_code)]
+pub fn shared_cycles() -> std::path::PathBuf {
+    let mut candidates: Vec<std::path::PathBuf> =
+        std::env::var_os("EVSIL_SHARED_CYCLES").map(std::path::PathBuf::from).into_iter().collect();
+    candidates.push(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/cycles"));
+    candidates.push(std::path::PathBuf::from("/work/shared/cycles"));
+    match candidates.iter().find(|d| d.join("cltc_p.csv").is_file()) {
+        Some(d) => d.clone(),
+        None => panic!(
+            "the reference cycle tables (cltc_p.csv, wltc_class3b.csv) are not in any of {candidates:?}: \
+             set EVSIL_SHARED_CYCLES to their folder"
+        ),
+    }
+}
