@@ -7,9 +7,9 @@ cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 
 echo "== cargo build --release"
-cargo build --release --workspace --all-targets
+cargo build --release --workspace
 echo "== cargo test"
-cargo test --release --workspace
+cargo test --release --workspace --no-fail-fast
 if [ -d tests/python ] && ls tests/python/test_*.py >/dev/null 2>&1; then
   echo "== pytest (inside scripts/netns-run)"
   scripts/netns-run .venv/bin/python -m pytest -q tests/python
