@@ -327,6 +327,17 @@ for _ in $(seq 100); do
 done
 kill "$out_pid" "$console_pid" 2>/dev/null || true
 wait "$out_pid" "$console_pid" 2>/dev/null || true
+# A killed vng cannot remove its virtiofsd socket and pid file (a temporary
+# file pair named virtme*): remove the pairs made during this run whose
+# daemon is gone. A live daemon (another run's) keeps its pair.
+if [ "$virtiofs" = yes ]; then
+  find "${TMPDIR:-/tmp}" -maxdepth 1 -name 'virtme*.pid' -newer "$run/cmd" 2>/dev/null | while read -r pidfile; do
+    pid=$(cat "$pidfile" 2>/dev/null || true)
+    if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then
+      rm -f "$pidfile" "${pidfile%.pid}"
+    fi
+  done
+fi
 t_end=$(now)
 
 mtime() { stat -c %.3Y "$1" 2>/dev/null; }

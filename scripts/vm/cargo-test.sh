@@ -37,4 +37,6 @@ if [ ! -s "$list" ]; then
   exit 1
 fi
 echo "cargo-test: $(wc -l <"$list") test binaries; running them in the VM" >&2
-exec "$repo/scripts/vm-test.sh" -- bash "$repo/scripts/vm/run-tests.sh" "$list" "$@"
+status=0
+"$repo/scripts/vm-test.sh" -- bash "$repo/scripts/vm/run-tests.sh" "$list" "$@" || status=$?
+exit "$status"
