@@ -26,6 +26,8 @@ struct Cli {
 enum Command {
     /// Run a scenario end to end: the plant and the VCU on the bus, recorded, with report and plots.
     Run(cmd::run::Args),
+    /// Run a scenario over a grid of values (--set KEY=V1,V2,...) in process on all cores; tabulate the metrics.
+    Sweep(cmd::sweep::Args),
     /// Run the seed document's experiments and compare with the prototype's figures (validation.md).
     Validate(cmd::validate::Args),
     /// List the scenarios `evsil run` can run, with duration, distance and maximum speed.
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Run(a) => cmd::run::run(a),
+        Command::Sweep(a) => cmd::sweep::run(a),
         Command::Validate(a) => cmd::validate::run(a),
         Command::Scenarios(a) => cmd::scenarios::run(a),
         Command::Cycles(a) => cmd::cycles::run(a),

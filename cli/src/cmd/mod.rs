@@ -8,4 +8,5 @@ pub mod replay;
 pub mod run;
 pub mod scenarios;
 pub mod send;
+pub mod sweep;
 pub mod validate;

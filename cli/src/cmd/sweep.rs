@@ -1,0 +1,645 @@
+//! `evsil sweep SCENARIO --set KEY=V1,V2,... [--set ...]`: a calibration grid.
+//!
+//! Every `--set` with more than one value is an axis; the grid is their
+//! cartesian product (a `--set` with one value applies to every point). Each
+//! point is a whole `evsil run SCENARIO --bus mem` (the in-process engine:
+//! the same frames and results as a lockstep run over the bus), with its run
+//! directory under `OUT/points/`. Points run in parallel on `--jobs` threads
+//! (default: every core); each run is deterministic, so the table does not
+//! depend on the order they finish in.
+//!
+//! Written to `OUT` (default `runs/sweep-<scenario>-<UTC time>/`):
+//! `sweep.csv` and `sweep.md` (one row per point: the swept values and the
+//! summary metrics), and for a one-dimensional sweep over numbers
+//! `sweep.png` (speed RMS error and consumption against the swept value).
+//!
+//! Every value is checked before anything runs; an error names the key and
+//! the value. Exit status: 0 every point ran and met the scenario's pass
+//! criteria, 1 some point failed its criteria or could not run (the table
+//! says which), 2 usage or set-up errors.
+
+use crate::cmd::run::{execute, resolve, Resolved, RunRequest};
+use crate::report::{self, Mode, Summary};
+use crate::timefmt;
+use anyhow::{bail, Context, Result};
+use rayon::prelude::*;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Largest grid a sweep accepts (a typo like `--set x=1,...` with a huge
+/// list should not start a day of work).
+pub const MAX_POINTS: usize = 10_000;
+
+/// Arguments of `evsil sweep`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A scenario name from `evsil scenarios` or a path to a scenario TOML.
+    pub scenario: String,
+    /// A swept key and its values, e.g. --set driver.kp=0.5,1,2,5 (repeatable: the grid is the
+    /// cartesian product). One value applies to every point, as in `evsil run --set`.
+    #[arg(long = "set", short = 's', value_name = "KEY=V1,V2,...", required = true)]
+    pub set: Vec<String>,
+    /// The sweep directory (default runs/sweep-<scenario>-<UTC time>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Points run at the same time (default: the number of cores).
+    #[arg(long, short = 'j')]
+    pub jobs: Option<usize>,
+    /// No per-point progress lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// One `--set`: a key and the values it takes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Axis {
+    /// Dotted key (`driver.kp`).
+    pub key: String,
+    /// Values as given (TOML or plain strings, as `evsil run --set` reads them).
+    pub values: Vec<String>,
+}
+
+/// Splits `KEY=V1,V2,...` at the top-level commas (commas inside `[...]`,
+/// `{...}` or quotes belong to the value: `--set road.profile.grade_pct=[0,5],[0,8]`).
+pub fn parse_axis(set: &str) -> Result<Axis> {
+    let Some((key, raw)) = set.split_once('=') else {
+        bail!("--set {set}: expected KEY=V1,V2,..., for example --set driver.kp=0.5,1,2");
+    };
+    let key = key.trim();
+    if key.is_empty() {
+        bail!("--set {set}: empty key");
+    }
+    let mut values = Vec::new();
+    let mut depth = 0i32;
+    let mut quote: Option<char> = None;
+    let mut cur = String::new();
+    for c in raw.chars() {
+        match (quote, c) {
+            (Some(q), c) if c == q => quote = None,
+            (Some(_), _) => {}
+            (None, '"' | '\'') => quote = Some(c),
+            (None, '[' | '{') => depth += 1,
+            (None, ']' | '}') => depth -= 1,
+            (None, ',') if depth == 0 => {
+                values.push(std::mem::take(&mut cur));
+                continue;
+            }
+            _ => {}
+        }
+        cur.push(c);
+    }
+    if quote.is_some() || depth != 0 {
+        bail!("--set {set}: unbalanced quotes or brackets in the values");
+    }
+    values.push(cur);
+    let values: Vec<String> = values.into_iter().map(|v| v.trim().to_string()).collect();
+    if let Some(i) = values.iter().position(String::is_empty) {
+        bail!("--set {set}: value {} is empty (values are separated by single commas)", i + 1);
+    }
+    Ok(Axis { key: key.to_string(), values })
+}
+
+/// One point of the grid: its `KEY=VALUE` overrides, in axis order.
+pub type Point = Vec<(String, String)>;
+
+/// The grid: every combination of the axes' values, the first axis varying
+/// slowest. Each point is a list of `KEY=VALUE` overrides.
+pub fn grid(axes: &[Axis]) -> Vec<Point> {
+    let mut points: Vec<Point> = vec![Vec::new()];
+    for a in axes {
+        points = points
+            .into_iter()
+            .flat_map(|p| {
+                a.values.iter().map(move |v| {
+                    let mut q = p.clone();
+                    q.push((a.key.clone(), v.clone()));
+                    q
+                })
+            })
+            .collect();
+    }
+    points
+}
+
+fn sets_of(point: &[(String, String)]) -> Vec<String> {
+    point.iter().map(|(k, v)| format!("{k}={v}")).collect()
+}
+
+fn label_of(point: &[(String, String)], fixed: &[&Axis]) -> String {
+    let swept: Vec<String> = point
+        .iter()
+        .filter(|(k, _)| !fixed.iter().any(|a| &a.key == k))
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
+    if swept.is_empty() {
+        "base".into()
+    } else {
+        swept.join(" ")
+    }
+}
+
+/// A directory-name-safe form of a point's label.
+fn dir_name(index: usize, label: &str) -> String {
+    let safe: String = label
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_' | '=') { c } else { '_' })
+        .take(80)
+        .collect();
+    format!("{index:03}-{safe}")
+}
+
+/// What one point gave.
+#[derive(Debug, Clone)]
+pub struct PointResult {
+    /// Position in the grid.
+    pub index: usize,
+    /// The point's `KEY=VALUE` overrides (swept and fixed).
+    pub assignments: Vec<(String, String)>,
+    /// Its run directory.
+    pub dir: PathBuf,
+    /// The run's summary, if it ran.
+    pub summary: Option<Summary>,
+    /// Why it did not run or did not finish.
+    pub failure: Option<String>,
+    /// Wall time of the whole point (run, analysis, files), s.
+    pub wall_s: f64,
+}
+
+impl PointResult {
+    /// Ran and met the scenario's pass criteria.
+    pub fn pass(&self) -> bool {
+        self.failure.is_none() && self.summary.as_ref().is_some_and(|s| s.pass)
+    }
+}
+
+/// Checks every value on its own (so an error names one key and one value),
+/// then returns the grid's points, each resolved.
+fn check(spec: &str, axes: &[Axis]) -> Result<Vec<(Point, Resolved)>> {
+    for (i, a) in axes.iter().enumerate() {
+        if axes[..i].iter().any(|b| b.key == a.key) {
+            bail!("--set {}: the key is given twice; list all its values in one --set", a.key);
+        }
+    }
+    let fixed: Vec<String> = axes
+        .iter()
+        .filter(|a| a.values.len() == 1)
+        .filter_map(|a| a.values.first().map(|v| format!("{}={v}", a.key)))
+        .collect();
+    for a in axes.iter().filter(|a| a.values.len() > 1) {
+        for v in &a.values {
+            let mut sets = fixed.clone();
+            sets.push(format!("{}={v}", a.key));
+            resolve(spec, &sets).with_context(|| format!("--set {}={v}", a.key))?;
+        }
+    }
+    let points = grid(axes);
+    if points.len() > MAX_POINTS {
+        bail!("the grid has {} points, more than {MAX_POINTS}: sweep fewer values at a time", points.len());
+    }
+    points
+        .into_iter()
+        .map(|p| {
+            let r =
+                resolve(spec, &sets_of(&p)).with_context(|| format!("point {}", sets_of(&p).join(" ")))?;
+            Ok((p, r))
+        })
+        .collect()
+}
+
+/// Runs `evsil sweep`.
+pub fn run(args: Args) -> Result<ExitCode> {
+    let axes = args.set.iter().map(|s| parse_axis(s)).collect::<Result<Vec<_>>>()?;
+    let points = check(&args.scenario, &axes)?;
+    let Some((_, first)) = points.first() else { bail!("the grid is empty") };
+    let name = first.doc.name.clone();
+    let out = match &args.out {
+        Some(o) => o.clone(),
+        None => {
+            PathBuf::from("runs").join(format!("sweep-{name}-{}", timefmt::compact_utc(timefmt::now_secs())))
+        }
+    };
+    let jobs = match args.jobs {
+        Some(0) => bail!("--jobs 0: give at least 1 (or leave it out for one per core)"),
+        Some(j) => j,
+        None => std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
+    };
+    std::fs::create_dir_all(out.join("points"))
+        .with_context(|| format!("cannot create the sweep directory {}", out.display()))?;
+    let swept: Vec<&Axis> = axes.iter().filter(|a| a.values.len() > 1).collect();
+    let fixed: Vec<&Axis> = axes.iter().filter(|a| a.values.len() == 1).collect();
+    eprintln!(
+        "evsil sweep {name}: {} point(s) over {} on {jobs} thread(s) (in process) -> {}",
+        points.len(),
+        if swept.is_empty() {
+            "no axis".to_string()
+        } else {
+            swept.iter().map(|a| a.key.as_str()).collect::<Vec<_>>().join(" x ")
+        },
+        out.display()
+    );
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .thread_name(|i| format!("evsil-sweep-{i}"))
+        .build()
+        .context("cannot start the sweep's threads")?;
+    let started = Instant::now();
+    let total = points.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let mut results: Vec<PointResult> = pool.install(|| {
+        points
+            .par_iter()
+            .enumerate()
+            .map(|(index, (assignments, resolved))| {
+                let label = label_of(assignments, &fixed);
+                let dir = out.join("points").join(dir_name(index, &label));
+                let r = run_point(index, assignments, resolved, dir);
+                let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                if !args.quiet {
+                    eprintln!("  [{n}/{total}] {label}: {}", one_line(&r));
+                }
+                r
+            })
+            .collect()
+    });
+    results.sort_by_key(|r| r.index);
+    let wall = started.elapsed().as_secs_f64();
+    let written = write_results(&out, &name, &swept, &results)?;
+    let passed = results.iter().filter(|r| r.pass()).count();
+    let failed: Vec<&PointResult> = results.iter().filter(|r| r.failure.is_some()).collect();
+    let sim: f64 = results.iter().filter_map(|r| r.summary.as_ref()).map(|s| s.sim_time_s).sum();
+    eprintln!(
+        "  {total} point(s) in {wall:.2} s ({:.0} s simulated, {:.0}x real time); {passed} met the pass criteria",
+        sim,
+        if wall > 0.0 { sim / wall } else { 0.0 }
+    );
+    for f in &failed {
+        eprintln!("  point {} did not run: {}", f.index, f.failure.as_deref().unwrap_or(""));
+    }
+    for w in &written {
+        eprintln!("  wrote {}", w.display());
+    }
+    Ok(if passed == total { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn run_point(
+    index: usize,
+    assignments: &[(String, String)],
+    resolved: &Resolved,
+    dir: PathBuf,
+) -> PointResult {
+    let t0 = Instant::now();
+    let req = RunRequest {
+        resolved,
+        out: dir.clone(),
+        mode: Mode::Mem,
+        bus: "mem".into(),
+        rt: false,
+        interactive: false,
+    };
+    let (summary, failure) = match execute(&req) {
+        Ok(r) => (Some(r.analysis.summary), r.failure),
+        Err(e) => (None, Some(format!("{e:#}"))),
+    };
+    PointResult {
+        index,
+        assignments: assignments.to_vec(),
+        dir,
+        summary,
+        failure,
+        wall_s: t0.elapsed().as_secs_f64(),
+    }
+}
+
+fn one_line(r: &PointResult) -> String {
+    match (&r.summary, &r.failure) {
+        (_, Some(f)) => format!("FAILED: {f}"),
+        (Some(s), None) => format!(
+            "RMS error {} km/h, {} kWh/100 km{} ({:.2} s)",
+            fmt_opt(s.speed_rms_error_kmh, 3),
+            fmt_opt(s.consumption_kwh_per_100km, 2),
+            if s.pass { "" } else { ", pass criteria NOT met" },
+            r.wall_s
+        ),
+        (None, None) => "no result".into(),
+    }
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
+}
+
+/// The metric columns of the table: header, unit, value.
+type Column = (&'static str, &'static str, fn(&Summary) -> Option<f64>);
+
+const COLUMNS: &[Column] = &[
+    ("speed_rms_error_kmh", "km/h", |s| s.speed_rms_error_kmh),
+    ("consumption_kwh_per_100km", "kWh/100 km", |s| s.consumption_kwh_per_100km),
+    ("energy_kwh", "kWh", |s| s.energy_kwh),
+    ("regen_kwh", "kWh", |s| s.regen_kwh),
+    ("t_0_50_s", "s", |s| s.t_0_50_s),
+    ("t_0_100_s", "s", |s| s.t_0_100_s),
+    ("v_max_kmh", "km/h", |s| s.v_max_kmh),
+    ("distance_km", "km", |s| s.distance_km),
+    ("soc_end", "%", |s| s.soc_end),
+    ("sim_time_s", "s", |s| Some(s.sim_time_s)),
+];
+
+/// A CSV cell: quoted when it holds a comma, quote or newline.
+fn csv_cell(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn value_of<'a>(r: &'a PointResult, key: &str) -> &'a str {
+    r.assignments.iter().find(|(k, _)| k == key).map_or("", |(_, v)| v.as_str())
+}
+
+/// `sweep.csv`: full precision, one row per point.
+pub fn csv_table(swept: &[&Axis], results: &[PointResult]) -> String {
+    let mut out = String::from("point");
+    for a in swept {
+        let _ = write!(out, ",{}", csv_cell(&a.key));
+    }
+    for (name, _, _) in COLUMNS {
+        let _ = write!(out, ",{name}");
+    }
+    out.push_str(",pass,failure,wall_time_s,dir\n");
+    for r in results {
+        let _ = write!(out, "{}", r.index);
+        for a in swept {
+            let _ = write!(out, ",{}", csv_cell(value_of(r, &a.key)));
+        }
+        for (_, _, get) in COLUMNS {
+            let v = r.summary.as_ref().and_then(get);
+            let _ = write!(out, ",{}", v.map(|x| format!("{x}")).unwrap_or_default());
+        }
+        let _ = writeln!(
+            out,
+            ",{},{},{:.3},{}",
+            r.pass(),
+            csv_cell(r.failure.as_deref().unwrap_or("")),
+            r.wall_s,
+            csv_cell(&r.dir.display().to_string())
+        );
+    }
+    out
+}
+
+/// `sweep.md`: the table for people.
+pub fn markdown_table(name: &str, swept: &[&Axis], fixed: &[String], results: &[PointResult]) -> String {
+    let mut out = format!("# Sweep of {name}\n\n");
+    if !fixed.is_empty() {
+        let _ = writeln!(out, "Fixed: `{}`.\n", fixed.join("`, `"));
+    }
+    let _ = writeln!(
+        out,
+        "{} point(s), each `evsil run {name} --bus mem`; run directories under `points/`.\n",
+        results.len()
+    );
+    let shown: [(&str, &str, usize); 7] = [
+        ("speed RMS error", "km/h", 0),
+        ("consumption", "kWh/100 km", 1),
+        ("energy", "kWh", 2),
+        ("regen", "kWh", 3),
+        ("0-50", "s", 4),
+        ("v_max", "km/h", 6),
+        ("SOC end", "%", 8),
+    ];
+    out.push('|');
+    out.push_str(" # |");
+    for a in swept {
+        let _ = write!(out, " `{}` |", a.key);
+    }
+    for (h, unit, _) in &shown {
+        let _ = write!(out, " {h} ({unit}) |");
+    }
+    out.push_str(" pass |\n|");
+    for _ in 0..1 + swept.len() + shown.len() + 1 {
+        out.push_str("---|");
+    }
+    out.push('\n');
+    for r in results {
+        let _ = write!(out, "| {} |", r.index);
+        for a in swept {
+            let _ = write!(out, " {} |", value_of(r, &a.key).replace('|', "\\|"));
+        }
+        for (_, _, col) in &shown {
+            let v = COLUMNS.get(*col).and_then(|(_, _, get)| r.summary.as_ref().and_then(get));
+            let digits = if *col == 0 { 3 } else { 2 };
+            let _ = write!(out, " {} |", fmt_opt(v, digits));
+        }
+        let verdict = match (&r.failure, r.pass()) {
+            (Some(_), _) => "did not run",
+            (None, true) => "yes",
+            (None, false) => "**no**",
+        };
+        let _ = writeln!(out, " {verdict} |");
+    }
+    for r in results.iter().filter(|r| r.failure.is_some()) {
+        let _ = writeln!(out, "\nPoint {}: {}", r.index, r.failure.as_deref().unwrap_or(""));
+    }
+    out
+}
+
+fn write_results(out: &Path, name: &str, swept: &[&Axis], results: &[PointResult]) -> Result<Vec<PathBuf>> {
+    let fixed: Vec<String> = results
+        .first()
+        .map(|r| {
+            r.assignments
+                .iter()
+                .filter(|(k, _)| !swept.iter().any(|a| &a.key == k))
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut written = Vec::new();
+    let csv = out.join("sweep.csv");
+    std::fs::write(&csv, csv_table(swept, results))
+        .with_context(|| format!("cannot write {}", csv.display()))?;
+    written.push(csv);
+    let md = out.join("sweep.md");
+    let mut text = markdown_table(name, swept, &fixed, results);
+    if let [axis] = swept {
+        let png = out.join("sweep.png");
+        match plot_1d(&png, name, axis, results) {
+            Ok(true) => {
+                text.push_str("\n![speed RMS error and consumption against the swept value](sweep.png)\n");
+                written.push(png);
+            }
+            Ok(false) => {}
+            Err(e) => {
+                tracing::warn!("sweep.png not drawn: {e}");
+                let _ = writeln!(text, "\nsweep.png could not be drawn: {e}");
+            }
+        }
+    }
+    std::fs::write(&md, text).with_context(|| format!("cannot write {}", md.display()))?;
+    written.push(md);
+    Ok(written)
+}
+
+/// Speed RMS error and consumption against a numeric swept value, two
+/// panels, one point per run. Ok(false): the values are not all numbers.
+fn plot_1d(path: &Path, name: &str, axis: &Axis, results: &[PointResult]) -> Result<bool, String> {
+    use plotters::prelude::*;
+    let xs: Option<Vec<f64>> = results.iter().map(|r| value_of(r, &axis.key).parse::<f64>().ok()).collect();
+    let Some(xs) = xs else { return Ok(false) };
+    let series = |get: fn(&Summary) -> Option<f64>| -> Vec<(f64, f64)> {
+        let mut pts: Vec<(f64, f64)> = xs
+            .iter()
+            .zip(results)
+            .filter_map(|(x, r)| r.summary.as_ref().and_then(get).map(|y| (*x, y)))
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        pts
+    };
+    let rms = series(|s| s.speed_rms_error_kmh);
+    let cons = series(|s| s.consumption_kwh_per_100km);
+    if rms.is_empty() && cons.is_empty() {
+        return Ok(false);
+    }
+    let (lo, hi) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    // Calibration values often span decades (Kp 0.01 to 5): a log axis then.
+    let log_x = lo > 0.0 && hi / lo >= 50.0;
+    let text = report::plot::text_available();
+    let font = "sans-serif";
+    let root = BitMapBackend::new(path, (1280, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let panels = root.split_evenly((2, 1));
+    let specs = [
+        (&rms, "speed RMS error [km/h]", RGBColor(214, 39, 40)),
+        (&cons, "consumption [kWh/100 km]", RGBColor(31, 119, 180)),
+    ];
+    for (i, (area, (pts, y_desc, color))) in panels.iter().zip(specs).enumerate() {
+        let (y0, y1) =
+            pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &(_, y)| (a.min(y), b.max(y)));
+        let (y0, y1) = if !(y0.is_finite() && y1.is_finite()) {
+            (0.0, 1.0)
+        } else if y1 - y0 < 1e-9 {
+            (y0 - 1.0, y1 + 1.0)
+        } else {
+            let pad = (y1 - y0) * 0.08;
+            (y0 - pad, y1 + pad)
+        };
+        let mut b = ChartBuilder::on(area);
+        b.margin(14);
+        if text {
+            if i == 0 {
+                b.caption(format!("{name}: sweep of {}", axis.key), (font, 22));
+            }
+            b.x_label_area_size(42).y_label_area_size(80);
+        } else {
+            b.x_label_area_size(4).y_label_area_size(4);
+        }
+        let style = color.stroke_width(2);
+        let x_desc = axis.key.clone();
+        macro_rules! draw {
+            ($chart:expr) => {{
+                let mut chart = $chart;
+                let mut mesh = chart.configure_mesh();
+                if text {
+                    mesh.x_desc(x_desc.as_str())
+                        .y_desc(y_desc)
+                        .label_style((font, 14))
+                        .axis_desc_style((font, 15));
+                } else {
+                    mesh.x_labels(0).y_labels(0);
+                }
+                mesh.light_line_style(RGBColor(235, 235, 235)).draw().map_err(|e| e.to_string())?;
+                chart.draw_series(LineSeries::new(pts.iter().copied(), style)).map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 5, color.filled())))
+                    .map_err(|e| e.to_string())?;
+            }};
+        }
+        let (x0, x1) = if hi - lo < 1e-12 { (lo - 1.0, hi + 1.0) } else { (lo, hi) };
+        if log_x {
+            draw!(b
+                .build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), y0..y1)
+                .map_err(|e| e.to_string())?);
+        } else {
+            let pad = (x1 - x0) * 0.04;
+            draw!(b.build_cartesian_2d(x0 - pad..x1 + pad, y0..y1).map_err(|e| e.to_string())?);
+        }
+    }
+    root.present().map_err(|e| e.to_string())?;
+    Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn axes_split_at_top_level_commas_only() -> Result<()> {
+        let a = parse_axis("driver.kp=0.5, 1,2,5")?;
+        assert_eq!(a.key, "driver.kp");
+        assert_eq!(a.values, ["0.5", "1", "2", "5"]);
+        let a = parse_axis("road.profile.grade_pct=[0,5],[0, 8]")?;
+        assert_eq!(a.values, ["[0,5]", "[0, 8]"]);
+        let a = parse_axis("cycle.name=\"a,b\",nedc")?;
+        assert_eq!(a.values, ["\"a,b\"", "nedc"]);
+        Ok(())
+    }
+
+    #[test]
+    fn bad_axes_name_the_problem() {
+        let msg = |s: &str| parse_axis(s).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(msg("driver.kp").contains("KEY=V1,V2"));
+        assert!(msg("=1,2").contains("empty key"));
+        assert!(msg("driver.kp=1,,2").contains("value 2 is empty"));
+        assert!(msg("driver.kp=[1,2").contains("unbalanced"));
+    }
+
+    #[test]
+    fn grid_is_the_cartesian_product_first_axis_slowest() {
+        let axes = [
+            Axis { key: "a".into(), values: vec!["1".into(), "2".into()] },
+            Axis { key: "b".into(), values: vec!["x".into(), "y".into(), "z".into()] },
+        ];
+        let g = grid(&axes);
+        assert_eq!(g.len(), 6);
+        let flat: Vec<String> = g.iter().map(|p| sets_of(p).join(" ")).collect();
+        assert_eq!(flat[0], "a=1 b=x");
+        assert_eq!(flat[2], "a=1 b=z");
+        assert_eq!(flat[3], "a=2 b=x");
+        assert_eq!(grid(&[]).len(), 1);
+    }
+
+    #[test]
+    fn tables_hold_every_point_and_quote_csv_cells() {
+        let axis = Axis { key: "driver.kp".into(), values: vec!["0.5".into(), "1".into()] };
+        let results = vec![
+            PointResult {
+                index: 0,
+                assignments: vec![("driver.kp".into(), "0.5".into())],
+                dir: PathBuf::from("p/000"),
+                summary: None,
+                failure: Some("bad, value".into()),
+                wall_s: 0.5,
+            },
+            PointResult {
+                index: 1,
+                assignments: vec![("driver.kp".into(), "1".into())],
+                dir: PathBuf::from("p/001"),
+                summary: None,
+                failure: None,
+                wall_s: 0.25,
+            },
+        ];
+        let csv = csv_table(&[&axis], &results);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 3);
+        assert!(lines[0].starts_with("point,driver.kp,speed_rms_error_kmh,consumption_kwh_per_100km"));
+        assert!(lines[1].contains(",false,\"bad, value\",0.500,p/000"), "{}", lines[1]);
+        let md = markdown_table("nedc", &[&axis], &[], &results);
+        assert!(md.contains("| 0 | 0.5 |"), "{md}");
+        assert!(md.contains("did not run"), "{md}");
+    }
+}
