@@ -163,7 +163,10 @@ where
     }
     mesh.light_line_style(RGBColor(235, 235, 235)).draw().map_err(err)?;
     for l in lines {
-        let style = l.color.stroke_width(2);
+        // Data lines are 1 px: plotters draws thick polylines with mitred joins,
+        // and the sharp zigzags of min/max-reduced series then grow spikes far
+        // outside the chart.
+        let style = l.color.stroke_width(if l.dashed { 2 } else { 1 });
         let anno = if l.dashed {
             chart.draw_series(DashedLineSeries::new(l.points.iter().copied(), 8, 6, style)).map_err(err)?
         } else {
