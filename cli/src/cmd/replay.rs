@@ -76,6 +76,12 @@ struct BusArgs {
     /// Shorten gaps longer than S seconds to S (a log with pauses in it).
     #[arg(long, value_name = "S")]
     skip_gaps: Option<f64>,
+    /// Ask for SCHED_FIFO and mlockall for the sending thread (reported, not fatal, when refused).
+    #[arg(long)]
+    rt: bool,
+    /// SCHED_FIFO priority with --rt.
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(i32).range(1..=99))]
+    rt_priority: i32,
 }
 
 /// Arguments of `evsil replay ecu|plant`.
@@ -160,6 +166,14 @@ fn bus(a: BusArgs) -> Result<ExitCode> {
         a.log.display(),
         a.speed
     );
+    if a.rt {
+        let st = evsil_node::clock::request_realtime(a.rt_priority);
+        if st.note.is_empty() {
+            eprintln!("evsil replay bus: --rt: SCHED_FIFO {} and memory locked", a.rt_priority);
+        } else {
+            eprintln!("evsil replay bus: --rt: {}", st.note);
+        }
+    }
     let opts = PlaybackOptions { speed: a.speed, loops, loop_gap, select, skip_gaps };
     let r = playback::play(&a.log, &tx, &opts)?;
     println!(

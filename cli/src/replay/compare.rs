@@ -263,11 +263,20 @@ impl Comparator {
         let mut left_out = Vec::new();
         let books: &[&'static MessageDef] = if opts.bookkeeping { side.bookkeeping } else { &[] };
         let app = side.application.iter().map(|d| (*d, false));
+        if !opts.e2e {
+            left_out.push("the E2E counter and CRC signals (--no-e2e)".to_string());
+        }
         for (def, bookkeeping) in app.chain(books.iter().map(|d| (*d, true))) {
             let start = signals.len();
+            let ignored: Vec<&str> =
+                def.signals.iter().filter(|sg| opts.ignore.ignores(def, sg)).map(|sg| sg.name).collect();
+            if ignored.len() == def.signals.len() {
+                left_out.push(def.name.to_string());
+            } else {
+                left_out.extend(ignored.iter().map(|n| format!("{}.{n}", def.name)));
+            }
             for sig in def.signals {
                 if opts.ignore.ignores(def, sig) || (!opts.e2e && is_e2e(def, sig)) {
-                    left_out.push(format!("{}.{}", def.name, sig.name));
                     continue;
                 }
                 let (tol, tol_origin) = opts.tolerances.for_signal(def, sig);
@@ -622,8 +631,8 @@ mod tests {
         o.e2e = false;
         o.ignore.add("VCU_Status")?;
         let mut c = comparator(&o);
-        assert!(c.left_out.iter().any(|s| s == "VCU_MotorCmd.VCU_MotorCmd_CRC"));
-        assert!(c.left_out.iter().any(|s| s == "VCU_Status.ThrottlePedal"));
+        assert_eq!(c.left_out, vec!["the E2E counter and CRC signals (--no-e2e)", "VCU_Status"]);
+        assert!(c.signals.iter().all(|s| !is_e2e(s.def, s.sig) && s.def.id != defs::VCU_STATUS.id));
         // Counter and CRC differ (a log that starts mid-run): not a divergence without E2E.
         assert!(!c.compare_tick(0, &recs(&[motor(5.0, 3)], 1), &[motor(5.0, 9)], Timestamp(0)));
         assert!(!c.compare_tick(1, &recs(&[status(1.0, true)], 2), &[status(9.0, false)], Timestamp(0)));

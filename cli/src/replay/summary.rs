@@ -164,8 +164,8 @@ pub fn notes(o: &Outcome) -> Vec<String> {
     if l.backwards > 0 {
         let lines: Vec<String> = l.backwards_lines.iter().map(|(line, _)| line.to_string()).collect();
         n.push(format!(
-            "{} go backwards in the log (lines {}{}); frames are used in file order",
-            plural(l.backwards, "timestamp", "timestamps"),
+            "{} backwards in the log (lines {}{}); frames are used in file order",
+            plural(l.backwards, "timestamp goes", "timestamps go"),
             lines.join(", "),
             if l.backwards as usize > lines.len() { ", ..." } else { "" }
         ));

@@ -1,0 +1,304 @@
+//! `evsil replay ecu|plant` end to end, through the built binary: logs of
+//! in-process runs (`evsil run --bus mem`, the same frames as lockstep) must
+//! replay exactly; edited logs must diverge where they were edited; bad logs
+//! must fail with a clear message, never a panic.
+
+use evsil_dbc::e2e::protect_with_counter;
+use evsil_dbc::log::candump::parse_line;
+use evsil_dbc::msg::{defs, EscState};
+use evsil_dbc::Message;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn evsil() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_evsil"));
+    c.env("RUST_LOG", "warn");
+    c
+}
+
+/// A fresh directory for one test.
+fn scratch(name: &str) -> Result<PathBuf, std::io::Error> {
+    let d = std::env::temp_dir().join(format!("evsil-replay-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
+/// `evsil run SCENARIO --bus mem` into `dir`; returns the log.
+fn run_mem(dir: &Path, scenario: &str, sets: &[&str]) -> Result<PathBuf, Box<dyn std::error::Error>> {
+    let mut c = evsil();
+    c.args(["run", scenario, "--bus", "mem", "-q", "--out"]).arg(dir);
+    for s in sets {
+        c.args(["--set", s]);
+    }
+    let out = c.output()?;
+    // Exit 1 (criteria) is fine: only the log matters here.
+    assert!(out.status.code() != Some(2), "evsil run: {}", String::from_utf8_lossy(&out.stderr));
+    let log = dir.join("bus.log");
+    assert!(log.is_file());
+    Ok(log)
+}
+
+struct Replay {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+fn replay(args: &[&str], log: &Path) -> Result<Replay, std::io::Error> {
+    let out: Output = evsil().arg("replay").args(args).arg(log).output()?;
+    let r = Replay {
+        code: out.status.code(),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    };
+    assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    Ok(r)
+}
+
+/// The log's lines with the ESC_State of `tick` passed through `edit`
+/// (ticks counted by the plant's SIL_Tick markers that follow them).
+fn edit_esc(text: &str, tick: u32, edit: impl Fn(&mut evsil_dbc::CanFrame)) -> String {
+    let mut out: Vec<String> = text.lines().map(str::to_string).collect();
+    let mut k: u32 = 0;
+    let mut esc: Option<(usize, evsil_dbc::log::LogRecord)> = None;
+    for (i, l) in text.lines().enumerate() {
+        let Ok(Some(rec)) = parse_line(l) else { continue };
+        if rec.frame.id() == defs::ESC_STATE.id {
+            esc = Some((i, rec));
+        } else if rec.frame.id() == defs::SIL_TICK.id {
+            if k == tick {
+                if let Some((j, mut r)) = esc.take() {
+                    edit(&mut r.frame);
+                    out[j] = r.to_string();
+                }
+                break;
+            }
+            k += 1;
+        }
+    }
+    out.join("\n") + "\n"
+}
+
+fn set_speed(kmh: f64) -> impl Fn(&mut evsil_dbc::CanFrame) {
+    move |f| {
+        let Ok(mut esc) = EscState::decode(f) else { panic!("not an ESC_State: {f}") };
+        let counter = esc.counter;
+        esc.vehicle_speed = kmh;
+        let Ok(mut g) = esc.encode() else { panic!("encode") };
+        // A correct CRC for the same counter: the VCU accepts the frame.
+        if let Err(e) = protect_with_counter(EscState::DEF, &mut g, counter) {
+            panic!("{e}");
+        }
+        *f = g;
+    }
+}
+
+#[test]
+fn lockstep_logs_replay_exactly_counters_and_crc_included() -> TestResult {
+    let dir = scratch("exact")?;
+    for (scenario, sets) in [("accel-50", vec![]), ("nedc", vec!["duration=40"])] {
+        let run = dir.join(scenario);
+        let log = run_mem(&run, scenario, &sets)?;
+        for node in ["ecu", "plant"] {
+            let r = replay(&[node, "--bookkeeping"], &log)?;
+            assert_eq!(r.code, Some(0), "{scenario} {node}: {}{}", r.stdout, r.stderr);
+            assert!(r.stdout.contains("MATCH: ") && r.stdout.contains("every one identical"), "{}", r.stdout);
+            assert!(r.stdout.contains("scenario.toml (next to the log)"), "{}", r.stdout);
+            // Every tick replayed, with its index from the markers.
+            let ticks = if scenario == "nedc" { 4001 } else { 1001 };
+            assert!(r.stdout.contains(&format!("{ticks} replayed")), "{}", r.stdout);
+            assert!(
+                r.stdout.contains(&format!("index from SIL_Tick {ticks}, from timestamps 0")),
+                "{}",
+                r.stdout
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}
+
+#[test]
+fn logs_without_bench_frames_are_cut_by_their_timestamps() -> TestResult {
+    // What candump -L records of a vehicle: no SIL_ frames at all.
+    let dir = scratch("nosil")?;
+    let log = run_mem(&dir, "accel-50", &[])?;
+    let text = std::fs::read_to_string(&log)?;
+    let vehicle: String = text.lines().filter(|l| !l.contains(" 7")).map(|l| format!("{l}\n")).collect();
+    assert!(vehicle.lines().count() > 5000 && !vehicle.contains(" 700#"));
+    let vlog = dir.join("vehicle.log");
+    std::fs::write(&vlog, vehicle)?;
+    for node in ["ecu", "plant"] {
+        let r = replay(&[node], &vlog)?;
+        assert_eq!(r.code, Some(0), "{node}: {}{}", r.stdout, r.stderr);
+        assert!(r.stdout.contains("index from SIL_Tick 0, from timestamps 1001, repaired 0"), "{}", r.stdout);
+        assert!(r.stdout.contains("every one identical"), "{}", r.stdout);
+    }
+    // The plant's bench-only messages are not in such a log: reported, not guessed.
+    let r = replay(&["plant"], &vlog)?;
+    assert!(
+        r.stdout.contains("not in the log, so not compared: SIL_PlantTruth, SIL_PlantEnergy"),
+        "{}",
+        r.stdout
+    );
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}
+
+#[test]
+fn a_changed_plant_speed_diverges_at_its_tick() -> TestResult {
+    let dir = scratch("speed")?;
+    let log = run_mem(&dir, "accel-50", &[])?;
+    let text = std::fs::read_to_string(&log)?;
+    // Tick 150 (1.5 s): accelerating through about 25 km/h towards 50; the
+    // edited frame says 80 km/h, so the driver brakes in that very tick.
+    let edited = dir.join("edited.log");
+    std::fs::write(&edited, edit_esc(&text, 150, set_speed(80.0)))?;
+    let report = dir.join("cmp.md");
+    let r = replay(&["ecu", "--report", report.to_str().unwrap_or("cmp.md")], &edited)?;
+    assert_eq!(r.code, Some(1), "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("DIFFERENT: "), "{}", r.stdout);
+    // The driver brakes: the motor goes from DRIVE to REGEN and the torque request drops.
+    assert!(
+        r.stdout.contains("first divergence: tick 150, t = 1.500 s (log line 1515, 1.5001 s into the log), VCU_MotorCmd.MotorMode: expected 1 (DRIVE), got 2 (REGEN)"),
+        "{}",
+        r.stdout
+    );
+    assert!(r.stdout.contains("VCU_MotorCmd.MotorTorqueReq"), "{}", r.stdout);
+    // Ticks before it are untouched.
+    assert!(!r.stdout.contains("tick 149"), "{}", r.stdout);
+    let md = std::fs::read_to_string(&report)?;
+    assert!(md.contains("## First divergence") && md.contains("### VCU_MotorCmd.MotorTorqueReq"), "{md}");
+    let png = dir.join("cmp-plots").join("VCU_MotorCmd.MotorTorqueReq.png");
+    assert!(std::fs::read(&png)?.starts_with(b"\x89PNG"));
+    assert!(md.contains("](cmp-plots/VCU_MotorCmd.MotorTorqueReq.png)"), "{md}");
+
+    // The plant replayed against the same log disagrees with the edited frame.
+    let r = replay(&["plant"], &edited)?;
+    assert_eq!(r.code, Some(1), "{}", r.stdout);
+    assert!(r.stdout.contains("first divergence: tick 150, t = 1.500 s"), "{}", r.stdout);
+    assert!(r.stdout.contains("ESC_State.VehicleSpeed: expected 80.00 km/h, got 2"), "{}", r.stdout);
+
+    // Wide enough tolerances (one from a file) and the status left out: a match.
+    let tol = dir.join("tol.toml");
+    std::fs::write(&tol, "[VCU_BrakeCmd]\nHydBrakeTorqueReq = 20000\n")?;
+    let r = replay(
+        &[
+            "ecu",
+            "--tol",
+            "MotorTorqueReq=1000",
+            "--tol-file",
+            tol.to_str().unwrap_or(""),
+            "--ignore",
+            "VCU_Status,MotorMode",
+        ],
+        &edited,
+    )?;
+    assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("MATCH within tolerances"), "{}", r.stdout);
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}
+
+#[test]
+fn a_corrupted_crc_shows_in_the_vcus_fault_flag() -> TestResult {
+    let dir = scratch("crc")?;
+    let log = run_mem(&dir, "accel-50", &[])?;
+    let text = std::fs::read_to_string(&log)?;
+    let edited = dir.join("crc.log");
+    std::fs::write(
+        &edited,
+        edit_esc(&text, 150, |f| {
+            if let Some(b) = f.data_mut().first_mut() {
+                *b ^= 0x5A;
+            }
+        }),
+    )?;
+    let r = replay(&["ecu"], &edited)?;
+    assert_eq!(r.code, Some(1), "{}{}", r.stdout, r.stderr);
+    assert!(
+        r.stdout.contains("first divergence: tick 150, t = 1.500 s")
+            && r.stdout.contains("VCU_Status.FaultE2eCrc: expected 0, got 1"),
+        "{}",
+        r.stdout
+    );
+    assert!(r.stdout.contains("the replayed VCU counted: rejected_crc 1"), "{}", r.stdout);
+    // The torque command did not change: the VCU kept the previous speed for one tick.
+    assert!(r.stdout.contains("VCU_MotorCmd    1001      1001       1001          0"), "{}", r.stdout);
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}
+
+#[test]
+fn bad_logs_fail_clearly() -> TestResult {
+    let dir = scratch("bad")?;
+    let log = run_mem(&dir, "accel-50", &[])?;
+    let text = std::fs::read_to_string(&log)?;
+    let lines: Vec<&str> = text.lines().collect();
+    let write = |name: &str, body: String| -> Result<PathBuf, std::io::Error> {
+        let p = dir.join(name);
+        std::fs::write(&p, body)?;
+        Ok(p)
+    };
+    let join = |v: &[String]| v.join("\n") + "\n";
+    let mut v: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+
+    // A malformed line: fails with its number.
+    v.insert(499, "(1797000000.000000) vcan0 12#0102".into());
+    let p = write("malformed.log", join(&v))?;
+    let r = replay(&["ecu"], &p)?;
+    assert_eq!(r.code, Some(2), "{}", r.stdout);
+    assert!(
+        r.stderr.contains("malformed.log: line 500: ") && r.stderr.contains("3 for standard"),
+        "{}",
+        r.stderr
+    );
+    v.remove(499);
+
+    // A timestamp that goes backwards: a warning with the line, counted; the replay still matches.
+    let (_, rest) = v[300].split_once(' ').unwrap_or(("", ""));
+    v[300] = format!("(0000000001.000000) {rest}");
+    let p = write("backwards.log", join(&v))?;
+    let r = replay(&["ecu"], &p)?;
+    assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+    assert!(r.stderr.contains("line 301: timestamp"), "{}", r.stderr);
+    assert!(r.stdout.contains("1 timestamp goes backwards in the log (lines 301)"), "{}", r.stdout);
+
+    // Unknown IDs and error frames: ignored and counted.
+    let mut u: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+    u.insert(10, "(1797062735.739600) vcan0 555#DEADBEEF".into());
+    u.insert(20, "(1797062735.739700) vcan0 20000004#0004000000000000".into());
+    let p = write("unknown.log", join(&u))?;
+    let r = replay(&["plant"], &p)?;
+    assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("1 unknown IDs, 1 error frames"), "{}", r.stdout);
+
+    // No frames of the node under test.
+    let vcu_ids = [" 0A0#", " 0A1#", " 0A2#", " 701#", " 730#", " 731#"];
+    let plant_only: Vec<String> =
+        lines.iter().filter(|l| !vcu_ids.iter().any(|id| l.contains(id))).map(|l| l.to_string()).collect();
+    let p = write("plant-only.log", join(&plant_only))?;
+    let r = replay(&["ecu"], &p)?;
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("no VCU frames in") && r.stderr.contains("nothing to compare"), "{}", r.stderr);
+    let p = write("empty.log", String::new())?;
+    let r = replay(&["plant"], &p)?;
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("no plant frames in") && r.stderr.contains("(0 frames in it)"), "{}", r.stderr);
+    let r = replay(&["ecu"], &dir.join("missing.log"))?;
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("cannot open the log"), "{}", r.stderr);
+
+    // Usage errors.
+    let r = replay(&["ecu", "--tol", "VehicleSpd=1"], &log)?;
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("did you mean ESC_State.VehicleSpeed"), "{}", r.stderr);
+    let r = replay(&["ecu", "--scenario", "/nonexistent.toml"], &log)?;
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("cannot read the scenario"), "{}", r.stderr);
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}
