@@ -106,7 +106,7 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
     let road: RoadConfig = parse_section(&doc.doc, "road").map_err(ctx)?;
     let plant: PlantSection = parse_section(&doc.doc, "plant").map_err(ctx)?;
     let pass = scenario::section(&doc.doc, "pass");
-    let criteria = report::load_criteria(&pass).map_err(|e| anyhow::anyhow!("[pass]: {e}")).map_err(ctx)?;
+    let criteria = report::load_criteria(&pass).map_err(|e| anyhow::anyhow!("{e}")).map_err(ctx)?;
 
     let dirs = evsil_ecu::cycle::search::path_from_env();
     let cycle = cycle_cfg.load(&dirs).map_err(|e| anyhow::anyhow!("{e}")).map_err(ctx)?;

@@ -1,0 +1,121 @@
+//! `evsil run`, `evsil validate`, `evsil scenarios` as a user calls them
+//! (in process, `--bus mem`: no sockets needed).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn evsil(args: &[&str]) -> Output {
+    match Command::new(env!("CARGO_BIN_EXE_evsil"))
+        .args(args)
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) => panic!("cannot run evsil: {e}"),
+    }
+}
+
+fn scratch(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("evsil-cli-{}-{name}", std::process::id()))
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn a_run_writes_its_results_and_meets_its_criteria() {
+    let out = scratch("accel");
+    let o = evsil(&["run", "accel-50", "--bus", "mem", "--out", &out.to_string_lossy(), "--quiet"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    for f in [
+        "bus.log",
+        "trace.csv",
+        "summary.json",
+        "report.md",
+        "speed.png",
+        "pedals.png",
+        "torque.png",
+        "battery.png",
+        "accel.png",
+        "scenario.toml",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+    assert!(summary.contains("\"pass\": true"), "{summary}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn failed_criteria_exit_1() {
+    let out = scratch("strict");
+    // 0-50 km/h takes about 3.2 s: a 1 s requirement fails.
+    let o = evsil(&[
+        "run",
+        "accel-50",
+        "--bus",
+        "mem",
+        "--set",
+        "pass.t_0_50_s={max=1.0}",
+        "--out",
+        &out.to_string_lossy(),
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("[FAIL] t_0_50_s"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn bad_overrides_are_usage_errors_that_name_the_key() {
+    for (set, says) in [
+        ("plant.CVX=1", "unknown key `CVX`"),
+        ("driver.kpp=1", "unknown field `kpp`"),
+        ("drivr.kp=1", "unknown key 'drivr'"),
+        ("duration=-3", "must be a positive number"),
+        ("road.grade_pct=200", "grade 200 %"),
+        ("pass.nonsense=1", "nonsense: no such metric"),
+        ("plant.SOCMin=150", "SOCMin"),
+        ("nonsense", "expected KEY=VALUE"),
+    ] {
+        let o = evsil(&["run", "accel-50", "--bus", "mem", "--set", set, "--out", "/nonexistent/never"]);
+        assert_eq!(o.status.code(), Some(2), "--set {set}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "--set {set}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn unknown_scenarios_and_buses_are_usage_errors() {
+    let o = evsil(&["run", "nosuch", "--bus", "mem"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no scenario named 'nosuch'"), "{}", stderr(&o));
+    let o = evsil(&["run", "accel-50", "--bus", "bogus:x", "--out", &scratch("bus").to_string_lossy()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let o = evsil(&["run", "accel-50", "--bus", "mem", "--realtime"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
+
+#[test]
+fn scenarios_lists_every_required_scenario() {
+    let o = evsil(&["scenarios"]);
+    assert_eq!(o.status.code(), Some(0));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for name in
+        ["nedc", "nedc-kp001", "cltc", "wltc", "accel-50", "accel-250", "hill-30", "hill-31", "range-cltc"]
+    {
+        assert!(text.lines().any(|l| l.starts_with(&format!("{name} "))), "{name} not listed:\n{text}");
+    }
+}
+
+#[test]
+fn validate_meets_every_seed_target_in_process() {
+    let out = scratch("validate");
+    let o = evsil(&["validate", "--bus", "mem", "--out", &out.to_string_lossy(), "--quiet"]);
+    let table = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert_eq!(o.status.code(), Some(0), "{table}\n{}", stderr(&o));
+    assert!(table.contains("Every target holds."), "{table}");
+    assert_eq!(table.matches("| ok |").count(), 6, "{table}");
+    assert!(out.join("validation.md").is_file());
+    let _ = std::fs::remove_dir_all(&out);
+}
