@@ -48,7 +48,7 @@ def analyze(b, summary):
            "plant": b.report("plant"), "health": b.check_health(), "prediction": e2e_prediction(log, "VCU_MotorCmd")}
     if not summary["valid_e2e"]:
         # Nothing may react to a spoof the receivers reject (a reaction to a bench stall voids the run).
-        out["unexpected"] = unexpected_safe_states(b, log.start, log.records[-1].t)
+        out["unexpected"] = unexpected_safe_states(b, t_first - 0.1, t_first + SPOOF_S + 0.5)
     sto = log.first("MCU_State", lambda r: r["McuState"] == "SAFE_TORQUE_OFF", after=t_first)
     out["sto"] = sto
     if sto is not None:

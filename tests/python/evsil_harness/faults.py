@@ -131,12 +131,15 @@ def flood(bus: can.BusABC, db, *, duration: float = 1.0, rate: float = 4000.0, u
     rng = random.Random(seed)
     protected = [m.frame_id for m in db.messages if e2e.is_protected(m)]
     pool: list[tuple[int, bytes]] = []
+    u = j = 0
     for i in range(512):
         if unknown and (not junk or i % 2 == 0):
-            cid = UNKNOWN_IDS[i % len(UNKNOWN_IDS)]
+            cid = UNKNOWN_IDS[u % len(UNKNOWN_IDS)]
+            u += 1
             pool.append((cid, bytes(rng.getrandbits(8) for _ in range(8))))
         elif junk:
-            cid = protected[i % len(protected)]
+            cid = protected[j % len(protected)]
+            j += 1
             pool.append((cid, _junk(db, rng, cid)))
     if not pool:
         raise ValueError("flood needs unknown and/or junk frames")

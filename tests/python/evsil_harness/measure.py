@@ -111,16 +111,21 @@ def grid_of(log: Log, node: str, t0: float) -> Grid:
     start; fitting absorbs that error and the send latency.
     """
     base = PHASE_S[node]
-    rs = log.of(TICK_MESSAGE[node])
+    rs = tick_frames(log, node)
     if not rs:
         return Grid(t0, base)
     off = sorted(((r.t - t0 - base + 0.005) % TICK_S) - 0.005 for r in rs[: min(len(rs), 400)])
     return Grid(t0, base + off[len(off) // 2] - 0.0005)
 
 
+def tick_frames(log: Log, node: str, after: float | None = None, before: float | None = None) -> list[Record]:
+    """The node's own tick-marking frames (E2E-valid: injected junk with the same ID drops out)."""
+    return [r for r in log.of(TICK_MESSAGE[node], after=after, before=before) if r.e2e_ok is not False]
+
+
 def check_on_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float, what: str) -> None:
     """Raises :class:`PlatformStall` if ``node`` ticked late or skipped a tick in [t_from, t_to]."""
-    rs = log.of(TICK_MESSAGE[node], after=t_from - 1e-6, before=t_to + 1e-6)
+    rs = tick_frames(log, node, t_from - 1e-6, t_to + 1e-6)
     problems = []
     prev = None
     for r in rs:

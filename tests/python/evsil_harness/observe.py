@@ -107,6 +107,16 @@ class Watcher:
         i = max(0, pos - self._base)
         return self._frames[i:], self._seq
 
+    def save(self, path, message: str | None = None, after: float | None = None, before: float | None = None) -> int:
+        """Writes what was seen (one message, a time window) as a candump log; returns the frame count."""
+        with self._cv:
+            rs = [r for r in self._frames if (message is None or r.name == message)
+                  and (after is None or r.t > after) and (before is None or r.t < before)]
+        with open(path, "w") as f:
+            for r in rs:
+                f.write(f"({r.t:.6f}) vcan0 {r.id:03X}#{r.data.hex().upper()}\n")
+        return len(rs)
+
     def expect(self, message: str, predicate: Pred = None, timeout: float = 2.0, since: int | None = None,
                history: int = 5) -> Record:
         """The first ``message`` frame (after ``since``, default: now) for which ``predicate`` holds.

@@ -61,12 +61,12 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
     """Plant frames missing: zero torque within the limit, SAFE, flags, recovery, ramp-in. On the VCU's bus."""
     log = b.log("vcu")
     grid = grid_of(log, "vcu", b.t0)
-    react = _require(log.first("VCU_MotorCmd", vcu_safe, after=t_fault), "no zero-torque SAFE_OFF command after the fault",
+    react = _require(log.first("VCU_MotorCmd", lambda r: valid(r) and vcu_safe(r), after=t_fault), "no zero-torque SAFE_OFF command after the fault",
                      log, "VCU_MotorCmd")
     last = _require(last_valid(log, list(names), before=react.t), "no valid plant frame before the reaction", log,
                     names[0])
     check_on_grid(log, "vcu", grid, last.t, react.t, "VCU reaction to missing plant frames")
-    status = _require(log.first("VCU_Status", lambda r: r["VcuState"] == "SAFE", after=t_fault),
+    status = _require(log.first("VCU_Status", lambda r: valid(r) and r["VcuState"] == "SAFE", after=t_fault),
                       "no VCU_Status SAFE after the fault", log, "VCU_Status")
     back = _require(first_valid(log, list(names), after=react.t), "the plant frames never came back", log, names[0])
     # Recovery: the VCU ticks from the one that got the first returned frame.
@@ -110,7 +110,7 @@ def mcu_reaction_to_missing_commands(b: Bench, t_fault: float):
     """VCU commands missing: safe torque off within the limit. On the plant's bus."""
     log = b.log("plant")
     grid = grid_of(log, "plant", b.t0)
-    sto = _require(log.first("MCU_State", lambda r: r["McuState"] == "SAFE_TORQUE_OFF", after=t_fault),
+    sto = _require(log.first("MCU_State", lambda r: valid(r) and r["McuState"] == "SAFE_TORQUE_OFF", after=t_fault),
                    "no MCU_State SAFE_TORQUE_OFF after the fault", log, "MCU_State")
     last = _require(log.last("VCU_MotorCmd", valid, before=sto.t), "no valid VCU_MotorCmd before the reaction", log,
                     "VCU_MotorCmd")
@@ -264,6 +264,8 @@ def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = 
         log = b.log("plant")
         prev = None
         for m in log.of("MCU_State", after=t_from, before=t_to):
+            if not valid(m):
+                continue
             if m["McuState"] == "SAFE_TORQUE_OFF" and (prev is None or prev["McuState"] != "SAFE_TORQUE_OFF"):
                 gaps = valid_gaps(log, "VCU_MotorCmd", m.t - 0.06, m.t + 1e-6)
                 late = _off_grid(log, "plant", b.t0, m.t - 0.05, m.t)
@@ -279,6 +281,8 @@ def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = 
         log = b.log("vcu")
         prev = None
         for s in log.of("VCU_Status", after=t_from, before=t_to):
+            if not valid(s):
+                continue
             if s["VcuState"] == "SAFE" and (prev is None or prev["VcuState"] != "SAFE"):
                 gaps = [g for n in PLANT_MESSAGES for g in valid_gaps(log, n, s.t - 0.06, s.t + 1e-6)]
                 late = _off_grid(log, "vcu", b.t0, s.t - 0.05, s.t)

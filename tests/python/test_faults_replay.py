@@ -1,0 +1,90 @@
+"""Replay: VCU_MotorCmd frames recorded during the acceleration (full torque) are sent again on the
+plant's bus while the vehicle cruises (about 15 Nm).
+
+Requirement: rejected by the counter check, counted.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from evsil_harness import CRUISE_AFTER_S, Log, e2e
+from evsil_harness.fixtures import run_scenario
+from evsil_harness.measure import Figure, record, require
+from evsil_harness.reactions import e2e_prediction, mcu_resume, plant_follows_commands
+
+REPLAY_FROM, REPLAY_TO = 0.4, 0.9  # s after tick 0: accelerating at full torque
+
+
+def drive(b):
+    b.wait_cruise()
+    path = b.workdir / "recorded-early.log"
+    n = b.watcher(side="plant").save(path, "VCU_MotorCmd", after=b.t0 + REPLAY_FROM, before=b.t0 + REPLAY_TO)
+    assert n >= 40, f"only {n} early frames recorded"
+    b.sleep_until(CRUISE_AFTER_S + 0.3)
+    summary = b.fault_script("replay", "--bus", b.urls["plant"], path, "--id", "VCU_MotorCmd")
+    time.sleep(1.0)
+    return {"summary": summary, "path": path}
+
+
+def analyze(b, info):
+    log = b.log("plant")
+    old = [ln.split("#")[1].strip() for ln in info["path"].read_text().splitlines()]
+    old_bytes = {bytes.fromhex(h) for h in old}
+    t_start = info["summary"]["first_t"] - 0.05
+    t_end = info["summary"]["last_t"] + 0.05
+    cmds = log.of("VCU_MotorCmd")
+    msg = b.db.get_message_by_name("VCU_MotorCmd")
+    chk = e2e.Checker(msg.frame_id, msg.length)
+    status = [(r, chk.check(r.data)) for r in cmds]
+    replayed = [(i, r, s) for i, (r, s) in enumerate(status) if t_start < r.t < t_end and r.data in old_bytes]
+    undetected = []
+    for i, r, s in replayed:
+        if s == e2e.Status.OK:  # its counter happened to fit: then the next genuine frame must be rejected
+            nxt = status[i + 1][1] if i + 1 < len(status) else None
+            if nxt not in (e2e.Status.REPEATED, e2e.Status.WRONG_SEQUENCE):
+                undetected.append(r)
+    legit = Log([r for r in log.records
+                 if not (r.name == "VCU_MotorCmd" and t_start < r.t < t_end and r.data in old_bytes)], log.path)
+    sto = log.first("MCU_State", lambda m: m["McuState"] == "SAFE_TORQUE_OFF", after=t_start)
+    return {"summary": info["summary"], "replayed": replayed, "undetected": undetected,
+            "prediction": e2e_prediction(log, "VCU_MotorCmd"), "plant": b.report("plant"), "sto": sto,
+            "applied": plant_follows_commands(legit, log.start, t0=b.t0)[1],
+            "resume": mcu_resume(log, sto.t) if sto else None, "health": b.check_health(), "log": log}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return run_scenario(tmp_path_factory, "replay", drive, analyze, topology="gateway")
+
+
+def test_replayed_frames_are_rejected_by_the_counter_check(run):
+    n = run["summary"]["sent"]
+    assert len(run["replayed"]) == n >= 40, (n, len(run["replayed"]))
+    rejected = sum(1 for _, _, s in run["replayed"] if s in (e2e.Status.REPEATED, e2e.Status.WRONG_SEQUENCE))
+    record("replay", Figure("replayed frames rejected by the counter check", rejected, unit="frames",
+                            detail=f"of {n}; the others fitted the counter and made the next real frame a "
+                                   "sequence error"))
+    assert not run["undetected"], f"replayed frames accepted with no sequence error after: {run['undetected'][:3]}"
+    assert run["sto"] is not None, "the MCU did not go to safe torque off on the replay"
+    assert run["plant"]["counters"]["safe_entries_sequence"] >= 1
+
+
+def test_replayed_frames_are_counted(run):
+    c, p = run["plant"]["counters"], run["prediction"]
+    require("replay", Figure("sequence rejections counted by the plant", c["e2e_repeated"] + c["e2e_wrong_sequence"],
+                             unit="frames", limit=p["REPEATED"] + p["WRONG_SEQUENCE"], op="==",
+                             detail="as the E2E checker must conclude over the bus order"))
+    assert (c["e2e_repeated"], c["e2e_wrong_sequence"]) == (p["REPEATED"], p["WRONG_SEQUENCE"]), (c, p)
+
+
+def test_replayed_torque_is_applied_at_most_one_cycle(run):
+    require("replay", Figure("plant ticks applying a replayed torque", len(run["applied"]), unit="cycles", limit=1))
+    actual, predicted, resumed = run["resume"]
+    assert resumed is not None and actual == predicted, (actual, predicted)
+
+
+def test_no_crash_and_complete_logs(run):
+    assert run["health"]
