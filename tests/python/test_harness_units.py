@@ -1,0 +1,172 @@
+"""The harness's own pieces, without processes: E2E byte-exactness against the Rust hand vectors and
+cantools, the checker model, log reading, expect()'s failure message, gateway rules."""
+
+from __future__ import annotations
+
+import time
+
+import can
+import pytest
+
+from evsil_harness import E2eSender, LogError, Record, Watcher, crc, crc8_j1850, e2e, read_log
+from evsil_harness.bench import scenario_text
+from evsil_harness.measure import Grid, PlatformStall, check_on_grid, retry_on_stall
+from evsil_harness.canlog import Log
+
+
+def test_crc_catalogue_value_and_rust_hand_vectors():
+    assert crc8_j1850(b"123456789") == 0x4B
+    # dbc/src/e2e.rs crc_hand_vectors
+    assert crc(0x0000, bytes([0xAA]), 0) == 0xBE
+    assert crc(0x00A0, bytes([0x00, 0x15, 0x7B, 0, 0, 0, 0, 0])) == 0xCE
+    assert crc(0x00A1, bytes([0x00, 0x0E, 0xB9, 0x0B])) == 0x2A
+
+
+def test_sender_frames_are_byte_exact_with_the_rust_sender(bench_db):
+    # dbc/src/e2e.rs protected_frames_are_byte_exact
+    m = E2eSender(bench_db, "VCU_MotorCmd", counter=5).payload(MotorMode="DRIVE", MotorTorqueReq=12.3)
+    assert m == bytes([0xCE, 0x15, 0x7B, 0, 0, 0, 0, 0])
+    b = E2eSender(bench_db, "VCU_BrakeCmd", counter=14).payload(HydBrakeTorqueReq=1500.5)
+    assert b == bytes([0x2A, 0x0E, 0xB9, 0x0B])
+
+
+def test_sender_counts_0_to_14_and_makes_wrong_frames_on_purpose(bench_db):
+    tx = E2eSender(bench_db, "VCU_MotorCmd")
+    counters = [e2e.counter_of(tx.payload(MotorTorqueReq=1.0)) for _ in range(17)]
+    assert counters == list(range(15)) + [0, 1]
+    bad = tx.payload(crc="wrong")
+    assert not e2e.crc_ok(0xA0, bad) and e2e.counter_of(bad) == 2
+    decoded = bench_db.decode_message("VCU_MotorCmd", tx.payload(counter=9, MotorTorqueReq=-42.5))
+    assert decoded["VCU_MotorCmd_Counter"] == 9 and decoded["MotorTorqueReq"] == pytest.approx(-42.5)
+    with pytest.raises(ValueError):
+        E2eSender(bench_db, "SIL_Tick")
+
+
+def test_checker_model_matches_the_rust_checker_states(bench_db):
+    # dbc/src/e2e.rs checker_states
+    tx = E2eSender(bench_db, "VCU_MotorCmd")
+    f = lambda c: tx.payload(counter=c, MotorTorqueReq=12.3)  # noqa: E731
+    chk = e2e.Checker(0xA0, 8)
+    seq = [chk.check(f(c)) for c in (3, 4, 4, 6, 10, 11, 14, 0)]
+    S = e2e.Status
+    assert seq == [S.OK, S.OK, S.REPEATED, S.OK, S.WRONG_SEQUENCE, S.OK, S.WRONG_SEQUENCE, S.OK]
+    assert chk.check(f(1)[:7]) == S.CRC_ERROR
+    assert chk.check(tx.payload(counter=15)) == S.WRONG_SEQUENCE
+
+
+def test_log_reader_decodes_and_refuses_bad_lines(tmp_path, bench_db):
+    good = tmp_path / "good.log"
+    payload = E2eSender(bench_db, "VCU_MotorCmd", counter=5).payload(MotorMode="DRIVE", MotorTorqueReq=12.3)
+    good.write_text(f"(1700000000.000100) vcan0 0A0#{payload.hex().upper()}\n"
+                    "(1700000000.010100) vcan0 123#DEADBEEF\n")
+    log = read_log(good, bench_db)
+    r = log.of("VCU_MotorCmd")[0]
+    assert r.t == pytest.approx(1700000000.0001) and r.e2e_ok and r["MotorMode"] == "DRIVE"
+    assert log.records[1].name is None and log.records[1].e2e_ok is None
+    bad = tmp_path / "bad.log"
+    bad.write_text("(1700000000.000100) vcan0 0A0#00\nthis is not a frame\n")
+    with pytest.raises(LogError, match="line 2"):
+        read_log(bad, bench_db)
+
+
+class _ListBus(can.BusABC):
+    def __init__(self, msgs):
+        self._msgs = list(msgs)
+        super().__init__(channel="list")
+
+    def _recv_internal(self, timeout):
+        if self._msgs:
+            return self._msgs.pop(0), False
+        time.sleep(min(timeout or 0.01, 0.01))
+        return None, False
+
+    def send(self, msg, timeout=None):
+        self._msgs.append(msg)
+
+
+def test_expect_returns_the_match_and_lists_what_it_saw(bench_db):
+    tx = E2eSender(bench_db, "VCU_Status")
+    bus = _ListBus([])
+    w = Watcher(bus, bench_db, name="test")
+    try:
+        mark = w.mark()
+        for state in ("INIT", "READY", "DRIVE"):
+            bus.send(tx.frame(VcuState=state))
+        got = w.expect("VCU_Status", {"VcuState": "DRIVE"}, timeout=2, since=mark)
+        assert got["VcuState"] == "DRIVE"
+        with pytest.raises(AssertionError) as e:
+            w.expect("VCU_Status", lambda r: r["VcuState"] == "SAFE", timeout=0.2, since=mark)
+        msg = str(e.value)
+        assert "r[\"VcuState\"] == \"SAFE\"" in msg and "VcuState=READY" in msg and "VcuState=DRIVE" in msg
+    finally:
+        w.close()
+
+
+def test_grid_check_flags_late_and_missing_ticks(bench_db):
+    t0 = 1000.0
+    tx = E2eSender(bench_db, "VCU_Status")
+    times = [t0 + 0.0055 + 0.01 * k for k in range(10)]
+    recs = [Record(t, 0xA2, tx.payload(), bench_db) for t in times]
+    g = Grid(t0, 0.005)
+    check_on_grid(Log(recs), "vcu", g, times[0], times[-1], "on time")
+    late = recs[:5] + [Record(times[5] + 0.006, 0xA2, tx.payload(), bench_db)] + recs[6:]
+    with pytest.raises(PlatformStall, match="late"):
+        check_on_grid(Log(late), "vcu", g, times[0], times[-1] + 0.01, "late")
+    with pytest.raises(PlatformStall, match="missing"):
+        check_on_grid(Log(recs[:4] + recs[6:]), "vcu", g, times[0], times[-1], "missing")
+    calls = []
+
+    def flaky(a):
+        calls.append(a)
+        if a < 2:
+            raise PlatformStall("stalled")
+        return "ok"
+
+    from evsil_harness import measure
+
+    kept = list(measure.STALLS)
+    try:
+        assert retry_on_stall(flaky, 3) == "ok" and calls == [1, 2]
+    finally:
+        measure.STALLS[:] = kept
+
+
+def test_gateway_rules_drop_delay_corrupt_rewrite(bench_db):
+    from evsil_harness.gateway import Gateway
+
+    gw = Gateway.__new__(Gateway)  # the rule engine alone, no sockets
+    gw.db, gw.rules, gw._next_rule, gw.route_all = bench_db, [], 1, False
+    gw.not_routed = {"vcu": 0, "plant": 0}
+    gw._owned = {"vcu": {0xA0, 0xA1, 0xA2}, "plant": {0x120, 0x130, 0x140}}
+    gw._events, gw._pending, gw._seq = None, [], 0
+    gw._last_release = {"vcu": 0.0, "plant": 0.0}
+    gw.forwarded = {"vcu": 0, "plant": 0}
+    sent = []
+    gw._send = lambda dest, item: sent.append((dest, item))
+    tx = E2eSender(bench_db, "VCU_MotorCmd", counter=3)
+    frame = tx.payload(MotorMode="DRIVE", MotorTorqueReq=15.0)
+    gw.handle("vcu", 0.0, 0xA0, frame, frame, lambda b: b)
+    assert sent == [("plant", frame)]
+    gw.add_rule({"kind": "rewrite", "from": "vcu", "ids": ["VCU_MotorCmd"], "signal": "MotorTorqueReq",
+                 "value": 3000.0, "duration": 5})
+    gw.handle("vcu", 0.0, 0xA0, frame, frame, lambda b: b)
+    out = sent[-1][1]
+    assert e2e.crc_ok(0xA0, out) and e2e.counter_of(out) == 3
+    assert bench_db.decode_message(0xA0, out, decode_choices=False)["MotorTorqueReq"] == pytest.approx(3000.0)
+    gw.rules.clear()
+    gw.add_rule({"kind": "corrupt", "from": "vcu", "ids": [0xA0], "bits": [30], "duration": 5})
+    gw.handle("vcu", 0.0, 0xA0, frame, frame, lambda b: b)
+    assert sent[-1][1][3] == frame[3] ^ 0x40 and not e2e.crc_ok(0xA0, sent[-1][1])
+    gw.rules.clear()
+    gw.add_rule({"kind": "drop", "from": "plant", "duration": 5})
+    n = len(sent)
+    gw.handle("plant", 0.0, 0x120, b"\0" * 8, b"\0" * 8, lambda b: b)
+    gw.handle("plant", 0.0, 0xA0, frame, frame, lambda b: b)  # a VCU ID from the plant side: not routed
+    assert len(sent) == n and gw.not_routed["plant"] == 1
+    with pytest.raises(ValueError):
+        gw.add_rule({"kind": "explode"})
+
+
+def test_scenario_text_from_a_dict():
+    t = scenario_text({"duration": 5.0, "cycle": {"step_kmh": 30.0, "duration_s": 10.0}, "vcu": {"regen_enabled": False}})
+    assert t.startswith("duration = 5.0\n") and "[cycle]\nstep_kmh = 30.0" in t and "regen_enabled = false" in t
