@@ -100,6 +100,7 @@ def test_expect_returns_the_match_and_lists_what_it_saw(bench_db):
         assert "r[\"VcuState\"] == \"SAFE\"" in msg and "VcuState=READY" in msg and "VcuState=DRIVE" in msg
     finally:
         w.close()
+        bus.shutdown()
 
 
 def test_grid_check_flags_late_and_missing_ticks(bench_db):
