@@ -80,7 +80,12 @@ impl Battery {
 
     /// The matched-load maximum `N_s N_p V_oc^2 / (4 r_0)` (W).
     pub fn max_power_w(&self, soc_pct: f64) -> f64 {
-        let v = self.cell_ocv(soc_pct);
+        self.max_power_at_ocv_w(self.cell_ocv(soc_pct))
+    }
+
+    /// [`Self::max_power_w`] at a cell OCV already looked up (V).
+    fn max_power_at_ocv_w(&self, cell_ocv_v: f64) -> f64 {
+        let v = cell_ocv_v;
         self.cells() * v * v / (4.0 * self.cell_res_ohm)
     }
 
@@ -90,7 +95,16 @@ impl Battery {
         if soc_pct <= self.soc_min_pct {
             return 0.0;
         }
-        let p = self.max_power_w(soc_pct) / 1000.0;
+        self.discharge_limit_at_ocv_kw(soc_pct, self.cell_ocv(soc_pct))
+    }
+
+    /// [`Self::discharge_limit_kw`] with the cell OCV at `soc_pct` already
+    /// looked up (the integrator needs it twice per evaluation: one lookup).
+    pub fn discharge_limit_at_ocv_kw(&self, soc_pct: f64, cell_ocv_v: f64) -> f64 {
+        if soc_pct <= self.soc_min_pct {
+            return 0.0;
+        }
+        let p = self.max_power_at_ocv_w(cell_ocv_v) / 1000.0;
         match self.discharge_power_max_kw {
             Some(cap) => p.min(cap),
             None => p,
@@ -116,7 +130,12 @@ impl Battery {
     /// zero with the power is `I = 2 P_cell / (V_oc + sqrt(V_oc^2 - 4 r_0 P_cell))`
     /// (the stable form of the quadratic formula, exact also for charging).
     pub fn solve(&self, power_w: f64, soc_pct: f64) -> BatteryPoint {
-        let voc = self.cell_ocv(soc_pct);
+        self.solve_at_ocv(power_w, self.cell_ocv(soc_pct))
+    }
+
+    /// [`Self::solve`] with the cell OCV (V) already looked up.
+    pub fn solve_at_ocv(&self, power_w: f64, cell_ocv_v: f64) -> BatteryPoint {
+        let voc = cell_ocv_v;
         let r = self.cell_res_ohm;
         let demand = if power_w.is_finite() { power_w } else { 0.0 };
         let p_cell = demand / self.cells();

@@ -19,8 +19,9 @@ use crate::drivetrain::{Reducer, Wheel};
 use crate::motor::{Motor, MotorPoint};
 use crate::params::{ParamError, PlantParams, Problem};
 use crate::road::Road;
-use crate::vehicle::{Body, RoadLoads, KMH_PER_MPS};
+use crate::vehicle::{Body, GradeForces, RoadLoads, KMH_PER_MPS};
 use nalgebra::SVector;
+use std::cell::Cell;
 use std::time::Duration;
 
 /// Joules per watt-hour.
@@ -175,6 +176,9 @@ pub struct Plant {
     sub_step_s: f64,
     y: State,
     time_s: f64,
+    /// Grade forces of the last grade evaluated (most roads are constant, and
+    /// profiles change slowly against 40 evaluations per tick).
+    grade_memo: Cell<GradeForces>,
 }
 
 fn table_problem(field: &'static str, e: crate::lookup::TableError) -> ParamError {
@@ -192,18 +196,33 @@ impl Plant {
         let battery = Battery::from_params(params).map_err(|e| table_problem("OCV_1X_Pot", e))?;
         let mut y = State::zeros();
         y[SOC] = params.soc_initial_pct;
+        let body = Body::from_params(params);
+        let grade_memo = Cell::new(body.grade_forces(road.grade_pct(0.0, 0.0)));
         Ok(Self {
             motor,
             reducer: Reducer { ratio: params.gear_ratio, efficiency: params.gear_efficiency },
             wheel: Wheel { radius_m: params.wheel_radius_m },
-            body: Body::from_params(params),
+            body,
             battery,
             road,
             brake_tau_s: params.brake_tau_s,
             sub_step_s: params.sub_step_s,
             y,
             time_s: 0.0,
+            grade_memo,
         })
+    }
+
+    /// Rolling resistance and grade force at a grade (%), from the memo when
+    /// the grade is the last one seen (compared bit for bit: -0 is not +0).
+    fn grade_forces(&self, grade_pct: f64) -> GradeForces {
+        let memo = self.grade_memo.get();
+        if memo.grade_pct.to_bits() == grade_pct.to_bits() {
+            return memo;
+        }
+        let g = self.body.grade_forces(grade_pct);
+        self.grade_memo.set(g);
+        g
     }
 
     /// Sets the vehicle speed (m/s), e.g. for a coast-down or a flying start.
@@ -293,9 +312,10 @@ impl Plant {
         let v = if dir * y[SPEED] < 0.0 { 0.0 } else { y[SPEED] };
         let soc = y[SOC];
         let grade_pct = self.road.grade_pct(y[POS], t);
-        let loads = self.body.loads(v, grade_pct);
+        let loads = self.body.loads_on(v, &self.grade_forces(grade_pct));
         let n_m = self.motor_speed_rpm(v);
-        let discharge_kw = self.battery.discharge_limit_kw(soc);
+        let cell_ocv = self.battery.cell_ocv(soc);
+        let discharge_kw = self.battery.discharge_limit_at_ocv_kw(soc, cell_ocv);
         let charge_kw = self.battery.charge_limit_kw(soc);
         let motor = self.motor.operate(u.motor_torque_cmd_nm, n_m, discharge_kw, charge_kw);
         let wheel_torque = self.reducer.wheel_torque(motor.torque_nm, n_m);
@@ -308,7 +328,7 @@ impl Plant {
             (tractive - loads.grade_n - loads.aero_n - dir * (loads.rolling_n + brake_force))
                 / self.body.effective_mass()
         };
-        let battery = self.battery.solve(motor.power_elec_kw * 1000.0, soc);
+        let battery = self.battery.solve_at_ocv(motor.power_elec_kw * 1000.0, cell_ocv);
         let p_term = battery.power_w;
         let mut dy = State::zeros();
         if dir != 0.0 {

@@ -34,6 +34,17 @@ pub struct RoadLoads {
     pub grade_n: f64,
 }
 
+/// Rolling resistance and grade force on one grade (N), see [`Body::grade_forces`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GradeForces {
+    /// The grade they were computed for (%).
+    pub grade_pct: f64,
+    /// `m g f cos(alpha)`.
+    pub rolling_n: f64,
+    /// `m g sin(alpha)`.
+    pub grade_n: f64,
+}
+
 impl Body {
     /// From the parameters.
     pub fn from_params(p: &PlantParams) -> Self {
@@ -54,13 +65,29 @@ impl Body {
 
     /// Road loads at a speed (m/s) and grade (%, tan(alpha) * 100).
     pub fn loads(&self, speed_mps: f64, grade_pct: f64) -> RoadLoads {
+        self.loads_on(speed_mps, &self.grade_forces(grade_pct))
+    }
+
+    /// The speed-independent part of the loads on a grade (%): rolling
+    /// resistance and grade force. They cost an atan, a cos and a sin, so the
+    /// integrator keeps them while the grade does not change.
+    pub fn grade_forces(&self, grade_pct: f64) -> GradeForces {
         let alpha = (grade_pct / 100.0).atan();
         let weight = self.mass_kg * self.gravity;
+        GradeForces {
+            grade_pct,
+            rolling_n: weight * self.rolling_coeff * alpha.cos(),
+            grade_n: weight * alpha.sin(),
+        }
+    }
+
+    /// Road loads at a speed (m/s) on a grade whose forces are known.
+    pub fn loads_on(&self, speed_mps: f64, g: &GradeForces) -> RoadLoads {
         let u = speed_mps * KMH_PER_MPS;
         RoadLoads {
-            rolling_n: weight * self.rolling_coeff * alpha.cos(),
+            rolling_n: g.rolling_n,
             aero_n: self.drag_coeff * self.frontal_area_m2 * u * u.abs() / 21.15,
-            grade_n: weight * alpha.sin(),
+            grade_n: g.grade_n,
         }
     }
 }
