@@ -112,6 +112,7 @@ pub struct PlantNode {
     vcu_state: Option<val::VcuState>,
     now: Duration,
     counters: PlantNodeCounters,
+    sigs: Signals,
 }
 
 /// Rounds a non-negative value down to a signal's LSB, within its range.
@@ -131,10 +132,66 @@ fn signal(def: &'static MessageDef, name: &str) -> Option<&'static SignalDef> {
 }
 
 /// Clamps into a signal's DBC range (falls back to the value when the DBC lacks the signal).
-fn sat(def: &'static MessageDef, name: &str, v: f64) -> f64 {
-    match signal(def, name) {
+fn sat(sig: Option<&'static SignalDef>, v: f64) -> f64 {
+    match sig {
         Some(s) => s.saturate(v),
         None => v,
+    }
+}
+
+/// Rounds down to a signal's LSB (0 when the DBC lacks the signal).
+fn floor_to(sig: Option<&'static SignalDef>, v: f64) -> f64 {
+    sig.map_or(0.0, |s| floor_to_lsb(s, v))
+}
+
+/// The DBC signals the node clamps its values into, looked up by name once
+/// (not twenty times per tick).
+#[derive(Debug, Clone, Copy)]
+struct Signals {
+    motor_speed: Option<&'static SignalDef>,
+    motor_torque: Option<&'static SignalDef>,
+    motor_torque_max_drive: Option<&'static SignalDef>,
+    motor_torque_max_regen: Option<&'static SignalDef>,
+    motor_power_elec: Option<&'static SignalDef>,
+    pack_voltage: Option<&'static SignalDef>,
+    pack_current: Option<&'static SignalDef>,
+    pack_soc: Option<&'static SignalDef>,
+    discharge_power_limit: Option<&'static SignalDef>,
+    charge_power_limit: Option<&'static SignalDef>,
+    vehicle_speed: Option<&'static SignalDef>,
+    hyd_brake_torque: Option<&'static SignalDef>,
+    road_grade: Option<&'static SignalDef>,
+    distance: Option<&'static SignalDef>,
+    vehicle_accel: Option<&'static SignalDef>,
+    battery_energy_out: Option<&'static SignalDef>,
+    battery_energy_in: Option<&'static SignalDef>,
+    hyd_brake_torque_req: Option<&'static SignalDef>,
+}
+
+impl Signals {
+    fn lookup() -> Self {
+        let (mcu, bms, esc) = (&defs::MCU_STATE, &defs::BMS_STATE, &defs::ESC_STATE);
+        let (truth, energy) = (&defs::SIL_PLANT_TRUTH, &defs::SIL_PLANT_ENERGY);
+        Self {
+            motor_speed: signal(mcu, "MotorSpeed"),
+            motor_torque: signal(mcu, "MotorTorque"),
+            motor_torque_max_drive: signal(mcu, "MotorTorqueMaxDrive"),
+            motor_torque_max_regen: signal(mcu, "MotorTorqueMaxRegen"),
+            motor_power_elec: signal(mcu, "MotorPowerElec"),
+            pack_voltage: signal(bms, "PackVoltage"),
+            pack_current: signal(bms, "PackCurrent"),
+            pack_soc: signal(bms, "PackSoc"),
+            discharge_power_limit: signal(bms, "DischargePowerLimit"),
+            charge_power_limit: signal(bms, "ChargePowerLimit"),
+            vehicle_speed: signal(esc, "VehicleSpeed"),
+            hyd_brake_torque: signal(esc, "HydBrakeTorque"),
+            road_grade: signal(truth, "RoadGrade"),
+            distance: signal(truth, "Distance"),
+            vehicle_accel: signal(truth, "VehicleAccel"),
+            battery_energy_out: signal(energy, "BatteryEnergyOut"),
+            battery_energy_in: signal(energy, "BatteryEnergyIn"),
+            hyd_brake_torque_req: signal(&defs::VCU_BRAKE_CMD, "HydBrakeTorqueReq"),
+        }
     }
 }
 
@@ -161,6 +218,7 @@ impl PlantNode {
             vcu_state: None,
             now: Duration::ZERO,
             counters: PlantNodeCounters::default(),
+            sigs: Signals::lookup(),
             cfg,
         })
     }
@@ -324,7 +382,7 @@ impl PlantNode {
         };
         let req = if req.is_finite() { req } else { 0.0 };
         let (cap_drive, cap_regen) = self.plant.torque_capability();
-        let lsb = signal(&defs::MCU_STATE, "MotorTorqueMaxDrive").map_or(2.0, |s| s.factor.abs());
+        let lsb = self.sigs.motor_torque_max_drive.map_or(2.0, |s| s.factor.abs());
         if running && rx.motor.is_some() && (req > cap_drive + lsb || req < -(cap_regen + lsb)) {
             self.counters.cmd_clamped += 1;
         }
@@ -334,7 +392,7 @@ impl PlantNode {
     /// The ESC's reaction to this cycle's brake commands; the request to apply (Nm).
     fn apply_brake(&mut self, rx: &Received, cycle: E2eStatus) -> f64 {
         if let Some(b) = rx.brake {
-            self.brake_req_nm = sat(&defs::VCU_BRAKE_CMD, "HydBrakeTorqueReq", b.hyd_brake_torque_req);
+            self.brake_req_nm = sat(self.sigs.hyd_brake_torque_req, b.hyd_brake_torque_req);
             self.brake_timed_out = false;
         } else if cycle == E2eStatus::Timeout {
             self.brake_timed_out = true;
@@ -377,46 +435,43 @@ impl PlantNode {
 
     fn emit(&mut self, tick: &Tick, tx: &mut Vec<CanFrame>) {
         let o = self.outputs;
+        let g = self.sigs;
         let start = tx.len();
         let mcu = msg::McuState {
             mcu_state: self.mcu_state_reported(),
-            motor_speed: sat(&defs::MCU_STATE, "MotorSpeed", o.motor_speed_rpm),
-            motor_torque: sat(&defs::MCU_STATE, "MotorTorque", o.motor_torque_nm),
-            motor_torque_max_drive: signal(&defs::MCU_STATE, "MotorTorqueMaxDrive")
-                .map_or(0.0, |s| floor_to_lsb(s, o.motor_torque_max_drive_nm)),
-            motor_torque_max_regen: signal(&defs::MCU_STATE, "MotorTorqueMaxRegen")
-                .map_or(0.0, |s| floor_to_lsb(s, o.motor_torque_max_regen_nm)),
-            motor_power_elec: sat(&defs::MCU_STATE, "MotorPowerElec", o.motor_power_elec_kw),
+            motor_speed: sat(g.motor_speed, o.motor_speed_rpm),
+            motor_torque: sat(g.motor_torque, o.motor_torque_nm),
+            motor_torque_max_drive: floor_to(g.motor_torque_max_drive, o.motor_torque_max_drive_nm),
+            motor_torque_max_regen: floor_to(g.motor_torque_max_regen, o.motor_torque_max_regen_nm),
+            motor_power_elec: sat(g.motor_power_elec, o.motor_power_elec_kw),
             ..Default::default()
         };
         self.send(&mcu, Some(Sender::Mcu), tx);
         let bms = msg::BmsState {
             bms_state: if o.soc_low { val::BmsState::SocLow } else { val::BmsState::Normal },
-            pack_voltage: sat(&defs::BMS_STATE, "PackVoltage", o.pack_voltage_v),
-            pack_current: sat(&defs::BMS_STATE, "PackCurrent", o.pack_current_a),
-            pack_soc: sat(&defs::BMS_STATE, "PackSoc", o.soc_pct),
-            discharge_power_limit: signal(&defs::BMS_STATE, "DischargePowerLimit")
-                .map_or(0.0, |s| floor_to_lsb(s, o.discharge_limit_kw)),
-            charge_power_limit: signal(&defs::BMS_STATE, "ChargePowerLimit")
-                .map_or(0.0, |s| floor_to_lsb(s, o.charge_limit_kw)),
+            pack_voltage: sat(g.pack_voltage, o.pack_voltage_v),
+            pack_current: sat(g.pack_current, o.pack_current_a),
+            pack_soc: sat(g.pack_soc, o.soc_pct),
+            discharge_power_limit: floor_to(g.discharge_power_limit, o.discharge_limit_kw),
+            charge_power_limit: floor_to(g.charge_power_limit, o.charge_limit_kw),
             ..Default::default()
         };
         self.send(&bms, Some(Sender::Bms), tx);
         let esc = msg::EscState {
-            vehicle_speed: sat(&defs::ESC_STATE, "VehicleSpeed", o.speed_kmh),
-            hyd_brake_torque: sat(&defs::ESC_STATE, "HydBrakeTorque", o.brake_torque_nm),
+            vehicle_speed: sat(g.vehicle_speed, o.speed_kmh),
+            hyd_brake_torque: sat(g.hyd_brake_torque, o.brake_torque_nm),
             ..Default::default()
         };
         self.send(&esc, Some(Sender::Esc), tx);
         let truth = msg::SilPlantTruth {
-            road_grade: sat(&defs::SIL_PLANT_TRUTH, "RoadGrade", o.grade_pct),
-            distance: sat(&defs::SIL_PLANT_TRUTH, "Distance", o.distance_m),
-            vehicle_accel: sat(&defs::SIL_PLANT_TRUTH, "VehicleAccel", o.accel_mps2),
+            road_grade: sat(g.road_grade, o.grade_pct),
+            distance: sat(g.distance, o.distance_m),
+            vehicle_accel: sat(g.vehicle_accel, o.accel_mps2),
         };
         self.send(&truth, None, tx);
         let energy = msg::SilPlantEnergy {
-            battery_energy_out: sat(&defs::SIL_PLANT_ENERGY, "BatteryEnergyOut", o.energy.battery_out_wh),
-            battery_energy_in: sat(&defs::SIL_PLANT_ENERGY, "BatteryEnergyIn", o.energy.battery_in_wh),
+            battery_energy_out: sat(g.battery_energy_out, o.energy.battery_out_wh),
+            battery_energy_in: sat(g.battery_energy_in, o.energy.battery_in_wh),
         };
         self.send(&energy, None, tx);
         if tick.index.is_multiple_of(STATS_EVERY) {
