@@ -142,6 +142,23 @@ pub enum DecodeError {
     },
 }
 
+/// `f64::round_ties_even`, without the libm call it compiles to on x86-64
+/// before SSE4.1: below 2^52 in magnitude, adding and subtracting 2^52 rounds
+/// to an integer in the default (nearest, ties to even) mode, the sign comes
+/// back with `copysign` (so -0.3 gives -0.0, as `rint` does); larger values,
+/// infinities and NaN are already integral or pass through unchanged.
+#[inline]
+pub fn round_ties_even(x: f64) -> f64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let a = x.abs();
+    if a < TWO_52 {
+        ((a + TWO_52) - TWO_52).copysign(x)
+    } else {
+        x
+    }
+}
+
+#[inline]
 fn load(data: &[u8]) -> [u8; 8] {
     let mut buf = [0u8; 8];
     let n = data.len().min(8);
@@ -149,12 +166,14 @@ fn load(data: &[u8]) -> [u8; 8] {
     buf
 }
 
+#[inline]
 fn store(buf: [u8; 8], data: &mut [u8]) {
     let n = data.len().min(8);
     data[..n].copy_from_slice(&buf[..n]);
 }
 
 impl SignalDef {
+    #[inline]
     fn mask(&self) -> u64 {
         if self.size >= 64 {
             u64::MAX
@@ -164,6 +183,7 @@ impl SignalDef {
     }
 
     /// Shift of the signal's LSB in the 64-bit word (LE word for Intel, BE word for Motorola).
+    #[inline]
     fn shift(&self) -> u32 {
         match self.byte_order {
             ByteOrder::LittleEndian => u32::from(self.start_bit),
@@ -176,6 +196,7 @@ impl SignalDef {
         }
     }
 
+    #[inline]
     fn word(&self, buf: [u8; 8]) -> u64 {
         match self.byte_order {
             ByteOrder::LittleEndian => u64::from_le_bytes(buf),
@@ -183,6 +204,7 @@ impl SignalDef {
         }
     }
 
+    #[inline]
     fn unword(&self, w: u64) -> [u8; 8] {
         match self.byte_order {
             ByteOrder::LittleEndian => w.to_le_bytes(),
@@ -191,12 +213,14 @@ impl SignalDef {
     }
 
     /// The raw bits of the signal (unsigned, not sign-extended).
+    #[inline]
     pub fn extract_raw(&self, data: &[u8]) -> u64 {
         let w = self.word(load(data));
         (w >> self.shift()) & self.mask()
     }
 
     /// The raw value, sign-extended for signed signals.
+    #[inline]
     pub fn extract_signed(&self, data: &[u8]) -> i64 {
         let raw = self.extract_raw(data);
         if self.signed && self.size < 64 && raw & (1u64 << (self.size - 1)) != 0 {
@@ -207,6 +231,7 @@ impl SignalDef {
     }
 
     /// Writes raw bits into the payload, leaving the other bits alone.
+    #[inline]
     pub fn insert_raw(&self, raw: u64, data: &mut [u8]) {
         let mut w = self.word(load(data));
         let sh = self.shift();
@@ -216,6 +241,7 @@ impl SignalDef {
     }
 
     /// Smallest and largest raw value the bits can hold.
+    #[inline]
     pub fn raw_limits(&self) -> (i64, i64) {
         if self.signed {
             let half = 1i64 << (self.size.min(63) - 1);
@@ -229,6 +255,7 @@ impl SignalDef {
 
     /// The physical range: the DBC's `[min|max]`, or the raw range when the
     /// DBC gives none (`[0|0]`).
+    #[inline]
     pub fn phys_range(&self) -> (f64, f64) {
         if self.min == 0.0 && self.max == 0.0 {
             let (lo, hi) = self.raw_limits();
@@ -241,21 +268,25 @@ impl SignalDef {
     }
 
     /// The raw value nearest to a physical value (ties to even).
+    #[inline]
     pub fn to_raw(&self, phys: f64) -> f64 {
-        ((phys - self.offset) / self.factor).round_ties_even()
+        round_ties_even((phys - self.offset) / self.factor)
     }
 
     /// Physical value of a raw value.
+    #[inline]
     pub fn to_phys(&self, raw: i64) -> f64 {
         raw as f64 * self.factor + self.offset
     }
 
     /// Decodes the physical value.
+    #[inline]
     pub fn decode_phys(&self, data: &[u8]) -> f64 {
         self.to_phys(self.extract_signed(data))
     }
 
     /// Encodes a physical value, rounding to the nearest raw value.
+    #[inline]
     pub fn encode_phys(&self, phys: f64, data: &mut [u8]) -> Result<(), EncodeError> {
         if !phys.is_finite() {
             return Err(EncodeError::NotFinite { signal: self.name, value: phys });
@@ -275,6 +306,7 @@ impl SignalDef {
     }
 
     /// Encodes an unscaled unsigned value (integers, flags, enums).
+    #[inline]
     pub fn encode_raw(&self, raw: u64, data: &mut [u8]) -> Result<(), EncodeError> {
         let (lo, hi) = self.raw_limits();
         let (min, max) = self.phys_range();
@@ -287,6 +319,7 @@ impl SignalDef {
     }
 
     /// Encodes an unscaled signed value.
+    #[inline]
     pub fn encode_signed(&self, raw: i64, data: &mut [u8]) -> Result<(), EncodeError> {
         let (lo, hi) = self.raw_limits();
         let (min, max) = self.phys_range();
@@ -300,6 +333,7 @@ impl SignalDef {
 
     /// Clamps a physical value into the signal's range (NaN becomes the value
     /// nearest to zero). For nodes whose physics may leave a signal's range.
+    #[inline]
     pub fn saturate(&self, phys: f64) -> f64 {
         let (min, max) = self.phys_range();
         let v = if phys.is_nan() { 0.0 } else { phys };
@@ -314,6 +348,7 @@ impl SignalDef {
 
 impl MessageDef {
     /// Checks the payload length against the DBC.
+    #[inline]
     pub fn check_len(&self, len: usize) -> Result<(), DecodeError> {
         if len == usize::from(self.dlc) {
             Ok(())
@@ -379,5 +414,49 @@ pub trait Message: Sized {
             return Err(DecodeError::NotData { message: Self::DEF.name });
         }
         Self::decode_from(frame.data())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::round_ties_even;
+
+    #[test]
+    fn round_ties_even_agrees_with_std_bit_for_bit() {
+        let edges = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            -2.5,
+            0.49999999999999994,
+            4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            -4_503_599_627_370_497.0,
+            9.0e15,
+            1e300,
+            f64::MIN_POSITIVE,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for x in edges {
+            assert_eq!(round_ties_even(x).to_bits(), x.round_ties_even().to_bits(), "x = {x:e}");
+        }
+        assert!(round_ties_even(f64::NAN).is_nan());
+        // Random values over the magnitudes the codecs see (and beyond).
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..200_000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let mantissa = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+            let x = mantissa * 2f64.powi((seed % 64) as i32);
+            assert_eq!(round_ties_even(x).to_bits(), x.round_ties_even().to_bits(), "x = {x:e}");
+            // Exact halves, where ties matter.
+            let h = ((seed >> 20) % 2_000_001) as f64 * 0.5 - 500_000.0;
+            assert_eq!(round_ties_even(h).to_bits(), h.round_ties_even().to_bits(), "x = {h}");
+        }
     }
 }
