@@ -15,19 +15,48 @@ use crate::CanFrame;
 /// Counter values wrap after 14.
 pub const COUNTER_MODULO: u8 = 15;
 
-const J1850: crc::Crc<u8> = crc::Crc::<u8>::new(&crc::CRC_8_SAE_J1850);
+/// CRC-8-SAE-J1850 one byte at a time: the register after shifting in a byte
+/// (MSB first, not reflected), for every value of register ^ byte.
+static J1850_TABLE: [u8; 256] = j1850_table(crc::CRC_8_SAE_J1850.poly);
+
+const fn j1850_table(poly: u8) -> [u8; 256] {
+    let mut table = [0u8; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut c = i as u8;
+        let mut bit = 0;
+        while bit < 8 {
+            c = if c & 0x80 != 0 { (c << 1) ^ poly } else { c << 1 };
+            bit += 1;
+        }
+        table[i] = c;
+        i += 1;
+    }
+    table
+}
+
+#[inline]
+fn j1850_byte(reg: u8, byte: u8) -> u8 {
+    J1850_TABLE[usize::from(reg ^ byte)]
+}
 
 /// The E2E CRC of a payload: over the data ID (high byte first), then every
 /// payload byte except the one at `crc_byte`.
+///
+/// Table-driven over the same parameters as the `crc` crate's
+/// `CRC_8_SAE_J1850` (init 0xFF, xor-out 0xFF): one lookup per byte on the
+/// hot path of every protected frame sent and checked (the tests compare it
+/// with the crate on random payloads).
 pub fn crc(data_id: u16, data: &[u8], crc_byte: usize) -> u8 {
-    let mut d = J1850.digest();
-    d.update(&data_id.to_be_bytes());
+    let alg = &crc::CRC_8_SAE_J1850;
+    let [hi, lo] = data_id.to_be_bytes();
+    let mut reg = j1850_byte(j1850_byte(alg.init, hi), lo);
     for (i, b) in data.iter().enumerate() {
         if i != crc_byte {
-            d.update(core::slice::from_ref(b));
+            reg = j1850_byte(reg, *b);
         }
     }
-    d.finalize()
+    reg ^ alg.xorout
 }
 
 /// Why a frame could not be protected.
@@ -287,6 +316,8 @@ impl E2eChecker {
 mod tests {
     use super::*;
     use crate::msg::{defs, VcuBrakeCmd, VcuMotorCmd};
+
+    const J1850: crc::Crc<u8> = crc::Crc::<u8>::new(&crc::CRC_8_SAE_J1850);
     use crate::{CanId, Message};
 
     // Hand-computed: CRC-8-SAE-J1850 (0x1D, init 0xFF, xorout 0xFF).
@@ -294,6 +325,26 @@ mod tests {
     #[test]
     fn crc_catalogue_check_value() {
         assert_eq!(J1850.checksum(b"123456789"), 0x4B);
+        // The table-driven CRC over a data ID and payload is the crate's over the same bytes.
+        assert_eq!(crc(0x3132, b"3456789", 8), 0x4B);
+    }
+
+    #[test]
+    fn table_crc_matches_the_crate_on_random_payloads() {
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        for _ in 0..20_000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let bytes = seed.to_le_bytes();
+            let len = (seed >> 56) as usize % 9;
+            let data = &bytes[..len];
+            let skip = (seed >> 40) as usize % 9;
+            let id = (seed >> 8) as u16;
+            let mut msg: Vec<u8> = id.to_be_bytes().to_vec();
+            msg.extend(data.iter().enumerate().filter(|(i, _)| *i != skip).map(|(_, b)| *b));
+            assert_eq!(crc(id, data, skip), J1850.checksum(&msg), "id {id:04X} data {data:02X?} skip {skip}");
+        }
     }
 
     // Vectors worked by hand with the bit-at-a-time algorithm below (and
