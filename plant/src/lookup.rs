@@ -155,29 +155,54 @@ impl Table1 {
 
 /// A 2-D table `z(x, y)` over a grid: bilinear interpolation, clamped ends.
 /// `zs` holds one row per `x` point, each with one value per `y` point.
-#[derive(Debug, Clone, PartialEq)]
+/// Like [`Table1`], it remembers the segment of its previous lookup on each
+/// axis (the motor's efficiency map is looked up many times per tick at a
+/// slowly moving operating point).
+#[derive(Debug, Clone)]
 pub struct Table2 {
     xs: Vec<f64>,
     ys: Vec<f64>,
     zs: Vec<f64>,
+    /// Segments of the previous lookup on the x and the y axis.
+    hint: Cell<(usize, usize)>,
 }
 
-/// Position of `v` on an axis: segment index and fraction within it.
-fn locate(axis: &[f64], v: f64) -> (usize, f64) {
-    let n = axis.len();
-    if n < 2 {
-        return (0, 0.0);
+impl PartialEq for Table2 {
+    fn eq(&self, other: &Self) -> bool {
+        self.xs == other.xs && self.ys == other.ys && self.zs == other.zs
     }
-    let (first, last) = (axis[0], axis[n - 1]);
-    if v.is_nan() || v <= first {
+}
+
+/// Position of `v` on an axis: segment index and fraction within it. The
+/// segment is the last `i` with `axis[i] <= v` (clamped to the axis), tried
+/// first at `hint` and its upper neighbour, then by bisection; the result
+/// does not depend on the hint.
+fn locate(axis: &[f64], v: f64, hint: usize) -> (usize, f64) {
+    let n = axis.len();
+    let (Some(&first), Some(&last)) = (axis.first(), axis.last()) else {
+        return (0, 0.0);
+    };
+    if n < 2 || v.is_nan() || v <= first {
         return (0, 0.0);
     }
     if v >= last {
         return (n - 2, 1.0);
     }
-    let i = axis.partition_point(|&a| a <= v).saturating_sub(1).min(n - 2);
-    let (a, b) = (axis[i], axis[i + 1]);
-    (i, (v - a) / (b - a))
+    let within = |i: usize| match (axis.get(i), axis.get(i + 1)) {
+        (Some(&a), Some(&b)) => a <= v && v < b,
+        _ => false,
+    };
+    let i = if within(hint) {
+        hint
+    } else if within(hint + 1) {
+        hint + 1
+    } else {
+        axis.partition_point(|&a| a <= v).saturating_sub(1).min(n - 2)
+    };
+    match (axis.get(i), axis.get(i + 1)) {
+        (Some(&a), Some(&b)) => (i, (v - a) / (b - a)),
+        _ => (0, 0.0),
+    }
 }
 
 impl Table2 {
@@ -196,7 +221,7 @@ impl Table2 {
             check_finite(row)?;
             zs.extend_from_slice(row);
         }
-        Ok(Self { xs, ys, zs })
+        Ok(Self { xs, ys, zs, hint: Cell::new((0, 0)) })
     }
 
     fn at(&self, i: usize, j: usize) -> f64 {
@@ -205,8 +230,10 @@ impl Table2 {
 
     /// `z(x, y)`.
     pub fn eval(&self, x: f64, y: f64) -> f64 {
-        let (i, fx) = locate(&self.xs, x);
-        let (j, fy) = locate(&self.ys, y);
+        let (hx, hy) = self.hint.get();
+        let (i, fx) = locate(&self.xs, x, hx);
+        let (j, fy) = locate(&self.ys, y, hy);
+        self.hint.set((i, j));
         let i1 = (i + 1).min(self.xs.len().saturating_sub(1));
         let j1 = (j + 1).min(self.ys.len().saturating_sub(1));
         let z0 = self.at(i, j) + (self.at(i, j1) - self.at(i, j)) * fy;
@@ -262,6 +289,30 @@ mod tests {
         );
         assert_eq!(Table1::new(vec![], vec![]), Err(TableError::TooShort { len: 0, min: 1 }));
         assert_eq!(Table1::new(vec![0.0, f64::NAN], vec![0.0; 2]), Err(TableError::NotFinite { index: 1 }));
+    }
+
+    #[test]
+    fn hinted_2d_lookup_agrees_with_fresh_lookup_in_any_order() -> Result<(), TableError> {
+        let xs: Vec<f64> = (0..12).map(|i| f64::from(i) * 1000.0).collect();
+        let ys: Vec<f64> = (0..9).map(|j| f64::from(j * j) * 4.0).collect();
+        let rows: Vec<Vec<f64>> =
+            xs.iter().map(|x| ys.iter().map(|y| 0.8 + 1e-6 * x + 1e-4 * y).collect()).collect();
+        let t = Table2::new(xs.clone(), ys.clone(), &rows)?;
+        let mut seed = 987_654_321u64;
+        for k in 0..5000 {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            // Slow sweeps (the hint's case), jumps, knots exactly, and outside the grid.
+            let (x, y) = match k % 4 {
+                0 => (f64::from(k) * 2.5, f64::from(k % 400) * 0.8),
+                1 => (u * 13_000.0 - 500.0, u * 340.0 - 10.0),
+                2 => (xs[k as usize % 12], ys[k as usize % 9]),
+                _ => (u * 11_000.0, 64.0),
+            };
+            let fresh = Table2::new(xs.clone(), ys.clone(), &rows)?;
+            assert_eq!(t.eval(x, y).to_bits(), fresh.eval(x, y).to_bits(), "({x}, {y})");
+        }
+        Ok(())
     }
 
     #[test]
