@@ -158,22 +158,39 @@ pub fn round_ties_even(x: f64) -> f64 {
     }
 }
 
-#[inline]
-fn load(data: &[u8]) -> [u8; 8] {
-    let mut buf = [0u8; 8];
-    let n = data.len().min(8);
-    buf[..n].copy_from_slice(&data[..n]);
-    buf
+/// A payload of up to 8 bytes as one little-endian 64-bit word (bytes past
+/// the payload read as 0). The generated codecs load a frame's payload once,
+/// read or write every signal in the register, and store it once, instead of
+/// copying the payload in and out for each signal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Payload {
+    le: u64,
 }
 
-#[inline]
-fn store(buf: [u8; 8], data: &mut [u8]) {
-    let n = data.len().min(8);
-    data[..n].copy_from_slice(&buf[..n]);
+impl Payload {
+    /// The first (up to) 8 bytes of `data`.
+    #[inline(always)]
+    pub fn load(data: &[u8]) -> Self {
+        let le = match data.first_chunk::<8>() {
+            Some(b) => u64::from_le_bytes(*b),
+            None => data.iter().enumerate().fold(0u64, |w, (i, b)| w | u64::from(*b) << (8 * i)),
+        };
+        Self { le }
+    }
+
+    /// Writes the word back into the first (up to) 8 bytes of `data`.
+    #[inline(always)]
+    pub fn store(self, data: &mut [u8]) {
+        let b = self.le.to_le_bytes();
+        match data.first_chunk_mut::<8>() {
+            Some(d) => *d = b,
+            None => data.iter_mut().zip(b).for_each(|(d, s)| *d = s),
+        }
+    }
 }
 
 impl SignalDef {
-    #[inline]
+    #[inline(always)]
     fn mask(&self) -> u64 {
         if self.size >= 64 {
             u64::MAX
@@ -183,7 +200,7 @@ impl SignalDef {
     }
 
     /// Shift of the signal's LSB in the 64-bit word (LE word for Intel, BE word for Motorola).
-    #[inline]
+    #[inline(always)]
     fn shift(&self) -> u32 {
         match self.byte_order {
             ByteOrder::LittleEndian => u32::from(self.start_bit),
@@ -196,33 +213,34 @@ impl SignalDef {
         }
     }
 
-    #[inline]
-    fn word(&self, buf: [u8; 8]) -> u64 {
+    /// The payload as the word this signal's bit numbering uses (the BE word
+    /// of the same 8 bytes is the LE word byte-swapped).
+    #[inline(always)]
+    fn word(&self, p: &Payload) -> u64 {
         match self.byte_order {
-            ByteOrder::LittleEndian => u64::from_le_bytes(buf),
-            ByteOrder::BigEndian => u64::from_be_bytes(buf),
+            ByteOrder::LittleEndian => p.le,
+            ByteOrder::BigEndian => p.le.swap_bytes(),
         }
     }
 
-    #[inline]
-    fn unword(&self, w: u64) -> [u8; 8] {
-        match self.byte_order {
-            ByteOrder::LittleEndian => w.to_le_bytes(),
-            ByteOrder::BigEndian => w.to_be_bytes(),
-        }
+    #[inline(always)]
+    fn set_word(&self, p: &mut Payload, w: u64) {
+        p.le = match self.byte_order {
+            ByteOrder::LittleEndian => w,
+            ByteOrder::BigEndian => w.swap_bytes(),
+        };
     }
 
-    /// The raw bits of the signal (unsigned, not sign-extended).
-    #[inline]
-    pub fn extract_raw(&self, data: &[u8]) -> u64 {
-        let w = self.word(load(data));
-        (w >> self.shift()) & self.mask()
+    /// The raw bits of the signal in a loaded payload (unsigned).
+    #[inline(always)]
+    pub fn get_raw(&self, p: &Payload) -> u64 {
+        (self.word(p) >> self.shift()) & self.mask()
     }
 
-    /// The raw value, sign-extended for signed signals.
-    #[inline]
-    pub fn extract_signed(&self, data: &[u8]) -> i64 {
-        let raw = self.extract_raw(data);
+    /// The raw value in a loaded payload, sign-extended for signed signals.
+    #[inline(always)]
+    pub fn get_signed(&self, p: &Payload) -> i64 {
+        let raw = self.get_raw(p);
         if self.signed && self.size < 64 && raw & (1u64 << (self.size - 1)) != 0 {
             (raw | !self.mask()) as i64
         } else {
@@ -230,64 +248,25 @@ impl SignalDef {
         }
     }
 
-    /// Writes raw bits into the payload, leaving the other bits alone.
-    #[inline]
-    pub fn insert_raw(&self, raw: u64, data: &mut [u8]) {
-        let mut w = self.word(load(data));
+    /// The physical value in a loaded payload.
+    #[inline(always)]
+    pub fn get_phys(&self, p: &Payload) -> f64 {
+        self.to_phys(self.get_signed(p))
+    }
+
+    /// Writes raw bits into a loaded payload, leaving the other bits alone.
+    #[inline(always)]
+    pub fn put_bits(&self, raw: u64, p: &mut Payload) {
+        let mut w = self.word(p);
         let sh = self.shift();
         w &= !(self.mask() << sh);
         w |= (raw & self.mask()) << sh;
-        store(self.unword(w), data);
+        self.set_word(p, w);
     }
 
-    /// Smallest and largest raw value the bits can hold.
-    #[inline]
-    pub fn raw_limits(&self) -> (i64, i64) {
-        if self.signed {
-            let half = 1i64 << (self.size.min(63) - 1);
-            (-half, half - 1)
-        } else if self.size >= 63 {
-            (0, i64::MAX)
-        } else {
-            (0, (1i64 << self.size) - 1)
-        }
-    }
-
-    /// The physical range: the DBC's `[min|max]`, or the raw range when the
-    /// DBC gives none (`[0|0]`).
-    #[inline]
-    pub fn phys_range(&self) -> (f64, f64) {
-        if self.min == 0.0 && self.max == 0.0 {
-            let (lo, hi) = self.raw_limits();
-            let a = lo as f64 * self.factor + self.offset;
-            let b = hi as f64 * self.factor + self.offset;
-            (a.min(b), a.max(b))
-        } else {
-            (self.min, self.max)
-        }
-    }
-
-    /// The raw value nearest to a physical value (ties to even).
-    #[inline]
-    pub fn to_raw(&self, phys: f64) -> f64 {
-        round_ties_even((phys - self.offset) / self.factor)
-    }
-
-    /// Physical value of a raw value.
-    #[inline]
-    pub fn to_phys(&self, raw: i64) -> f64 {
-        raw as f64 * self.factor + self.offset
-    }
-
-    /// Decodes the physical value.
-    #[inline]
-    pub fn decode_phys(&self, data: &[u8]) -> f64 {
-        self.to_phys(self.extract_signed(data))
-    }
-
-    /// Encodes a physical value, rounding to the nearest raw value.
-    #[inline]
-    pub fn encode_phys(&self, phys: f64, data: &mut [u8]) -> Result<(), EncodeError> {
+    /// [`Self::encode_phys`] into a loaded payload.
+    #[inline(always)]
+    pub fn put_phys(&self, phys: f64, p: &mut Payload) -> Result<(), EncodeError> {
         if !phys.is_finite() {
             return Err(EncodeError::NotFinite { signal: self.name, value: phys });
         }
@@ -301,33 +280,125 @@ impl SignalDef {
         if raw < lo as f64 || raw > hi as f64 {
             return Err(EncodeError::OutOfRange { signal: self.name, value: phys, min, max });
         }
-        self.insert_raw(raw as i64 as u64, data);
+        self.put_bits(raw as i64 as u64, p);
         Ok(())
     }
 
-    /// Encodes an unscaled unsigned value (integers, flags, enums).
-    #[inline]
-    pub fn encode_raw(&self, raw: u64, data: &mut [u8]) -> Result<(), EncodeError> {
+    /// [`Self::encode_raw`] into a loaded payload.
+    #[inline(always)]
+    pub fn put_raw(&self, raw: u64, p: &mut Payload) -> Result<(), EncodeError> {
         let (lo, hi) = self.raw_limits();
         let (min, max) = self.phys_range();
         let v = raw as f64;
         if (raw as i128) < lo as i128 || (raw as i128) > hi as i128 || v < min || v > max {
             return Err(EncodeError::OutOfRange { signal: self.name, value: v, min, max });
         }
-        self.insert_raw(raw, data);
+        self.put_bits(raw, p);
         Ok(())
     }
 
-    /// Encodes an unscaled signed value.
-    #[inline]
-    pub fn encode_signed(&self, raw: i64, data: &mut [u8]) -> Result<(), EncodeError> {
+    /// [`Self::encode_signed`] into a loaded payload.
+    #[inline(always)]
+    pub fn put_signed(&self, raw: i64, p: &mut Payload) -> Result<(), EncodeError> {
         let (lo, hi) = self.raw_limits();
         let (min, max) = self.phys_range();
         let v = raw as f64;
         if raw < lo || raw > hi || v < min || v > max {
             return Err(EncodeError::OutOfRange { signal: self.name, value: v, min, max });
         }
-        self.insert_raw(raw as u64, data);
+        self.put_bits(raw as u64, p);
+        Ok(())
+    }
+
+    /// The raw bits of the signal (unsigned, not sign-extended).
+    #[inline]
+    pub fn extract_raw(&self, data: &[u8]) -> u64 {
+        self.get_raw(&Payload::load(data))
+    }
+
+    /// The raw value, sign-extended for signed signals.
+    #[inline]
+    pub fn extract_signed(&self, data: &[u8]) -> i64 {
+        self.get_signed(&Payload::load(data))
+    }
+
+    /// Writes raw bits into the payload, leaving the other bits alone.
+    #[inline]
+    pub fn insert_raw(&self, raw: u64, data: &mut [u8]) {
+        let mut p = Payload::load(data);
+        self.put_bits(raw, &mut p);
+        p.store(data);
+    }
+
+    /// Smallest and largest raw value the bits can hold.
+    #[inline(always)]
+    pub fn raw_limits(&self) -> (i64, i64) {
+        if self.signed {
+            let half = 1i64 << (self.size.min(63) - 1);
+            (-half, half - 1)
+        } else if self.size >= 63 {
+            (0, i64::MAX)
+        } else {
+            (0, (1i64 << self.size) - 1)
+        }
+    }
+
+    /// The physical range: the DBC's `[min|max]`, or the raw range when the
+    /// DBC gives none (`[0|0]`).
+    #[inline(always)]
+    pub fn phys_range(&self) -> (f64, f64) {
+        if self.min == 0.0 && self.max == 0.0 {
+            let (lo, hi) = self.raw_limits();
+            let a = lo as f64 * self.factor + self.offset;
+            let b = hi as f64 * self.factor + self.offset;
+            (a.min(b), a.max(b))
+        } else {
+            (self.min, self.max)
+        }
+    }
+
+    /// The raw value nearest to a physical value (ties to even).
+    #[inline(always)]
+    pub fn to_raw(&self, phys: f64) -> f64 {
+        round_ties_even((phys - self.offset) / self.factor)
+    }
+
+    /// Physical value of a raw value.
+    #[inline(always)]
+    pub fn to_phys(&self, raw: i64) -> f64 {
+        raw as f64 * self.factor + self.offset
+    }
+
+    /// Decodes the physical value.
+    #[inline]
+    pub fn decode_phys(&self, data: &[u8]) -> f64 {
+        self.get_phys(&Payload::load(data))
+    }
+
+    /// Encodes a physical value, rounding to the nearest raw value.
+    #[inline]
+    pub fn encode_phys(&self, phys: f64, data: &mut [u8]) -> Result<(), EncodeError> {
+        let mut p = Payload::load(data);
+        self.put_phys(phys, &mut p)?;
+        p.store(data);
+        Ok(())
+    }
+
+    /// Encodes an unscaled unsigned value (integers, flags, enums).
+    #[inline]
+    pub fn encode_raw(&self, raw: u64, data: &mut [u8]) -> Result<(), EncodeError> {
+        let mut p = Payload::load(data);
+        self.put_raw(raw, &mut p)?;
+        p.store(data);
+        Ok(())
+    }
+
+    /// Encodes an unscaled signed value.
+    #[inline]
+    pub fn encode_signed(&self, raw: i64, data: &mut [u8]) -> Result<(), EncodeError> {
+        let mut p = Payload::load(data);
+        self.put_signed(raw, &mut p)?;
+        p.store(data);
         Ok(())
     }
 
