@@ -15,7 +15,7 @@ import pytest
 
 from evsil_harness import CRUISE_AFTER_S, e2e
 from evsil_harness.fixtures import run_scenario
-from evsil_harness.measure import Figure, grid_of, record, require, tick_frames
+from evsil_harness.measure import Figure, PlatformStall, grid_of, record, require, tick_frames
 from evsil_harness.reactions import unexpected_safe_states
 
 FLOOD_S = 2.0
@@ -55,6 +55,14 @@ def analyze(b, summary):
     out["unexpected"] = unexpected_safe_states(b, a, z + 0.1)
     flood_times = [r.t for r in log.records if 0x200 <= r.id < 0x240]
     out["missed"] = {n: missed_slots(log, n, grid_of(log, n, b.t0), a, z, flood_times) for n in ("plant", "vcu")}
+    # Ticks missed on one CPU while the flooder ran on the other: the hypervisor's steal time tells
+    # whether that CPU was taken from the VM (a platform stall) during the flood.
+    steal = max(summary.get("steal_ms", {}).values(), default=0.0)
+    over = [n for n, (flooding, _) in out["missed"].items() if len(flooding) > math.ceil(FLOOD_S)]
+    if over and steal >= 10.0:
+        raise PlatformStall(f"{', '.join(over)} missed {[len(out['missed'][n][0]) for n in over]} ticks during "
+                            f"the flood while the hypervisor stole {steal:.0f} ms of a CPU from the VM")
+    out["steal"] = steal
     speeds = [r["VehicleSpeed"] for r in log.of("ESC_State", after=a, before=z) if r.e2e_ok]
     out["speed"] = (min(speeds), max(speeds)) if speeds else None
     states = {str(s["VcuState"]) for s in log.of("VCU_Status", after=a, before=z) if s.e2e_ok}
@@ -97,7 +105,8 @@ def test_at_most_one_deadline_miss_per_second_of_flood(run):
         flooding, stalled = run["missed"][node]
         require("flood", Figure(f"{node} deadline misses during the flood", len(flooding), unit="ticks",
                                 limit=limit, detail=f"{FLOOD_S:g} s of flood; {len(stalled)} more while the "
-                                                    f"flood sender was stopped too (machine stall); whole run: "
+                                                    f"flood sender was stopped too (machine stall); steal "
+                                                    f"{run['steal']:.0f} ms; whole run: "
                                                     f"{run[node]['deadline_misses']}"))
 
 

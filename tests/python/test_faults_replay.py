@@ -6,6 +6,7 @@ Requirement: rejected by the counter check, counted.
 
 from __future__ import annotations
 
+import bisect
 import time
 
 import pytest
@@ -13,7 +14,7 @@ import pytest
 from evsil_harness import CRUISE_AFTER_S, Log, e2e
 from evsil_harness.fixtures import run_scenario
 from evsil_harness.measure import Figure, record, require
-from evsil_harness.reactions import e2e_prediction, mcu_resume, plant_follows_commands
+from evsil_harness.reactions import e2e_prediction, mcu_resume, plant_cycles, plant_follows_commands
 
 REPLAY_FROM, REPLAY_TO = 0.4, 0.9  # s after tick 0: accelerating at full torque
 
@@ -35,16 +36,17 @@ def analyze(b, info):
     old_bytes = {bytes.fromhex(h) for h in old}
     t_start = info["summary"]["first_t"] - 0.05
     t_end = info["summary"]["last_t"] + 0.05
-    cmds = log.of("VCU_MotorCmd")
-    msg = b.db.get_message_by_name("VCU_MotorCmd")
-    chk = e2e.Checker(msg.frame_id, msg.length)
-    status = [(r, chk.check(r.data)) for r in cmds]
-    replayed = [(i, r, s) for i, (r, s) in enumerate(status) if t_start < r.t < t_end and r.data in old_bytes]
+    cycles, status = plant_cycles(log, with_status=True)
+    replayed = [(r, status[id(r)]) for r in log.in_order("VCU_MotorCmd") if t_start < r.t < t_end and r.data in old_bytes]
+    # A replayed frame whose counter happened to fit (2 in 15) is accepted; the replay must then be caught
+    # as a sequence error in the plant tick that got it or the next one.
+    ticks = [m.t for m, _ in cycles]
     undetected = []
-    for i, r, s in replayed:
-        if s == e2e.Status.OK:  # its counter happened to fit: then the next genuine frame must be rejected
-            nxt = status[i + 1][1] if i + 1 < len(status) else None
-            if nxt not in (e2e.Status.REPEATED, e2e.Status.WRONG_SEQUENCE):
+    for r, st in replayed:
+        if st == e2e.Status.OK:
+            k = bisect.bisect_left(ticks, r.t)
+            near = [c for _, c in cycles[k:k + 2]]
+            if "seq" not in near:
                 undetected.append(r)
     legit = Log([r for r in log.records
                  if not (r.name == "VCU_MotorCmd" and t_start < r.t < t_end and r.data in old_bytes)], log.path)
@@ -63,10 +65,10 @@ def run(tmp_path_factory):
 def test_replayed_frames_are_rejected_by_the_counter_check(run):
     n = run["summary"]["sent"]
     assert len(run["replayed"]) == n >= 40, (n, len(run["replayed"]))
-    rejected = sum(1 for _, _, s in run["replayed"] if s in (e2e.Status.REPEATED, e2e.Status.WRONG_SEQUENCE))
+    rejected = sum(1 for _, s in run["replayed"] if s in (e2e.Status.REPEATED, e2e.Status.WRONG_SEQUENCE))
     record("replay", Figure("replayed frames rejected by the counter check", rejected, unit="frames",
-                            detail=f"of {n}; the others fitted the counter and made the next real frame a "
-                                   "sequence error"))
+                            detail=f"of {n}; the others fitted the counter and were caught as a sequence "
+                                   "error within one plant tick"))
     assert not run["undetected"], f"replayed frames accepted with no sequence error after: {run['undetected'][:3]}"
     assert run["sto"] is not None, "the MCU did not go to safe torque off on the replay"
     assert run["plant"]["counters"]["safe_entries_sequence"] >= 1

@@ -101,11 +101,19 @@ class Log:
     def __init__(self, records: list[Record], path: pathlib.Path | None = None):
         self.records = records
         self.path = path
-        self._by_name: dict[str, list[Record]] = {}
+        self._in_order: dict[str, list[Record]] = {}
         for r in records:
             if r.name:
-                self._by_name.setdefault(r.name, []).append(r)
+                self._in_order.setdefault(r.name, []).append(r)
+        # Time windows use the time stamps in order. The kernel stamps a datagram when it is queued; one
+        # queued on a CPU that then stalls can reach the recorder after a later-stamped one, so the log's
+        # order (the order every receiver got the frames in) and the stamps' order may differ by a few ms.
+        self._by_name = {n: sorted(rs, key=lambda r: r.t) for n, rs in self._in_order.items()}
         self._times = {n: [r.t for r in rs] for n, rs in self._by_name.items()}
+
+    def in_order(self, name: str) -> list[Record]:
+        """Records of one message in the order the bus delivered them (what a receiver's E2E check saw)."""
+        return self._in_order.get(name, [])
 
     def __len__(self) -> int:
         return len(self.records)
@@ -174,9 +182,6 @@ def read_log(path: str | pathlib.Path, db=None) -> Log:
                        f"{lines[bad - 1] if bad <= len(lines) else '?'}") from e
     if len(records) != len(lines):
         raise LogError(f"{path}: {len(lines)} lines but can.LogReader read {len(records)} frames")
-    for a, b in zip(records, records[1:]):
-        if b.t + 1e-3 < a.t:
-            raise LogError(f"{path}: line {b.line} is {a.t - b.t:.6f} s earlier than line {a.line}")
     return Log(records, path)
 
 

@@ -148,6 +148,7 @@ def flood(bus: can.BusABC, db, *, duration: float = 1.0, rate: float = 4000.0, u
              if raw else can.Message(arbitration_id=c, is_extended_id=False, data=d) for c, d in pool]
     counts: dict[str, int] = {}
     sent = errors = 0
+    steal0 = steal_ms()
     t0 = time.monotonic()
     first = time.time()
     k = 0
@@ -170,8 +171,26 @@ def flood(bus: can.BusABC, db, *, duration: float = 1.0, rate: float = 4000.0, u
             k += 1
         time.sleep(0.001)
     last = time.time()
+    steal1 = steal_ms()
     return {"fault": "flood", "sent": sent, "errors": errors, "rate": sent / max(1e-9, last - first),
-            "first_t": first, "last_t": last, "by_id": counts}
+            "first_t": first, "last_t": last, "by_id": counts,
+            "steal_ms": {c: round(steal1[c] - steal0.get(c, 0.0), 1) for c in steal1}}
+
+
+def steal_ms() -> dict[str, float]:
+    """Per-CPU steal time so far (ms): time the hypervisor ran something else while this VM's CPU wanted
+    to run. {} where /proc/stat has no steal column."""
+    out = {}
+    try:
+        hz = os.sysconf("SC_CLK_TCK")
+        with open("/proc/stat") as f:
+            for ln in f:
+                parts = ln.split()
+                if parts and parts[0].startswith("cpu") and parts[0] != "cpu" and len(parts) > 8:
+                    out[parts[0]] = int(parts[8]) * 1000.0 / hz
+    except (OSError, ValueError):
+        return {}
+    return out
 
 
 def freeze(pid: int, duration: float) -> dict:

@@ -65,11 +65,11 @@ def bench(tmp_path, bench_transport):
 def run_scenario(tmp_path_factory, name: str, drive, analyze, attempts: int | None = None, **bench_kw):
     """Runs ``drive(bench)`` on a fresh bench, stops it, returns ``analyze(bench, drive's result)``.
 
-    Repeated (at most ``attempts`` times, default $EVSIL_TEST_ATTEMPTS or 3) when the analysis raises
+    Repeated (at most ``attempts`` times, default $EVSIL_TEST_ATTEMPTS or 4) when the analysis raises
     :class:`~evsil_harness.measure.PlatformStall`. Skips when the transport is
     not available. Logs of every attempt stay in ``<basetemp>/<name>-<n>``.
     """
-    attempts = attempts or int(os.environ.get("EVSIL_TEST_ATTEMPTS", "3"))
+    attempts = attempts or int(os.environ.get("EVSIL_TEST_ATTEMPTS", "4"))
     reason = transport_skip_reason(bench_kw.get("topology", "direct"))
     if reason:
         pytest.skip(reason)

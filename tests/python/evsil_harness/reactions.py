@@ -118,7 +118,7 @@ def mcu_reaction_to_missing_commands(b: Bench, t_fault: float):
     return types.SimpleNamespace(last=last, sto=sto, reaction_ms=ms(last.t, sto.t), grid=grid, log=log)
 
 
-def plant_cycles(log: Log) -> list[tuple[Record, str]]:
+def plant_cycles(log: Log, with_status: bool = False):
     """Each plant tick (its ``MCU_State``) with what the interval before it brought of ``VCU_MotorCmd``,
     classified in bus order by a model of the plant's checker (no reset after a timeout, as the plant
     does): "seq" (a repeated or out-of-sequence frame), "valid" (a valid frame, no sequence error), "none"."""
@@ -127,7 +127,7 @@ def plant_cycles(log: Log) -> list[tuple[Record, str]]:
         return []
     msg = db.get_message_by_name("VCU_MotorCmd")
     chk = e2e.Checker(msg.frame_id, msg.length)
-    status = {id(r): chk.check(r.data) for r in log.of("VCU_MotorCmd")}
+    status = {id(r): chk.check(r.data) for r in log.in_order("VCU_MotorCmd")}
     out = []
     mcus = log.of("MCU_State")
     for prev, cur in zip(mcus, mcus[1:]):
@@ -138,7 +138,7 @@ def plant_cycles(log: Log) -> list[tuple[Record, str]]:
             out.append((cur, "valid"))
         else:
             out.append((cur, "none"))
-    return out
+    return (out, status) if with_status else out
 
 
 def mcu_resume(log: Log, sto_t: float, resume_cycles: int = 2):
@@ -208,27 +208,21 @@ def plant_follows_commands(log: Log, after: float, before: float | None = None, 
     return checked, bad
 
 
-def e2e_prediction(log: Log, message: str, reset_after_timeout: bool = False) -> dict:
+def e2e_prediction(log: Log, message: str) -> dict:
     """What an E2E checker (the Rust one, modelled in :class:`e2e.Checker`) concludes over a message's
     frames in this log's order: counts per status."""
     msg = log.records[0]._db.get_message_by_name(message) if log.records else None
     if msg is None:
         return {}
     chk = e2e.Checker(msg.frame_id, msg.length)
-    for r in log.of(message):
+    for r in log.in_order(message):
         chk.check(r.data)
     return {s.value: n for s, n in chk.counts.items()}
 
 
-def stall_gap(log: Log, node_message: str, t_from: float, t_to: float, limit_s: float = 0.025) -> float:
-    """The largest gap (s) between a node's consecutive frames of ``node_message`` in the window."""
-    rs = log.of(node_message, after=t_from, before=t_to)
-    gaps = [b.t - a.t for a, b in zip(rs, rs[1:])]
-    return max(gaps) if gaps else 0.0
-
-
 __all__ = ["Grid", "PlatformStall", "clean_cycles", "vcu_reaction_to_missing_plant_frames",
-           "mcu_reaction_to_missing_commands", "plant_follows_commands", "e2e_prediction", "stall_gap"]
+           "mcu_reaction_to_missing_commands", "mcu_resume", "plant_cycles", "plant_follows_commands",
+           "predicted_timeout_cycles", "e2e_prediction", "valid_gaps", "unexpected_safe_states"]
 
 
 def valid_gaps(log: Log, message: str, after: float, before: float, min_gap: float = 0.025):
