@@ -62,7 +62,7 @@ def analyze(b, info):
         t = info["t"]
     r = mcu_reaction_to_missing_commands(b, t)
     r.resume, r.resume_predicted, r.resumed = mcu_resume(r.log, r.sto.t)
-    r.followed = plant_follows_commands(r.log, r.resumed.t) if r.resumed is not None else (0, [])
+    r.followed = plant_follows_commands(r.log, r.resumed.t, t0=b.t0) if r.resumed is not None else (0, [])
     r.health = b.check_health()
     r.plant = b.report("plant")
     return r
