@@ -40,7 +40,7 @@ def analyze(b, info):
     out["followed"] = plant_follows_commands(plant_log, plant_log.start, t0=b.t0)
     t_end = info["t"] + CORRUPT_S + 0.1
     out["crc_flag"] = vcu_log.count("VCU_Status", lambda s: s["FaultE2eCrc"] == 1, after=info["t"], before=t_end)
-    out["unexpected"] = unexpected_safe_states(b, info["t"] - 0.1, t_end + 0.4)
+    out["unexpected"] = unexpected_safe_states(b, info["t"] - 1.5, t_end + 0.4)
     return out
 
 

@@ -42,7 +42,7 @@ def analyze_below(b, info):
     log = b.log("vcu")
     t_end = info["t"] + DURATION_S + 0.2
     speeds = [r["VehicleSpeed"] for r in log.of("ESC_State", after=info["t"], before=t_end) if r.e2e_ok]
-    return {"unexpected": unexpected_safe_states(b, info["t"] - 0.1, t_end), "speed": (min(speeds), max(speeds)),
+    return {"unexpected": unexpected_safe_states(b, info["t"] - 1.5, t_end), "speed": (min(speeds), max(speeds)),
             "delayed": sum(1 for e in b.gateway_events() if e["rule"] == info["rule"]),
             "vcu": b.report("vcu"), "plant": b.report("plant"), "health": b.check_health()}
 

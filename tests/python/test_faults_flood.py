@@ -52,7 +52,8 @@ def analyze(b, summary):
     log = b.log("vcu")
     a, z = summary["first_t"], summary["last_t"]
     out = {"summary": summary, "health": b.check_health(), "plant": b.report("plant"), "vcu": b.report("vcu")}
-    out["unexpected"] = unexpected_safe_states(b, a, z + 0.1)
+    # From 1.5 s before: a reaction to a stall just before the flood would still show (DEGRADED ramp).
+    out["unexpected"] = unexpected_safe_states(b, a - 1.5, z + 0.1)
     flood_times = [r.t for r in log.records if 0x200 <= r.id < 0x240]
     out["missed"] = {n: missed_slots(log, n, grid_of(log, n, b.t0), a, z, flood_times) for n in ("plant", "vcu")}
     # Ticks missed on one CPU while the flooder ran on the other: the hypervisor's steal time tells

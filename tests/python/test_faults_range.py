@@ -43,7 +43,7 @@ def analyze(b, info):
     rejects = log.last("SIL_PlantRejects")
     return {"rewritten": rewritten, "ticks": ticks, "plant": b.report("plant"), "health": b.check_health(),
             "rejects": rejects, "on_bus": log.count("VCU_MotorCmd", lambda r: r.data in rewritten),
-            "unexpected": unexpected_safe_states(b, info["t"] - 0.1, info["t"] + RANGE_S + 0.5)}
+            "unexpected": unexpected_safe_states(b, info["t"] - 1.5, info["t"] + RANGE_S + 0.5)}
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pytest
 
 from evsil_harness import CRUISE_AFTER_S, Log, e2e
 from evsil_harness.fixtures import run_scenario
-from evsil_harness.measure import Figure, record, require
+from evsil_harness.measure import Figure, check_on_grid, grid_of, record, require
 from evsil_harness.reactions import e2e_prediction, mcu_resume, plant_cycles, plant_follows_commands
 
 REPLAY_FROM, REPLAY_TO = 0.4, 0.9  # s after tick 0: accelerating at full torque
@@ -34,6 +34,7 @@ def analyze(b, info):
     log = b.log("plant")
     old = [ln.split("#")[1].strip() for ln in info["path"].read_text().splitlines()]
     old_bytes = {bytes.fromhex(h) for h in old}
+    old_torque = max(b.db.decode_message("VCU_MotorCmd", d)["MotorTorqueReq"] for d in old_bytes)
     t_start = info["summary"]["first_t"] - 0.05
     t_end = info["summary"]["last_t"] + 0.05
     cycles, status = plant_cycles(log, with_status=True)
@@ -50,10 +51,16 @@ def analyze(b, info):
                 undetected.append(r)
     legit = Log([r for r in log.records
                  if not (r.name == "VCU_MotorCmd" and t_start < r.t < t_end and r.data in old_bytes)], log.path)
+    # The real VCU must have run on time over the replay (a stalled VCU leaves the replayed sequence as
+    # the only one on the bus, and that says nothing about the receiver).
+    for node in ("vcu", "plant"):
+        nlog = b.log(node)
+        check_on_grid(nlog, node, grid_of(nlog, node, b.t0), t_start, t_end, f"replay ({node})")
     sto = log.first("MCU_State", lambda m: m["McuState"] == "SAFE_TORQUE_OFF", after=t_start)
     return {"summary": info["summary"], "replayed": replayed, "undetected": undetected,
             "prediction": e2e_prediction(log, "VCU_MotorCmd"), "plant": b.report("plant"), "sto": sto,
-            "applied": plant_follows_commands(legit, log.start, t0=b.t0)[1],
+            "applied": [(m, c) for m, c in plant_follows_commands(legit, log.start, t0=b.t0)[1]
+                        if abs(m["MotorTorque"] - old_torque) <= 2.5],
             "resume": mcu_resume(log, sto.t) if sto else None, "health": b.check_health(), "log": log}
 
 

@@ -17,7 +17,7 @@ import pytest
 
 from evsil_harness import CRUISE_AFTER_S, Log
 from evsil_harness.fixtures import run_scenario
-from evsil_harness.measure import Figure, ms, record, require
+from evsil_harness.measure import Figure, check_on_grid, grid_of, ms, record, require
 from evsil_harness.reactions import e2e_prediction, mcu_resume, plant_follows_commands, unexpected_safe_states
 
 SPOOF_NM = 250.0
@@ -44,11 +44,18 @@ def analyze(b, summary):
     legit = Log([r for r in log.records if not (r.name == "VCU_MotorCmd" and r.data in forged and r.t > t_first)],
                 log.path)
     checked, bad = plant_follows_commands(legit, log.start, t0=b.t0)
+    # Applied = the MCU delivered the forged torque (not just some other tick's command).
+    bad = [(m, c) for m, c in bad if abs(m["MotorTorque"] - SPOOF_NM) <= 2.5]
+    # The two senders must both have run on time over the spoof, or the result says nothing.
+    for node in ("vcu", "plant"):
+        nlog = b.log(node)
+        check_on_grid(nlog, node, grid_of(nlog, node, b.t0), summary["first_t"] - 0.05,
+                      summary["first_t"] + SPOOF_S + 0.1, f"spoof ({node})")
     out = {"summary": summary, "spoofed": spoofed, "checked": checked, "applied": bad, "log": log,
            "plant": b.report("plant"), "health": b.check_health(), "prediction": e2e_prediction(log, "VCU_MotorCmd")}
     if not summary["valid_e2e"]:
         # Nothing may react to a spoof the receivers reject (a reaction to a bench stall voids the run).
-        out["unexpected"] = unexpected_safe_states(b, t_first - 0.1, t_first + SPOOF_S + 0.5)
+        out["unexpected"] = unexpected_safe_states(b, t_first - 1.5, t_first + SPOOF_S + 0.5)
     sto = log.first("MCU_State", lambda r: r["McuState"] == "SAFE_TORQUE_OFF", after=t_first)
     out["sto"] = sto
     if sto is not None:

@@ -167,8 +167,8 @@ def plant_follows_commands(log: Log, after: float, before: float | None = None, 
     published the tick before; STANDBY/SAFE_OFF: zero). Motor torque resolution 0.5 Nm.
 
     The tick drains its frames when it wakes, between the start of its slot and its first frame: a
-    command that arrived in between may or may not be in it, so either is accepted there (with ``t0``,
-    the bench's tick 0 in wall-clock time, to place the slots).
+    command that arrived from 3 ms before the slot on may or may not be in it, so either is accepted
+    there (with ``t0``, the bench's tick 0 in wall-clock time, to place the slots).
 
     Returns (checked, mismatches as (MCU_State, VCU_MotorCmd) pairs).
     """
@@ -192,8 +192,10 @@ def plant_follows_commands(log: Log, after: float, before: float | None = None, 
         if m["McuState"] in ("RUN", "STANDBY") and prev_mcu is not None:
             cmds = [log.last("VCU_MotorCmd", valid, before=m.t)]
             if grid is not None:
+                # 3 ms before the slot: a frame that close to the tick may still be in the receive thread's
+                # hands when the tick drains its queue (node/src/realtime.rs), and count one tick later.
                 slot_start = grid.t0 + grid.phase + grid.slot(m.t) * 0.010
-                cmds.append(log.last("VCU_MotorCmd", valid, before=slot_start))
+                cmds.append(log.last("VCU_MotorCmd", valid, before=slot_start - 0.003))
             cmds = [c for c in cmds if c is not None]
             if cmds:
                 checked += 1
