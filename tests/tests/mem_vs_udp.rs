@@ -1,0 +1,135 @@
+//! `evsil run --bus mem` (both nodes in one process) gives the same results
+//! as a lockstep run of the two node processes over the UDP bus: the same
+//! `trace.csv`, byte for byte, and the same `summary.json`, field by field,
+//! apart from the fields that describe the run (mode, bus, wall time,
+//! real-time jitter). The only frames a lockstep run has in addition are the
+//! bus protocol's own: the VCU's start-up announcement (`SIL_TickAck` with
+//! the HELLO index) and the recorder's flow control (`SIL_RecorderAck`);
+//! the test counts them in the lockstep log and the frame counts must differ
+//! by exactly those. The nodes' own counters must be equal too.
+//!
+//! The lockstep run goes over UDP multicast on loopback (the Rust transport
+//! never leaves it), on a group and port of its own so that other runs on the
+//! machine do not cross it; no network namespace is needed.
+//!
+//! Needs the binaries: `cargo build --release` (or `EVSIL_BIN=path/to/evsil`
+//! with `evsil-plant` and `evsil-ecu` beside it).
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+/// The `evsil` binary: `$EVSIL_BIN`, else the one in this test's target folder.
+fn evsil() -> Result<PathBuf, String> {
+    if let Some(p) = std::env::var_os("EVSIL_BIN") {
+        return Ok(PathBuf::from(p));
+    }
+    // target/<profile>/deps/mem_vs_udp-<hash> -> target/<profile>/evsil
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let dir = exe.parent().and_then(Path::parent).ok_or("no target folder above the test binary")?;
+    let bin = dir.join("evsil");
+    for name in ["evsil", "evsil-plant", "evsil-ecu"] {
+        if !dir.join(name).is_file() {
+            return Err(format!(
+                "{} not found: build the workspace first (cargo build --release) or set EVSIL_BIN",
+                dir.join(name).display()
+            ));
+        }
+    }
+    Ok(bin)
+}
+
+fn run(bus: &str, out: &Path) -> TestResult {
+    let res = Command::new(evsil()?)
+        .args(["run", "nedc", "--set", "duration=30", "--quiet", "--bus", bus, "--out"])
+        .arg(out)
+        .env_remove("EVSIL_BUS")
+        .output()?;
+    assert!(
+        res.status.success(),
+        "evsil run --bus {bus} failed ({}):\n{}",
+        res.status,
+        String::from_utf8_lossy(&res.stderr)
+    );
+    Ok(())
+}
+
+fn json(path: &Path) -> Result<Value, Box<dyn std::error::Error>> {
+    Ok(serde_json::from_str(&std::fs::read_to_string(path)?)?)
+}
+
+/// Frames of the lockstep protocol itself in a candump log: the VCU's HELLO
+/// announcements (`701#FFFFFFFF..`) and the recorder's acks (`702#...`).
+fn protocol_frames(log: &Path) -> Result<(u64, u64), Box<dyn std::error::Error>> {
+    let (mut hello, mut acks) = (0, 0);
+    for line in std::fs::read_to_string(log)?.lines() {
+        let Some(frame) = line.split_whitespace().nth(2) else { continue };
+        if frame.starts_with("701#FFFFFFFF") {
+            hello += 1;
+        } else if frame.starts_with("702#") {
+            acks += 1;
+        }
+    }
+    Ok((hello, acks))
+}
+
+fn u64_at(v: &Value, path: &[&str]) -> u64 {
+    path.iter().fold(v, |v, k| &v[*k]).as_u64().unwrap_or(u64::MAX)
+}
+
+#[test]
+fn in_process_and_lockstep_over_udp_give_the_same_results() -> TestResult {
+    let dir = std::env::temp_dir().join(format!("evsil-mem-vs-udp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (mem, udp) = (dir.join("mem"), dir.join("udp"));
+    run("mem", &mem)?;
+    // A group and port of this test's own (239.74.164.x; the default bus is 239.74.163.2:43113).
+    let pid = std::process::id();
+    let bus = format!("udp:239.74.164.{}:{}", 1 + pid % 250, 44_000 + pid % 20_000);
+    run(&bus, &udp)?;
+
+    let (a, b) = (std::fs::read(mem.join("trace.csv"))?, std::fs::read(udp.join("trace.csv"))?);
+    assert!(a.len() > 3000 * 50, "trace.csv of 30 s holds 3001 rows ({} bytes)", a.len());
+    if a != b {
+        let first = a.split(|c| *c == b'\n').zip(b.split(|c| *c == b'\n')).position(|(x, y)| x != y);
+        panic!("trace.csv differs (first at line {:?})", first.map(|i| i + 1));
+    }
+
+    let (sm, su) = (json(&mem.join("summary.json"))?, json(&udp.join("summary.json"))?);
+    let (Some(fm), Some(fu)) = (sm.as_object(), su.as_object()) else {
+        panic!("summary.json is not an object")
+    };
+    assert_eq!((sm["mode"].as_str(), su["mode"].as_str()), (Some("mem"), Some("lockstep")));
+    assert_eq!(sm["ticks"], 3001, "{sm}");
+    assert_eq!(sm["pass"], true, "{sm}");
+    let keys = |m: &serde_json::Map<String, Value>| m.keys().cloned().collect::<Vec<_>>();
+    assert_eq!(keys(fm), keys(fu), "summary.json fields");
+    // Fields that describe the run, not its results.
+    let describe_run = ["mode", "bus", "wall_time_s", "tick_jitter_us"];
+    // Frame counts: the lockstep log holds the protocol's frames as well.
+    let counts = ["frames_total", "frames_sent", "frames_logged"];
+    for (k, v) in fm {
+        if !describe_run.contains(&k.as_str()) && !counts.contains(&k.as_str()) {
+            assert_eq!(v, &fu[k], "summary.json field {k}: mem {v} vs lockstep {}", fu[k]);
+        }
+    }
+    let (hello, acks) = protocol_frames(&udp.join("bus.log"))?;
+    assert!(hello >= 1 && acks >= 3001 / 4, "hello {hello}, recorder acks {acks}");
+    assert_eq!(u64_at(&sm, &["frames_total"]) + hello + acks, u64_at(&su, &["frames_total"]));
+    for side in ["frames_sent", "frames_logged"] {
+        assert_eq!(u64_at(&sm, &[side, "plant"]), u64_at(&su, &[side, "plant"]), "{side}.plant");
+        assert_eq!(u64_at(&sm, &[side, "vcu"]) + hello, u64_at(&su, &[side, "vcu"]), "{side}.vcu");
+    }
+    assert_eq!(sm["frames_logged"]["other"], su["frames_logged"]["other"]);
+
+    // What each node counted (frames by kind, E2E verdicts, clamps, safe-state entries).
+    for node in ["plant.json", "vcu.json"] {
+        let (rm, ru) = (json(&mem.join(node))?, json(&udp.join(node))?);
+        assert_eq!(rm["counters"], ru["counters"], "{node} counters");
+        assert_eq!(rm["ticks"], ru["ticks"], "{node} ticks");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
