@@ -37,6 +37,23 @@ impl Tick {
     }
 }
 
+/// One entry of a node's fault memory, for the exit report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Diagnostic {
+    /// Fault code.
+    pub code: u16,
+    /// Its name (`MCU_TIMEOUT`, ...).
+    pub name: &'static str,
+    /// Scenario time of the first detection, s.
+    pub first_s: f64,
+    /// Scenario time of the latest detection, s.
+    pub last_s: f64,
+    /// Cycles in which it was detected.
+    pub count: u64,
+    /// Detected in the latest cycle.
+    pub active: bool,
+}
+
 /// A node of the network: frames in, frames out, once per tick.
 pub trait Node {
     /// Short name for logs and reports ("plant", "vcu").
@@ -55,6 +72,11 @@ pub trait Node {
     /// Named counters for the exit report (frames rejected per reason, commands
     /// clamped, safe-state entries, ...).
     fn counters(&self) -> Vec<(&'static str, u64)> {
+        Vec::new()
+    }
+
+    /// The node's fault memory (diagnostic records), for the exit report.
+    fn diagnostics(&self) -> Vec<Diagnostic> {
         Vec::new()
     }
 }

@@ -348,6 +348,21 @@ impl Node for VcuNode {
         self.finished
     }
 
+    fn diagnostics(&self) -> Vec<evsil_dbc::Diagnostic> {
+        self.vcu()
+            .diagnostics()
+            .iter()
+            .map(|r| evsil_dbc::Diagnostic {
+                code: r.code.code(),
+                name: r.code.name(),
+                first_s: r.first_s,
+                last_s: r.last_s,
+                count: r.count,
+                active: r.active,
+            })
+            .collect()
+    }
+
     fn counters(&self) -> Vec<(&'static str, u64)> {
         let c = &self.counters;
         vec![

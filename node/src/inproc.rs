@@ -110,6 +110,8 @@ pub fn run_pair<M: Node, F: Node>(
     frep.tick_work_us = work_f.percentiles();
     mrep.set_counters(master.counters());
     frep.set_counters(follower.counters());
+    mrep.diagnostics = master.diagnostics().into_iter().map(Into::into).collect();
+    frep.diagnostics = follower.diagnostics().into_iter().map(Into::into).collect();
     let rss = peak_rss_kb();
     mrep.peak_rss_kb = rss;
     frep.peak_rss_kb = rss;

@@ -21,6 +21,7 @@ pub mod lockstep;
 pub mod process;
 pub mod realtime;
 pub mod report;
+pub mod signals;
 
 pub use args::{Mode, ShellArgs};
 pub use gate::Role;

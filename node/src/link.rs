@@ -1,5 +1,6 @@
-//! What the shells need from a transport: a synchronous sender the tick
-//! thread can call, and an async receiver.
+//! What the shells need from a transport: a synchronous sender and a
+//! synchronous drain the real-time tick thread can call, and an async
+//! receiver for lockstep.
 
 use evsil_dbc::{CanFrame, RxFrame};
 use std::future::Future;
@@ -14,6 +15,9 @@ pub trait TxLink: Send + Sync {
 pub trait RxLink: Send {
     /// The next frame; `None` when the bus is closed.
     fn recv(&mut self) -> impl Future<Output = Option<RxFrame>> + Send;
+    /// Appends every frame already queued to `out` without waiting; `false`
+    /// when the bus is closed or broken.
+    fn drain(&mut self, out: &mut Vec<RxFrame>) -> bool;
     /// Transport counters for the report.
     fn stats(&self) -> Vec<(String, u64)> {
         Vec::new()
@@ -87,6 +91,16 @@ pub mod mem {
         async fn recv(&mut self) -> Option<RxFrame> {
             self.rx.recv().await
         }
+
+        fn drain(&mut self, out: &mut Vec<RxFrame>) -> bool {
+            loop {
+                match self.rx.try_recv() {
+                    Ok(f) => out.push(f),
+                    Err(mpsc::error::TryRecvError::Empty) => return true,
+                    Err(mpsc::error::TryRecvError::Disconnected) => return false,
+                }
+            }
+        }
     }
 }
 
@@ -112,6 +126,16 @@ mod bus {
                 Err(e) => {
                     tracing::error!("receive: {e}");
                     None
+                }
+            }
+        }
+
+        fn drain(&mut self, out: &mut Vec<RxFrame>) -> bool {
+            match BusRx::drain(self, out) {
+                Ok(_) => true,
+                Err(e) => {
+                    tracing::error!("receive: {e}");
+                    false
                 }
             }
         }

@@ -79,6 +79,7 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Shel
                 rt_priority: args.rt.then_some(args.rt_priority),
                 max_time,
                 bus: description,
+                stop: None,
             };
             realtime::run(node, &tx, rx, &cfg, rt)
         }

@@ -61,6 +61,36 @@ impl UsHistogram {
     }
 }
 
+/// One diagnostic record as reported.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DiagnosticEntry {
+    /// Fault name.
+    pub name: String,
+    /// Fault code.
+    pub code: u16,
+    /// First detection, scenario time, s.
+    pub first_s: f64,
+    /// Latest detection, s.
+    pub last_s: f64,
+    /// Cycles detected.
+    pub count: u64,
+    /// Detected in the node's last cycle.
+    pub active: bool,
+}
+
+impl From<evsil_dbc::Diagnostic> for DiagnosticEntry {
+    fn from(d: evsil_dbc::Diagnostic) -> Self {
+        Self {
+            name: d.name.to_string(),
+            code: d.code,
+            first_s: d.first_s,
+            last_s: d.last_s,
+            count: d.count,
+            active: d.active,
+        }
+    }
+}
+
 /// The exit report of one node process.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct ShellReport {
@@ -96,6 +126,9 @@ pub struct ShellReport {
     pub counters: BTreeMap<String, u64>,
     /// Transport counters (malformed datagrams, own echoes, ...).
     pub bus_stats: BTreeMap<String, u64>,
+    /// The node's fault memory at exit.
+    #[serde(default)]
+    pub diagnostics: Vec<DiagnosticEntry>,
     /// Peak resident set size, kB (VmHWM).
     pub peak_rss_kb: u64,
     /// Why the node stopped ("scenario end", "SIGTERM", an error message).

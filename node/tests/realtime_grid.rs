@@ -50,11 +50,12 @@ impl Node for Probe {
 }
 
 #[test]
-fn follower_answers_the_same_tick_and_stops_with_the_master() {
+fn follower_answers_the_same_tick_of_the_master() {
     let medium = Medium::new();
     let (mtx, mrx) = medium.attach();
     let (ftx, frx) = medium.attach();
     let start = monotonic_ns() + 50_000_000;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let cfg = |role, phase_ms| RealtimeConfig {
         role,
         start_at_ns: start,
@@ -62,6 +63,7 @@ fn follower_answers_the_same_tick_and_stops_with_the_master() {
         rt_priority: None,
         max_time: Some(Duration::from_secs(5)),
         bus: "mem".into(),
+        stop: Some(stop.clone()),
     };
     let fcfg = cfg(Role::Follower, 5);
     let follower = std::thread::spawn(move || {
@@ -74,6 +76,8 @@ fn follower_answers_the_same_tick_and_stops_with_the_master() {
         Ok(r) => r,
         Err(e) => panic!("master: {e}"),
     };
+    // Like `evsil run`: once the plant is done, the VCU is told to stop.
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let (seen, frep) = match follower.join() {
         Ok(v) => v,
         Err(_) => panic!("follower panicked"),
@@ -83,10 +87,11 @@ fn follower_answers_the_same_tick_and_stops_with_the_master() {
         Err(e) => panic!("follower: {e}"),
     };
     assert_eq!(rep.ticks, 50);
-    assert_eq!(frep.exit_reason, "scenario end", "the VCU stops on the plant's last tick");
-    // Frame conservation: what one sent, the other received.
+    assert_eq!(frep.exit_reason, "signal", "the VCU runs until told to stop");
+    // Frame conservation: the VCU received everything the plant sent; the plant
+    // everything the VCU sent up to the plant's last tick.
     assert_eq!(rep.frames_sent, frep.frames_received);
-    assert_eq!(frep.frames_sent, rep.frames_received);
+    assert!(frep.frames_sent >= rep.frames_received);
     // With a 5 ms phase, the VCU sees the plant's frame of the same tick (allow
     // a few late ticks on a loaded machine).
     let aligned = seen.iter().filter(|(k, got)| got == &vec![*k as f64]).count();

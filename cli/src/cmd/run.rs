@@ -428,6 +428,7 @@ fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> 
     // Real time cannot be faster than the scenario; lockstep may stall only briefly.
     let stall_limit = Duration::from_secs(30);
     let interrupted = install_sigint();
+    let mut vcu_told = false;
     loop {
         std::thread::sleep(Duration::from_millis(50));
         let ticks = progress.ticks.load(Ordering::Relaxed);
@@ -465,10 +466,17 @@ fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> 
         if failure.is_some() {
             break;
         }
-        // The plant finished but the VCU did not follow within a few seconds.
-        if pe && !ee && last_change.elapsed() > Duration::from_secs(5) {
-            failure = Some("evsil-ecu did not stop after the plant's last tick".into());
-            break;
+        // The plant has finished the scenario. In real time the VCU runs until it
+        // is told to stop, like an ECU; in lockstep it stops on the last tick.
+        if pe && !ee {
+            if !lockstep && !vcu_told {
+                ecu.signal(libc::SIGTERM);
+                vcu_told = true;
+            }
+            if last_change.elapsed() > Duration::from_secs(5) {
+                failure = Some("evsil-ecu did not stop after the plant's last tick".into());
+                break;
+            }
         }
         if last_change.elapsed() > stall_limit && !(pe || ee) {
             failure = Some(format!(
