@@ -108,11 +108,11 @@ def test_counters_record_the_timeout(run):
 def test_diagnostic_record_is_set(run):
     r, how = run
     diag = r.report.get("diagnostics")
-    if diag is None:
-        pytest.xfail("the VCU's exit report has no fault memory (DiagnosticLog is not exported by "
-                     "ecu/src/node.rs VcuNode::counters nor by ShellReport): see docs/faults.md, 'Known gaps'")
+    assert diag is not None, "the VCU's exit report has no fault memory"
     rec = {d["name"]: d for d in diag}.get("MCU_TIMEOUT")
     assert rec is not None and rec["count"] >= 1, diag
+    assert rec["code"] == 0x01 and 0.0 < rec["first_s"] <= rec["last_s"], rec
+    assert rec["active"] is False, "the plant frames came back: the record stays, the fault is gone"
 
 
 def test_recovers_after_10_valid_cycles(run):
