@@ -225,7 +225,7 @@ fn compare_options(a: &RegressArgs) -> Result<CompareOptions> {
 }
 
 /// One replay pass of a fresh node.
-fn pass<N: Node>(
+fn pass<N: Node + Clone>(
     side: Side,
     log: &Path,
     mut node: N,

@@ -18,11 +18,20 @@
 //! 3. **Tick index.** With [`TickRule::Auto`] the index comes from `SIL_Tick`
 //!    where the log has it: for the VCU, the latest `SIL_Tick` logged before
 //!    its output (the plant's marker of the tick it answers); for the plant,
-//!    the `SIL_Tick` in its own output (its marker follows its frames). A VCU
-//!    tick whose input holds no new `SIL_Tick` (the plant's frames were late)
-//!    gets the previous index plus the elapsed time in whole ticks (at least
-//!    one). Without `SIL_Tick` (a `candump -L` or vehicle log) the index is
-//!    the time since the node's first tick, in whole 10 ms ticks, rounded.
+//!    the `SIL_Tick` in its own output (its marker follows its frames). In a
+//!    lockstep log (`TickLockstep = 1`) that is exact; a VCU tick without a
+//!    new `SIL_Tick` gets the previous index plus the elapsed time in whole
+//!    ticks. In a real-time log the VCU ticks on its own 10 ms grid: after a
+//!    stall it may run late and see several plant ticks at once, or run
+//!    before the plant's frames arrive. So there a VCU tick's marker is
+//!    trusted only when its input holds exactly one new `SIL_Tick`, the one
+//!    after the previous tick's; trusted ticks give the VCU's grid (the
+//!    earliest `send time - index * 10 ms` seen), and every other tick takes
+//!    its index from that grid, `floor((send time - grid + 0.5 ms) / 10 ms)`,
+//!    but below the next tick's (a tick almost a period late is followed by
+//!    an on-time one in the same slot of the grid).
+//!    Without `SIL_Tick` (a `candump -L` or vehicle log) the index is the
+//!    time since the node's first tick, in whole 10 ms ticks, rounded.
 //!    Indices never go backwards: one that would is set to previous + 1 and
 //!    counted as repaired.
 //! 4. **Tick context.** `now = index * 10 ms`; `dt = 0` on the first tick,
@@ -365,6 +374,10 @@ pub struct IndexCounts {
     pub skipped: u64,
 }
 
+/// Slack of the real-time grid rule: a tick up to this much earlier than the
+/// earliest trusted one still gets its slot.
+const GRID_SLACK_NS: i128 = 500_000;
+
 /// Gives each tick its index and context (rule 3 and 4 of the module).
 #[derive(Debug, Clone)]
 pub struct Indexer {
@@ -372,6 +385,8 @@ pub struct Indexer {
     side: SideKind,
     prev: Option<(u64, Timestamp)>,
     origin: Option<(u64, Timestamp)>,
+    /// Real-time VCU: the earliest `send time - index * 10 ms` of a trusted tick, ns.
+    grid: Option<i128>,
     counts: IndexCounts,
 }
 
@@ -384,7 +399,7 @@ fn ticks_in(from: Timestamp, to: Timestamp) -> u64 {
 impl Indexer {
     /// An indexer for one node.
     pub fn new(rule: TickRule, side: SideKind) -> Self {
-        Self { rule, side, prev: None, origin: None, counts: IndexCounts::default() }
+        Self { rule, side, prev: None, origin: None, grid: None, counts: IndexCounts::default() }
     }
 
     /// What the indexer counted.
@@ -392,8 +407,9 @@ impl Indexer {
         self.counts
     }
 
-    /// The index of `raw` and where it came from.
-    pub fn index(&mut self, raw: &RawTick) -> (u64, IndexOrigin) {
+    /// The index of `raw` and where it came from; `next` is the start time
+    /// of the tick after it, if there is one.
+    pub fn index(&mut self, raw: &RawTick, next: Option<Timestamp>) -> (u64, IndexOrigin) {
         let ts = raw.ts();
         let use_marker = self.rule == TickRule::Auto && raw.marker.is_some();
         if self.side == SideKind::Vcu && use_marker && self.prev.is_some() {
@@ -405,6 +421,9 @@ impl Indexer {
         }
         let stale = self.side == SideKind::Vcu && raw.markers_in_input == 0;
         let (candidate, origin) = match (use_marker.then_some(raw.marker).flatten(), self.prev) {
+            (Some(m), _) if self.side == SideKind::Vcu && !m.tick_lockstep => {
+                self.real_time_vcu(raw, m, ts, next)
+            }
             // No new marker: the VCU ran before the plant's frames arrived.
             (Some(_), Some((p, pts))) if stale => (p + ticks_in(pts, ts).max(1), IndexOrigin::Time),
             (Some(m), _) => (u64::from(m.tick_index), IndexOrigin::Marker),
@@ -417,6 +436,15 @@ impl Indexer {
             Some((p, _)) if candidate <= p => (p + 1, IndexOrigin::Repaired),
             _ => (candidate, origin),
         };
+        tracing::trace!(
+            index,
+            candidate,
+            ?origin,
+            marker = raw.marker.map(|m| m.tick_index),
+            fresh = raw.markers_in_input,
+            ts = ts.0,
+            "tick index"
+        );
         match origin {
             IndexOrigin::Marker => self.counts.from_marker += 1,
             IndexOrigin::Time => self.counts.from_time += 1,
@@ -430,6 +458,41 @@ impl Indexer {
         }
         self.prev = Some((index, ts));
         (index, origin)
+    }
+
+    /// A VCU tick of a real-time log (rule 3 of the module).
+    fn real_time_vcu(
+        &mut self,
+        raw: &RawTick,
+        m: SilTick,
+        ts: Timestamp,
+        next: Option<Timestamp>,
+    ) -> (u64, IndexOrigin) {
+        let period = i128::from(TICK.as_nanos() as u64);
+        let marker = u64::from(m.tick_index);
+        let trusted = raw.markers_in_input == 1 && self.prev.is_none_or(|(p, _)| marker == p + 1);
+        let slot = |grid: Option<i128>, t: Timestamp| {
+            grid.map(|g| u64::try_from((i128::from(t.0) - g + GRID_SLACK_NS).div_euclid(period)).unwrap_or(0))
+        };
+        let from_grid = slot(self.grid, ts);
+        if trusted && from_grid.is_none_or(|k| k.abs_diff(marker) <= 1) {
+            // Lower the grid when this tick is earlier than the reference (k == marker - 1).
+            if from_grid.is_none_or(|k| k <= marker) {
+                let offset = i128::from(ts.0) - i128::from(marker) * period;
+                self.grid = Some(self.grid.map_or(offset, |g| g.min(offset)));
+            }
+            return (marker, IndexOrigin::Marker);
+        }
+        let below_next = next.and_then(|n| slot(self.grid, n)).map(|k| k.saturating_sub(1));
+        let from_grid = match (from_grid, below_next) {
+            (Some(k), Some(b)) => Some(k.min(b)),
+            (k, _) => k,
+        };
+        match (from_grid, self.prev) {
+            (Some(k), _) => (k, IndexOrigin::Time),
+            (None, Some((p, pts))) => (p + ticks_in(pts, ts).max(1), IndexOrigin::Time),
+            (None, None) => (marker, IndexOrigin::Marker),
+        }
     }
 
     /// The tick context for a tick with this index (call after [`Indexer::index`],
@@ -468,6 +531,17 @@ mod tests {
 
     fn marker(k: u32) -> CanFrame {
         f(SilTick { tick_index: k, tick_frames: 4, tick_lockstep: true, tick_end: false })
+    }
+
+    fn rt_marker(k: u32) -> CanFrame {
+        f(SilTick { tick_index: k, tick_frames: 4, tick_lockstep: false, tick_end: false })
+    }
+
+    fn rt_plant(k: u32) -> Vec<CanFrame> {
+        let mut v = plant(k);
+        v.pop();
+        v.push(rt_marker(k));
+        v
     }
 
     fn ack(k: u32) -> CanFrame {
@@ -514,8 +588,9 @@ mod tests {
             raws.extend(c.push(r));
         }
         raws.extend(c.finish());
-        for raw in raws {
-            let (i, o) = ix.index(&raw);
+        let starts: Vec<Timestamp> = raws.iter().map(RawTick::ts).collect();
+        for (n, raw) in raws.into_iter().enumerate() {
+            let (i, o) = ix.index(&raw, starts.get(n + 1).copied());
             out.push((i, o, raw));
         }
         (out, c.counts(), ix.counts())
@@ -599,6 +674,48 @@ mod tests {
         assert_eq!((t.now, t.dt), (Duration::from_millis(40), Duration::from_millis(20)));
         assert_eq!(ixr.tick(100, Some(2), &ticks[3].2).dt, MAX_DT);
         assert_eq!(ixr.tick(0, None, &ticks[0].2).dt, Duration::ZERO);
+    }
+
+    #[test]
+    fn real_time_vcu_after_a_stall_keeps_its_own_grid() {
+        // Both nodes stall after tick 3. The plant resumes with tick 13 at
+        // 132 ms; the VCU wakes at 132.1 ms for its tick 12 (due at 125) and
+        // sees the plant's ticks 3 and 13 at once, then runs tick 13 at
+        // 134.9 ms before the plant's tick 14. The markers alone would say 13,
+        // 14, 15; the VCU's grid says 12, 13, 14.
+        let mut frames = Vec::new();
+        let mut push = |us: u64, v: Vec<CanFrame>| frames.extend(v.into_iter().map(|x| (us, x)));
+        for k in 0..3u64 {
+            push(k * 10_000 + 50, rt_plant(k as u32));
+            push(k * 10_000 + 4_900 + (k % 2) * 300, vcu());
+        }
+        push(30_000, rt_plant(3));
+        push(132_000, rt_plant(13));
+        push(132_100, vcu()); // VCU tick 12
+        push(134_900, vcu()); // VCU tick 13, no new marker
+        push(140_000, rt_plant(14));
+        push(144_950, vcu()); // VCU tick 14
+                              // Tick 15 wakes 9.9 ms late (just under a period: no skip) after the
+                              // plant's 15 and 16; tick 16 follows at once, on time.
+        push(150_000, rt_plant(15));
+        push(160_000, rt_plant(16));
+        push(164_800, vcu()); // VCU tick 15
+        push(164_910, vcu()); // VCU tick 16
+        push(170_000, rt_plant(17));
+        push(174_900, vcu()); // VCU tick 17
+        let recs: Vec<Rec> = frames
+            .iter()
+            .enumerate()
+            .map(|(i, (us, fr))| Rec {
+                line: i as u64 + 1,
+                ts: Timestamp(1_000_000_000_000 + us * 1000),
+                frame: *fr,
+            })
+            .collect();
+        let (ticks, _, ix) = cut(Side::vcu(), TickRule::Auto, &recs);
+        assert_eq!(ticks.iter().map(|t| t.0).collect::<Vec<_>>(), vec![0, 1, 2, 12, 13, 14, 15, 16, 17]);
+        assert_eq!(ix.repaired, 0);
+        assert_eq!((ix.gaps, ix.skipped), (1, 9));
     }
 
     #[test]

@@ -6,6 +6,19 @@
 //! from the log) or the plant (`evsil_plant::PlantNode`, driven by the
 //! recorded commands). Cutting and indexing follow [`super::cut`]; the
 //! comparison [`super::compare`].
+//!
+//! **Receive races in real-time logs.** The recorder and the node receive on
+//! their own sockets and threads: a peer's frames logged before the node's
+//! output may still have been on their way to the node when its tick took
+//! its queue (on a loaded machine a receive thread can be several
+//! milliseconds late, several ticks in a row). A node always has a prefix of
+//! its input stream (sockets are first in, first out). So where a real-time
+//! tick diverges, it is run again from a copy of the node's state with its
+//! input cut at the last burst boundaries (a gap of [`BURST_SPAN`] or more
+//! between two frames; at most [`MAX_DEFERRED_BURSTS`] bursts, fewest
+//! first); the first cut that reproduces the log's frames exactly is kept,
+//! and the rest of the input goes to the next tick (counted as deferred).
+//! Lockstep logs never need it.
 
 use super::compare::Comparator;
 use super::cut::{CutCounts, Cutter, IndexCounts, IndexOrigin, Indexer, RawTick, Side, SideKind, TickRule};
@@ -18,6 +31,11 @@ use std::time::Instant;
 /// Timing anomalies kept tick by tick (beyond this only counted).
 pub const MAX_ANOMALY_TICKS: usize = 100_000;
 
+/// Frames of one sender's tick leave in one batch: a gap this long starts a new burst.
+pub const BURST_SPAN: std::time::Duration = std::time::Duration::from_millis(1);
+/// Bursts at most deferred from one tick to the next.
+pub const MAX_DEFERRED_BURSTS: usize = 4;
+
 /// Why a tick of the log looks different from a clean lockstep tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Anomaly {
@@ -29,6 +47,8 @@ pub enum Anomaly {
     SeveralMarkers,
     /// The input does not hold exactly one frame of each of the peer's cyclic messages.
     PeerFrames,
+    /// Input frames logged just before the output reached the node only in the next tick.
+    Deferred,
 }
 
 impl Anomaly {
@@ -39,6 +59,7 @@ impl Anomaly {
             Self::NoMarker => "no new SIL_Tick before the VCU's output (the plant's frames came late)",
             Self::SeveralMarkers => "several SIL_Tick in one VCU input (the VCU ran late)",
             Self::PeerFrames => "input without exactly one of each of the peer's cyclic frames",
+            Self::Deferred => "input logged before the output reached the node only in its next tick",
         }
     }
 }
@@ -70,6 +91,8 @@ pub struct Outcome {
     pub anomaly_counts: Vec<(Anomaly, u64)>,
     /// Divergent ticks within two ticks of an anomaly.
     pub divergent_near_anomaly: u64,
+    /// Input frames moved to the next tick (receive races, see the module).
+    pub deferred_frames: u64,
 }
 
 impl Outcome {
@@ -134,7 +157,35 @@ fn anomaly_of(
 
 /// Replays `node` against the frames of `source`, comparing with `comparator`.
 /// Fails only on a malformed line or a read error.
-pub fn run<N: Node, R: BufRead>(
+/// True when the log's frames of these messages equal the replayed ones, byte for byte.
+fn reproduces(side: &Side, recorded: &[super::source::Rec], replayed: &[CanFrame]) -> bool {
+    side.application.iter().all(|def| {
+        let a = recorded.iter().find(|r| r.frame.id() == def.id).map(|r| r.frame);
+        let b = replayed.iter().find(|f| f.id() == def.id).copied();
+        a.is_none() || a == b
+    })
+}
+
+/// Where the input may be cut: the starts of its last bursts, latest first
+/// (0, the whole input deferred, last).
+fn cuts(raw: &RawTick) -> Vec<usize> {
+    let span = BURST_SPAN.as_nanos() as u64;
+    let mut out = Vec::new();
+    let mut j = raw.input.len();
+    while j > 0 && out.len() < MAX_DEFERRED_BURSTS {
+        j -= 1;
+        let starts_burst = match (j.checked_sub(1).and_then(|i| raw.input.get(i)), raw.input.get(j)) {
+            (Some(a), Some(b)) => b.timestamp.0.saturating_sub(a.timestamp.0) >= span,
+            _ => true,
+        };
+        if starts_burst {
+            out.push(j);
+        }
+    }
+    out
+}
+
+pub fn run<N: Node + Clone, R: BufRead>(
     side: Side,
     source: &mut LogSource<R>,
     node: &mut N,
@@ -152,47 +203,94 @@ pub fn run<N: Node, R: BufRead>(
     let mut anomalies: Vec<(u64, Anomaly)> = Vec::new();
     let mut counts: std::collections::BTreeMap<Anomaly, u64> = Default::default();
     let mut divergent: Vec<u64> = Vec::new();
-    let mut step = |raw: RawTick, origin_ts: Timestamp, comparator: &mut Comparator| {
-        let (index, origin) = indexer.index(&raw);
-        let tick = indexer.tick(index, prev, &raw);
-        if let Some(a) = anomaly_of(&side, &raw, index, origin, prev) {
-            *counts.entry(a).or_default() += 1;
-            if anomalies.len() < MAX_ANOMALY_TICKS {
-                anomalies.push((index, a));
+    let mut carry: Vec<evsil_dbc::RxFrame> = Vec::new();
+    let mut deferred_frames = 0u64;
+    let mut step =
+        |mut raw: RawTick, next: Option<Timestamp>, origin_ts: Timestamp, comparator: &mut Comparator| {
+            if !carry.is_empty() {
+                raw.input.splice(0..0, carry.drain(..));
             }
-        }
-        out.clear();
-        node.tick(&tick, &raw.input, &mut out);
-        if bookkeeping {
-            // The shell's marker, as lockstep sends it.
-            let n = out.len();
-            let marker = match side.kind {
-                SideKind::Vcu => evsil_node::gate::ack_frame(index as u32, n),
-                SideKind::Plant => raw
-                    .marker
-                    .and_then(|m| evsil_node::gate::tick_frame(index as u32, n, m.tick_lockstep, m.tick_end)),
-            };
-            out.extend(marker);
-        }
-        if comparator.compare_tick(index, &raw.output, &out, origin_ts) && divergent.len() < MAX_ANOMALY_TICKS
-        {
-            divergent.push(index);
-        }
-        ticks += 1;
-        range = Some(range.map_or((index, index), |(a, _)| (a, index)));
-        prev = Some(index);
-    };
+            let (index, origin) = indexer.index(&raw, next);
+            let mut tick = indexer.tick(index, prev, &raw);
+            let mut anomaly = anomaly_of(&side, &raw, index, origin, prev);
+            let real_time = raw.marker.is_none_or(|m| !m.tick_lockstep);
+            let before = (real_time && !raw.input.is_empty()).then(|| node.clone());
+            out.clear();
+            node.tick(&tick, &raw.input, &mut out);
+            if let Some(start) = before.filter(|_| !reproduces(&side, &raw.output, &out)) {
+                for keep in cuts(&raw) {
+                    let deferred = raw.input.len() - keep;
+                    let mut alt = start.clone();
+                    let mut alt_tick = tick;
+                    alt_tick.frames_received = tick.frames_received.saturating_sub(deferred as u64);
+                    let mut alt_out = Vec::with_capacity(16);
+                    alt.tick(&alt_tick, raw.input.get(..keep).unwrap_or(&[]), &mut alt_out);
+                    let ok = reproduces(&side, &raw.output, &alt_out);
+                    tracing::debug!(
+                        tick = index,
+                        deferred,
+                        reproduced = ok,
+                        "receive race: the tick with part of its input"
+                    );
+                    if ok {
+                        *node = alt;
+                        out = alt_out;
+                        tick = alt_tick;
+                        carry.extend(raw.input.drain(keep..));
+                        deferred_frames += deferred as u64;
+                        anomaly = Some(Anomaly::Deferred);
+                        break;
+                    }
+                }
+            }
+            if let Some(a) = anomaly {
+                *counts.entry(a).or_default() += 1;
+                if anomalies.len() < MAX_ANOMALY_TICKS {
+                    anomalies.push((index, a));
+                }
+            }
+            let _ = tick;
+            if bookkeeping {
+                // The shell's marker, as lockstep sends it.
+                let n = out.len();
+                let marker = match side.kind {
+                    SideKind::Vcu => evsil_node::gate::ack_frame(index as u32, n),
+                    SideKind::Plant => raw.marker.and_then(|m| {
+                        evsil_node::gate::tick_frame(index as u32, n, m.tick_lockstep, m.tick_end)
+                    }),
+                };
+                out.extend(marker);
+            }
+            if comparator.compare_tick(index, &raw.output, &out, origin_ts)
+                && divergent.len() < MAX_ANOMALY_TICKS
+            {
+                divergent.push(index);
+            }
+            ticks += 1;
+            range = Some(range.map_or((index, index), |(a, _)| (a, index)));
+            prev = Some(index);
+        };
+    // One tick is held back: its index may depend on when the next one started.
+    let mut held: Option<RawTick> = None;
     let mut first_ts: Option<Timestamp> = None;
     for rec in source.by_ref() {
         let rec = rec?;
         let origin = *first_ts.get_or_insert(rec.ts);
         if let Some(raw) = cutter.push(&rec) {
-            step(raw, origin, &mut comparator);
+            if let Some(h) = held.take() {
+                step(h, Some(raw.ts()), origin, &mut comparator);
+            }
+            held = Some(raw);
         }
     }
     let log = source.stats().clone();
-    if let Some(raw) = cutter.finish() {
-        step(raw, log.first_ts.unwrap_or(Timestamp(0)), &mut comparator);
+    let origin = log.first_ts.unwrap_or(Timestamp(0));
+    let last = cutter.finish();
+    if let Some(h) = held.take() {
+        step(h, last.as_ref().map(RawTick::ts), origin, &mut comparator);
+    }
+    if let Some(raw) = last {
+        step(raw, None, origin, &mut comparator);
     }
     let wall_s = started.elapsed().as_secs_f64();
     let mut outcome = Outcome {
@@ -208,6 +306,7 @@ pub fn run<N: Node, R: BufRead>(
         anomalies,
         anomaly_counts: counts.into_iter().collect(),
         divergent_near_anomaly: 0,
+        deferred_frames,
     };
     outcome.divergent_near_anomaly =
         divergent.iter().filter(|t| outcome.anomaly_near(**t).is_some()).count() as u64;
@@ -242,10 +341,19 @@ mod tests {
         }
     }
 
-    fn replay_text<N: Node>(side: Side, text: &[u8], node: &mut N) -> Result<Outcome, SourceError> {
-        let mut src = LogSource::new(Reader::new(text), Path::new("garbage.log"));
-        let opts = CompareOptions { e2e: true, bookkeeping: true, ..Default::default() };
-        run(side, &mut src, node, TickRule::Auto, true, Comparator::new(&side, &opts))
+    fn replay_with<N: Node + Clone>(
+        side: Side,
+        text: &[u8],
+        node: &mut N,
+        bookkeeping: bool,
+    ) -> Result<Outcome, SourceError> {
+        let mut src = LogSource::new(Reader::new(text), Path::new("test.log"));
+        let opts = CompareOptions { e2e: true, bookkeeping, ..Default::default() };
+        run(side, &mut src, node, TickRule::Auto, bookkeeping, Comparator::new(&side, &opts))
+    }
+
+    fn replay_text<N: Node + Clone>(side: Side, text: &[u8], node: &mut N) -> Result<Outcome, SourceError> {
+        replay_with(side, text, node, true)
     }
 
     /// A frame: mostly DBC IDs (the rest random), any length, sometimes remote or error.
@@ -261,6 +369,71 @@ mod tests {
                         .unwrap_or(CanFrame::remote(CanId::Standard(id), 0)),
                 }
             })
+    }
+
+    /// A real-time-like log of the two nodes (plant at 10k ms, VCU 5 ms
+    /// later, markers without the lockstep flag) in which the plant's receive
+    /// was late once: the VCU's frames of tick `late - 1` reach it only in tick
+    /// `late + 1`.
+    fn real_time_log_with_a_late_receive(ticks: u64, late: u64) -> Vec<u8> {
+        use evsil_dbc::{RxFrame, Tick, TICK};
+        let mut p = plant();
+        let mut v = vcu();
+        let mut w = Writer::new(Vec::new());
+        let t0: u64 = 1_700_000_000_000_000_000;
+        let mut to_plant: Vec<RxFrame> = Vec::new();
+        let mut held: Vec<RxFrame> = Vec::new();
+        let (mut pout, mut vout) = (Vec::new(), Vec::new());
+        for k in 0..ticks {
+            let tick = Tick {
+                index: k,
+                now: TICK * k as u32,
+                dt: if k == 0 { std::time::Duration::ZERO } else { TICK },
+                ..Tick::default()
+            };
+            let input: Vec<RxFrame> = if k == late {
+                held = std::mem::take(&mut to_plant);
+                Vec::new()
+            } else {
+                let mut i = std::mem::take(&mut held);
+                i.append(&mut to_plant);
+                i
+            };
+            pout.clear();
+            p.tick(&tick, &input, &mut pout);
+            pout.extend(evsil_node::gate::tick_frame(k as u32, pout.len(), false, false));
+            let tp = t0 + k * 10_000_000;
+            let mut pframes = Vec::new();
+            for (n, f) in pout.iter().enumerate() {
+                let ts = Timestamp(tp + n as u64 * 10_000);
+                assert!(w.write(ts, "vcan0", f).is_ok());
+                pframes.push(RxFrame { timestamp: ts, frame: *f });
+            }
+            vout.clear();
+            v.tick(&tick, &pframes, &mut vout);
+            for (n, f) in vout.iter().enumerate() {
+                let ts = Timestamp(tp + 5_000_000 + n as u64 * 10_000);
+                assert!(w.write(ts, "vcan0", f).is_ok());
+                to_plant.push(RxFrame { timestamp: ts, frame: *f });
+            }
+        }
+        w.finish().unwrap_or_default()
+    }
+
+    #[test]
+    fn a_late_receive_in_real_time_is_found_and_reproduced() -> Result<(), SourceError> {
+        // Tick 5: the VCU ramps the torque up 30 Nm a tick, so a missed command shows.
+        let text = real_time_log_with_a_late_receive(80, 5);
+        // (The simulation keeps no frame counters: the bookkeeping frames are not compared.)
+        let o = replay_with(Side::plant(), &text, &mut plant(), false)?;
+        assert!(o.matches(), "{:?}", o.comparison.first);
+        assert_eq!(o.deferred_frames, 3, "the VCU's three frames of tick 4 went to tick 6");
+        assert!(o.anomalies.iter().any(|(t, a)| *t == 5 && *a == Anomaly::Deferred), "{:?}", o.anomalies);
+        assert!(o.comparison.messages.iter().all(|m| m.identical == m.compared));
+        // The VCU side of the same log needs nothing of the kind.
+        let o = replay_with(Side::vcu(), &text, &mut vcu(), false)?;
+        assert!(o.matches() && o.deferred_frames == 0, "{:?}", o.comparison.first);
+        Ok(())
     }
 
     proptest! {

@@ -39,17 +39,32 @@ fn span(points: &[(f64, f64, f64)]) -> ((f64, f64), (f64, f64)) {
     (pad(x, 0.0), pad(y, 0.08))
 }
 
-/// CAN values hold until the next frame: draw them as steps.
+/// CAN values hold until the next frame: draw them as steps. Repeated and
+/// collinear points are dropped, so every join is a right angle (plotters
+/// mitres the joins of thick lines; a degenerate join grows a spike).
 fn steps(points: &[(f64, f64, f64)], pick: fn(&(f64, f64, f64)) -> f64) -> Vec<(f64, f64)> {
-    let mut out = Vec::with_capacity(points.len() * 2);
+    let mut out: Vec<(f64, f64)> = Vec::with_capacity(points.len() * 2);
+    let mut push = |p: (f64, f64)| {
+        let n = out.len();
+        match (n.checked_sub(2).and_then(|i| out.get(i)).copied(), out.last().copied()) {
+            (_, Some(last)) if last == p => {}
+            // Three in a row on one horizontal or vertical line: move the middle one.
+            (Some(a), Some(b)) if (a.1 == b.1 && b.1 == p.1) || (a.0 == b.0 && b.0 == p.0) => {
+                if let Some(l) = out.last_mut() {
+                    *l = p;
+                }
+            }
+            _ => out.push(p),
+        }
+    };
     for w in points.windows(2) {
         if let [a, b] = w {
-            out.push((a.0, pick(a)));
-            out.push((b.0, pick(a)));
+            push((a.0, pick(a)));
+            push((b.0, pick(a)));
         }
     }
     if let Some(last) = points.last() {
-        out.push((last.0, pick(last)));
+        push((last.0, pick(last)));
     }
     out
 }
@@ -134,6 +149,16 @@ pub fn signal_png(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn steps_have_only_right_angle_joins() {
+        let pts = [(0.0, 1.0, 0.0), (1.0, 1.0, 0.0), (2.0, 3.0, 0.0), (3.0, 3.0, 0.0), (4.0, 1.0, 0.0)];
+        let s = steps(&pts, |p| p.1);
+        assert_eq!(s, vec![(0.0, 1.0), (2.0, 1.0), (2.0, 3.0), (4.0, 3.0), (4.0, 1.0)]);
+        assert!(s.windows(2).all(|w| w[0] != w[1]));
+        assert_eq!(steps(&[(1.0, 2.0, 0.0)], |p| p.1), vec![(1.0, 2.0)]);
+        assert!(steps(&[], |p| p.1).is_empty());
+    }
 
     #[test]
     fn draws_a_png_with_and_without_text() -> Result<(), String> {

@@ -224,6 +224,13 @@ pub fn notes(o: &Outcome) -> Vec<String> {
             ));
         }
     }
+    if o.deferred_frames > 0 {
+        n.push(format!(
+            "{} logged before the {side}'s output were given to its next tick (real time: they had \
+             not reached the {side} yet; each such tick then reproduced the log exactly)",
+            plural(o.deferred_frames, "input frame", "input frames")
+        ));
+    }
     let ix = &o.index;
     if ix.repaired > 0 {
         n.push(format!(
