@@ -311,3 +311,194 @@ mod tests {
         }
     }
 }
+
+/// Tests on a real vcan0 (inside `scripts/vm-test.sh`, or a host with
+/// `scripts/vcan-up.sh vcan0`). Where vcan0 does not exist they are skipped,
+/// except in the VM (`EVSIL_VM=1`), where vcan0 always exists and its absence
+/// is a failure. Tests run in parallel on one interface, so each receiver
+/// filters on IDs of its own test (and only one test sends error frames); a
+/// host's other vcan0 traffic cannot disturb them either.
+#[cfg(test)]
+mod vcan_tests {
+    use crate::{Bus, BusRx, BusStats, BusTx, BusUrl, CanFrame, IdFilter, OpenOptions, RxFrame};
+    use evsil_dbc::{CanId, FrameKind, Timestamp};
+    use std::time::Duration;
+
+    type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+    const IFACE: &str = "vcan0";
+    /// How long a receiver waits for a frame that must come.
+    const RECV_TIMEOUT: Duration = Duration::from_secs(5);
+
+    fn vcan0() -> Option<BusUrl> {
+        if crate::url::interface_exists(IFACE) {
+            return Some(BusUrl::SocketCan { iface: IFACE.into() });
+        }
+        assert!(
+            std::env::var_os("EVSIL_VM").is_none(),
+            "EVSIL_VM is set (inside scripts/vm-test.sh) but {IFACE} does not exist"
+        );
+        eprintln!("skipped: no {IFACE} here (scripts/vcan-up.sh {IFACE}, or run in scripts/vm-test.sh)");
+        None
+    }
+
+    fn rt() -> Result<tokio::runtime::Runtime, std::io::Error> {
+        tokio::runtime::Builder::new_current_thread().enable_all().build()
+    }
+
+    fn open(url: &BusUrl, opts: &OpenOptions) -> Result<(BusTx, BusRx), crate::BusError> {
+        Ok(Bus::open_with(url, opts)?.split())
+    }
+
+    fn only(ids: &[CanId]) -> OpenOptions {
+        OpenOptions { filters: ids.iter().map(|&id| IdFilter::exact(id)).collect(), ..OpenOptions::default() }
+    }
+
+    async fn recv_n(rx: &mut BusRx, n: usize) -> Result<Vec<RxFrame>, crate::BusError> {
+        let mut got = Vec::with_capacity(n);
+        while got.len() < n {
+            match tokio::time::timeout(RECV_TIMEOUT, rx.recv()).await {
+                Ok(f) => got.push(f?),
+                Err(_) => break,
+            }
+        }
+        Ok(got)
+    }
+
+    /// Whatever is still queued a moment later (nothing, when a test is right).
+    async fn stragglers(rx: &mut BusRx) -> Result<Vec<RxFrame>, crate::BusError> {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let mut rest = Vec::new();
+        rx.drain(&mut rest)?;
+        Ok(rest)
+    }
+
+    #[test]
+    fn vcan_round_trip_is_exact_for_every_frame_kind() -> TestResult {
+        let Some(url) = vcan0() else { return Ok(()) };
+        let rt = rt()?;
+        rt.block_on(async {
+            let (s, e) = (CanId::Standard(0x5A1), CanId::Extended(0x15A1_0001));
+            let sent = vec![
+                CanFrame::new(s, &[0xDE, 0xAD, 0xBE, 0xEF])?,
+                CanFrame::new(e, &[1, 2, 3, 4, 5, 6, 7, 8])?,
+                CanFrame::new(s, &[])?,
+                CanFrame::remote(s, 3),
+                CanFrame::remote(e, 0),
+                CanFrame::new(e, &[0xFF])?,
+            ];
+            let (tx, mut tx_rx) = open(&url, &only(&[s, e]))?;
+            let (_rx_tx, mut rx) = open(&url, &only(&[s, e]))?;
+            tx.send_batch(&sent)?;
+            let got: Vec<CanFrame> =
+                recv_n(&mut rx, sent.len()).await?.into_iter().map(|f| f.frame).collect();
+            assert_eq!(got, sent, "another socket on {IFACE} receives every kind of frame byte for byte");
+            assert_eq!(stragglers(&mut rx).await?, vec![], "nothing more than was sent");
+            // The kernel does not loop a socket's own frames back to it: no echo to skip.
+            assert_eq!(stragglers(&mut tx_rx).await?, vec![], "the sender hears its own frames");
+            let want_tx = BusStats { sent: sent.len() as u64, ..BusStats::default() };
+            assert_eq!(tx.stats(), want_tx);
+            let want_rx = BusStats { received: sent.len() as u64, ..BusStats::default() };
+            assert_eq!(rx.stats(), want_rx);
+            Ok(())
+        })
+    }
+
+    #[test]
+    fn vcan_receive_times_are_the_kernels() -> TestResult {
+        let Some(url) = vcan0() else { return Ok(()) };
+        let rt = rt()?;
+        rt.block_on(async {
+            let id = CanId::Standard(0x5A2);
+            let (tx, _) = open(&url, &OpenOptions::default())?;
+            let (_, mut rx) = open(&url, &only(&[id]))?;
+            let mut stamps: Vec<Timestamp> = Vec::new();
+            for i in 0..5u8 {
+                let before = Timestamp::now();
+                tx.send(&CanFrame::new(id, &[i])?)?;
+                let after_send = Timestamp::now();
+                // The frame waits in the socket: a time taken on reading would be 30 ms later.
+                tokio::time::sleep(Duration::from_millis(30)).await;
+                let got = tokio::time::timeout(RECV_TIMEOUT, rx.recv()).await??;
+                let read = Timestamp::now();
+                assert_eq!(got.frame.data(), [i]);
+                let t = got.timestamp;
+                // vcan delivers inside the send call; the kernel stamps it there (CLOCK_REALTIME).
+                assert!(
+                    before <= t && t <= after_send,
+                    "frame {i}: receive time {} outside the send call [{}, {}] (read at {}): not the kernel's",
+                    t.0,
+                    before.0,
+                    after_send.0,
+                    read.0
+                );
+                assert!(read.0 - t.0 >= 25_000_000, "frame {i}: stamped when read, not when received");
+                stamps.push(t);
+            }
+            assert!(stamps.windows(2).all(|w| w[0] < w[1]), "receive times not increasing: {stamps:?}");
+            Ok(())
+        })
+    }
+
+    #[test]
+    fn vcan_kernel_filters_deliver_only_the_filtered_ids() -> TestResult {
+        let Some(url) = vcan0() else { return Ok(()) };
+        let rt = rt()?;
+        rt.block_on(async {
+            let (std_id, ext_id) = (CanId::Standard(0x5A3), CanId::Extended(0x15A3_0003));
+            let (tx, _) = open(&url, &OpenOptions::default())?;
+            let (_, mut rx) = open(&url, &only(&[std_id, ext_id]))?;
+            let traffic = [
+                CanFrame::new(CanId::Standard(0x5A4), &[1])?,
+                CanFrame::new(std_id, &[2])?,
+                // The same number as an extended ID is another ID.
+                CanFrame::new(CanId::Extended(0x5A3), &[3])?,
+                CanFrame::new(CanId::Extended(0x15A3_0004), &[4])?,
+                CanFrame::new(ext_id, &[5])?,
+                CanFrame::remote(std_id, 1),
+                CanFrame::new(CanId::Standard(0x7FF), &[7])?,
+                CanFrame::new(std_id, &[8])?,
+            ];
+            tx.send_batch(&traffic)?;
+            let want: Vec<CanFrame> =
+                traffic.iter().filter(|f| f.id() == std_id || f.id() == ext_id).copied().collect();
+            let got: Vec<CanFrame> =
+                recv_n(&mut rx, want.len()).await?.into_iter().map(|f| f.frame).collect();
+            assert_eq!(got, want, "only the filtered IDs, in order");
+            assert_eq!(stragglers(&mut rx).await?, vec![]);
+            // The kernel dropped the others (CAN_RAW_FILTER): user space never saw them, so the
+            // user-space filter counted nothing (UDP counts them as `filtered`).
+            let st = rx.stats();
+            assert_eq!((st.received, st.filtered, st.malformed), (want.len() as u64, 0, 0), "{st}");
+            Ok(())
+        })
+    }
+
+    #[test]
+    fn vcan_error_frames_only_when_asked() -> TestResult {
+        let Some(url) = vcan0() else { return Ok(()) };
+        let rt = rt()?;
+        rt.block_on(async {
+            let id = CanId::Standard(0x5A5);
+            // CAN_ERR_CRTL with "RX buffer overflow" in data[1], as a driver reports it.
+            let error = CanFrame::error(0x04, [0, 0x01, 0, 0, 0, 0, 0, 0]);
+            let data = CanFrame::new(id, &[0x42])?;
+            let (tx, _) = open(&url, &OpenOptions::default())?;
+            let asked = OpenOptions { error_frames: true, ..only(&[id]) };
+            let (_, mut with_errors) = open(&url, &asked)?;
+            let (_, mut without) = open(&url, &only(&[id]))?;
+            tx.send(&error)?;
+            tx.send(&data)?;
+            let got = recv_n(&mut with_errors, 2).await?;
+            let kinds: Vec<FrameKind> = got.iter().map(|f| f.frame.kind()).collect();
+            assert_eq!(kinds, vec![FrameKind::Error, FrameKind::Data], "{got:?}");
+            assert_eq!(got.first().map(|f| f.frame), Some(error), "the error class and data are kept");
+            let plain = recv_n(&mut without, 1).await?;
+            assert_eq!(plain.iter().map(|f| f.frame).collect::<Vec<_>>(), vec![data]);
+            assert_eq!(stragglers(&mut without).await?, vec![], "an error frame nobody asked for");
+            // Not asked for: the kernel's error filter (CAN_RAW_ERR_FILTER 0) kept it out.
+            assert_eq!(without.stats().filtered, 0, "{}", without.stats());
+            Ok(())
+        })
+    }
+}
