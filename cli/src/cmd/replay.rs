@@ -19,7 +19,7 @@ use crate::replay::nodes::{self, ScenarioSource};
 use crate::replay::playback::{self, IdSelect, PlaybackOptions};
 use crate::replay::source::LogSource;
 use crate::replay::summary::{self, Context};
-use crate::replay::tolerance::{Ignore, Tolerances};
+use crate::replay::tolerance::{is_e2e, Ignore, Tolerances};
 use anyhow::{bail, Context as _, Result};
 use evsil_dbc::Node;
 use std::path::{Path, PathBuf};
@@ -308,7 +308,13 @@ fn draw_plots(
     let sigs = &outcome.comparison.signals;
     let mut chosen: Vec<usize> =
         sigs.iter().enumerate().filter(|(_, s)| s.beyond > 0).map(|(i, _)| i).collect();
-    chosen.extend(sigs.iter().enumerate().filter(|(_, s)| s.beyond == 0 && s.differing > 0).map(|(i, _)| i));
+    // Within tolerance: worth a look, except an E2E signal (its CRC differs with any other bit).
+    chosen.extend(
+        sigs.iter()
+            .enumerate()
+            .filter(|(_, s)| s.beyond == 0 && s.differing > 0 && !is_e2e(s.def, s.sig))
+            .map(|(i, _)| i),
+    );
     chosen.truncate(MAX_PLOTS);
     if chosen.is_empty() {
         return Ok(Vec::new());

@@ -39,6 +39,19 @@ pub enum SourceError {
         /// The cause.
         source: std::io::Error,
     },
+    /// A log in another format (by its extension).
+    #[error(
+        "{path} looks like a {what} log; evsil replays candump logs: convert it first with \
+         `.venv/bin/python scripts/logconv.py {path} {stem}.log`"
+    )]
+    Format {
+        /// The log.
+        path: PathBuf,
+        /// The format its extension names.
+        what: &'static str,
+        /// The path without the extension.
+        stem: String,
+    },
     /// A line that is not a candump frame.
     #[error(
         "{path}: line {line}: {reason}; fix or delete the line (expected the candump -l format, \
@@ -102,9 +115,25 @@ pub struct LogSource<R> {
     failed: bool,
 }
 
+/// Formats python-can (scripts/logconv.py) converts, by extension.
+const OTHER_FORMATS: &[(&str, &str)] = &[
+    ("asc", "Vector ASC"),
+    ("blf", "Vector BLF"),
+    ("trc", "PEAK TRC"),
+    ("mf4", "ASAM MDF"),
+    ("csv", "python-can CSV"),
+    ("db", "python-can SQLite"),
+];
+
 impl LogSource<std::io::BufReader<std::fs::File>> {
-    /// Opens a log file.
+    /// Opens a log file (refusing, with the conversion to run, the formats
+    /// scripts/logconv.py converts).
     pub fn open(path: &Path) -> Result<Self, SourceError> {
+        let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        if let Some((_, what)) = OTHER_FORMATS.iter().find(|(e, _)| ext.as_deref() == Some(*e)) {
+            let stem = path.with_extension("").display().to_string();
+            return Err(SourceError::Format { path: path.to_path_buf(), what, stem });
+        }
         let reader =
             Reader::open(path).map_err(|source| SourceError::Open { path: path.to_path_buf(), source })?;
         Ok(Self::new(reader, path))
@@ -203,6 +232,19 @@ mod tests {
         assert_eq!(st.last_ts, Some(Timestamp(1_020_000_000)));
         assert!((st.span_s() - 0.02).abs() < 1e-12);
         Ok(())
+    }
+
+    #[test]
+    fn other_formats_are_refused_with_the_conversion() {
+        let e =
+            LogSource::open(Path::new("/tmp/x/Trace.BLF")).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(
+            e.contains("Vector BLF") && e.contains("scripts/logconv.py /tmp/x/Trace.BLF /tmp/x/Trace.log"),
+            "{e}"
+        );
+        let e =
+            LogSource::open(Path::new("/nonexistent.log")).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("cannot open the log /nonexistent.log"), "{e}");
     }
 
     #[test]
