@@ -3,8 +3,8 @@
 
 - the recorder loses nothing: every frame the nodes and the recorder sent is
   in bus.log; `evsil dump --log` keeps every frame of a python-can burst;
-- the logs open in python-can, can-utils (log2asc; canplayer where a vcan
-  interface exists) and `cantools decode` with the project's DBC;
+- the logs open in python-can, can-utils (log2asc; canplayer in
+  test_replay_socketcan.py) and `cantools decode` with the project's DBC;
 - lockstep runs (accel-50, NEDC) replay exactly through `evsil replay ecu`
   and `evsil replay plant`, counters and CRCs included;
 - a real-time run replays (every tick at the time it ran live; receive
@@ -141,27 +141,6 @@ def test_cantools_decodes_the_runs_log(lockstep_run, evsil, dbc):
     assert d.returncode == 0, d.stderr
     evsil_speed = float(re.findall(r"VehicleSpeed: ([-\d.]+) km/h", d.stdout)[-1])
     assert abs(evsil_speed - speed) < 1e-9, (evsil_speed, speed)
-
-
-def vcan0_up() -> bool:
-    return pathlib.Path("/sys/class/net/vcan0").exists()
-
-
-@pytest.mark.skipif(
-    not (shutil.which("canplayer") and vcan0_up()),
-    reason="canplayer needs can-utils and a vcan0 interface (run inside scripts/vm-test.sh)",
-)
-def test_canplayer_plays_the_runs_log_and_evsil_records_it(evsil, lockstep_run, tmp_path):
-    log = lockstep_run / "bus.log"
-    frames = [f for _, f in log_frames(log)]
-    out = tmp_path / "played.log"
-    dump = evsil.start_dump("--bus", "socketcan:vcan0", "--log", str(out), "--count", str(len(frames)),
-                            "--duration", "30", "--quiet")
-    r = subprocess.run(["canplayer", "-I", str(log), "vcan0=vcan0"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
-    _, err, code = evsil.finish(dump, timeout=30)
-    assert code == 0, err
-    assert [f for _, f in log_frames(out)] == frames
 
 
 def check_exact(evsil_bin, log: pathlib.Path):
