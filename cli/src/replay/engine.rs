@@ -211,7 +211,7 @@ pub fn run<N: Node + Clone, R: BufRead>(
                 raw.input.splice(0..0, carry.drain(..));
             }
             let (index, origin) = indexer.index(&raw, next);
-            let mut tick = indexer.tick(index, prev, &raw);
+            let tick = indexer.tick(index, prev, &raw);
             let mut anomaly = anomaly_of(&side, &raw, index, origin, prev);
             let real_time = raw.marker.is_none_or(|m| !m.tick_lockstep);
             let before = (real_time && !raw.input.is_empty()).then(|| node.clone());
@@ -235,7 +235,6 @@ pub fn run<N: Node + Clone, R: BufRead>(
                     if ok {
                         *node = alt;
                         out = alt_out;
-                        tick = alt_tick;
                         carry.extend(raw.input.drain(keep..));
                         deferred_frames += deferred as u64;
                         anomaly = Some(Anomaly::Deferred);
@@ -249,7 +248,6 @@ pub fn run<N: Node + Clone, R: BufRead>(
                     anomalies.push((index, a));
                 }
             }
-            let _ = tick;
             if bookkeeping {
                 // The shell's marker, as lockstep sends it.
                 let n = out.len();
