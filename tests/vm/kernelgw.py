@@ -1,0 +1,206 @@
+"""The gateway topology with the kernel's CAN gateway (can-gw) forwarding between vcan0 and vcan1.
+
+    evsil-ecu  <->  vcan0  <-- can-gw rules, one per ID -->  vcan1  <->  evsil-plant
+
+Why not the harness's Python gateway (scripts/faults/gateway.py) in the VM: under qemu
+software emulation it forwards about 250 frames/s and the bench puts about 1000 frames/s
+through it (measured: of ~4000 plant frames in a run it received 278, the rest overflowed
+its socket), so the VCU never leaves INIT. can-gw forwards inside the kernel, in the
+sender's own send call, with nothing to fall behind.
+
+Routing is the Python gateway's: by ID, as a CAN gateway does. A frame goes to the other
+bus when a node there reads it: the plant's messages (MCU, BMS, ESC, the SIL_ tick and
+plant bookkeeping) to vcan0, the VCU's and the tester's to vcan1; a VCU_MotorCmd spoofed
+on vcan1 is never forwarded to the VCU. A ``drop`` fault deletes the rules of its IDs for
+its duration and puts them back (what the kernel did is then read from the two recorders'
+logs: :func:`dropped_frames`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import threading
+import time
+
+import vmlib
+from evsil_harness.bench import PRIO_RECORDER, Bench, binary, scenario_text
+from evsil_harness.canlog import Log
+from evsil_harness.observe import Watcher
+from evsil_harness.procs import Proc
+from evsil_harness.udpbus import open_bus
+
+SIDES = ("vcu", "plant")
+IFACE = {"vcu": vmlib.VCU_IFACE, "plant": vmlib.PLANT_IFACE}
+#: Data and remote frames of exactly one standard ID (the EFF flag must be clear).
+STD_MASK = 0x800007FF
+
+
+@dataclasses.dataclass
+class Rule:
+    id: int
+    kind: str
+    source: str
+    ids: list
+    t_call: float  # wall clock when the rules started to be deleted
+    t_start: float  # ... when all were deleted (the fault is on)
+    t_end: float = 0.0  # ... when all were back
+
+
+class KernelGateway:
+    """can-gw forwarding rules for the two buses, with ``drop`` faults. Client API as the harness's
+    :class:`~evsil_harness.gateway.GatewayClient` where the tests use it (drop, clear, rule, ping)."""
+
+    def __init__(self, db):
+        self.db = db
+        self.routes: dict[str, list[int]] = {"plant": [], "vcu": []}
+        for m in db.messages:
+            side = "vcu" if set(m.senders) & {"VCU", "TESTER"} else "plant"
+            if not m.is_extended_frame:
+                self.routes[side].append(m.frame_id)
+        self.rules: list[Rule] = []
+        self._timers: list[threading.Timer] = []
+        self._removed: set[tuple[str, int]] = set()
+        self._lock = threading.Lock()
+
+    def _cangw(self, op: str, source: str, can_id: int) -> None:
+        dest = "plant" if source == "vcu" else "vcu"
+        argv = ["cangw", op, "-s", IFACE[source], "-d", IFACE[dest], "-e", "-f", f"{can_id:03X}:{STD_MASK:08X}"]
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=30)
+        if r.returncode != 0:
+            raise RuntimeError(f"{' '.join(argv)} failed: {r.stderr.strip()} (is can-gw loaded?)")
+
+    def start(self) -> None:
+        subprocess.run(["cangw", "-F"], capture_output=True, timeout=30)
+        for side in SIDES:
+            for can_id in self.routes[side]:
+                self._cangw("-A", side, can_id)
+
+    def _ids(self, ids) -> list[int]:
+        out = []
+        for i in ids:
+            out.append(i if isinstance(i, int) else self.db.get_message_by_name(i).frame_id)
+        return out
+
+    def drop(self, source: str = "plant", ids=None, duration: float = 0.3, **kw) -> int:
+        """Frames of ``ids`` from ``source`` are not forwarded for ``duration`` s; returns the rule id."""
+        if source not in SIDES or ids is None or kw:
+            raise ValueError("the kernel gateway drops given IDs from one side (vcu or plant) only")
+        can_ids = self._ids(ids)
+        t_call = time.time()
+        with self._lock:
+            for can_id in can_ids:
+                self._cangw("-D", source, can_id)
+                self._removed.add((source, can_id))
+        rule = Rule(len(self.rules) + 1, "drop", source, can_ids, t_call, time.time())
+        self.rules.append(rule)
+        timer = threading.Timer(duration, self._restore, args=(rule,))
+        timer.daemon = True
+        self._timers.append(timer)
+        timer.start()
+        return rule.id
+
+    def _restore(self, rule: Rule) -> None:
+        with self._lock:
+            for can_id in rule.ids:
+                if (rule.source, can_id) in self._removed:
+                    self._cangw("-A", rule.source, can_id)
+                    self._removed.discard((rule.source, can_id))
+            rule.t_end = rule.t_end or time.time()
+
+    def rule(self, rule_id: int) -> Rule:
+        return self.rules[rule_id - 1]
+
+    def clear(self) -> None:
+        """Ends every fault now (the forwarding rules are all back)."""
+        for t in self._timers:
+            t.cancel()
+        for r in self.rules:
+            self._restore(r)
+
+    def ping(self) -> dict:
+        return {"ok": True, "buses": dict(IFACE)}
+
+    def close(self) -> None:
+        self.clear()
+        subprocess.run(["cangw", "-F"], capture_output=True, timeout=30)
+
+
+class KernelGatewayBench(Bench):
+    """:class:`~evsil_harness.bench.Bench` in the gateway topology on vcan0/vcan1, forwarding by can-gw.
+
+    Everything else is the harness's: recorders first, the test's python-can buses and watchers,
+    both nodes on one start instant, the same stop order and health checks.
+    """
+
+    def __init__(self, workdir, **kw):
+        super().__init__(workdir, topology="gateway", transport="socketcan", **kw)
+        self.kgw: KernelGateway | None = None
+
+    def start(self) -> "KernelGatewayBench":
+        if self.started:
+            return self
+        self.started = True
+        self._check_transport()
+        evsil = binary("evsil")
+        (self.workdir / "scenario.toml").write_text(scenario_text(self.scenario))
+        try:
+            for side in self.bus_names:
+                rec = Proc(f"recorder-{side}", [evsil, "dump", "--bus", self.urls[side], "--log",
+                                                self.workdir / self.log_name(side), "--quiet"],
+                           self.workdir, rt_priority=PRIO_RECORDER if self.rt else None)
+                self.recorders[side] = rec.start()
+            for rec in self.recorders.values():
+                rec.wait_for_line("listening on", 20)
+            self.kgw = KernelGateway(self.db)
+            self.kgw.start()
+            self.gateway = self.kgw
+            for side in self.bus_names:
+                self.buses[side] = open_bus(self.urls[side])
+                self.watchers[side] = Watcher(self.buses[side], self.db, name=side)
+            self.start_at_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC) + int(self.start_delay_s * 1e9)
+            self.t0 = time.time() + (self.start_at_ns - time.clock_gettime_ns(time.CLOCK_MONOTONIC)) / 1e9
+            self._start_node("plant")
+            self._start_node("vcu")
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        try:
+            super().stop()
+        finally:
+            if self.kgw is not None:
+                self.kgw.close()
+
+
+def dropped_frames(b: Bench, name: str) -> list:
+    """The ``name`` frames of the plant's bus that never reached the VCU's bus (each forwarded frame
+    is on vcan0 within microseconds of its kernel time on vcan1, with the same bytes)."""
+    src, dst = b.log("plant").of(name), b.log("vcu").of(name)
+    out, j = [], 0
+    for r in src:
+        if j < len(dst) and dst[j].data == r.data and 0 <= dst[j].t - r.t < 0.005:
+            j += 1
+        else:
+            out.append(r)
+    if j != len(dst):
+        raise AssertionError(f"{name}: {len(dst) - j} frames on the VCU's bus that the plant's bus never had")
+    return out
+
+
+def forwarded_counts(b: Bench) -> dict[str, tuple[int, int]]:
+    """Per message: (frames on its sender's bus, frames on the other bus)."""
+    out = {}
+    logs: dict[str, Log] = {s: b.log(s) for s in SIDES}
+    for m in b.db.messages:
+        if m.is_extended_frame:
+            continue
+        side = "vcu" if set(m.senders) & {"VCU", "TESTER"} else "plant"
+        other = "plant" if side == "vcu" else "vcu"
+        out[m.name] = (len(logs[side].of(m.name)), len(logs[other].of(m.name)))
+    return out
+
+
+__all__ = ["KernelGateway", "KernelGatewayBench", "dropped_frames", "forwarded_counts"]
