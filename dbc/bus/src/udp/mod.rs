@@ -46,7 +46,9 @@ pub(crate) struct UdpTx {
     counters: Arc<Counters>,
 }
 
-/// The receiving half.
+/// The receiving half. Datagrams are taken from the kernel up to
+/// [`sys::RECV_BATCH`] at a time (one `recvmmsg`), and handed out one by one
+/// from `pending`.
 #[derive(Debug)]
 pub(crate) struct UdpRx {
     sock: AsyncFd<UdpSocket>,
@@ -55,8 +57,17 @@ pub(crate) struct UdpRx {
     opts: OpenOptions,
     name: Arc<str>,
     counters: Arc<Counters>,
+    /// [`sys::RECV_BATCH`] slots of [`MAX_DATAGRAM`] bytes.
     buf: Box<[u8]>,
+    /// What the last `recvmmsg` put in the slots.
+    pending: Box<[sys::Received; sys::RECV_BATCH]>,
+    /// Slots received, and the next one to hand out.
+    filled: usize,
+    next: usize,
 }
+
+const NO_DATAGRAM: sys::Received =
+    sys::Received { len: 0, truncated: false, source: None, kernel_time_ns: None };
 
 /// Opens both sockets. Needs a tokio runtime (the receiver registers with its reactor).
 pub(crate) fn open(
@@ -114,7 +125,10 @@ pub(crate) fn open(
             opts: opts.clone(),
             name,
             counters,
-            buf: vec![0u8; MAX_DATAGRAM].into(),
+            buf: vec![0u8; MAX_DATAGRAM * sys::RECV_BATCH].into(),
+            pending: Box::new([NO_DATAGRAM; sys::RECV_BATCH]),
+            filled: 0,
+            next: 0,
         },
         desc,
     ))
@@ -170,26 +184,24 @@ impl UdpTx {
                 wire::encode(f, ts, None, buf);
                 ends.push(buf.len());
             }
-            let mut start = 0;
-            let slices: Vec<&[u8]> = ends
-                .iter()
-                .map(|&end| {
-                    let s = buf.get(start..end).unwrap_or(&[]);
-                    start = end;
-                    s
-                })
-                .collect();
             let mut done = 0usize;
-            while done < slices.len() {
-                match sys::send_many(self.sock.as_raw_fd(), self.dest, slices.get(done..).unwrap_or(&[])) {
+            while done < ends.len() {
+                let from = done.checked_sub(1).and_then(|i| ends.get(i)).copied().unwrap_or(0);
+                let rest = ends.get(done..).unwrap_or(&[]);
+                let datagrams = rest.iter().scan(from, |start, &end| {
+                    let d = buf.get(*start..end).unwrap_or(&[]);
+                    *start = end;
+                    Some(d)
+                });
+                match sys::send_many(self.sock.as_raw_fd(), self.dest, datagrams) {
                     Ok(0) => {
-                        return Err(self.fail(io::ErrorKind::WouldBlock.into(), (slices.len() - done) as u64))
+                        return Err(self.fail(io::ErrorKind::WouldBlock.into(), (ends.len() - done) as u64))
                     }
                     Ok(n) => {
                         done += n;
                         Counters::add(&self.counters.sent, n as u64);
                     }
-                    Err(e) => return Err(self.fail(e, (slices.len() - done) as u64)),
+                    Err(e) => return Err(self.fail(e, (ends.len() - done) as u64)),
                 }
             }
             Ok(())
@@ -198,8 +210,9 @@ impl UdpTx {
 }
 
 impl UdpRx {
-    /// Turns one received datagram into a frame, or counts why not.
-    fn classify(&self, r: sys::Received) -> Option<RxFrame> {
+    /// Turns the received datagram in slot `i` into a frame, or counts why not.
+    fn classify(&self, i: usize) -> Option<RxFrame> {
+        let r = *self.pending.get(i)?;
         if r.source == Some(self.own) {
             Counters::inc(&self.counters.own_echoes);
             return None;
@@ -208,7 +221,8 @@ impl UdpRx {
             Counters::inc(&self.counters.malformed);
             return None;
         }
-        let bytes = self.buf.get(..r.len).unwrap_or(&[]);
+        let start = i * MAX_DATAGRAM;
+        let bytes = self.buf.get(start..start + r.len).unwrap_or(&[]);
         match wire::decode(bytes) {
             Ok(w) => {
                 if !self.opts.accepts(&w.frame) {
@@ -231,17 +245,46 @@ impl UdpRx {
         }
     }
 
-    /// Waits for the next frame from a peer.
+    /// The next frame of the datagrams already taken from the kernel.
+    fn next_pending(&mut self) -> Option<RxFrame> {
+        while self.next < self.filled {
+            let i = self.next;
+            self.next += 1;
+            if let Some(f) = self.classify(i) {
+                return Some(f);
+            }
+        }
+        None
+    }
+
+    fn refill(
+        fd: std::os::fd::RawFd,
+        buf: &mut [u8],
+        pending: &mut [sys::Received; sys::RECV_BATCH],
+    ) -> io::Result<usize> {
+        sys::recv_many(fd, buf, MAX_DATAGRAM, pending)
+    }
+
+    /// Waits for the next frame from a peer. Cancel-safe: the only await is
+    /// the readiness wait; datagrams taken from the kernel stay in `pending`.
     pub(crate) async fn recv(&mut self) -> Result<RxFrame, BusError> {
         loop {
+            if let Some(f) = self.next_pending() {
+                return Ok(f);
+            }
             let mut guard = self.sock.readable().await.map_err(|e| BusError::io(&self.name, "wait", e))?;
-            let buf = &mut self.buf;
-            let got = guard.try_io(|s| sys::recv(s.get_ref().as_raw_fd(), buf));
+            let (buf, pending) = (&mut self.buf, &mut self.pending);
+            let got = guard.try_io(|s| Self::refill(s.get_ref().as_raw_fd(), buf, pending));
             match got {
-                Ok(Ok(r)) => {
-                    if let Some(f) = self.classify(r) {
-                        return Ok(f);
+                Ok(Ok(n)) => {
+                    // Fewer than asked for: the queue is empty now, so the next
+                    // wait goes to the reactor instead of ending in EAGAIN (tokio
+                    // keeps a readiness that arrived in the meantime).
+                    if n < sys::RECV_BATCH {
+                        guard.clear_ready();
                     }
+                    self.filled = n;
+                    self.next = 0;
                 }
                 Ok(Err(e)) if e.kind() == io::ErrorKind::Interrupted => {}
                 Ok(Err(e)) => return Err(BusError::io(&self.name, "receive", e)),
@@ -253,11 +296,13 @@ impl UdpRx {
     /// The next frame already queued, without waiting (and without the runtime).
     pub(crate) fn try_recv(&mut self) -> Result<Option<RxFrame>, BusError> {
         loop {
-            match sys::recv(self.sock.get_ref().as_raw_fd(), &mut self.buf) {
-                Ok(r) => {
-                    if let Some(f) = self.classify(r) {
-                        return Ok(Some(f));
-                    }
+            if let Some(f) = self.next_pending() {
+                return Ok(Some(f));
+            }
+            match Self::refill(self.sock.get_ref().as_raw_fd(), &mut self.buf, &mut self.pending) {
+                Ok(n) => {
+                    self.filled = n;
+                    self.next = 0;
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
@@ -266,3 +311,4 @@ impl UdpRx {
         }
     }
 }
+

@@ -1,6 +1,6 @@
-//! The socket calls std and tokio do not offer: `recvmsg` with the source
-//! address and the `SO_TIMESTAMPNS` receive time, `sendmmsg`, and a few
-//! socket options.
+//! The socket calls std and tokio do not offer: `recvmsg` and `recvmmsg`
+//! with the source address and the `SO_TIMESTAMPNS` receive time,
+//! `sendmmsg`, and a few socket options.
 
 use std::io;
 use std::mem::{size_of, zeroed};
@@ -82,6 +82,43 @@ fn sockaddr_in(addr: SocketAddrV4) -> libc::sockaddr_in {
     sa
 }
 
+/// What the kernel wrote into one message header: length, flags, source and
+/// the `SCM_TIMESTAMPNS` control message.
+///
+/// # Safety
+/// `msg` must have been filled in by `recvmsg`/`recvmmsg`, with `msg_name`
+/// pointing at `src` and `msg_control` at a live control buffer.
+unsafe fn parsed(msg: &libc::msghdr, src: &libc::sockaddr_in, n: usize, cap: usize) -> Received {
+    let source = (msg.msg_namelen as usize >= size_of::<libc::sockaddr_in>()
+        && src.sin_family == libc::AF_INET as libc::sa_family_t)
+        .then(|| {
+            SocketAddrV4::new(Ipv4Addr::from(u32::from_be(src.sin_addr.s_addr)), u16::from_be(src.sin_port))
+        });
+    let mut kernel_time_ns = None;
+    if msg.msg_flags & libc::MSG_CTRUNC == 0 {
+        // SAFETY: msg was filled in by the kernel (caller's contract);
+        // CMSG_FIRSTHDR/NXTHDR stay within msg_controllen, and the payload is
+        // read unaligned after a length check.
+        unsafe {
+            let mut c = libc::CMSG_FIRSTHDR(msg);
+            while !c.is_null() {
+                let need = libc::CMSG_LEN(size_of::<libc::timespec>() as u32) as usize;
+                if (*c).cmsg_level == libc::SOL_SOCKET
+                    && (*c).cmsg_type == libc::SCM_TIMESTAMPNS
+                    && (*c).cmsg_len as usize >= need
+                {
+                    let ts: libc::timespec = std::ptr::read_unaligned(libc::CMSG_DATA(c).cast());
+                    if ts.tv_sec >= 0 && (0..1_000_000_000).contains(&ts.tv_nsec) {
+                        kernel_time_ns = Some(ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64);
+                    }
+                }
+                c = libc::CMSG_NXTHDR(msg, c);
+            }
+        }
+    }
+    Received { len: n, truncated: msg.msg_flags & libc::MSG_TRUNC != 0 || n > cap, source, kernel_time_ns }
+}
+
 /// Receives one datagram without blocking (the socket must be non-blocking,
 /// or `MSG_DONTWAIT` does it): `WouldBlock` when none is queued.
 pub fn recv(fd: RawFd, buf: &mut [u8]) -> io::Result<Received> {
@@ -103,75 +140,119 @@ pub fn recv(fd: RawFd, buf: &mut [u8]) -> io::Result<Received> {
     if n < 0 {
         return Err(io::Error::last_os_error());
     }
-    let len = n as usize;
-    let source = (msg.msg_namelen as usize >= size_of::<libc::sockaddr_in>()
-        && src.sin_family == libc::AF_INET as libc::sa_family_t)
-        .then(|| {
-            SocketAddrV4::new(Ipv4Addr::from(u32::from_be(src.sin_addr.s_addr)), u16::from_be(src.sin_port))
-        });
-    let mut kernel_time_ns = None;
-    if msg.msg_flags & libc::MSG_CTRUNC == 0 {
-        // SAFETY: msg was filled in by recvmsg; CMSG_FIRSTHDR/NXTHDR stay
-        // within msg_controllen, and the payload is read unaligned after a
-        // length check.
-        unsafe {
-            let mut c = libc::CMSG_FIRSTHDR(&msg);
-            while !c.is_null() {
-                let need = libc::CMSG_LEN(size_of::<libc::timespec>() as u32) as usize;
-                if (*c).cmsg_level == libc::SOL_SOCKET
-                    && (*c).cmsg_type == libc::SCM_TIMESTAMPNS
-                    && (*c).cmsg_len as usize >= need
-                {
-                    let ts: libc::timespec = std::ptr::read_unaligned(libc::CMSG_DATA(c).cast());
-                    if ts.tv_sec >= 0 && (0..1_000_000_000).contains(&ts.tv_nsec) {
-                        kernel_time_ns = Some(ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64);
-                    }
-                }
-                c = libc::CMSG_NXTHDR(&msg, c);
-            }
-        }
-    }
-    Ok(Received {
-        len,
-        truncated: msg.msg_flags & libc::MSG_TRUNC != 0 || len > buf.len(),
-        source,
-        kernel_time_ns,
-    })
+    // SAFETY: msg was just filled in by recvmsg, pointing at src and ctrl.
+    Ok(unsafe { parsed(&msg, &src, n as usize, buf.len()) })
 }
 
-/// Sends each of `datagrams` to `dest` with as few system calls as the kernel
-/// allows (`sendmmsg`), never blocking. Returns how many went out; stops at
-/// the first error, which it returns only if nothing at all was sent.
-pub fn send_many(fd: RawFd, dest: SocketAddrV4, datagrams: &[&[u8]]) -> io::Result<usize> {
-    let mut sa = sockaddr_in(dest);
-    let mut iovs: Vec<libc::iovec> =
-        datagrams.iter().map(|d| libc::iovec { iov_base: d.as_ptr() as *mut _, iov_len: d.len() }).collect();
-    // SAFETY: zeroed mmsghdr is a valid value; pointers are set below.
-    let mut hdrs: Vec<libc::mmsghdr> = iovs.iter().map(|_| unsafe { zeroed() }).collect();
-    for (h, iov) in hdrs.iter_mut().zip(iovs.iter_mut()) {
-        h.msg_hdr.msg_name = (&mut sa as *mut libc::sockaddr_in).cast();
+/// Datagrams [`recv_many`] takes in one system call at most.
+pub const RECV_BATCH: usize = 32;
+
+/// Receives up to [`RECV_BATCH`] queued datagrams with one `recvmmsg`,
+/// without blocking: datagram `i` goes to the `i`-th `slot`-byte chunk of
+/// `bufs`, its description to `out[i]`. Returns how many arrived;
+/// `WouldBlock` when none is queued.
+pub fn recv_many(
+    fd: RawFd,
+    bufs: &mut [u8],
+    slot: usize,
+    out: &mut [Received; RECV_BATCH],
+) -> io::Result<usize> {
+    let n = bufs.len().checked_div(slot).unwrap_or(0).min(RECV_BATCH);
+    if n == 0 {
+        return Ok(0);
+    }
+    // SAFETY: zeroed sockaddr_in, iovec, mmsghdr and control buffers are valid values.
+    let mut srcs: [libc::sockaddr_in; RECV_BATCH] = unsafe { zeroed() };
+    let mut ctrls: [Ctrl; RECV_BATCH] = std::array::from_fn(|_| Ctrl([0; 64]));
+    // SAFETY: as above.
+    let mut iovs: [libc::iovec; RECV_BATCH] = unsafe { zeroed() };
+    // SAFETY: as above.
+    let mut hdrs: [libc::mmsghdr; RECV_BATCH] = unsafe { zeroed() };
+    for (i, chunk) in bufs.chunks_exact_mut(slot).take(n).enumerate() {
+        let (Some(iov), Some(h), Some(src), Some(ctrl)) =
+            (iovs.get_mut(i), hdrs.get_mut(i), srcs.get_mut(i), ctrls.get_mut(i))
+        else {
+            break;
+        };
+        *iov = libc::iovec { iov_base: chunk.as_mut_ptr().cast(), iov_len: chunk.len() };
+        h.msg_hdr.msg_name = (src as *mut libc::sockaddr_in).cast();
         h.msg_hdr.msg_namelen = size_of::<libc::sockaddr_in>() as libc::socklen_t;
         h.msg_hdr.msg_iov = iov;
         h.msg_hdr.msg_iovlen = 1;
+        h.msg_hdr.msg_control = ctrl.0.as_mut_ptr().cast();
+        h.msg_hdr.msg_controllen = ctrl.0.len() as _;
     }
+    // SAFETY: the first n headers point at live locals (source, iovec,
+    // control buffer) and at disjoint chunks of `bufs`, all of the stated
+    // sizes, for the duration of the call; the kernel writes within them.
+    let got = unsafe {
+        libc::recvmmsg(fd, hdrs.as_mut_ptr(), n as libc::c_uint, libc::MSG_DONTWAIT, std::ptr::null_mut())
+    };
+    if got < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    let got = (got as usize).min(n);
+    for (i, (h, src)) in hdrs.iter().zip(srcs.iter()).take(got).enumerate() {
+        if let Some(o) = out.get_mut(i) {
+            // SAFETY: header i was filled in by recvmmsg, pointing at srcs[i] and ctrls[i].
+            *o = unsafe { parsed(&h.msg_hdr, src, h.msg_len as usize, slot) };
+        }
+    }
+    Ok(got)
+}
+
+/// Datagrams [`send_many`] hands the kernel per `sendmmsg` call.
+const SEND_BATCH: usize = 64;
+
+/// Sends each of `datagrams` to `dest` with as few system calls as the kernel
+/// allows (`sendmmsg`), never blocking, without allocating (the headers live
+/// on the stack, [`SEND_BATCH`] at a time). Returns how many went out; stops
+/// at the first error, which it returns only if nothing at all was sent.
+pub fn send_many<'a>(
+    fd: RawFd,
+    dest: SocketAddrV4,
+    datagrams: impl Iterator<Item = &'a [u8]>,
+) -> io::Result<usize> {
+    let mut sa = sockaddr_in(dest);
+    let mut datagrams = datagrams.peekable();
     let mut done = 0usize;
-    while done < hdrs.len() {
-        let rest = hdrs.get_mut(done..).unwrap_or(&mut []);
-        let n = rest.len().min(1024) as libc::c_uint;
-        // SAFETY: the headers point at sa, the iovecs and the datagrams, all
-        // alive for the call; the kernel only reads them (and writes msg_len).
-        let r = unsafe { libc::sendmmsg(fd, rest.as_mut_ptr(), n, libc::MSG_DONTWAIT) };
-        if r < 0 {
-            let e = io::Error::last_os_error();
-            if e.kind() == io::ErrorKind::Interrupted {
-                continue;
+    while datagrams.peek().is_some() {
+        // SAFETY: zeroed iovec and mmsghdr are valid values; pointers are set below.
+        let mut iovs: [libc::iovec; SEND_BATCH] = unsafe { zeroed() };
+        // SAFETY: as above.
+        let mut hdrs: [libc::mmsghdr; SEND_BATCH] = unsafe { zeroed() };
+        let mut n = 0usize;
+        for (iov, d) in iovs.iter_mut().zip(datagrams.by_ref()) {
+            *iov = libc::iovec { iov_base: d.as_ptr() as *mut _, iov_len: d.len() };
+            n += 1;
+        }
+        for (h, iov) in hdrs.iter_mut().zip(iovs.iter_mut()).take(n) {
+            h.msg_hdr.msg_name = (&mut sa as *mut libc::sockaddr_in).cast();
+            h.msg_hdr.msg_namelen = size_of::<libc::sockaddr_in>() as libc::socklen_t;
+            h.msg_hdr.msg_iov = iov;
+            h.msg_hdr.msg_iovlen = 1;
+        }
+        let mut sent = 0usize;
+        while sent < n {
+            let rest = hdrs.get_mut(sent..n).unwrap_or(&mut []);
+            // SAFETY: the headers point at sa, the iovecs and the datagrams, all
+            // alive for the call; the kernel only reads them (and writes msg_len).
+            let r = unsafe {
+                libc::sendmmsg(fd, rest.as_mut_ptr(), rest.len() as libc::c_uint, libc::MSG_DONTWAIT)
+            };
+            if r < 0 {
+                let e = io::Error::last_os_error();
+                if e.kind() == io::ErrorKind::Interrupted {
+                    continue;
+                }
+                return if done + sent == 0 { Err(e) } else { Ok(done + sent) };
             }
-            return if done == 0 { Err(e) } else { Ok(done) };
+            if r == 0 {
+                return Ok(done + sent);
+            }
+            sent += r as usize;
         }
-        if r == 0 {
-            break;
-        }
-        done += r as usize;
+        done += sent;
     }
     Ok(done)
 }
