@@ -46,7 +46,10 @@ pub fn run_process<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Resul
 fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<ShellReport, ShellError> {
     let url: BusUrl = args.bus.parse().map_err(ShellError::Bus)?;
     let rt = crate::runtime()?;
-    let opts = OpenOptions { filters: filters_for(role), ..OpenOptions::default() };
+    // A node's own frames looped back by UDP multicast are dropped in the
+    // kernel: fewer wake-ups and copies per tick (see OpenOptions).
+    let opts =
+        OpenOptions { filters: filters_for(role), drop_own_echoes_in_kernel: true, ..OpenOptions::default() };
     let bus = {
         let _guard = rt.enter();
         Bus::open_with(&url, &opts).map_err(ShellError::Bus)?

@@ -72,11 +72,23 @@ pub struct OpenOptions {
     /// default holds several seconds of a saturated 500 kbit/s bus, so a
     /// recorder that stalls briefly loses nothing.
     pub recv_buffer_bytes: usize,
+    /// UDP: drop this bus's own datagrams, which multicast loop brings back,
+    /// in the kernel (a socket filter on source address and port) instead of
+    /// in user space: a node that sends a tick's frames is not woken, nor
+    /// copied to, for each of them again. They are then not counted in
+    /// `own_echoes`. Falls back to the user-space check (and counts) if the
+    /// kernel refuses the filter. No effect on other transports.
+    pub drop_own_echoes_in_kernel: bool,
 }
 
 impl Default for OpenOptions {
     fn default() -> Self {
-        Self { filters: Vec::new(), error_frames: false, recv_buffer_bytes: 8 << 20 }
+        Self {
+            filters: Vec::new(),
+            error_frames: false,
+            recv_buffer_bytes: 8 << 20,
+            drop_own_echoes_in_kernel: false,
+        }
     }
 }
 

@@ -112,6 +112,13 @@ pub(crate) fn open(
     // The sender never reads: keep its (unused) receive queue small.
     let _ = tx.set_recv_buffer_size(4096);
 
+    // Our own datagrams come back by multicast loop: drop them in the kernel
+    // if asked (the check in `classify` stays for a kernel that refuses).
+    if opts.drop_own_echoes_in_kernel {
+        if let Err(e) = sys::drop_own_datagrams(rx.as_raw_fd(), own) {
+            tracing::debug!(bus = %bus, error = %e, "no kernel filter for own echoes; dropped in user space");
+        }
+    }
     let rx_std: UdpSocket = rx.into();
     let rx_async = crate::register(rx_std, &bus)?;
     let desc = format!("{bus} via {iface}, ttl {}", cfg.ttl());
@@ -312,3 +319,64 @@ impl UdpRx {
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use crate::{Bus, BusUrl, OpenOptions, UdpConfig};
+    use evsil_dbc::{CanFrame, CanId};
+    use std::net::Ipv4Addr;
+    use std::time::Duration;
+
+    /// A group and port of this test process alone.
+    fn private_url(test: u8) -> BusUrl {
+        let pid = std::process::id();
+        BusUrl::Udp(UdpConfig {
+            group: Ipv4Addr::new(239, 254, (pid >> 8) as u8, (pid as u8).wrapping_add(test)),
+            port: 30_000 + (pid % 10_000) as u16 + u16::from(test),
+            iface: None,
+        })
+    }
+
+    #[test]
+    fn kernel_echo_filter_drops_own_datagrams_only_and_batches_arrive_whole(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        rt.block_on(async {
+            let url = private_url(1);
+            let filtered = OpenOptions { drop_own_echoes_in_kernel: true, ..OpenOptions::default() };
+            let (a_tx, mut a_rx) = Bus::open_with(&url, &filtered)?.split();
+            let (b_tx, mut b_rx) = Bus::open_with(&url, &OpenOptions::default())?.split();
+            // More than one recvmmsg batch, in one sendmmsg.
+            let frames: Vec<CanFrame> = (0..100u16)
+                .map(|i| CanFrame::new(CanId::Standard(0x100 + i), &i.to_le_bytes()))
+                .collect::<Result<_, _>>()?;
+            a_tx.send_batch(&frames)?;
+            let mut got = Vec::new();
+            while got.len() < frames.len() {
+                match tokio::time::timeout(Duration::from_secs(5), b_rx.recv()).await {
+                    Ok(f) => got.push(f?.frame),
+                    Err(_) => break,
+                }
+            }
+            assert_eq!(got, frames, "B receives A's batch complete and in order");
+            // A's own datagrams never reached its receiver: nothing queued, nothing counted.
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            assert_eq!(a_rx.try_recv()?, None);
+            assert_eq!((a_rx.stats().own_echoes, a_rx.stats().received), (0, 0));
+            // B's echoes are dropped (and counted) in user space as before.
+            assert_eq!(b_rx.try_recv()?, None);
+            // And B's frames still reach A through the filter.
+            b_tx.send_batch(&frames[..3])?;
+            let mut back = Vec::new();
+            while back.len() < 3 {
+                match tokio::time::timeout(Duration::from_secs(5), a_rx.recv()).await {
+                    Ok(f) => back.push(f?.frame),
+                    Err(_) => break,
+                }
+            }
+            assert_eq!(back, frames[..3]);
+            assert_eq!(b_rx.try_recv()?, None);
+            assert_eq!(b_rx.stats().own_echoes, 3);
+            Ok(())
+        })
+    }
+}

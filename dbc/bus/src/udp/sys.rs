@@ -30,6 +30,46 @@ pub fn enable_timestamps(fd: RawFd) -> io::Result<()> {
     set_int(fd, libc::SOL_SOCKET, libc::SO_TIMESTAMPNS, 1)
 }
 
+/// Attaches a classic BPF filter that drops, in the kernel, the datagrams
+/// sent from `own` (this process's send socket, looped back by multicast):
+/// they never wake the receiver. The program reads the IPv4 source address
+/// and the UDP source port from the network header (`SKF_NET_OFF`), so it
+/// does not depend on where the socket layer has put its data pointer.
+pub fn drop_own_datagrams(fd: RawFd, own: SocketAddrV4) -> io::Result<()> {
+    const NET: u32 = libc::SKF_NET_OFF as u32;
+    let ld_w_abs = (libc::BPF_LD | libc::BPF_W | libc::BPF_ABS) as u16;
+    let ldx_msh = (libc::BPF_LDX | libc::BPF_B | libc::BPF_MSH) as u16;
+    let ld_h_ind = (libc::BPF_LD | libc::BPF_H | libc::BPF_IND) as u16;
+    let jeq = (libc::BPF_JMP | libc::BPF_JEQ | libc::BPF_K) as u16;
+    let ret = (libc::BPF_RET | libc::BPF_K) as u16;
+    let op = |code: u16, k: u32, jt: u8, jf: u8| libc::sock_filter { code, jt, jf, k };
+    let mut prog = [
+        op(ld_w_abs, NET + 12, 0, 0),         // A = IPv4 source address
+        op(jeq, u32::from(*own.ip()), 0, 4),  // not ours: accept
+        op(ldx_msh, NET, 0, 0),               // X = IPv4 header length
+        op(ld_h_ind, NET, 0, 0),              // A = UDP source port
+        op(jeq, u32::from(own.port()), 0, 1), // ours: drop, else accept
+        op(ret, 0, 0, 0),                     // drop
+        op(ret, u32::MAX, 0, 0),              // accept the whole datagram
+    ];
+    let fprog = libc::sock_fprog { len: prog.len() as u16, filter: prog.as_mut_ptr() };
+    // SAFETY: fprog points at `prog`, alive for the call; the kernel copies it.
+    let r = unsafe {
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_ATTACH_FILTER,
+            (&fprog as *const libc::sock_fprog).cast(),
+            size_of::<libc::sock_fprog>() as libc::socklen_t,
+        )
+    };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
 /// Sets an integer socket option.
 pub fn set_int(fd: RawFd, level: libc::c_int, name: libc::c_int, value: libc::c_int) -> io::Result<()> {
     // SAFETY: the option value is a live c_int of the size passed.
