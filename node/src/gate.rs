@@ -68,6 +68,9 @@ pub struct Gate {
     marker_id: CanId,
     expect: Option<u32>,
     pending: Vec<RxFrame>,
+    /// A released tick's buffer, given back (cleared) for the next tick:
+    /// no allocation per tick once warm.
+    spare: Vec<RxFrame>,
     peer_count: u32,
     marker: Option<Marker>,
     hello_seen: bool,
@@ -96,7 +99,8 @@ impl Gate {
             peer_ids,
             marker_id,
             expect: None,
-            pending: Vec::new(),
+            pending: Vec::with_capacity(32),
+            spare: Vec::with_capacity(32),
             peer_count: 0,
             marker: None,
             hello_seen: false,
@@ -188,13 +192,24 @@ impl Gate {
         self.marker = None;
         self.peer_count = 0;
         self.expect = m.index.checked_add(1);
-        Release { marker: m, frames: std::mem::take(&mut self.pending), missing }
+        let next = std::mem::take(&mut self.spare);
+        Release { marker: m, frames: std::mem::replace(&mut self.pending, next), missing }
+    }
+
+    /// Gives a released tick's frame buffer back for reuse (its contents are
+    /// dropped).
+    pub fn recycle(&mut self, mut frames: Vec<RxFrame>) {
+        frames.clear();
+        if frames.capacity() > self.spare.capacity() {
+            self.spare = frames;
+        }
     }
 
     /// Frames held since the last release (the master's tick 0 takes these).
     pub fn take_pending(&mut self) -> Vec<RxFrame> {
         self.peer_count = 0;
-        std::mem::take(&mut self.pending)
+        let next = std::mem::take(&mut self.spare);
+        std::mem::replace(&mut self.pending, next)
     }
 }
 

@@ -269,7 +269,7 @@ async fn master<N: Node, T: TxLink, R: RxLink>(
         lp.report.sim_time_s = tick.now.as_secs_f64();
         lp.gate.expect(k as u32);
         match lp.wait(cfg.peer_timeout, stop).await? {
-            Wait::Released(r) => frames = r.frames,
+            Wait::Released(r) => lp.gate.recycle(std::mem::replace(&mut frames, r.frames)),
             Wait::Stop(why) => return Ok(why),
         }
         if end {
@@ -328,6 +328,7 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
         if let Some(f) = ack_frame(r.marker.index, n) {
             lp.out.push(f);
         }
+        lp.gate.recycle(r.frames);
         lp.send();
         lp.work.record_ns(t0.elapsed().as_nanos() as u64);
         lp.report.ticks += 1;

@@ -244,3 +244,33 @@ fn the_in_process_engine_loop_does_not_allocate_per_tick() -> TestResult {
     assert_eq!(long, short, "1000 more ticks made {} more allocations", long as i64 - short as i64);
     Ok(())
 }
+
+#[test]
+fn the_lockstep_gate_reuses_its_buffers() -> TestResult {
+    use evsil_node::gate::{tick_frame, Gate, Role, PLANT_NODES};
+    // The VCU's gate, fed one tick of the plant's frames at a time, as over the bus.
+    let mut pair = Pair::new(evsil_ecu::cycle::nedc::nedc())?;
+    let mut gate = Gate::new(Role::Follower, PLANT_NODES);
+    let mut run = |gate: &mut Gate, k: u64| -> usize {
+        pair.tick(k);
+        let marker = tick_frame(k as u32, pair.p_out.len(), true, false);
+        for f in pair.p_out.iter().chain(marker.iter()) {
+            gate.push(RxFrame { timestamp: Timestamp(0), frame: *f });
+        }
+        match gate.poll() {
+            Some(r) => {
+                let n = r.frames.len();
+                gate.recycle(r.frames);
+                n
+            }
+            None => 0,
+        }
+    };
+    for k in 0..TICKS {
+        run(&mut gate, k);
+    }
+    let (n, released) = allocations(|| (TICKS..2 * TICKS).map(|k| run(&mut gate, k)).sum::<usize>());
+    assert!(released >= 6 * TICKS as usize, "{released} frames released in {TICKS} ticks");
+    assert_eq!(n, 0, "the gate allocated {n} times in {TICKS} ticks");
+    Ok(())
+}
