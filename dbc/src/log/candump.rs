@@ -342,12 +342,81 @@ impl<R: BufRead> Iterator for Reader<R> {
     }
 }
 
+const HEX: &[u8; 16] = b"0123456789ABCDEF";
+
+/// `v` in upper-case hex, at least `min` digits (zero-padded), as `{v:0minX}`.
+fn push_hex(out: &mut Vec<u8>, v: u32, min: usize) {
+    let digits = (8 - (v.leading_zeros() as usize) / 4).max(min).clamp(1, 8);
+    for i in (0..digits).rev() {
+        out.push(HEX[((v >> (4 * i)) & 0xF) as usize]);
+    }
+}
+
+/// `v` in decimal, at least `min` digits (zero-padded), as `{v:0min}`.
+fn push_dec(out: &mut Vec<u8>, v: u64, min: usize) {
+    let mut buf = [b'0'; 20];
+    let mut i = buf.len();
+    let mut v = v;
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (v % 10) as u8;
+        v /= 10;
+        if v == 0 {
+            break;
+        }
+    }
+    let start = i.min(buf.len().saturating_sub(min));
+    out.extend_from_slice(&buf[start..]);
+}
+
+/// One line as `candump -l` writes it (`(SSSSSSSSSS.UUUUUU) IFACE ID#DATA`,
+/// newline included): the bytes of `LogRecord`'s `Display` plus `\n`, without
+/// the formatting machinery (the recorder and `--bus mem` write a million
+/// frames per simulated half hour).
+fn format_line(out: &mut Vec<u8>, timestamp: Timestamp, interface: &str, frame: &CanFrame) {
+    let (s, us) = timestamp.secs_micros();
+    out.push(b'(');
+    push_dec(out, s, 10);
+    out.push(b'.');
+    push_dec(out, u64::from(us), 6);
+    out.extend_from_slice(b") ");
+    out.extend_from_slice(interface.as_bytes());
+    out.push(b' ');
+    let id_digits = |id: CanId| if id.is_extended() { 8 } else { 3 };
+    match frame.kind() {
+        crate::FrameKind::Data => {
+            push_hex(out, frame.id().raw(), id_digits(frame.id()));
+            out.push(b'#');
+        }
+        crate::FrameKind::Remote => {
+            push_hex(out, frame.id().raw(), id_digits(frame.id()));
+            out.extend_from_slice(b"#R");
+            if !frame.is_empty() {
+                push_dec(out, frame.len() as u64, 1);
+            }
+        }
+        crate::FrameKind::Error => {
+            push_hex(out, frame.id().raw() | CAN_ERR_FLAG, 8);
+            out.push(b'#');
+        }
+    }
+    for b in frame.data() {
+        out.push(HEX[usize::from(b >> 4)]);
+        out.push(HEX[usize::from(b & 0xF)]);
+    }
+    out.push(b'\n');
+}
+
 /// Writes a log. Buffered; [`Writer::finish`] flushes and reports the last
 /// error, and dropping the writer flushes too (logging any error, since drop
 /// cannot return it): nothing written is lost on a clean stop.
 #[derive(Debug)]
 pub struct Writer<W: Write> {
     out: Option<BufWriter<W>>,
+    /// The last interface name found valid.
+    checked_interface: String,
+    /// The line being formatted (reused: no allocation per frame).
+    line: Vec<u8>,
     written: u64,
 }
 
@@ -361,20 +430,31 @@ impl Writer<File> {
 impl<W: Write> Writer<W> {
     /// Writes to any writer.
     pub fn new(inner: W) -> Self {
-        Self { out: Some(BufWriter::with_capacity(64 * 1024, inner)), written: 0 }
+        Self {
+            out: Some(BufWriter::with_capacity(64 * 1024, inner)),
+            checked_interface: String::new(),
+            line: Vec::with_capacity(96),
+            written: 0,
+        }
     }
 
     /// Appends one frame. The interface name must be a non-empty word.
     pub fn write(&mut self, timestamp: Timestamp, interface: &str, frame: &CanFrame) -> io::Result<()> {
-        if interface.is_empty() || interface.chars().any(|c| c.is_whitespace() || c.is_control()) {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                format!("interface name {interface:?} must be one word (like vcan0)"),
-            ));
+        // A run logs every frame on one interface: check the name once.
+        if self.checked_interface != interface {
+            if interface.is_empty() || interface.chars().any(|c| c.is_whitespace() || c.is_control()) {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    format!("interface name {interface:?} must be one word (like vcan0)"),
+                ));
+            }
+            self.checked_interface.clear();
+            self.checked_interface.push_str(interface);
         }
         let out = self.out.as_mut().ok_or_else(|| io::Error::other("log writer already finished"))?;
-        let (s, us) = timestamp.secs_micros();
-        writeln!(out, "({s:010}.{us:06}) {interface} {frame}")?;
+        self.line.clear();
+        format_line(&mut self.line, timestamp, interface, frame);
+        out.write_all(&self.line)?;
         self.written += 1;
         Ok(())
     }
@@ -418,6 +498,43 @@ impl<W: Write> Drop for Writer<W> {
 mod tests {
     use super::*;
     use crate::FrameError;
+
+    #[test]
+    fn fast_line_format_is_the_display_format_byte_for_byte() {
+        let mut seed = 0x853C_49E6_748F_EA9Bu64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let mut line = Vec::new();
+        for k in 0..50_000u64 {
+            let r = next();
+            let bytes = next().to_le_bytes();
+            let len = (r >> 8) as usize % 9;
+            let frame = match k % 7 {
+                0 => Ok(CanFrame::remote(CanId::Standard((r % 0x800) as u16), (r >> 20) as u8 % 12)),
+                1 => Ok(CanFrame::error((r >> 3) as u32, bytes)),
+                2 => CanFrame::new(CanId::Extended((r >> 5) as u32), &bytes[..len]),
+                // Out-of-range IDs built directly: Display pads, it does not truncate.
+                3 => CanFrame::new(CanId::Standard((r >> 11) as u16), &bytes[..len]),
+                4 => Ok(CanFrame::remote(CanId::Extended(r as u32), 0)),
+                _ => CanFrame::new(CanId::Standard((r % 0x800) as u16), &bytes[..len]),
+            };
+            let Ok(frame) = frame else { continue };
+            let ts = match k % 5 {
+                0 => Timestamp(r % 10_000_000_000),
+                1 => Timestamp(u64::MAX / 4 + r % 1000),
+                _ => Timestamp(1_797_062_696_000_000_000 + r % 1_000_000_000_000),
+            };
+            let iface = if k % 3 == 0 { "vcan0" } else { "can_long_name-7" };
+            line.clear();
+            format_line(&mut line, ts, iface, &frame);
+            let want = format!("{}\n", LogRecord { timestamp: ts, interface: iface.into(), frame });
+            assert_eq!(String::from_utf8_lossy(&line), want);
+        }
+    }
 
     fn rec(line: &str) -> Result<LogRecord, String> {
         match parse_line(line) {
