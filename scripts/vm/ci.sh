@@ -22,7 +22,8 @@
 #       --only PARTS    comma-separated subset of smoke,rust,suite
 #   EVSIL_VM_STRICT=1   real-time requirements the emulated platform could not verify (every
 #                       attempt stalled) fail instead of being reported NOT VERIFIED
-# Results stay in target/vm-ci/ on the host: summary.txt, suite.json, pytest/ (run folders, logs).
+# Results stay in target/vm-ci/ on the host: summary.txt, suite.json, pytest/ (run folders, logs,
+# written in the guest's /tmp during the run and copied there at the end).
 set -euo pipefail
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd -P)
 cd "$repo"
@@ -41,7 +42,7 @@ while [ $# -gt 0 ]; do
     --no-build) build=0; shift ;;
     --only) only=$2; shift 2 ;;
     --deadline) deadline=$2; shift 2 ;;  # (guest) epoch second the VM will be killed at
-    -h|--help) sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
     --) shift; break ;;
     *) echo "ci.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
   esac
@@ -163,9 +164,15 @@ if want suite; then
     failed=1
   else
     rm -rf "$out/pytest" "$out/suite.json"
+    # Run folders in the guest's own /tmp (memory), not on the shared file system: every write
+    # there is a round trip to the host, and a node that logs a warning in its tick (the VCU
+    # entering SAFE) would send its frames milliseconds late. Copied to target/vm-ci afterwards.
+    work=$(mktemp -d /tmp/evsil-vm-ci.XXXXXX)
     # One process for the whole suite: importing python-can and cantools costs seconds here.
     EVSIL_VM_RESULTS=$out/suite.json part suite 600 "$py" -m pytest -q -rfEsxX -p no:cacheprovider \
-      --basetemp="$out/pytest" tests/vm "$@"
+      --basetemp="$work/pytest" tests/vm "$@"
+    cp -a "$work/pytest" "$out/pytest" 2>/dev/null || echo "ci.sh: could not copy the run folders to $out/pytest"
+    rm -rf "$work"
     if [ -s "$out/suite.json" ]; then
       # shellcheck disable=SC2016
       detail=$(python3 -c '

@@ -49,8 +49,34 @@ def vcan():
             pytest.fail(msg + " (EVSIL_VM=1: the VM always has them)")
         pytest.skip(msg)
     _flush_cangw()
+    _softirq_threads_first()
     yield
     _flush_cangw()
+
+
+#: SCHED_FIFO priority of the guest's ksoftirqd threads: above the bench's (nodes 40, their tick
+#: threads 50 with --rt, gateway 35, recorders 30).
+SOFTIRQ_PRIO = 55
+
+
+def _softirq_threads_first() -> None:
+    """In the VM only: frame delivery before the bench's real-time processes.
+
+    vcan (and can-gw) deliver frames in softirq context. Under emulation the kernel soon hands
+    that work to its ksoftirqd threads, which are SCHED_OTHER, and the bench's SCHED_FIFO
+    processes then starve them: frames reach the sockets 10 to 35 ms after the kernel stamped
+    them (measured on can-gw forwarding), so logs look punctual while the nodes see frames late.
+    A real-time Linux host gives these threads a real-time priority too.
+    """
+    if not vmlib.IN_VM:
+        return
+    for comm in pathlib.Path("/proc").glob("[0-9]*/comm"):
+        try:
+            if comm.read_text().startswith("ksoftirqd/"):
+                subprocess.run(["chrt", "-f", "-p", str(SOFTIRQ_PRIO), comm.parent.name], capture_output=True,
+                               timeout=10)
+        except OSError:
+            continue
 
 
 def _flush_cangw() -> None:

@@ -18,7 +18,9 @@ logs: :func:`dropped_frames`).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import json
 import subprocess
 import threading
 import time
@@ -44,6 +46,7 @@ class Rule:
     ids: list
     t_call: float  # wall clock when the rules started to be deleted
     t_start: float  # ... when all were deleted (the fault is on)
+    t_restore: float = 0.0  # ... when they started to be added back
     t_end: float = 0.0  # ... when all were back
 
 
@@ -51,8 +54,10 @@ class KernelGateway:
     """can-gw forwarding rules for the two buses, with ``drop`` faults. Client API as the harness's
     :class:`~evsil_harness.gateway.GatewayClient` where the tests use it (drop, clear, rule, ping)."""
 
-    def __init__(self, db):
+    def __init__(self, db, events=None):
         self.db = db
+        #: Every cangw call, as JSON lines (wall-clock start and end, arguments, status).
+        self.events = events
         self.routes: dict[str, list[int]] = {"plant": [], "vcu": []}
         for m in db.messages:
             side = "vcu" if set(m.senders) & {"VCU", "TESTER"} else "plant"
@@ -66,7 +71,12 @@ class KernelGateway:
     def _cangw(self, op: str, source: str, can_id: int) -> None:
         dest = "plant" if source == "vcu" else "vcu"
         argv = ["cangw", op, "-s", IFACE[source], "-d", IFACE[dest], "-e", "-f", f"{can_id:03X}:{STD_MASK:08X}"]
+        t = time.time()
         r = subprocess.run(argv, capture_output=True, text=True, timeout=30)
+        if self.events is not None:
+            with open(self.events, "a") as f:
+                f.write(json.dumps({"t": t, "done": time.time(), "argv": argv[1:], "status": r.returncode,
+                                    "stderr": r.stderr.strip()}) + "\n")
         if r.returncode != 0:
             raise RuntimeError(f"{' '.join(argv)} failed: {r.stderr.strip()} (is can-gw loaded?)")
 
@@ -101,6 +111,7 @@ class KernelGateway:
         return rule.id
 
     def _restore(self, rule: Rule) -> None:
+        rule.t_restore = rule.t_restore or time.time()
         with self._lock:
             for can_id in rule.ids:
                 if (rule.source, can_id) in self._removed:
@@ -123,6 +134,11 @@ class KernelGateway:
 
     def close(self) -> None:
         self.clear()
+        if self.events is not None:
+            # The kernel's own count of what each rule handled.
+            listing = subprocess.run(["cangw", "-L"], capture_output=True, text=True, timeout=30).stdout
+            with open(self.events, "a") as f:
+                f.write(json.dumps({"t": time.time(), "rules": listing.splitlines()}) + "\n")
         subprocess.run(["cangw", "-F"], capture_output=True, timeout=30)
 
 
@@ -152,7 +168,7 @@ class KernelGatewayBench(Bench):
                 self.recorders[side] = rec.start()
             for rec in self.recorders.values():
                 rec.wait_for_line("listening on", 20)
-            self.kgw = KernelGateway(self.db)
+            self.kgw = KernelGateway(self.db, self.workdir / "cangw-events.jsonl")
             self.kgw.start()
             self.gateway = self.kgw
             for side in self.bus_names:
@@ -175,18 +191,44 @@ class KernelGatewayBench(Bench):
                 self.kgw.close()
 
 
-def dropped_frames(b: Bench, name: str) -> list:
-    """The ``name`` frames of the plant's bus that never reached the VCU's bus (each forwarded frame
-    is on vcan0 within microseconds of its kernel time on vcan1, with the same bytes)."""
-    src, dst = b.log("plant").of(name), b.log("vcu").of(name)
-    out, j = [], 0
+def dropped_frames(b: Bench, name: str, rule: Rule) -> tuple[list, list]:
+    """The ``name`` frames of the plant's bus that never reached the VCU's bus: (those sent while
+    ``rule`` was on, the others). Frames are matched by their bytes (E2E counter and CRC included);
+    a forwarded frame can reach the other bus tens of milliseconds later under emulation (can-gw
+    forwards in softirq context, which the real-time nodes can delay), so the VCU's side is
+    searched with a margin."""
+    src = b.log("plant").of(name)
+    left = collections.Counter(r.data for r in b.log("vcu").of(name))
+    during, other = [], []
     for r in src:
-        if j < len(dst) and dst[j].data == r.data and 0 <= dst[j].t - r.t < 0.005:
-            j += 1
+        if left[r.data] > 0:
+            left[r.data] -= 1
+        elif rule.t_call <= r.t <= rule.t_end:
+            during.append(r)
         else:
-            out.append(r)
-    if j != len(dst):
-        raise AssertionError(f"{name}: {len(dst) - j} frames on the VCU's bus that the plant's bus never had")
+            other.append(r)
+    extra = sum(left.values())
+    if extra:
+        raise AssertionError(f"{name}: {extra} frames on the VCU's bus that the plant's bus never had")
+    return during, other
+
+
+def forwarding_delays_ms(b: Bench) -> list[float]:
+    """Kernel time on vcan0 minus kernel time on vcan1 of each forwarded plant frame (ms): how long
+    can-gw's softirq took to get to it."""
+    plant_ids = {m.frame_id for m in b.db.messages if set(m.senders) & {"MCU", "BMS", "ESC"}}
+    vcu = {}
+    for r in b.log("vcu").records:
+        vcu.setdefault((r.id, r.data), []).append(r.t)
+    out = []
+    for r in b.log("plant").records:
+        if r.id not in plant_ids:
+            continue
+        ts = vcu.get((r.id, r.data))
+        if ts:
+            t = min(ts, key=lambda x: abs(x - r.t))
+            if abs(t - r.t) < 0.5:
+                out.append((t - r.t) * 1e3)
     return out
 
 
@@ -203,4 +245,4 @@ def forwarded_counts(b: Bench) -> dict[str, tuple[int, int]]:
     return out
 
 
-__all__ = ["KernelGateway", "KernelGatewayBench", "dropped_frames", "forwarded_counts"]
+__all__ = ["KernelGateway", "KernelGatewayBench", "dropped_frames", "forwarded_counts", "forwarding_delays_ms"]

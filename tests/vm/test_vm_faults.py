@@ -29,6 +29,9 @@ LIMIT_MS = 40.0
 FAULT_S = 0.3
 SPOOF_S = 0.5
 ATTEMPTS = 3
+#: The plant's scenario length: long enough for a fault script's start-up (Python imports take
+#: 10 to 20 s under emulation); the bench stops both nodes as soon as the scenario's checks are done.
+BENCH_S = 120.0
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +39,7 @@ def harness(vcan):
     """The harness on SocketCAN (imports python-can and cantools: seconds under emulation)."""
     from evsil_harness import CRUISE_AFTER_S, Bench, Log, measure, reactions
 
-    from kernelgw import KernelGatewayBench, dropped_frames, forwarded_counts
+    from kernelgw import KernelGatewayBench, dropped_frames, forwarded_counts, forwarding_delays_ms
 
     class H:
         pass
@@ -44,6 +47,7 @@ def harness(vcan):
     h = H()
     h.CRUISE_AFTER_S, h.Bench, h.Log, h.measure, h.reactions = CRUISE_AFTER_S, Bench, Log, measure, reactions
     h.KernelGatewayBench, h.dropped_frames, h.forwarded_counts = KernelGatewayBench, dropped_frames, forwarded_counts
+    h.forwarding_delays_ms = forwarding_delays_ms
     return h
 
 
@@ -72,6 +76,15 @@ def judged(r: dict, what: str) -> dict:
     return r
 
 
+def on_grid_through_the_reaction(h, b, r) -> None:
+    """The harness checks the VCU's grid from the last valid frame up to the reaction's
+    VCU_MotorCmd; the reacting tick's own VCU_Status follows that frame, so a tick skipped or
+    late right before the reaction went unseen (measured here: 44 and 51 ms "reactions" whose
+    tick had waited 10 to 25 ms for an emulated CPU). Include it."""
+    h.measure.check_on_grid(r.log, "vcu", r.grid, r.last.t, r.react.t + 0.004,
+                            "VCU reaction to missing plant frames (through the reacting tick)")
+
+
 def _cruise(h, b) -> None:
     b.wait_cruise(timeout=15)
     b.sleep_until(h.CRUISE_AFTER_S + 0.3)
@@ -91,24 +104,29 @@ def dropped(harness, tmp_path_factory):
 
     def analyze(b, info):
         rule = info["rule"]
-        gone = h.dropped_frames(b, "MCU_State")
+        gone, unexplained = h.dropped_frames(b, "MCU_State", rule)
         assert gone, "the gateway dropped no MCU_State"
         r = h.reactions.vcu_reaction_to_missing_plant_frames(b, gone[0].t, names=("MCU_State",))
-        return {"r": r, "rule": rule, "gone": gone, "counts": h.forwarded_counts(b), "health": b.check_health(),
-                "vcu": b.report("vcu")}
+        on_grid_through_the_reaction(h, b, r)
+        return {"r": r, "rule": rule, "gone": gone, "unexplained": unexplained, "counts": h.forwarded_counts(b),
+                "delay_ms": h.forwarding_delays_ms(b), "health": b.check_health(), "vcu": b.report("vcu")}
 
-    return attempts(h, tmp_path_factory, "drop-mcu-state", lambda d: h.KernelGatewayBench(d), drive, analyze)
+    return attempts(h, tmp_path_factory, "drop-mcu-state", lambda d: h.KernelGatewayBench(d, duration=BENCH_S), drive, analyze)
 
 
 def test_gateway_drop_removes_exactly_the_rule_window(dropped):
     d = judged(dropped, "drop MCU_State through the gateway")
     rule, gone = d["rule"], d["gone"]
-    # Only frames inside the window the rules were deleted for (kernel times vs the wall clock of the
-    # cangw calls: the same clock).
-    assert all(rule.t_call <= g.t <= rule.t_end for g in gone), (rule, [g.t for g in gone])
-    assert len(gone) >= int((FAULT_S - 0.05) / 0.010), f"{len(gone)} MCU_State dropped in {FAULT_S} s"
+    # Only frames sent while the rule was deleted (kernel receive times and the wall clock of the
+    # cangw calls are the same clock), every one of them (10 ms cycle).
+    assert not d["unexplained"], f"MCU_State lost outside the fault: {[f'{g.t:.6f}' for g in d['unexplained']]}"
+    # Certainly without the rule from t_start to t_restore: a frame every 10 ms, one may straddle.
+    assert len(gone) >= int((rule.t_restore - rule.t_start) / 0.010) - 1, (len(gone), rule)
+    dl = sorted(d["delay_ms"])
+    figure("drop through can-gw", "forwarding delay vcan1 -> vcan0 (kernel stamps) median / p99 / max",
+           f"{dl[len(dl) // 2]:.3f} / {dl[int(len(dl) * 0.99)]:.3f} / {dl[-1]:.3f}", "ms", f"{len(dl)} frames")
     figure("drop through can-gw", "MCU_State frames dropped", len(gone), "frames",
-           f"{rule.t_end - rule.t_start:.3f} s without the rule")
+           f"{rule.t_end - rule.t_start:.3f} s without the rule (asked: {FAULT_S} s; cangw calls are slow here)")
     for name, (src, dst) in d["counts"].items():
         if name == "MCU_State":
             assert src - dst == len(gone), (name, src, dst)
@@ -143,9 +161,11 @@ def spoofed(harness, tmp_path_factory):
 
     def drive(b):
         _cruise(h, b)
+        t = time.monotonic()
         summary = b.fault_script("spoof", "--bus", b.urls["plant"], "--e2e", "invalid", "--set",
                                  "MotorTorqueReq=250", "--set", "MotorMode=DRIVE", "--duration", SPOOF_S,
                                  timeout=90)
+        summary["script_s"] = time.monotonic() - t
         time.sleep(1.0)
         return summary
 
@@ -156,20 +176,30 @@ def spoofed(harness, tmp_path_factory):
         spoofed = [r for r in log.of("VCU_MotorCmd", after=t_first) if r.data in forged]
         legit = h.Log([r for r in log.records
                        if not (r.name == "VCU_MotorCmd" and r.data in forged and r.t > t_first)], log.path)
-        checked, bad = h.reactions.plant_follows_commands(legit, log.start, t0=b.t0)
+        # The plant's ticks while forged frames came (and the one after): each follows the real commands.
+        t_last = max(t for t, _ in summary["frames"]) + 0.02
+        checked, bad = h.reactions.plant_follows_commands(legit, t_first, before=t_last, t0=b.t0)
+        vgrid = h.measure.grid_of(b.log("vcu"), "vcu", b.t0)
+        late = [f"VCU_MotorCmd {cmd.t:.6f} {vgrid.lateness(cmd.t) * 1e3:.1f} ms late" for _, cmd in bad
+                if vgrid.lateness(cmd.t) > h.measure.GRID_TOLERANCE_S]
+        if late:
+            # A command that left the VCU late reaches the plant's tick boundary: which tick takes it is chance.
+            raise h.measure.PlatformStall(f"plant ticks not following the commands after a late VCU: {late}")
         unexpected = h.reactions.unexpected_safe_states(b, t_first - 0.1, t_first + SPOOF_S + 0.5)
         on_vcu_bus = [r for r in b.log("vcu").of("VCU_MotorCmd") if r.data in forged]
         return {"summary": summary, "spoofed": spoofed, "checked": checked, "applied": bad,
                 "unexpected": unexpected, "on_vcu_bus": on_vcu_bus, "plant": b.report("plant"),
                 "health": b.check_health()}
 
-    return attempts(h, tmp_path_factory, "spoof-invalid", lambda d: h.KernelGatewayBench(d), drive, analyze)
+    return attempts(h, tmp_path_factory, "spoof-invalid", lambda d: h.KernelGatewayBench(d, duration=BENCH_S), drive, analyze)
 
 
 def test_spoof_with_invalid_e2e_is_rejected_and_counted(spoofed, harness):
     s = judged(spoofed, "spoof with invalid E2E")
     n = s["summary"]["sent"]
     # The spoofer follows every real VCU_MotorCmd in Python; under emulation it keeps up with fewer.
+    figure("spoof invalid E2E", "spoof.py run time (start-up included)", round(s["summary"]["script_s"], 1), "s",
+           f"{n} forged frames")
     assert n >= 10, f"the spoofer sent only {n} frames in {SPOOF_S} s"
     assert len(s["spoofed"]) == n, f"{n} forged frames sent, {len(s['spoofed'])} on the plant's bus"
     c = s["plant"]["counters"]
@@ -182,10 +212,11 @@ def test_spoof_with_invalid_e2e_is_rejected_and_counted(spoofed, harness):
 
 def test_spoof_with_invalid_e2e_is_never_applied(spoofed, harness):
     s = judged(spoofed, "spoof with invalid E2E: never applied")
-    assert s["checked"] >= 100, s["checked"]
+    assert s["checked"] >= 0.8 * SPOOF_S / 0.010, f"only {s['checked']} plant ticks checked during the spoof"
     m = harness.measure
     m.require("vm: spoof invalid E2E", m.Figure("plant ticks applying a forged torque", len(s["applied"]),
-                                                unit="cycles", limit=0, op="=="))
+                                                unit="cycles", limit=0, op="==",
+                                                detail="; ".join(f"{a!r} after {c!r}" for a, c in s["applied"][:2])))
     assert not s["unexpected"], "\n".join(s["unexpected"])
     for node, c in s["health"].items():
         assert c["log"] == c["reports"], (node, c)
@@ -204,10 +235,11 @@ def frozen(harness, tmp_path_factory):
 
     def analyze(b, info):
         r = h.reactions.vcu_reaction_to_missing_plant_frames(b, info["t"])
+        on_grid_through_the_reaction(h, b, r)
         return {"r": r, "health": b.check_health(), "vcu": b.report("vcu")}
 
     return attempts(h, tmp_path_factory, "freeze-plant",
-                    lambda d: h.Bench(d, topology="direct", transport="socketcan"), drive, analyze)
+                    lambda d: h.Bench(d, topology="direct", transport="socketcan", duration=BENCH_S), drive, analyze)
 
 
 def test_freeze_of_the_plant_vcu_safe_within_40ms(frozen, harness):

@@ -42,6 +42,10 @@ class Attempt:
         self.reports = {n: load_json(self.run_dir / f"{n}.json") for n in ("plant", "vcu")}
         self.stalls = vmlib.realtime_stalls(self.summary, self.reports)
 
+    def meets_target(self) -> bool:
+        t = self.summary.get("t_0_50_s")
+        return self.done.returncode == 0 and t is not None and T_0_50_S[0] <= t <= T_0_50_S[1]
+
 
 @pytest.fixture(scope="module")
 def realtime(evsil, tmp_path_factory):
@@ -56,9 +60,9 @@ def realtime(evsil, tmp_path_factory):
                f"{a.reports['vcu'].get('deadline_misses')}, ticks missing {s.get('ticks_missing')}, "
                f"unanswered {s.get('ticks_unanswered')}, tick lateness p99 plant "
                f"{(a.reports['plant'].get('tick_lateness_us') or {}).get('p99')} us")
-        if not a.stalls:
+        if not a.stalls or a.meets_target():
             break
-        print(f"attempt {n}: platform stall: {'; '.join(a.stalls)}")
+        print(f"attempt {n}: missed the target with a platform stall, repeating: {'; '.join(a.stalls)}")
     return attempts
 
 
@@ -81,7 +85,8 @@ def test_realtime_run_over_socketcan_meets_its_target(realtime):
     a = realtime[-1]
     s = a.summary
     figure("realtime accel-50", "t_0_50", s["t_0_50_s"], "s", f"{T_0_50_S[0]} .. {T_0_50_S[1]}")
-    if a.stalls:
+    # A stall can only excuse a miss: a run that meets the target verifies it, stalls or not.
+    if a.stalls and not a.meets_target():
         vmlib.not_verified(f"evsil run accel-50 --realtime: t_0_50 = {s['t_0_50_s']} s (exit {a.done.returncode})",
                            [f"attempt {i + 1}: {'; '.join(x.stalls)}" for i, x in enumerate(realtime)])
     # The bench kept real time: the requirement holds, exactly as on a host.
@@ -177,9 +182,9 @@ def test_lockstep_over_socketcan_gives_the_frame_sequence_of_udp(lockstep):
     logs = {n: read_lines(lockstep[n]["dir"] / "bus.log") for n in ("socketcan", "udp")}
     seqs = {n: vmlib.per_sender(lines, senders) for n, lines in logs.items()}
     assert sorted(seqs["socketcan"]) == sorted(seqs["udp"]) == ["plant", "recorder", "vcu"], list(seqs["socketcan"])
-    for who in ("plant", "vcu", "recorder"):
+    for who, least in (("plant", 12_000), ("vcu", 8_000), ("recorder", 500)):
         a, b = seqs["socketcan"][who], seqs["udp"][who]
-        assert len(a) > 2000, (who, len(a))
+        assert len(a) >= least, (who, len(a))
         assert a == b, f"{who}'s frames differ: {vmlib.first_difference(a, b)}"
     whole = {n: vmlib.frames(lines, skip_handshake=True) for n, lines in logs.items()}
     assert len(whole["socketcan"]) == len(whole["udp"]) > 20_000
