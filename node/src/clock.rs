@@ -41,6 +41,16 @@ pub fn sleep_for(d: Duration) {
     sleep_until_ns(monotonic_ns().saturating_add(d.as_nanos() as u64));
 }
 
+/// Asks the kernel to wake this thread from its sleeps without timer slack
+/// (`PR_SET_TIMERSLACK` 1 ns). A normal (`SCHED_OTHER`) thread's absolute
+/// sleeps may otherwise end up to 50 us late by default, so the kernel can
+/// batch wake-ups; SCHED_FIFO threads have no slack anyway. Returns whether
+/// the kernel took it.
+pub fn tighten_timer_slack() -> bool {
+    // SAFETY: plain prctl with integer arguments; it only changes this thread's timer slack.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
+}
+
 /// What `--rt` achieved.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct RtStatus {
@@ -86,6 +96,14 @@ mod tests {
             sleep_until_ns(deadline);
             assert!(monotonic_ns() >= deadline);
         }
+    }
+
+    #[test]
+    fn timer_slack_can_be_tightened() {
+        assert!(tighten_timer_slack());
+        // SAFETY: reading this thread's timer slack.
+        let slack = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
+        assert_eq!(slack, 1);
     }
 
     #[test]

@@ -63,6 +63,10 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
 ) -> Result<ShellReport, ShellError> {
     let _keep = rt;
     signals::install();
+    // Wake-ups on the grid, not up to 50 us after it (SCHED_OTHER's default slack).
+    if !crate::clock::tighten_timer_slack() {
+        tracing::debug!("timer slack could not be tightened");
+    }
     let mut report =
         ShellReport { node: node.name().to_string(), mode: "realtime".into(), bus: cfg.bus.clone(), ..Default::default() };
     if let Some(p) = cfg.rt_priority {
