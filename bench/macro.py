@@ -1,0 +1,1122 @@
+#!/usr/bin/env python3
+"""evsil's macro benchmarks, run by scripts/bench.sh; writes bench/results.json and bench/results.md.
+
+Each comparison is measured side by side in the same run, on the same machine, whose CPU, cores,
+kernel and load go into the results:
+
+1. engine   in-process CLTC-P (the plant, the VCU, every frame encoded, E2E-protected and decoded)
+            per simulated second against FASTSim 3 (bench/fastsim), with a profile of where the
+            time goes (perf, else callgrind);
+2. lockstep CLTC-P over the UDP bus in lockstep (`evsil run cltc`, recorder included): wall time,
+            ratio to real time, system calls and context switches per tick, and the two nodes
+            without the recorder;
+3. realtime 60 s (10 s with --quick) of NEDC in real time, idle and with both cores loaded by
+            CPU hogs, with and without --rt: tick lateness against the 10 ms grid (p50/p99/max)
+            and deadline misses per process, from the exit reports;
+4. latency  loop latency from the real-time logs: the plant's MCU_State of tick k, the VCU's
+            VCU_MotorCmd answering it, the plant tick that applies it (ticks and microseconds);
+5. memory   peak RSS of every process, and RSS sampled from /proc over range-cltc in lockstep
+            (the battery from full to SOC_min; --quick: one hour of driving).
+
+Python standard library only. Usage (from the repository root, after `cargo build --release`):
+
+    python3 bench/macro.py [--quick] [--only engine,lockstep,realtime,latency,memory] [--out bench]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET = ROOT / "target" / "release"
+EVSIL = TARGET / "evsil"
+PLANT = TARGET / "evsil-plant"
+ECU = TARGET / "evsil-ecu"
+FASTSIM = ROOT / "bench" / "fastsim"
+BENCHES = ("engine", "lockstep", "realtime", "latency", "memory")
+
+# Targets from the task (and the project's README).
+TARGET_ENGINE_SPEEDUP = 2.0  # evsil at least 2x faster per simulated second than FASTSim
+TARGET_LOCKSTEP_S = 18.0  # CLTC-P (1800 s) in 18 s or less: 100x real time
+TARGET_P99_US = 200.0  # real time, idle
+TARGET_MAX_US = 2000.0
+TARGET_LATENCY_TICKS = 2
+TARGET_RSS_KB = 20 * 1024
+GROWTH_LIMIT_KB = 256  # "no growth": at most 64 pages between the end of warm-up and the end
+
+
+class BenchError(RuntimeError):
+    """A benchmark could not run (missing binary, failed run)."""
+
+
+def log(msg: str) -> None:
+    print(f"[bench] {msg}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Machine, processes, files
+
+
+def loadavg() -> list[float]:
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return []
+
+
+def machine() -> dict[str, Any]:
+    info: dict[str, Any] = {
+        "kernel": platform.release(),
+        "kernel_version": platform.version(),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "loadavg_1_5_15": loadavg(),
+        "python": platform.python_version(),
+    }
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu_model"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                info["mem_total_mb"] = int(line.split()[1]) // 1024
+    except OSError:
+        pass
+    virt = subprocess.run(["systemd-detect-virt"], capture_output=True, text=True) if shutil.which(
+        "systemd-detect-virt"
+    ) else None
+    if virt is not None and virt.returncode == 0:
+        info["virtualization"] = virt.stdout.strip()
+    for tool, args in (("rustc", ["--version"]), ("git", ["-C", str(ROOT), "rev-parse", "--short", "HEAD"])):
+        if shutil.which(tool):
+            r = subprocess.run([tool, *args], capture_output=True, text=True)
+            info[tool] = r.stdout.strip()
+    if shutil.which("git"):
+        r = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True)
+        info["git_dirty"] = bool(r.stdout.strip())
+    return info
+
+
+def env_with_cycles() -> dict[str, str]:
+    env = dict(os.environ)
+    cycles = env.get("EVSIL_CYCLE_PATH") or str((ROOT.parent / "shared" / "cycles").resolve())
+    # Absolute: cargo runs benches in the package folder.
+    env["EVSIL_CYCLE_PATH"] = ":".join(str(Path(p).resolve()) for p in cycles.split(":") if p)
+    env.pop("EVSIL_BUS", None)
+    return env
+
+
+def private_bus(slot: int) -> str:
+    """A UDP group and port of this benchmark alone: other runs on the machine use the default."""
+    pid = os.getpid()
+    return f"udp:239.74.170.{1 + (pid + slot) % 250}:{45000 + (pid * 7 + slot) % 15000}"
+
+
+def median(xs: list[float]) -> float | None:
+    return statistics.median(xs) if xs else None
+
+
+def pct(xs: list[float], q: float) -> float | None:
+    if not xs:
+        return None
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+
+
+def children(pid: int) -> list[int]:
+    out: list[int] = []
+    try:
+        for t in os.listdir(f"/proc/{pid}/task"):
+            out += [int(x) for x in Path(f"/proc/{pid}/task/{t}/children").read_text().split()]
+    except OSError:
+        pass
+    return out
+
+
+def proc_sample(pid: int) -> dict[str, Any] | None:
+    """Name, CPU seconds (all threads), RSS and context switches (all threads) of a process."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        name = stat[stat.index("(") + 1: stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2:].split()
+        tck = os.sysconf("SC_CLK_TCK")
+        status = Path(f"/proc/{pid}/status").read_text()
+        kv = {line.split(":", 1)[0]: line.split(":", 1)[1].strip() for line in status.splitlines() if ":" in line}
+        vol = invol = 0
+        for t in os.listdir(f"/proc/{pid}/task"):
+            ts = Path(f"/proc/{pid}/task/{t}/status").read_text()
+            for line in ts.splitlines():
+                if line.startswith("voluntary_ctxt_switches"):
+                    vol += int(line.split()[1])
+                elif line.startswith("nonvoluntary_ctxt_switches"):
+                    invol += int(line.split()[1])
+        return {
+            "name": name,
+            "cpu_s": (int(fields[11]) + int(fields[12])) / tck,
+            "rss_kb": int(kv.get("VmRSS", "0 kB").split()[0]),
+            "hwm_kb": int(kv.get("VmHWM", "0 kB").split()[0]),
+            "voluntary_cs": vol,
+            "involuntary_cs": invol,
+        }
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def watched(cmd: list[str], env: dict[str, str], log_path: Path, period_s: float = 0.25,
+            timeout_s: float = 3600.0, rss_series: bool = False) -> dict[str, Any]:
+    """Runs `cmd`, sampling it and its children from /proc; returns wall time, exit code and,
+    per process name, the last sample (and an RSS series if asked)."""
+    t0 = time.monotonic()
+    with log_path.open("w") as logf:
+        p = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT)
+        last: dict[int, dict[str, Any]] = {}
+        series: dict[str, list[tuple[float, int]]] = {}
+        while p.poll() is None:
+            for pid in [p.pid, *children(p.pid)]:
+                s = proc_sample(pid)
+                if s:
+                    last[pid] = s
+                    if rss_series:
+                        series.setdefault(s["name"], []).append((time.monotonic() - t0, s["rss_kb"]))
+            if time.monotonic() - t0 > timeout_s:
+                p.kill()
+                raise BenchError(f"{' '.join(cmd)} took more than {timeout_s} s (log: {log_path})")
+            time.sleep(period_s)
+    wall = time.monotonic() - t0
+    procs = {s["name"]: s for s in last.values()}
+    return {"wall_s": wall, "returncode": p.returncode, "procs": procs, "rss_series": series}
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise BenchError(f"cannot read {path}: {e}") from e
+
+
+def evsil_run(scenario: str, out: Path, logs: Path, extra: list[str], env: dict[str, str],
+              rss_series: bool = False, timeout_s: float = 3600.0) -> dict[str, Any]:
+    if out.exists():
+        shutil.rmtree(out)
+    cmd = [str(EVSIL), "run", scenario, "--quiet", "--out", str(out), *extra]
+    r = watched(cmd, env, logs / f"{out.name}.log", rss_series=rss_series, timeout_s=timeout_s)
+    if not (out / "summary.json").exists():
+        raise BenchError(f"{' '.join(cmd)} wrote no summary (exit {r['returncode']}, log {logs / (out.name + '.log')})")
+    r["summary"] = read_json(out / "summary.json")
+    for node in ("plant", "vcu"):
+        p = out / f"{node}.json"
+        r[node] = read_json(p) if p.exists() else None
+    r["cmd"] = " ".join(cmd)
+    return r
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. In-process engine against FASTSim
+
+
+def cargo_engine_bench(args: list[str], env: dict[str, str], logs: Path) -> tuple[str, str]:
+    """Runs tests/benches/engine.rs through cargo; returns its stdout and the binary it ran."""
+    cmd = ["cargo", "bench", "-q", "-p", "evsil-tests", "--bench", "engine", "--", *args]
+    r = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
+    (logs / "engine-bench.log").write_text(r.stderr)
+    if r.returncode != 0:
+        raise BenchError(f"{' '.join(cmd)} failed: {r.stderr[-2000:]}")
+    # The binary cargo just built (the newest engine-<hash> in target/release/deps).
+    cands = [p for p in (TARGET / "deps").glob("engine-*") if p.is_file() and os.access(p, os.X_OK)
+             and p.suffix == ""]
+    binary = str(max(cands, key=lambda p: p.stat().st_mtime)) if cands else ""
+    return r.stdout, binary
+
+
+SYMBOL_PARTS = (
+    ("plant model (RK4, motor, battery, lookups)", ("evsil_plant::plant", "evsil_plant::motor", "evsil_plant::battery",
+                                                   "evsil_plant::lookup", "evsil_plant::vehicle", "evsil_plant::road",
+                                                   "evsil_plant::drivetrain", "libm", "__atan", "__sincos", "__sin", "__cos")),
+    ("plant node (MCU/BMS/ESC: checks, policies, frames)", ("evsil_plant::node", "<evsil_plant::node")),
+    ("VCU (step and node)", ("evsil_ecu", "<evsil_ecu")),
+    ("E2E (CRC, counters)", ("evsil_dbc::e2e",)),
+    ("codecs (encode, decode, frames)", ("evsil_dbc::signal", "evsil_dbc::msg", "<evsil_dbc::msg", "evsil_dbc::frame",
+                                        "<evsil_dbc::frame", "__memmove", "__memcpy", "__memset")),
+    ("engine loop and tick timing", ("evsil_node", "__vdso", "clock_gettime", "hdrhistogram", "std::time")),
+)
+
+
+def profile_engine(binary: str, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
+    """Where the time of the in-process engine goes, by component: perf if it can sample, else callgrind."""
+    if not binary or not Path(binary).exists():
+        return {"tool": None, "note": "engine bench binary not found"}
+    scenario = str(ROOT / "scenarios" / "cltc.toml")
+    run = [binary, "--scenario", scenario, "--repeat", "3", "--engine-only"]
+    symbols: list[tuple[float, str]] = []
+    tool = None
+    if shutil.which("perf"):
+        data = raw / "engine.perf.data"
+        r = subprocess.run(["perf", "record", "-F", "1999", "-o", str(data), "--", *run], env=env,
+                           cwd=ROOT / "tests", capture_output=True, text=True)
+        if r.returncode == 0:
+            rep = subprocess.run(["perf", "report", "-i", str(data), "--no-children", "--sort", "symbol",
+                                  "--stdio", "--percent-limit", "0.01"], capture_output=True, text=True)
+            for line in rep.stdout.splitlines():
+                m = re.match(r"\s*([0-9.]+)%\s+\[[.k]\]\s+(.*)", line)
+                if m:
+                    symbols.append((float(m.group(1)), m.group(2).strip()))
+            tool = "perf record -F 1999 (cpu-clock)"
+        (logs / "perf.log").write_text(r.stderr)
+    if not symbols and shutil.which("valgrind"):
+        # Callgrind is ~50x slower: profile one minute of the cycle.
+        short = raw / "cltc-60s.toml"
+        short.write_text("duration = 60.0\n" + (ROOT / "scenarios" / "cltc.toml").read_text())
+        out = raw / "callgrind.out"
+        r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", binary,
+                            "--scenario", str(short), "--repeat", "1", "--engine-only"], env=env,
+                           cwd=ROOT / "tests", capture_output=True, text=True)
+        if r.returncode == 0 and shutil.which("callgrind_annotate"):
+            ann = subprocess.run(["callgrind_annotate", str(out)], capture_output=True, text=True).stdout
+            total = None
+            for line in ann.splitlines():
+                m = re.match(r"\s*([\d,]+)\s+\(\s*([\d.]+)%\)\s+(\S.*?)(?:\s\[.*\])?$", line)
+                if m and total is not None:
+                    symbols.append((float(m.group(2)), m.group(3).split(":", 1)[-1]))
+                if "PROGRAM TOTALS" in line:
+                    total = line
+            tool = "valgrind --tool=callgrind (instructions)"
+    if not symbols:
+        return {"tool": None, "note": "neither perf nor callgrind could profile on this machine"}
+    parts: dict[str, float] = {name: 0.0 for name, _ in SYMBOL_PARTS}
+    parts["other"] = 0.0
+    for share, sym in symbols:
+        for name, prefixes in SYMBOL_PARTS:
+            if any(p in sym for p in prefixes):
+                parts[name] += share
+                break
+        else:
+            parts["other"] += share
+    return {
+        "tool": tool,
+        "command": " ".join(run),
+        "parts_pct": {k: round(v, 1) for k, v in parts.items()},
+        "top_symbols": [{"pct": s, "symbol": n[:160]} for s, n in symbols[:15]],
+    }
+
+
+def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
+    repeat = 5 if quick else 20
+    log(f"1. in-process CLTC-P: evsil engine ({repeat} runs after a warm-up)")
+    out_json = raw / "evsil_engine.json"
+    _, binary = cargo_engine_bench(["--scenario", str(ROOT / "scenarios" / "cltc.toml"), "--repeat", str(repeat),
+                                    "--json", str(out_json)], env, logs)
+    evsil = read_json(out_json)
+
+    log("1. FASTSim 3 over the same CLTC-P")
+    fastsim: dict[str, Any] | None = None
+    fastsim_nohist: dict[str, Any] | None = None
+    fast_note = None
+    setup = subprocess.run([str(FASTSIM / "setup.sh")], capture_output=True, text=True)
+    if setup.returncode != 0:
+        fast_note = f"bench/fastsim/setup.sh failed: {setup.stderr.strip()[-500:]}"
+    else:
+        py = FASTSIM / ".venv" / "bin" / "python"
+        cycle = Path(env["EVSIL_CYCLE_PATH"].split(":")[0]) / "cltc_p.csv"
+        for variant, extra in (("default", []), ("no_history", ["--no-history"])):
+            out = raw / f"fastsim_cltc_{variant}.json"
+            r = subprocess.run([str(py), str(FASTSIM / "fastsim_cltc.py"), "--cycle", str(cycle),
+                                "--repeat", str(repeat if variant == "default" else repeat * 5), "--json", str(out),
+                                *extra], env=env, capture_output=True, text=True)
+            (logs / f"fastsim-{variant}.log").write_text(r.stderr)
+            if r.returncode != 0:
+                fast_note = f"fastsim_cltc.py failed: {r.stderr.strip()[-500:]}"
+                break
+            if variant == "default":
+                fastsim = read_json(out)
+            else:
+                fastsim_nohist = read_json(out)
+
+    log("1. evsil run cltc --bus mem (the whole command: engine, bus.log, analysis, plots)")
+    runs = []
+    for i in range(2 if quick else 3):
+        r = evsil_run("cltc", raw / f"run-mem-{i}", logs, ["--bus", "mem"], env)
+        runs.append({"process_wall_s": r["wall_s"], "engine_and_log_s": r["summary"]["wall_time_s"]})
+
+    log("1. profile of the engine")
+    prof = profile_engine(binary, env, raw, logs)
+
+    sim_s = evsil["sim_seconds"]
+    res: dict[str, Any] = {
+        "scenario": "cltc (CLTC-P, 1800 s, 10 ms ticks)",
+        "evsil_engine": {
+            "what": "plant + VCU + every frame encoded, E2E protected, passed in memory, checked and decoded",
+            "ticks": evsil["ticks"],
+            "steps_per_sim_second": round(1.0 / evsil["tick_s"]),
+            "rk4_steps_per_tick": max(1, round(evsil["tick_s"] / evsil["sub_step_s"])),
+            "repeat": evsil["repeat"],
+            "wall_ms": evsil["engine_ms"],
+            "cpu_ms": evsil["engine_cpu_ms"],
+            "us_per_sim_second_median": evsil["engine_us_per_sim_second_median"],
+            "ns_per_tick_median": evsil["engine_ns_per_tick_median"],
+            "realtime_factor_median": evsil["engine_realtime_factor_median"],
+            "frames_per_tick": evsil["frames"] / max(1, evsil["ticks"]),
+            "frames_fnv1a": evsil["frames_fnv1a"],
+        },
+        "evsil_plant_only": {
+            "what": "Plant::step over the inputs the engine applied (the vehicle model alone, like FASTSim's walk)",
+            "wall_ms": evsil["plant_only_ms"],
+            "cpu_ms": evsil["plant_only_cpu_ms"],
+            "us_per_sim_second_median": evsil["plant_only_us_per_sim_second_median"],
+            "ns_per_step_median": evsil["plant_only_ns_per_step_median"],
+            "distance_km": evsil["plant_only_distance_m"] / 1000.0,
+        },
+        "evsil_run_mem": {
+            "command": "evsil run cltc --bus mem --quiet",
+            "runs": runs,
+            "process_wall_s_median": median([r["process_wall_s"] for r in runs]),
+            "engine_and_log_s_median": median([r["engine_and_log_s"] for r in runs]),
+        },
+        "rust_backtrace_env": evsil.get("rust_backtrace_env"),
+        "profile": prof,
+    }
+    if fastsim:
+        f_us = fastsim["walk_us_per_sim_second_median"]
+        e_us = res["evsil_engine"]["us_per_sim_second_median"]
+        p_us = res["evsil_plant_only"]["us_per_sim_second_median"]
+        res["fastsim"] = {
+            "version": fastsim["fastsim_version"],
+            "vehicle": fastsim["vehicle"]["name"],
+            "steps": fastsim["steps"],
+            "step_s": fastsim["step_s"],
+            "walk_ms": fastsim["walk_ms"],
+            "us_per_sim_second_median": f_us,
+            "us_per_step_median": fastsim["walk_us_per_step_median"],
+            "no_history_us_per_sim_second_median":
+                fastsim_nohist["walk_us_per_sim_second_median"] if fastsim_nohist else None,
+            "rust_backtrace_env": fastsim["rust_backtrace_env"],
+            "distance_km": fastsim["result"]["distance_km"],
+            "consumption_kwh_per_100km": fastsim["result"]["consumption_kwh_per_100km"],
+        }
+        res["comparison"] = {
+            "fastsim_over_evsil_engine_per_sim_second": f_us / e_us,
+            "fastsim_over_evsil_plant_per_sim_second": f_us / p_us,
+            "fastsim_step_over_evsil_tick": fastsim["walk_us_per_step_median"] * 1e3 / evsil["engine_ns_per_tick_median"],
+            "fastsim_step_over_evsil_plant_step":
+                fastsim["walk_us_per_step_median"] * 1e3 / evsil["plant_only_ns_per_step_median"],
+            "target": f"evsil >= {TARGET_ENGINE_SPEEDUP}x faster per simulated second",
+            "target_met": f_us / e_us >= TARGET_ENGINE_SPEEDUP,
+            "short_by_factor": TARGET_ENGINE_SPEEDUP * e_us / f_us,
+        }
+    else:
+        res["fastsim"] = {"note": fast_note}
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. Lockstep over UDP
+
+
+def strace_counts(env: dict[str, str], raw: Path, logs: Path, bus: str) -> dict[str, Any] | None:
+    """System calls per tick of a 100 s NEDC lockstep run (10 001 ticks), all three processes."""
+    if not shutil.which("strace"):
+        return None
+    out = raw / "strace.txt"
+    run_dir = raw / "lockstep-strace"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    cmd = ["strace", "-c", "-f", "-o", str(out), str(EVSIL), "run", "nedc", "--set", "duration=100", "--quiet",
+           "--bus", bus, "--out", str(run_dir)]
+    r = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
+    (logs / "strace-run.log").write_text(r.stderr)
+    if not out.exists():
+        return None
+    ticks = 10001
+    calls: dict[str, dict[str, float]] = {}
+    for line in out.read_text().splitlines():
+        m = re.match(r"\s*[\d.]+\s+[\d.]+\s+\d+\s+(\d+)\s+(\d*)\s*(\w+)$", line)
+        if m and m.group(3) != "total":
+            n = int(m.group(1))
+            calls[m.group(3)] = {"calls": n, "per_tick": round(n / ticks, 2),
+                                 "errors": int(m.group(2) or 0)}
+    hot = {k: v for k, v in calls.items() if v["per_tick"] >= 0.1}
+    return {"command": " ".join(cmd), "ticks": ticks, "per_tick": dict(sorted(hot.items(), key=lambda kv: -kv[1]["calls"]))}
+
+
+def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
+    n = 1 if quick else 3
+    bus = private_bus(2)
+    log(f"2. lockstep CLTC-P over {bus} ({n} run(s))")
+    runs = []
+    for i in range(n):
+        r = evsil_run("cltc", raw / f"lockstep-{i}", logs, ["--bus", bus], env)
+        s = r["summary"]
+        ticks = s["ticks"]
+        procs = {}
+        for name, p in r["procs"].items():
+            procs[name] = {
+                "cpu_s": p["cpu_s"],
+                "voluntary_cs_per_tick": round(p["voluntary_cs"] / ticks, 2),
+                "involuntary_cs_per_tick": round(p["involuntary_cs"] / ticks, 2),
+                "peak_rss_kb": p["hwm_kb"],
+            }
+        runs.append({
+            "wall_time_s": s["wall_time_s"],
+            "realtime_factor": s["sim_time_s"] / s["wall_time_s"] if s["wall_time_s"] else None,
+            "process_wall_s": r["wall_s"],
+            "pass": s["pass"],
+            "ticks": ticks,
+            "processes": procs,
+            "loadavg_after": loadavg(),
+            "plant_tick_work_us": (r["plant"] or {}).get("tick_work_us"),
+            "vcu_tick_work_us": (r["vcu"] or {}).get("tick_work_us"),
+        })
+        keep_dir = raw / f"lockstep-{i}"
+        if i > 0:
+            shutil.rmtree(keep_dir, ignore_errors=True)
+    walls = [r["wall_time_s"] for r in runs]
+
+    log("2. the two nodes alone (no recorder): evsil-plant and evsil-ecu in lockstep")
+    scenario = raw / "lockstep-0" / "scenario.toml"
+    pair_bus = private_bus(3)
+    pair = None
+    if scenario.exists():
+        ecu = subprocess.Popen([str(ECU), "--scenario", str(scenario), "--bus", pair_bus, "--mode", "lockstep",
+                                "--report", str(raw / "pair-vcu.json")], env=env, stdout=subprocess.DEVNULL,
+                               stderr=(logs / "pair-ecu.log").open("w"))
+        t0 = time.monotonic()
+        p = subprocess.run([str(PLANT), "--scenario", str(scenario), "--bus", pair_bus, "--mode", "lockstep",
+                            "--report", str(raw / "pair-plant.json")], env=env, stdout=subprocess.DEVNULL,
+                           stderr=(logs / "pair-plant.log").open("w"))
+        wall = time.monotonic() - t0
+        try:
+            ecu.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            ecu.kill()
+        rep = read_json(raw / "pair-plant.json") if (raw / "pair-plant.json").exists() else {}
+        pair = {"wall_s": wall, "ticks": rep.get("ticks"), "exit": p.returncode,
+                "realtime_factor": (rep.get("sim_time_s") or 0) / wall if wall else None}
+
+    log("2. system calls per tick (strace -c -f, 100 s of NEDC)")
+    sc = strace_counts(env, raw, logs, private_bus(4))
+    return {
+        "command": f"evsil run cltc --bus {bus} (lockstep, recorder included)",
+        "runs": runs,
+        "wall_time_s_median": median(walls),
+        "wall_time_s_min": min(walls),
+        "realtime_factor_median": 1800.0 / median(walls) if walls else None,
+        "target": f"CLTC-P in <= {TARGET_LOCKSTEP_S} s (100x real time)",
+        "target_met": bool(walls) and median(walls) <= TARGET_LOCKSTEP_S,
+        "nodes_without_recorder": pair,
+        "syscalls": sc,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. Real time (and 4. loop latency from its logs)
+
+
+def cpu_snapshot() -> dict[str, Any]:
+    """CPU seconds of every process, and the machine's steal time (/proc/stat), now."""
+    tck = os.sysconf("SC_CLK_TCK")
+    procs: dict[int, tuple[str, float]] = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            st = Path(f"/proc/{d}/stat").read_text()
+            fields = st[st.rindex(")") + 2:].split()
+            procs[int(d)] = (st[st.index("(") + 1: st.rindex(")")], (int(fields[11]) + int(fields[12])) / tck)
+        except (OSError, ValueError, IndexError):
+            continue
+    steal = total = 0.0
+    try:
+        cpu = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+        vals = [int(x) for x in cpu]
+        total = sum(vals[:8]) / tck
+        steal = (vals[7] if len(vals) > 7 else 0) / tck
+    except (OSError, ValueError, IndexError):
+        pass
+    return {"t": time.monotonic(), "procs": procs, "steal_s": steal, "total_s": total}
+
+
+def other_load(before: dict[str, Any], after: dict[str, Any], ours: set[str]) -> dict[str, Any]:
+    """What else used the CPU between two snapshots: the top processes that are not the run's."""
+    wall = max(1e-9, after["t"] - before["t"])
+    used = []
+    for pid, (name, cpu) in after["procs"].items():
+        prev = before["procs"].get(pid, (name, 0.0))[1]
+        if name not in ours and cpu - prev > 0.05 * wall:
+            used.append((cpu - prev, name))
+    used.sort(reverse=True)
+    dt_total = max(1e-9, after["total_s"] - before["total_s"])
+    return {
+        "others_top": [{"name": n, "cores": round(c / wall, 2)} for c, n in used[:4]],
+        "others_cores": round(sum(c for c, _ in used) / wall, 2),
+        "steal_pct": round(100.0 * (after["steal_s"] - before["steal_s"]) / dt_total, 2),
+    }
+
+
+def hogs(n: int) -> list[subprocess.Popen]:
+    """`n` busy loops, one per core: the 'both cores loaded' condition."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def node_timing(rep: dict[str, Any] | None) -> dict[str, Any] | None:
+    if not rep:
+        return None
+    lat = rep.get("tick_lateness_us") or {}
+    return {
+        "lateness_p50_us": lat.get("p50"),
+        "lateness_p99_us": lat.get("p99"),
+        "lateness_max_us": lat.get("max"),
+        "ticks": lat.get("count"),
+        "deadline_misses": rep.get("deadline_misses"),
+        "peak_rss_kb": rep.get("peak_rss_kb"),
+        "rt": rep.get("rt"),
+        "work_p99_us": (rep.get("tick_work_us") or {}).get("p99"),
+    }
+
+
+def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
+    seconds = 10 if quick else 60
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    conds = []
+    for loaded in (False, True):
+        for rt in (False, True):
+            name = f"{'loaded' if loaded else 'idle'}{'-rt' if rt else ''}"
+            log(f"3. real time, {seconds} s of NEDC, {name}")
+            h = hogs(cores) if loaded else []
+            try:
+                time.sleep(0.5 if loaded else 0)
+                load_before = loadavg()
+                extra = ["--realtime", "--set", f"duration={seconds}", "--bus", private_bus(10 + len(conds))]
+                if rt:
+                    extra.append("--rt")
+                snap = cpu_snapshot()
+                r = evsil_run("nedc", raw / f"rt-{name}", logs, extra, env)
+                others = other_load(snap, cpu_snapshot(), {"evsil", "evsil-plant", "evsil-ecu", "python3",
+                                                           Path(sys.executable).name})
+            finally:
+                stop(h)
+            conds.append({
+                "condition": name,
+                "loaded_by": f"{cores} busy loops (python while True)" if loaded else None,
+                "rt_requested": rt,
+                "loadavg_before": load_before,
+                "other_load": others,
+                "plant": node_timing(r["plant"]),
+                "vcu": node_timing(r["vcu"]),
+                "summary_pass": r["summary"]["pass"],
+                "log": str(raw / f"rt-{name}" / "bus.log"),
+            })
+    idle = next(c for c in conds if c["condition"] == "idle")
+    worst = lambda c, k: max((c[n] or {}).get(k) or 0 for n in ("plant", "vcu"))  # noqa: E731
+    rt_status = (idle["plant"] or {}).get("rt")
+    for c in conds:
+        if c["rt_requested"]:
+            rt_status = (c["plant"] or {}).get("rt")
+    return {
+        "command": f"evsil run nedc --realtime --set duration={seconds} [--rt] (plant, VCU and the recorder)",
+        "seconds": seconds,
+        "conditions": conds,
+        "rt_permitted": rt_status,
+        "targets_idle": f"p99 <= {TARGET_P99_US} us, max <= {TARGET_MAX_US} us, no deadline misses",
+        "targets_idle_met": {
+            c["condition"]: worst(c, "lateness_p99_us") <= TARGET_P99_US
+            and worst(c, "lateness_max_us") <= TARGET_MAX_US
+            and worst(c, "deadline_misses") == 0
+            for c in conds if c["condition"].startswith("idle")
+        },
+        "idle_worst_p99_us": worst(idle, "lateness_p99_us"),
+    }
+
+
+def dbc_signals(names: dict[str, tuple[str, str]]) -> dict[str, tuple[int, int, bool, float, float]]:
+    """Layouts of a few little-endian signals from dbc/evsil.dbc: (start, size, signed, factor, offset)."""
+    text = (ROOT / "dbc" / "evsil.dbc").read_text()
+    found: dict[str, tuple[int, int, bool, float, float]] = {}
+    msg = None
+    for line in text.splitlines():
+        m = re.match(r"BO_ (\d+) (\w+):", line)
+        if m:
+            msg = m.group(2)
+            continue
+        m = re.match(r"\s*SG_ (\w+) : (\d+)\|(\d+)@1([+-]) \(([^,]+),([^)]+)\)", line)
+        if m and msg:
+            for key, (mname, sname) in names.items():
+                if mname == msg and sname == m.group(1):
+                    found[key] = (int(m.group(2)), int(m.group(3)), m.group(4) == "-", float(m.group(5)),
+                                  float(m.group(6)))
+    missing = set(names) - set(found)
+    if missing:
+        raise BenchError(f"dbc/evsil.dbc: no little-endian signal for {sorted(missing)}")
+    return found
+
+
+def sig(data: bytes, layout: tuple[int, int, bool, float, float]) -> float:
+    start, size, signed, factor, offset = layout
+    raw = (int.from_bytes(data.ljust(8, b"\0"), "little") >> start) & ((1 << size) - 1)
+    if signed and raw & (1 << (size - 1)):
+        raw -= 1 << size
+    return raw * factor + offset
+
+
+def read_log(path: Path) -> list[tuple[int, int, bytes]]:
+    """(timestamp ns, CAN ID, data) of every data frame of a candump log."""
+    out = []
+    with path.open() as f:
+        for line in f:
+            parts = line.split()
+            if len(parts) < 3 or "#" not in parts[2]:
+                continue
+            ts = parts[0].strip("()")
+            sec, _, frac = ts.partition(".")
+            ident, _, data = parts[2].partition("#")
+            if data.startswith("R"):
+                continue
+            try:
+                out.append((int(sec) * 1_000_000_000 + int((frac + "000000000")[:9]), int(ident, 16),
+                            bytes.fromhex(data)))
+            except ValueError:
+                continue
+    return out
+
+
+def loop_latency(path: Path) -> dict[str, Any]:
+    """From a recorded log, for every `VCU_MotorCmd`: the plant's last `MCU_State` before it (tick k,
+    the state it answers) and the plant's first `MCU_State` after it (tick k', the tick that applies
+    it). Ticks from the `SIL_Tick` closing each plant tick; microseconds from the recorder's receive
+    timestamps (meaningful in real time only)."""
+    import bisect
+
+    lay = dbc_signals({
+        "tick": ("SIL_Tick", "TickIndex"),
+        "req": ("VCU_MotorCmd", "MotorTorqueReq"),
+        "torque": ("MCU_State", "MotorTorque"),
+    })
+    mcu_state, motor_cmd, sil_tick = 0x120, 0xA0, 0x700
+    frames = read_log(path)
+    # Plant ticks: (log position, time, reported torque) of MCU_State, and the index of its tick.
+    states: list[tuple[int, int, float]] = []
+    state_tick: list[int] = []
+    pending: tuple[int, int, float] | None = None
+    cmds: list[tuple[int, int, float]] = []
+    for i, (ts, ident, data) in enumerate(frames):
+        if ident == mcu_state:
+            pending = (i, ts, sig(data, lay["torque"]))
+        elif ident == sil_tick and pending is not None:
+            states.append(pending)
+            state_tick.append(int(sig(data, lay["tick"])))
+            pending = None
+        elif ident == motor_cmd:
+            cmds.append((i, ts, sig(data, lay["req"])))
+    positions = [p for p, _, _ in states]
+    ticks: list[int] = []
+    to_cmd: list[float] = []
+    to_apply: list[float] = []
+    total: list[float] = []
+    applied = 0
+    answered = set()
+    for cpos, cts, req in cmds:
+        j = bisect.bisect_right(positions, cpos)  # first state after the command
+        if j == 0 or j >= len(states):
+            continue
+        s = j - 1
+        answered.add(s)
+        ticks.append(state_tick[j] - state_tick[s])
+        to_cmd.append((cts - states[s][1]) / 1e3)
+        to_apply.append((states[j][1] - cts) / 1e3)
+        total.append((states[j][1] - states[s][1]) / 1e3)
+        # Applied as sent: the torque the plant reports in the applying tick is the request
+        # (within an LSB or two; the capability may clamp, standstill may zero it).
+        if abs(states[j][2] - req) <= 1.0:
+            applied += 1
+    hist: dict[str, int] = {}
+    for t in ticks:
+        hist[str(t)] = hist.get(str(t), 0) + 1
+
+    def st(xs: list[float]) -> dict[str, Any]:
+        return {"p50": pct(xs, 0.5), "p99": pct(xs, 0.99), "max": max(xs) if xs else None, "count": len(xs)}
+
+    return {
+        "log": str(path),
+        "commands": len(ticks),
+        "plant_ticks": len(states),
+        "plant_ticks_unanswered": max(0, len(states) - 1 - len(answered)),
+        "ticks_histogram": hist,
+        "ticks_max": max(ticks) if ticks else None,
+        "state_to_command_us": st(to_cmd),
+        "command_to_applying_tick_us": st(to_apply),
+        "state_to_applying_tick_us": st(total),
+        "commands_applied_as_sent_pct": 100.0 * applied / len(ticks) if ticks else None,
+    }
+
+
+def bench_latency(rt_result: dict[str, Any] | None, lockstep_dir: Path, raw: Path, logs: Path,
+                  env: dict[str, str]) -> dict[str, Any]:
+    log("4. loop latency from the logs")
+    out: dict[str, Any] = {"target": f"<= {TARGET_LATENCY_TICKS} ticks"}
+    if rt_result:
+        for c in rt_result["conditions"]:
+            if c["condition"] in ("idle", "idle-rt") and Path(c["log"]).exists():
+                out[f"realtime_{c['condition']}"] = loop_latency(Path(c["log"]))
+    else:
+        r = evsil_run("nedc", raw / "rt-latency", logs, ["--realtime", "--set", "duration=10", "--bus",
+                                                          private_bus(20)], env)
+        out["realtime_idle"] = loop_latency(raw / "rt-latency" / "bus.log")
+        del r
+    lock_log = lockstep_dir / "bus.log"
+    if lock_log.exists():
+        lk = loop_latency(lock_log)
+        out["lockstep_ticks"] = {"ticks_histogram": lk["ticks_histogram"], "ticks_max": lk["ticks_max"],
+                                 "commands_applied_as_sent_pct": lk["commands_applied_as_sent_pct"]}
+    maxima = [v["ticks_max"] for k, v in out.items() if isinstance(v, dict) and v.get("ticks_max") is not None]
+    out["target_met"] = bool(maxima) and max(maxima) <= TARGET_LATENCY_TICKS
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. Memory
+
+
+def growth(series: list[tuple[float, int]], warmup_s: float) -> dict[str, Any]:
+    after = [(t, kb) for t, kb in series if t >= warmup_s]
+    if len(after) < 3:
+        return {"samples": len(series), "note": "too few samples after warm-up"}
+    ts = [t for t, _ in after]
+    kbs = [kb for _, kb in after]
+    n = len(after)
+    mt, mk = sum(ts) / n, sum(kbs) / n
+    var = sum((t - mt) ** 2 for t in ts)
+    slope = sum((t - mt) * (k - mk) for t, k in after) / var if var else 0.0
+    return {
+        "samples": len(series),
+        "warmup_s": warmup_s,
+        "rss_kb_after_warmup": kbs[0],
+        "rss_kb_min": min(kbs),
+        "rss_kb_max": max(kbs),
+        "rss_kb_last": kbs[-1],
+        "growth_kb": kbs[-1] - kbs[0],
+        "slope_kb_per_min": slope * 60.0,
+        "no_growth": kbs[-1] - kbs[0] <= GROWTH_LIMIT_KB and max(kbs) - kbs[0] <= GROWTH_LIMIT_KB,
+    }
+
+
+def bench_memory(quick: bool, env: dict[str, str], raw: Path, logs: Path,
+                 others: dict[str, Any]) -> dict[str, Any]:
+    extra = ["--bus", private_bus(30)]
+    what = "range-cltc in lockstep (CLTC-P repeated until SOC_min)"
+    if quick:
+        extra += ["--set", "duration=3600"]
+        what = "range-cltc in lockstep, first 3600 s of driving (--quick)"
+    log(f"5. memory: {what}, RSS sampled every second")
+    out_dir = raw / "range-cltc"
+    r = evsil_run("range-cltc", out_dir, logs, extra, env, rss_series=True, timeout_s=4 * 3600)
+    s = r["summary"]
+    series = r["rss_series"]
+    wall = r["wall_s"]
+    warm = min(10.0, wall * 0.1)
+    res: dict[str, Any] = {
+        "command": r["cmd"],
+        "what": what,
+        "sim_time_s": s["sim_time_s"],
+        "wall_time_s": s["wall_time_s"],
+        "soc_end": s["soc_end"],
+        "nodes": {},
+    }
+    for name, node in (("evsil-plant", "plant"), ("evsil-ecu", "vcu")):
+        res["nodes"][name] = {
+            "peak_rss_kb_report": (r[node] or {}).get("peak_rss_kb"),
+            "rss": growth(series.get(name, []), warm),
+        }
+    rec = series.get("evsil", [])
+    res["recorder_evsil"] = {
+        "peak_rss_kb": max((kb for _, kb in rec), default=None),
+        "note": "the launcher holds the trace for the report: it grows with the run by design",
+    }
+    peaks = {}
+    for bench, data in others.items():
+        for run in (data or {}).get("runs", []) or []:
+            for pname, p in (run.get("processes") or {}).items():
+                peaks.setdefault(f"{bench}:{pname}", []).append(p.get("peak_rss_kb") or 0)
+        for c in (data or {}).get("conditions", []) or []:
+            for node in ("plant", "vcu"):
+                v = (c.get(node) or {}).get("peak_rss_kb")
+                if v:
+                    peaks.setdefault(f"{bench}:{node}", []).append(v)
+    res["peak_rss_kb_other_runs"] = {k: max(v) for k, v in peaks.items()}
+    node_peaks = [v["peak_rss_kb_report"] or 0 for v in res["nodes"].values()]
+    node_peaks += [v for k, v in res["peak_rss_kb_other_runs"].items()
+                   if k.endswith(("plant", "vcu", "evsil-plant", "evsil-ecu"))]
+    res["target"] = f"node peak RSS <= {TARGET_RSS_KB} kB, no growth (<= {GROWTH_LIMIT_KB} kB after warm-up)"
+    res["target_met"] = max(node_peaks, default=0) <= TARGET_RSS_KB and all(
+        v["rss"].get("no_growth") for v in res["nodes"].values())
+    # The log of a full range run is gigabytes: keep only the small files.
+    (out_dir / "bus.log").unlink(missing_ok=True)
+    (out_dir / "trace.csv").unlink(missing_ok=True)
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+# Markdown
+
+
+def f(v: Any, digits: int = 1, unit: str = "") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "**no**"
+    if isinstance(v, (int, float)):
+        return f"{v:,.{digits}f}{unit}"
+    return str(v)
+
+
+def markdown(res: dict[str, Any]) -> str:
+    m = res["machine"]
+    lines = [
+        "# evsil benchmarks",
+        "",
+        f"`scripts/bench.sh{' --quick' if res['quick'] else ''}` on {res['date_utc']} UTC, git {m.get('git', '?')}"
+        f"{' (uncommitted changes)' if m.get('git_dirty') else ''}.",
+        "",
+        f"Machine: {m.get('cpu_model', '?')}, {m.get('cpu_count')} cores ({m.get('cpu_affinity')} usable), "
+        f"{m.get('mem_total_mb', '?')} MB, Linux {m.get('kernel')}"
+        f"{', ' + m['virtualization'] if m.get('virtualization') else ''}; load average at the start "
+        f"{', '.join(f'{x:.2f}' for x in m.get('loadavg_1_5_15', []))}, at the end "
+        f"{', '.join(f'{x:.2f}' for x in res.get('loadavg_end', []))}. {m.get('rustc', '')}.",
+        "",
+    ]
+    e = res.get("engine")
+    if e:
+        ee, pp, fs = e["evsil_engine"], e["evsil_plant_only"], e.get("fastsim", {})
+        cmp_ = e.get("comparison", {})
+        lines += [
+            "## 1. In-process CLTC-P against FASTSim 3",
+            "",
+            f"Medians of {ee['repeat']} runs after a warm-up (`cargo bench -p evsil-tests --bench engine`, "
+            f"`bench/fastsim/fastsim_cltc.py`), one after the other in this run. FASTSim with "
+            f"RUST_LIB_BACKTRACE=0 (its README: error-value backtraces make `walk()` 12-15x slower); evsil "
+            f"with RUST_BACKTRACE={(e.get('rust_backtrace_env') or {}).get('RUST_BACKTRACE')}, which costs it "
+            f"nothing: its loop creates no error values.",
+            "",
+            "| | steps per simulated s | time per simulated s | time per step | CLTC-P (1800 s) |",
+            "|---|---|---|---|---|",
+            f"| evsil engine: plant + VCU + codecs + E2E + in-memory bus | {ee['steps_per_sim_second']} "
+            f"(RK4 steps per tick: {ee['rk4_steps_per_tick']}) | {f(ee['us_per_sim_second_median'], 1, ' us')} | "
+            f"{f(ee['ns_per_tick_median'] / 1e3, 2, ' us')} | {f(ee['wall_ms']['median'], 1, ' ms')} |",
+            f"| evsil plant alone (`Plant::step`) | {ee['steps_per_sim_second']} | "
+            f"{f(pp['us_per_sim_second_median'], 1, ' us')} | {f(pp['ns_per_step_median'] / 1e3, 3, ' us')} | "
+            f"{f(pp['wall_ms']['median'], 1, ' ms')} |",
+        ]
+        if fs.get("version"):
+            lines.append(
+                f"| FASTSim {fs['version']} `walk()`, {fs['vehicle']} | {round(1 / fs['step_s'])} | "
+                f"{f(fs['us_per_sim_second_median'], 2, ' us')} (no history: "
+                f"{f(fs.get('no_history_us_per_sim_second_median'), 2, ' us')}) | "
+                f"{f(fs['us_per_step_median'], 2, ' us')} | {f(fs['walk_ms']['median'], 2, ' ms')} |")
+        lines.append("")
+        if cmp_:
+            lines += [
+                f"Per simulated second FASTSim is {f(1 / cmp_['fastsim_over_evsil_engine_per_sim_second'], 0)}x "
+                f"faster than the whole evsil engine and {f(1 / cmp_['fastsim_over_evsil_plant_per_sim_second'], 0)}x "
+                f"faster than evsil's plant alone; per step, evsil's tick (plant, VCU, "
+                f"{f(ee['frames_per_tick'], 0)} frames) costs "
+                f"{f(1 / cmp_['fastsim_step_over_evsil_tick'], 2)}x a FASTSim step and evsil's plant step "
+                f"{f(1 / cmp_['fastsim_step_over_evsil_plant_step'], 2)}x. Target ({cmp_['target']}): "
+                f"{f(cmp_['target_met'])}; short by {f(cmp_['short_by_factor'], 0)}x.",
+                "",
+            ]
+        rm = e["evsil_run_mem"]
+        lines += [
+            f"The whole `{rm['command']}` (engine, bus.log of 1.8 million frames, trace, summary, plots): "
+            f"{f(rm['process_wall_s_median'], 2, ' s')} (engine and log {f(rm['engine_and_log_s_median'], 2, ' s')}).",
+            "",
+        ]
+        prof = e.get("profile") or {}
+        if prof.get("parts_pct"):
+            lines += [f"Where the engine's time goes ({prof['tool']}):", "", "| part | share |", "|---|---|"]
+            for k, v in sorted(prof["parts_pct"].items(), key=lambda kv: -kv[1]):
+                lines.append(f"| {k} | {v:.1f} % |")
+            lines.append("")
+    lk = res.get("lockstep")
+    if lk:
+        lines += [
+            "## 2. Lockstep over the UDP bus",
+            "",
+            f"`{lk['command']}`, {len(lk['runs'])} run(s): CLTC-P in {f(lk['wall_time_s_median'], 2, ' s')} "
+            f"(median; min {f(lk['wall_time_s_min'], 2, ' s')}) = {f(lk['realtime_factor_median'], 0)}x real time. "
+            f"Target ({lk['target']}): {f(lk['target_met'])}.",
+            "",
+        ]
+        if lk["runs"]:
+            r0 = lk["runs"][0]
+            lines += ["| process | CPU (s) | voluntary switches per tick | involuntary per tick | peak RSS |",
+                      "|---|---|---|---|---|"]
+            for name, p in r0["processes"].items():
+                lines.append(f"| {name} | {f(p['cpu_s'], 2)} | {f(p['voluntary_cs_per_tick'], 2)} | "
+                             f"{f(p['involuntary_cs_per_tick'], 2)} | {f(p['peak_rss_kb'], 0, ' kB')} |")
+            lines.append("")
+        pair = lk.get("nodes_without_recorder")
+        if pair:
+            lines += [f"The two nodes alone (no recorder, no log): {f(pair['wall_s'], 2, ' s')} "
+                      f"({f(pair['realtime_factor'], 0)}x real time).", ""]
+        sc = lk.get("syscalls")
+        if sc:
+            lines += [f"System calls per tick, plant + VCU + recorder (`strace -c -f`, {sc['ticks']} ticks): " +
+                      ", ".join(f"{k} {v['per_tick']}" for k, v in sc["per_tick"].items()) + ".", ""]
+    rt = res.get("realtime")
+    if rt:
+        lines += [
+            f"## 3. Real time: {rt['seconds']} s of NEDC",
+            "",
+            f"`{rt['command']}`. Tick lateness against the ideal 10 ms grid, from each process's exit report.",
+            "",
+            "| condition | node | p50 | p99 | max | deadline misses | SCHED_FIFO / mlockall |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for c in rt["conditions"]:
+            for node in ("plant", "vcu"):
+                t = c[node] or {}
+                rts = t.get("rt") or {}
+                got = f"{'yes' if rts.get('sched_fifo') else 'no'} / {'yes' if rts.get('mlockall') else 'no'}" \
+                    if c["rt_requested"] else "-"
+                lines.append(f"| {c['condition']} | {node} | {f(t.get('lateness_p50_us'), 0, ' us')} | "
+                             f"{f(t.get('lateness_p99_us'), 0, ' us')} | {f(t.get('lateness_max_us'), 0, ' us')} | "
+                             f"{f(t.get('deadline_misses'), 0)} | {got} |")
+        lines += ["", "Other work on the machine during each run (not ours): " + "; ".join(
+            f"{c['condition']}: {c['other_load']['others_cores']} cores"
+            + (" (" + ", ".join(f"{o['name']} {o['cores']}" for o in c["other_load"]["others_top"]) + ")"
+               if c["other_load"]["others_top"] else "")
+            + f", steal {c['other_load']['steal_pct']} %"
+            for c in rt["conditions"]) + ".", ""]
+        lines += [f"Targets idle ({rt['targets_idle']}): " +
+                  ", ".join(f"{k} {f(v)}" for k, v in rt["targets_idle_met"].items()) + ".", ""]
+        perm = rt.get("rt_permitted") or {}
+        if perm:
+            lines += [f"--rt on this machine: SCHED_FIFO {'granted' if perm.get('sched_fifo') else 'refused'}, "
+                      f"mlockall {'granted' if perm.get('mlockall') else 'refused'}"
+                      f"{' (' + perm['note'] + ')' if perm.get('note') else ''}.", ""]
+    la = res.get("latency")
+    if la:
+        lines += ["## 4. Loop latency", "",
+                  "Plant `MCU_State` of tick k -> the VCU's `VCU_MotorCmd` after it -> the first plant tick after "
+                  "that command (the one that applies it), from the recorded logs (receive timestamps).", "",
+                  "| run | ticks | state -> command (p50 / p99) | command -> applying tick (p50 / p99) | "
+                  "state -> applying tick (p50 / p99 / max) | applied as sent |",
+                  "|---|---|---|---|---|---|"]
+        for k, v in la.items():
+            if not isinstance(v, dict) or "ticks_histogram" not in v:
+                continue
+            if "state_to_command_us" in v:
+                a, b, c = v["state_to_command_us"], v["command_to_applying_tick_us"], v["state_to_applying_tick_us"]
+                lines.append(f"| {k} | {v['ticks_histogram']} | {f(a['p50'], 0)} / {f(a['p99'], 0)} us | "
+                             f"{f(b['p50'], 0)} / {f(b['p99'], 0)} us | {f(c['p50'], 0)} / {f(c['p99'], 0)} / "
+                             f"{f(c['max'], 0)} us | {f(v['commands_applied_as_sent_pct'], 1, ' %')} |")
+            else:
+                lines.append(f"| {k} | {v['ticks_histogram']} | - | - | - | "
+                             f"{f(v['commands_applied_as_sent_pct'], 1, ' %')} |")
+        lines += ["", f"Target ({la['target']}): {f(la['target_met'])}.", ""]
+    me = res.get("memory")
+    if me:
+        lines += ["## 5. Memory", "", f"`{me['command']}`: {me['what']}; {f(me['sim_time_s'], 0)} s simulated in "
+                  f"{f(me['wall_time_s'], 1)} s, SOC at the end {f(me['soc_end'], 1, ' %')}. RSS from /proc every second.",
+                  "", "| process | peak RSS (report) | RSS after warm-up | max | last | growth | slope |",
+                  "|---|---|---|---|---|---|---|"]
+        for name, v in me["nodes"].items():
+            g = v["rss"]
+            lines.append(f"| {name} | {f(v['peak_rss_kb_report'], 0, ' kB')} | "
+                         f"{f(g.get('rss_kb_after_warmup'), 0, ' kB')} | {f(g.get('rss_kb_max'), 0, ' kB')} | "
+                         f"{f(g.get('rss_kb_last'), 0, ' kB')} | {f(g.get('growth_kb'), 0, ' kB')} | "
+                         f"{f(g.get('slope_kb_per_min'), 1, ' kB/min')} |")
+        lines += ["", f"The launcher (recorder and report, `evsil`): peak {f(me['recorder_evsil']['peak_rss_kb'], 0, ' kB')}"
+                  f" ({me['recorder_evsil']['note']}).", ""]
+        if me.get("peak_rss_kb_other_runs"):
+            lines += ["Peak RSS in the other benchmarks: " + ", ".join(
+                f"{k} {v:,} kB" for k, v in sorted(me["peak_rss_kb_other_runs"].items())) + ".", ""]
+        lines += [f"Target ({me['target']}): {f(me['target_met'])}.", ""]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions, 10 s real-time runs, 1 h of range")
+    ap.add_argument("--only", default=",".join(BENCHES), help=f"comma-separated subset of {','.join(BENCHES)}")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench", help="where results.json/.md go (default bench/)")
+    ap.add_argument("--raw", type=Path, default=None, help="raw data and run directories (default OUT/out)")
+    args = ap.parse_args(argv)
+    only = [b.strip() for b in args.only.split(",") if b.strip()]
+    bad = [b for b in only if b not in BENCHES]
+    if bad:
+        ap.error(f"--only: unknown benchmark(s) {bad}; choose from {', '.join(BENCHES)}")
+    for exe in (EVSIL, PLANT, ECU):
+        if not exe.exists():
+            print(f"bench: {exe} not found: run `cargo build --release` first (scripts/bench.sh does)",
+                  file=sys.stderr)
+            return 2
+    raw = args.raw or (args.out / "out")
+    logs = raw / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    env = env_with_cycles()
+    started = time.time()
+    res: dict[str, Any] = {
+        "quick": args.quick,
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime(started)),
+        "machine": machine(),
+        "env": {"EVSIL_CYCLE_PATH": env["EVSIL_CYCLE_PATH"], "RUST_BACKTRACE": env.get("RUST_BACKTRACE"),
+                "RUST_LIB_BACKTRACE": env.get("RUST_LIB_BACKTRACE")},
+    }
+    errors: dict[str, str] = {}
+
+    def attempt(name: str, fn: Any) -> None:
+        if name not in only:
+            return
+        try:
+            res[name] = fn()
+        except BenchError as e:
+            errors[name] = str(e)
+            log(f"{name} FAILED: {e}")
+
+    attempt("engine", lambda: bench_engine(args.quick, env, raw, logs))
+    attempt("lockstep", lambda: bench_lockstep(args.quick, env, raw, logs))
+    attempt("realtime", lambda: bench_realtime(args.quick, env, raw, logs))
+    attempt("latency", lambda: bench_latency(res.get("realtime"), raw / "lockstep-0", raw, logs, env))
+    attempt("memory", lambda: bench_memory(args.quick, env, raw, logs,
+                                           {k: res.get(k) for k in ("lockstep", "realtime")}))
+    res["errors"] = errors
+    res["loadavg_end"] = loadavg()
+    res["bench_wall_s"] = time.time() - started
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
+    (args.out / "results.md").write_text(markdown(res) + "\n")
+    log(f"wrote {args.out / 'results.json'} and {args.out / 'results.md'} in {res['bench_wall_s']:.0f} s")
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
