@@ -18,7 +18,7 @@ fn plant_step(c: &mut Criterion) {
     plant.set_speed(20.0);
     let u = PlantInputs { motor_torque_cmd_nm: 60.0, brake_torque_req_nm: 0.0 };
     let mut now = Duration::ZERO;
-    c.bench_function("Plant::step (10 ms, 10 RK4 sub-steps)", |b| {
+    c.bench_function("Plant::step (10 ms tick, default SubStep)", |b| {
         b.iter(|| {
             let out = plant.step(now, TICK, black_box(&u));
             now += TICK;
