@@ -2,7 +2,7 @@
 on python-can's ``socketcan`` interface: its recorders, watchers, reactions and requirement figures.
 
 * drop: the gateway between vcan0 (VCU) and vcan1 (plant) stops forwarding MCU_State for 0.3 s.
-  Forwarding is the kernel's (can-gw, see kernelgw.py: the Python gateway cannot keep up under
+  Forwarding is the kernel's (can-gw, see vmbench.py: the Python gateway cannot keep up under
   emulation). Requirement: the VCU requests zero torque, and reports SAFE, within 40 ms of the
   last valid MCU_State it got; only the MCU timeout flag is set.
 * spoof with invalid E2E: forged VCU_MotorCmd (250 Nm, wrong CRC) on the plant's bus after each
@@ -11,7 +11,9 @@ on python-can's ``socketcan`` interface: its recorders, watchers, reactions and 
 * freeze: the plant stopped (SIGSTOP) for 0.3 s, both nodes on vcan0. Requirement: the VCU requests
   zero torque and reports SAFE within 40 ms of the last valid plant frame.
 
-Reaction times are differences of kernel receive times in one recorder's log. A run where the
+The nodes run with ``RUST_LOG=error`` (see NODE_LOG: the VCU's warning in its reacting tick
+costs milliseconds under emulation). Reaction times are differences of kernel receive times in
+one recorder's log. A run where the
 reacting node was off its 10 ms grid is a platform stall (the harness's ``PlatformStall``) and is
 repeated; when every attempt stalls the requirement is reported NOT VERIFIED (vmlib.not_verified).
 """
@@ -34,20 +36,37 @@ ATTEMPTS = 3
 BENCH_S = 120.0
 
 
+#: The nodes' log level in these scenarios. At the default (warn) the VCU logs "VCU enters SAFE"
+#: inside the very tick that reacts, before that tick's frames are sent; under emulation that
+#: formatting and write took 5 to 20 ms (tick work max 10-20 ms against a p50 of 0.5 ms), so the
+#: reaction frame itself left late and every attempt was a platform stall. The limit is the same.
+NODE_LOG = "error"
+
+
 @pytest.fixture(scope="module")
 def harness(vcan):
     """The harness on SocketCAN (imports python-can and cantools: seconds under emulation)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("RUST_LOG", NODE_LOG)
+    try:
+        yield _harness()
+    finally:
+        mp.undo()
+
+
+def _harness():
     from evsil_harness import CRUISE_AFTER_S, Bench, Log, measure, reactions
 
-    from kernelgw import KernelGatewayBench, dropped_frames, forwarded_counts, forwarding_delays_ms
+    from vmbench import VmBench, dropped_frames, forwarded_counts, forwarding_delays_ms
 
     class H:
         pass
 
     h = H()
     h.CRUISE_AFTER_S, h.Bench, h.Log, h.measure, h.reactions = CRUISE_AFTER_S, Bench, Log, measure, reactions
-    h.KernelGatewayBench, h.dropped_frames, h.forwarded_counts = KernelGatewayBench, dropped_frames, forwarded_counts
+    h.VmBench, h.dropped_frames, h.forwarded_counts = VmBench, dropped_frames, forwarded_counts
     h.forwarding_delays_ms = forwarding_delays_ms
+    figure("fault subset", "node log level (RUST_LOG)", NODE_LOG)
     return h
 
 
@@ -98,8 +117,9 @@ def dropped(harness, tmp_path_factory):
     def drive(b):
         _cruise(h, b)
         rule = b.gateway.drop(source="plant", ids=["MCU_State"], duration=FAULT_S)
-        b.expect("VCU_Status", {"VcuState": "SAFE"}, timeout=3)
-        b.expect("VCU_Status", {"VcuState": "DEGRADED"}, timeout=5)
+        # SAFE, then DEGRADED 10 valid cycles after the frames return: read from the logs afterwards
+        # (a watcher could miss a state that lasts some cycles when the emulated CPU is busy).
+        time.sleep(FAULT_S + 2.0)
         return {"rule": b.gateway.rule(rule)}
 
     def analyze(b, info):
@@ -111,7 +131,7 @@ def dropped(harness, tmp_path_factory):
         return {"r": r, "rule": rule, "gone": gone, "unexplained": unexplained, "counts": h.forwarded_counts(b),
                 "delay_ms": h.forwarding_delays_ms(b), "health": b.check_health(), "vcu": b.report("vcu")}
 
-    return attempts(h, tmp_path_factory, "drop-mcu-state", lambda d: h.KernelGatewayBench(d, duration=BENCH_S), drive, analyze)
+    return attempts(h, tmp_path_factory, "drop-mcu-state", lambda d: h.VmBench(d, duration=BENCH_S), drive, analyze)
 
 
 def test_gateway_drop_removes_exactly_the_rule_window(dropped):
@@ -191,7 +211,7 @@ def spoofed(harness, tmp_path_factory):
                 "unexpected": unexpected, "on_vcu_bus": on_vcu_bus, "plant": b.report("plant"),
                 "health": b.check_health()}
 
-    return attempts(h, tmp_path_factory, "spoof-invalid", lambda d: h.KernelGatewayBench(d, duration=BENCH_S), drive, analyze)
+    return attempts(h, tmp_path_factory, "spoof-invalid", lambda d: h.VmBench(d, duration=BENCH_S), drive, analyze)
 
 
 def test_spoof_with_invalid_e2e_is_rejected_and_counted(spoofed, harness):
@@ -230,7 +250,7 @@ def frozen(harness, tmp_path_factory):
     def drive(b):
         _cruise(h, b)
         t, _ = b.freeze("plant", FAULT_S)
-        b.expect("VCU_Status", {"VcuState": "DEGRADED"}, timeout=5)
+        time.sleep(2.0)
         return {"t": t}
 
     def analyze(b, info):
@@ -239,7 +259,7 @@ def frozen(harness, tmp_path_factory):
         return {"r": r, "health": b.check_health(), "vcu": b.report("vcu")}
 
     return attempts(h, tmp_path_factory, "freeze-plant",
-                    lambda d: h.Bench(d, topology="direct", transport="socketcan", duration=BENCH_S), drive, analyze)
+                    lambda d: h.VmBench(d, topology="direct", duration=BENCH_S), drive, analyze)
 
 
 def test_freeze_of_the_plant_vcu_safe_within_40ms(frozen, harness):

@@ -1,4 +1,4 @@
-"""The gateway topology with the kernel's CAN gateway (can-gw) forwarding between vcan0 and vcan1.
+"""The harness's bench for the VM: the gateway topology on vcan0/vcan1 with the kernel's CAN gateway (can-gw).
 
     evsil-ecu  <->  vcan0  <-- can-gw rules, one per ID -->  vcan1  <->  evsil-plant
 
@@ -142,18 +142,28 @@ class KernelGateway:
         subprocess.run(["cangw", "-F"], capture_output=True, timeout=30)
 
 
-class KernelGatewayBench(Bench):
-    """:class:`~evsil_harness.bench.Bench` in the gateway topology on vcan0/vcan1, forwarding by can-gw.
+#: What the tests wait for on the watchers (wait_cruise: VCU_Status DRIVE, ESC_State speed).
+WATCHED = ("VCU_Status", "ESC_State")
 
-    Everything else is the harness's: recorders first, the test's python-can buses and watchers,
-    both nodes on one start instant, the same stop order and health checks.
+
+class VmBench(Bench):
+    """:class:`~evsil_harness.bench.Bench` on vcan0/vcan1 for the VM, with two differences:
+
+    * the gateway topology forwards by can-gw (:class:`KernelGateway`), not by the Python gateway;
+    * the test's watchers get only the messages the tests wait for (:data:`WATCHED`), by kernel
+      filter (python-can ``can_filters``): a watcher reading every frame in Python falls behind
+      under emulation (measured: 20 of ~300 VCU_Status frames in 3 s), loses frames to its
+      socket buffer, and takes CPU from the nodes.
+
+    Everything else is the harness's: recorders first (every frame, kernel time stamps), both
+    nodes on one start instant, the same stop order and health checks.
     """
 
-    def __init__(self, workdir, **kw):
-        super().__init__(workdir, topology="gateway", transport="socketcan", **kw)
+    def __init__(self, workdir, topology: str = "gateway", **kw):
+        super().__init__(workdir, topology=topology, transport="socketcan", **kw)
         self.kgw: KernelGateway | None = None
 
-    def start(self) -> "KernelGatewayBench":
+    def start(self) -> "VmBench":
         if self.started:
             return self
         self.started = True
@@ -168,11 +178,14 @@ class KernelGatewayBench(Bench):
                 self.recorders[side] = rec.start()
             for rec in self.recorders.values():
                 rec.wait_for_line("listening on", 20)
-            self.kgw = KernelGateway(self.db, self.workdir / "cangw-events.jsonl")
-            self.kgw.start()
-            self.gateway = self.kgw
+            if self.topology == "gateway":
+                self.kgw = KernelGateway(self.db, self.workdir / "cangw-events.jsonl")
+                self.kgw.start()
+                self.gateway = self.kgw
+            filters = [{"can_id": self.db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
+                       for n in WATCHED]
             for side in self.bus_names:
-                self.buses[side] = open_bus(self.urls[side])
+                self.buses[side] = open_bus(self.urls[side], can_filters=filters)
                 self.watchers[side] = Watcher(self.buses[side], self.db, name=side)
             self.start_at_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC) + int(self.start_delay_s * 1e9)
             self.t0 = time.time() + (self.start_at_ns - time.clock_gettime_ns(time.CLOCK_MONOTONIC)) / 1e9
@@ -245,4 +258,4 @@ def forwarded_counts(b: Bench) -> dict[str, tuple[int, int]]:
     return out
 
 
-__all__ = ["KernelGateway", "KernelGatewayBench", "dropped_frames", "forwarded_counts", "forwarding_delays_ms"]
+__all__ = ["KernelGateway", "VmBench", "dropped_frames", "forwarded_counts", "forwarding_delays_ms"]
