@@ -106,23 +106,33 @@ fn nibble(c: u8) -> Option<u8> {
 }
 
 fn parse_timestamp(tok: &str) -> Result<Timestamp, LineError> {
-    let inner = tok.strip_prefix('(').and_then(|t| t.strip_suffix(')')).ok_or_else(|| {
-        LineError::Malformed(format!("{tok:?} is not a timestamp like (1436509052.249713)"))
-    })?;
-    let (secs, frac) = inner.split_once('.').unwrap_or((inner, ""));
     let bad = || LineError::Malformed(format!("{tok:?} is not a timestamp like (1436509052.249713)"));
-    if secs.is_empty()
-        || !secs.bytes().all(|b| b.is_ascii_digit())
-        || !frac.bytes().all(|b| b.is_ascii_digit())
-    {
+    let inner = match tok.as_bytes() {
+        [b'(', inner @ .., b')'] => inner,
+        _ => return Err(bad()),
+    };
+    // One pass: seconds (at least one digit, no overflow), then an optional
+    // '.' and fraction digits, of which the first 9 give nanoseconds.
+    let mut s: u64 = 0;
+    let mut i = 0;
+    while let Some(&c) = inner.get(i).filter(|c| c.is_ascii_digit()) {
+        s = s.checked_mul(10).and_then(|s| s.checked_add(u64::from(c - b'0'))).ok_or_else(bad)?;
+        i += 1;
+    }
+    if i == 0 {
         return Err(bad());
     }
-    let s: u64 = secs.parse().map_err(|_| bad())?;
-    // Nanoseconds from up to 9 fraction digits; further digits are below 1 ns.
+    let frac = match inner.get(i) {
+        None => &[][..],
+        Some(b'.') => inner.get(i + 1..).unwrap_or(&[]),
+        Some(_) => return Err(bad()),
+    };
+    if !frac.iter().all(u8::is_ascii_digit) {
+        return Err(bad());
+    }
     let mut ns: u64 = 0;
-    for i in 0..9 {
-        let d = frac.as_bytes().get(i).map(|b| u64::from(b - b'0')).unwrap_or(0);
-        ns = ns * 10 + d;
+    for k in 0..9 {
+        ns = ns * 10 + frac.get(k).map_or(0, |b| u64::from(b - b'0'));
     }
     s.checked_mul(1_000_000_000).and_then(|x| x.checked_add(ns)).map(Timestamp).ok_or_else(bad)
 }
@@ -303,6 +313,22 @@ impl<R: BufRead> Reader<R> {
     }
 }
 
+impl<R: BufRead> Reader<R> {
+    /// One line's text as a record, `None` for a blank line.
+    fn record(line: u64, bytes: &[u8]) -> Option<Result<LogRecord, LogError>> {
+        let text = match std::str::from_utf8(bytes) {
+            Ok(t) => t.strip_suffix('\r').unwrap_or(t),
+            Err(_) => return Some(Err(LogError::Line { line, reason: "not UTF-8 text".into() })),
+        };
+        match parse_line(text) {
+            Ok(None) => None,
+            Ok(Some(r)) => Some(Ok(r)),
+            Err(LineError::CanFd) => Some(Err(LogError::Unsupported { line, what: "CAN FD" })),
+            Err(LineError::Malformed(reason)) => Some(Err(LogError::Line { line, reason })),
+        }
+    }
+}
+
 impl<R: BufRead> Iterator for Reader<R> {
     type Item = Result<LogRecord, LogError>;
 
@@ -310,6 +336,19 @@ impl<R: BufRead> Iterator for Reader<R> {
         loop {
             if self.done {
                 return None;
+            }
+            // Fast path: a whole line already in the reader's buffer is parsed
+            // where it is (no copy); anything else goes the careful way.
+            if let Ok(avail) = self.inner.fill_buf() {
+                if let Some(i) = avail.iter().take(MAX_LINE + 1).position(|&b| b == b'\n') {
+                    self.line_no += 1;
+                    let item = Self::record(self.line_no, avail.get(..i).unwrap_or(&[]));
+                    self.inner.consume(i + 1);
+                    match item {
+                        Some(r) => return Some(r),
+                        None => continue,
+                    }
+                }
             }
             let mut too_long = false;
             match self.next_line(&mut too_long) {
@@ -328,15 +367,8 @@ impl<R: BufRead> Iterator for Reader<R> {
             if too_long {
                 return Some(Err(LogError::Line { line, reason: format!("longer than {MAX_LINE} bytes") }));
             }
-            let text = match std::str::from_utf8(&self.buf) {
-                Ok(t) => t.strip_suffix('\r').unwrap_or(t),
-                Err(_) => return Some(Err(LogError::Line { line, reason: "not UTF-8 text".into() })),
-            };
-            match parse_line(text) {
-                Ok(None) => continue,
-                Ok(Some(r)) => return Some(Ok(r)),
-                Err(LineError::CanFd) => return Some(Err(LogError::Unsupported { line, what: "CAN FD" })),
-                Err(LineError::Malformed(reason)) => return Some(Err(LogError::Line { line, reason })),
+            if let Some(r) = Self::record(line, &self.buf) {
+                return Some(r);
             }
         }
     }
@@ -498,6 +530,67 @@ impl<W: Write> Drop for Writer<W> {
 mod tests {
     use super::*;
     use crate::FrameError;
+
+    /// The timestamp parser as it was first written (several passes), to
+    /// check the one-pass parser against.
+    fn reference_timestamp(tok: &str) -> Option<Timestamp> {
+        let inner = tok.strip_prefix('(').and_then(|t| t.strip_suffix(')'))?;
+        let (secs, frac) = inner.split_once('.').unwrap_or((inner, ""));
+        if secs.is_empty()
+            || !secs.bytes().all(|b| b.is_ascii_digit())
+            || !frac.bytes().all(|b| b.is_ascii_digit())
+        {
+            return None;
+        }
+        let s: u64 = secs.parse().ok()?;
+        let mut ns: u64 = 0;
+        for i in 0..9 {
+            ns = ns * 10 + frac.as_bytes().get(i).map(|b| u64::from(b - b'0')).unwrap_or(0);
+        }
+        s.checked_mul(1_000_000_000).and_then(|x| x.checked_add(ns)).map(Timestamp)
+    }
+
+    #[test]
+    fn one_pass_timestamps_agree_with_the_reference() {
+        let fixed = [
+            "(1436509052.249713)",
+            "(0.0)",
+            "(12)",
+            "(12.)",
+            "(.5)",
+            "()",
+            "(",
+            ")",
+            "(1.2.3)",
+            "(+1.0)",
+            "(18446744073.709551615)",
+            "(18446744074.0)",
+            "(99999999999999999999.1)",
+            "(1.1234567891234)",
+            "(1436509052,249713)",
+            "1436509052.249713)",
+            "(1436509052.249713",
+            "(١.0)",
+            "(1e5)",
+        ];
+        for t in fixed {
+            assert_eq!(parse_timestamp(t).ok(), reference_timestamp(t), "{t:?}");
+        }
+        let alphabet = b"0123456789.()+-e ";
+        let mut seed = 0xDEAD_BEEF_CAFE_F00Du64;
+        for _ in 0..100_000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let len = (seed % 24) as usize;
+            let mut t: String =
+                (0..len).map(|k| alphabet[((seed >> (k * 2 % 60)) % 17) as usize] as char).collect();
+            if seed % 3 == 0 {
+                t = format!("({})", t.trim_matches(|c| c == '(' || c == ')'));
+            }
+            assert_eq!(parse_timestamp(&t).ok(), reference_timestamp(&t), "{t:?}");
+        }
+    }
 
     #[test]
     fn fast_line_format_is_the_display_format_byte_for_byte() {
