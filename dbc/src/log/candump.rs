@@ -585,7 +585,7 @@ mod tests {
             let len = (seed % 24) as usize;
             let mut t: String =
                 (0..len).map(|k| alphabet[((seed >> (k * 2 % 60)) % 17) as usize] as char).collect();
-            if seed % 3 == 0 {
+            if seed.is_multiple_of(3) {
                 t = format!("({})", t.trim_matches(|c| c == '(' || c == ')'));
             }
             assert_eq!(parse_timestamp(&t).ok(), reference_timestamp(&t), "{t:?}");
