@@ -182,6 +182,12 @@ n = {}
 for r in d["results"]:
     n[r["outcome"]] = n.get(r["outcome"], 0) + 1
 print(", ".join(f"{v} {k}" for k, v in sorted(n.items())))
+per = {}
+for r in d["results"]:
+    f = r["test"].split("::")[0].rsplit("/", 1)[-1]
+    per[f] = per.get(f, 0.0) + r["seconds"]
+for f, sec in per.items():
+    print(f"        {f:24} {sec:6.1f} s")
 for s in d["not_verified"]:
     print("        NOT VERIFIED: " + s[:400])
 ' "$out/suite.json")

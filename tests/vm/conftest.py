@@ -31,6 +31,7 @@ for p in (_HERE, _HERE.parent / "python"):  # vmlib; the harness (evsil_harness)
 import vmlib  # noqa: E402
 
 _RESULTS: list[dict] = []
+_BY_ID: dict[str, dict] = {}
 _T0 = time.monotonic()
 
 
@@ -49,39 +50,8 @@ def vcan():
             pytest.fail(msg + " (EVSIL_VM=1: the VM always has them)")
         pytest.skip(msg)
     _flush_cangw()
-    _softirq_threads_first()
     yield
     _flush_cangw()
-
-
-#: SCHED_FIFO priority of the guest's ksoftirqd threads: above the bench's (nodes 40, their tick
-#: threads 50 with --rt, gateway 35, recorders 30).
-SOFTIRQ_PRIO = 55
-
-
-def _softirq_threads_first() -> None:
-    """In the VM only: frame delivery before the bench's real-time processes.
-
-    vcan (and can-gw) deliver frames in softirq context. Under emulation the kernel soon hands
-    that work to its ksoftirqd threads, which are SCHED_OTHER, and the bench's SCHED_FIFO
-    processes then starve them: frames reach the sockets 10 to 35 ms after the kernel stamped
-    them (measured on can-gw forwarding), so logs look punctual while the nodes see frames late.
-    A real-time Linux host gives these threads a real-time priority too.
-    """
-    if not vmlib.IN_VM:
-        return
-    for comm in pathlib.Path("/proc").glob("[0-9]*/comm"):
-        try:
-            if comm.read_text().startswith("ksoftirqd/"):
-                subprocess.run(["chrt", "-f", "-p", str(SOFTIRQ_PRIO), comm.parent.name], capture_output=True,
-                               timeout=10)
-        except OSError:
-            continue
-
-
-def _flush_cangw() -> None:
-    if vmlib.IN_VM:  # never touch a host's own gateway rules
-        subprocess.run(["cangw", "-F"], capture_output=True, timeout=30)
 
 
 @pytest.fixture(scope="session")
@@ -96,19 +66,28 @@ def evsil(vcan) -> pathlib.Path:
 
 
 def pytest_runtest_logreport(report):
-    if report.when == "call" or (report.when == "setup" and report.outcome != "passed"):
+    """One entry per test: its outcome, and its time with its share of fixture set-up (the scenarios
+    run in module fixtures, so their time shows up on the first test that needs them)."""
+    r = _BY_ID.get(report.nodeid)
+    if r is None:
+        r = _BY_ID[report.nodeid] = {"test": report.nodeid, "outcome": "passed", "seconds": 0.0, "reason": ""}
+        _RESULTS.append(r)
+    r["seconds"] = round(r["seconds"] + report.duration, 2)
+    if report.when == "call" or report.outcome != "passed":
+        if r["outcome"] not in ("passed",) and report.when == "teardown":
+            return
         outcome = report.outcome
         if hasattr(report, "wasxfail"):
             outcome = "xfailed" if report.skipped else "xpassed"
-        reason = ""
+        elif report.failed and report.when != "call":
+            outcome = "error"
+        r["outcome"] = outcome
         if report.outcome == "skipped" and isinstance(report.longrepr, tuple):
-            reason = str(report.longrepr[2])
+            r["reason"] = str(report.longrepr[2])
         elif hasattr(report, "wasxfail"):
-            reason = str(report.wasxfail)
+            r["reason"] = str(report.wasxfail)
         elif report.failed:
-            reason = str(report.longrepr).strip().splitlines()[-1][:300] if report.longrepr else ""
-        _RESULTS.append({"test": report.nodeid, "outcome": outcome, "when": report.when,
-                         "seconds": round(report.duration, 2), "reason": reason})
+            r["reason"] = str(report.longrepr).strip().splitlines()[-1][:300] if report.longrepr else ""
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
