@@ -171,7 +171,9 @@ if want suite; then
     # One process for the whole suite: importing python-can and cantools costs seconds here.
     EVSIL_VM_RESULTS=$out/suite.json part suite 600 "$py" -m pytest -q -rfEsxX -p no:cacheprovider \
       --basetemp="$work/pytest" tests/vm "$@"
-    cp -a "$work/pytest" "$out/pytest" 2>/dev/null || echo "ci.sh: could not copy the run folders to $out/pytest"
+    if [ -d "$work/pytest" ] && ! cp -a "$work/pytest" "$out/pytest"; then
+      echo "ci.sh: could not copy the run folders to $out/pytest"
+    fi
     rm -rf "$work"
     if [ -s "$out/suite.json" ]; then
       # shellcheck disable=SC2016

@@ -54,6 +54,11 @@ def vcan():
     _flush_cangw()
 
 
+def _flush_cangw() -> None:
+    if vmlib.IN_VM:  # never touch a host's own gateway rules
+        subprocess.run(["cangw", "-F"], capture_output=True, timeout=30)
+
+
 @pytest.fixture(scope="session")
 def evsil(vcan) -> pathlib.Path:
     """The evsil binary (its node binaries next to it)."""
