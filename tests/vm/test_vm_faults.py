@@ -71,25 +71,33 @@ def _harness():
 
 
 def attempts(h, tmp_path_factory, name: str, make, drive, analyze):
-    """Runs the scenario until an attempt is not a platform stall; NOT VERIFIED if all are."""
-    stalls = []
+    """Runs the scenario until an attempt is not a platform stall; NOT VERIFIED if all are.
+
+    ``analyze(bench, info, out)`` fills ``out``: first what does not depend on timing (log
+    completeness, what the gateway dropped, counters), then the timing checks, which raise
+    ``PlatformStall``. The last attempt's ``out`` is returned either way, so the tests of the
+    timing-independent facts judge it even when every attempt stalled.
+    """
+    stalls: list[str] = []
+    out: dict = {}
     for n in range(1, ATTEMPTS + 1):
         b = make(tmp_path_factory.mktemp(f"{name}-{n}", numbered=False))
+        out = {"attempts": n, "stalls": stalls}
         try:
             with b:
                 info = drive(b)
-            result = analyze(b, info)
-            result["attempts"] = n
-            result["stalls"] = stalls
-            return result
+            analyze(b, info, out)
+            return out
         except h.measure.PlatformStall as e:
             stalls.append(f"attempt {n}: {e}")
             h.measure.STALLS.append(f"{name}: {e}")
             print(f"{name}: platform stall, repeating: {e}")
-    return {"not_verified": stalls}
+    out["not_verified"] = stalls
+    return out
 
 
 def judged(r: dict, what: str) -> dict:
+    """For a timing requirement: NOT VERIFIED when every attempt stalled."""
     if "not_verified" in r:
         vmlib.not_verified(what, r["not_verified"])
     return r
@@ -122,20 +130,21 @@ def dropped(harness, tmp_path_factory):
         time.sleep(FAULT_S + 2.0)
         return {"rule": b.gateway.rule(rule)}
 
-    def analyze(b, info):
+    def analyze(b, info, out):
         rule = info["rule"]
         gone, unexplained = h.dropped_frames(b, "MCU_State", rule)
+        out.update(rule=rule, gone=gone, unexplained=unexplained, counts=h.forwarded_counts(b),
+                   delay_ms=h.forwarding_delays_ms(b), health=b.check_health(), vcu=b.report("vcu"))
         assert gone, "the gateway dropped no MCU_State"
         r = h.reactions.vcu_reaction_to_missing_plant_frames(b, gone[0].t, names=("MCU_State",))
         on_grid_through_the_reaction(h, b, r)
-        return {"r": r, "rule": rule, "gone": gone, "unexplained": unexplained, "counts": h.forwarded_counts(b),
-                "delay_ms": h.forwarding_delays_ms(b), "health": b.check_health(), "vcu": b.report("vcu")}
+        out["r"] = r
 
     return attempts(h, tmp_path_factory, "drop-mcu-state", lambda d: h.VmBench(d, duration=BENCH_S), drive, analyze)
 
 
 def test_gateway_drop_removes_exactly_the_rule_window(dropped):
-    d = judged(dropped, "drop MCU_State through the gateway")
+    d = dropped
     rule, gone = d["rule"], d["gone"]
     # Only frames sent while the rule was deleted (kernel receive times and the wall clock of the
     # cangw calls are the same clock), every one of them (10 ms cycle).
@@ -168,10 +177,10 @@ def test_gateway_drop_vcu_zero_torque_within_40ms(dropped, harness):
 
 
 def test_gateway_drop_no_crash_and_complete_logs(dropped):
-    d = judged(dropped, "drop MCU_State: logs")
+    d = dropped
     for node, c in d["health"].items():
         assert c["log"] == c["reports"], (node, c)
-    assert d["vcu"]["counters"]["safe_entries"] >= 1
+    assert d["vcu"]["counters"]["safe_entries"] >= 1, d["vcu"]["counters"]
 
 
 # -- spoof with invalid E2E ---------------------------------------------------------------------------
@@ -189,11 +198,13 @@ def spoofed(harness, tmp_path_factory):
         time.sleep(1.0)
         return summary
 
-    def analyze(b, summary):
+    def analyze(b, summary, out):
         log = b.log("plant")
         forged = {bytes.fromhex(hx) for _, hx in summary["frames"]}
         t_first = summary["first_t"] - 0.05
         spoofed = [r for r in log.of("VCU_MotorCmd", after=t_first) if r.data in forged]
+        out.update(summary=summary, spoofed=spoofed, plant=b.report("plant"), health=b.check_health(),
+                   on_vcu_bus=[r for r in b.log("vcu").of("VCU_MotorCmd") if r.data in forged])
         legit = h.Log([r for r in log.records
                        if not (r.name == "VCU_MotorCmd" and r.data in forged and r.t > t_first)], log.path)
         # The plant's ticks while forged frames came (and the one after): each follows the real commands.
@@ -206,16 +217,13 @@ def spoofed(harness, tmp_path_factory):
             # A command that left the VCU late reaches the plant's tick boundary: which tick takes it is chance.
             raise h.measure.PlatformStall(f"plant ticks not following the commands after a late VCU: {late}")
         unexpected = h.reactions.unexpected_safe_states(b, t_first - 0.1, t_first + SPOOF_S + 0.5)
-        on_vcu_bus = [r for r in b.log("vcu").of("VCU_MotorCmd") if r.data in forged]
-        return {"summary": summary, "spoofed": spoofed, "checked": checked, "applied": bad,
-                "unexpected": unexpected, "on_vcu_bus": on_vcu_bus, "plant": b.report("plant"),
-                "health": b.check_health()}
+        out.update(checked=checked, applied=bad, unexpected=unexpected)
 
     return attempts(h, tmp_path_factory, "spoof-invalid", lambda d: h.VmBench(d, duration=BENCH_S), drive, analyze)
 
 
 def test_spoof_with_invalid_e2e_is_rejected_and_counted(spoofed, harness):
-    s = judged(spoofed, "spoof with invalid E2E")
+    s = spoofed
     n = s["summary"]["sent"]
     # The spoofer follows every real VCU_MotorCmd in Python; under emulation it keeps up with fewer.
     figure("spoof invalid E2E", "spoof.py run time (start-up included)", round(s["summary"]["script_s"], 1), "s",
@@ -253,10 +261,11 @@ def frozen(harness, tmp_path_factory):
         time.sleep(2.0)
         return {"t": t}
 
-    def analyze(b, info):
+    def analyze(b, info, out):
+        out.update(health=b.check_health(), vcu=b.report("vcu"))
         r = h.reactions.vcu_reaction_to_missing_plant_frames(b, info["t"])
         on_grid_through_the_reaction(h, b, r)
-        return {"r": r, "health": b.check_health(), "vcu": b.report("vcu")}
+        out["r"] = r
 
     return attempts(h, tmp_path_factory, "freeze-plant",
                     lambda d: h.VmBench(d, topology="direct", duration=BENCH_S), drive, analyze)
@@ -273,5 +282,9 @@ def test_freeze_of_the_plant_vcu_safe_within_40ms(frozen, harness):
     assert r.react["MotorMode"] == "SAFE_OFF"
     assert (r.flags["FaultMcuTimeout"], r.flags["FaultBmsTimeout"], r.flags["FaultEscTimeout"]) == (1, 1, 1), \
         r.status
+
+
+def test_freeze_of_the_plant_no_crash_and_complete_logs(frozen):
     for node, c in frozen["health"].items():
         assert c["log"] == c["reports"], (node, c)
+    assert frozen["vcu"]["counters"]["safe_entries"] >= 1, frozen["vcu"]["counters"]
