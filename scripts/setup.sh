@@ -26,4 +26,8 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check -r scripts/requirements.txt
+# The SocketCAN test VM of scripts/test.sh (qemu, a kernel with vcan, virtme-ng): installed now,
+# so that the test phase does not spend a minute on it.
+echo "setup: the SocketCAN test VM (scripts/vm-test.sh --install-only)"
+bash scripts/vm-test.sh --install-only
 echo "setup: done (python: .venv/bin/python; build: cargo build --release)"
