@@ -13,9 +13,10 @@ on python-can's ``socketcan`` interface: its recorders, watchers, reactions and 
 
 The nodes run with ``RUST_LOG=error`` (see NODE_LOG: the VCU's warning in its reacting tick
 costs milliseconds under emulation). Reaction times are differences of kernel receive times in
-one recorder's log. A run where the
-reacting node was off its 10 ms grid is a platform stall (the harness's ``PlatformStall``) and is
-repeated; when every attempt stalls the requirement is reported NOT VERIFIED (vmlib.not_verified).
+one recorder's log. A run where the reacting node was off its 10 ms grid is a platform stall
+(the harness's ``PlatformStall``) and is repeated; when every attempt stalls the timing
+requirement is reported NOT VERIFIED (vmlib.not_verified). What does not depend on timing
+(what the gateway dropped, log completeness, CRC counts) is judged on every outcome.
 """
 
 from __future__ import annotations
