@@ -41,6 +41,8 @@ pub struct Proc {
     /// Its exit report (JSON), once written.
     pub report: PathBuf,
     status: Option<ExitStatus>,
+    /// `--wait-start`: the first line of its stdout arrives here.
+    ready: Option<std::sync::mpsc::Receiver<String>>,
 }
 
 impl Proc {
@@ -52,16 +54,132 @@ impl Proc {
         log: PathBuf,
         report: PathBuf,
     ) -> Result<Self> {
+        Self::spawn(name, exe, args, log, report, false)
+    }
+
+    /// Starts a node that was given `--wait-start`: it says `ready` on stdout
+    /// and then waits for the start instant on stdin ([`Proc::wait_ready`],
+    /// [`Proc::release`]).
+    pub fn start_waiting(
+        name: &'static str,
+        exe: &Path,
+        args: &[String],
+        log: PathBuf,
+        report: PathBuf,
+    ) -> Result<Self> {
+        Self::spawn(name, exe, args, log, report, true)
+    }
+
+    fn spawn(
+        name: &'static str,
+        exe: &Path,
+        args: &[String],
+        log: PathBuf,
+        report: PathBuf,
+        handshake: bool,
+    ) -> Result<Self> {
         let f = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
         let f2 = f.try_clone().with_context(|| format!("cannot reopen {}", log.display()))?;
-        let child = Command::new(exe)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::from(f2))
-            .stderr(Stdio::from(f))
-            .spawn()
-            .with_context(|| format!("cannot start {}", exe.display()))?;
-        Ok(Self { name, child, log, report, status: None })
+        let mut cmd = Command::new(exe);
+        cmd.args(args).stderr(Stdio::from(f));
+        if handshake {
+            cmd.stdin(Stdio::piped()).stdout(Stdio::piped());
+        } else {
+            cmd.stdin(Stdio::null())
+                .stdout(Stdio::from(f2.try_clone().with_context(|| "cannot reopen the log")?));
+        }
+        let mut child = cmd.spawn().with_context(|| format!("cannot start {}", exe.display()))?;
+        let ready = match child.stdout.take() {
+            Some(out) if handshake => {
+                let (tx, rx) = std::sync::mpsc::channel();
+                // The first line is the handshake; anything after it goes to the log,
+                // so the child never blocks on a full pipe.
+                std::thread::spawn(move || {
+                    use std::io::{BufRead, Write};
+                    let mut lines = std::io::BufReader::new(out).lines();
+                    if let Some(Ok(first)) = lines.next() {
+                        let _ = tx.send(first);
+                    }
+                    let mut log = f2;
+                    for line in lines.map_while(Result::ok) {
+                        let _ = writeln!(log, "{line}");
+                    }
+                });
+                Some(rx)
+            }
+            _ => None,
+        };
+        Ok(Self { name, child, log, report, status: None, ready })
+    }
+
+    /// Waits until a `--wait-start` node says it is ready (its bus is open).
+    pub fn wait_ready(&mut self, timeout: Duration) -> Result<()> {
+        let Some(rx) = self.ready.take() else { return Ok(()) };
+        let started = Instant::now();
+        loop {
+            match rx.recv_timeout(Duration::from_millis(50)) {
+                Ok(line) if line.trim() == "ready" => return Ok(()),
+                Ok(line) => bail!("evsil-{} said {line:?} instead of ready", self.exe_name()),
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                    bail!(
+                        "evsil-{} {} before it was ready{}",
+                        self.exe_name(),
+                        self.describe_exit_now(),
+                        self.tail_note()
+                    )
+                }
+            }
+            if self.exited() {
+                bail!(
+                    "evsil-{} {} before it was ready{}",
+                    self.exe_name(),
+                    self.describe_exit(),
+                    self.tail_note()
+                );
+            }
+            if started.elapsed() > timeout {
+                bail!("evsil-{} was not ready after {} s", self.exe_name(), timeout.as_secs());
+            }
+        }
+    }
+
+    /// Hands a waiting node its start instant (CLOCK_MONOTONIC ns).
+    pub fn release(&mut self, start_at_ns: u64) -> Result<()> {
+        use std::io::Write;
+        if let Some(mut stdin) = self.child.stdin.take() {
+            writeln!(stdin, "{start_at_ns}")
+                .with_context(|| format!("cannot start evsil-{}", self.exe_name()))?;
+        }
+        Ok(())
+    }
+
+    /// `plant` or `ecu`, as in the executable's name.
+    pub fn exe_name(&self) -> &'static str {
+        if self.name == "vcu" {
+            "ecu"
+        } else {
+            "plant"
+        }
+    }
+
+    /// How it ended, after giving a closing pipe's process a moment to exit.
+    fn describe_exit_now(&mut self) -> String {
+        let t = Instant::now();
+        while !self.exited() && t.elapsed() < Duration::from_millis(500) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.describe_exit()
+    }
+
+    /// "; its last words (log): ..." for messages, or nothing.
+    pub fn tail_note(&self) -> String {
+        let tail = self.log_tail(5);
+        if tail.trim().is_empty() {
+            String::new()
+        } else {
+            format!("; its last words ({}):\n{}", self.log.display(), tail)
+        }
     }
 
     /// The process id.

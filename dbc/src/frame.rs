@@ -217,9 +217,11 @@ impl Timestamp {
         self.0 as f64 / 1e9
     }
 
-    /// Whole seconds and microseconds, as candump prints them.
+    /// Whole seconds and microseconds, as candump prints them: truncated, like
+    /// the kernel's nanosecond-to-`timeval` conversion, so a log written here
+    /// and `candump -L` of the same bus agree to the microsecond.
     pub fn secs_micros(self) -> (u64, u32) {
-        let micros = (self.0 + 500) / 1000;
+        let micros = self.0 / 1000;
         (micros / 1_000_000, (micros % 1_000_000) as u32)
     }
 
@@ -271,8 +273,9 @@ mod tests {
     }
 
     #[test]
-    fn candump_time_rounds_to_micros() {
+    fn candump_time_truncates_to_micros_like_the_kernel() {
         assert_eq!(Timestamp(1_436_509_052_249_713_400).secs_micros(), (1_436_509_052, 249_713));
-        assert_eq!(Timestamp(999_999_600).secs_micros(), (1, 0));
+        assert_eq!(Timestamp(1_436_509_052_249_713_999).secs_micros(), (1_436_509_052, 249_713));
+        assert_eq!(Timestamp(999_999_600).secs_micros(), (0, 999_999));
     }
 }

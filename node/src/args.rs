@@ -38,6 +38,10 @@ pub struct ShellArgs {
     /// processes the same one so their tick grids align). Default: 100 ms after start.
     #[arg(long)]
     pub start_at_ns: Option<u64>,
+    /// Real time: once the bus is open, print `ready` on stdout and read the start
+    /// instant (CLOCK_MONOTONIC ns) from stdin (how `evsil run` starts both nodes together).
+    #[arg(long, conflicts_with = "start_at_ns")]
+    pub wait_start: bool,
     /// Real time: this node ticks this many microseconds after the grid (default: plant 0, VCU 5000,
     /// so the VCU answers the plant's frames of the same tick, as in lockstep).
     #[arg(long)]

@@ -51,6 +51,9 @@ pub enum ShellError {
         /// How long we waited.
         waited_s: f64,
     },
+    /// `--wait-start` got no start instant.
+    #[error("--wait-start: {0}")]
+    Start(String),
     /// The transport closed.
     #[error("the bus was closed")]
     BusClosed,

@@ -8,6 +8,7 @@ use crate::{lockstep, realtime, ShellError};
 use evsil_bus::{Bus, BusUrl, IdFilter, OpenOptions};
 use evsil_dbc::msg::{defs, MESSAGES};
 use evsil_dbc::Node;
+use std::process::ExitCode;
 use std::time::Duration;
 
 /// Receive filters for a node: every message of the DBC that it does not
@@ -70,7 +71,11 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Shel
             lockstep::run(node, &tx, &mut rx, &cfg, &rt)
         }
         Mode::Realtime => {
-            let start_at_ns = args.start_at_ns.unwrap_or_else(|| crate::clock::monotonic_ns() + 100_000_000);
+            let start_at_ns = if args.wait_start {
+                wait_for_start()?
+            } else {
+                args.start_at_ns.unwrap_or_else(|| crate::clock::monotonic_ns() + 100_000_000)
+            };
             let phase_us = args.phase_us.unwrap_or(match role {
                 Role::Master => 0,
                 Role::Follower => 5_000,
@@ -85,6 +90,71 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Shel
                 stop: None,
             };
             realtime::run(node, &tx, rx, &cfg, rt)
+        }
+    }
+}
+
+/// `--wait-start`: says `ready` on stdout once the bus is open, then reads the
+/// start instant (CLOCK_MONOTONIC ns) from stdin. The launcher hands it out
+/// only when every node is ready, so no node starts late however slowly the
+/// machine brings processes up.
+fn wait_for_start() -> Result<u64, ShellError> {
+    use std::io::{BufRead, Write};
+    let mut out = std::io::stdout();
+    writeln!(out, "ready")
+        .and_then(|_| out.flush())
+        .map_err(|e| ShellError::Start(format!("stdout: {e}")))?;
+    let mut line = String::new();
+    std::io::stdin().lock().read_line(&mut line).map_err(|e| ShellError::Start(format!("stdin: {e}")))?;
+    line.trim().parse().map_err(|_| {
+        ShellError::Start(format!(
+            "expected the start instant (CLOCK_MONOTONIC ns) on stdin, got {:?}",
+            line.trim()
+        ))
+    })
+}
+
+/// Logging for a node process: `RUST_LOG` (default `warn`) to stderr through a
+/// background writer, so a warning written inside a tick never delays the
+/// tick's frames. Keep the guard alive until exit: dropping it flushes.
+pub fn init_logging() -> Option<tracing_appender::non_blocking::WorkerGuard> {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let (writer, guard) = tracing_appender::non_blocking(std::io::stderr());
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(writer).try_init().ok().map(|_| guard)
+}
+
+/// Parses a node process's command line; on `--help`/`--version` or a usage
+/// error, the exit code to leave with (0 and 2).
+pub fn parse_args<A: clap::Parser>() -> Result<A, ExitCode> {
+    A::try_parse().map_err(|e| {
+        let _ = e.print();
+        if e.use_stderr() {
+            ExitCode::from(2)
+        } else {
+            ExitCode::SUCCESS
+        }
+    })
+}
+
+/// Prints the outcome of [`run_process`] for `exe` and gives its exit code:
+/// 0 the scenario ended normally, 1 the run failed part-way, 2 set-up errors.
+pub fn finish(exe: &str, result: Result<ShellReport, ShellError>) -> ExitCode {
+    match result {
+        Ok(r) => {
+            eprintln!(
+                "{exe}: {} ticks ({:.2} s), {} frames sent, {} received, {} rejected by E2E ({})",
+                r.ticks, r.sim_time_s, r.frames_sent, r.frames_received, r.e2e_rejected, r.exit_reason
+            );
+            ExitCode::SUCCESS
+        }
+        Err(ShellError::Failed { error, report }) => {
+            eprintln!("{exe}: {error} (after {} ticks)", report.ticks);
+            ExitCode::from(1)
+        }
+        Err(e) => {
+            eprintln!("{exe}: {e}");
+            ExitCode::from(2)
         }
     }
 }

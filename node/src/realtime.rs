@@ -67,8 +67,12 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     if !crate::clock::tighten_timer_slack() {
         tracing::debug!("timer slack could not be tightened");
     }
-    let mut report =
-        ShellReport { node: node.name().to_string(), mode: "realtime".into(), bus: cfg.bus.clone(), ..Default::default() };
+    let mut report = ShellReport {
+        node: node.name().to_string(),
+        mode: "realtime".into(),
+        bus: cfg.bus.clone(),
+        ..Default::default()
+    };
     if let Some(p) = cfg.rt_priority {
         let st = request_realtime(p);
         if !st.note.is_empty() {
@@ -87,7 +91,8 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
         }
     };
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() as u64) / period);
-    let stopped = || signals::stop_requested() || cfg.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
+    let stopped =
+        || signals::stop_requested() || cfg.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
     let mut lateness = UsHistogram::new();
     let mut work = UsHistogram::new();
     let mut frames: Vec<RxFrame> = Vec::with_capacity(256);

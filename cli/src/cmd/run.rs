@@ -399,9 +399,9 @@ fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> 
     common.push("--mode".into());
     common.push(if lockstep { "lockstep" } else { "realtime" }.into());
     if !lockstep {
-        // Both grids start at the same instant, far enough ahead for both processes to be up.
-        common.push("--start-at-ns".into());
-        common.push((monotonic_ns() + 500_000_000).to_string());
+        // Both wait, bus open, for one start instant: their grids align and
+        // neither starts late, however slowly the machine brings them up.
+        common.push("--wait-start".into());
         if req.rt {
             common.push("--rt".into());
         }
@@ -415,9 +415,18 @@ fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> 
     }
     let _ = std::fs::remove_file(out.join("vcu.json"));
     let _ = std::fs::remove_file(out.join("plant.json"));
-    let mut ecu = Proc::start("vcu", &ecu_exe, &ecu_args, out.join("vcu.log"), out.join("vcu.json"))?;
-    let mut plant =
-        Proc::start("plant", &plant_exe, &plant_args, out.join("plant.log"), out.join("plant.json"))?;
+    let start = if lockstep { Proc::start } else { Proc::start_waiting };
+    let mut ecu = start("vcu", &ecu_exe, &ecu_args, out.join("vcu.log"), out.join("vcu.json"))?;
+    let mut plant = start("plant", &plant_exe, &plant_args, out.join("plant.log"), out.join("plant.json"))?;
+    if !lockstep {
+        for p in [&mut ecu, &mut plant] {
+            p.wait_ready(Duration::from_secs(60))?;
+        }
+        let at = monotonic_ns() + 200_000_000;
+        for p in [&mut ecu, &mut plant] {
+            p.release(at)?;
+        }
+    }
     tracing::info!(plant = plant.pid(), vcu = ecu.pid(), "nodes started");
 
     let bar = progress_bar(interactive, r.duration_s);
@@ -458,7 +467,7 @@ fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> 
                         "evsil-{} {}{}",
                         if p.name == "vcu" { "ecu" } else { "plant" },
                         p.describe_exit(),
-                        tail_note(p)
+                        p.tail_note()
                     ));
                 }
             }
@@ -501,7 +510,7 @@ fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> 
                         "evsil-{} {}{}",
                         if p.name == "vcu" { "ecu" } else { "plant" },
                         p.describe_exit(),
-                        tail_note(p)
+                        p.tail_note()
                     ));
                 }
             }
@@ -520,15 +529,6 @@ fn run_processes(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> 
         }
     }
     Ok(Outcome { bus, wall_time_s, reports, failure })
-}
-
-fn tail_note(p: &Proc) -> String {
-    let tail = p.log_tail(5);
-    if tail.trim().is_empty() {
-        String::new()
-    } else {
-        format!("; its last words ({}):\n{}", p.log.display(), tail)
-    }
 }
 
 /// SIGINT sets a flag (the launcher stops the nodes and still writes results).

@@ -11,7 +11,7 @@ use clap::Parser;
 use evsil_ecu::config::{CycleConfig, DriverConfig, VcuConfig};
 use evsil_ecu::cycle::search;
 use evsil_ecu::VcuNode;
-use evsil_node::{run_process, Role, ShellArgs, ShellError};
+use evsil_node::{run_process, Role, ShellArgs};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -57,15 +57,10 @@ fn load(path: Option<&Path>) -> Result<VcuNode, String> {
 }
 
 fn main() -> ExitCode {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
-    let args = match Args::try_parse() {
+    let _log = evsil_node::process::init_logging();
+    let args: Args = match evsil_node::process::parse_args() {
         Ok(a) => a,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
-        }
+        Err(code) => return code,
     };
     let mut node = match load(args.scenario.as_deref()) {
         Ok(n) => n,
@@ -74,21 +69,5 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    match run_process(&mut node, Role::Follower, &args.shell) {
-        Ok(r) => {
-            eprintln!(
-                "evsil-ecu: {} ticks, {} frames sent, {} received, {} rejected by E2E ({})",
-                r.ticks, r.frames_sent, r.frames_received, r.e2e_rejected, r.exit_reason
-            );
-            ExitCode::SUCCESS
-        }
-        Err(ShellError::Failed { error, report }) => {
-            eprintln!("evsil-ecu: {error} (after {} ticks)", report.ticks);
-            ExitCode::from(1)
-        }
-        Err(e) => {
-            eprintln!("evsil-ecu: {e}");
-            ExitCode::from(2)
-        }
-    }
+    evsil_node::process::finish("evsil-ecu", run_process(&mut node, Role::Follower, &args.shell))
 }

@@ -9,7 +9,7 @@
 //! fell silent, the bus closed), 2 a usage or set-up error.
 
 use clap::Parser;
-use evsil_node::{run_process, Role, ShellArgs, ShellError};
+use evsil_node::{run_process, Role, ShellArgs};
 use evsil_plant::{PlantNode, PlantNodeConfig, PlantSection, RoadConfig};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -68,15 +68,10 @@ fn load(args: &Args) -> Result<PlantNode, String> {
 }
 
 fn main() -> ExitCode {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
-    let args = match Args::try_parse() {
+    let _log = evsil_node::process::init_logging();
+    let args: Args = match evsil_node::process::parse_args() {
         Ok(a) => a,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
-        }
+        Err(code) => return code,
     };
     let mut node = match load(&args) {
         Ok(n) => n,
@@ -85,21 +80,5 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    match run_process(&mut node, Role::Master, &args.shell) {
-        Ok(r) => {
-            eprintln!(
-                "evsil-plant: {} ticks ({:.2} s), {} frames sent, {} received, {} rejected by E2E ({})",
-                r.ticks, r.sim_time_s, r.frames_sent, r.frames_received, r.e2e_rejected, r.exit_reason
-            );
-            ExitCode::SUCCESS
-        }
-        Err(ShellError::Failed { error, report }) => {
-            eprintln!("evsil-plant: {error} (after {} ticks)", report.ticks);
-            ExitCode::from(1)
-        }
-        Err(e) => {
-            eprintln!("evsil-plant: {e}");
-            ExitCode::from(2)
-        }
-    }
+    evsil_node::process::finish("evsil-plant", run_process(&mut node, Role::Master, &args.shell))
 }
