@@ -64,8 +64,17 @@ pub struct RtStatus {
 
 /// Asks for SCHED_FIFO at `priority` for the calling thread and locks all
 /// memory. Either may be refused without privileges: that is reported, not fatal.
-pub fn request_realtime(priority: i32) -> RtStatus {
+///
+/// The returned guard puts the thread back to the scheduling it had before
+/// when dropped (the memory stays locked until exit). Drop it as soon as the
+/// deadline-bound work ends: a thread left above the process's other threads
+/// (`chrt -f 40` for the process, 50 for the tick thread) can starve them on
+/// its CPU while it waits for them, as the exit path does when it hands the
+/// last log lines to the background log writer and spins on the hand-over
+/// (measured in the test VM: the VCU never exited until SIGKILL).
+pub fn request_realtime(priority: i32) -> (RtStatus, SchedulingGuard) {
     let mut st = RtStatus::default();
+    let guard = SchedulingGuard::save();
     let param = libc::sched_param { sched_priority: priority };
     // SAFETY: plain syscall wrappers with valid arguments.
     let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
@@ -81,7 +90,40 @@ pub fn request_realtime(priority: i32) -> RtStatus {
     } else {
         st.note.push_str(&format!("mlockall refused ({})", std::io::Error::last_os_error()));
     }
-    st
+    (st, guard)
+}
+
+/// The calling thread's scheduling policy and priority, put back on drop
+/// (see [`request_realtime`]). Must be dropped on the thread that made it.
+#[derive(Debug)]
+pub struct SchedulingGuard {
+    saved: Option<(libc::c_int, libc::sched_param)>,
+}
+
+impl SchedulingGuard {
+    fn save() -> Self {
+        let mut param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: plain syscall wrappers; `param` is a valid out-pointer.
+        let saved = unsafe {
+            let policy = libc::sched_getscheduler(0);
+            (policy >= 0 && libc::sched_getparam(0, &mut param) == 0).then_some((policy, param))
+        };
+        Self { saved }
+    }
+}
+
+impl Drop for SchedulingGuard {
+    fn drop(&mut self) {
+        if let Some((policy, param)) = self.saved.take() {
+            // SAFETY: restores values the kernel gave us for this thread.
+            if unsafe { libc::sched_setscheduler(0, policy, &param) } != 0 {
+                tracing::debug!(
+                    "could not restore the scheduling policy: {}",
+                    std::io::Error::last_os_error()
+                );
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -104,6 +146,15 @@ mod tests {
         // SAFETY: reading this thread's timer slack.
         let slack = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
         assert_eq!(slack, 1);
+    }
+
+    #[test]
+    fn realtime_is_given_back_when_the_guard_drops() {
+        // SAFETY: reading this thread's policy.
+        let before = unsafe { libc::sched_getscheduler(0) };
+        let (st, guard) = request_realtime(1);
+        drop(guard);
+        assert_eq!(unsafe { libc::sched_getscheduler(0) }, before, "{st:?}");
     }
 
     #[test]

@@ -73,13 +73,15 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
         bus: cfg.bus.clone(),
         ..Default::default()
     };
-    if let Some(p) = cfg.rt_priority {
-        let st = request_realtime(p);
+    // Real-time scheduling for the tick loop only (given back below, see SchedulingGuard).
+    let realtime = cfg.rt_priority.map(|p| {
+        let (st, guard) = request_realtime(p);
         if !st.note.is_empty() {
             tracing::warn!("--rt: {}", st.note);
         }
         report.rt = Some(st);
-    }
+        guard
+    });
     let period = TICK.as_nanos() as u64;
     let origin = cfg.start_at_ns.saturating_add(cfg.phase.as_nanos() as u64);
     let mut k: u64 = {
@@ -156,6 +158,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
             break "max time".to_string();
         }
     };
+    drop(realtime);
     // Count what the peer sent up to our last tick (one period's grace).
     sleep_until_ns(monotonic_ns() + period);
     frames.clear();

@@ -166,8 +166,10 @@ fn bus(a: BusArgs) -> Result<ExitCode> {
         a.log.display(),
         a.speed
     );
+    let mut realtime = None;
     if a.rt {
-        let st = evsil_node::clock::request_realtime(a.rt_priority);
+        let (st, guard) = evsil_node::clock::request_realtime(a.rt_priority);
+        realtime = Some(guard);
         if st.note.is_empty() {
             eprintln!("evsil replay bus: --rt: SCHED_FIFO {} and memory locked", a.rt_priority);
         } else {
@@ -176,6 +178,7 @@ fn bus(a: BusArgs) -> Result<ExitCode> {
     }
     let opts = PlaybackOptions { speed: a.speed, loops, loop_gap, select, skip_gaps };
     let r = playback::play(&a.log, &tx, &opts)?;
+    drop(realtime);
     println!(
         "evsil replay bus: {} frames sent, {} failed, in {} batches over {:.3} s; {} pass(es){}",
         r.sent,

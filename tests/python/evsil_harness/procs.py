@@ -61,6 +61,7 @@ class Proc:
         self.killed = False  # SIGKILLed on purpose (a fault), not a crash
         self.started_at = 0.0
         self.stopped_at = 0.0
+        self.hang_report = ""
 
     @property
     def out_path(self) -> pathlib.Path:
@@ -141,11 +142,31 @@ class Proc:
                 self.thaw()
             self.signal(signal.SIGTERM)
             if self.wait(timeout) is None:
+                self.hang_report = self.snapshot()
+                with open(self.err_path, "a") as err:
+                    err.write(f"\n[harness] no exit {timeout:g} s after SIGTERM: SIGKILL. Threads:\n"
+                              f"{self.hang_report}\n")
                 self.signal(signal.SIGKILL)
                 self.wait(5)
         self.stopped_at = self.stopped_at or time.time()
         _LIVE.discard(self)
         return self.p.returncode
+
+    def snapshot(self) -> str:
+        """What each thread of the process is doing (state, kernel wait channel, syscall): for
+        the report of a process that does not stop when asked."""
+        lines = []
+        for task in sorted(pathlib.Path(f"/proc/{self.pid}/task").glob("*")):
+            def read(name: str) -> str:
+                try:
+                    return (task / name).read_text(errors="replace").strip()
+                except OSError as e:
+                    return f"({e.strerror})"
+            stat = read("stat")
+            state = stat.rsplit(")", 1)[-1].split()[0] if ")" in stat else "?"
+            lines.append(f"  {task.name} {read('comm')}: state {state}, wchan {read('wchan')}, "
+                         f"syscall {read('syscall').split(' ')[0]}")
+        return "\n".join(lines) or "  (no /proc entry)"
 
     def stderr(self) -> str:
         try:
