@@ -610,6 +610,52 @@ def node_timing(rep: dict[str, Any] | None) -> dict[str, Any] | None:
     }
 
 
+def start_probe(seconds: float, rt: bool, env: dict[str, str]) -> subprocess.Popen:
+    """`evsil tickprobe` beside the run: a bare tick thread on the nodes' clock (same --rt), no bus,
+    no model. Its lateness is the machine's floor; its latest wake-ups, lined up with the nodes',
+    tell a stall of the machine from one of ours."""
+    cmd = [str(EVSIL), "tickprobe", "--seconds", f"{seconds:g}", "--json"] + (["--rt"] if rt else [])
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish_probe(p: subprocess.Popen) -> dict[str, Any] | None:
+    p.send_signal(signal.SIGTERM)
+    try:
+        out, err = p.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        return None
+    try:
+        return json.loads(out.strip().splitlines()[-1])
+    except (IndexError, json.JSONDecodeError):
+        log(f"tickprobe printed no result: {err[-500:]}")
+        return None
+
+
+#: A node's wake-up this late counts as a stall; the probe shares it if it woke at least
+#: STALL_SHARED_US late within STALL_WINDOW_NS of the node's deadline.
+STALL_US = 1000.0
+STALL_SHARED_US = 500.0
+STALL_WINDOW_NS = 20_000_000
+
+
+def shared_stalls(run: dict[str, Any], probe: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Of the nodes' latest wake-ups over STALL_US, how many the bare probe suffered at the same time."""
+    if not probe:
+        return None
+    pw = [w for w in probe.get("worst") or [] if w["late_us"] >= STALL_SHARED_US]
+    stalls, shared = [], 0
+    for node in ("plant", "vcu"):
+        for w in (run.get(node) or {}).get("tick_lateness_worst") or []:
+            if w["late_us"] < STALL_US:
+                continue
+            near = [x for x in pw if abs(x["deadline_ns"] - w["deadline_ns"]) <= STALL_WINDOW_NS]
+            shared += bool(near)
+            stalls.append({"node": node, "late_us": round(w["late_us"]), "probe_late_us":
+                           round(max(x["late_us"] for x in near)) if near else None})
+    return {"node_stalls": len(stalls), "shared_with_probe": shared, "stalls": stalls}
+
+
 def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
     seconds = 10 if quick else 60
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -626,7 +672,11 @@ def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
                 if rt:
                     extra.append("--rt")
                 snap = cpu_snapshot()
-                r = evsil_run("nedc", raw / f"rt-{name}", logs, extra, env)
+                probe = start_probe(seconds + 3, rt, env)
+                try:
+                    r = evsil_run("nedc", raw / f"rt-{name}", logs, extra, env)
+                finally:
+                    probed = finish_probe(probe)
                 others = other_load(snap, cpu_snapshot(), {"evsil", "evsil-plant", "evsil-ecu", "python3",
                                                            Path(sys.executable).name})
             finally:
@@ -639,6 +689,8 @@ def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
                 "other_load": others,
                 "plant": node_timing(r["plant"]),
                 "vcu": node_timing(r["vcu"]),
+                "probe": probed,
+                "stalls_shared": shared_stalls(r, probed),
                 "summary_pass": r["summary"]["pass"],
                 "log": str(raw / f"rt-{name}" / "bus.log"),
             })
@@ -1033,6 +1085,23 @@ def markdown(res: dict[str, Any]) -> str:
                 lines.append(f"| {c['condition']} | {node} | {f(t.get('lateness_p50_us'), 0, ' us')} | "
                              f"{f(t.get('lateness_p99_us'), 0, ' us')} | {f(t.get('lateness_max_us'), 0, ' us')} | "
                              f"{f(t.get('deadline_misses'), 0)} | {got} |")
+            pr = c.get("probe") or {}
+            if pr:
+                lat = pr.get("lateness_us") or {}
+                prt = pr.get("rt") or {}
+                got = f"{'yes' if prt.get('sched_fifo') else 'no'} / {'yes' if prt.get('mlockall') else 'no'}" \
+                    if c["rt_requested"] else "-"
+                lines.append(f"| {c['condition']} | _bare timer thread_ | {f(lat.get('p50'), 0, ' us')} | "
+                             f"{f(lat.get('p99'), 0, ' us')} | {f(lat.get('max'), 0, ' us')} | "
+                             f"{f(pr.get('deadline_misses'), 0)} | {got} |")
+        lines += ["", "_bare timer thread_: `evsil tickprobe` running beside the nodes at the same time: the "
+                  "nodes' clock and `--rt`, no bus, no model, so it shows what the machine gives any "
+                  "10 ms thread. Wake-ups of the nodes over "
+                  f"{STALL_US:.0f} us that the probe shared (it woke >= {STALL_SHARED_US:.0f} us late within "
+                  f"{STALL_WINDOW_NS // 1_000_000} ms of the same instant): " + "; ".join(
+                      f"{c['condition']} {c['stalls_shared']['shared_with_probe']} of "
+                      f"{c['stalls_shared']['node_stalls']}"
+                      for c in rt["conditions"] if c.get("stalls_shared")) + "."]
         lines += ["", "Other work on the machine during each run (not ours): " + "; ".join(
             f"{c['condition']}: {c['other_load']['others_cores']} cores"
             + (" (" + ", ".join(f"{o['name']} {o['cores']}" for o in c["other_load"]["others_top"]) + ")"

@@ -1,20 +1,46 @@
 #!/usr/bin/env bash
-# The test command: Rust unit and integration tests, then the Python interop
-# tests inside a private network namespace (python-can's UDP bus must never
-# put multicast on a real interface).
-set -euo pipefail
+# The test command (what CI runs after scripts/setup.sh):
+#   1. cargo build --release, then the Rust unit and integration tests;
+#   2. the Python interop and fault tests (python-can, cantools, can-utils) inside a private
+#      network namespace (python-can's UDP bus must never put multicast on a real interface);
+#   3. real SocketCAN (vcan0/vcan1, can-gw) in one VM boot: smoke test, the SocketCAN Rust
+#      tests, tests/vm (scripts/vm/ci.sh; the VM is killed after 540 s, the step after 600 s).
+# Every stage runs even if an earlier one failed (unless the build failed); the summary at the
+# end names the failed stages. EVSIL_TEST_SKIP_VM=1 leaves out stage 3 (say so when you do).
+set -uo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 
-echo "== cargo build --release"
-cargo build --release --workspace
-echo "== cargo test"
-cargo test --release --workspace --no-fail-fast
+failed=()
+results=()
+stage() {  # stage NAME CMD...: runs CMD, records its status and duration
+  local name=$1 t0 rc
+  shift
+  echo "== $name"
+  t0=$(date +%s)
+  "$@"
+  rc=$?
+  results+=("$(printf '%-8s %-4s %4d s' "$name" "$([ $rc -eq 0 ] && echo PASS || echo FAIL)" $(( $(date +%s) - t0 )))")
+  [ $rc -eq 0 ] || failed+=("$name")
+  return $rc
+}
+
+stage build cargo build --release --workspace || { echo "test.sh: the build failed; nothing tested" >&2; exit 1; }
+stage cargo cargo test --release --workspace --no-fail-fast
 if [ -d tests/python ] && ls tests/python/test_*.py >/dev/null 2>&1; then
-  echo "== pytest (inside scripts/netns-run)"
-  scripts/netns-run .venv/bin/python -m pytest -q tests/python
+  stage pytest scripts/netns-run .venv/bin/python -m pytest -q -rs tests/python
 fi
-# Real SocketCAN (vcan0/vcan1, can-gw) in one VM boot: smoke test, SocketCAN Rust tests, tests/vm.
-# vm-test.sh kills the VM after --timeout s; timeout(1) bounds the whole step.
-echo "== SocketCAN in a VM (scripts/vm/ci.sh)"
-timeout --kill-after=30 600 scripts/vm/ci.sh --workspace --timeout 540
+if [ "${EVSIL_TEST_SKIP_VM:-}" = 1 ]; then
+  echo "== SocketCAN in a VM: SKIPPED (EVSIL_TEST_SKIP_VM=1)"
+  results+=("vm       SKIP")
+else
+  stage vm timeout --kill-after=30 600 scripts/vm/ci.sh --workspace --timeout 540
+fi
+
+echo "== test.sh summary"
+printf '  %s\n' "${results[@]}"
+if [ ${#failed[@]} -gt 0 ]; then
+  echo "test.sh: FAILED: ${failed[*]}"
+  exit 1
+fi
+echo "test.sh: all stages passed"

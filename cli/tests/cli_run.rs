@@ -119,3 +119,25 @@ fn validate_meets_every_seed_target_in_process() {
     assert!(out.join("validation.md").is_file());
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn tickprobe_measures_every_wakeup_of_its_grid() {
+    // 0.3 s at 10 ms: 30 wake-ups (a stall only moves them into deadline misses).
+    let o = evsil(&["tickprobe", "--seconds", "0.3", "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: serde_json::Value = match serde_json::from_slice(&o.stdout) {
+        Ok(v) => v,
+        Err(e) => panic!("tickprobe --json printed no JSON ({e}): {}", String::from_utf8_lossy(&o.stdout)),
+    };
+    let woken = v["wakeups"].as_u64().unwrap_or(0);
+    let misses = v["deadline_misses"].as_u64().unwrap_or(0);
+    assert_eq!(woken + misses, 30, "{v}");
+    assert_eq!(v["lateness_us"]["count"].as_u64(), Some(woken), "{v}");
+    let worst = v["worst"].as_array().map(Vec::len).unwrap_or(0);
+    assert_eq!(worst, 5, "the five latest wake-ups: {v}");
+    assert!(v["lateness_us"]["max"].as_f64().unwrap_or(-1.0) >= 0.0, "{v}");
+
+    let o = evsil(&["tickprobe", "--seconds=-1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--seconds must be"), "{}", stderr(&o));
+}

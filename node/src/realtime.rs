@@ -23,7 +23,7 @@
 use crate::clock::{monotonic_ns, request_realtime, sleep_until_ns};
 use crate::gate::Role;
 use crate::link::{RxLink, TxLink};
-use crate::report::{peak_rss_kb, ShellReport, UsHistogram};
+use crate::report::{peak_rss_kb, LateWakeup, ShellReport, UsHistogram, WorstWakeups};
 use crate::{signals, ShellError};
 use evsil_dbc::{CanFrame, Node, RxFrame, Tick, TICK};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -96,6 +96,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     let stopped =
         || signals::stop_requested() || cfg.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
     let mut lateness = UsHistogram::new();
+    let mut worst = WorstWakeups::<5>::default();
     let mut work = UsHistogram::new();
     let mut frames: Vec<RxFrame> = Vec::with_capacity(256);
     let mut out: Vec<CanFrame> = Vec::with_capacity(16);
@@ -105,6 +106,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
         sleep_until_ns(deadline);
         let woke = monotonic_ns();
         let mut late = woke.saturating_sub(deadline);
+        worst.record(LateWakeup { tick: k, deadline_ns: deadline, late_us: late as f64 / 1000.0 });
         if late >= period {
             let behind = late / period;
             report.deadline_misses += behind;
@@ -165,6 +167,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     let _ = rx.drain(&mut frames);
     report.frames_received += frames.len() as u64;
     report.tick_lateness_us = lateness.percentiles();
+    report.tick_lateness_worst = worst.to_vec();
     report.tick_work_us = work.percentiles();
     report.set_counters(node.counters());
     report.diagnostics = node.diagnostics().into_iter().map(Into::into).collect();

@@ -61,6 +61,52 @@ impl UsHistogram {
     }
 }
 
+/// One of the latest wake-ups of a real-time loop: when, and how late.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LateWakeup {
+    /// Tick index on the grid.
+    pub tick: u64,
+    /// The deadline, CLOCK_MONOTONIC ns (to line up with other processes' wake-ups).
+    pub deadline_ns: u64,
+    /// How late the thread woke, us.
+    pub late_us: f64,
+}
+
+/// The `N` latest wake-ups seen, latest first; fixed size, so recording one
+/// never allocates on the tick path.
+#[derive(Debug, Clone)]
+pub struct WorstWakeups<const N: usize> {
+    worst: [LateWakeup; N],
+    len: usize,
+}
+
+impl<const N: usize> Default for WorstWakeups<N> {
+    fn default() -> Self {
+        Self { worst: [LateWakeup::default(); N], len: 0 }
+    }
+}
+
+impl<const N: usize> WorstWakeups<N> {
+    /// Keeps `w` if it is among the `N` latest so far.
+    pub fn record(&mut self, w: LateWakeup) {
+        if N == 0 || (self.len == N && w.late_us <= self.worst[N - 1].late_us) {
+            return;
+        }
+        let mut i = self.len.min(N - 1);
+        self.len = (self.len + 1).min(N);
+        while i > 0 && self.worst[i - 1].late_us < w.late_us {
+            self.worst[i] = self.worst[i - 1];
+            i -= 1;
+        }
+        self.worst[i] = w;
+    }
+
+    /// The kept wake-ups, latest first.
+    pub fn to_vec(&self) -> Vec<LateWakeup> {
+        self.worst[..self.len].to_vec()
+    }
+}
+
 /// One diagnostic record as reported.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DiagnosticEntry {
@@ -118,6 +164,11 @@ pub struct ShellReport {
     pub e2e_rejected: u64,
     /// Wake-up lateness against the ideal 10 ms grid (real time).
     pub tick_lateness_us: Option<Percentiles>,
+    /// The five latest wake-ups (real time), latest first: to line up with
+    /// other processes' (`evsil tickprobe`) and tell a stall of the machine
+    /// from one of the node.
+    #[serde(default)]
+    pub tick_lateness_worst: Vec<LateWakeup>,
     /// Time from wake-up to the last frame sent, per tick.
     pub tick_work_us: Option<Percentiles>,
     /// What `--rt` obtained.
@@ -182,5 +233,16 @@ mod tests {
         let mut r = ShellReport::default();
         r.set_counters(vec![("rejected_crc", 2), ("rejected_sequence", 3), ("clamped", 7)]);
         assert_eq!(r.e2e_rejected, 5);
+    }
+
+    #[test]
+    fn worst_wakeups_keep_the_latest_in_order() {
+        let mut w = WorstWakeups::<3>::default();
+        for (tick, late) in [(0, 5.0), (1, 50.0), (2, 1.0), (3, 20.0), (4, 70.0), (5, 20.0)] {
+            w.record(LateWakeup { tick, deadline_ns: tick * 10_000_000, late_us: late });
+        }
+        let kept: Vec<(u64, f64)> = w.to_vec().iter().map(|x| (x.tick, x.late_us)).collect();
+        assert_eq!(kept, vec![(4, 70.0), (1, 50.0), (3, 20.0)]);
+        assert!(WorstWakeups::<3>::default().to_vec().is_empty());
     }
 }

@@ -3,8 +3,8 @@
 
 - the recorder loses nothing: every frame the nodes and the recorder sent is
   in bus.log; `evsil dump --log` keeps every frame of a python-can burst;
-- the logs open in python-can, can-utils (log2asc; canplayer in
-  test_replay_socketcan.py) and `cantools decode` with the project's DBC;
+- the logs open in python-can, can-utils (log2asc; canplayer and
+  candump on vcan0 in tests/vm/test_vm_canutils.py) and `cantools decode` with the project's DBC;
 - lockstep runs (accel-50, NEDC) replay exactly through `evsil replay ecu`
   and `evsil replay plant`, counters and CRCs included;
 - a real-time run replays (every tick at the time it ran live; receive

@@ -1,18 +1,21 @@
 """can-utils and evsil on one vcan: cansend -> ``evsil dump``, canplayer -> ``evsil dump --log``.
 
-(candump recording a run and ``evsil replay ecu`` on that log: test_vm_run.py.)
+``evsil replay bus`` -> candump. (candump recording a run and ``evsil replay ecu`` on that log: test_vm_run.py.)
 
 Requirements:
 - every frame ``cansend`` puts on vcan0 (standard, extended, empty, remote, error) is printed by
   ``evsil dump --bus socketcan:vcan0`` exactly as ``candump -L`` prints it, in order;
 - ``canplayer`` plays an evsil log onto vcan0 and evsil's recorder receives the same frames
-  (IDs and data) in the same order, paced like the log.
+  (IDs and data) in the same order, paced like the log;
+- ``evsil replay bus --bus socketcan:vcan0`` plays a log that ``candump -L`` records with the same
+  frames in the same order, paced like the log.
 """
 
 from __future__ import annotations
 
 import re
 import statistics
+import time
 
 import vmlib
 from vmlib import Background, Candump, figure, read_lines, run, tool
@@ -81,3 +84,28 @@ def test_canplayer_plays_an_evsil_log_that_evsil_records_identically(evsil, tmp_
     figure("canplayer", "play time / log time", round(span, 4), "", f"{len(src)} frames in {played.seconds:.1f} s")
     figure("canplayer", "tick spacing error median / max", f"{statistics.median(errs):.2f} / {max(errs):.2f}", "ms")
     assert 0.95 <= span <= 1.25, f"canplayer took {span:.3f} times the log's duration"
+
+
+def test_evsil_replay_bus_plays_a_log_that_candump_records_identically(evsil, tmp_path):
+    # `evsil replay bus` onto vcan0 (absolute deadlines, --rt): candump gets every frame, in order,
+    # paced like the log.
+    scenario = vmlib.ROOT / "tests" / "vm" / "scenarios" / "filters-4s.toml"
+    run([evsil, "run", scenario, "--bus", "mem", "--set", "duration=2", "--out", tmp_path / "src", "-q"],
+        tmp_path, "evsil-run").check()
+    src = read_lines(tmp_path / "src" / "bus.log")
+    assert len(src) > 1500
+    cd = Candump(vmlib.VCU_IFACE, tmp_path / "candump.log")
+    try:
+        played = run([evsil, "replay", "bus", tmp_path / "src" / "bus.log", "--bus",
+                      f"socketcan:{vmlib.VCU_IFACE}", "--rt"], tmp_path, "replay-bus", timeout=60).check()
+        time.sleep(0.5)
+    finally:
+        cd.stop()
+    got = read_lines(tmp_path / "candump.log")
+    assert [ln.frame for ln in got] == [ln.frame for ln in src], vmlib.first_difference(
+        [ln.frame for ln in got], [ln.frame for ln in src])
+    a = [ln.t for ln in src if ln.frame.startswith("700#")]
+    b = [ln.t for ln in got if ln.frame.startswith("700#")]
+    span = (b[-1] - b[0]) / (a[-1] - a[0])
+    figure("replay bus", "play time / log time", round(span, 4), "", f"{len(src)} frames in {played.seconds:.1f} s")
+    assert 0.98 <= span <= 1.1, f"evsil replay bus took {span:.3f} times the log's duration"

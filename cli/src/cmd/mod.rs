@@ -9,4 +9,5 @@ pub mod run;
 pub mod scenarios;
 pub mod send;
 pub mod sweep;
+pub mod tickprobe;
 pub mod validate;

@@ -303,10 +303,18 @@ mod tests {
             open("evsilnope0", &OpenOptions::default(), "socketcan:evsilnope0".into(), Default::default());
         match r {
             Err(BusError::NoCanSupport) => {
+                // Inside the VM the kernel has CAN: there the interface must be what is missing.
+                assert!(std::env::var_os("EVSIL_VM").is_none(), "EVSIL_VM is set but AF_CAN was refused");
                 let msg = BusError::NoCanSupport.to_string();
                 assert!(msg.contains("no CAN support") && msg.contains("--bus udp"), "{msg}");
             }
-            Err(BusError::NoSuchInterface { iface }) => assert_eq!(iface, "evsilnope0"),
+            Err(e @ BusError::NoSuchInterface { .. }) => {
+                let msg = e.to_string();
+                assert!(
+                    msg.contains("evsilnope0 does not exist") && msg.contains("scripts/vcan-up.sh"),
+                    "{msg}"
+                );
+            }
             other => panic!("expected a no-CAN or no-interface error, got {other:?}"),
         }
     }

@@ -65,7 +65,9 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
                      log, "VCU_MotorCmd")
     last = _require(last_valid(log, list(names), before=react.t), "no valid plant frame before the reaction", log,
                     names[0])
-    check_on_grid(log, "vcu", grid, last.t, react.t, "VCU reaction to missing plant frames")
+    # Through the reacting tick: its own VCU_Status follows the reaction's command, so a tick that
+    # woke late right before the reaction shows only there (a late tick is the machine, not the VCU).
+    check_on_grid(log, "vcu", grid, last.t, react.t + 0.004, "VCU reaction to missing plant frames")
     status = _require(log.first("VCU_Status", lambda r: valid(r) and r["VcuState"] == "SAFE", after=t_fault),
                       "no VCU_Status SAFE after the fault", log, "VCU_Status")
     back = _require(first_valid(log, list(names), after=react.t), "the plant frames never came back", log, names[0])

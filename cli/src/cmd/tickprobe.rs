@@ -1,0 +1,108 @@
+//! `evsil tickprobe`: what this machine's timer gives a bare 10 ms tick
+//! thread, with the nodes' own clock (`clock_nanosleep(TIMER_ABSTIME)` on
+//! CLOCK_MONOTONIC, timer slack 1 ns) and the same `--rt`, but no bus and no
+//! model. Run next to a real-time run, it tells a stall of the machine (the
+//! probe is late at the same instant) from one of the nodes (it is not).
+//!
+//! ```text
+//! $ evsil tickprobe --seconds 3
+//! evsil tickprobe: 300 wake-ups over 3.0 s, 10 ms period, normal scheduling
+//!   lateness p50 40 us, p99 107 us, max 181 us; 0 deadline misses
+//!   latest (CLOCK_MONOTONIC): 181 us at 13716.298694 s, 150 us at 13714.888694 s, ...
+//! ```
+//!
+//! `scripts/bench.sh` runs it beside each real-time benchmark run.
+
+use evsil_node::clock::{monotonic_ns, request_realtime, sleep_until_ns, tighten_timer_slack};
+use evsil_node::report::{LateWakeup, UsHistogram, WorstWakeups};
+use evsil_node::signals;
+use std::process::ExitCode;
+
+/// Arguments of `evsil tickprobe`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// How long to measure, s (SIGTERM or Ctrl-C ends it early).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Tick period, us (the bench's is 10000).
+    #[arg(long, default_value_t = 10_000)]
+    period_us: u64,
+    /// SCHED_FIFO and locked memory where permitted, as the nodes' --rt.
+    #[arg(long)]
+    rt: bool,
+    /// SCHED_FIFO priority with --rt (the nodes' tick threads use 50).
+    #[arg(long, default_value_t = 50)]
+    rt_priority: i32,
+    /// Print the result as one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs the probe.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if !(a.seconds.is_finite() && a.seconds > 0.0 && a.seconds <= 86_400.0) {
+        anyhow::bail!("--seconds must be in (0, 86400], got {}", a.seconds);
+    }
+    if !(100..=1_000_000).contains(&a.period_us) {
+        anyhow::bail!("--period-us must be between 100 and 1000000, got {}", a.period_us);
+    }
+    signals::install();
+    let slack = tighten_timer_slack();
+    let realtime = a.rt.then(|| request_realtime(a.rt_priority));
+    let period = a.period_us * 1000;
+    let ticks = (a.seconds * 1e9 / period as f64).round().max(1.0) as u64;
+    let origin = monotonic_ns() + period;
+    let mut lateness = UsHistogram::new();
+    let mut worst = WorstWakeups::<5>::default();
+    let (mut misses, mut k, mut woken) = (0u64, 0u64, 0u64);
+    while k < ticks && !signals::stop_requested() {
+        let deadline = origin + k * period;
+        sleep_until_ns(deadline);
+        let late = monotonic_ns().saturating_sub(deadline);
+        worst.record(LateWakeup { tick: k, deadline_ns: deadline, late_us: late as f64 / 1000.0 });
+        lateness.record_ns(late % period);
+        misses += late / period;
+        woken += 1;
+        k += 1 + late / period;
+    }
+    let rt_status = realtime.map(|(st, guard)| {
+        drop(guard);
+        st
+    });
+    let p = lateness.percentiles();
+    let worst = worst.to_vec();
+    if a.json {
+        let out = serde_json::json!({
+            "wakeups": woken,
+            "seconds": woken as f64 * period as f64 / 1e9,
+            "period_us": a.period_us,
+            "timer_slack_1ns": slack,
+            "rt": rt_status,
+            "lateness_us": p,
+            "deadline_misses": misses,
+            "worst": worst,
+        });
+        println!("{out}");
+        return Ok(ExitCode::SUCCESS);
+    }
+    let rt = match &rt_status {
+        None => "normal scheduling".to_string(),
+        Some(st) if st.note.is_empty() => format!("SCHED_FIFO {}, memory locked", a.rt_priority),
+        Some(st) => format!("--rt: {}", st.note),
+    };
+    println!(
+        "evsil tickprobe: {woken} wake-ups over {:.1} s, {} ms period, {rt}",
+        woken as f64 * period as f64 / 1e9,
+        a.period_us as f64 / 1000.0
+    );
+    if let Some(p) = p {
+        println!(
+            "  lateness p50 {:.0} us, p99 {:.0} us, max {:.0} us; {misses} deadline misses",
+            p.p50, p.p99, p.max
+        );
+    }
+    let latest: Vec<String> =
+        worst.iter().map(|w| format!("{:.0} us at {:.6} s", w.late_us, w.deadline_ns as f64 / 1e9)).collect();
+    println!("  latest (CLOCK_MONOTONIC): {}", latest.join(", "));
+    Ok(ExitCode::SUCCESS)
+}
