@@ -1076,24 +1076,22 @@ def markdown(res: dict[str, Any]) -> str:
             "| condition | node | p50 | p99 | max | deadline misses | SCHED_FIFO / mlockall |",
             "|---|---|---|---|---|---|---|",
         ]
+        def timing_row(c: dict[str, Any], who: str, p50, p99, mx, misses, rts: dict[str, Any]) -> str:
+            got = f"{'yes' if rts.get('sched_fifo') else 'no'} / {'yes' if rts.get('mlockall') else 'no'}" \
+                if c["rt_requested"] else "-"
+            return (f"| {c['condition']} | {who} | {f(p50, 0, ' us')} | {f(p99, 0, ' us')} | {f(mx, 0, ' us')} | "
+                    f"{f(misses, 0)} | {got} |")
+
         for c in rt["conditions"]:
             for node in ("plant", "vcu"):
                 t = c[node] or {}
-                rts = t.get("rt") or {}
-                got = f"{'yes' if rts.get('sched_fifo') else 'no'} / {'yes' if rts.get('mlockall') else 'no'}" \
-                    if c["rt_requested"] else "-"
-                lines.append(f"| {c['condition']} | {node} | {f(t.get('lateness_p50_us'), 0, ' us')} | "
-                             f"{f(t.get('lateness_p99_us'), 0, ' us')} | {f(t.get('lateness_max_us'), 0, ' us')} | "
-                             f"{f(t.get('deadline_misses'), 0)} | {got} |")
+                lines.append(timing_row(c, node, t.get("lateness_p50_us"), t.get("lateness_p99_us"),
+                                        t.get("lateness_max_us"), t.get("deadline_misses"), t.get("rt") or {}))
             pr = c.get("probe") or {}
             if pr:
                 lat = pr.get("lateness_us") or {}
-                prt = pr.get("rt") or {}
-                got = f"{'yes' if prt.get('sched_fifo') else 'no'} / {'yes' if prt.get('mlockall') else 'no'}" \
-                    if c["rt_requested"] else "-"
-                lines.append(f"| {c['condition']} | _bare timer thread_ | {f(lat.get('p50'), 0, ' us')} | "
-                             f"{f(lat.get('p99'), 0, ' us')} | {f(lat.get('max'), 0, ' us')} | "
-                             f"{f(pr.get('deadline_misses'), 0)} | {got} |")
+                lines.append(timing_row(c, "_bare timer thread_", lat.get("p50"), lat.get("p99"), lat.get("max"),
+                                        pr.get("deadline_misses"), pr.get("rt") or {}))
         lines += ["", "_bare timer thread_: `evsil tickprobe` running beside the nodes at the same time: the "
                   "nodes' clock and `--rt`, no bus, no model, so it shows what the machine gives any "
                   "10 ms thread. Wake-ups of the nodes over "

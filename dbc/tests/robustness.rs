@@ -84,7 +84,8 @@ proptest! {
     /// yields one item per non-blank line at most.
     #[test]
     fn candump_reader_takes_any_text(text in ".{0,400}", bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
-        let lines = text.lines().filter(|l| !l.trim().is_empty()).count();
+        // Blank as the reader sees it: ASCII whitespace only (a vertical tab is text, and an error).
+        let lines = text.lines().filter(|l| !l.trim_matches(|c: char| c.is_ascii_whitespace()).is_empty()).count();
         prop_assert!(Reader::new(text.as_bytes()).count() <= lines);
         let _ = Reader::new(&bytes[..]).count();
     }
@@ -138,4 +139,15 @@ proptest! {
         let second = w.finish().map_err(|e| TestCaseError::fail(e.to_string()))?;
         prop_assert_eq!(first, second);
     }
+}
+
+/// A line of a vertical tab alone is not blank to the reader (candump's
+/// whitespace is ASCII's): one error, numbered, and the next line still read.
+#[test]
+fn a_vertical_tab_line_is_an_error_not_a_blank() {
+    let text = "\u{b}\n(1.000000) vcan0 123#00\n";
+    let items: Vec<_> = Reader::new(text.as_bytes()).collect();
+    assert_eq!(items.len(), 2, "{items:?}");
+    assert!(items[0].is_err(), "{items:?}");
+    assert!(items[1].is_ok(), "{items:?}");
 }
