@@ -170,13 +170,14 @@ def test_lockstep_over_socketcan_passes(lockstep):
 
 
 def test_lockstep_over_socketcan_gives_the_frame_sequence_of_udp(lockstep):
-    """Every sender's frames, in order, are the same over SocketCAN and UDP (handshakes aside).
+    """The same frame sequence over SocketCAN and UDP (the VCU's start-up announcements aside,
+    whose number depends on how long start-up takes): every sender's frames, and the whole log.
 
-    Across senders the recorder's log order is its receive order, which is not always the
-    causal one: vcan (like UDP on loopback) delivers a frame to each socket in turn on the
-    sending CPU, and a receiver woken by an early delivery can answer, on another CPU, before a
-    later socket got the question. Under emulation (a vCPU descheduled mid-delivery) this shows;
-    it is counted and reported, and each sender's own sequence is what is compared.
+    The recorder's sockets receive across senders in an order that is not always the causal one
+    (a frame is delivered to each socket in turn on the sending CPU, and a receiver woken by an
+    early delivery can answer, on another CPU, before a later socket got the question; under
+    emulation this shows). In lockstep the recorder writes tick by tick (the plant's part, then
+    the VCU's: cli/src/record/order.rs), so the logs must be identical frame for frame.
     """
     senders = vmlib.dbc_senders()
     logs = {n: read_lines(lockstep[n]["dir"] / "bus.log") for n in ("socketcan", "udp")}
@@ -188,11 +189,10 @@ def test_lockstep_over_socketcan_gives_the_frame_sequence_of_udp(lockstep):
         assert a == b, f"{who}'s frames differ: {vmlib.first_difference(a, b)}"
     whole = {n: vmlib.frames(lines, skip_handshake=True) for n, lines in logs.items()}
     assert len(whole["socketcan"]) == len(whole["udp"]) > 20_000
-    moved = sum(x != y for x, y in zip(whole["socketcan"], whole["udp"]))
-    figure("lockstep", "frames at another position across senders (SocketCAN vs UDP log)", moved,
-           f"of {len(whole['udp'])}")
     for n, lines in logs.items():
         figure("lockstep", f"{n}: VCU answers logged before their SIL_Tick", vmlib.answers_before_cause(lines))
+        assert vmlib.answers_before_cause(lines) == 0, f"{n}: the log is not in tick order"
+    assert whole["socketcan"] == whole["udp"], vmlib.first_difference(whole["socketcan"], whole["udp"])
 
 
 def test_vcu_kernel_filter_keeps_the_recorder_acks_out(lockstep):

@@ -8,17 +8,25 @@
 //! run down instead of losing frames (UDP drops silently when a receive
 //! buffer overflows). Its own acks are logged where it sent them.
 //!
+//! Lockstep logs are written in tick order ([`order`]: the plant's part of
+//! each tick, then the VCU's), so the log of a scenario is the same on every
+//! run; real-time logs in receive order.
+//!
 //! Lockstep logs carry virtual timestamps (start time + scenario time, see
 //! [`evsil_node::inproc::VirtualStamp`]) so they replay at real-time pace;
 //! real-time logs carry receive timestamps.
 
+mod order;
+
 use anyhow::{Context, Result};
 use evsil_bus::{Bus, BusUrl, OpenOptions};
 use evsil_dbc::log::candump::Writer;
-use evsil_dbc::msg::{defs, EscState, SilRecorderAck, SilTick};
+use evsil_dbc::msg::{defs, EscState, SilRecorderAck, SilTick, SilTickAck};
 use evsil_dbc::{CanFrame, Message, Timestamp};
 use evsil_node::clock::monotonic_ns;
+use evsil_node::gate::{HELLO, PLANT_NODES, VCU_NODES};
 use evsil_node::inproc::VirtualStamp;
+use order::{LockstepOrder, Part};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -132,6 +140,25 @@ fn interface_name(url: &BusUrl) -> String {
     }
 }
 
+/// Whose part of a lockstep tick `f` is, and the tick its marker closes.
+fn part_of(f: &CanFrame) -> (Part, Option<u32>) {
+    if f.id() == defs::SIL_TICK.id {
+        return (Part::Plant, SilTick::decode(f).ok().map(|t| t.tick_index));
+    }
+    if f.id() == defs::SIL_TICK_ACK.id {
+        return match SilTickAck::decode(f) {
+            Ok(a) if a.ack_index == HELLO => (Part::Other, None),
+            Ok(a) => (Part::Vcu, Some(a.ack_index)),
+            Err(_) => (Part::Other, None),
+        };
+    }
+    match evsil_dbc::network::message_by_id(f.id()) {
+        Some(d) if PLANT_NODES.contains(&d.transmitter) => (Part::Plant, None),
+        Some(d) if VCU_NODES.contains(&d.transmitter) => (Part::Vcu, None),
+        _ => (Part::Other, None),
+    }
+}
+
 struct Sink {
     writer: Writer<std::fs::File>,
     iface: String,
@@ -232,24 +259,44 @@ fn record(
     };
     let _ = ready.send(Ok(description));
     let mut batch = Vec::with_capacity(1024);
+    let mut order = cfg.lockstep.then(LockstepOrder::<(Timestamp, CanFrame)>::default);
+    let mut ready_frames: Vec<(Timestamp, CanFrame)> = Vec::with_capacity(1024);
+    // Into the log: at once in real time, in tick order in lockstep.
+    let mut put = |sink: &mut Sink, ts: Timestamp, f: CanFrame| -> Result<()> {
+        match order.as_mut() {
+            None => sink.take(ts, &f),
+            Some(o) => {
+                let (part, marker) = part_of(&f);
+                o.push((ts, f), part, marker, &mut ready_frames);
+                for (ts, f) in ready_frames.drain(..) {
+                    sink.take(ts, &f)?;
+                }
+                Ok(())
+            }
+        }
+    };
     let result: Result<()> = rt.block_on(async {
         let mut quiet_since: Option<std::time::Instant> = None;
+        // One timer for the whole recording (not one per received batch, which would put a
+        // timer into tokio's wheel and take it out again for every wake-up).
+        let mut poll = tokio::time::interval(Duration::from_millis(20));
+        poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
             tokio::select! {
                 f = rx.recv() => match f {
                     Ok(f) => {
                         quiet_since = None;
-                        sink.take(f.timestamp, &f.frame)?;
+                        put(&mut sink, f.timestamp, f.frame)?;
                         batch.clear();
                         if rx.drain(&mut batch).is_ok() {
-                            for f in &batch {
-                                sink.take(f.timestamp, &f.frame)?;
+                            for f in batch.drain(..) {
+                                put(&mut sink, f.timestamp, f.frame)?;
                             }
                         }
                     }
                     Err(e) => anyhow::bail!("recorder: {e}"),
                 },
-                _ = tokio::time::sleep(Duration::from_millis(20)) => {
+                _ = poll.tick() => {
                     if stop.load(Ordering::Relaxed) {
                         // Stop once the bus has been quiet for 100 ms.
                         let since = *quiet_since.get_or_insert_with(std::time::Instant::now);
@@ -261,8 +308,24 @@ fn record(
             }
         }
     });
+    drop(put);
+    let mut lost_markers = 0;
+    if let Some(o) = order.as_mut() {
+        o.finish(&mut ready_frames);
+        for (ts, f) in ready_frames.drain(..) {
+            sink.take(ts, &f)?;
+        }
+        lost_markers = o.lost_markers;
+    }
     let frames_logged = sink.writer.frames_written();
-    let stats = rx.stats().to_string();
+    let mut stats = rx.stats().to_string();
+    if lost_markers > 0 {
+        tracing::warn!(
+            lost_markers,
+            "lockstep markers that never reached the recorder; frames kept with the next tick"
+        );
+        stats.push_str(&format!(", lockstep markers lost {lost_markers}"));
+    }
     sink.writer.finish().context("cannot finish the log")?;
     result?;
     Ok(RecorderResult { frames_logged, bus_stats: stats })
