@@ -308,7 +308,6 @@ fn record(
             }
         }
     });
-    drop(put);
     let mut lost_markers = 0;
     if let Some(o) = order.as_mut() {
         o.finish(&mut ready_frames);
