@@ -2,11 +2,10 @@
 //! as a lockstep run of the two node processes over the UDP bus: the same
 //! `trace.csv`, byte for byte, and the same `summary.json`, field by field,
 //! apart from the fields that describe the run (mode, bus, wall time,
-//! real-time jitter). The only frames a lockstep run has in addition are the
-//! bus protocol's own: the VCU's start-up announcement (`SIL_TickAck` with
-//! the HELLO index) and the recorder's flow control (`SIL_RecorderAck`);
-//! the test counts them in the lockstep log and the frame counts must differ
-//! by exactly those. The nodes' own counters must be equal too.
+//! real-time jitter, and `frames_protocol`: the frames a lockstep run has in
+//! addition, the VCU's start-up announcements (`SIL_TickAck` with the HELLO
+//! index) and the recorder's flow control (`SIL_RecorderAck`), which the test
+//! counts in the lockstep log). The nodes' own counters must be equal too.
 //!
 //! The lockstep run goes over UDP multicast on loopback (the Rust transport
 //! never leaves it), on a group and port of its own so that other runs on the
@@ -106,23 +105,23 @@ fn in_process_and_lockstep_over_udp_give_the_same_results() -> TestResult {
     assert_eq!(sm["pass"], true, "{sm}");
     let keys = |m: &serde_json::Map<String, Value>| m.keys().cloned().collect::<Vec<_>>();
     assert_eq!(keys(fm), keys(fu), "summary.json fields");
-    // Fields that describe the run, not its results.
-    let describe_run = ["mode", "bus", "wall_time_s", "tick_jitter_us"];
-    // Frame counts: the lockstep log holds the protocol's frames as well.
-    let counts = ["frames_total", "frames_sent", "frames_logged"];
+    // Fields that describe the run, not its results: everything else is equal, frame counts
+    // included (the protocol's own frames are counted apart, in `frames_protocol`).
+    let describe_run = ["mode", "bus", "wall_time_s", "tick_jitter_us", "frames_protocol"];
     for (k, v) in fm {
-        if !describe_run.contains(&k.as_str()) && !counts.contains(&k.as_str()) {
+        if !describe_run.contains(&k.as_str()) {
             assert_eq!(v, &fu[k], "summary.json field {k}: mem {v} vs lockstep {}", fu[k]);
         }
     }
     let (hello, acks) = protocol_frames(&udp.join("bus.log"))?;
     assert!(hello >= 1 && acks >= 3001 / 4, "hello {hello}, recorder acks {acks}");
-    assert_eq!(u64_at(&sm, &["frames_total"]) + hello + acks, u64_at(&su, &["frames_total"]));
-    for side in ["frames_sent", "frames_logged"] {
-        assert_eq!(u64_at(&sm, &[side, "plant"]), u64_at(&su, &[side, "plant"]), "{side}.plant");
-        assert_eq!(u64_at(&sm, &[side, "vcu"]) + hello, u64_at(&su, &[side, "vcu"]), "{side}.vcu");
-    }
-    assert_eq!(sm["frames_logged"]["other"], su["frames_logged"]["other"]);
+    assert_eq!(su["frames_protocol"]["hello"], hello, "{}", su["frames_protocol"]);
+    assert_eq!(su["frames_protocol"]["recorder_acks"], acks, "{}", su["frames_protocol"]);
+    assert_eq!(
+        (u64_at(&sm, &["frames_protocol", "hello"]), u64_at(&sm, &["frames_protocol", "recorder_acks"])),
+        (0, 0)
+    );
+    assert_eq!(su["log_complete"], true);
 
     // What each node counted (frames by kind, E2E verdicts, clamps, safe-state entries).
     for node in ["plant.json", "vcu.json"] {

@@ -143,6 +143,9 @@ pub struct FrameCounts {
     pub foreign: u64,
     /// The recorder's own flow-control frames.
     pub tester: u64,
+    /// Of `logged.vcu`: the VCU's lockstep start-up announcements
+    /// (`SIL_TickAck` with the HELLO index; their number depends on start-up time).
+    pub hello: u64,
     /// Frames with a DBC ID that do not decode, by side.
     pub undecodable: PerSide<u64>,
     /// E2E-protected frames with a wrong CRC, by side.
@@ -154,7 +157,12 @@ impl FrameCounts {
     pub fn count(&mut self, c: &Classified) {
         self.total += 1;
         match *c {
-            Classified::Message(side, _) => *self.logged.get_mut(side) += 1,
+            Classified::Message(side, d) => {
+                *self.logged.get_mut(side) += 1;
+                if matches!(d, Decoded::TickAck(a) if a.ack_index == evsil_node::gate::HELLO) {
+                    self.hello += 1;
+                }
+            }
             Classified::Undecodable(side) => *self.undecodable.get_mut(side) += 1,
             Classified::E2eInvalid(side) => *self.e2e_invalid.get_mut(side) += 1,
             Classified::Foreign => self.foreign += 1,

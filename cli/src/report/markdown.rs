@@ -74,9 +74,18 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
         );
     }
     let _ = writeln!(md, "| other senders | n/a | {} | n/a | n/a | n/a |", s.frames_logged.other);
+    let p = s.frames_protocol;
+    let protocol = if p.hello + p.recorder_acks > 0 {
+        format!(
+            "; besides, the lockstep protocol's own: {} VCU announcements, {} recorder acks",
+            p.hello, p.recorder_acks
+        )
+    } else {
+        String::new()
+    };
     let _ = writeln!(
         md,
-        "\nFrames in the log: {} ({} undecodable, {} with a wrong E2E CRC). Log complete: **{}**.",
+        "\nFrames in the log: {} ({} undecodable, {} with a wrong E2E CRC{protocol}). Log complete: **{}**.",
         s.frames_total,
         s.frames_undecodable,
         s.frames_e2e_invalid,

@@ -118,7 +118,8 @@ fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
     let by = summary::reports_by_side(reports);
     for side in Side::ALL {
         let name = side.name();
-        let logged = *trace.frames.logged.get(side);
+        // Both without the protocol's frames (see Summary::frames_protocol).
+        let logged = *s.frames_logged.per_side().get(side);
         match (by.get(side), s.frames_sent.get(side)) {
             (Some(_), Some(sent)) if *sent > logged => {
                 n.push(format!("log incomplete: {name} sent {sent} frames, {logged} logged"));

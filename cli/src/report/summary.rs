@@ -26,6 +26,23 @@ pub struct FramesLogged {
     pub other: u64,
 }
 
+impl FramesLogged {
+    /// The plant's and the VCU's counts.
+    pub fn per_side(&self) -> PerSide<u64> {
+        PerSide { plant: self.plant, vcu: self.vcu }
+    }
+}
+
+/// The bus protocol's own frames in the log: how the nodes and the recorder
+/// kept lockstep, not what the scenario did (none in real time or in process).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct FramesProtocol {
+    /// The VCU's start-up announcements (`SIL_TickAck` with the HELLO index).
+    pub hello: u64,
+    /// The recorder's flow control (`SIL_RecorderAck`).
+    pub recorder_acks: u64,
+}
+
 /// The run's metrics. See `docs/report.md` for each field.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Summary {
@@ -83,6 +100,8 @@ pub struct Summary {
     pub frames_sent: PerSide<Option<u64>>,
     /// Frames in the log per transmitting side.
     pub frames_logged: FramesLogged,
+    /// The protocol's own frames, not counted in `frames_total`, `frames_sent` or `frames_logged`.
+    pub frames_protocol: FramesProtocol,
     /// Frames with a DBC ID that do not decode.
     pub frames_undecodable: u64,
     /// E2E-protected frames with a wrong CRC.
@@ -180,11 +199,15 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
 
     let by = reports_by_side(reports);
     let from_report = |f: fn(&NodeReport) -> u64| PerSide { plant: by.plant.map(f), vcu: by.vcu.map(f) };
-    let frames_sent = from_report(|r| r.frames_sent);
-    let logged = trace.frames.logged;
-    let log_complete =
-        Side::ALL.iter().all(|&s| frames_sent.get(s).is_none_or(|sent| sent == *logged.get(s)));
     let f = &trace.frames;
+    let sent_raw = from_report(|r| r.frames_sent);
+    let logged_raw = f.logged;
+    let log_complete =
+        Side::ALL.iter().all(|&s| sent_raw.get(s).is_none_or(|sent| sent == *logged_raw.get(s)));
+    // Without the protocol's frames, the counts are what the scenario made: the same in
+    // lockstep, real time and in process (the VCU counts its announcements as sent).
+    let frames_sent = PerSide { plant: sent_raw.plant, vcu: sent_raw.vcu.map(|n| n.saturating_sub(f.hello)) };
+    let logged = PerSide { plant: logged_raw.plant, vcu: logged_raw.vcu.saturating_sub(f.hello) };
 
     Summary {
         scenario: meta.scenario.clone(),
@@ -211,9 +234,10 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         target_reached: target.map(|_| t_target.is_some()),
         t_target_s: t_target,
         throttle_at_target_pct: t_target.and_then(|t| cruise_throttle(rows, t)),
-        frames_total: f.total,
+        frames_total: f.total.saturating_sub(f.hello + f.tester),
         frames_sent,
         frames_logged: FramesLogged { plant: logged.plant, vcu: logged.vcu, other: f.foreign },
+        frames_protocol: FramesProtocol { hello: f.hello, recorder_acks: f.tester },
         frames_undecodable: f.undecodable.plant + f.undecodable.vcu,
         frames_e2e_invalid: f.e2e_invalid.plant + f.e2e_invalid.vcu,
         e2e_rejected: from_report(|r| r.e2e_rejected),
