@@ -84,11 +84,17 @@ def test_vcu_state_safe_with_the_timeout_flag(run):
     r, how = run
     require(f"plant missing ({how})", Figure("VcuState SAFE after last valid plant frame", r.state_ms,
                                               limit=LIMIT_MS))
-    assert r.flags["FaultMcuTimeout"] == 1, f"FaultMcuTimeout not set in the first SAFE VCU_Status: {r.status!r}"
     if how == "drop":  # only MCU_State was dropped: only its flag
+        assert r.flags["FaultMcuTimeout"] == 1, f"FaultMcuTimeout not set in the first SAFE VCU_Status: {r.status!r}"
         assert (r.flags["FaultBmsTimeout"], r.flags["FaultEscTimeout"]) == (0, 0), r.status
     else:
-        assert (r.flags["FaultBmsTimeout"], r.flags["FaultEscTimeout"]) == (1, 1), r.status
+        # Every missing message's flag, within the limit of that message's own last frame (a freeze
+        # between two frame writes leaves one message a cycle fresher than the others).
+        assert any(r.flags[f] for f in ("FaultMcuTimeout", "FaultBmsTimeout", "FaultEscTimeout")), r.status
+        for flag, t_ms in r.flag_ms.items():
+            assert t_ms is not None, f"{flag} never set: {r.flag_ms}"
+            require(f"plant missing ({how})", Figure(f"{flag} after that message's last frame", t_ms,
+                                                      limit=LIMIT_MS))
 
 
 def test_counters_record_the_timeout(run):

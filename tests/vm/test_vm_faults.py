@@ -281,8 +281,12 @@ def test_freeze_of_the_plant_vcu_safe_within_40ms(frozen, harness):
     m.require("vm: plant missing (freeze)", m.Figure("VcuState SAFE after last valid plant frame", r.state_ms,
                                                      limit=LIMIT_MS))
     assert r.react["MotorMode"] == "SAFE_OFF"
-    assert (r.flags["FaultMcuTimeout"], r.flags["FaultBmsTimeout"], r.flags["FaultEscTimeout"]) == (1, 1, 1), \
-        r.status
+    # The reason for SAFE is in its first VcuState SAFE frame; every missing message's flag is set
+    # within the limit of that message's own last frame (a freeze between two frame writes leaves
+    # one message a cycle fresher).
+    assert any(r.flags[f] for f in ("FaultMcuTimeout", "FaultBmsTimeout", "FaultEscTimeout")), r.status
+    for flag, t_ms in r.flag_ms.items():
+        assert t_ms is not None and t_ms <= LIMIT_MS, (flag, r.flag_ms)
 
 
 def test_freeze_of_the_plant_no_crash_and_complete_logs(frozen):

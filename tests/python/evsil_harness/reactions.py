@@ -96,11 +96,23 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
             ramp.append(c["MotorTorqueReq"])
             excess.append(c["MotorTorqueReq"] - envelope)
     timeouts = predicted_timeout_cycles(log, log.of("VCU_Status"))
+    # Each missing message's own flag, from that message's last valid frame: a node stopped in the
+    # middle of its tick (SIGSTOP between two frame writes, as on SocketCAN) leaves one message a
+    # cycle fresher than the others, so its flag rightly comes one VCU cycle later.
+    flag_ms = {}
+    for name in names:
+        flag = FLAG_OF.get(name)
+        if flag is None:
+            continue
+        raised = log.first("VCU_Status", lambda r, f=flag: valid(r) and r[f] == 1, after=t_fault)
+        seen = log.last(name, valid, before=raised.t) if raised is not None else None
+        flag_ms[flag] = ms(seen.t, raised.t) if seen is not None else None
     return types.SimpleNamespace(
         last=last, react=react, status=status, back=back, degraded=degraded,
         reaction_ms=ms(last.t, react.t), state_ms=ms(last.t, status.t),
         flags={f: status[f] for f in ("FaultMcuTimeout", "FaultBmsTimeout", "FaultEscTimeout", "FaultE2eCrc",
                                       "FaultE2eSequence")},
+        flag_ms=flag_ms,
         recovery_cycles=None if actual is None else actual + 1,
         predicted_cycles=None if predicted is None else predicted + 1,
         ramp=ramp, ramp_max_excess=max(excess) if excess else None, ramp_peak=max(ramp) if ramp else None,
