@@ -318,3 +318,53 @@ impl VcuConfig {
         wheel_nm * self.reducer_efficiency / self.reducer_ratio
     }
 }
+
+/// The parts of a scenario file the VCU reads (`[cycle]`, `[driver]`, `[vcu]`;
+/// the other sections belong to others). `evsil-ecu` and `evsil replay ecu`
+/// both build the VCU from it, so a replay runs the VCU the process ran.
+#[derive(Debug, Default, Deserialize)]
+pub struct VcuScenario {
+    /// `[cycle]`.
+    #[serde(default)]
+    pub cycle: CycleConfig,
+    /// `[driver]`.
+    #[serde(default)]
+    pub driver: DriverConfig,
+    /// `[vcu]`.
+    #[serde(default)]
+    pub vcu: VcuConfig,
+}
+
+/// Why a scenario gave no VCU.
+#[derive(Debug, thiserror::Error)]
+pub enum VcuScenarioError {
+    /// The drive cycle.
+    #[error(transparent)]
+    Cycle(#[from] CycleError),
+    /// The driver or VCU calibration.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+impl VcuScenario {
+    /// Reads the VCU's sections from a scenario file's text.
+    pub fn parse(text: &str) -> Result<Self, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    /// The VCU node: a relative `cycle.path` is taken from `dir` (the
+    /// scenario's folder), cycle names are looked up on `search_dirs`.
+    pub fn build(
+        mut self,
+        dir: &std::path::Path,
+        search_dirs: &[PathBuf],
+    ) -> Result<crate::VcuNode, VcuScenarioError> {
+        if let Some(cp) = self.cycle.path.as_mut() {
+            if cp.is_relative() {
+                *cp = dir.join(&*cp);
+            }
+        }
+        let cycle = self.cycle.load(search_dirs)?;
+        Ok(crate::VcuNode::new(cycle, &self.driver, &self.vcu)?)
+    }
+}

@@ -27,7 +27,10 @@ pub mod state;
 pub mod torque;
 pub mod vcu;
 
-pub use config::{AntiWindup, ConfigError, CycleConfig, DriverConfig, SafeBrakePolicy, VcuConfig};
+pub use config::{
+    AntiWindup, ConfigError, CycleConfig, DriverConfig, SafeBrakePolicy, VcuConfig, VcuScenario,
+    VcuScenarioError,
+};
 pub use cycle::{CycleError, CycleInfo, DriveCycle};
 pub use monitor::{DiagnosticLog, DiagnosticRecord, FaultCode, FaultFlags, LinkStatus};
 pub use node::{NodeCounters, VcuNode};

@@ -111,3 +111,70 @@ impl PlantNodeConfig {
         Self::new(PlantParams::seed_default(), Road::flat())
     }
 }
+
+/// The parts of a scenario file the plant reads (`duration`, `[road]`,
+/// `[plant]`; the other sections belong to others). `evsil-plant` and
+/// `evsil replay plant` both build the plant from it.
+#[derive(Debug, Default, Deserialize)]
+pub struct PlantScenario {
+    /// Scenario length, s.
+    pub duration: Option<f64>,
+    /// `[road]`.
+    #[serde(default)]
+    pub road: crate::road::RoadConfig,
+    /// `[plant]`.
+    #[serde(default)]
+    pub plant: PlantSection,
+}
+
+/// Why a scenario gave no plant configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantScenarioError {
+    /// `[plant]`: the parameters.
+    #[error(transparent)]
+    Section(#[from] PlantSectionError),
+    /// `[road]`.
+    #[error(transparent)]
+    Road(#[from] crate::road::RoadError),
+    /// `duration` is not a positive number of seconds.
+    #[error("duration = {0}: must be a positive number of seconds")]
+    Duration(f64),
+}
+
+impl PlantScenario {
+    /// Reads the plant's sections from a scenario file's text.
+    pub fn parse(text: &str) -> Result<Self, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    /// The plant's configuration: parameter files relative to `dir` (the
+    /// scenario's folder); `duration` (s), if given, replaces the scenario's.
+    pub fn config(self, dir: &Path, duration: Option<f64>) -> Result<PlantNodeConfig, PlantScenarioError> {
+        let params = self.plant.load(dir)?;
+        let road = self.road.build()?;
+        let mut cfg = PlantNodeConfig::new(params, road);
+        if let Some(d) = duration.or(self.duration) {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(PlantScenarioError::Duration(d));
+            }
+            cfg.duration = Some(Duration::from_secs_f64(d));
+        }
+        Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod scenario_tests {
+    use super::*;
+
+    #[test]
+    fn scenario_duration_is_checked_and_can_be_replaced() -> Result<(), Box<dyn std::error::Error>> {
+        let s = PlantScenario::parse("duration = 12.5\n[road]\ngrade_pct = 3.0\n")?;
+        assert_eq!(s.config(Path::new("."), None)?.duration, Some(Duration::from_secs_f64(12.5)));
+        let s = PlantScenario::parse("duration = -1\n")?;
+        assert!(matches!(s.config(Path::new("."), None), Err(PlantScenarioError::Duration(d)) if d == -1.0));
+        let s = PlantScenario::parse("duration = -1\n")?;
+        assert_eq!(s.config(Path::new("."), Some(3.0))?.duration, Some(Duration::from_secs(3)));
+        Ok(())
+    }
+}

@@ -30,7 +30,7 @@ pub mod plant;
 pub mod road;
 pub mod vehicle;
 
-pub use config::{PlantNodeConfig, PlantSection};
+pub use config::{PlantNodeConfig, PlantScenario, PlantScenarioError, PlantSection};
 pub use node::{PlantNode, PlantNodeCounters};
 pub use params::{EfficiencyModel, FieldProblem, ParamError, PlantParams, Problem};
 pub use plant::{EnergyCounters, Plant, PlantInputs, PlantOutputs};

@@ -9,11 +9,9 @@
 //! calibration; the plant: the seed's vehicle on a flat road).
 
 use anyhow::{Context, Result};
-use evsil_ecu::config::{CycleConfig, DriverConfig, VcuConfig};
-use evsil_ecu::VcuNode;
-use evsil_plant::{PlantNode, PlantNodeConfig, PlantSection, RoadConfig};
+use evsil_ecu::{VcuNode, VcuScenario};
+use evsil_plant::{PlantNode, PlantScenario};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 /// Where the calibration of a replay came from.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -64,65 +62,32 @@ fn read(path: &Path) -> Result<(String, PathBuf)> {
     Ok((text, path.parent().map(Path::to_path_buf).unwrap_or_default()))
 }
 
-/// The parts of a scenario the VCU reads.
-#[derive(Debug, Default, serde::Deserialize)]
-struct VcuView {
-    #[serde(default)]
-    cycle: CycleConfig,
-    #[serde(default)]
-    driver: DriverConfig,
-    #[serde(default)]
-    vcu: VcuConfig,
-}
-
-/// The parts of a scenario the plant reads.
-#[derive(Debug, Default, serde::Deserialize)]
-struct PlantView {
-    duration: Option<f64>,
-    #[serde(default)]
-    road: RoadConfig,
-    #[serde(default)]
-    plant: PlantSection,
-}
-
 /// The VCU as `evsil-ecu` would build it from this scenario.
 pub fn vcu(source: &ScenarioSource) -> Result<VcuNode> {
-    let (mut view, dir) = match source.path() {
-        None => (VcuView::default(), PathBuf::from(".")),
+    let (view, dir) = match source.path() {
+        None => (VcuScenario::default(), PathBuf::from(".")),
         Some(p) => {
             let (text, dir) = read(p)?;
-            let view: VcuView =
-                toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
+            let view =
+                VcuScenario::parse(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
             (view, dir)
         }
     };
-    if let Some(cp) = view.cycle.path.as_mut() {
-        if cp.is_relative() {
-            *cp = dir.join(&*cp);
-        }
-    }
-    let cycle =
-        view.cycle.load(&evsil_ecu::cycle::search::path_from_env()).map_err(|e| anyhow::anyhow!("{e}"))?;
-    VcuNode::new(cycle, &view.driver, &view.vcu).map_err(|e| anyhow::anyhow!("{e}"))
+    view.build(&dir, &evsil_ecu::cycle::search::path_from_env()).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// The plant as `evsil-plant` would build it from this scenario.
 pub fn plant(source: &ScenarioSource) -> Result<PlantNode> {
     let (view, dir) = match source.path() {
-        None => (PlantView::default(), PathBuf::from(".")),
+        None => (PlantScenario::default(), PathBuf::from(".")),
         Some(p) => {
             let (text, dir) = read(p)?;
-            let view: PlantView =
-                toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
+            let view = PlantScenario::parse(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
             (view, dir)
         }
     };
-    let params = view.plant.load(&dir).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let road = view.road.build().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut cfg = PlantNodeConfig::new(params, road);
-    if let Some(d) = view.duration.filter(|d| d.is_finite() && *d > 0.0) {
-        cfg.duration = Some(Duration::from_secs_f64(d));
-    }
+    let cfg = view.config(&dir, None).map_err(|e| anyhow::anyhow!("{e}"))?;
     PlantNode::new(cfg).map_err(|e| anyhow::anyhow!("{e}"))
 }
 

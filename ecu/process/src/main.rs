@@ -8,9 +8,8 @@
 //! fell silent, the bus closed), 2 a usage or set-up error.
 
 use clap::Parser;
-use evsil_ecu::config::{CycleConfig, DriverConfig, VcuConfig};
 use evsil_ecu::cycle::search;
-use evsil_ecu::VcuNode;
+use evsil_ecu::{VcuNode, VcuScenario};
 use evsil_node::{run_process, Role, ShellArgs};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -27,33 +26,16 @@ struct Args {
     shell: ShellArgs,
 }
 
-/// The parts of a scenario the VCU reads (other sections belong to others).
-#[derive(Debug, Default, serde::Deserialize)]
-struct VcuView {
-    #[serde(default)]
-    cycle: CycleConfig,
-    #[serde(default)]
-    driver: DriverConfig,
-    #[serde(default)]
-    vcu: VcuConfig,
-}
-
 fn load(path: Option<&Path>) -> Result<VcuNode, String> {
-    let (mut view, dir) = match path {
-        None => (VcuView::default(), PathBuf::from(".")),
+    let (view, dir) = match path {
+        None => (VcuScenario::default(), PathBuf::from(".")),
         Some(p) => {
             let text = std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            let view: VcuView = toml::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+            let view = VcuScenario::parse(&text).map_err(|e| format!("{}: {e}", p.display()))?;
             (view, p.parent().map(Path::to_path_buf).unwrap_or_default())
         }
     };
-    if let Some(cp) = view.cycle.path.as_mut() {
-        if cp.is_relative() {
-            *cp = dir.join(&*cp);
-        }
-    }
-    let cycle = view.cycle.load(&search::path_from_env()).map_err(|e| e.to_string())?;
-    VcuNode::new(cycle, &view.driver, &view.vcu).map_err(|e| e.to_string())
+    view.build(&dir, &search::path_from_env()).map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {

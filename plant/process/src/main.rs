@@ -10,10 +10,9 @@
 
 use clap::Parser;
 use evsil_node::{run_process, Role, ShellArgs};
-use evsil_plant::{PlantNode, PlantNodeConfig, PlantSection, RoadConfig};
+use evsil_plant::{PlantNode, PlantScenario};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Duration;
 
 /// The evsil plant process (MCU, BMS, ESC).
 #[derive(Parser, Debug)]
@@ -34,35 +33,16 @@ struct Args {
     shell: ShellArgs,
 }
 
-/// The parts of a scenario the plant reads (other sections belong to others).
-#[derive(Debug, Default, serde::Deserialize)]
-struct PlantView {
-    duration: Option<f64>,
-    #[serde(default)]
-    road: RoadConfig,
-    #[serde(default)]
-    plant: PlantSection,
-}
-
 fn load(args: &Args) -> Result<PlantNode, String> {
     let (view, dir) = match &args.scenario {
-        None => (PlantView::default(), PathBuf::from(".")),
+        None => (PlantScenario::default(), PathBuf::from(".")),
         Some(p) => {
             let text = std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            let view: PlantView = toml::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+            let view = PlantScenario::parse(&text).map_err(|e| format!("{}: {e}", p.display()))?;
             (view, p.parent().map(Path::to_path_buf).unwrap_or_default())
         }
     };
-    let params = view.plant.load(&dir).map_err(|e| e.to_string())?;
-    let road = view.road.build().map_err(|e| e.to_string())?;
-    let mut cfg = PlantNodeConfig::new(params, road);
-    let duration = args.duration.or(view.duration);
-    if let Some(d) = duration {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(format!("duration = {d}: must be a positive number of seconds"));
-        }
-        cfg.duration = Some(Duration::from_secs_f64(d));
-    }
+    let mut cfg = view.config(&dir, args.duration).map_err(|e| e.to_string())?;
     cfg.stop_at_soc_min = !args.no_stop_at_soc_min;
     PlantNode::new(cfg).map_err(|e| e.to_string())
 }
