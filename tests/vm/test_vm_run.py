@@ -143,10 +143,16 @@ def test_replay_ecu_accepts_the_candump_log(evsil, realtime):
     d2, text2 = _replay(evsil, a.run_dir / "bus.log", a.run_dir, a.dir, "replay-buslog")
     verdict2 = re.search(r"result\s+(.*)", text2)
     figure("replay ecu of evsil's bus.log", "verdict", verdict2.group(1) if verdict2 else "?")
+    if a.stalls:
+        # The platform did not keep real time: the VCU ran before frames arrived, and candump's
+        # socket and the recorder's got some frames in another order (docs/replay.md, receive
+        # order), so the two logs of the run may cut into ticks differently. Reported, not judged.
+        figure("replay ecu", "verdicts after a platform stall (candump / evsil)",
+               f"{verdict and verdict.group(1)} / {verdict2 and verdict2.group(1)}", "", "; ".join(a.stalls))
+        return
     assert (d.returncode, verdict and verdict.group(1)) == (d2.returncode, verdict2 and verdict2.group(1)), (
         f"candump's log replays differently from evsil's log of the same run:\n{text[-1500:]}\n{text2[-1500:]}")
-    if not a.stalls:
-        assert d.returncode == 0 and "MATCH" in text, f"a run that kept real time does not replay:\n{text[-2500:]}"
+    assert d.returncode == 0 and "MATCH" in text, f"a run that kept real time does not replay:\n{text[-2500:]}"
 
 
 @pytest.fixture(scope="module")

@@ -26,10 +26,8 @@ import threading
 import time
 
 import vmlib
-from evsil_harness.bench import PRIO_RECORDER, Bench, binary, scenario_text
+from evsil_harness.bench import Bench
 from evsil_harness.canlog import Log
-from evsil_harness.observe import Watcher
-from evsil_harness.procs import Proc
 from evsil_harness.udpbus import open_bus
 
 SIDES = ("vcu", "plant")
@@ -163,38 +161,18 @@ class VmBench(Bench):
         super().__init__(workdir, topology=topology, transport="socketcan", **kw)
         self.kgw: KernelGateway | None = None
 
-    def start(self) -> "VmBench":
-        if self.started:
-            return self
-        self.started = True
-        self._check_transport()
-        evsil = binary("evsil")
-        (self.workdir / "scenario.toml").write_text(scenario_text(self.scenario))
-        try:
-            for side in self.bus_names:
-                rec = Proc(f"recorder-{side}", [evsil, "dump", "--bus", self.urls[side], "--log",
-                                                self.workdir / self.log_name(side), "--quiet"],
-                           self.workdir, rt_priority=PRIO_RECORDER if self.rt else None)
-                self.recorders[side] = rec.start()
-            for rec in self.recorders.values():
-                rec.wait_for_line("listening on", 20)
-            if self.topology == "gateway":
-                self.kgw = KernelGateway(self.db, self.workdir / "cangw-events.jsonl")
-                self.kgw.start()
-                self.gateway = self.kgw
-            filters = [{"can_id": self.db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
-                       for n in WATCHED]
-            for side in self.bus_names:
-                self.buses[side] = open_bus(self.urls[side], can_filters=filters)
-                self.watchers[side] = Watcher(self.buses[side], self.db, name=side)
-            self.start_at_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC) + int(self.start_delay_s * 1e9)
-            self.t0 = time.time() + (self.start_at_ns - time.clock_gettime_ns(time.CLOCK_MONOTONIC)) / 1e9
-            self._start_node("plant")
-            self._start_node("vcu")
-        except BaseException:
-            self.stop()
-            raise
-        return self
+    #: Recorders start slowly under emulation.
+    RECORDER_READY_S = 20.0
+
+    def _start_gateway(self) -> None:
+        self.kgw = KernelGateway(self.db, self.workdir / "cangw-events.jsonl")
+        self.kgw.start()
+        self.gateway = self.kgw
+
+    def _open_watch_bus(self, side: str):
+        filters = [{"can_id": self.db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
+                   for n in WATCHED]
+        return open_bus(self.urls[side], can_filters=filters)
 
     def stop(self) -> None:
         try:

@@ -170,34 +170,21 @@ class Bench:
                 raise HarnessError(f"{u.iface} does not exist: create it with scripts/vcan-up.sh {u.iface} "
                                    "(needs CAN support in the kernel), or use EVSIL_TEST_TRANSPORT=udp")
 
+    #: How long a recorder may take to listen, s.
+    RECORDER_READY_S = 10.0
+
     def start(self) -> "Bench":
         if self.started:
             return self
         self.started = True
         self._check_transport()
-        evsil = binary("evsil")
-        scen = self.workdir / "scenario.toml"
-        scen.write_text(scenario_text(self.scenario))
+        (self.workdir / "scenario.toml").write_text(scenario_text(self.scenario))
         try:
-            for side in self.bus_names:
-                rec = Proc(f"recorder-{side}", [evsil, "dump", "--bus", self.urls[side], "--log",
-                                                self.workdir / self.log_name(side), "--quiet"],
-                           self.workdir, rt_priority=PRIO_RECORDER if self.rt else None)
-                self.recorders[side] = rec.start()
-            for rec in self.recorders.values():
-                rec.wait_for_line("listening on", 10)
+            self._start_recorders()
             if self.topology == "gateway":
-                gw = Proc("gateway", [sys.executable, FAULTS_DIR / "gateway.py", "--vcu-bus", self.urls["vcu"],
-                                      "--plant-bus", self.urls["plant"], "--control", self.control,
-                                      "--events", self.workdir / "gateway-events.jsonl",
-                                      "--stats", self.workdir / "gateway-stats.json"],
-                          self.workdir, rt_priority=PRIO_GATEWAY if self.rt else None)
-                self.procs["gateway"] = gw.start()
-                gw.wait_for_line("gateway: ready", 15)
-                self.gateway = GatewayClient(self.control)
-                self.gateway.ping()
+                self._start_gateway()
             for side in self.bus_names:
-                self.buses[side] = open_bus(self.urls[side])
+                self.buses[side] = self._open_watch_bus(side)
                 self.watchers[side] = Watcher(self.buses[side], self.db, name=side)
             self.start_at_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC) + int(self.start_delay_s * 1e9)
             self.t0 = time.time() + (self.start_at_ns - time.clock_gettime_ns(time.CLOCK_MONOTONIC)) / 1e9
@@ -207,6 +194,33 @@ class Bench:
             self.stop()
             raise
         return self
+
+    def _start_recorders(self) -> None:
+        """One ``evsil dump --log`` per bus; returns once all listen."""
+        evsil = binary("evsil")
+        for side in self.bus_names:
+            rec = Proc(f"recorder-{side}", [evsil, "dump", "--bus", self.urls[side], "--log",
+                                            self.workdir / self.log_name(side), "--quiet"],
+                       self.workdir, rt_priority=PRIO_RECORDER if self.rt else None)
+            self.recorders[side] = rec.start()
+        for rec in self.recorders.values():
+            rec.wait_for_line("listening on", self.RECORDER_READY_S)
+
+    def _start_gateway(self) -> None:
+        """The gateway topology's forwarder (here: scripts/faults/gateway.py) as ``self.gateway``."""
+        gw = Proc("gateway", [sys.executable, FAULTS_DIR / "gateway.py", "--vcu-bus", self.urls["vcu"],
+                              "--plant-bus", self.urls["plant"], "--control", self.control,
+                              "--events", self.workdir / "gateway-events.jsonl",
+                              "--stats", self.workdir / "gateway-stats.json"],
+                  self.workdir, rt_priority=PRIO_GATEWAY if self.rt else None)
+        self.procs["gateway"] = gw.start()
+        gw.wait_for_line("gateway: ready", 15)
+        self.gateway = GatewayClient(self.control)
+        self.gateway.ping()
+
+    def _open_watch_bus(self, side: str):
+        """The test's own python-can bus on ``side``."""
+        return open_bus(self.urls[side])
 
     def _node_argv(self, node: str, report: pathlib.Path) -> list:
         exe = binary("evsil-plant" if node == "plant" else "evsil-ecu")
