@@ -65,11 +65,12 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
                      log, "VCU_MotorCmd")
     last = _require(last_valid(log, list(names), before=react.t), "no valid plant frame before the reaction", log,
                     names[0])
-    # Through the reacting tick: its own VCU_Status follows the reaction's command, so a tick that
-    # woke late right before the reaction shows only there (a late tick is the machine, not the VCU).
-    check_on_grid(log, "vcu", grid, last.t, react.t + 0.004, "VCU reaction to missing plant frames")
     status = _require(log.first("VCU_Status", lambda r: valid(r) and r["VcuState"] == "SAFE", after=t_fault),
                       "no VCU_Status SAFE after the fault", log, "VCU_Status")
+    # Through the reacting tick and the first SAFE VCU_Status: the tick's own VCU_Status follows the
+    # reaction's command, so a tick that woke late right before the reaction, or was preempted between
+    # its frames, shows only there (a late tick is the machine, not the VCU).
+    check_on_grid(log, "vcu", grid, last.t, max(react.t + 0.004, status.t), "VCU reaction to missing plant frames")
     back = _require(first_valid(log, list(names), after=react.t), "the plant frames never came back", log, names[0])
     # Recovery: the VCU ticks from the one that got the first returned frame.
     sts = log.of("VCU_Status", after=back.t - 1e-6)
