@@ -99,13 +99,14 @@ proptest! {
         let text = lines.join("\n");
         for r in Reader::new(text.as_bytes()).flatten() {
             // Whatever it accepted, it can write, and reads back the same
-            // (to the microsecond the format keeps).
+            // (to the microsecond the format keeps: the writer truncates, as
+            // the kernel's microsecond stamps do, so up to 999 ns go).
             let line = r.to_string();
             match candump::parse_line(&line) {
                 Ok(Some(again)) => {
                     prop_assert_eq!(&again.frame, &r.frame, "{}", line);
                     prop_assert_eq!(&again.interface, &r.interface, "{}", line);
-                    prop_assert!(again.timestamp.0.abs_diff(r.timestamp.0) <= 500, "{}", line);
+                    prop_assert!(r.timestamp.0.checked_sub(again.timestamp.0).is_some_and(|d| d < 1000), "{}", line);
                 }
                 other => prop_assert!(false, "{} did not read back: {:?}", line, other),
             }
