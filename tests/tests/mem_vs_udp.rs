@@ -15,30 +15,12 @@
 //! with `evsil-plant` and `evsil-ecu` beside it).
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-type TestResult = Result<(), Box<dyn std::error::Error>>;
+use evsil_tests::evsil;
 
-/// The `evsil` binary: `$EVSIL_BIN`, else the one in this test's target folder.
-fn evsil() -> Result<PathBuf, String> {
-    if let Some(p) = std::env::var_os("EVSIL_BIN") {
-        return Ok(PathBuf::from(p));
-    }
-    // target/<profile>/deps/mem_vs_udp-<hash> -> target/<profile>/evsil
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let dir = exe.parent().and_then(Path::parent).ok_or("no target folder above the test binary")?;
-    let bin = dir.join("evsil");
-    for name in ["evsil", "evsil-plant", "evsil-ecu"] {
-        if !dir.join(name).is_file() {
-            return Err(format!(
-                "{} not found: build the workspace first (cargo build --release) or set EVSIL_BIN",
-                dir.join(name).display()
-            ));
-        }
-    }
-    Ok(bin)
-}
+type TestResult = Result<(), Box<dyn std::error::Error>>;
 
 fn run(bus: &str, out: &Path) -> TestResult {
     let res = Command::new(evsil()?)
