@@ -4,12 +4,6 @@
 //! validation targets, replay divergence), 2 usage or setup error.
 
 mod cmd;
-mod launch;
-mod record;
-mod replay;
-mod report;
-mod scenario;
-mod timefmt;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

@@ -12,6 +12,8 @@
 //! [`network`] view (senders, cycle times, bus load), the transports and the
 //! CAN log formats.
 
+#![forbid(unsafe_code)]
+
 pub mod e2e;
 pub mod frame;
 pub mod log;

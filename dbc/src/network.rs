@@ -56,6 +56,81 @@ pub fn sent_by(node: &str) -> impl Iterator<Item = &'static MessageDef> + '_ {
     MESSAGES.iter().copied().filter(move |d| d.transmitter == node)
 }
 
+/// The two sides of the bench. The plant plays the DBC nodes MCU, BMS and
+/// ESC; the VCU (the software under test) plays VCU. Everything else on the
+/// bus (testers, the recorder's `SIL_RecorderAck`, unknown IDs) is no side's.
+///
+/// This is the one place that maps DBC transmitters to sides: the cores use
+/// it to recognise their own frames, the shells to gate and filter, the
+/// recorder and the analysis to attribute frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Side {
+    /// The plant (DBC transmitters MCU, BMS, ESC).
+    Plant,
+    /// The VCU (DBC transmitter VCU).
+    Vcu,
+}
+
+impl Side {
+    /// Both sides, plant first.
+    pub const ALL: [Side; 2] = [Side::Plant, Side::Vcu];
+
+    /// The DBC nodes this side transmits as.
+    pub fn transmitters(self) -> &'static [&'static str] {
+        match self {
+            Self::Plant => &["MCU", "BMS", "ESC"],
+            Self::Vcu => &["VCU"],
+        }
+    }
+
+    /// "plant" or "vcu".
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Plant => "plant",
+            Self::Vcu => "vcu",
+        }
+    }
+
+    /// The side called `name` ("plant", "vcu").
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    /// The other side.
+    pub fn peer(self) -> Self {
+        match self {
+            Self::Plant => Self::Vcu,
+            Self::Vcu => Self::Plant,
+        }
+    }
+
+    /// The side a DBC transmitter belongs to.
+    pub fn of_transmitter(node: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.transmitters().contains(&node))
+    }
+
+    /// The side that sends the message `def`.
+    pub fn of_message(def: &MessageDef) -> Option<Self> {
+        Self::of_transmitter(def.transmitter)
+    }
+
+    /// The side that sends frames with this ID, if the DBC names one.
+    pub fn of_id(id: crate::CanId) -> Option<Self> {
+        message_by_id(id).and_then(Self::of_message)
+    }
+
+    /// The messages this side sends.
+    pub fn messages(self) -> impl Iterator<Item = &'static MessageDef> {
+        MESSAGES.iter().copied().filter(move |d| Self::of_message(d) == Some(self))
+    }
+}
+
+impl std::fmt::Display for Side {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// The message with this ID, if the DBC defines one.
 pub fn message_by_id(id: crate::CanId) -> Option<&'static MessageDef> {
     MESSAGES.iter().copied().find(|d| d.id == id)
@@ -69,6 +144,17 @@ pub fn message_by_name(name: &str) -> Option<&'static MessageDef> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_message_has_a_side_but_the_recorders() {
+        for d in MESSAGES {
+            let side = Side::of_message(d);
+            assert_eq!(side.is_none(), d.transmitter == "TESTER", "{} sent by {}", d.name, d.transmitter);
+        }
+        assert_eq!(Side::of_id(crate::msg::defs::VCU_MOTOR_CMD.id), Some(Side::Vcu));
+        assert_eq!(Side::of_id(crate::msg::defs::SIL_TICK.id), Some(Side::Plant));
+        assert_eq!(Side::from_name("vcu").map(Side::peer), Some(Side::Plant));
+    }
 
     #[test]
     fn worst_case_frame_lengths() {

@@ -17,6 +17,8 @@
 //!
 //! `docs/vcu.md` describes the control laws, states, faults and calibration.
 
+#![forbid(unsafe_code)]
+
 pub mod brake;
 pub mod config;
 pub mod cycle;

@@ -2,23 +2,16 @@
 
 use std::path::PathBuf;
 
-/// How time advances.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// Virtual time: a tick runs as soon as the peer has answered the previous one.
-    Lockstep,
-    /// Wall-clock time: a tick every 10 ms.
-    Realtime,
-}
+pub use crate::mode::Mode;
 
-impl Mode {
-    /// "lockstep" or "realtime".
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Lockstep => "lockstep",
-            Self::Realtime => "realtime",
+/// A node process runs in lockstep or real time (in process is `evsil run --bus mem`).
+fn process_mode(s: &str) -> Result<Mode, String> {
+    match s.parse::<Mode>() {
+        Ok(Mode::Mem) => {
+            Err("a node process runs in lockstep or realtime (mem is `evsil run --bus mem`)".into())
         }
+        Ok(m) => Ok(m),
+        Err(e) => Err(e.to_string()),
     }
 }
 
@@ -29,7 +22,7 @@ pub struct ShellArgs {
     #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
     pub bus: String,
     /// Lockstep (virtual time, as fast as possible) or real time (10 ms of wall-clock time per tick).
-    #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
+    #[arg(long, default_value = "lockstep", value_parser = process_mode)]
     pub mode: Mode,
     /// Shorthand for --mode realtime.
     #[arg(long)]

@@ -4,8 +4,8 @@
 //! benchmarks and `evsil run --bus mem`: a run gives the same frames as a
 //! lockstep run over UDP or SocketCAN.
 
-use crate::gate::{ack_frame, tick_frame};
-use crate::report::{peak_rss_kb, ShellReport, UsHistogram};
+use crate::protocol::marker::{ack_frame, tick_frame};
+use crate::report::{peak_rss_kb, NodeReport, UsHistogram};
 use evsil_dbc::{CanFrame, Node, RxFrame, Tick, Timestamp, TICK};
 use std::time::{Duration, Instant};
 
@@ -13,9 +13,9 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone)]
 pub struct PairReport {
     /// The master's (plant's) report.
-    pub master: ShellReport,
+    pub master: NodeReport,
     /// The follower's (VCU's) report.
-    pub follower: ShellReport,
+    pub follower: NodeReport,
 }
 
 /// Runs both nodes until the master is finished (or `max_time`). Every frame
@@ -26,15 +26,15 @@ pub fn run_pair<M: Node, F: Node>(
     max_time: Option<Duration>,
     mut record: impl FnMut(&CanFrame),
 ) -> PairReport {
-    let mut mrep = ShellReport {
+    let mut mrep = NodeReport {
         node: master.name().into(),
-        mode: "mem".into(),
+        mode: crate::Mode::Mem,
         bus: "mem".into(),
         ..Default::default()
     };
-    let mut frep = ShellReport {
+    let mut frep = NodeReport {
         node: follower.name().into(),
-        mode: "mem".into(),
+        mode: crate::Mode::Mem,
         bus: "mem".into(),
         ..Default::default()
     };
@@ -118,38 +118,4 @@ pub fn run_pair<M: Node, F: Node>(
     mrep.exit_reason = "scenario end".into();
     frep.exit_reason = "scenario end".into();
     PairReport { master: mrep, follower: frep }
-}
-
-/// Virtual timestamps for lockstep and in-process logs: the start time plus
-/// the scenario time of the tick a frame belongs to, plus 10 us per frame
-/// within the tick, so a lockstep log replays at the pace of a real-time run.
-#[derive(Debug, Clone)]
-pub struct VirtualStamp {
-    t0: Timestamp,
-    tick: u64,
-    n: u64,
-}
-
-impl VirtualStamp {
-    /// Stamps starting at `t0`.
-    pub fn new(t0: Timestamp) -> Self {
-        Self { t0, tick: 0, n: 0 }
-    }
-
-    /// The timestamp of the next frame on the bus.
-    pub fn stamp(&mut self, f: &CanFrame) -> Timestamp {
-        use evsil_dbc::msg::{defs, SilTickAck};
-        use evsil_dbc::Message;
-        let ts = self.t0.add_nanos(self.tick * TICK.as_nanos() as u64 + self.n * 10_000);
-        self.n += 1;
-        if f.id() == defs::SIL_TICK_ACK.id {
-            if let Ok(a) = SilTickAck::decode(f) {
-                if a.ack_index != crate::gate::HELLO {
-                    self.tick = u64::from(a.ack_index) + 1;
-                    self.n = 0;
-                }
-            }
-        }
-        ts
-    }
 }

@@ -8,25 +8,27 @@
 //!   what the receive task queued, ticks the node and sends its frames;
 //! * in **lockstep** ([`lockstep`]): virtual time, as fast as the two processes
 //!   can exchange frames, using the `SIL_Tick`/`SIL_TickAck` protocol of
-//!   [`gate`] on the bus itself.
+//!   [`protocol`] on the bus itself.
 //!
-//! Both write a [`report::ShellReport`] at exit.
+//! Both write a [`report::NodeReport`] at exit.
 
 pub mod args;
 pub mod clock;
-pub mod gate;
 pub mod inproc;
 pub mod link;
 pub mod lockstep;
+pub mod mode;
 pub mod process;
+pub mod protocol;
 pub mod realtime;
 pub mod report;
 pub mod signals;
 
-pub use args::{Mode, ShellArgs};
-pub use gate::Role;
+pub use args::ShellArgs;
+pub use mode::Mode;
 pub use process::run_process;
-pub use report::ShellReport;
+pub use protocol::{Role, Side};
+pub use report::NodeReport;
 
 /// Why a shell stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -69,7 +71,7 @@ pub enum ShellError {
         /// The cause.
         error: Box<ShellError>,
         /// The report up to the failure.
-        report: Box<ShellReport>,
+        report: Box<NodeReport>,
     },
 }
 

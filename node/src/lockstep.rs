@@ -1,11 +1,12 @@
 //! Lockstep: virtual time, as fast as the plant and the VCU can exchange
 //! frames (protocol in [`crate::gate`]).
 
-use crate::gate::{ack_frame, tick_frame, Gate, Role, HELLO, HELLO_PERIOD, PLANT_NODES, VCU_NODES};
 use crate::link::{RxLink, TxLink};
-use crate::report::{peak_rss_kb, ShellReport, UsHistogram};
+use crate::protocol::marker::{ack_frame, hello_frame, tick_frame, HELLO_PERIOD};
+use crate::protocol::{Gate, Release, Role};
+use crate::report::{peak_rss_kb, NodeReport, UsHistogram};
 use crate::{ShellError, Stop};
-use evsil_dbc::msg::{defs, SilRecorderAck, SilTickAck};
+use evsil_dbc::msg::{defs, SilRecorderAck};
 use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick, TICK};
 use std::time::{Duration, Instant};
 
@@ -41,7 +42,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     rx: &mut R,
     cfg: &LockstepConfig,
     rt: &tokio::runtime::Runtime,
-) -> Result<ShellReport, ShellError> {
+) -> Result<NodeReport, ShellError> {
     rt.block_on(run_async(node, tx, rx, cfg))
 }
 
@@ -49,7 +50,7 @@ struct Loop<'a, T: TxLink, R: RxLink> {
     tx: &'a T,
     rx: &'a mut R,
     gate: Gate,
-    report: ShellReport,
+    report: NodeReport,
     out: Vec<CanFrame>,
     work: UsHistogram,
     /// Handshake and recorder frames (sent, received): outside the
@@ -60,7 +61,7 @@ struct Loop<'a, T: TxLink, R: RxLink> {
 }
 
 enum Wait {
-    Released(crate::gate::Release),
+    Released(Release),
     Stop(String),
 }
 
@@ -80,7 +81,7 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
             self.handshake.1 += 1;
             return;
         }
-        if is_handshake(&f.frame) {
+        if crate::protocol::marker::is_hello(&f.frame) {
             // A late announcement: never part of a tick.
             self.handshake.1 += 1;
             return;
@@ -171,21 +172,17 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
     tx: &T,
     rx: &mut R,
     cfg: &LockstepConfig,
-) -> Result<ShellReport, ShellError> {
+) -> Result<NodeReport, ShellError> {
     let mut sigterm = Stop::new()?;
-    let peer = match cfg.role {
-        Role::Master => VCU_NODES,
-        Role::Follower => PLANT_NODES,
-    };
     let mut lp = Loop {
         tx,
         rx,
-        gate: Gate::new(cfg.role, peer),
-        report: ShellReport {
+        gate: Gate::new(cfg.role),
+        report: NodeReport {
             node: node.name().to_string(),
-            mode: "lockstep".into(),
+            mode: crate::Mode::Lockstep,
             bus: cfg.bus.clone(),
-            ..ShellReport::default()
+            ..NodeReport::default()
         },
         out: Vec::with_capacity(16),
         work: UsHistogram::new(),
@@ -212,11 +209,6 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
             Err(ShellError::Failed { error: Box::new(e), report: Box::new(lp.report) })
         }
     }
-}
-
-/// True for the follower's announcement (`SIL_TickAck` with index [`HELLO`]).
-pub fn is_handshake(f: &CanFrame) -> bool {
-    f.id() == defs::SIL_TICK_ACK.id && SilTickAck::decode(f).is_ok_and(|a| a.ack_index == HELLO)
 }
 
 async fn master<N: Node, T: TxLink, R: RxLink>(
@@ -293,7 +285,7 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
             return Err(ShellError::NoPeer { waited_s: STARTUP_TIMEOUT.as_secs_f64() });
         }
         lp.out.clear();
-        if let Some(f) = ack_frame(HELLO, 0) {
+        if let Some(f) = hello_frame() {
             lp.out.push(f);
         }
         let before = lp.report.frames_sent;

@@ -2,8 +2,8 @@
 //! the chosen mode, write the exit report.
 
 use crate::args::{Mode, ShellArgs};
-use crate::gate::{Role, PLANT_NODES, VCU_NODES};
-use crate::report::ShellReport;
+use crate::protocol::Role;
+use crate::report::NodeReport;
 use crate::{lockstep, realtime, ShellError};
 use evsil_bus::{Bus, BusUrl, IdFilter, OpenOptions};
 use evsil_dbc::msg::{defs, MESSAGES};
@@ -15,13 +15,10 @@ use std::time::Duration;
 /// send itself, except the recorder's flow control, which only the plant
 /// reads (SocketCAN applies them in the kernel, CAN_RAW_FILTER).
 pub fn filters_for(role: Role) -> Vec<IdFilter> {
-    let own = match role {
-        Role::Master => PLANT_NODES,
-        Role::Follower => VCU_NODES,
-    };
+    let own = role.side();
     MESSAGES
         .iter()
-        .filter(|d| !own.contains(&d.transmitter))
+        .filter(|d| evsil_dbc::network::Side::of_message(d) != Some(own))
         .filter(|d| role == Role::Master || d.id != defs::SIL_RECORDER_ACK.id)
         .map(|d| IdFilter::exact(d.id))
         .collect()
@@ -29,7 +26,7 @@ pub fn filters_for(role: Role) -> Vec<IdFilter> {
 
 /// Runs `node` as a process of the bench, as `args` say. On success or
 /// failure the report goes to `args.report` if given.
-pub fn run_process<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<ShellReport, ShellError> {
+pub fn run_process<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<NodeReport, ShellError> {
     let result = run_inner(node, role, args);
     let report = match &result {
         Ok(r) => Some(r),
@@ -44,7 +41,7 @@ pub fn run_process<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Resul
     result
 }
 
-fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<ShellReport, ShellError> {
+fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<NodeReport, ShellError> {
     let url: BusUrl = args.bus.parse().map_err(ShellError::Bus)?;
     let rt = crate::runtime()?;
     // A node's own frames looped back by UDP multicast are dropped in the
@@ -60,6 +57,8 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Shel
     let (tx, mut rx) = bus.split();
     let max_time = args.max_time.filter(|t| t.is_finite() && *t > 0.0).map(Duration::from_secs_f64);
     match args.mode() {
+        // The argument parser refuses it; a caller building ShellArgs by hand gets this.
+        Mode::Mem => Err(ShellError::Runtime("a node process runs in lockstep or realtime, not mem".into())),
         Mode::Lockstep => {
             let cfg = lockstep::LockstepConfig {
                 role,
@@ -139,7 +138,7 @@ pub fn parse_args<A: clap::Parser>() -> Result<A, ExitCode> {
 
 /// Prints the outcome of [`run_process`] for `exe` and gives its exit code:
 /// 0 the scenario ended normally, 1 the run failed part-way, 2 set-up errors.
-pub fn finish(exe: &str, result: Result<ShellReport, ShellError>) -> ExitCode {
+pub fn finish(exe: &str, result: Result<NodeReport, ShellError>) -> ExitCode {
     match result {
         Ok(r) => {
             eprintln!(

@@ -21,9 +21,9 @@
 //! bus cannot switch it off.
 
 use crate::clock::{monotonic_ns, request_realtime, sleep_until_ns};
-use crate::gate::Role;
 use crate::link::{RxLink, TxLink};
-use crate::report::{peak_rss_kb, LateWakeup, ShellReport, UsHistogram, WorstWakeups};
+use crate::protocol::Role;
+use crate::report::{peak_rss_kb, LateWakeup, NodeReport, UsHistogram, WorstWakeups};
 use crate::{signals, ShellError};
 use evsil_dbc::{CanFrame, Node, RxFrame, Tick, TICK};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -60,16 +60,16 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     mut rx: R,
     cfg: &RealtimeConfig,
     rt: tokio::runtime::Runtime,
-) -> Result<ShellReport, ShellError> {
+) -> Result<NodeReport, ShellError> {
     let _keep = rt;
     signals::install();
     // Wake-ups on the grid, not up to 50 us after it (SCHED_OTHER's default slack).
     if !crate::clock::tighten_timer_slack() {
         tracing::debug!("timer slack could not be tightened");
     }
-    let mut report = ShellReport {
+    let mut report = NodeReport {
         node: node.name().to_string(),
-        mode: "realtime".into(),
+        mode: crate::Mode::Realtime,
         bus: cfg.bus.clone(),
         ..Default::default()
     };
@@ -138,7 +138,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
         let end = node.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
         if cfg.role == Role::Master {
             let n = out.len();
-            if let Some(f) = crate::gate::tick_frame(k as u32, n, false, end) {
+            if let Some(f) = crate::protocol::marker::tick_frame(k as u32, n, false, end) {
                 out.push(f);
             }
         }

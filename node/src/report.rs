@@ -2,6 +2,8 @@
 //! tick-timing statistics behind it.
 
 use crate::clock::RtStatus;
+use crate::mode::Mode;
+use crate::protocol::Side;
 use hdrhistogram::Histogram;
 use std::collections::BTreeMap;
 
@@ -15,6 +17,7 @@ pub struct Percentiles {
     /// Largest value.
     pub max: f64,
     /// Number of samples.
+    #[serde(default)]
     pub count: u64,
 }
 
@@ -137,13 +140,15 @@ impl From<evsil_dbc::Diagnostic> for DiagnosticEntry {
     }
 }
 
-/// The exit report of one node process.
-#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
-pub struct ShellReport {
-    /// "plant" or "vcu".
+/// The exit report of one node: what a node process writes (`--report
+/// FILE`, JSON) and what the run's analysis reads. Fields added later carry
+/// `#[serde(default)]`, so older reports still load.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NodeReport {
+    /// "plant" or "vcu" (see [`NodeReport::side`]).
     pub node: String,
-    /// "lockstep" or "realtime".
-    pub mode: String,
+    /// How the node ran.
+    pub mode: Mode,
     /// The bus, as opened.
     pub bus: String,
     /// Ticks run.
@@ -186,7 +191,76 @@ pub struct ShellReport {
     pub exit_reason: String,
 }
 
-impl ShellReport {
+impl Default for NodeReport {
+    fn default() -> Self {
+        Self {
+            node: String::new(),
+            mode: Mode::Lockstep,
+            bus: String::new(),
+            ticks: 0,
+            sim_time_s: 0.0,
+            frames_sent: 0,
+            frames_received: 0,
+            send_errors: 0,
+            deadline_misses: 0,
+            lockstep_missing_frames: 0,
+            e2e_rejected: 0,
+            tick_lateness_us: None,
+            tick_lateness_worst: Vec::new(),
+            tick_work_us: None,
+            rt: None,
+            counters: BTreeMap::new(),
+            bus_stats: BTreeMap::new(),
+            diagnostics: Vec::new(),
+            peak_rss_kb: 0,
+            exit_reason: String::new(),
+        }
+    }
+}
+
+/// A node report file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportFileError {
+    /// The file could not be read.
+    #[error("cannot read the node report {path}")]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Not a node report.
+    #[error("{origin} is not a node report")]
+    Parse {
+        /// The file, or `<text>`.
+        origin: String,
+        /// The parser's message.
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
+impl NodeReport {
+    /// Parses a report from its JSON text.
+    pub fn from_json(text: &str) -> Result<Self, ReportFileError> {
+        serde_json::from_str(text)
+            .map_err(|source| ReportFileError::Parse { origin: "<text>".into(), source })
+    }
+
+    /// Reads a report file.
+    pub fn load(path: &std::path::Path) -> Result<Self, ReportFileError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ReportFileError::Read { path: path.to_path_buf(), source })?;
+        serde_json::from_str(&text)
+            .map_err(|source| ReportFileError::Parse { origin: path.display().to_string(), source })
+    }
+
+    /// Which side of the bench wrote this report, if it is one the bench knows.
+    pub fn side(&self) -> Option<Side> {
+        Side::from_name(&self.node)
+    }
+
     /// Takes the node's counters and sums its E2E rejections.
     pub fn set_counters(&mut self, counters: Vec<(&'static str, u64)>) {
         self.e2e_rejected = counters.iter().filter(|(k, _)| k.starts_with("rejected_")).map(|(_, v)| v).sum();
@@ -230,7 +304,7 @@ mod tests {
 
     #[test]
     fn rejections_are_summed_from_counters() {
-        let mut r = ShellReport::default();
+        let mut r = NodeReport::default();
         r.set_counters(vec![("rejected_crc", 2), ("rejected_sequence", 3), ("clamped", 7)]);
         assert_eq!(r.e2e_rejected, 5);
     }

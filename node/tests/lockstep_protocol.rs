@@ -3,9 +3,9 @@
 
 use evsil_dbc::msg::{SilPlantTruth, VcuBrakeCmd};
 use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick};
-use evsil_node::gate::Role;
 use evsil_node::link::mem::Medium;
 use evsil_node::lockstep::{run, LockstepConfig};
+use evsil_node::protocol::Role;
 use std::time::Duration;
 
 /// Sends one frame carrying its tick index per tick; records what it saw.

@@ -4,8 +4,8 @@
 use evsil_dbc::msg::{SilPlantTruth, VcuBrakeCmd};
 use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick};
 use evsil_node::clock::monotonic_ns;
-use evsil_node::gate::Role;
 use evsil_node::link::mem::Medium;
+use evsil_node::protocol::Role;
 use evsil_node::realtime::{run, RealtimeConfig};
 use std::time::Duration;
 

@@ -19,6 +19,8 @@
 //! assert!(out.speed_mps > 0.0);
 //! ```
 
+#![forbid(unsafe_code)]
+
 pub mod battery;
 pub mod config;
 pub mod drivetrain;

@@ -247,10 +247,11 @@ fn the_in_process_engine_loop_does_not_allocate_per_tick() -> TestResult {
 
 #[test]
 fn the_lockstep_gate_reuses_its_buffers() -> TestResult {
-    use evsil_node::gate::{tick_frame, Gate, Role, PLANT_NODES};
+    use evsil_node::protocol::marker::tick_frame;
+    use evsil_node::protocol::{Gate, Role};
     // The VCU's gate, fed one tick of the plant's frames at a time, as over the bus.
     let mut pair = Pair::new(evsil_ecu::cycle::nedc::nedc())?;
-    let mut gate = Gate::new(Role::Follower, PLANT_NODES);
+    let mut gate = Gate::new(Role::Follower);
     let mut run = |gate: &mut Gate, k: u64| -> usize {
         pair.tick(k);
         let marker = tick_frame(k as u32, pair.p_out.len(), true, false);

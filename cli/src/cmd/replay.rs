@@ -12,16 +12,16 @@
 //! could not be sent / a signal diverged; 2 usage errors and unreadable or
 //! malformed logs.
 
-use crate::replay::compare::{Comparator, CompareOptions, SeriesSpec};
-use crate::replay::cut::{Side, SideKind, TickRule};
-use crate::replay::engine::{self, Outcome};
-use crate::replay::nodes::{self, ScenarioSource};
-use crate::replay::playback::{self, IdSelect, PlaybackOptions};
-use crate::replay::source::LogSource;
-use crate::replay::summary::{self, Context};
-use crate::replay::tolerance::{is_e2e, Ignore, Tolerances};
 use anyhow::{bail, Context as _, Result};
 use evsil_dbc::Node;
+use evsil_replay::compare::{Comparator, CompareOptions, SeriesSpec};
+use evsil_replay::cut::{Side, SideKind, TickRule};
+use evsil_replay::engine::{self, Outcome};
+use evsil_replay::nodes::{self, ScenarioSource};
+use evsil_replay::playback::{self, IdSelect, PlaybackOptions};
+use evsil_replay::source::LogSource;
+use evsil_replay::summary::{self, Context};
+use evsil_replay::tolerance::{is_e2e, Ignore, Tolerances};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -108,7 +108,7 @@ struct RegressArgs {
     #[arg(long)]
     bookkeeping: bool,
     /// Where tick indices come from: auto (SIL_Tick where the log has it, else timestamps) or timestamps.
-    #[arg(long, value_enum, default_value_t = TickRule::Auto)]
+    #[arg(long, default_value = "auto", value_parser = str::parse::<TickRule>)]
     ticks: TickRule,
     /// Write the comparison as markdown, with plots of the signals that differ.
     #[arg(long, value_name = "FILE.md")]
@@ -337,13 +337,13 @@ fn draw_plots(
     let dir_name = format!("{stem}-plots");
     let dir = report.parent().unwrap_or(Path::new(".")).join(&dir_name);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let text = crate::report::plot::text_available();
+    let text = evsil_report::plot::text_available();
     let mut out = Vec::new();
     for (&i, s) in chosen.iter().zip(series.iter()) {
         let Some(e) = sigs.get(i) else { continue };
         let file = format!("{}.png", e.name());
         let first = e.points.first().or(e.max_at.as_ref()).map(|p| p.time_s);
-        match crate::replay::plot::signal_png(&dir.join(&file), &e.name(), e.sig.unit, s, first, text) {
+        match evsil_replay::plot::signal_png(&dir.join(&file), &e.name(), e.sig.unit, s, first, text) {
             Ok(()) => out.push((i, format!("{dir_name}/{file}"))),
             Err(err) => tracing::warn!(signal = %e.name(), "plot not written: {err}"),
         }

@@ -1,7 +1,7 @@
 //! `evsil scenarios`: what `evsil run` can run.
 
-use crate::cmd::run::resolve;
-use crate::scenario;
+use evsil_run::resolve;
+
 use std::process::ExitCode;
 
 /// Arguments of `evsil scenarios`.
@@ -12,7 +12,7 @@ pub struct Args {}
 /// target speed; ones that cannot run here (a cycle table not on the cycle
 /// path) say why.
 pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    let list = scenario::list();
+    let list = evsil_scenario::list();
     if list.is_empty() {
         eprintln!("no scenarios found (searched: scenarios/, EVSIL_SCENARIO_PATH)");
         return Ok(ExitCode::from(2));

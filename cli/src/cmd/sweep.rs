@@ -18,10 +18,10 @@
 //! criteria, 1 some point failed its criteria or could not run (the table
 //! says which), 2 usage or set-up errors.
 
-use crate::cmd::run::{execute, resolve, Resolved, RunRequest};
-use crate::report::{self, Mode, Summary};
-use crate::timefmt;
 use anyhow::{bail, Context, Result};
+use evsil_report::{self as report, Mode, Summary};
+use evsil_run::timefmt;
+use evsil_run::{execute, resolve, Resolved, RunRequest};
 use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -1,10 +1,10 @@
 //! `evsil validate`: the seed document's experiments, against the
 //! prototype's measured figures.
 
-use crate::cmd::run::{execute, mode_for, resolve, RunRequest};
-use crate::report::Summary;
-use crate::timefmt;
 use anyhow::{Context, Result};
+use evsil_report::Summary;
+use evsil_run::timefmt;
+use evsil_run::{execute, mode_for, resolve, RunRequest};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -3,9 +3,7 @@
 //! column and field).
 
 #[allow(unused_imports)]
-#[path = "../src/report/mod.rs"]
-mod report;
-#[path = "report_support.rs"]
+use evsil_report as report;
 mod support;
 
 use report::analyze;

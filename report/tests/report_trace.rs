@@ -4,9 +4,7 @@
 //! input gives the same bytes.
 
 #[allow(unused_imports)]
-#[path = "../src/report/mod.rs"]
-mod report;
-#[path = "report_support.rs"]
+use evsil_report as report;
 mod support;
 
 use evsil_dbc::msg::{BmsState, EscState, McuState, SilTick, VcuStatus};

@@ -159,7 +159,7 @@ impl FrameCounts {
         match *c {
             Classified::Message(side, d) => {
                 *self.logged.get_mut(side) += 1;
-                if matches!(d, Decoded::TickAck(a) if a.ack_index == evsil_node::gate::HELLO) {
+                if matches!(d, Decoded::TickAck(a) if a.ack_index == evsil_node::protocol::HELLO) {
                     self.hello += 1;
                 }
             }

@@ -18,34 +18,10 @@
 //! [`Gate`] is the pure part: it takes frames in arrival order and says when a
 //! tick may run and with which frames.
 
-use evsil_dbc::msg::{defs, SilTick, SilTickAck, MESSAGES};
-use evsil_dbc::{CanFrame, CanId, Message, RxFrame};
-use std::time::Duration;
-
-/// `AckIndex` of the follower's announcement before the first tick.
-pub const HELLO: u32 = u32::MAX;
-/// How often the follower repeats its announcement.
-pub const HELLO_PERIOD: Duration = Duration::from_millis(50);
-
-/// Which side of the protocol a node plays.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    /// Sends `SIL_Tick`, waits for `SIL_TickAck` (the plant).
-    Master,
-    /// Waits for `SIL_Tick`, answers `SIL_TickAck` (the VCU).
-    Follower,
-}
-
-/// A tick marker as received.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Marker {
-    /// Tick index the marker closes.
-    pub index: u32,
-    /// Frames the peer sent in that tick before the marker.
-    pub frames: u32,
-    /// The master's last tick (follower side only).
-    pub end: bool,
-}
+use super::marker::{self, Marker, HELLO};
+use super::Role;
+use evsil_dbc::msg::defs;
+use evsil_dbc::{CanFrame, CanId, RxFrame};
 
 /// A tick's worth of frames, released by the gate.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -77,23 +53,14 @@ pub struct Gate {
     stray_markers: u64,
 }
 
-/// The DBC nodes the plant process plays.
-pub const PLANT_NODES: &[&str] = &["MCU", "BMS", "ESC"];
-/// The DBC nodes the VCU process plays.
-pub const VCU_NODES: &[&str] = &["VCU"];
-
 impl Gate {
-    /// A gate for `role`, whose peer transmits as the DBC nodes `peer_nodes`.
-    pub fn new(role: Role, peer_nodes: &[&str]) -> Self {
+    /// A gate for a node playing `role`; its peer is the other side of the bench.
+    pub fn new(role: Role) -> Self {
         let marker_id = match role {
             Role::Master => defs::SIL_TICK_ACK.id,
             Role::Follower => defs::SIL_TICK.id,
         };
-        let peer_ids = MESSAGES
-            .iter()
-            .filter(|d| peer_nodes.contains(&d.transmitter) && d.id != marker_id)
-            .map(|d| d.id)
-            .collect();
+        let peer_ids = role.side().peer().messages().filter(|d| d.id != marker_id).map(|d| d.id).collect();
         Self {
             role,
             peer_ids,
@@ -152,16 +119,8 @@ impl Gate {
 
     fn parse_marker(&self, f: &CanFrame) -> Option<Marker> {
         match self.role {
-            Role::Follower => SilTick::decode(f).ok().map(|t| Marker {
-                index: t.tick_index,
-                frames: u32::from(t.tick_frames),
-                end: t.tick_end,
-            }),
-            Role::Master => SilTickAck::decode(f).ok().map(|a| Marker {
-                index: a.ack_index,
-                frames: u32::from(a.ack_frames),
-                end: false,
-            }),
+            Role::Follower => marker::decode_tick(f),
+            Role::Master => marker::decode_ack(f),
         }
     }
 
@@ -213,22 +172,12 @@ impl Gate {
     }
 }
 
-/// Encodes the master's marker.
-pub fn tick_frame(index: u32, frames: usize, lockstep: bool, end: bool) -> Option<CanFrame> {
-    SilTick { tick_index: index, tick_frames: frames.min(255) as u8, tick_lockstep: lockstep, tick_end: end }
-        .encode()
-        .ok()
-}
-
-/// Encodes the follower's marker.
-pub fn ack_frame(index: u32, frames: usize) -> Option<CanFrame> {
-    SilTickAck { ack_index: index, ack_frames: frames.min(255) as u8 }.encode().ok()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::protocol::marker::{ack_frame, tick_frame};
     use evsil_dbc::msg::{EscState, McuState, VcuMotorCmd};
+    use evsil_dbc::Message;
     use evsil_dbc::Timestamp;
 
     fn rx(f: CanFrame) -> RxFrame {
@@ -251,7 +200,7 @@ mod tests {
 
     #[test]
     fn follower_waits_for_marker_and_announced_frames() {
-        let mut g = Gate::new(Role::Follower, PLANT_NODES);
+        let mut g = Gate::new(Role::Follower);
         // Marker overtakes one of the plant's frames: the tick must not run yet.
         g.push(rx(frame(McuState::default())));
         g.push(rx(some(tick_frame(0, 2, true, false))));
@@ -271,7 +220,7 @@ mod tests {
 
     #[test]
     fn foreign_frames_pass_through_but_do_not_count() {
-        let mut g = Gate::new(Role::Follower, PLANT_NODES);
+        let mut g = Gate::new(Role::Follower);
         g.push(rx(frame(VcuMotorCmd::default()))); // not from the plant
         g.push(rx(some(tick_frame(0, 1, true, false))));
         assert_eq!(g.poll(), None);
@@ -282,7 +231,7 @@ mod tests {
 
     #[test]
     fn master_sees_hello_and_acks() {
-        let mut g = Gate::new(Role::Master, VCU_NODES);
+        let mut g = Gate::new(Role::Master);
         g.push(rx(some(ack_frame(HELLO, 0))));
         assert!(g.hello_seen());
         assert_eq!(g.poll(), None);

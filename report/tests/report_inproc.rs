@@ -5,8 +5,7 @@
 //! the run directory for a look at the plots.
 
 #[allow(unused_imports)]
-#[path = "../src/report/mod.rs"]
-mod report;
+use evsil_report as report;
 
 use evsil_dbc::{CanFrame, Timestamp};
 use evsil_ecu::{DriveCycle, DriverConfig, VcuConfig, VcuNode};
@@ -22,7 +21,7 @@ fn run(cycle: DriveCycle, seconds: u64) -> Result<Run, Box<dyn std::error::Error
     cfg.duration = Some(Duration::from_secs(seconds));
     let mut plant = PlantNode::new(cfg)?;
     let mut vcu = VcuNode::new(cycle, &DriverConfig::default(), &VcuConfig::default())?;
-    let mut stamps = evsil_node::inproc::VirtualStamp::new(Timestamp(0));
+    let mut stamps = evsil_node::protocol::stamp::VirtualStamp::new(Timestamp(0));
     let mut frames = Vec::new();
     let pair =
         evsil_node::inproc::run_pair(&mut plant, &mut vcu, None, |f| frames.push((stamps.stamp(f), *f)));

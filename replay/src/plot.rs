@@ -2,7 +2,7 @@
 //! replay (top) and around the signal's first divergence (bottom).
 //!
 //! Text uses the font `evsil run`'s plots register (see
-//! `crate::report::plot::text_available`); without one the plots are drawn
+//! `evsil_report::plot::text_available`); without one the plots are drawn
 //! without labels.
 
 use super::compare::Series;
@@ -171,7 +171,7 @@ mod tests {
         s.zoom = s.full.iter().skip(290).take(20).copied().collect();
         let dir = std::env::temp_dir().join(format!("evsil-replay-plot-{}", std::process::id()));
         std::fs::create_dir_all(&dir).map_err(err)?;
-        for text in [false, crate::report::plot::text_available()] {
+        for text in [false, evsil_report::plot::text_available()] {
             let p = dir.join(format!("x-{text}.png"));
             signal_png(&p, "VCU_MotorCmd.MotorTorqueReq", "Nm", &s, Some(3.01), text)?;
             let bytes = std::fs::read(&p).map_err(err)?;

@@ -1,5 +1,8 @@
-//! Scenarios: `scenarios/<name>.toml` or a path, with `--set KEY=VALUE`
-//! overrides, checked before anything starts.
+//! # evsil-scenario: scenarios
+//!
+//! `scenarios/<name>.toml` or a path, with `--set KEY=VALUE` overrides,
+//! checked before anything starts; [`nodes`] builds the plant and the VCU
+//! from one.
 //!
 //! A scenario is one TOML document. Its sections belong to the parts that read
 //! them: `[cycle]`, `[driver]`, `[vcu]` to the VCU (`evsil_ecu`), `[road]` and
@@ -8,9 +11,93 @@
 //! (unknown-key rejecting) types, resolves the duration, and hands the
 //! resolved document to both processes.
 
-use anyhow::{bail, Context, Result};
+#![forbid(unsafe_code)]
+
+pub mod nodes;
+
+pub use nodes::NodeSource;
+
 use std::path::{Path, PathBuf};
 use toml::{Table, Value};
+
+/// Why a scenario cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// No scenario of that name on the search path.
+    #[error("no scenario named '{name}' (known: {known}); give a name from `evsil scenarios` or a path to a .toml file")]
+    Unknown {
+        /// The name asked for.
+        name: String,
+        /// The names on the path.
+        known: String,
+    },
+    /// A path that does not name a readable scenario file.
+    #[error("scenario file {path}: {why}")]
+    NotAFile {
+        /// The path given.
+        path: PathBuf,
+        /// What it is instead.
+        why: String,
+    },
+    /// The file could not be read.
+    #[error("cannot read the scenario {path}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not TOML.
+    #[error("{path} is not valid TOML")]
+    Toml {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        #[source]
+        source: toml::de::Error,
+    },
+    /// A top-level key no part of the bench reads.
+    #[error("{path}: unknown key '{key}' (valid: {valid})")]
+    UnknownKey {
+        /// The file.
+        path: PathBuf,
+        /// The key.
+        key: String,
+        /// The keys a scenario may have.
+        valid: String,
+    },
+    /// A bad `--set`.
+    #[error("--set {set}: {why}")]
+    Set {
+        /// The override as given.
+        set: String,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// A section its owner rejected.
+    #[error("scenario {origin}: {why}")]
+    Invalid {
+        /// The scenario file (or "defaults").
+        origin: String,
+        /// The owner's message.
+        why: String,
+    },
+    /// The resolved document could not be written back as TOML.
+    #[error("cannot write the scenario as TOML: {0}")]
+    Serialize(String),
+}
+
+/// Reads a scenario file's text, saying what the path is when it is not a file.
+pub fn read_text(path: &Path) -> Result<String, ScenarioError> {
+    if path.is_dir() {
+        return Err(ScenarioError::NotAFile {
+            path: path.to_path_buf(),
+            why: "is a directory, not a scenario file (give a .toml file inside it)".into(),
+        });
+    }
+    std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: path.to_path_buf(), source })
+}
 
 /// Top-level keys a scenario may have.
 pub const TOP_KEYS: &[&str] =
@@ -54,13 +141,20 @@ pub fn repo_root() -> Option<PathBuf> {
 }
 
 /// Finds a scenario by name or path.
-pub fn locate(spec: &str) -> Result<PathBuf> {
+pub fn locate(spec: &str) -> Result<PathBuf, ScenarioError> {
     let as_path = Path::new(spec);
-    if spec.ends_with(".toml") || spec.contains('/') {
+    if spec.ends_with(".toml") || spec.contains('/') || as_path.is_dir() {
         if as_path.is_file() {
             return Ok(as_path.to_path_buf());
         }
-        bail!("scenario file {spec} does not exist");
+        let why = if as_path.is_dir() {
+            "is a directory, not a scenario file (give a .toml file inside it)"
+        } else if as_path.exists() {
+            "is not a regular file"
+        } else {
+            "does not exist"
+        };
+        return Err(ScenarioError::NotAFile { path: as_path.to_path_buf(), why: why.into() });
     }
     for dir in search_path() {
         let p = dir.join(format!("{spec}.toml"));
@@ -69,7 +163,7 @@ pub fn locate(spec: &str) -> Result<PathBuf> {
         }
     }
     let known: Vec<String> = list().into_iter().map(|(n, _)| n).collect();
-    bail!("no scenario named '{spec}' (known: {}); give a name from `evsil scenarios` or a path to a .toml file", known.join(", "))
+    Err(ScenarioError::Unknown { name: spec.to_string(), known: known.join(", ") })
 }
 
 /// Every scenario on the search path: (name, path), first one of a name wins.
@@ -93,14 +187,18 @@ pub fn list() -> Vec<(String, PathBuf)> {
 }
 
 /// Loads a scenario and applies `--set` overrides.
-pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc> {
+pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
     let path = locate(spec)?;
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = read_text(&path)?;
     let mut doc: Table =
-        toml::from_str(&text).with_context(|| format!("{} is not valid TOML", path.display()))?;
+        toml::from_str(&text).map_err(|source| ScenarioError::Toml { path: path.clone(), source })?;
     for key in doc.keys() {
         if !TOP_KEYS.contains(&key.as_str()) {
-            bail!("{}: unknown key '{key}' (valid: {})", path.display(), TOP_KEYS.join(", "));
+            return Err(ScenarioError::UnknownKey {
+                path: path.clone(),
+                key: key.clone(),
+                valid: TOP_KEYS.join(", "),
+            });
         }
     }
     for s in sets {
@@ -116,20 +214,21 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc> {
 /// Applies one `KEY=VALUE` override. KEY is a dotted path (`driver.kp`,
 /// `plant.SOCIni`, `duration`); VALUE is read as TOML (`0.01`, `true`,
 /// `"nedc"`, `[1, 2]`), or taken as a plain string when it is not TOML.
-pub fn apply_set(doc: &mut Table, set: &str) -> Result<()> {
+pub fn apply_set(doc: &mut Table, set: &str) -> Result<(), ScenarioError> {
+    let bad = |why: String| ScenarioError::Set { set: set.to_string(), why };
     let Some((key, raw)) = set.split_once('=') else {
-        bail!("--set {set}: expected KEY=VALUE, for example --set driver.kp=0.01");
+        return Err(bad("expected KEY=VALUE, for example --set driver.kp=0.01".into()));
     };
     let key = key.trim();
     let raw = raw.trim();
     if key.is_empty() {
-        bail!("--set {set}: empty key");
+        return Err(bad("empty key".into()));
     }
     let value = parse_value(raw);
     let parts: Vec<&str> = key.split('.').collect();
     if let Some(first) = parts.first() {
         if !TOP_KEYS.contains(first) {
-            bail!("--set {set}: unknown key '{first}' (valid: {})", TOP_KEYS.join(", "));
+            return Err(bad(format!("unknown key '{first}' (valid: {})", TOP_KEYS.join(", "))));
         }
     }
     let mut table = doc;
@@ -141,7 +240,7 @@ pub fn apply_set(doc: &mut Table, set: &str) -> Result<()> {
         let entry = table.entry((*part).to_string()).or_insert_with(|| Value::Table(Table::new()));
         match entry {
             Value::Table(t) => table = t,
-            _ => bail!("--set {set}: '{}' is not a table", parts[..=i].join(".")),
+            _ => return Err(bad(format!("'{}' is not a table", parts[..=i].join(".")))),
         }
     }
     Ok(())
@@ -177,7 +276,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn set_parses_toml_values_and_creates_tables() -> Result<()> {
+    fn set_parses_toml_values_and_creates_tables() -> Result<(), ScenarioError> {
         let mut doc = Table::new();
         apply_set(&mut doc, "driver.kp=0.01")?;
         apply_set(&mut doc, "duration=20")?;

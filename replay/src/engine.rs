@@ -252,9 +252,9 @@ pub fn run<N: Node + Clone, R: BufRead>(
                 // The shell's marker, as lockstep sends it.
                 let n = out.len();
                 let marker = match side.kind {
-                    SideKind::Vcu => evsil_node::gate::ack_frame(index as u32, n),
+                    SideKind::Vcu => evsil_node::protocol::marker::ack_frame(index as u32, n),
                     SideKind::Plant => raw.marker.and_then(|m| {
-                        evsil_node::gate::tick_frame(index as u32, n, m.tick_lockstep, m.tick_end)
+                        evsil_node::protocol::marker::tick_frame(index as u32, n, m.tick_lockstep, m.tick_end)
                     }),
                 };
                 out.extend(marker);
@@ -314,7 +314,7 @@ pub fn run<N: Node + Clone, R: BufRead>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::compare::CompareOptions;
+    use crate::compare::CompareOptions;
     use evsil_dbc::log::candump::{Reader, Writer};
     use evsil_dbc::msg::MESSAGES;
     use evsil_dbc::CanId;
@@ -399,7 +399,7 @@ mod tests {
             };
             pout.clear();
             p.tick(&tick, &input, &mut pout);
-            pout.extend(evsil_node::gate::tick_frame(k as u32, pout.len(), false, false));
+            pout.extend(evsil_node::protocol::marker::tick_frame(k as u32, pout.len(), false, false));
             let tp = t0 + k * 10_000_000;
             let mut pframes = Vec::new();
             for (n, f) in pout.iter().enumerate() {

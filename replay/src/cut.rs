@@ -55,7 +55,7 @@ use std::time::Duration;
 pub const MAX_DT: Duration = evsil_node::realtime::MAX_DT;
 
 /// `AckIndex` of the VCU's lockstep announcement (not a tick).
-const HELLO: u32 = evsil_node::gate::HELLO;
+const HELLO: u32 = evsil_node::protocol::HELLO;
 
 /// Which node a replay runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -99,12 +99,12 @@ impl Side {
         Self {
             kind: SideKind::Vcu,
             name: "VCU",
-            nodes: evsil_node::gate::VCU_NODES,
+            nodes: evsil_dbc::network::Side::Vcu.transmitters(),
             start: &defs::VCU_MOTOR_CMD,
             application: &VCU_APP,
             bookkeeping: &VCU_BOOK,
             peer: "plant",
-            peer_nodes: evsil_node::gate::PLANT_NODES,
+            peer_nodes: evsil_dbc::network::Side::Plant.transmitters(),
         }
     }
 
@@ -113,12 +113,12 @@ impl Side {
         Self {
             kind: SideKind::Plant,
             name: "plant",
-            nodes: evsil_node::gate::PLANT_NODES,
+            nodes: evsil_dbc::network::Side::Plant.transmitters(),
             start: &defs::MCU_STATE,
             application: &PLANT_APP,
             bookkeeping: &PLANT_BOOK,
             peer: "VCU",
-            peer_nodes: evsil_node::gate::VCU_NODES,
+            peer_nodes: evsil_dbc::network::Side::Vcu.transmitters(),
         }
     }
 
@@ -335,13 +335,24 @@ impl Cutter {
 }
 
 /// Where tick indices come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum TickRule {
     /// From `SIL_Tick` where the log has it, else from the timestamps.
     #[default]
     Auto,
     /// From the timestamps only (each tick's start frame, rounded to 10 ms).
     Timestamps,
+}
+
+impl std::str::FromStr for TickRule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "timestamps" => Ok(Self::Timestamps),
+            other => Err(format!("unknown tick rule '{other}' (auto, timestamps)")),
+        }
+    }
 }
 
 /// How a tick got its index.

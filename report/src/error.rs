@@ -13,24 +13,18 @@ pub enum ReportError {
         /// The I/O error.
         source: std::io::Error,
     },
-    /// A node report could not be read.
-    #[error("cannot read node report {path}: {source}")]
+    /// A log could not be read.
+    #[error("cannot read {path}")]
     Read {
         /// The file.
         path: PathBuf,
         /// The I/O error.
+        #[source]
         source: std::io::Error,
     },
-    /// A node report is not the JSON the node shells write.
-    #[error(
-        "node report {origin} is not valid: {source} (expected the JSON object a node writes with --report)"
-    )]
-    NodeReport {
-        /// File name, or "<text>".
-        origin: String,
-        /// The parse error.
-        source: serde_json::Error,
-    },
+    /// A node report could not be used.
+    #[error(transparent)]
+    NodeReport(#[from] evsil_node::report::ReportFileError),
     /// summary.json could not be serialised.
     #[error("cannot serialise the summary: {0}")]
     Json(#[from] serde_json::Error),
@@ -50,7 +44,4 @@ pub enum ReportError {
         /// What is wrong and what is expected.
         reason: String,
     },
-    /// A run mode other than lockstep, realtime or mem.
-    #[error("unknown run mode {0:?}: expected lockstep, realtime or mem")]
-    BadMode(String),
 }

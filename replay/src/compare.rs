@@ -626,7 +626,7 @@ mod tests {
     }
 
     #[test]
-    fn e2e_and_ignored_signals_can_be_left_out() -> Result<(), super::super::tolerance::TolError> {
+    fn e2e_and_ignored_signals_can_be_left_out() -> Result<(), crate::tolerance::TolError> {
         let mut o = opts();
         o.e2e = false;
         o.ignore.add("VCU_Status")?;

@@ -13,10 +13,8 @@
 //! run; real-time logs in receive order.
 //!
 //! Lockstep logs carry virtual timestamps (start time + scenario time, see
-//! [`evsil_node::inproc::VirtualStamp`]) so they replay at real-time pace;
+//! [`evsil_node::protocol::stamp::VirtualStamp`]) so they replay at real-time pace;
 //! real-time logs carry receive timestamps.
-
-mod order;
 
 use anyhow::{Context, Result};
 use evsil_bus::{Bus, BusUrl, OpenOptions};
@@ -24,9 +22,10 @@ use evsil_dbc::log::candump::Writer;
 use evsil_dbc::msg::{defs, EscState, SilRecorderAck, SilTick, SilTickAck};
 use evsil_dbc::{CanFrame, Message, Timestamp};
 use evsil_node::clock::monotonic_ns;
-use evsil_node::gate::{HELLO, PLANT_NODES, VCU_NODES};
-use evsil_node::inproc::VirtualStamp;
-use order::{LockstepOrder, Part};
+use evsil_node::protocol::order::{LockstepOrder, Part};
+use evsil_node::protocol::stamp::VirtualStamp;
+use evsil_node::protocol::{Side, HELLO};
+
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -153,8 +152,8 @@ fn part_of(f: &CanFrame) -> (Part, Option<u32>) {
         };
     }
     match evsil_dbc::network::message_by_id(f.id()) {
-        Some(d) if PLANT_NODES.contains(&d.transmitter) => (Part::Plant, None),
-        Some(d) if VCU_NODES.contains(&d.transmitter) => (Part::Vcu, None),
+        Some(d) if Side::of_message(d) == Some(Side::Plant) => (Part::Plant, None),
+        Some(d) if Side::of_message(d) == Some(Side::Vcu) => (Part::Vcu, None),
         _ => (Part::Other, None),
     }
 }

@@ -1,4 +1,4 @@
-//! Run analysis: from the recorded CAN frames of a run to its results.
+//! # evsil-report: from the recorded CAN frames of a run to its results
 //!
 //! `evsil run` records every frame of the bus and, at the end, hands them to
 //! [`analyze`] with the run's metadata ([`RunMeta`]) and the nodes' exit
@@ -17,10 +17,6 @@
 //! missing, corrupted or foreign are counted, never fatal. Field definitions:
 //! `docs/report.md`.
 
-// `evsil run` and the report tests (which include this module by path) each
-// use a part of the API.
-#![allow(dead_code)]
-
 pub mod criteria;
 pub mod csv;
 pub mod error;
@@ -33,15 +29,10 @@ pub mod summary;
 pub mod trace;
 
 // The API as `evsil run` and the tests see it.
-#[allow(unused_imports)]
 pub use criteria::{check, load_criteria, Criteria, Criterion, Expect, MetricValue, Verdict, METRICS};
-#[allow(unused_imports)]
 pub use error::ReportError;
-#[allow(unused_imports)]
 pub use meta::{Mode, NodeReport, PerSide, Percentiles, RunMeta, Side};
-#[allow(unused_imports)]
 pub use summary::Summary;
-#[allow(unused_imports)]
 pub use trace::{Trace, TraceBuilder, TraceRow};
 
 use evsil_dbc::{CanFrame, Timestamp};

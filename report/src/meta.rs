@@ -1,0 +1,103 @@
+//! What the caller knows about a run besides its frames: the scenario, the
+//! mode, the wall time, and the exit reports of the node processes.
+
+use super::criteria::Criteria;
+
+pub use evsil_node::report::{NodeReport, Percentiles};
+pub use evsil_node::{Mode, Side};
+
+/// The run as the caller (`evsil run`) describes it.
+#[derive(Debug, Clone)]
+pub struct RunMeta {
+    /// Scenario name (the title of every plot and of report.md).
+    pub scenario: String,
+    /// Scenario kind as the scenario file names it ("acceleration", "hill", "cycle", "range", ...);
+    /// informative only.
+    pub kind: String,
+    /// Clocking and transport.
+    pub mode: Mode,
+    /// The bus URL the nodes used.
+    pub bus: String,
+    /// Wall-clock duration of the run, s (measured by the caller).
+    pub wall_time_s: f64,
+    /// Target speed of acceleration and hill scenarios, km/h (`None` for drive cycles).
+    pub target_kmh: Option<f64>,
+    /// The scenario's `[pass]` table, already validated by [`super::load_criteria`].
+    pub criteria: Criteria,
+}
+
+impl RunMeta {
+    /// A run description without target speed or pass criteria.
+    pub fn new(scenario: impl Into<String>, mode: Mode, bus: impl Into<String>) -> Self {
+        Self {
+            scenario: scenario.into(),
+            kind: String::new(),
+            mode,
+            bus: bus.into(),
+            wall_time_s: 0.0,
+            target_kmh: None,
+            criteria: Criteria::default(),
+        }
+    }
+}
+
+/// One value per side, serialised as `{ "plant": ..., "vcu": ... }`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct PerSide<T> {
+    /// The plant's value.
+    pub plant: T,
+    /// The VCU's value.
+    pub vcu: T,
+}
+
+impl<T> PerSide<T> {
+    /// The value of one side.
+    pub fn get(&self, side: Side) -> &T {
+        match side {
+            Side::Plant => &self.plant,
+            Side::Vcu => &self.vcu,
+        }
+    }
+
+    /// The value of one side, mutably.
+    pub fn get_mut(&mut self, side: Side) -> &mut T {
+        match side {
+            Side::Plant => &mut self.plant,
+            Side::Vcu => &mut self.vcu,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_the_node_report_json_and_ignores_extra_fields() -> Result<(), Box<dyn std::error::Error>> {
+        let text = r#"{
+            "node": "vcu", "mode": "realtime", "bus": "udp://239.0.0.1:5000", "ticks": 1000,
+            "sim_time_s": 9.99, "frames_sent": 3010, "frames_received": 6020, "send_errors": 0,
+            "deadline_misses": 2, "lockstep_missing_frames": 0, "e2e_rejected": 5,
+            "tick_lateness_us": { "p50": 41.0, "p99": 180.0, "max": 912.5, "count": 1000 },
+            "tick_work_us": null, "rt": null, "bus_stats": {}, "peak_rss_kb": 0,
+            "counters": { "rejected_crc": 5, "safe_entries": 1 }, "exit_reason": "scenario end",
+            "a_field_from_a_later_version": 1
+        }"#;
+        let r = NodeReport::from_json(text)?;
+        assert_eq!(r.side(), Some(Side::Vcu));
+        assert_eq!(r.mode, Mode::Realtime);
+        assert_eq!((r.frames_sent, r.frames_received, r.deadline_misses, r.e2e_rejected), (3010, 6020, 2, 5));
+        assert_eq!(r.tick_lateness_us, Some(Percentiles { p50: 41.0, p99: 180.0, max: 912.5, count: 1000 }));
+        assert_eq!(r.counters.get("safe_entries"), Some(&1));
+        Ok(())
+    }
+
+    #[test]
+    fn a_report_without_frame_counts_is_an_error() {
+        let e = NodeReport::from_json(r#"{"node":"plant"}"#).map(|_| ()).map_err(|e| format!("{e:#}"));
+        assert!(e.is_err(), "{e:?}");
+        assert!(NodeReport::from_json("not json").is_err());
+        assert!("rt".parse::<Mode>().is_err());
+        assert_eq!("realtime".parse::<Mode>().ok(), Some(Mode::Realtime));
+    }
+}

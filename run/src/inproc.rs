@@ -1,0 +1,52 @@
+//! Both nodes in this process (`--bus mem`): the same frames as lockstep,
+//! without processes or sockets.
+
+use crate::{progress_bar, Outcome, Resolved};
+use anyhow::{bail, Context, Result};
+use evsil_dbc::log::candump::Writer;
+use evsil_scenario::NodeSource;
+use std::path::Path;
+use std::time::Instant;
+
+/// Both nodes in this process (`--bus mem`): the same frames as lockstep.
+pub(crate) fn run(r: &Resolved, out: &Path, interactive: bool) -> Result<Outcome> {
+    let nodes = NodeSource::from_doc(&r.doc)?;
+    let mut vcu = nodes.vcu()?;
+    let mut plant = nodes.plant(Some(r.duration_s))?;
+    let log_path = out.join("bus.log");
+    let mut writer =
+        Writer::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
+    let mut stamp = evsil_node::protocol::stamp::VirtualStamp::new(evsil_dbc::Timestamp::now());
+    let mut write_err: Option<std::io::Error> = None;
+    let bar = progress_bar(interactive, r.duration_s);
+    let started = Instant::now();
+    let mut n: u64 = 0;
+    let rep = evsil_node::inproc::run_pair(&mut plant, &mut vcu, None, |f| {
+        n += 1;
+        if let Some(b) = &bar {
+            if n.is_multiple_of(20_000) && f.id() == evsil_dbc::msg::defs::SIL_TICK.id {
+                if let Ok(t) = <evsil_dbc::msg::SilTick as evsil_dbc::Message>::decode(f) {
+                    b.set_position(u64::from(t.tick_index) / 100);
+                }
+            }
+        }
+        if write_err.is_none() {
+            if let Err(e) = writer.write(stamp.stamp(f), "vcan0", f) {
+                write_err = Some(e);
+            }
+        }
+    });
+    let wall = started.elapsed().as_secs_f64();
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    writer.finish().with_context(|| format!("cannot finish {}", log_path.display()))?;
+    if let Some(e) = write_err {
+        bail!("cannot write {}: {e}", log_path.display());
+    }
+    for (rep, name) in [(&rep.master, "plant.json"), (&rep.follower, "vcu.json")] {
+        let _ = rep.write(&out.join(name));
+    }
+    let reports = vec![rep.master, rep.follower];
+    Ok(Outcome { bus: "mem".into(), wall_time_s: wall, reports, failure: None })
+}

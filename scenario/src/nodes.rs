@@ -1,0 +1,85 @@
+//! From a scenario to the nodes: the one place that builds the VCU and the
+//! plant of a scenario. `evsil-ecu`, `evsil-plant`, `evsil run` (all modes),
+//! `evsil sweep`, `evsil validate` and `evsil replay` all come through here,
+//! so every shell runs the same nodes for the same scenario.
+//!
+//! Each core reads its own sections with its strict types
+//! ([`evsil_ecu::VcuScenario`]: `[cycle]`, `[driver]`, `[vcu]`;
+//! [`evsil_plant::PlantScenario`]: `duration`, `[road]`, `[plant]`); paths
+//! inside a scenario are relative to its file.
+
+use crate::ScenarioError;
+use evsil_ecu::{VcuNode, VcuScenario};
+use evsil_plant::{PlantNode, PlantNodeConfig, PlantScenario};
+use std::path::{Path, PathBuf};
+
+/// A scenario's text and the folder its relative paths start from.
+#[derive(Debug, Clone, Default)]
+pub struct NodeSource {
+    /// The TOML text (empty: every section at its default).
+    text: String,
+    /// The folder relative paths are taken from.
+    dir: PathBuf,
+    /// Where the text came from, for messages ("defaults" when none).
+    origin: String,
+}
+
+impl NodeSource {
+    /// No scenario: the VCU drives NEDC with the seed's calibration, the
+    /// plant is the seed's vehicle on a flat road.
+    pub fn defaults() -> Self {
+        Self { text: String::new(), dir: PathBuf::from("."), origin: "defaults".into() }
+    }
+
+    /// A scenario file.
+    pub fn read(path: &Path) -> Result<Self, ScenarioError> {
+        let text = crate::read_text(path)?;
+        Ok(Self {
+            text,
+            dir: path.parent().map(Path::to_path_buf).unwrap_or_default(),
+            origin: path.display().to_string(),
+        })
+    }
+
+    /// A scenario file, or the defaults without one.
+    pub fn read_or_defaults(path: Option<&Path>) -> Result<Self, ScenarioError> {
+        path.map_or_else(|| Ok(Self::defaults()), Self::read)
+    }
+
+    /// A scenario already in memory (a loaded [`crate::ScenarioDoc`]).
+    pub fn from_doc(doc: &crate::ScenarioDoc) -> Result<Self, ScenarioError> {
+        let text = toml::to_string(&doc.doc).map_err(|e| ScenarioError::Serialize(e.to_string()))?;
+        Ok(Self {
+            text,
+            dir: doc.path.parent().map(Path::to_path_buf).unwrap_or_default(),
+            origin: doc.path.display().to_string(),
+        })
+    }
+
+    /// The VCU this scenario calibrates (cycles looked up on
+    /// `EVSIL_CYCLE_PATH` and the bundled ones).
+    pub fn vcu(&self) -> Result<VcuNode, ScenarioError> {
+        let view = VcuScenario::parse(&self.text).map_err(|e| self.bad(e.message().to_string()))?;
+        view.build(&self.dir, &evsil_ecu::cycle::search::path_from_env()).map_err(|e| self.bad(e.to_string()))
+    }
+
+    /// The plant's configuration; `duration` (s), if given, replaces the scenario's.
+    pub fn plant_config(&self, duration: Option<f64>) -> Result<PlantNodeConfig, ScenarioError> {
+        let view = PlantScenario::parse(&self.text).map_err(|e| self.bad(e.message().to_string()))?;
+        view.config(&self.dir, duration).map_err(|e| self.bad(e.to_string()))
+    }
+
+    /// The plant, from [`NodeSource::plant_config`].
+    pub fn plant(&self, duration: Option<f64>) -> Result<PlantNode, ScenarioError> {
+        PlantNode::new(self.plant_config(duration)?).map_err(|e| self.bad(format!("[plant]: {e}")))
+    }
+
+    /// Where the scenario came from.
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    fn bad(&self, why: String) -> ScenarioError {
+        ScenarioError::Invalid { origin: self.origin.clone(), why }
+    }
+}
