@@ -8,9 +8,10 @@
 //! with its overrides), else the defaults (the VCU: NEDC with the seed's
 //! calibration; the plant: the seed's vehicle on a flat road).
 
-use anyhow::{Context, Result};
-use evsil_ecu::{VcuNode, VcuScenario};
-use evsil_plant::{PlantNode, PlantScenario};
+use anyhow::Result;
+use evsil_ecu::VcuNode;
+use evsil_plant::PlantNode;
+use evsil_scenario::NodeSource;
 use std::path::{Path, PathBuf};
 
 /// Where the calibration of a replay came from.
@@ -56,39 +57,18 @@ impl ScenarioSource {
     }
 }
 
-fn read(path: &Path) -> Result<(String, PathBuf)> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the scenario {}", path.display()))?;
-    Ok((text, path.parent().map(Path::to_path_buf).unwrap_or_default()))
+fn source(source: &ScenarioSource) -> Result<NodeSource> {
+    Ok(NodeSource::read_or_defaults(source.path())?)
 }
 
 /// The VCU as `evsil-ecu` would build it from this scenario.
 pub fn vcu(source: &ScenarioSource) -> Result<VcuNode> {
-    let (view, dir) = match source.path() {
-        None => (VcuScenario::default(), PathBuf::from(".")),
-        Some(p) => {
-            let (text, dir) = read(p)?;
-            let view =
-                VcuScenario::parse(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
-            (view, dir)
-        }
-    };
-    view.build(&dir, &evsil_ecu::cycle::search::path_from_env()).map_err(|e| anyhow::anyhow!("{e}"))
+    Ok(self::source(source)?.vcu()?)
 }
 
 /// The plant as `evsil-plant` would build it from this scenario.
 pub fn plant(source: &ScenarioSource) -> Result<PlantNode> {
-    let (view, dir) = match source.path() {
-        None => (PlantScenario::default(), PathBuf::from(".")),
-        Some(p) => {
-            let (text, dir) = read(p)?;
-            let view = PlantScenario::parse(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?;
-            (view, dir)
-        }
-    };
-    let cfg = view.config(&dir, None).map_err(|e| anyhow::anyhow!("{e}"))?;
-    PlantNode::new(cfg).map_err(|e| anyhow::anyhow!("{e}"))
+    Ok(self::source(source)?.plant(None)?)
 }
 
 #[cfg(test)]

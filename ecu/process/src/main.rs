@@ -8,9 +8,9 @@
 //! fell silent, the bus closed), 2 a usage or set-up error.
 
 use clap::Parser;
-use evsil_ecu::cycle::search;
-use evsil_ecu::{VcuNode, VcuScenario};
+use evsil_ecu::VcuNode;
 use evsil_node::{run_process, Role, ShellArgs};
+use evsil_scenario::NodeSource;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -27,15 +27,7 @@ struct Args {
 }
 
 fn load(path: Option<&Path>) -> Result<VcuNode, String> {
-    let (view, dir) = match path {
-        None => (VcuScenario::default(), PathBuf::from(".")),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            let view = VcuScenario::parse(&text).map_err(|e| format!("{}: {e}", p.display()))?;
-            (view, p.parent().map(Path::to_path_buf).unwrap_or_default())
-        }
-    };
-    view.build(&dir, &search::path_from_env()).map_err(|e| e.to_string())
+    NodeSource::read_or_defaults(path).and_then(|s| s.vcu()).map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {

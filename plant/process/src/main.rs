@@ -10,8 +10,9 @@
 
 use clap::Parser;
 use evsil_node::{run_process, Role, ShellArgs};
-use evsil_plant::{PlantNode, PlantScenario};
-use std::path::{Path, PathBuf};
+use evsil_plant::PlantNode;
+use evsil_scenario::NodeSource;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// The evsil plant process (MCU, BMS, ESC).
@@ -34,17 +35,10 @@ struct Args {
 }
 
 fn load(args: &Args) -> Result<PlantNode, String> {
-    let (view, dir) = match &args.scenario {
-        None => (PlantScenario::default(), PathBuf::from(".")),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            let view = PlantScenario::parse(&text).map_err(|e| format!("{}: {e}", p.display()))?;
-            (view, p.parent().map(Path::to_path_buf).unwrap_or_default())
-        }
-    };
-    let mut cfg = view.config(&dir, args.duration).map_err(|e| e.to_string())?;
+    let source = NodeSource::read_or_defaults(args.scenario.as_deref()).map_err(|e| e.to_string())?;
+    let mut cfg = source.plant_config(args.duration).map_err(|e| e.to_string())?;
     cfg.stop_at_soc_min = !args.no_stop_at_soc_min;
-    PlantNode::new(cfg).map_err(|e| e.to_string())
+    PlantNode::new(cfg).map_err(|e| format!("{}: [plant]: {e}", source.origin()))
 }
 
 fn main() -> ExitCode {
