@@ -239,13 +239,64 @@ impl Timestamp {
     }
 }
 
-/// A received frame with its receive time.
+/// Who sent a received frame, where the transport can tell: the sending
+/// socket's address on the UDP bus (IPv4 address and port), a handle number
+/// on the in-memory bus. CAN itself has no sender address, so SocketCAN
+/// frames are [`Origin::UNKNOWN`]. Used to accept the lockstep protocol's
+/// frames only from the run's own participants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct Origin(u64);
+
+impl Origin {
+    /// The transport does not say.
+    pub const UNKNOWN: Origin = Origin(0);
+
+    /// A UDP sender.
+    pub fn udp(addr: std::net::SocketAddrV4) -> Self {
+        Self((1 << 48) | (u64::from(u32::from(*addr.ip())) << 16) | u64::from(addr.port()))
+    }
+
+    /// Handle `n` of an in-memory bus.
+    pub fn handle(n: u32) -> Self {
+        Self((2 << 48) | u64::from(n))
+    }
+
+    /// True when the transport said who sent the frame.
+    pub fn is_known(self) -> bool {
+        self != Self::UNKNOWN
+    }
+}
+
+impl std::fmt::Display for Origin {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 >> 48 {
+            1 => {
+                let ip = std::net::Ipv4Addr::from(((self.0 >> 16) & 0xFFFF_FFFF) as u32);
+                write!(f, "udp {ip}:{}", self.0 & 0xFFFF)
+            }
+            2 => write!(f, "mem handle {}", self.0 & 0xFFFF_FFFF),
+            _ => f.write_str("unknown"),
+        }
+    }
+}
+
+/// A received frame with its receive time and, where the transport gives
+/// one, its sender.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RxFrame {
     /// When the frame was received (kernel timestamp where the transport has one).
     pub timestamp: Timestamp,
     /// The frame.
     pub frame: CanFrame,
+    /// Who sent it ([`Origin::UNKNOWN`] where the transport cannot tell).
+    pub origin: Origin,
+}
+
+impl RxFrame {
+    /// A frame from an unknown sender.
+    pub fn new(timestamp: Timestamp, frame: CanFrame) -> Self {
+        Self { timestamp, frame, origin: Origin::UNKNOWN }
+    }
 }
 
 #[cfg(test)]

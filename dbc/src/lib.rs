@@ -27,7 +27,7 @@ pub mod msg {
     include!(concat!(env!("OUT_DIR"), "/messages.rs"));
 }
 
-pub use frame::{CanFrame, CanId, FrameError, FrameKind, RxFrame, Timestamp};
+pub use frame::{CanFrame, CanId, FrameError, FrameKind, Origin, RxFrame, Timestamp};
 pub use node::{Diagnostic, Node, Tick, TICK};
 pub use signal::{DecodeError, EncodeError, Message, MessageDef, SignalDef};
 

@@ -173,9 +173,9 @@ typed_round_trip!(bms_state, BmsState, [
     discharge_power_limit: Phys, charge_power_limit: Phys,
 ]);
 typed_round_trip!(esc_state, EscState, [crc: Int, counter: Int, vehicle_speed: Phys, hyd_brake_torque: Phys]);
-typed_round_trip!(sil_tick, SilTick, [tick_index: Int, tick_frames: Int, tick_lockstep: Int, tick_end: Int]);
-typed_round_trip!(sil_tick_ack, SilTickAck, [ack_index: Int, ack_frames: Int]);
-typed_round_trip!(sil_recorder_ack, SilRecorderAck, [recorder_index: Int]);
+typed_round_trip!(sil_tick, SilTick, [tick_index: Int, tick_frames: Int, tick_lockstep: Int, tick_end: Int, tick_session: Int]);
+typed_round_trip!(sil_tick_ack, SilTickAck, [ack_index: Int, ack_frames: Int, ack_session: Int]);
+typed_round_trip!(sil_recorder_ack, SilRecorderAck, [recorder_index: Int, recorder_session: Int]);
 typed_round_trip!(sil_plant_truth, SilPlantTruth, [road_grade: Phys, distance: Phys, vehicle_accel: Phys]);
 typed_round_trip!(sil_plant_energy, SilPlantEnergy, [battery_energy_out: Phys, battery_energy_in: Phys]);
 typed_round_trip!(sil_plant_stats, SilPlantStats, [plant_frames_sent: Int, plant_frames_received: Int]);

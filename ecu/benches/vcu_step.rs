@@ -58,7 +58,7 @@ fn plant_frames(s: &mut [E2eSender; 3], v_kmh: f64) -> Vec<RxFrame> {
     for ((f, def), sender) in frames.into_iter().zip(s.iter_mut()) {
         if let Ok(mut f) = f {
             if sender.protect(def, &mut f).is_ok() {
-                out.push(RxFrame { timestamp: Timestamp(0), frame: f });
+                out.push(RxFrame::new(Timestamp(0), f));
             }
         }
     }

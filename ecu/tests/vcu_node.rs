@@ -70,7 +70,7 @@ impl Plant {
 }
 
 fn rx(frames: &[CanFrame]) -> Vec<RxFrame> {
-    frames.iter().map(|f| RxFrame { timestamp: Timestamp(0), frame: *f }).collect()
+    frames.iter().map(|f| RxFrame::new(Timestamp(0), *f)).collect()
 }
 
 /// The VCU's frames of one tick, decoded.

@@ -55,6 +55,10 @@ pub struct ShellArgs {
     /// (SIL_RecorderAck); `evsil run` sets it. Without it no recorder takes part.
     #[arg(long)]
     pub recorder_window: Option<u32>,
+    /// The run's session (hex): protocol frames of another session are foreign and ignored.
+    /// `evsil run` gives both nodes the same one; nodes started by hand agree on the default.
+    #[arg(long, default_value = "0", value_parser = str::parse::<crate::protocol::Session>)]
+    pub session: crate::protocol::Session,
     /// Lockstep: give up when the peer has not answered for this long, s.
     #[arg(long, default_value_t = 10.0)]
     pub peer_timeout: f64,

@@ -24,6 +24,7 @@ pub fn run_pair<M: Node, F: Node>(
     master: &mut M,
     follower: &mut F,
     max_time: Option<Duration>,
+    session: crate::protocol::Session,
     mut record: impl FnMut(&CanFrame),
 ) -> PairReport {
     let mut mrep = NodeReport {
@@ -63,7 +64,7 @@ pub fn run_pair<M: Node, F: Node>(
         master.tick(&tick, &m_rx, &mut m_out);
         let end = master.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
         let n = m_out.len();
-        if let Some(f) = tick_frame(k as u32, n, true, end) {
+        if let Some(f) = tick_frame(session, k as u32, n, true, end) {
             m_out.push(f);
         }
         mrep.frames_sent += m_out.len() as u64;
@@ -71,7 +72,7 @@ pub fn run_pair<M: Node, F: Node>(
         f_rx.clear();
         for f in &m_out {
             record(f);
-            f_rx.push(RxFrame { timestamp: stamp, frame: *f });
+            f_rx.push(RxFrame::new(stamp, *f));
         }
         let t1 = Instant::now();
         work_m.record_ns((t1 - t0).as_nanos() as u64);
@@ -86,7 +87,7 @@ pub fn run_pair<M: Node, F: Node>(
         f_out.clear();
         follower.tick(&tick, &f_rx, &mut f_out);
         let n = f_out.len();
-        if let Some(f) = ack_frame(k as u32, n) {
+        if let Some(f) = ack_frame(session, k as u32, n) {
             f_out.push(f);
         }
         frep.frames_sent += f_out.len() as u64;
@@ -94,7 +95,7 @@ pub fn run_pair<M: Node, F: Node>(
         m_rx.clear();
         for f in &f_out {
             record(f);
-            m_rx.push(RxFrame { timestamp: stamp, frame: *f });
+            m_rx.push(RxFrame::new(stamp, *f));
         }
         work_f.record_ns(t1.elapsed().as_nanos() as u64);
         for r in [&mut mrep, &mut frep] {

@@ -76,7 +76,7 @@ pub mod mem {
                 Err(p) => p.into_inner(),
             };
             for f in frames {
-                let rx = RxFrame { timestamp: evsil_dbc::Timestamp::now(), frame: *f };
+                let rx = RxFrame::new(evsil_dbc::Timestamp::now(), *f);
                 for (id, s) in peers.iter() {
                     if *id != self.me {
                         let _ = s.send(rx);

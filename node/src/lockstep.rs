@@ -2,12 +2,13 @@
 //! frames (protocol in [`crate::gate`]).
 
 use crate::link::{RxLink, TxLink};
-use crate::protocol::marker::{ack_frame, hello_frame, tick_frame, HELLO_PERIOD};
-use crate::protocol::{Gate, Release, Role};
+use crate::protocol::marker::{
+    ack_frame, classify, hello_frame, tick_frame, Class, ProtocolFrame, HELLO_PERIOD,
+};
+use crate::protocol::{Gate, Release, Role, Session};
 use crate::report::{peak_rss_kb, NodeReport, UsHistogram};
 use crate::{ShellError, Stop};
-use evsil_dbc::msg::{defs, SilRecorderAck};
-use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick, TICK};
+use evsil_dbc::{CanFrame, Node, RxFrame, Tick, TICK};
 use std::time::{Duration, Instant};
 
 /// How long the master waits for the follower to announce itself.
@@ -30,6 +31,8 @@ pub struct LockstepConfig {
     /// recorder (`SIL_RecorderAck`), so it never has to drop frames. None: no
     /// recorder takes part.
     pub recorder_window: Option<u32>,
+    /// The run's session: protocol frames of another are foreign.
+    pub session: Session,
 }
 
 /// Runs `node` in lockstep until the scenario ends (the master's node is
@@ -58,6 +61,13 @@ struct Loop<'a, T: TxLink, R: RxLink> {
     handshake: (u64, u64),
     /// Last tick the recorder confirmed.
     recorder: Option<u32>,
+    /// The recorder's sender address, once known (where the transport gives one).
+    recorder_origin: Option<evsil_dbc::Origin>,
+    /// The last tick this node sent (the master: acks beyond it are forged).
+    sent_tick: Option<u32>,
+    session: Session,
+    /// Protocol frames that were not the run's, seen before the gate.
+    foreign: u64,
 }
 
 enum Wait {
@@ -74,19 +84,41 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
 
     fn take(&mut self, f: RxFrame) {
         self.report.frames_received += 1;
-        if f.frame.id() == defs::SIL_RECORDER_ACK.id {
-            if let Ok(a) = SilRecorderAck::decode(&f.frame) {
-                self.recorder = Some(self.recorder.map_or(a.recorder_index, |r| r.max(a.recorder_index)));
+        match classify(&f.frame) {
+            Class::Protocol(ProtocolFrame::RecorderAck(index, session)) => {
+                // The recorder's: this session, from its address once known, and
+                // never ahead of the last tick sent (a forged ack would let the
+                // master outrun the recorder).
+                let origin_ok = !f.origin.is_known() || self.recorder_origin.is_none_or(|o| o == f.origin);
+                let in_window = self.sent_tick.is_some_and(|k| index <= k);
+                if session == self.session && origin_ok && in_window && self.gate.role() == Role::Master {
+                    if f.origin.is_known() {
+                        self.recorder_origin.get_or_insert(f.origin);
+                    }
+                    self.recorder = Some(self.recorder.map_or(index, |r| r.max(index)));
+                    self.handshake.1 += 1;
+                } else {
+                    self.foreign += 1;
+                }
             }
-            self.handshake.1 += 1;
-            return;
+            Class::Protocol(ProtocolFrame::Hello(session))
+                if self.gate.role() == Role::Follower || self.gate.hello_seen() =>
+            {
+                // A late announcement (or one the follower hears from itself or
+                // another bench): never part of a tick.
+                if session == self.session {
+                    self.handshake.1 += 1;
+                } else {
+                    self.foreign += 1;
+                }
+            }
+            _ => self.gate.push(f),
         }
-        if crate::protocol::marker::is_hello(&f.frame) {
-            // A late announcement: never part of a tick.
-            self.handshake.1 += 1;
-            return;
-        }
-        self.gate.push(f);
+    }
+
+    /// Frames received that were not the run's (here and in the gate).
+    fn foreign(&self) -> u64 {
+        self.foreign + self.gate.foreign()
     }
 
     /// The tick context: counts exclude the handshake, whose length depends
@@ -97,7 +129,7 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
             now: TICK * index as u32,
             dt: if index == 0 { Duration::ZERO } else { TICK },
             frames_sent: self.report.frames_sent - self.handshake.0,
-            frames_received: self.report.frames_received - self.handshake.1,
+            frames_received: self.report.frames_received - self.handshake.1 - self.foreign(),
             deadline_misses: 0,
         }
     }
@@ -177,7 +209,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
     let mut lp = Loop {
         tx,
         rx,
-        gate: Gate::new(cfg.role),
+        gate: Gate::new(cfg.role, cfg.session),
         report: NodeReport {
             node: node.name().to_string(),
             mode: crate::Mode::Lockstep,
@@ -188,6 +220,10 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         work: UsHistogram::new(),
         handshake: (0, 0),
         recorder: None,
+        recorder_origin: None,
+        sent_tick: None,
+        session: cfg.session,
+        foreign: 0,
     };
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
     let result = match cfg.role {
@@ -195,6 +231,8 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         Role::Follower => follower(node, &mut lp, cfg, &mut sigterm, max_ticks).await,
     };
     lp.report.tick_work_us = lp.work.percentiles();
+    lp.report.foreign_frames = lp.foreign();
+    lp.report.stray_markers = lp.gate.stray_markers();
     lp.report.set_counters(node.counters());
     lp.report.diagnostics = node.diagnostics().into_iter().map(Into::into).collect();
     lp.report.bus_stats = lp.rx.stats().into_iter().collect();
@@ -227,19 +265,17 @@ async fn master<N: Node, T: TxLink, R: RxLink>(
         }
         tokio::select! {
             f = lp.rx.recv() => match f {
-                Some(f) => {
-                    lp.report.frames_received += 1;
-                    lp.handshake.1 += 1;
-                    lp.gate.push(f);
-                }
+                Some(f) => lp.take(f),
                 None => return Err(ShellError::BusClosed),
             },
             _ = tokio::time::sleep(left) => {}
             _ = stop.recv() => return Ok("signal before the first tick".into()),
         }
     }
-    // Whatever came before the start is not part of any tick.
+    // Whatever came before the start is not part of any tick: the run's
+    // frames of before count as handshake, the rest is foreign.
     let _ = lp.gate.take_pending();
+    lp.handshake.1 = lp.report.frames_received - lp.foreign();
     let mut frames = Vec::new();
     let mut k: u64 = 0;
     loop {
@@ -252,10 +288,11 @@ async fn master<N: Node, T: TxLink, R: RxLink>(
         node.tick(&tick, &frames, &mut lp.out);
         let end = node.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
         let n = lp.out.len();
-        if let Some(f) = tick_frame(k as u32, n, true, end) {
+        if let Some(f) = tick_frame(cfg.session, k as u32, n, true, end) {
             lp.out.push(f);
         }
         lp.send();
+        lp.sent_tick = Some(k as u32);
         lp.work.record_ns(t0.elapsed().as_nanos() as u64);
         lp.report.ticks = k + 1;
         lp.report.sim_time_s = tick.now.as_secs_f64();
@@ -285,7 +322,7 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
             return Err(ShellError::NoPeer { waited_s: STARTUP_TIMEOUT.as_secs_f64() });
         }
         lp.out.clear();
-        if let Some(f) = hello_frame() {
+        if let Some(f) = hello_frame(cfg.session) {
             lp.out.push(f);
         }
         let before = lp.report.frames_sent;
@@ -317,7 +354,7 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
         lp.out.clear();
         node.tick(&tick, &r.frames, &mut lp.out);
         let n = lp.out.len();
-        if let Some(f) = ack_frame(r.marker.index, n) {
+        if let Some(f) = ack_frame(cfg.session, r.marker.index, n) {
             lp.out.push(f);
         }
         lp.gate.recycle(r.frames);

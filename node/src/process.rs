@@ -66,6 +66,7 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
                 max_time,
                 bus: description,
                 recorder_window: if role == Role::Master { args.recorder_window } else { None },
+                session: args.session,
             };
             lockstep::run(node, &tx, &mut rx, &cfg, &rt)
         }
@@ -87,6 +88,7 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
                 max_time,
                 bus: description,
                 stop: None,
+                session: args.session,
             };
             realtime::run(node, &tx, rx, &cfg, rt)
         }

@@ -50,6 +50,8 @@ pub struct RealtimeConfig {
     pub bus: String,
     /// Set from outside to stop the run (besides SIGTERM/SIGINT).
     pub stop: Option<Arc<AtomicBool>>,
+    /// The run's session, carried by the master's `SIL_Tick`.
+    pub session: crate::protocol::Session,
 }
 
 /// Runs `node` in real time on the calling thread. `rt` is the runtime the bus
@@ -138,7 +140,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
         let end = node.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
         if cfg.role == Role::Master {
             let n = out.len();
-            if let Some(f) = crate::protocol::marker::tick_frame(k as u32, n, false, end) {
+            if let Some(f) = crate::protocol::marker::tick_frame(cfg.session, k as u32, n, false, end) {
                 out.push(f);
             }
         }

@@ -165,6 +165,15 @@ pub struct NodeReport {
     pub deadline_misses: u64,
     /// Frames a lockstep peer announced that never arrived.
     pub lockstep_missing_frames: u64,
+    /// Lockstep: frames that were not the run's, counted and dropped (protocol
+    /// frames of another session or that do not decode, frames from senders
+    /// other than the peer where the transport names senders).
+    #[serde(default)]
+    pub foreign_frames: u64,
+    /// Lockstep: the peer's markers of this session that did not fit the
+    /// sequence (repeats, jumps), ignored.
+    #[serde(default)]
+    pub stray_markers: u64,
     /// Sum of the node's E2E rejections (counters named `rejected_*`).
     pub e2e_rejected: u64,
     /// Wake-up lateness against the ideal 10 ms grid (real time).
@@ -204,6 +213,8 @@ impl Default for NodeReport {
             send_errors: 0,
             deadline_misses: 0,
             lockstep_missing_frames: 0,
+            foreign_frames: 0,
+            stray_markers: 0,
             e2e_rejected: 0,
             tick_lateness_us: None,
             tick_lateness_worst: Vec::new(),

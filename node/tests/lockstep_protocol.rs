@@ -70,6 +70,7 @@ fn one_run_counts() -> (Seen, Seen, Counts) {
         max_time: None,
         bus: "mem".into(),
         recorder_window: None,
+        session: evsil_node::protocol::Session(0x77),
     };
     let follower = std::thread::spawn(move || {
         let mut node = Probe { name: "vcu", master: false, ticks: 0, seen: Vec::new(), counts: Vec::new() };
@@ -122,7 +123,9 @@ fn in_process_engine_gives_the_same_ticks_as_lockstep_over_a_bus() {
     let mut m = Probe { name: "plant", master: true, ticks: 200, seen: Vec::new(), counts: Vec::new() };
     let mut f = Probe { name: "vcu", master: false, ticks: 0, seen: Vec::new(), counts: Vec::new() };
     let mut frames = 0u64;
-    let rep = evsil_node::inproc::run_pair(&mut m, &mut f, None, |_| frames += 1);
+    let rep = evsil_node::inproc::run_pair(&mut m, &mut f, None, evsil_node::protocol::Session(0x77), |_| {
+        frames += 1
+    });
     assert_eq!(m.seen, master_bus);
     assert_eq!(f.seen, follower_bus);
     assert_eq!((m.counts, f.counts), counts, "in-band frame counters differ");

@@ -64,6 +64,7 @@ fn follower_answers_the_same_tick_of_the_master() {
         max_time: Some(Duration::from_secs(5)),
         bus: "mem".into(),
         stop: Some(stop.clone()),
+        session: evsil_node::protocol::Session::DEFAULT,
     };
     let fcfg = cfg(Role::Follower, 5);
     let follower = std::thread::spawn(move || {

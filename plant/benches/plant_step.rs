@@ -50,12 +50,12 @@ fn node_tick(c: &mut Criterion) {
             };
             if let Ok(mut f) = m.encode() {
                 let _ = ms.protect(&defs::VCU_MOTOR_CMD, &mut f);
-                rx.push(RxFrame { timestamp: Timestamp(0), frame: f });
+                rx.push(RxFrame::new(Timestamp(0), f));
             }
             if let Ok(mut f) = (msg::VcuBrakeCmd { hyd_brake_torque_req: 0.0, ..Default::default() }).encode()
             {
                 let _ = bs.protect(&defs::VCU_BRAKE_CMD, &mut f);
-                rx.push(RxFrame { timestamp: Timestamp(0), frame: f });
+                rx.push(RxFrame::new(Timestamp(0), f));
             }
             tx.clear();
             node.tick(&Tick::nominal(index), black_box(&rx), &mut tx);

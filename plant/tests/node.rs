@@ -12,7 +12,7 @@ use std::time::Duration;
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
 fn rx(frame: CanFrame) -> RxFrame {
-    RxFrame { timestamp: Timestamp(0), frame }
+    RxFrame::new(Timestamp(0), frame)
 }
 
 /// A VCU stand-in: E2E-protected commands with running counters.

@@ -285,7 +285,7 @@ impl Cutter {
                 if self.side.peer_nodes.contains(&def.transmitter) {
                     self.counts.peer_frames += 1;
                 }
-                self.pending.push(RxFrame { timestamp: rec.ts, frame: rec.frame });
+                self.pending.push(RxFrame::new(rec.ts, rec.frame));
                 None
             }
             Class::Own(def) => {
@@ -541,11 +541,11 @@ mod tests {
     }
 
     fn marker(k: u32) -> CanFrame {
-        f(SilTick { tick_index: k, tick_frames: 4, tick_lockstep: true, tick_end: false })
+        f(SilTick { tick_index: k, tick_frames: 4, tick_lockstep: true, tick_end: false, tick_session: 0 })
     }
 
     fn rt_marker(k: u32) -> CanFrame {
-        f(SilTick { tick_index: k, tick_frames: 4, tick_lockstep: false, tick_end: false })
+        f(SilTick { tick_index: k, tick_frames: 4, tick_lockstep: false, tick_end: false, tick_session: 0 })
     }
 
     fn rt_plant(k: u32) -> Vec<CanFrame> {
@@ -556,7 +556,7 @@ mod tests {
     }
 
     fn ack(k: u32) -> CanFrame {
-        f(SilTickAck { ack_index: k, ack_frames: 3 })
+        f(SilTickAck { ack_index: k, ack_frames: 3, ack_session: 0 })
     }
 
     /// Frames at times in ms: a synthetic log.
@@ -617,7 +617,8 @@ mod tests {
                 frames.push((t, p));
             }
             if k % 4 == 0 {
-                frames.push((t, f(evsil_dbc::msg::SilRecorderAck { recorder_index: k })));
+                frames
+                    .push((t, f(evsil_dbc::msg::SilRecorderAck { recorder_index: k, recorder_session: 0 })));
             }
             for v in vcu() {
                 frames.push((t, v));

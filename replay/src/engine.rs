@@ -25,6 +25,8 @@ use super::cut::{CutCounts, Cutter, IndexCounts, IndexOrigin, Indexer, RawTick, 
 use super::source::{LogSource, LogStats, SourceError};
 use evsil_dbc::msg::defs;
 use evsil_dbc::{CanFrame, Node, Timestamp};
+use evsil_node::protocol::marker::{ack_frame, tick_frame};
+use evsil_node::protocol::Session;
 use std::io::BufRead;
 use std::time::Instant;
 
@@ -250,12 +252,14 @@ pub fn run<N: Node + Clone, R: BufRead>(
             }
             if bookkeeping {
                 // The shell's marker, as lockstep sends it.
+                // In the log's session: the plant's marker of this tick (the VCU answers it).
                 let n = out.len();
+                let session = raw.marker.map_or(Session::DEFAULT, |m| Session(m.tick_session));
                 let marker = match side.kind {
-                    SideKind::Vcu => evsil_node::protocol::marker::ack_frame(index as u32, n),
-                    SideKind::Plant => raw.marker.and_then(|m| {
-                        evsil_node::protocol::marker::tick_frame(index as u32, n, m.tick_lockstep, m.tick_end)
-                    }),
+                    SideKind::Vcu => ack_frame(session, index as u32, n),
+                    SideKind::Plant => raw
+                        .marker
+                        .and_then(|m| tick_frame(session, index as u32, n, m.tick_lockstep, m.tick_end)),
                 };
                 out.extend(marker);
             }
@@ -399,20 +403,20 @@ mod tests {
             };
             pout.clear();
             p.tick(&tick, &input, &mut pout);
-            pout.extend(evsil_node::protocol::marker::tick_frame(k as u32, pout.len(), false, false));
+            pout.extend(tick_frame(Session::DEFAULT, k as u32, pout.len(), false, false));
             let tp = t0 + k * 10_000_000;
             let mut pframes = Vec::new();
             for (n, f) in pout.iter().enumerate() {
                 let ts = Timestamp(tp + n as u64 * 10_000);
                 assert!(w.write(ts, "vcan0", f).is_ok());
-                pframes.push(RxFrame { timestamp: ts, frame: *f });
+                pframes.push(RxFrame::new(ts, *f));
             }
             vout.clear();
             v.tick(&tick, &pframes, &mut vout);
             for (n, f) in vout.iter().enumerate() {
                 let ts = Timestamp(tp + 5_000_000 + n as u64 * 10_000);
                 assert!(w.write(ts, "vcan0", f).is_ok());
-                to_plant.push(RxFrame { timestamp: ts, frame: *f });
+                to_plant.push(RxFrame::new(ts, *f));
             }
         }
         w.finish().unwrap_or_default()

@@ -150,6 +150,9 @@ pub struct FrameCounts {
     pub undecodable: PerSide<u64>,
     /// E2E-protected frames with a wrong CRC, by side.
     pub e2e_invalid: PerSide<u64>,
+    /// Frames of senders outside the run: the lockstep log's `foreign`
+    /// channel, and `SIL_Tick`s of another session. Not in the counts above.
+    pub outside_run: u64,
 }
 
 impl FrameCounts {

@@ -36,6 +36,7 @@ pub use summary::Summary;
 pub use trace::{Trace, TraceBuilder, TraceRow};
 
 use evsil_dbc::{CanFrame, Timestamp};
+use evsil_node::protocol::order::FOREIGN_CHANNEL;
 use std::path::{Path, PathBuf};
 
 /// A run, analysed: the trace, its summary and the notes for the report.
@@ -57,7 +58,7 @@ pub fn analyze(
 ) -> Analysis {
     let frames = frames.into_iter();
     // The plant sends about 6 frames a tick and the VCU 3-4: reserve the rows once.
-    let mut builder = TraceBuilder::with_capacity(frames.size_hint().0 / 9);
+    let mut builder = TraceBuilder::with_capacity(frames.size_hint().0 / 9).session(meta.session);
     for (_, frame) in frames {
         builder.push(&frame);
     }
@@ -70,10 +71,11 @@ pub fn analyze(
 pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Result<Analysis, ReportError> {
     let reader = evsil_dbc::log::candump::Reader::open(path)
         .map_err(|source| ReportError::Read { path: path.to_path_buf(), source })?;
-    let mut builder = TraceBuilder::new();
+    let mut builder = TraceBuilder::new().session(meta.session);
     let (mut skipped, mut first_bad, mut io_error) = (0u64, None, None);
     for record in reader {
         match record {
+            Ok(r) if r.interface == FOREIGN_CHANNEL => builder.outside_run(),
             Ok(r) => builder.push(&r.frame),
             Err(evsil_dbc::log::LogError::Io(e)) => io_error = Some(e),
             Err(e) => {

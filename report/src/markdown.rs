@@ -1,7 +1,7 @@
 //! `report.md`: the run at a glance, for people (summary.json is for machines).
 
 use super::criteria::{MetricValue, METRICS};
-use super::meta::{Percentiles, Side};
+use super::meta::{PerSide, Percentiles, Side};
 use super::summary::Summary;
 use std::fmt::Write;
 
@@ -91,6 +91,20 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
         s.frames_e2e_invalid,
         if s.log_complete { "yes" } else { "no" }
     );
+    let dropped = |v: PerSide<Option<u64>>| v.plant.unwrap_or(0) + v.vcu.unwrap_or(0);
+    let (outside, foreign, malformed) =
+        (s.frames_outside_run, dropped(s.foreign_dropped), dropped(s.bus_malformed));
+    if outside + foreign + malformed > 0 {
+        let _ = writeln!(
+            md,
+            "\nNot the run's: {outside} frames of senders outside it in the log (channel `foreign`, not analysed); \
+             dropped by the nodes as foreign: plant {}, VCU {}; unreadable datagrams: plant {}, VCU {}.",
+            opt_count(s.foreign_dropped.plant),
+            opt_count(s.foreign_dropped.vcu),
+            opt_count(s.bus_malformed.plant),
+            opt_count(s.bus_malformed.vcu),
+        );
+    }
 
     if !plots.is_empty() {
         let _ = writeln!(md, "\n## Plots\n");

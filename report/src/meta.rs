@@ -3,6 +3,7 @@
 
 use super::criteria::Criteria;
 
+pub use evsil_node::protocol::Session;
 pub use evsil_node::report::{NodeReport, Percentiles};
 pub use evsil_node::{Mode, Side};
 
@@ -24,6 +25,9 @@ pub struct RunMeta {
     pub target_kmh: Option<f64>,
     /// The scenario's `[pass]` table, already validated by [`super::load_criteria`].
     pub criteria: Criteria,
+    /// The run's protocol session, when known: `SIL_Tick`s of another
+    /// session in the log are not the run's and are left out of the trace.
+    pub session: Option<Session>,
 }
 
 impl RunMeta {
@@ -37,6 +41,7 @@ impl RunMeta {
             wall_time_s: 0.0,
             target_kmh: None,
             criteria: Criteria::default(),
+            session: None,
         }
     }
 }

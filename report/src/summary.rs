@@ -102,6 +102,15 @@ pub struct Summary {
     pub frames_logged: FramesLogged,
     /// The protocol's own frames, not counted in `frames_total`, `frames_sent` or `frames_logged`.
     pub frames_protocol: FramesProtocol,
+    /// Frames of senders outside the run in the log (the lockstep log's
+    /// `foreign` channel, `SIL_Tick`s of another session): not analysed.
+    pub frames_outside_run: u64,
+    /// Frames each node dropped as not the run's (lockstep: protocol frames
+    /// of another session or that do not decode, frames from other senders).
+    pub foreign_dropped: PerSide<Option<u64>>,
+    /// Datagrams or frames each node's transport could not read (malformed,
+    /// truncated), from its bus counters.
+    pub bus_malformed: PerSide<Option<u64>>,
     /// Frames with a DBC ID that do not decode.
     pub frames_undecodable: u64,
     /// E2E-protected frames with a wrong CRC.
@@ -238,6 +247,9 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         frames_sent,
         frames_logged: FramesLogged { plant: logged.plant, vcu: logged.vcu, other: f.foreign },
         frames_protocol: FramesProtocol { hello: f.hello, recorder_acks: f.tester },
+        frames_outside_run: f.outside_run,
+        foreign_dropped: from_report(|r| r.foreign_frames),
+        bus_malformed: from_report(|r| r.bus_stats.get("malformed").copied().unwrap_or(0)),
         frames_undecodable: f.undecodable.plant + f.undecodable.vcu,
         frames_e2e_invalid: f.e2e_invalid.plant + f.e2e_invalid.vcu,
         e2e_rejected: from_report(|r| r.e2e_rejected),

@@ -365,6 +365,8 @@ pub struct TraceBuilder {
     last_tick: Option<u32>,
     /// Set while the open row's tick jumped ahead: the jump to confirm.
     jump: Option<Jump>,
+    /// The run's session: `SIL_Tick`s of another are not the run's.
+    session: Option<evsil_node::protocol::Session>,
     out: Trace,
 }
 
@@ -392,9 +394,28 @@ impl TraceBuilder {
         b
     }
 
+    /// Only `SIL_Tick`s of this session cut the trace into ticks (others are
+    /// counted as outside the run).
+    pub fn session(mut self, session: Option<evsil_node::protocol::Session>) -> Self {
+        self.session = session;
+        self
+    }
+
+    /// Counts a frame of a sender outside the run (the lockstep log's
+    /// `foreign` channel), which is not analysed.
+    pub fn outside_run(&mut self) {
+        self.out.frames.outside_run += 1;
+    }
+
     /// Takes the next recorded frame.
     pub fn push(&mut self, frame: &CanFrame) {
         let c = classify(frame);
+        if let (Classified::Message(_, Decoded::Tick(t)), Some(s)) = (&c, self.session) {
+            if t.tick_session != s.0 {
+                self.outside_run();
+                return;
+            }
+        }
         self.out.frames.count(&c);
         if let Classified::Message(_, m) = c {
             self.take(m);

@@ -23,8 +23,13 @@ fn run(cycle: DriveCycle, seconds: u64) -> Result<Run, Box<dyn std::error::Error
     let mut vcu = VcuNode::new(cycle, &DriverConfig::default(), &VcuConfig::default())?;
     let mut stamps = evsil_node::protocol::stamp::VirtualStamp::new(Timestamp(0));
     let mut frames = Vec::new();
-    let pair =
-        evsil_node::inproc::run_pair(&mut plant, &mut vcu, None, |f| frames.push((stamps.stamp(f), *f)));
+    let pair = evsil_node::inproc::run_pair(
+        &mut plant,
+        &mut vcu,
+        None,
+        evsil_node::protocol::Session::DEFAULT,
+        |f| frames.push((stamps.stamp(f), *f)),
+    );
     // Through JSON, as the processes hand their reports to `evsil run`.
     let reports = [pair.master, pair.follower]
         .iter()

@@ -185,16 +185,18 @@ fn bad_frames_are_counted_and_do_not_shift_the_pairing() -> Result<(), String> {
     // Tick 200: the SIL_Tick marker is lost. Row 199 must still carry the answer to 199.
     tick(&mut t, 200).plant.retain(|f| f.id() != SilTick::ID);
     // Tick 250: a replayed SIL_Tick of tick 100 before the real one (ignored).
-    let replay = SilTick { tick_index: 100, tick_frames: 5, tick_lockstep: true, tick_end: false }
-        .encode()
-        .map_err(|e| e.to_string())?;
+    let replay =
+        SilTick { tick_index: 100, tick_frames: 5, tick_lockstep: true, tick_end: false, tick_session: 0 }
+            .encode()
+            .map_err(|e| e.to_string())?;
     tick(&mut t, 250).plant.insert(2, replay);
     // Tick 300: the VCU does not answer at all.
     tick(&mut t, 300).vcu.clear();
     // Forged future SIL_Ticks: after the VCU's answer to 350, and before the VCU's answer to 360
     // (with TickEnd set). The plant's next tick continues from before each: both are dropped.
     let forged = |index: u32, end: bool| {
-        SilTick { tick_index: index, tick_frames: 5, tick_lockstep: true, tick_end: end }.encode()
+        SilTick { tick_index: index, tick_frames: 5, tick_lockstep: true, tick_end: end, tick_session: 0 }
+            .encode()
     };
     tick(&mut t, 350).vcu.push(forged(4_000_000_000, false).map_err(|e| e.to_string())?);
     tick(&mut t, 360).vcu.insert(0, forged(1_000_000, true).map_err(|e| e.to_string())?);

@@ -4,12 +4,13 @@
 use crate::{progress_bar, Outcome, Resolved};
 use anyhow::{bail, Context, Result};
 use evsil_dbc::log::candump::Writer;
+use evsil_node::protocol::Session;
 use evsil_scenario::NodeSource;
 use std::path::Path;
 use std::time::Instant;
 
 /// Both nodes in this process (`--bus mem`): the same frames as lockstep.
-pub(crate) fn run(r: &Resolved, out: &Path, interactive: bool) -> Result<Outcome> {
+pub(crate) fn run(r: &Resolved, out: &Path, session: Session, interactive: bool) -> Result<Outcome> {
     let nodes = NodeSource::from_doc(&r.doc)?;
     let mut vcu = nodes.vcu()?;
     let mut plant = nodes.plant(Some(r.duration_s))?;
@@ -21,7 +22,7 @@ pub(crate) fn run(r: &Resolved, out: &Path, interactive: bool) -> Result<Outcome
     let bar = progress_bar(interactive, r.duration_s);
     let started = Instant::now();
     let mut n: u64 = 0;
-    let rep = evsil_node::inproc::run_pair(&mut plant, &mut vcu, None, |f| {
+    let rep = evsil_node::inproc::run_pair(&mut plant, &mut vcu, None, session, |f| {
         n += 1;
         if let Some(b) = &bar {
             if n.is_multiple_of(20_000) && f.id() == evsil_dbc::msg::defs::SIL_TICK.id {

@@ -22,6 +22,7 @@ pub mod timefmt;
 pub use resolve::{kind_of, resolve, Resolved};
 
 use anyhow::{bail, Context, Result};
+use evsil_node::protocol::Session;
 use evsil_report::{self as report, Mode, NodeReport, RunMeta};
 use std::path::PathBuf;
 
@@ -81,11 +82,14 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         .with_context(|| format!("cannot create the run directory {}", out.display()))?;
     let scenario_path = out.join("scenario.toml");
     let text = toml::to_string_pretty(&resolved.doc.doc).context("cannot write the resolved scenario")?;
-    std::fs::write(&scenario_path, text)
+    std::fs::write(&scenario_path, &text)
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    // The run's protocol session: a function of the scenario, so that a
+    // lockstep run stays a pure function of it.
+    let session = Session::of_scenario(&text);
     let outcome = match req.mode {
-        Mode::Mem => inproc::run(resolved, out, req.interactive)?,
-        _ => supervise::run(req, &scenario_path)?,
+        Mode::Mem => inproc::run(resolved, out, session, req.interactive)?,
+        _ => supervise::run(req, &scenario_path, session)?,
     };
     let meta = RunMeta {
         scenario: resolved.doc.name.clone(),
@@ -95,6 +99,7 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         wall_time_s: outcome.wall_time_s,
         target_kmh: resolved.target_kmh,
         criteria: resolved.criteria.clone(),
+        session: Some(session),
     };
     let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
         .map_err(|e| anyhow::anyhow!("cannot analyse the run: {e}"))?;

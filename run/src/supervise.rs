@@ -7,13 +7,14 @@ use crate::{progress_bar, Outcome, RunRequest};
 use anyhow::{bail, Result};
 use evsil_bus::BusUrl;
 use evsil_node::clock::monotonic_ns;
+use evsil_node::protocol::Session;
 use evsil_report::{Mode, NodeReport};
 use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 /// The two node processes on a real bus, with the recorder.
-pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome> {
+pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) -> Result<Outcome> {
     let (r, out, mode, interactive) = (req.resolved, req.out.as_path(), req.mode, req.interactive);
     let url: BusUrl = req.bus.parse().map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
     let url = url.resolve();
@@ -28,6 +29,7 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome>
         log: out.join("bus.log"),
         lockstep,
         t0: evsil_dbc::Timestamp::now(),
+        session,
     })?;
     let bus = url.to_string();
     let mut common = vec![
@@ -35,6 +37,8 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome>
         scenario_path.to_string_lossy().into_owned(),
         "--bus".into(),
         bus.clone(),
+        "--session".into(),
+        session.to_string(),
     ];
     common.push("--mode".into());
     common.push(if lockstep { "lockstep" } else { "realtime" }.into());

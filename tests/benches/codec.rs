@@ -37,8 +37,8 @@ fn codecs(c: &mut Criterion) {
     encode_decode(c, msg::EscState { vehicle_speed: 49.87, hyd_brake_torque: 0.0, ..Default::default() });
     encode_decode(c, msg::SilTick { tick_index: 123_456, tick_frames: 5, ..Default::default() });
     encode_decode(c, msg::SilPlantTruth { road_grade: 30.0, distance: 1234.56, ..Default::default() });
-    encode_decode(c, msg::SilTickAck { ack_index: 123_456, ack_frames: 3 });
-    encode_decode(c, msg::SilRecorderAck { recorder_index: 123_450 });
+    encode_decode(c, msg::SilTickAck { ack_index: 123_456, ack_frames: 3, ack_session: 0x1234 });
+    encode_decode(c, msg::SilRecorderAck { recorder_index: 123_450, recorder_session: 0x1234 });
     encode_decode(c, msg::SilPlantEnergy { battery_energy_out: 1692.5, battery_energy_in: 945.86 });
     encode_decode(c, msg::SilPlantStats { plant_frames_sent: 1_083_608, plant_frames_received: 723_606 });
     encode_decode(

@@ -136,11 +136,17 @@ fn engine_run(s: &Setup) -> Result<(u64, u64, f64, u64), BoxError> {
     let (mut plant, mut vcu) = nodes(s)?;
     let mut frames = 0u64;
     let mut hash = Fnv::new();
-    let rep = evsil_node::inproc::run_pair(&mut plant, &mut vcu, None, |f| {
-        frames += 1;
-        hash.bytes(&f.id().raw().to_le_bytes());
-        hash.bytes(f.data());
-    });
+    let rep = evsil_node::inproc::run_pair(
+        &mut plant,
+        &mut vcu,
+        None,
+        evsil_node::protocol::Session::DEFAULT,
+        |f| {
+            frames += 1;
+            hash.bytes(&f.id().raw().to_le_bytes());
+            hash.bytes(f.data());
+        },
+    );
     Ok((rep.master.ticks, frames, rep.master.sim_time_s, hash.0))
 }
 
@@ -157,11 +163,11 @@ fn applied_inputs(s: &Setup) -> Result<Vec<PlantInputs>, BoxError> {
         plant.tick(&tick, &m_rx, &mut m_out);
         inputs.push(*plant.inputs());
         f_rx.clear();
-        f_rx.extend(m_out.iter().map(|f| RxFrame { timestamp: Timestamp(0), frame: *f }));
+        f_rx.extend(m_out.iter().map(|f| RxFrame::new(Timestamp(0), *f)));
         f_out.clear();
         vcu.tick(&tick, &f_rx, &mut f_out);
         m_rx.clear();
-        m_rx.extend(f_out.iter().map(|f| RxFrame { timestamp: Timestamp(0), frame: *f }));
+        m_rx.extend(f_out.iter().map(|f| RxFrame::new(Timestamp(0), *f)));
         if plant.finished() {
             break;
         }

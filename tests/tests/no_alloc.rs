@@ -195,11 +195,11 @@ impl Pair {
         self.p_out.clear();
         self.plant.tick(&tick, &self.p_rx, &mut self.p_out);
         self.v_rx.clear();
-        self.v_rx.extend(self.p_out.iter().map(|f| RxFrame { timestamp: Timestamp(0), frame: *f }));
+        self.v_rx.extend(self.p_out.iter().map(|f| RxFrame::new(Timestamp(0), *f)));
         self.v_out.clear();
         self.vcu.tick(&tick, &self.v_rx, &mut self.v_out);
         self.p_rx.clear();
-        self.p_rx.extend(self.v_out.iter().map(|f| RxFrame { timestamp: Timestamp(0), frame: *f }));
+        self.p_rx.extend(self.v_out.iter().map(|f| RxFrame::new(Timestamp(0), *f)));
         self.p_out.len() + self.v_out.len()
     }
 }
@@ -227,8 +227,15 @@ fn engine_allocations(seconds: u64) -> Result<(u64, u64), Box<dyn std::error::Er
     let mut vcu =
         VcuNode::new(evsil_ecu::cycle::nedc::nedc(), &DriverConfig::default(), &VcuConfig::default())?;
     let mut frames = 0u64;
-    let (n, report) =
-        allocations(|| evsil_node::inproc::run_pair(&mut plant, &mut vcu, None, |_| frames += 1));
+    let (n, report) = allocations(|| {
+        evsil_node::inproc::run_pair(
+            &mut plant,
+            &mut vcu,
+            None,
+            evsil_node::protocol::Session::DEFAULT,
+            |_| frames += 1,
+        )
+    });
     assert!(frames > 0);
     Ok((n, report.master.ticks))
 }
@@ -251,12 +258,13 @@ fn the_lockstep_gate_reuses_its_buffers() -> TestResult {
     use evsil_node::protocol::{Gate, Role};
     // The VCU's gate, fed one tick of the plant's frames at a time, as over the bus.
     let mut pair = Pair::new(evsil_ecu::cycle::nedc::nedc())?;
-    let mut gate = Gate::new(Role::Follower);
+    let mut gate = Gate::new(Role::Follower, evsil_node::protocol::Session::DEFAULT);
     let mut run = |gate: &mut Gate, k: u64| -> usize {
         pair.tick(k);
-        let marker = tick_frame(k as u32, pair.p_out.len(), true, false);
+        let marker =
+            tick_frame(evsil_node::protocol::Session::DEFAULT, k as u32, pair.p_out.len(), true, false);
         for f in pair.p_out.iter().chain(marker.iter()) {
-            gate.push(RxFrame { timestamp: Timestamp(0), frame: *f });
+            gate.push(RxFrame::new(Timestamp(0), *f));
         }
         match gate.poll() {
             Some(r) => {

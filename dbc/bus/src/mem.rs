@@ -5,7 +5,7 @@
 
 use crate::stats::Counters;
 use crate::{BusError, OpenOptions};
-use evsil_dbc::{CanFrame, RxFrame, Timestamp};
+use evsil_dbc::{CanFrame, Origin, RxFrame, Timestamp};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
@@ -62,7 +62,8 @@ pub(crate) fn open(bus: &str, opts: &OpenOptions, name: Arc<str>, counters: Arc<
 
 impl MemTx {
     pub(crate) fn send(&self, frame: &CanFrame) -> Result<(), BusError> {
-        let env = Envelope { from: self.me, rx: RxFrame { timestamp: Timestamp::now(), frame: *frame } };
+        let rx = RxFrame { origin: Origin::handle(self.me as u32), ..RxFrame::new(Timestamp::now(), *frame) };
+        let env = Envelope { from: self.me, rx };
         // Err only when no receiver exists at all: nobody to hear it, like an
         // empty bus; not an error for the sender.
         let _ = self.tx.send(env);

@@ -225,7 +225,7 @@ impl CanRx {
                     .map(|d| Timestamp(d.as_nanos() as u64))
                     .unwrap_or_else(Timestamp::now);
                 Counters::inc(&self.counters.received);
-                Ok(Some(RxFrame { timestamp, frame }))
+                Ok(Some(RxFrame::new(timestamp, frame)))
             }
             // A read of another size than a classic frame (the crate's check).
             Err(e) if e.kind() == io::ErrorKind::InvalidData => {

@@ -18,18 +18,19 @@
 //! [`Gate`] is the pure part: it takes frames in arrival order and says when a
 //! tick may run and with which frames.
 
-use super::marker::{self, Marker, HELLO};
+use super::marker::{self, Marker, Session, HELLO};
 use super::Role;
 use evsil_dbc::msg::defs;
-use evsil_dbc::{CanFrame, CanId, RxFrame};
+use evsil_dbc::{CanFrame, CanId, Origin, RxFrame};
 
 /// A tick's worth of frames, released by the gate.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Release {
     /// The marker that closed the peer's tick.
     pub marker: Marker,
-    /// Every frame received since the previous release, in arrival order
-    /// (including the marker itself and any foreign frames).
+    /// Every frame of the run received since the previous release, in
+    /// arrival order (including the marker itself; foreign frames are not
+    /// passed on, see [`Gate::push`]).
     pub frames: Vec<RxFrame>,
     /// Peer frames the marker announced that never arrived (only when
     /// released by [`Gate::force`]).
@@ -50,12 +51,18 @@ pub struct Gate {
     peer_count: u32,
     marker: Option<Marker>,
     hello_seen: bool,
+    session: Session,
+    /// The peer's sender address, once its first marker (or announcement)
+    /// of this session has been seen, where the transport gives one.
+    peer_origin: Option<Origin>,
     stray_markers: u64,
+    foreign: u64,
 }
 
 impl Gate {
-    /// A gate for a node playing `role`; its peer is the other side of the bench.
-    pub fn new(role: Role) -> Self {
+    /// A gate for a node playing `role` in the run `session`; its peer is
+    /// the other side of the bench.
+    pub fn new(role: Role, session: Session) -> Self {
         let marker_id = match role {
             Role::Master => defs::SIL_TICK_ACK.id,
             Role::Follower => defs::SIL_TICK.id,
@@ -65,13 +72,17 @@ impl Gate {
             role,
             peer_ids,
             marker_id,
-            expect: None,
+            // The follower's first tick is tick 0; the master sets what it expects.
+            expect: (role == Role::Follower).then_some(0),
             pending: Vec::with_capacity(32),
             spare: Vec::with_capacity(32),
             peer_count: 0,
             marker: None,
             hello_seen: false,
+            session,
+            peer_origin: None,
             stray_markers: 0,
+            foreign: 0,
         }
     }
 
@@ -96,18 +107,45 @@ impl Gate {
         self.stray_markers
     }
 
+    /// Frames that were not the run's, dropped: markers of another session
+    /// or that do not decode, and, once the peer's address is known, every
+    /// frame from another sender.
+    pub fn foreign(&self) -> u64 {
+        self.foreign
+    }
+
+    /// The peer's sender address, once known.
+    pub fn peer_origin(&self) -> Option<Origin> {
+        self.peer_origin
+    }
+
     /// Takes one received frame.
+    ///
+    /// What is not the run's is counted ([`Gate::foreign`]) and dropped, so
+    /// junk on the bus, however much, changes neither a tick's frames nor
+    /// the counts the nodes see: a marker of another session (or one that
+    /// does not decode), and, where the transport names senders, any frame
+    /// from a sender other than the peer once the peer's first marker of
+    /// this session has fixed its address. A marker of this session that
+    /// does not fit the sequence (a repeat, a jump) is counted as stray and
+    /// passed on (the node ignores `SIL_` frames).
     pub fn push(&mut self, rx: RxFrame) {
+        if self.peer_origin.is_some_and(|o| rx.origin.is_known() && rx.origin != o) {
+            self.foreign += 1;
+            return;
+        }
         let f = &rx.frame;
-        if f.id() == self.marker_id && f.is_data() {
-            if let Some(m) = self.parse_marker(f) {
-                if m.index == HELLO && self.role == Role::Master {
-                    self.hello_seen = true;
-                } else if self.marker.is_none() && self.expect.is_none_or(|e| e == m.index) {
-                    self.marker = Some(m);
-                } else {
-                    self.stray_markers += 1;
-                }
+        if f.id() == self.marker_id {
+            let Some(m) = self.parse_marker(f).filter(|m| m.session == self.session) else {
+                self.foreign += 1;
+                return;
+            };
+            if m.index == HELLO && self.role == Role::Master {
+                self.hello_seen = true;
+                self.lock_peer(rx.origin);
+            } else if self.marker.is_none() && self.expect.is_none_or(|e| e == m.index) {
+                self.marker = Some(m);
+                self.lock_peer(rx.origin);
             } else {
                 self.stray_markers += 1;
             }
@@ -115,6 +153,20 @@ impl Gate {
             self.peer_count = self.peer_count.saturating_add(1);
         }
         self.pending.push(rx);
+    }
+
+    /// Fixes the peer's address (the first time only) and drops what other
+    /// senders put in the pending frames before it was known.
+    fn lock_peer(&mut self, origin: Origin) {
+        if self.peer_origin.is_some() || !origin.is_known() {
+            return;
+        }
+        self.peer_origin = Some(origin);
+        let before = self.pending.len();
+        self.pending.retain(|r| !r.origin.is_known() || r.origin == origin);
+        self.foreign += (before - self.pending.len()) as u64;
+        let ids = &self.peer_ids;
+        self.peer_count = self.pending.iter().filter(|r| ids.contains(&r.frame.id())).count() as u32;
     }
 
     fn parse_marker(&self, f: &CanFrame) -> Option<Marker> {
@@ -175,13 +227,13 @@ impl Gate {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::protocol::marker::{ack_frame, tick_frame};
+    use crate::protocol::marker::{ack_frame, hello_frame, tick_frame};
     use evsil_dbc::msg::{EscState, McuState, VcuMotorCmd};
     use evsil_dbc::Message;
     use evsil_dbc::Timestamp;
 
     fn rx(f: CanFrame) -> RxFrame {
-        RxFrame { timestamp: Timestamp(0), frame: f }
+        RxFrame::new(Timestamp(0), f)
     }
 
     fn frame<M: Message>(m: M) -> CanFrame {
@@ -198,31 +250,38 @@ mod tests {
         }
     }
 
+    const S: Session = Session(0x1234);
+
+    fn from(f: CanFrame, port: u16) -> RxFrame {
+        let addr = std::net::SocketAddrV4::new(std::net::Ipv4Addr::LOCALHOST, port);
+        RxFrame { origin: Origin::udp(addr), ..rx(f) }
+    }
+
     #[test]
     fn follower_waits_for_marker_and_announced_frames() {
-        let mut g = Gate::new(Role::Follower);
+        let mut g = Gate::new(Role::Follower, S);
         // Marker overtakes one of the plant's frames: the tick must not run yet.
         g.push(rx(frame(McuState::default())));
-        g.push(rx(some(tick_frame(0, 2, true, false))));
+        g.push(rx(some(tick_frame(S, 0, 2, true, false))));
         assert_eq!(g.poll(), None);
         g.push(rx(frame(EscState::default())));
         let r = some(g.poll());
-        assert_eq!(r.marker, Marker { index: 0, frames: 2, end: false });
+        assert_eq!(r.marker, Marker { index: 0, frames: 2, end: false, session: S });
         assert_eq!(r.frames.len(), 3);
         assert_eq!(r.missing, 0);
         // The next marker must carry index 1; a repeated 0 is stray.
-        g.push(rx(some(tick_frame(0, 0, true, false))));
+        g.push(rx(some(tick_frame(S, 0, 0, true, false))));
         assert_eq!(g.poll(), None);
         assert_eq!(g.stray_markers(), 1);
-        g.push(rx(some(tick_frame(1, 0, true, true))));
+        g.push(rx(some(tick_frame(S, 1, 0, true, true))));
         assert!(some(g.poll()).marker.end);
     }
 
     #[test]
-    fn foreign_frames_pass_through_but_do_not_count() {
-        let mut g = Gate::new(Role::Follower);
+    fn non_peer_frames_pass_through_but_do_not_count() {
+        let mut g = Gate::new(Role::Follower, S);
         g.push(rx(frame(VcuMotorCmd::default()))); // not from the plant
-        g.push(rx(some(tick_frame(0, 1, true, false))));
+        g.push(rx(some(tick_frame(S, 0, 1, true, false))));
         assert_eq!(g.poll(), None);
         let r = some(g.force());
         assert_eq!(r.missing, 1);
@@ -231,16 +290,73 @@ mod tests {
 
     #[test]
     fn master_sees_hello_and_acks() {
-        let mut g = Gate::new(Role::Master);
-        g.push(rx(some(ack_frame(HELLO, 0))));
+        let mut g = Gate::new(Role::Master, S);
+        g.push(rx(some(hello_frame(S))));
         assert!(g.hello_seen());
         assert_eq!(g.poll(), None);
         let _ = g.take_pending();
         g.expect(0);
         g.push(rx(frame(VcuMotorCmd::default())));
-        g.push(rx(some(ack_frame(0, 1))));
+        g.push(rx(some(ack_frame(S, 0, 1))));
         let r = some(g.poll());
         assert_eq!(r.marker.index, 0);
         assert_eq!(r.frames.len(), 2);
+    }
+
+    /// The forged frames of issue 19: `701#F0FFFFFF00` (an ack of tick
+    /// 0xFFFFFFF0) and `700#F0FFFFFF0001`, and markers of another session.
+    #[test]
+    fn forged_and_foreign_markers_are_counted_and_never_taken() -> Result<(), evsil_dbc::FrameError> {
+        let mut m = Gate::new(Role::Master, S);
+        m.push(rx(some(hello_frame(Session(7)))));
+        assert!(!m.hello_seen(), "an announcement of another session");
+        m.push(rx(some(hello_frame(S))));
+        let _ = m.take_pending();
+        m.expect(0);
+        m.push(rx(CanFrame::new(defs::SIL_TICK_ACK.id, &[0xF0, 0xFF, 0xFF, 0xFF, 0x00])?));
+        m.push(rx(some(ack_frame(Session(7), 0, 0))));
+        assert_eq!((m.marker(), m.foreign()), (None, 3));
+        m.push(rx(some(ack_frame(S, 0, 0))));
+        assert_eq!(some(m.poll()).marker.index, 0);
+
+        let mut f = Gate::new(Role::Follower, S);
+        f.push(rx(CanFrame::new(defs::SIL_TICK.id, &[0xF0, 0xFF, 0xFF, 0xFF, 0x00, 0x01])?));
+        f.push(rx(some(tick_frame(Session(7), 0, 0, true, false))));
+        // Right session, wrong first index: stray, not taken.
+        f.push(rx(some(tick_frame(S, 0xFFFF_FFF0, 0, true, false))));
+        assert_eq!((f.marker(), f.foreign(), f.stray_markers()), (None, 2, 1));
+        f.push(rx(some(tick_frame(S, 0, 0, true, false))));
+        assert_eq!(some(f.poll()).marker.index, 0);
+        Ok(())
+    }
+
+    /// With sender addresses (UDP), the peer's is fixed by its first marker of
+    /// the session; frames of other senders, before and after, are dropped.
+    #[test]
+    fn frames_of_other_senders_are_dropped_once_the_peer_is_known() {
+        let (plant, flooder) = (40_001, 40_002);
+        let mut g = Gate::new(Role::Follower, S);
+        g.push(from(frame(McuState::default()), plant));
+        g.push(from(frame(EscState::default()), flooder)); // before the peer is known
+                                                           // The limit of the scheme: a sender that guesses the session and the first
+                                                           // index (1 in 2^48 for random junk) before the plant speaks is taken for it.
+        g.push(from(some(tick_frame(S, 0, 1, true, false)), flooder));
+        let r = some(g.poll());
+        assert_eq!(
+            (r.frames.len(), g.peer_origin().map(|o| o.to_string())),
+            (2, Some("udp 127.0.0.1:40002".into()))
+        );
+        let mut g = Gate::new(Role::Follower, S);
+        g.push(from(frame(McuState::default()), plant));
+        g.push(from(frame(EscState::default()), flooder));
+        g.push(from(some(tick_frame(S, 0, 1, true, false)), plant));
+        let r = some(g.poll());
+        assert_eq!(r.frames.len(), 2, "the flooder's frame of before is dropped");
+        assert_eq!(g.foreign(), 1);
+        g.push(from(frame(McuState::default()), flooder));
+        g.push(from(some(tick_frame(S, 1, 0, true, false)), flooder));
+        assert_eq!((g.marker(), g.foreign()), (None, 3));
+        g.push(from(some(tick_frame(S, 1, 0, true, false)), plant));
+        assert_eq!(some(g.poll()).frames.len(), 1);
     }
 }

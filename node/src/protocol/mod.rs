@@ -19,7 +19,7 @@ pub mod stamp;
 
 pub use evsil_dbc::network::Side;
 pub use gate::{Gate, Release};
-pub use marker::{Marker, HELLO, HELLO_PERIOD};
+pub use marker::{Marker, Session, HELLO, HELLO_PERIOD};
 
 /// Which side of the protocol a node plays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

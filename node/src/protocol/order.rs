@@ -20,7 +20,15 @@
 //! (testers, unknown IDs, the VCU's start-up announcement) are not part of a
 //! tick and are written as they come.
 
+use super::marker::{classify, Class, ProtocolFrame, Session};
+use super::Side;
+use evsil_dbc::{Origin, RxFrame};
 use std::collections::VecDeque;
+
+/// The channel name a lockstep log gives the frames of senders outside the
+/// run (a flooder, a second bench, forged protocol frames): they are logged
+/// where they arrived, never lost, and left out of the analysis and replay.
+pub const FOREIGN_CHANNEL: &str = "foreign";
 
 /// Whose part of a tick a frame is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -29,8 +37,121 @@ pub enum Part {
     Plant,
     /// Sent by the VCU (its frames, `SIL_TickAck`).
     Vcu,
-    /// Anything else: written at once.
+    /// Not part of a tick but the run's (the VCU's announcement, testers,
+    /// unknown IDs where the transport cannot name senders): written at once.
     Other,
+    /// Not the run's: another session's protocol frame, a protocol frame that
+    /// does not decode, or (where the transport names senders) a frame from
+    /// an address that is neither the plant's nor the VCU's. Written at once,
+    /// on [`FOREIGN_CHANNEL`].
+    Foreign,
+}
+
+/// Tells, for an observer of the bus (the recorder), which part of the run
+/// each received frame is: the protocol's markers of the run's session fix
+/// the plant's and the VCU's sender addresses (where the transport gives
+/// them), and frames are then judged by sender as well as by ID.
+#[derive(Debug, Clone)]
+pub struct Observer {
+    session: Session,
+    plant: Option<Origin>,
+    vcu: Option<Origin>,
+    /// A sender address fixed by the last frame, for [`LockstepOrder::expel`].
+    fixed: Option<(Part, Origin)>,
+    /// Frames judged foreign.
+    pub foreign: u64,
+}
+
+impl Observer {
+    /// An observer of the run `session`.
+    pub fn new(session: Session) -> Self {
+        Self { session, plant: None, vcu: None, fixed: None, foreign: 0 }
+    }
+
+    /// The part `rx` is, and the tick index its marker closes, if it is one.
+    pub fn attribute(&mut self, rx: &RxFrame) -> (Part, Option<u32>) {
+        let (part, marker) = self.judge(rx);
+        if part == Part::Foreign {
+            self.foreign += 1;
+        }
+        (part, marker)
+    }
+
+    /// The sender address the last [`Observer::attribute`] fixed, once: the
+    /// frames of that part queued before it from other senders are foreign.
+    pub fn take_fixed(&mut self) -> Option<(Part, Origin)> {
+        self.fixed.take()
+    }
+
+    fn judge(&mut self, rx: &RxFrame) -> (Part, Option<u32>) {
+        let o = rx.origin;
+        match classify(&rx.frame) {
+            Class::Foreign => (Part::Foreign, None),
+            Class::Protocol(p) if p.session() != self.session => (Part::Foreign, None),
+            Class::Protocol(ProtocolFrame::Tick(m)) => match self.sender(Side::Plant, o) {
+                true => (Part::Plant, Some(m.index)),
+                false => (Part::Foreign, None),
+            },
+            Class::Protocol(ProtocolFrame::Ack(m)) => match self.sender(Side::Vcu, o) {
+                true => (Part::Vcu, Some(m.index)),
+                false => (Part::Foreign, None),
+            },
+            Class::Protocol(ProtocolFrame::Hello(_)) => match self.sender(Side::Vcu, o) {
+                true => (Part::Other, None),
+                false => (Part::Foreign, None),
+            },
+            // The recorder's own acks are logged where it sends them; one received is another's.
+            Class::Protocol(ProtocolFrame::RecorderAck(..)) => (Part::Foreign, None),
+            Class::NotProtocol => {
+                let known = |x: Option<Origin>| o.is_known() && x.is_some_and(|x| x == o);
+                match Side::of_id(rx.frame.id()) {
+                    Some(side) if self.may_be(side, o) => (part_of(side), None),
+                    Some(_) => (Part::Foreign, None),
+                    // Another ID: the run's only if a participant sent it.
+                    None if !o.is_known() || known(self.plant) || known(self.vcu) => (Part::Other, None),
+                    None => (Part::Foreign, None),
+                }
+            }
+        }
+    }
+
+    /// True if a marker of `side` from `o` is the side's (fixing its address
+    /// the first time).
+    fn sender(&mut self, side: Side, o: Origin) -> bool {
+        if !o.is_known() {
+            return true;
+        }
+        let (mine, other) = match side {
+            Side::Plant => (&mut self.plant, self.vcu),
+            Side::Vcu => (&mut self.vcu, self.plant),
+        };
+        match *mine {
+            Some(m) => m == o,
+            None if other == Some(o) => false,
+            None => {
+                *mine = Some(o);
+                self.fixed = Some((part_of(side), o));
+                true
+            }
+        }
+    }
+
+    /// True if a data frame of `side` from `o` may be the side's: its address
+    /// is not known yet, or it is `o`.
+    fn may_be(&self, side: Side, o: Origin) -> bool {
+        let (mine, other) = match side {
+            Side::Plant => (self.plant, self.vcu),
+            Side::Vcu => (self.vcu, self.plant),
+        };
+        !o.is_known() || mine.map_or(other != Some(o), |m| m == o)
+    }
+}
+
+fn part_of(side: Side) -> Part {
+    match side {
+        Side::Plant => Part::Plant,
+        Side::Vcu => Part::Vcu,
+    }
 }
 
 /// Merges the plant's and the VCU's frames into tick order.
@@ -68,7 +189,7 @@ impl<T> LockstepOrder<T> {
     pub fn push(&mut self, item: T, part: Part, marker: Option<u32>, out: &mut Vec<T>) {
         let n = usize::from(marker.is_some());
         match part {
-            Part::Other => {
+            Part::Other | Part::Foreign => {
                 out.push(item);
                 return;
             }
@@ -82,6 +203,26 @@ impl<T> LockstepOrder<T> {
             }
         }
         self.pump(out);
+    }
+
+    /// Moves the held frames of `part` for which `foreign` says so (it may
+    /// mark them) out to `out` at once: what another sender put into a part
+    /// before the part's sender was known.
+    pub fn expel(&mut self, part: Part, mut foreign: impl FnMut(&mut T) -> bool, out: &mut Vec<T>) {
+        let queue = match part {
+            Part::Plant => &mut self.plant,
+            Part::Vcu => &mut self.vcu,
+            Part::Other | Part::Foreign => return,
+        };
+        let mut kept = VecDeque::with_capacity(queue.len());
+        for (mut item, marker) in queue.drain(..) {
+            if marker.is_none() && foreign(&mut item) {
+                out.push(item);
+            } else {
+                kept.push_back((item, marker));
+            }
+        }
+        *queue = kept;
     }
 
     /// Appends everything still held (the end of the run), in tick order as

@@ -19,6 +19,12 @@ impl VirtualStamp {
         Self { t0, tick: 0, n: 0 }
     }
 
+    /// The time the next frame would get, without counting a frame: for
+    /// frames that are not the run's.
+    pub fn now(&self) -> Timestamp {
+        self.t0.add_nanos(self.tick * TICK.as_nanos() as u64 + self.n * 10_000)
+    }
+
     /// The timestamp of the next frame on the bus.
     pub fn stamp(&mut self, f: &CanFrame) -> Timestamp {
         let ts = self.t0.add_nanos(self.tick * TICK.as_nanos() as u64 + self.n * 10_000);

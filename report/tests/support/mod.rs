@@ -175,6 +175,7 @@ impl FakeBench {
             tick_frames: n,
             tick_lockstep: self.lockstep,
             tick_end: last,
+            tick_session: 0,
         }));
         self.plant_sent += out.len() as u64;
         out
@@ -220,7 +221,7 @@ impl FakeBench {
         }
         if self.lockstep {
             let n = out.len() as u8;
-            out.push(plain(&msg::SilTickAck { ack_index: k, ack_frames: n }));
+            out.push(plain(&msg::SilTickAck { ack_index: k, ack_frames: n, ack_session: 0 }));
         }
         self.vcu_sent += out.len() as u64;
         out

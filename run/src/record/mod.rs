@@ -19,12 +19,12 @@
 use anyhow::{Context, Result};
 use evsil_bus::{Bus, BusUrl, OpenOptions};
 use evsil_dbc::log::candump::Writer;
-use evsil_dbc::msg::{defs, EscState, SilRecorderAck, SilTick, SilTickAck};
-use evsil_dbc::{CanFrame, Message, Timestamp};
+use evsil_dbc::msg::{defs, EscState};
+use evsil_dbc::{CanFrame, Message, Origin, RxFrame, Timestamp};
 use evsil_node::clock::monotonic_ns;
-use evsil_node::protocol::order::{LockstepOrder, Part};
+use evsil_node::protocol::marker::{classify, recorder_ack_frame, Class, ProtocolFrame, Session};
+use evsil_node::protocol::order::{LockstepOrder, Observer, Part, FOREIGN_CHANNEL};
 use evsil_node::protocol::stamp::VirtualStamp;
-use evsil_node::protocol::{Side, HELLO};
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
@@ -65,6 +65,8 @@ pub struct RecorderConfig {
     pub lockstep: bool,
     /// Wall-clock start of the run (origin of virtual timestamps).
     pub t0: Timestamp,
+    /// The run's session: protocol frames of another are foreign.
+    pub session: Session,
 }
 
 /// What the recorder saw.
@@ -72,6 +74,8 @@ pub struct RecorderConfig {
 pub struct RecorderResult {
     /// Frames written to the log (its own acks included).
     pub frames_logged: u64,
+    /// Lockstep: frames of senders outside the run, logged on the `foreign` channel.
+    pub foreign: u64,
     /// Transport counters.
     pub bus_stats: String,
 }
@@ -139,23 +143,14 @@ fn interface_name(url: &BusUrl) -> String {
     }
 }
 
-/// Whose part of a lockstep tick `f` is, and the tick its marker closes.
-fn part_of(f: &CanFrame) -> (Part, Option<u32>) {
-    if f.id() == defs::SIL_TICK.id {
-        return (Part::Plant, SilTick::decode(f).ok().map(|t| t.tick_index));
-    }
-    if f.id() == defs::SIL_TICK_ACK.id {
-        return match SilTickAck::decode(f) {
-            Ok(a) if a.ack_index == HELLO => (Part::Other, None),
-            Ok(a) => (Part::Vcu, Some(a.ack_index)),
-            Err(_) => (Part::Other, None),
-        };
-    }
-    match evsil_dbc::network::message_by_id(f.id()) {
-        Some(d) if Side::of_message(d) == Some(Side::Plant) => (Part::Plant, None),
-        Some(d) if Side::of_message(d) == Some(Side::Vcu) => (Part::Vcu, None),
-        _ => (Part::Other, None),
-    }
+/// A received frame on its way into the log.
+#[derive(Debug, Clone, Copy)]
+struct Item {
+    ts: Timestamp,
+    frame: CanFrame,
+    origin: Origin,
+    /// Not the run's: logged on [`FOREIGN_CHANNEL`], not counted as progress.
+    foreign: bool,
 }
 
 struct Sink {
@@ -165,6 +160,7 @@ struct Sink {
     progress: Arc<Progress>,
     tx: evsil_bus::BusTx,
     lockstep: bool,
+    session: Session,
 }
 
 impl Sink {
@@ -178,10 +174,19 @@ impl Sink {
         Ok(())
     }
 
-    fn take(&mut self, ts: Timestamp, f: &CanFrame) -> Result<()> {
+    fn take(&mut self, item: Item) -> Result<()> {
+        let (ts, f) = (item.ts, &item.frame);
+        if item.foreign {
+            // Where it arrived, on its own channel; the virtual clock does not move for it.
+            let ts = self.stamp.as_ref().map_or(ts, VirtualStamp::now);
+            self.writer.write(ts, FOREIGN_CHANNEL, f).context("cannot write the log")?;
+            self.progress.frames.fetch_add(1, Ordering::Relaxed);
+            return Ok(());
+        }
         self.log(ts, f)?;
-        if f.id() == defs::SIL_TICK.id {
-            if let Ok(t) = SilTick::decode(f) {
+        if let Class::Protocol(ProtocolFrame::Tick(m)) = classify(f) {
+            if m.session == self.session {
+                let t = (m.index, m.end);
                 let now = monotonic_ns();
                 let _ = self.progress.first_tick_ns.compare_exchange(
                     0,
@@ -190,12 +195,12 @@ impl Sink {
                     Ordering::Relaxed,
                 );
                 self.progress.last_tick_ns.store(now, Ordering::Relaxed);
-                self.progress.ticks.store(u64::from(t.tick_index) + 1, Ordering::Relaxed);
-                if t.tick_end {
+                self.progress.ticks.store(u64::from(t.0) + 1, Ordering::Relaxed);
+                if t.1 {
                     self.progress.ended.store(true, Ordering::Relaxed);
                 }
-                if self.lockstep && (t.tick_index % ACK_STRIDE == 0 || t.tick_end) {
-                    if let Ok(ack) = (SilRecorderAck { recorder_index: t.tick_index }).encode() {
+                if self.lockstep && (t.0 % ACK_STRIDE == 0 || t.1) {
+                    if let Some(ack) = recorder_ack_frame(self.session, t.0) {
                         match self.tx.send(&ack) {
                             Ok(()) => self.log(ts, &ack)?,
                             Err(e) => tracing::warn!("recorder ack: {e}"),
@@ -255,20 +260,39 @@ fn record(
         progress,
         tx,
         lockstep: cfg.lockstep,
+        session: cfg.session,
     };
     let _ = ready.send(Ok(description));
     let mut batch = Vec::with_capacity(1024);
-    let mut order = cfg.lockstep.then(LockstepOrder::<(Timestamp, CanFrame)>::default);
-    let mut ready_frames: Vec<(Timestamp, CanFrame)> = Vec::with_capacity(1024);
-    // Into the log: at once in real time, in tick order in lockstep.
-    let mut put = |sink: &mut Sink, ts: Timestamp, f: CanFrame| -> Result<()> {
+    let mut order = cfg.lockstep.then(LockstepOrder::<Item>::default);
+    let mut observer = Observer::new(cfg.session);
+    let mut ready_frames: Vec<Item> = Vec::with_capacity(1024);
+    // Into the log: at once in real time (faults are injected on purpose there:
+    // every frame is logged as received), in tick order and with senders
+    // judged in lockstep.
+    let mut put = |sink: &mut Sink, rx: RxFrame| -> Result<()> {
+        let mut item = Item { ts: rx.timestamp, frame: rx.frame, origin: rx.origin, foreign: false };
         match order.as_mut() {
-            None => sink.take(ts, &f),
+            None => sink.take(item),
             Some(o) => {
-                let (part, marker) = part_of(&f);
-                o.push((ts, f), part, marker, &mut ready_frames);
-                for (ts, f) in ready_frames.drain(..) {
-                    sink.take(ts, &f)?;
+                let (part, marker) = observer.attribute(&rx);
+                if let Some((fixed, origin)) = observer.take_fixed() {
+                    // What other senders put into this part before its sender was known.
+                    let before = ready_frames.len();
+                    o.expel(
+                        fixed,
+                        |it| {
+                            it.foreign = it.origin.is_known() && it.origin != origin;
+                            it.foreign
+                        },
+                        &mut ready_frames,
+                    );
+                    observer.foreign += (ready_frames.len() - before) as u64;
+                }
+                item.foreign = part == Part::Foreign;
+                o.push(item, part, marker, &mut ready_frames);
+                for it in ready_frames.drain(..) {
+                    sink.take(it)?;
                 }
                 Ok(())
             }
@@ -285,11 +309,11 @@ fn record(
                 f = rx.recv() => match f {
                     Ok(f) => {
                         quiet_since = None;
-                        put(&mut sink, f.timestamp, f.frame)?;
+                        put(&mut sink, f)?;
                         batch.clear();
                         if rx.drain(&mut batch).is_ok() {
                             for f in batch.drain(..) {
-                                put(&mut sink, f.timestamp, f.frame)?;
+                                put(&mut sink, f)?;
                             }
                         }
                     }
@@ -310,8 +334,8 @@ fn record(
     let mut lost_markers = 0;
     if let Some(o) = order.as_mut() {
         o.finish(&mut ready_frames);
-        for (ts, f) in ready_frames.drain(..) {
-            sink.take(ts, &f)?;
+        for it in ready_frames.drain(..) {
+            sink.take(it)?;
         }
         lost_markers = o.lost_markers;
     }
@@ -326,5 +350,9 @@ fn record(
     }
     sink.writer.finish().context("cannot finish the log")?;
     result?;
-    Ok(RecorderResult { frames_logged, bus_stats: stats })
+    let foreign = observer.foreign;
+    if foreign > 0 {
+        stats.push_str(&format!(", foreign frames {foreign} (logged on channel {FOREIGN_CHANNEL})"));
+    }
+    Ok(RecorderResult { frames_logged, foreign, bus_stats: stats })
 }

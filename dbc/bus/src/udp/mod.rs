@@ -20,7 +20,7 @@ pub mod wire;
 
 use crate::stats::Counters;
 use crate::{BusError, OpenOptions, UdpConfig};
-use evsil_dbc::{CanFrame, RxFrame, Timestamp};
+use evsil_dbc::{CanFrame, Origin, RxFrame, Timestamp};
 use socket2::{Domain, Protocol, Socket, Type};
 use std::cell::RefCell;
 use std::io;
@@ -238,7 +238,8 @@ impl UdpRx {
                 }
                 Counters::inc(&self.counters.received);
                 let timestamp = r.kernel_time_ns.map(Timestamp).unwrap_or_else(Timestamp::now);
-                Some(RxFrame { timestamp, frame: w.frame })
+                let origin = r.source.map_or(Origin::UNKNOWN, Origin::udp);
+                Some(RxFrame { origin, ..RxFrame::new(timestamp, w.frame) })
             }
             Err(wire::WireError::CanFd) => {
                 Counters::inc(&self.counters.unsupported);
