@@ -5,9 +5,15 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn evsil(args: &[&str]) -> Output {
+    evsil_in(&Path::new(env!("CARGO_MANIFEST_DIR")).join(".."), args)
+}
+
+/// evsil run in `dir`, with no cycle path from the environment (a fresh clone).
+fn evsil_in(dir: &Path, args: &[&str]) -> Output {
     match Command::new(env!("CARGO_BIN_EXE_evsil"))
         .args(args)
-        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .current_dir(dir)
+        .env_remove("EVSIL_CYCLE_PATH")
         .output()
     {
         Ok(o) => o,
@@ -106,6 +112,40 @@ fn scenarios_lists_every_required_scenario() {
     {
         assert!(text.lines().any(|l| l.starts_with(&format!("{name} "))), "{name} not listed:\n{text}");
     }
+    // No EVSIL_CYCLE_PATH: the standard cycles are built in, so everything can run.
+    assert!(!text.contains("unavailable"), "{text}");
+    for (name, km) in [("cltc ", "14.48 km"), ("wltc ", "23.27 km"), ("range-cltc ", "1608.86 km")] {
+        assert!(text.lines().any(|l| l.starts_with(name) && l.contains(km)), "{name}without {km}:\n{text}");
+    }
+}
+
+#[test]
+fn standard_cycles_run_from_any_directory_without_a_cycle_path() {
+    let dir = scratch("elsewhere");
+    let out = dir.join("out");
+    if let Err(e) = std::fs::create_dir_all(&dir) {
+        panic!("{}: {e}", dir.display());
+    }
+    for name in ["cltc", "wltc"] {
+        let o = evsil_in(
+            &dir,
+            &[
+                "run",
+                name,
+                "--bus",
+                "mem",
+                "--set",
+                "duration=200",
+                "--out",
+                &out.to_string_lossy(),
+                "--quiet",
+            ],
+        );
+        assert_eq!(o.status.code(), Some(0), "{name}: {}", stderr(&o));
+        let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+        assert!(summary.contains("\"pass\": true"), "{name}: {summary}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -4,7 +4,7 @@
 mod common;
 
 use common::ToyVehicle;
-use evsil_ecu::cycle::{csv, nedc, DriveCycle};
+use evsil_ecu::cycle::{nedc, DriveCycle};
 use evsil_ecu::{DriverConfig, Vcu, VcuConfig, VcuState};
 use std::time::Duration;
 
@@ -56,8 +56,7 @@ fn nedc_is_tracked_closely() -> Result<(), Box<dyn std::error::Error>> {
 
 #[test]
 fn wltc_is_tracked_closely() -> Result<(), Box<dyn std::error::Error>> {
-    let path = common::shared_cycles().join("wltc_class3b.csv");
-    let c = csv::load(&path)?;
+    let c = evsil_ecu::cycle::search::load_named("wltc", &[])?;
     let want = c.distance_m();
     let r = follow(c)?;
     eprintln!(

@@ -6,7 +6,7 @@ use evsil_ecu::CycleConfig;
 use std::path::{Path, PathBuf};
 
 mod common;
-use common::shared_cycles;
+use common::bundled_cycles;
 
 /// A scratch folder for this test binary and test name.
 fn scratch(name: &str) -> Result<PathBuf, std::io::Error> {
@@ -16,20 +16,55 @@ fn scratch(name: &str) -> Result<PathBuf, std::io::Error> {
 }
 
 #[test]
-fn cltc_p_distance_matches_the_reference_to_1_m() -> Result<(), CycleError> {
-    let c = csv::load(&shared_cycles().join("cltc_p.csv"))?;
-    assert!((c.distance_m() - 14480.0).abs() <= 1.0, "{}", c.distance_m());
-    assert_eq!(c.duration_s(), 1800.0);
-    assert!((c.max_speed_kmh() - 114.0).abs() < 1e-9);
+fn bundled_cltc_p_matches_its_reference_figures() -> Result<(), CycleError> {
+    // GB/T 38146.1-2019: 1800 s, 14.48 km (14.480 km by the trapezoidal integral).
+    let file = csv::load(&bundled_cycles().join("cltc_p.csv"))?;
+    let built_in = search::load_named("cltc", &[])?;
+    for c in [&file, &built_in] {
+        assert!((c.distance_m() - 14480.0).abs() <= 1.0, "{}", c.distance_m());
+        assert_eq!(c.duration_s(), 1800.0);
+        assert_eq!(c.samples().len(), 1801);
+        assert!((c.max_speed_kmh() - 114.0).abs() < 1e-9);
+    }
+    assert_eq!(built_in.name(), "cltc");
+    assert_eq!(built_in.samples(), file.samples(), "the binary embeds ecu/cycles/cltc_p.csv");
     Ok(())
 }
 
 #[test]
-fn wltc_3b_distance_matches_the_reference_to_1_m() -> Result<(), CycleError> {
-    let c = csv::load(&shared_cycles().join("wltc_class3b.csv"))?;
-    assert!((c.distance_m() - 23266.0).abs() <= 1.0, "{}", c.distance_m());
+fn bundled_wltc_3b_matches_its_reference_figures() -> Result<(), CycleError> {
+    // UN GTR 15: 1800 s, 23.27 km (23.266 km by the trapezoidal integral).
+    let file = csv::load(&bundled_cycles().join("wltc_class3b.csv"))?;
+    let built_in = search::load_named("wltc", &[])?;
+    for c in [&file, &built_in] {
+        assert!((c.distance_m() - 23266.0).abs() <= 1.0, "{}", c.distance_m());
+        assert_eq!(c.duration_s(), 1800.0);
+        assert_eq!(c.samples().len(), 1801);
+        assert!((c.max_speed_kmh() - 131.3).abs() < 1e-9);
+    }
+    assert_eq!(built_in.name(), "wltc");
+    assert_eq!(built_in.samples(), file.samples(), "the binary embeds ecu/cycles/wltc_class3b.csv");
+    Ok(())
+}
+
+#[test]
+fn standard_cycles_are_built_in_without_any_folder() -> Result<(), Box<dyn std::error::Error>> {
+    // No folder at all (a fresh clone, an installed binary, any working directory).
+    for name in ["nedc", "cltc", "wltc", " CLTC "] {
+        let key = name.trim().to_ascii_lowercase();
+        assert!(matches!(search::resolve(name, &[])?, CycleSource::BuiltIn(b) if b == key));
+    }
+    let listing = search::list(&[]);
+    let names: Vec<&str> = listing.cycles.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(names, ["nedc", "ece15", "eudc", "cltc", "wltc"]);
+    assert!(listing.cycles.iter().all(|c| c.source.is_none()), "{listing:?}");
+    assert!(listing.errors.is_empty(), "{:?}", listing.errors);
+    // A `cltc.csv` on the path does not replace the standard table.
+    let d = scratch("builtin-first")?;
+    std::fs::write(d.join("cltc.csv"), "time_s,speed_kmh\n0,0\n10,36\n")?;
+    let c = search::load_named("cltc", std::slice::from_ref(&d))?;
     assert_eq!(c.duration_s(), 1800.0);
-    assert!((c.max_speed_kmh() - 131.3).abs() < 1e-9);
+    std::fs::remove_dir_all(&d)?;
     Ok(())
 }
 
@@ -126,13 +161,14 @@ fn unreadable_file_names_the_path() {
 
 #[test]
 fn names_resolve_on_the_search_path() -> Result<(), Box<dyn std::error::Error>> {
-    let dirs = vec![PathBuf::from("/nonexistent/first"), shared_cycles()];
+    let dirs = vec![PathBuf::from("/nonexistent/first"), bundled_cycles()];
     assert_eq!(search::resolve("nedc", &dirs)?, CycleSource::BuiltIn("nedc"));
-    assert_eq!(search::resolve("cltc", &dirs)?, CycleSource::File(shared_cycles().join("cltc_p.csv")));
-    assert_eq!(search::resolve("wltc", &dirs)?, CycleSource::File(shared_cycles().join("wltc_class3b.csv")));
-    assert_eq!(search::resolve("cltc_p", &dirs)?, CycleSource::File(shared_cycles().join("cltc_p.csv")));
-    let c = search::load_named("wltc", &dirs)?;
-    assert_eq!(c.name(), "wltc");
+    assert_eq!(search::resolve("cltc", &dirs)?, CycleSource::BuiltIn("cltc"));
+    assert_eq!(search::resolve("wltc", &dirs)?, CycleSource::BuiltIn("wltc"));
+    // Other names are files on the path, named after their stem.
+    assert_eq!(search::resolve("cltc_p", &dirs)?, CycleSource::File(bundled_cycles().join("cltc_p.csv")));
+    let c = search::load_named("wltc_class3b", &dirs)?;
+    assert_eq!(c.name(), "wltc_class3b");
     assert!((c.distance_m() - 23266.0).abs() <= 1.0);
     // Not found: the message lists the folders.
     match search::resolve("ftp75", &dirs) {
@@ -152,14 +188,14 @@ fn earlier_folders_shadow_later_ones() -> Result<(), Box<dyn std::error::Error>>
     let d = scratch("shadow")?;
     std::fs::write(d.join("cltc_p.csv"), "time_s,speed_kmh\n0,0\n10,36\n")?;
     std::fs::write(d.join("broken.csv"), "time_s,speed_kmh\n0,0\n0,1\n")?;
-    let dirs = vec![d.clone(), shared_cycles()];
-    let c = search::load_named("cltc", &dirs)?;
+    let dirs = vec![d.clone(), bundled_cycles()];
+    let c = search::load_named("cltc_p", &dirs)?;
     assert!((c.distance_m() - 50.0).abs() < 1e-12);
     let listing = search::list(&dirs);
     let names: Vec<&str> = listing.cycles.iter().map(|c| c.name.as_str()).collect();
-    assert_eq!(names, ["nedc", "ece15", "eudc", "cltc", "wltc"]);
-    let cltc = listing.cycles.iter().find(|c| c.name == "cltc").ok_or("no cltc")?;
-    assert_eq!(cltc.source.as_deref(), Some(d.join("cltc_p.csv").as_path()));
+    assert_eq!(names, ["nedc", "ece15", "eudc", "cltc", "wltc", "cltc_p", "wltc_class3b"]);
+    let cltc_p = listing.cycles.iter().find(|c| c.name == "cltc_p").ok_or("no cltc_p")?;
+    assert_eq!(cltc_p.source.as_deref(), Some(d.join("cltc_p.csv").as_path()));
     assert_eq!(listing.errors.len(), 1, "{:?}", listing.errors);
     std::fs::remove_dir_all(&d)?;
     Ok(())
@@ -167,7 +203,7 @@ fn earlier_folders_shadow_later_ones() -> Result<(), Box<dyn std::error::Error>>
 
 #[test]
 fn listing_reports_duration_distance_and_max_speed() {
-    let listing = search::list(&[shared_cycles()]);
+    let listing = search::list(&[]);
     let find = |n: &str| listing.cycles.iter().find(|c| c.name == n).cloned();
     let (Some(nedc), Some(cltc), Some(wltc)) = (find("nedc"), find("cltc"), find("wltc")) else {
         panic!("{listing:?}");
@@ -207,13 +243,13 @@ fn step_targets_and_repeats() -> Result<(), CycleError> {
 
 #[test]
 fn cycle_config_picks_one_source() -> Result<(), Box<dyn std::error::Error>> {
-    let dirs = vec![shared_cycles()];
+    let dirs: Vec<PathBuf> = vec![];
     let parse = |s: &str| toml::from_str::<CycleConfig>(s);
     assert_eq!(parse("")?.load(&dirs)?.duration_s(), 1180.0);
     assert_eq!(parse("name = \"cltc\"\nrepeat = 2")?.load(&dirs)?.duration_s(), 3600.0);
     let step = parse("step_kmh = 250.0\nduration_s = 100.0")?.load(&dirs)?;
     assert_eq!((step.max_speed_kmh(), step.duration_s()), (250.0, 100.0));
-    let path = format!("path = \"{}\"", shared_cycles().join("wltc_class3b.csv").display());
+    let path = format!("path = \"{}\"", bundled_cycles().join("wltc_class3b.csv").display());
     assert!((parse(&path)?.load(&dirs)?.distance_m() - 23266.0).abs() <= 1.0);
     assert!(parse("step_kmh = 50.0")?.load(&dirs).is_err());
     assert!(parse("name = \"nedc\"\nstep_kmh = 50.0\nduration_s = 1.0")?.load(&dirs).is_err());

@@ -2,7 +2,7 @@
 //!
 //! Two layouts are read, told apart by the header:
 //!
-//! * evsil's own: `time_s,speed_kmh` (s, km/h), as in `/work/shared/cycles/`;
+//! * evsil's own: `time_s,speed_kmh` (s, km/h), as in `ecu/cycles/`;
 //! * FASTSim's: `cycSecs,cycMps` (s, m/s), with any further columns
 //!   (`cycGrade`, `cycRoadType`, ...) ignored.
 //!

@@ -6,8 +6,9 @@
 //! speed, after the last one the last speed. Distances are the trapezoidal
 //! integral of the table, which is what the regulations quote.
 //!
-//! Sources: the built-in [`nedc`] generator, step targets for acceleration
-//! tests ([`DriveCycle::step`]), and CSV tables ([`csv`]), found by name on a
+//! Sources: the built-in [`nedc`] generator, the bundled CLTC-P and WLTC
+//! class 3b tables ([`search::BUNDLED`]), step targets for acceleration tests
+//! ([`DriveCycle::step`]), and CSV tables ([`csv`]), found by name on a
 //! search path ([`search`]).
 
 pub mod csv;

@@ -107,20 +107,10 @@ impl ToyVehicle {
     }
 }
 
-/// The shared reference cycle tables (CLTC-P, WLTC 3b), which live outside the
-/// repository: `$EVSIL_SHARED_CYCLES`, else `../shared/cycles` beside the
-/// repository, else `/work/shared/cycles`.
+/// The folder of the standard cycle tables bundled with the crate
+/// (`ecu/cycles/`: CLTC-P, WLTC class 3b), the files behind the built-in
+/// `cltc` and `wltc`.
 #[allow(dead_code)]
-pub fn shared_cycles() -> std::path::PathBuf {
-    let mut candidates: Vec<std::path::PathBuf> =
-        std::env::var_os("EVSIL_SHARED_CYCLES").map(std::path::PathBuf::from).into_iter().collect();
-    candidates.push(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/cycles"));
-    candidates.push(std::path::PathBuf::from("/work/shared/cycles"));
-    match candidates.iter().find(|d| d.join("cltc_p.csv").is_file()) {
-        Some(d) => d.clone(),
-        None => panic!(
-            "the reference cycle tables (cltc_p.csv, wltc_class3b.csv) are not in any of {candidates:?}: \
-             set EVSIL_SHARED_CYCLES to their folder"
-        ),
-    }
+pub fn bundled_cycles() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("cycles")
 }
