@@ -117,9 +117,10 @@ def machine() -> dict[str, Any]:
 
 def env_with_cycles() -> dict[str, str]:
     env = dict(os.environ)
-    cycles = env.get("EVSIL_CYCLE_PATH") or str((ROOT.parent / "shared" / "cycles").resolve())
-    # Absolute: cargo runs benches in the package folder.
-    env["EVSIL_CYCLE_PATH"] = ":".join(str(Path(p).resolve()) for p in cycles.split(":") if p)
+    # CLTC-P is built into evsil; extra folders, if any, absolute: cargo runs benches in the package folder.
+    cycles = env.get("EVSIL_CYCLE_PATH", "")
+    if cycles:
+        env["EVSIL_CYCLE_PATH"] = ":".join(str(Path(p).resolve()) for p in cycles.split(":") if p)
     env.pop("EVSIL_BUS", None)
     return env
 
@@ -341,7 +342,7 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
         fast_note = f"bench/fastsim/setup.sh failed: {setup.stderr.strip()[-500:]}"
     else:
         py = FASTSIM / ".venv" / "bin" / "python"
-        cycle = Path(env["EVSIL_CYCLE_PATH"].split(":")[0]) / "cltc_p.csv"
+        cycle = ROOT / "ecu" / "cycles" / "cltc_p.csv"
         for variant, extra in (("default", []), ("no_history", ["--no-history"])):
             out = raw / f"fastsim_cltc_{variant}.json"
             r = subprocess.run([str(py), str(FASTSIM / "fastsim_cltc.py"), "--cycle", str(cycle),
@@ -1187,7 +1188,7 @@ def main(argv: list[str] | None = None) -> int:
         "quick": args.quick,
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime(started)),
         "machine": machine(),
-        "env": {"EVSIL_CYCLE_PATH": env["EVSIL_CYCLE_PATH"], "RUST_BACKTRACE": env.get("RUST_BACKTRACE"),
+        "env": {"EVSIL_CYCLE_PATH": env.get("EVSIL_CYCLE_PATH"), "RUST_BACKTRACE": env.get("RUST_BACKTRACE"),
                 "RUST_LIB_BACKTRACE": env.get("RUST_LIB_BACKTRACE")},
     }
     errors: dict[str, str] = {}
@@ -1226,8 +1227,9 @@ def main(argv: list[str] | None = None) -> int:
     res["loadavg_end"] = loadavg()
     res["bench_wall_s"] = time.time() - started
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
-    (args.out / "results.md").write_text(markdown(res) + "\n")
+    # The checkout's location is the machine's, not the result's: recorded as <repo>.
+    (args.out / "results.json").write_text(json.dumps(res, indent=2).replace(str(ROOT), "<repo>") + "\n")
+    (args.out / "results.md").write_text(markdown(res).replace(str(ROOT), "<repo>") + "\n")
     log(f"wrote {args.out / 'results.json'} and {args.out / 'results.md'} in {res['bench_wall_s']:.0f} s")
     return 1 if errors else 0
 

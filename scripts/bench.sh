@@ -11,20 +11,12 @@
 # Not part of the test suite or CI: the figures depend on the machine and its load, which the
 # results record. Needs: cargo, python3 >= 3.10; for the FASTSim comparison bench/fastsim/setup.sh
 # (called here; it installs FASTSim into bench/fastsim/.venv once); optional: perf or valgrind
-# (profile), strace (system calls). The drive cycles come from EVSIL_CYCLE_PATH, by default
-# ../shared/cycles beside the repository.
+# (profile), strace (system calls). CLTC-P is the table built into evsil (ecu/cycles/cltc_p.csv).
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
-if [[ -z "${EVSIL_CYCLE_PATH:-}" ]]; then
-    export EVSIL_CYCLE_PATH="$(cd "$root/.." && pwd)/shared/cycles"
-fi
-if [[ ! -f "${EVSIL_CYCLE_PATH%%:*}/cltc_p.csv" ]]; then
-    echo "bench.sh: cltc_p.csv not found in ${EVSIL_CYCLE_PATH%%:*}; set EVSIL_CYCLE_PATH to the drive-cycle folder" >&2
-    exit 2
-fi
 python="${PYTHON:-python3}"
 if ! "$python" -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null; then
     echo "bench.sh: $python is missing or older than 3.10; set PYTHON=/path/to/python3" >&2

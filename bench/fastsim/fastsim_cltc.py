@@ -32,11 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-# The shared cycle library lives beside the repository (/work/shared on a developer's machine, a copy of
-# shared/ next to the clone in CI). The first path is the documented default; the second keeps the
-# default working in a clone that is not at /work/main.
-DEFAULT_CYCLE = Path("/work/shared/cycles/cltc_p.csv")
-REPO_SIBLING_CYCLE = Path(__file__).resolve().parents[2].parent / "shared" / "cycles" / "cltc_p.csv"
+# The CLTC-P table evsil builds in (ecu/cycles/, with its source in the README there).
+DEFAULT_CYCLE = Path(__file__).resolve().parents[2] / "ecu" / "cycles" / "cltc_p.csv"
 
 # Non-thermal BEV bundled with fastsim 3.1: no cabin/HVAC/battery-thermal model, so the timing is the
 # plain longitudinal powertrain, which is what evsil's plant models.
@@ -275,8 +272,6 @@ def machine_info() -> dict[str, Any]:
 
 
 def default_cycle_path() -> Path:
-    if not DEFAULT_CYCLE.exists() and REPO_SIBLING_CYCLE.exists():
-        return REPO_SIBLING_CYCLE
     return DEFAULT_CYCLE
 
 
@@ -286,7 +281,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--cycle",
         type=Path,
         default=default_cycle_path(),
-        help=f"time_s,speed_kmh CSV (default: {DEFAULT_CYCLE})",
+        help="time_s,speed_kmh CSV (default: ecu/cycles/cltc_p.csv of this repository)",
     )
     parser.add_argument("--repeat", type=int, default=20, help="timed runs after the cold run (default: 20)")
     parser.add_argument("--json", type=Path, metavar="OUT", help="also write the JSON report to OUT")

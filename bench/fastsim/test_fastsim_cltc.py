@@ -4,7 +4,7 @@ Run with the bench venv (stdlib unittest, no extra dependency):
 
     bench/fastsim/.venv/bin/python -m unittest discover -s bench/fastsim -v
 
-The end-to-end tests are skipped when fastsim is not importable or the shared CLTC-P file is absent.
+The end-to-end tests are skipped when fastsim is not importable or the CLTC-P file (ecu/cycles/cltc_p.csv) is absent.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@
 //! does for FASTSim, so the two can be compared side by side.
 //!
 //! ```sh
-//! EVSIL_CYCLE_PATH=../shared/cycles cargo bench -p evsil-tests --bench engine -- \
+//! cargo bench -p evsil-tests --bench engine -- \
 //!     [--scenario scenarios/cltc.toml] [--repeat 20] [--json bench/out/evsil_engine.json]
 //! ```
 //!
@@ -94,9 +94,7 @@ fn load(path: &Path) -> Result<Setup, BoxError> {
     let mut dirs = evsil_ecu::cycle::search::path_from_env();
     let from_root: Vec<PathBuf> = dirs.iter().filter(|d| d.is_relative()).map(|d| root.join(d)).collect();
     dirs.extend(from_root);
-    let cycle = cycle_cfg
-        .load(&dirs)
-        .map_err(|e| format!("{}: {e} (set EVSIL_CYCLE_PATH=../shared/cycles)", path.display()))?;
+    let cycle = cycle_cfg.load(&dirs).map_err(|e| format!("{}: {e}", path.display()))?;
     let road: RoadConfig = section(&doc, "road")?;
     let plant: PlantSection = section(&doc, "plant")?;
     let base = path.parent().unwrap_or(Path::new("."));

@@ -50,14 +50,8 @@ def tool(name: str) -> str:
 
 
 def env_for_nodes() -> dict:
-    """The environment of evsil processes: the reference cycles outside the repository."""
-    env = dict(os.environ)
-    if "EVSIL_CYCLE_PATH" not in env:
-        for c in (ROOT.parent / "shared" / "cycles", pathlib.Path("/work/shared/cycles")):
-            if c.is_dir():
-                env["EVSIL_CYCLE_PATH"] = str(c)
-                break
-    return env
+    """The environment of evsil processes (the standard cycles are built into the binaries)."""
+    return dict(os.environ)
 
 
 # -- processes ---------------------------------------------------------------------------------------

@@ -27,6 +27,6 @@ pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
         eprintln!("warning: {e}");
     }
     let path: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
-    eprintln!("cycle path: {} (set EVSIL_CYCLE_PATH to add folders, e.g. ../shared/cycles)", path.join(":"));
+    eprintln!("cycle path: {} (set EVSIL_CYCLE_PATH to add folders of NAME.csv tables)", path.join(":"));
     Ok(ExitCode::SUCCESS)
 }

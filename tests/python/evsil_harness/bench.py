@@ -237,9 +237,9 @@ class Bench:
     def _start_node(self, node: str) -> Proc:
         n = len(self.instances[node]) + 1
         name = node if n == 1 else f"{node}-{n}"
-        env = {"EVSIL_CYCLE_PATH": os.environ.get("EVSIL_CYCLE_PATH", str(ROOT.parent / "shared" / "cycles"))}
+        # The standard cycles are built in; EVSIL_CYCLE_PATH, if set, passes through.
         p = Proc(name, self._node_argv(node, self.workdir / f"{name}.json"), self.workdir,
-                 rt_priority=PRIO_NODE if self.rt else None, env=env)
+                 rt_priority=PRIO_NODE if self.rt else None)
         p.start()
         self.procs[name] = p
         self.instances[node].append(p)
