@@ -144,10 +144,65 @@ fn non_numeric_cells_name_the_line_and_the_cell() {
 
 #[test]
 fn empty_files_and_single_samples_are_refused() {
-    assert!(matches!(err(""), CycleError::Empty { .. }));
-    assert!(matches!(err("\n  \n# only a comment\n"), CycleError::Empty { .. }));
-    assert!(matches!(err("time_s,speed_kmh\n"), CycleError::TooFewSamples { samples: 0, .. }));
-    assert!(matches!(err("time_s,speed_kmh\n0,0\n"), CycleError::TooFewSamples { samples: 1, .. }));
+    assert!(matches!(err(""), CycleError::Empty { line: 1, .. }));
+    assert!(matches!(err("\n  \n# only a comment\n"), CycleError::Empty { line: 3, .. }));
+    assert!(matches!(err("time_s,speed_kmh\n"), CycleError::TooFewSamples { samples: 0, line: 1, .. }));
+    assert!(matches!(err("time_s,speed_kmh\n0,0\n"), CycleError::TooFewSamples { samples: 1, line: 2, .. }));
+}
+
+/// Every kind of bad table, read from a file as a user's would be: the message
+/// starts with `FILE:LINE:` and says what is wrong.
+#[test]
+fn every_bad_input_names_the_file_the_line_and_the_problem() -> Result<(), Box<dyn std::error::Error>> {
+    let d = scratch("bad-input")?;
+    let cases: &[(&str, &str, usize, &str)] = &[
+        (
+            "time_repeated",
+            "time_s,speed_kmh\n0,0\n1,5\n1,6\n",
+            4,
+            "does not come after the previous sample's 1 s",
+        ),
+        ("time_backwards", "time_s,speed_kmh\n0,0\n2,5\n1.5,6\n", 4, "time 1.5 s does not come after"),
+        ("time_negative", "time_s,speed_kmh\n-1,0\n1,5\n", 2, "time -1 s is negative"),
+        ("speed_negative", "time_s,speed_kmh\n0,0\n1,5\n2,-0.5\n", 4, "speed -0.5 km/h is negative"),
+        ("speed_negative_mps", "cycSecs,cycMps\n0,0\n1,-1\n", 3, "speed -3.6 km/h is negative"),
+        (
+            "no_speed_column",
+            "# by hand\ntime_s,velocity\n0,0\n1,1\n",
+            2,
+            "has no speed (`speed_kmh` or `cycMps`) column",
+        ),
+        ("no_time_column", "t,speed_kmh\n0,0\n1,1\n", 1, "has no time (`time_s` or `cycSecs`) column"),
+        ("no_header", "0,0\n1,5\n", 1, "header `0,0` has no time"),
+        ("short_row", "time_s,speed_kmh\n0,0\n1\n", 3, "row has 1 cell(s), the speed_kmh column is cell 2"),
+        ("empty_cell", "time_s,speed_kmh\n0,0\n1,\n", 3, "the speed_kmh cell is empty"),
+        ("not_a_number", "time_s,speed_kmh\n0,0\n1,fast\n", 3, "speed_kmh `fast` is not a finite number"),
+        ("decimal_comma", "time_s,speed_kmh\n0,0\n1;5,0\n", 3, "time_s `1;5` is not a finite number"),
+        ("nan", "time_s,speed_kmh\n0,0\n1,NaN\n", 3, "speed_kmh `NaN` is not a finite number"),
+        ("infinite_time", "time_s,speed_kmh\n0,0\ninf,0\n", 3, "time_s `inf` is not a finite number"),
+        ("empty", "", 1, "the file is empty"),
+        ("only_comments", "# nothing\n\n", 2, "the file is empty"),
+        ("header_only", "time_s,speed_kmh\n", 1, "ends after 0 sample(s)"),
+        ("one_sample", "time_s,speed_kmh\n0,0\n", 2, "ends after 1 sample(s)"),
+    ];
+    for (name, text, line, problem) in cases {
+        let path = d.join(format!("{name}.csv"));
+        std::fs::write(&path, text)?;
+        let m = match csv::load(&path) {
+            Ok(c) => panic!("{name}: loaded {} samples", c.samples().len()),
+            Err(e) => e.to_string(),
+        };
+        let at = format!("{}:{line}: ", path.display());
+        assert!(m.starts_with(&at), "{name}: `{m}` does not start with `{at}`");
+        assert!(m.contains(problem), "{name}: `{m}` does not say `{problem}`");
+        // The same message when the file is found by name on the cycle path.
+        match search::load_named(name, std::slice::from_ref(&d)) {
+            Ok(_) => panic!("{name}: loaded by name"),
+            Err(e) => assert_eq!(e.to_string(), m, "{name}"),
+        }
+    }
+    std::fs::remove_dir_all(&d)?;
+    Ok(())
 }
 
 #[test]

@@ -54,6 +54,13 @@ fn layout(source_name: &str, line_no: usize, header: &str) -> Result<Layout, Cyc
 }
 
 fn number(source_name: &str, line: usize, column: &str, cell: &str) -> Result<f64, CycleError> {
+    if cell.is_empty() {
+        return Err(CycleError::EmptyCell {
+            source_name: source_name.to_string(),
+            line,
+            column: column.to_string(),
+        });
+    }
     match cell.parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
         _ => Err(CycleError::NotNumeric {
@@ -69,13 +76,15 @@ fn number(source_name: &str, line: usize, column: &str, cell: &str) -> Result<f6
 /// and becomes the cycle's name.
 pub fn parse(source_name: &str, text: &str) -> Result<DriveCycle, CycleError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    // Where the file ends, for errors found there (line 1 for zero bytes).
+    let last_line = text.lines().count().max(1);
     let mut rows = text
         .lines()
         .enumerate()
         .map(|(i, l)| (i + 1, l))
         .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
     let Some((header_line, header)) = rows.next() else {
-        return Err(CycleError::Empty { source_name: source_name.to_string() });
+        return Err(CycleError::Empty { source_name: source_name.to_string(), line: last_line });
     };
     let lay = layout(source_name, header_line, header)?;
     let mut samples: Vec<Sample> = Vec::new();
@@ -110,6 +119,7 @@ pub fn parse(source_name: &str, text: &str) -> Result<DriveCycle, CycleError> {
     if samples.len() < 2 {
         return Err(CycleError::TooFewSamples {
             source_name: source_name.to_string(),
+            line: last_line,
             samples: samples.len(),
         });
     }

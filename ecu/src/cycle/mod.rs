@@ -30,16 +30,20 @@ pub enum CycleError {
         reason: String,
     },
     /// Nothing but blank lines or comments.
-    #[error("{source_name}: the file is empty; expected a header `time_s,speed_kmh` (or FASTSim's `cycSecs,cycMps`) and one row per sample")]
+    #[error("{source_name}:{line}: the file is empty (no header before its end); expected a header `time_s,speed_kmh` (or FASTSim's `cycSecs,cycMps`) and one row per sample")]
     Empty {
         /// File or generator name.
         source_name: String,
+        /// The last line of the file (1 for a file of zero bytes).
+        line: usize,
     },
     /// A header without data rows, or a table with a single sample.
-    #[error("{source_name}: {samples} sample(s); a drive cycle needs at least two rows of data")]
+    #[error("{source_name}:{line}: the table ends after {samples} sample(s); a drive cycle needs at least two rows of data")]
     TooFewSamples {
         /// File or generator name.
         source_name: String,
+        /// The last line of the file (the number of samples for generated cycles).
+        line: usize,
         /// Samples found.
         samples: usize,
     },
@@ -68,6 +72,16 @@ pub enum CycleError {
         got: usize,
         /// 1-based cell index the column needs.
         needed: usize,
+    },
+    /// A cell with nothing in it (`1,` or `,5`).
+    #[error("{source_name}:{line}: the {column} cell is empty; every row needs a number in it")]
+    EmptyCell {
+        /// File name.
+        source_name: String,
+        /// Line of the row.
+        line: usize,
+        /// Column name.
+        column: String,
     },
     /// A cell that is not a finite decimal number.
     #[error("{source_name}:{line}: {column} `{cell}` is not a finite number")]
@@ -174,7 +188,11 @@ impl DriveCycle {
             previous = Some(*s);
         }
         if samples.len() < 2 {
-            return Err(CycleError::TooFewSamples { source_name: name, samples: samples.len() });
+            return Err(CycleError::TooFewSamples {
+                source_name: name,
+                line: samples.len(),
+                samples: samples.len(),
+            });
         }
         Ok(Self { name, samples })
     }
