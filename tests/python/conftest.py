@@ -148,11 +148,21 @@ def wait_until(pred, timeout: float = 5.0, step: float = 0.01) -> bool:
     return pred()
 
 
-# -- the evsil_harness package (tests/python/evsil_harness): fixtures and the figures summary ---------
+# -- the evsil_harness package (harness/evsil_harness): its pytest plugin -----------------------------
+# Installed (pip install harness), the package registers the plugin by its pytest11 entry point
+# (name "evsil_harness"); here, in the repository, it is registered once, by pytest_addoption below,
+# unless the entry point already did (registering it twice would add its options twice).
 import sys as _sys  # noqa: E402
 
-_HERE = str(pathlib.Path(__file__).resolve().parent)
-if _HERE not in _sys.path:
-    _sys.path.insert(0, _HERE)
+_HARNESS = str(ROOT / "harness")
+if _HARNESS not in _sys.path:
+    _sys.path.insert(0, _HARNESS)
 
-from evsil_harness.fixtures import bench, bench_db, bench_transport, pytest_terminal_summary  # noqa: E402,F401
+from evsil_harness import plugin as _harness_plugin  # noqa: E402
+
+HARNESS_PLUGIN = "evsil_harness"
+
+
+def pytest_addoption(parser, pluginmanager):
+    if pluginmanager.get_plugin(HARNESS_PLUGIN) is None and not pluginmanager.is_registered(_harness_plugin):
+        pluginmanager.register(_harness_plugin, HARNESS_PLUGIN)

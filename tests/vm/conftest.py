@@ -24,7 +24,7 @@ import time
 import pytest
 
 _HERE = pathlib.Path(__file__).resolve().parent
-for p in (_HERE, _HERE.parent / "python"):  # vmlib; the harness (evsil_harness)
+for p in (_HERE, _HERE.parents[1] / "harness"):  # vmlib; the harness (evsil_harness)
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 

@@ -1,4 +1,4 @@
-"""A subset of the fault campaign on real SocketCAN, with the harness (tests/python/evsil_harness)
+"""A subset of the fault campaign on real SocketCAN, with the harness (harness/evsil_harness)
 on python-can's ``socketcan`` interface: its recorders, watchers, reactions and requirement figures.
 
 * drop: the gateway between vcan0 (VCU) and vcan1 (plant) stops forwarding MCU_State for 0.3 s.

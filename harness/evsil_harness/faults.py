@@ -33,17 +33,17 @@ from can.interfaces.udp_multicast.utils import pack_message
 
 from . import e2e
 from .gateway import DEFAULT_CONTROL, GatewayClient
-from .paths import DBC_PATH
+from . import paths
 from .udpbus import EvsilUdpBus, open_bus
 
 #: IDs the DBC does not define (evsil's network uses 0x0A0-0x140 and 0x700-0x731).
 UNKNOWN_IDS = tuple(range(0x200, 0x240))
 
 
-def _db(path: str = str(DBC_PATH)):
+def _db(path: str | None = None):
     import cantools
 
-    return cantools.database.load_file(path)
+    return cantools.database.load_file(path or str(paths.dbc_path()))
 
 
 def spoof(bus: can.BusABC, db, *, message: str = "VCU_MotorCmd", signals: dict | None = None,

@@ -55,7 +55,7 @@ import msgpack
 from can.interfaces.udp_multicast.utils import pack_message
 
 from . import e2e
-from .paths import DBC_PATH
+from . import paths
 from .udpbus import EvsilUdpBus, open_bus
 
 SIDES = ("vcu", "plant")
@@ -482,14 +482,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="control socket: an abstract name (default %(default)s) or a path")
     ap.add_argument("--events", help="append every frame a rule acted on to this file (JSON lines)")
     ap.add_argument("--stats", help="write the final counters to this file (JSON) at exit")
-    ap.add_argument("--dbc", default=str(DBC_PATH), help="the DBC, for message names, routing and rewrite")
+    ap.add_argument("--dbc", help="the DBC, for message names, routing and rewrite (default: dbc/evsil.dbc "
+                                  "of the repository, see evsil_harness.paths)")
     ap.add_argument("--route-all", action="store_true",
                     help="forward every frame both ways (default: not to the side whose node sends that ID)")
     args = ap.parse_args(argv)
 
     import cantools
 
-    db = cantools.database.load_file(args.dbc)
+    db = cantools.database.load_file(args.dbc or str(paths.dbc_path()))
     try:
         gw = Gateway(args.vcu_bus, args.plant_bus, args.control, args.events, db, route_all=args.route_all)
     except (OSError, can.CanError, ValueError) as e:

@@ -1,4 +1,4 @@
-"""pytest fixtures and hooks of the harness (imported by tests/python/conftest.py).
+"""pytest fixtures and hooks of the harness (the pytest plugin :mod:`evsil_harness.plugin` offers them).
 
 * ``bench``: a factory, ``b = bench(topology="gateway", scenario={...})``, that
   starts a :class:`~evsil_harness.bench.Bench` in a folder of the test's
@@ -16,7 +16,7 @@ import os
 
 import pytest
 
-from . import measure
+from . import measure, paths
 from .bench import Bench, load_db
 from .udpbus import in_private_netns, socketcan_available
 
@@ -49,7 +49,13 @@ def bench_db():
 
 @pytest.fixture
 def bench(tmp_path, bench_transport):
-    """``bench(**Bench kwargs) -> Bench`` (started); every bench made is stopped at teardown."""
+    """``bench(**Bench kwargs) -> Bench`` (started); every bench made is stopped at teardown.
+
+    Fails at once, saying what is missing and how to get it, when the repository or a binary is not found.
+    """
+    lacking = paths.missing()
+    if lacking:
+        pytest.fail("evsil bench not available:\n  " + "\n  ".join(lacking), pytrace=False)
     made: list[Bench] = []
 
     def make(**kw) -> Bench:

@@ -12,7 +12,7 @@ from .canlog import Log, LogError, Record, read_log
 from .e2e import Checker, E2eSender, Status, crc, crc8_j1850, protect, with_wrong_crc
 from .gateway import GatewayClient
 from .observe import PeriodicSender, Watcher, expect
-from .paths import DBC_PATH, ROOT, HarnessError
+from .paths import HarnessError, binary, dbc_path, root
 from .udpbus import EvsilUdpBus, open_bus
 
 __all__ = [
@@ -20,5 +20,5 @@ __all__ = [
     "Log", "LogError", "Record", "read_log",
     "Checker", "E2eSender", "Status", "crc", "crc8_j1850", "protect", "with_wrong_crc",
     "GatewayClient", "PeriodicSender", "Watcher", "expect",
-    "DBC_PATH", "ROOT", "HarnessError", "EvsilUdpBus", "open_bus",
+    "HarnessError", "binary", "dbc_path", "root", "EvsilUdpBus", "open_bus",
 ]

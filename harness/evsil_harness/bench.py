@@ -44,7 +44,8 @@ from . import canlog, e2e
 from .canlog import Log, read_log
 from .gateway import GatewayClient, read_events
 from .observe import Pred, Watcher
-from .paths import DBC_PATH, FAULTS_DIR, ROOT, HarnessError, binary
+from . import paths
+from .paths import HarnessError, binary
 from .procs import Proc, rt_permitted
 from .udpbus import open_bus, parse_url, socketcan_available
 
@@ -69,11 +70,26 @@ PRIO_GATEWAY = 35
 PRIO_RECORDER = 30
 
 
-@functools.lru_cache(maxsize=1)
-def load_db(path: str = str(DBC_PATH)):
+@functools.lru_cache(maxsize=4)
+def load_db(path: str | None = None):
+    """The network as cantools loads it (default: dbc/evsil.dbc of the repository, :func:`paths.dbc_path`)."""
     import cantools
 
-    return cantools.database.load_file(path)
+    return cantools.database.load_file(path or str(paths.dbc_path()))
+
+
+def helper_argv(tool: str, *args) -> list:
+    """The command line of a harness tool (``gateway``, or a fault: ``drop``, ``spoof``, ...) run with this
+    Python: ``python -m evsil_harness TOOL ARGS`` (what ``scripts/faults/TOOL.py`` runs too)."""
+    return [sys.executable, "-m", "evsil_harness", tool, *[str(a) for a in args]]
+
+
+def helper_env() -> dict:
+    """The environment of the harness's own child processes: this copy of evsil_harness importable,
+    the repository found here passed on (``EVSIL_ROOT``)."""
+    pkg_parent = str(pathlib.Path(__file__).resolve().parents[1])
+    pp = os.environ.get("PYTHONPATH")
+    return {"PYTHONPATH": pkg_parent + (os.pathsep + pp if pp else ""), paths.ENV_ROOT: str(paths.root())}
 
 
 def _toml_value(v) -> str:
@@ -97,7 +113,9 @@ def scenario_text(scenario) -> str:
     if isinstance(scenario, str):
         p = pathlib.Path(scenario)
         if "\n" not in scenario and "=" not in scenario and p.suffix == ".toml":
-            return (p if p.is_absolute() else ROOT / p).read_text()
+            if not p.is_absolute() and not p.is_file():
+                p = paths.root() / p  # relative to the repository (scenarios/nedc.toml)
+            return p.read_text()
         return scenario
     if isinstance(scenario, dict):
         top = [f"{k} = {_toml_value(v)}" for k, v in scenario.items() if not isinstance(v, dict)]
@@ -207,12 +225,13 @@ class Bench:
             rec.wait_for_line("listening on", self.RECORDER_READY_S)
 
     def _start_gateway(self) -> None:
-        """The gateway topology's forwarder (here: scripts/faults/gateway.py) as ``self.gateway``."""
-        gw = Proc("gateway", [sys.executable, FAULTS_DIR / "gateway.py", "--vcu-bus", self.urls["vcu"],
-                              "--plant-bus", self.urls["plant"], "--control", self.control,
-                              "--events", self.workdir / "gateway-events.jsonl",
-                              "--stats", self.workdir / "gateway-stats.json"],
-                  self.workdir, rt_priority=PRIO_GATEWAY if self.rt else None)
+        """The gateway topology's forwarder (:mod:`evsil_harness.gateway`) as ``self.gateway``."""
+        gw = Proc("gateway", helper_argv("gateway", "--vcu-bus", self.urls["vcu"],
+                                         "--plant-bus", self.urls["plant"], "--control", self.control,
+                                         "--events", self.workdir / "gateway-events.jsonl",
+                                         "--stats", self.workdir / "gateway-stats.json",
+                                         "--dbc", paths.dbc_path()),
+                  self.workdir, rt_priority=PRIO_GATEWAY if self.rt else None, env=helper_env())
         self.procs["gateway"] = gw.start()
         gw.wait_for_line("gateway: ready", 15)
         self.gateway = GatewayClient(self.control)
@@ -302,9 +321,11 @@ class Bench:
         return self._start_node(node)
 
     def fault_script(self, name: str, *args, timeout: float = 30.0) -> dict:
-        """Runs ``scripts/faults/<name>.py ARGS`` (e.g. spoof, replay, flood) and returns its JSON summary."""
-        argv = [sys.executable, str(FAULTS_DIR / f"{name}.py"), *[str(a) for a in args]]
-        r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=self.workdir)
+        """Runs the fault ``name`` (``scripts/faults/<name>.py ARGS``, e.g. spoof, replay, flood) and
+        returns its JSON summary."""
+        argv = helper_argv(name, *args)
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=self.workdir,
+                           env=dict(os.environ, **helper_env()))
         (self.workdir / f"fault-{name}.err").write_text(r.stderr)
         if r.returncode != 0:
             raise HarnessError(f"{' '.join(argv)} failed ({r.returncode}): {r.stderr[-2000:]}")
