@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(iproute2 can-utils python3-venv fonts-dejavu-core)
+APT_PACKAGES=(iproute2 can-utils python3-venv)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

@@ -50,6 +50,9 @@ fn a_run_writes_its_results_and_meets_its_criteria() {
     }
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     assert!(summary.contains("\"pass\": true"), "{summary}");
+    // The plots have text from the embedded font, whatever fonts the machine has.
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap_or_default();
+    assert!(!report.contains("the plots have no text"), "{report}");
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -2,8 +2,8 @@
 //! replay (top) and around the signal's first divergence (bottom).
 //!
 //! Text uses the font `evsil run`'s plots register (see
-//! `crate::report::plot::text_available`); without one the plots are drawn
-//! without labels.
+//! `crate::report::plot::text_available`: `$EVSIL_FONT`, else the embedded
+//! DejaVu Sans).
 
 use super::compare::Series;
 use plotters::coord::Shift;

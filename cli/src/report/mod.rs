@@ -273,7 +273,9 @@ impl Analysis {
         if opts.plots {
             let plots = plot::write_plots(dir, &self.trace.rows, &self.summary, opts.plot_text);
             if !plots.text && !plots.written.is_empty() && opts.plot_text != Some(false) {
-                notes.push("the plots have no text: no TrueType font was found (set EVSIL_FONT)".to_string());
+                notes.push(
+                    "the plots have no text: no TrueType font could be registered (see the log)".to_string(),
+                );
             }
             for (name, e) in &plots.failed {
                 notes.push(format!("{name}.png could not be drawn: {e}"));

@@ -1,9 +1,9 @@
 //! PNG plots of a trace (plotters, bitmap backend).
 //!
 //! Text needs a TrueType font registered with plotters at run time (the
-//! `ab_glyph` font backend has no system font lookup). Without one the plots
-//! are still drawn, without titles, labels or legends, and a warning says so
-//! once. Long traces are reduced to at most [`MAX_POINTS`] points per line by
+//! `ab_glyph` font backend has no system font lookup): `$EVSIL_FONT` when set,
+//! else DejaVu Sans, compiled into the binary (the `dejavu` crate; the font's
+//! licence is in `cli/FONT-LICENSE`), so no font package is needed. Long traces are reduced to at most [`MAX_POINTS`] points per line by
 //! keeping each bucket's minimum and maximum, so peaks survive and plotting a
 //! 10^6-row trace takes well under a second.
 
@@ -18,45 +18,62 @@ use std::sync::OnceLock;
 /// Points per line at most (pairs of bucket minimum and maximum).
 pub const MAX_POINTS: usize = 4000;
 
-/// Font files tried in order (after `$EVSIL_FONT`): Debian/Ubuntu (fonts-dejavu-core),
-/// Arch, Fedora, openSUSE, Liberation, macOS.
-pub const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
-    "/Library/Fonts/Arial.ttf",
-    "/System/Library/Fonts/Supplemental/Arial.ttf",
-];
-
 const FONT: &str = "sans-serif";
 
-/// Registers the first readable font of `$EVSIL_FONT` and [`FONT_PATHS`] with
-/// plotters, once per process. Returns whether plots can have text.
-pub fn text_available() -> bool {
-    static REGISTERED: OnceLock<bool> = OnceLock::new();
-    *REGISTERED.get_or_init(|| {
-        let env = std::env::var("EVSIL_FONT").ok();
-        let candidates = env.iter().map(String::as_str).chain(FONT_PATHS.iter().copied());
-        for path in candidates {
-            let Ok(bytes) = std::fs::read(path) else { continue };
-            // plotters keeps fonts for the process's lifetime: leak the one buffer.
-            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            if plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok() {
-                tracing::debug!(font = path, "plot font registered");
-                return true;
+/// The font the plots use when `$EVSIL_FONT` is not set: DejaVu Sans 2.37,
+/// compiled in (licence: `cli/FONT-LICENSE`).
+pub fn embedded_font() -> &'static [u8] {
+    dejavu::sans::regular()
+}
+
+/// Where the plots' font came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FontSource {
+    /// The file `$EVSIL_FONT` names.
+    File(PathBuf),
+    /// DejaVu Sans, compiled in.
+    Embedded,
+    /// None could be registered: plots without text.
+    None,
+}
+
+/// Registers the plots' font with plotters: the file `font_file` names (a
+/// `.ttf`; `$EVSIL_FONT` in [`text_available`]) if it loads, else the
+/// embedded DejaVu Sans. A file that does not load is warned about, naming it
+/// and why.
+pub fn register_font(font_file: Option<&Path>) -> FontSource {
+    if let Some(path) = font_file {
+        match std::fs::read(path) {
+            Ok(bytes) => {
+                // plotters keeps fonts for the process's lifetime: leak the one buffer.
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok() {
+                    tracing::debug!(font = %path.display(), "plot font registered");
+                    return FontSource::File(path.to_path_buf());
+                }
+                tracing::warn!(font = %path.display(), "EVSIL_FONT is not a TrueType font; using the embedded DejaVu Sans");
             }
-            tracing::warn!(font = path, "not a usable TrueType font, trying the next one");
+            Err(e) => {
+                tracing::warn!(font = %path.display(), error = %e, "cannot read EVSIL_FONT; using the embedded DejaVu Sans");
+            }
         }
-        tracing::warn!(
-            "no TrueType font found (tried $EVSIL_FONT and {}); plots are drawn without text. \
-             Install fonts-dejavu-core (scripts/setup.sh does) or set EVSIL_FONT to a .ttf file",
-            FONT_PATHS.join(", ")
-        );
-        false
-    })
+    }
+    if plotters::style::register_font(FONT, FontStyle::Normal, embedded_font()).is_ok() {
+        return FontSource::Embedded;
+    }
+    tracing::warn!("the embedded DejaVu Sans did not load; plots are drawn without text");
+    FontSource::None
+}
+
+/// Registers the plots' font once per process (`$EVSIL_FONT`, else the
+/// embedded DejaVu Sans). Returns whether plots can have text.
+pub fn text_available() -> bool {
+    static REGISTERED: OnceLock<FontSource> = OnceLock::new();
+    let source = REGISTERED.get_or_init(|| {
+        let env = std::env::var_os("EVSIL_FONT").filter(|v| !v.is_empty()).map(PathBuf::from);
+        register_font(env.as_deref())
+    });
+    *source != FontSource::None
 }
 
 /// A line to draw.
@@ -391,5 +408,43 @@ mod tests {
         assert_eq!(min, 0.0);
         // Short traces are kept whole.
         assert_eq!(series(&rows(10), TraceRow::speed_kmh).len(), 10);
+    }
+
+    /// Draws `text` in the plots' font; the number of dark pixels.
+    fn ink(text: &str) -> Result<usize, String> {
+        let (w, h) = (240u32, 40u32);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            root.draw_text(text, &TextStyle::from((FONT, 20).into_font()).color(&BLACK), (4, 8))
+                .map_err(err)?;
+            root.present().map_err(err)?;
+        }
+        Ok(buf.chunks(3).filter(|px| px.iter().all(|&c| c < 128)).count())
+    }
+
+    #[test]
+    fn the_embedded_font_gives_the_plots_text_without_any_font_file() -> Result<(), String> {
+        // A TrueType file (sfnt version 1.0) of DejaVu Sans's size, in the binary.
+        assert!(embedded_font().starts_with(&[0, 1, 0, 0]) && embedded_font().len() > 500_000);
+        assert_eq!(register_font(None), FontSource::Embedded);
+        assert!(ink("0-100 km/h in 7.40 s")? > 100, "no text drawn");
+        assert!(text_available());
+        Ok(())
+    }
+
+    #[test]
+    fn evsil_font_is_used_and_a_bad_one_falls_back_to_the_embedded_font() -> Result<(), String> {
+        let dir = std::env::temp_dir().join(format!("evsil-font-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(err)?;
+        let good = dir.join("copy.ttf");
+        std::fs::write(&good, embedded_font()).map_err(err)?;
+        assert_eq!(register_font(Some(&good)), FontSource::File(good.clone()));
+        let garbage = dir.join("garbage.ttf");
+        std::fs::write(&garbage, b"not a font").map_err(err)?;
+        assert_eq!(register_font(Some(&garbage)), FontSource::Embedded);
+        assert_eq!(register_font(Some(&dir.join("missing.ttf"))), FontSource::Embedded);
+        assert!(ink("SOC 90 %")? > 50, "no text drawn after the fallback");
+        std::fs::remove_dir_all(&dir).map_err(err)
     }
 }
