@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The test command (what CI runs after scripts/setup.sh):
+# The test command (what CI runs, after scripts/setup.sh):
 #   1. cargo build --release, then the Rust unit and integration tests;
 #   2. the Python interop and fault tests (python-can, cantools, can-utils) inside a private
 #      network namespace (python-can's UDP bus must never put multicast on a real interface);
@@ -7,9 +7,34 @@
 #      tests, tests/vm (scripts/vm/ci.sh; the VM is killed after 540 s, the step after 600 s).
 # Every stage runs even if an earlier one failed (unless the build failed); the summary at the
 # end names the failed stages. EVSIL_TEST_SKIP_VM=1 leaves out stage 3 (say so when you do).
+# On a fresh machine it first runs scripts/setup.sh (system packages, .venv), once: whenever the
+# environment the stages need is missing (.venv with python-can, cantools, msgpack, pytest; ip,
+# unshare and candump).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
+
+env_missing() {  # prints what the stages need and do not find
+  local t
+  for t in ip unshare candump; do
+    command -v "$t" >/dev/null 2>&1 || echo "$t"
+  done
+  if [ ! -x .venv/bin/python ]; then
+    echo ".venv"
+  elif ! .venv/bin/python -c 'import can, cantools, msgpack, pytest' >/dev/null 2>&1; then
+    echo ".venv packages (scripts/requirements.txt)"
+  fi
+}
+missing=$(env_missing)
+if [ -n "$missing" ]; then
+  echo "== setup (missing: $(echo $missing | sed 's/ /, /g')): scripts/setup.sh"
+  bash scripts/setup.sh || echo "test.sh: warning: scripts/setup.sh failed" >&2
+  missing=$(env_missing)
+  if [ -n "$missing" ]; then
+    echo "test.sh: warning: still missing after scripts/setup.sh: $(echo $missing | sed 's/ /, /g');" \
+      "the stages that need it will fail" >&2
+  fi
+fi
 
 failed=()
 results=()
