@@ -93,15 +93,14 @@ def _installed_from() -> pathlib.Path | None:
     return None
 
 
-def root_candidates() -> list[tuple[str, pathlib.Path | None]]:
-    """Where the repository may be, in order of preference: ``(how, folder or None)``."""
+def root_candidates():
+    """Where the repository may be, in order of preference: ``(how, folder or None)``, each looked up
+    only when asked for (the installed package's metadata is read last)."""
     env = os.environ.get(ENV_ROOT)
-    return [
-        ("--evsil-root", _configured["root"]),
-        (ENV_ROOT, pathlib.Path(env).expanduser().resolve() if env else None),
-        ("the source tree of evsil_harness", _source_tree()),
-        ("the folder evsil-harness was installed from", _installed_from()),
-    ]
+    yield "--evsil-root", _configured["root"]
+    yield ENV_ROOT, pathlib.Path(env).expanduser().resolve() if env else None
+    yield "the source tree of evsil_harness", _source_tree()
+    yield "the folder evsil-harness was installed from", _installed_from()
 
 
 def root_and_origin() -> tuple[pathlib.Path, str]:
