@@ -61,9 +61,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         let late = monotonic_ns().saturating_sub(deadline);
         worst.record(LateWakeup { tick: k, deadline_ns: deadline, late_us: late as f64 / 1000.0 });
         lateness.record_ns(late % period);
-        misses += late / period;
+        // Ticks a stall skipped, within the grid (a stall across its end skips
+        // only the ticks the grid still had).
+        let skipped = (late / period).min(ticks - k - 1);
+        misses += skipped;
         woken += 1;
-        k += 1 + late / period;
+        k += 1 + skipped;
     }
     let rt_status = realtime.map(|(st, guard)| {
         drop(guard);

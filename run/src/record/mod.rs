@@ -270,10 +270,12 @@ fn record(
     // Into the log: at once in real time (faults are injected on purpose there:
     // every frame is logged as received), in tick order and with senders
     // judged in lockstep.
-    let mut put = |sink: &mut Sink, rx: RxFrame| -> Result<()> {
+    // Returns whether the frame was the run's (foreign frames do not keep the
+    // recorder from noticing that the run has gone quiet).
+    let mut put = |sink: &mut Sink, rx: RxFrame| -> Result<bool> {
         let mut item = Item { ts: rx.timestamp, frame: rx.frame, origin: rx.origin, foreign: false };
         match order.as_mut() {
-            None => sink.take(item),
+            None => sink.take(item).map(|()| true),
             Some(o) => {
                 let (part, marker) = observer.attribute(&rx);
                 if let Some((fixed, origin)) = observer.take_fixed() {
@@ -294,12 +296,13 @@ fn record(
                 for it in ready_frames.drain(..) {
                     sink.take(it)?;
                 }
-                Ok(())
+                Ok(!item.foreign)
             }
         }
     };
     let result: Result<()> = rt.block_on(async {
         let mut quiet_since: Option<std::time::Instant> = None;
+        let mut stop_asked: Option<std::time::Instant> = None;
         // One timer for the whole recording (not one per received batch, which would put a
         // timer into tokio's wheel and take it out again for every wake-up).
         let mut poll = tokio::time::interval(Duration::from_millis(20));
@@ -308,22 +311,27 @@ fn record(
             tokio::select! {
                 f = rx.recv() => match f {
                     Ok(f) => {
-                        quiet_since = None;
-                        put(&mut sink, f)?;
+                        let mut ours = put(&mut sink, f)?;
                         batch.clear();
                         if rx.drain(&mut batch).is_ok() {
                             for f in batch.drain(..) {
-                                put(&mut sink, f)?;
+                                ours |= put(&mut sink, f)?;
                             }
+                        }
+                        if ours {
+                            quiet_since = None;
                         }
                     }
                     Err(e) => anyhow::bail!("recorder: {e}"),
                 },
                 _ = poll.tick() => {
                     if stop.load(Ordering::Relaxed) {
-                        // Stop once the bus has been quiet for 100 ms.
+                        // Stop once the run's frames have been quiet for 100 ms, and at
+                        // the latest 2 s after being asked (a bus that others keep busy,
+                        // in real time, never goes quiet).
+                        let asked = *stop_asked.get_or_insert_with(std::time::Instant::now);
                         let since = *quiet_since.get_or_insert_with(std::time::Instant::now);
-                        if since.elapsed() >= Duration::from_millis(100) {
+                        if since.elapsed() >= Duration::from_millis(100) || asked.elapsed() >= Duration::from_secs(2) {
                             return Ok(());
                         }
                     }
