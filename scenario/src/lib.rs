@@ -48,6 +48,27 @@ pub enum ScenarioError {
         #[source]
         source: std::io::Error,
     },
+    /// The file is larger than [`MAX_SCENARIO_BYTES`]: not a scenario.
+    #[error(
+        "scenario file {path} is larger than {limit} bytes: not a scenario (a scenario is a short TOML \
+         file; see scenarios/*.toml)"
+    )]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// The limit.
+        limit: u64,
+    },
+    /// The file holds no key at all (empty, or comments only).
+    #[error(
+        "scenario file {path} is empty (nothing but blank lines and comments): a scenario needs at least \
+         a [cycle] section (name = \"nedc\", a path to a cycle CSV, or step_kmh) or a duration; see \
+         scenarios/*.toml for examples (`evsil scenarios` lists them)"
+    )]
+    Empty {
+        /// The file.
+        path: PathBuf,
+    },
     /// The file is not TOML.
     #[error("{path} is not valid TOML")]
     Toml {
@@ -88,15 +109,27 @@ pub enum ScenarioError {
     Serialize(String),
 }
 
-/// Reads a scenario file's text, saying what the path is when it is not a file.
+/// Largest scenario file read (the bundled ones are under 1 kB).
+pub const MAX_SCENARIO_BYTES: u64 = 1 << 20;
+
+/// Reads a scenario file's text, saying what the path is when it is not a
+/// file, and reading at most [`MAX_SCENARIO_BYTES`] (`/dev/zero` ends too).
 pub fn read_text(path: &Path) -> Result<String, ScenarioError> {
+    use std::io::Read;
     if path.is_dir() {
         return Err(ScenarioError::NotAFile {
             path: path.to_path_buf(),
             why: "is a directory, not a scenario file (give a .toml file inside it)".into(),
         });
     }
-    std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: path.to_path_buf(), source })
+    let read_err = |source| ScenarioError::Read { path: path.to_path_buf(), source };
+    let file = std::fs::File::open(path).map_err(read_err)?;
+    let mut text = String::new();
+    file.take(MAX_SCENARIO_BYTES + 1).read_to_string(&mut text).map_err(read_err)?;
+    if text.len() as u64 > MAX_SCENARIO_BYTES {
+        return Err(ScenarioError::TooLarge { path: path.to_path_buf(), limit: MAX_SCENARIO_BYTES });
+    }
+    Ok(text)
 }
 
 /// Top-level keys a scenario may have.
@@ -192,6 +225,11 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
     let text = read_text(&path)?;
     let mut doc: Table =
         toml::from_str(&text).map_err(|source| ScenarioError::Toml { path: path.clone(), source })?;
+    // An empty file would run every default (NEDC, no pass criteria) and look
+    // like a result: a file cut short, or the wrong file, is more likely.
+    if doc.is_empty() {
+        return Err(ScenarioError::Empty { path });
+    }
     for key in doc.keys() {
         if !TOP_KEYS.contains(&key.as_str()) {
             return Err(ScenarioError::UnknownKey {
@@ -274,6 +312,56 @@ pub fn number(doc: &Table, key: &str) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn scratch(name: &str, text: &[u8]) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("evsil-scenario-{}", std::process::id()));
+        let _ = std::fs::create_dir_all(&dir);
+        let p = dir.join(name);
+        let _ = std::fs::write(&p, text);
+        p
+    }
+
+    #[test]
+    fn empty_and_comment_only_files_are_refused_with_what_a_scenario_needs() {
+        for (name, text) in [
+            ("empty.toml", &b""[..]),
+            ("blank.toml", b"\n  \n\t\n"),
+            ("comments.toml", b"# a scenario\n\n   # nothing else\n"),
+        ] {
+            let p = scratch(name, text);
+            let e = load(&p.to_string_lossy(), &[]).err();
+            assert!(matches!(e, Some(ScenarioError::Empty { .. })), "{name}: {e:?}");
+            let m = e.map(|e| e.to_string()).unwrap_or_default();
+            assert!(
+                m.contains(&format!("{} is empty", p.display()))
+                    && m.contains("[cycle] section")
+                    && m.contains("duration")
+                    && m.contains("scenarios/"),
+                "{m}"
+            );
+            // Even with --set: the file itself says nothing.
+            assert!(matches!(
+                load(&p.to_string_lossy(), &["duration=5".into()]),
+                Err(ScenarioError::Empty { .. })
+            ));
+        }
+        let p = scratch("short.toml", b"duration = 5.0\n");
+        assert!(load(&p.to_string_lossy(), &[]).is_ok());
+    }
+
+    #[test]
+    fn reading_stops_at_the_size_limit() {
+        let big = vec![b'#'; MAX_SCENARIO_BYTES as usize + 10];
+        let p = scratch("big.toml", &big);
+        let m = read_text(&p).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(m.contains("is larger than 1048576 bytes"), "{m}");
+        if Path::new("/dev/zero").exists() {
+            let m = read_text(Path::new("/dev/zero")).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(m.contains("/dev/zero is larger than"), "{m}");
+        }
+        let p = scratch("ok.toml", b"# fine\nduration = 1\n");
+        assert!(read_text(&p).is_ok());
+    }
 
     #[test]
     fn set_parses_toml_values_and_creates_tables() -> Result<(), ScenarioError> {
