@@ -106,6 +106,20 @@ impl BusUrl {
     }
 }
 
+impl BusUrl {
+    /// Checks, without opening anything, that this bus can be opened here:
+    /// a SocketCAN interface (after [`BusUrl::resolve`]) must exist in this
+    /// network namespace. UDP and in-process buses need nothing beforehand.
+    pub fn check_available(&self) -> Result<(), BusError> {
+        match self.resolve() {
+            Self::SocketCan { iface } if !interface_exists(&iface) => {
+                Err(BusError::NoSuchInterface { iface })
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
 /// True if this network namespace has an interface of that name (sysfs may
 /// show another namespace's, so ask the kernel).
 pub(crate) fn interface_exists(name: &str) -> bool {
@@ -281,6 +295,17 @@ mod tests {
                 Err(e) => assert!(e.to_string().contains(needle), "{s:?}: {e}"),
             }
         }
+    }
+
+    #[test]
+    fn a_missing_socketcan_interface_is_found_before_opening() -> Result<(), BusError> {
+        let e =
+            parse("socketcan:nosuch9")?.check_available().err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("nosuch9 does not exist") && e.contains("--bus udp"), "{e}");
+        parse("socketcan:lo")?.check_available()?; // exists (not CAN: opening says so)
+        parse("udp")?.check_available()?;
+        parse("auto")?.check_available()?;
+        parse("mem:x")?.check_available()
     }
 
     #[test]
