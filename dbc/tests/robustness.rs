@@ -152,3 +152,27 @@ fn a_vertical_tab_line_is_an_error_not_a_blank() {
     assert!(items[0].is_err(), "{items:?}");
     assert!(items[1].is_ok(), "{items:?}");
 }
+
+/// `/dev/zero` (endless, no newline) and a file with a 10 MB line: the
+/// reader stops at its line limit with an error naming the line, at once.
+#[test]
+fn endless_or_huge_lines_stop_the_reader() -> Result<(), Box<dyn std::error::Error>> {
+    let t = std::time::Instant::now();
+    if std::path::Path::new("/dev/zero").exists() {
+        let items: Vec<_> = Reader::open("/dev/zero")?.collect();
+        assert_eq!(items.len(), 1, "{items:?}");
+        let e = items.into_iter().next().and_then(Result::err).map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("line 1: longer than"), "{e}");
+    }
+    let path = std::env::temp_dir().join(format!("evsil-dbc-huge-{}.log", std::process::id()));
+    let mut text = b"(1.0) vcan0 123#01\n".to_vec();
+    text.extend(std::iter::repeat_n(b'0', 10_000_000));
+    text.extend_from_slice(b"\n(2.0) vcan0 123#02\n");
+    std::fs::write(&path, &text)?;
+    let items: Vec<_> = Reader::open(&path)?.collect();
+    std::fs::remove_file(&path)?;
+    assert_eq!(items.len(), 2, "{items:?}");
+    assert!(matches!(&items[1], Err(candump::LogError::TooLong { line: 2, .. })), "{items:?}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(10), "took {:?}", t.elapsed());
+    Ok(())
+}

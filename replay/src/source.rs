@@ -4,6 +4,12 @@
 //! * A malformed line stops the replay with its number: a regression replay
 //!   or a rest-bus that silently skipped part of a log would be worse than
 //!   none. Fix the line or delete it.
+//! * A line longer than the reader's limit (`evsil_dbc::log::candump::MAX_LINE`)
+//!   stops the replay the same way: the file is not a candump log
+//!   (`/dev/zero`, a binary file).
+//! * An incomplete last line (no newline, half a frame: what a crash leaves)
+//!   is dropped with a warning naming its line, kept in [`LogStats::truncated`]:
+//!   a crashed run's log is the one people replay.
 //! * CAN FD lines are skipped and counted (the bench carries classic CAN only).
 //! * A timestamp earlier than one before it is a warning with its line (the
 //!   first [`WARN_LINES`]), counted; the frame is still used, in file order.
@@ -94,6 +100,8 @@ pub struct LogStats {
     pub first_ts: Option<Timestamp>,
     /// Latest timestamp seen.
     pub last_ts: Option<Timestamp>,
+    /// The incomplete last line dropped, if any: its number and what is wrong with it.
+    pub truncated: Option<(u64, String)>,
 }
 
 impl LogStats {
@@ -196,6 +204,23 @@ impl<R: BufRead> Iterator for LogSource<R> {
                     return Some(Ok(Rec { line, ts: r.timestamp, frame: r.frame }));
                 }
                 Err(LogError::Unsupported { .. }) => self.stats.fd_skipped += 1,
+                Err(LogError::Truncated { line, reason }) => {
+                    tracing::warn!(
+                        "{}: line {line} dropped: the last line is incomplete (no newline; {reason}), \
+                         as a crash leaves it; the frames before it are replayed",
+                        self.path.display()
+                    );
+                    self.stats.truncated = Some((line, reason));
+                    self.failed = true;
+                    return None;
+                }
+                Err(e @ LogError::TooLong { line, .. }) => {
+                    self.failed = true;
+                    let reason = e.to_string();
+                    let reason =
+                        reason.strip_prefix(&format!("line {line}: ")).unwrap_or(&reason).to_string();
+                    return Some(Err(SourceError::Malformed { path: self.path.clone(), line, reason }));
+                }
                 Err(LogError::Line { line, reason }) => {
                     self.failed = true;
                     return Some(Err(SourceError::Malformed { path: self.path.clone(), line, reason }));
@@ -259,5 +284,34 @@ mod tests {
             other => panic!("expected a line-2 error, got {other:?}"),
         }
         assert!(s.next().is_none(), "reading stops after the error");
+    }
+
+    #[test]
+    fn an_incomplete_last_line_is_dropped_and_noted() -> Result<(), SourceError> {
+        let mut s = source("(1.0) vcan0 120#01\n(1.1) vcan0 120#02\n(1.2) vcan0 12");
+        let recs: Vec<Rec> = s.by_ref().collect::<Result<_, _>>()?;
+        assert_eq!(recs.len(), 2);
+        let st = s.stats();
+        assert_eq!((st.lines, st.frames), (3, 2));
+        assert!(
+            matches!(&st.truncated, Some((3, reason)) if reason.contains("no '#'")),
+            "{:?}",
+            st.truncated
+        );
+        // In the middle, the same line stops the replay as before.
+        let mut s = source("(1.0) vcan0 120#01\n(1.2) vcan0 12\n(1.3) vcan0 120#02\n");
+        assert!(matches!(s.next(), Some(Ok(_))));
+        assert!(matches!(s.next(), Some(Err(SourceError::Malformed { line: 2, .. }))));
+        assert_eq!(s.stats().truncated, None);
+        Ok(())
+    }
+
+    #[test]
+    fn dev_zero_is_refused_at_the_first_line() {
+        let Ok(s) = LogSource::open(Path::new("/dev/zero")) else { return };
+        let items: Vec<_> = s.collect();
+        assert_eq!(items.len(), 1);
+        let m = items.into_iter().next().and_then(Result::err).map(|e| e.to_string()).unwrap_or_default();
+        assert!(m.starts_with("/dev/zero: line 1: longer than 1024 bytes"), "{m}");
     }
 }

@@ -170,6 +170,12 @@ pub fn notes(o: &Outcome) -> Vec<String> {
             if l.backwards as usize > lines.len() { ", ..." } else { "" }
         ));
     }
+    if let Some((line, reason)) = &l.truncated {
+        n.push(format!(
+            "line {line} dropped: the log's last line is incomplete (no newline; {reason}), as a crash \
+             leaves it; the frames before it were replayed"
+        ));
+    }
     if l.fd_skipped > 0 {
         n.push(format!(
             "{} skipped (the bench carries classic CAN only)",

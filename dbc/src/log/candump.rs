@@ -17,7 +17,12 @@
 //! direction `R`/`T` (python-can). CAN FD lines (`123##1...`) are reported as
 //! [`LogError::Unsupported`]: skip them or stop, the reader goes on either way.
 //! Every malformed line is a [`LogError::Line`] naming its number; no input
-//! makes the reader panic.
+//! makes the reader panic, and none makes it run for ever or hold more than
+//! [`MAX_LINE`] bytes: a line longer than that is [`LogError::TooLong`] and
+//! ends the reading (a candump line is under 100 bytes; a longer one is not a
+//! log, and `/dev/zero` has no end). A last line without its newline that does
+//! not parse is [`LogError::Truncated`] (what a crash or a full disk leaves
+//! behind): the consumers drop it with a warning instead of refusing the log.
 
 use crate::{CanFrame, CanId, Timestamp};
 use std::fmt;
@@ -63,6 +68,26 @@ pub enum LogError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A line longer than [`MAX_LINE`]: not a candump log. Reading stops here.
+    #[error(
+        "line {line}: longer than {limit} bytes without a newline (a candump line is under 100): \
+         this is not a candump log; reading stopped"
+    )]
+    TooLong {
+        /// 1-based line number.
+        line: u64,
+        /// The limit ([`MAX_LINE`]).
+        limit: usize,
+    },
+    /// The last line, without its newline, is not a whole frame: the log was
+    /// cut off there (a crash, a full disk). Nothing follows it.
+    #[error("line {line}: the last line is incomplete (no newline; {reason}): the log was cut off here")]
+    Truncated {
+        /// 1-based line number.
+        line: u64,
+        /// Why it does not parse.
+        reason: String,
+    },
     /// A well-formed line this bench does not carry (CAN FD).
     #[error("line {line}: {what} frame skipped (evsil carries classic CAN only)")]
     Unsupported {
@@ -80,6 +105,27 @@ impl LogError {
     /// True for lines that are well formed but not classic CAN (skip them).
     pub fn is_unsupported(&self) -> bool {
         matches!(self, Self::Unsupported { .. })
+    }
+
+    /// True for an incomplete last line (drop it with a warning).
+    pub fn is_truncated(&self) -> bool {
+        matches!(self, Self::Truncated { .. })
+    }
+
+    /// True when the reader stops after this error (too long a line, I/O).
+    pub fn is_fatal(&self) -> bool {
+        matches!(self, Self::TooLong { .. } | Self::Io(_))
+    }
+
+    /// The line it is about, if any.
+    pub fn line(&self) -> Option<u64> {
+        match self {
+            Self::Line { line, .. }
+            | Self::TooLong { line, .. }
+            | Self::Truncated { line, .. }
+            | Self::Unsupported { line, .. } => Some(*line),
+            Self::Io(_) => None,
+        }
     }
 }
 
@@ -280,11 +326,10 @@ impl<R: BufRead> Reader<R> {
         self.line_no
     }
 
-    /// Reads one line into `buf` (at most MAX_LINE bytes kept); `Ok(false)` at
-    /// the end, `Ok(true)` with `too_long` set when the line was cut.
-    fn next_line(&mut self, too_long: &mut bool) -> io::Result<bool> {
+    /// Reads one line into `buf`. Stops as soon as the line is longer than
+    /// MAX_LINE (without reading on to its end: there may be none).
+    fn next_line(&mut self) -> io::Result<Line> {
         self.buf.clear();
-        *too_long = false;
         let mut any = false;
         loop {
             let avail = match self.inner.fill_buf() {
@@ -293,24 +338,35 @@ impl<R: BufRead> Reader<R> {
                 Err(e) => return Err(e),
             };
             if avail.is_empty() {
-                return Ok(any);
+                return Ok(if any { Line::Unterminated } else { Line::End });
             }
             any = true;
             let (chunk, used, end) = match avail.iter().position(|&b| b == b'\n') {
                 Some(i) => (avail.get(..i).unwrap_or(&[]), i + 1, true),
                 None => (avail, avail.len(), false),
             };
-            let room = MAX_LINE.saturating_sub(self.buf.len());
-            if chunk.len() > room {
-                *too_long = true;
+            if chunk.len() > MAX_LINE.saturating_sub(self.buf.len()) {
+                return Ok(Line::TooLong);
             }
-            self.buf.extend_from_slice(chunk.get(..chunk.len().min(room)).unwrap_or(&[]));
+            self.buf.extend_from_slice(chunk);
             self.inner.consume(used);
             if end {
-                return Ok(true);
+                return Ok(Line::Complete);
             }
         }
     }
+}
+
+/// What [`Reader::next_line`] found.
+enum Line {
+    /// A line and its newline.
+    Complete,
+    /// The last line, without a newline.
+    Unterminated,
+    /// More than MAX_LINE bytes without a newline.
+    TooLong,
+    /// Nothing more.
+    End,
 }
 
 impl<R: BufRead> Reader<R> {
@@ -350,24 +406,36 @@ impl<R: BufRead> Iterator for Reader<R> {
                     }
                 }
             }
-            let mut too_long = false;
-            match self.next_line(&mut too_long) {
-                Ok(false) => {
+            let line = match self.next_line() {
+                Ok(Line::End) => {
                     self.done = true;
                     return None;
                 }
-                Ok(true) => {}
+                Ok(l) => l,
                 Err(e) => {
                     self.done = true;
                     return Some(Err(LogError::Io(e)));
                 }
-            }
+            };
             self.line_no += 1;
-            let line = self.line_no;
-            if too_long {
-                return Some(Err(LogError::Line { line, reason: format!("longer than {MAX_LINE} bytes") }));
+            let line_no = self.line_no;
+            match line {
+                Line::TooLong => {
+                    self.done = true;
+                    return Some(Err(LogError::TooLong { line: line_no, limit: MAX_LINE }));
+                }
+                Line::Unterminated => {
+                    self.done = true;
+                    return match Self::record(line_no, &self.buf) {
+                        Some(Err(LogError::Line { line, reason })) => {
+                            Some(Err(LogError::Truncated { line, reason }))
+                        }
+                        other => other,
+                    };
+                }
+                Line::Complete | Line::End => {}
             }
-            if let Some(r) = Self::record(line, &self.buf) {
+            if let Some(r) = Self::record(line_no, &self.buf) {
                 return Some(r);
             }
         }
@@ -728,11 +796,66 @@ mod tests {
         assert!(matches!(&items[2], Err(e @ LogError::Unsupported { line: 4, .. }) if e.is_unsupported()));
         assert!(matches!(&items[3], Err(LogError::Line { line: 5, reason }) if reason.contains("UTF-8")));
         assert!(matches!(&items[4], Ok(r) if r.frame.data() == [2]));
-        let long = format!("(1.0) vcan0 123#{}\n(2.0) vcan0 123#01\n", "0".repeat(100_000));
-        let items: Vec<_> = Reader::new(long.as_bytes()).collect();
-        assert!(matches!(&items[0], Err(LogError::Line { line: 1, reason }) if reason.contains("longer")));
-        assert!(items[1].is_ok());
         Ok(())
+    }
+
+    #[test]
+    fn a_line_longer_than_the_limit_ends_the_reading() {
+        let long =
+            format!("(1.0) vcan0 123#01\n(1.0) vcan0 123#{}\n(2.0) vcan0 123#01\n", "0".repeat(100_000));
+        let items: Vec<_> = Reader::new(long.as_bytes()).collect();
+        assert_eq!(items.len(), 2, "{items:?}");
+        assert!(items[0].is_ok());
+        match &items[1] {
+            Err(e @ LogError::TooLong { line: 2, limit: MAX_LINE }) => {
+                assert!(e.is_fatal());
+                assert!(e.to_string().contains("line 2: longer than 1024 bytes"), "{e}");
+            }
+            other => panic!("expected TooLong on line 2, got {other:?}"),
+        }
+        // A line of exactly MAX_LINE bytes is still read (and judged on its content).
+        let edge = format!("{}\n(2.0) vcan0 123#01\n", "x".repeat(MAX_LINE));
+        let items: Vec<_> = Reader::new(io::BufReader::with_capacity(64, edge.as_bytes())).collect();
+        assert!(matches!(&items[0], Err(LogError::Line { line: 1, .. })), "{items:?}");
+        assert!(items[1].is_ok());
+    }
+
+    #[test]
+    fn an_endless_input_without_newlines_ends_at_the_limit() {
+        // io::repeat is /dev/zero: it never ends and has no newline.
+        let mut r = Reader::new(io::BufReader::new(io::repeat(0)));
+        assert!(matches!(r.next(), Some(Err(LogError::TooLong { line: 1, .. }))));
+        assert!(r.next().is_none());
+        let mut r = Reader::new(io::BufReader::new(io::repeat(b'(')));
+        assert!(matches!(r.next(), Some(Err(LogError::TooLong { line: 1, .. }))));
+        assert!(r.next().is_none());
+    }
+
+    #[test]
+    fn an_incomplete_last_line_is_truncated_not_malformed() {
+        let text = b"(1.0) vcan0 123#01\n(1.01) vcan0 123#0";
+        let items: Vec<_> = Reader::new(&text[..]).collect();
+        assert_eq!(items.len(), 2);
+        match &items[1] {
+            Err(e @ LogError::Truncated { line: 2, reason }) => {
+                assert!(e.is_truncated() && !e.is_fatal());
+                assert!(reason.contains("pairs of hex"), "{reason}");
+                assert!(e.to_string().contains("line 2: the last line is incomplete"), "{e}");
+            }
+            other => panic!("expected Truncated on line 2, got {other:?}"),
+        }
+        // The same bytes with a newline are a malformed line, as before.
+        let items: Vec<_> = Reader::new(&b"(1.01) vcan0 123#0\n(1.02) vcan0 123#01\n"[..]).collect();
+        assert!(matches!(&items[0], Err(LogError::Line { line: 1, .. })));
+        assert!(items[1].is_ok());
+        // Cut inside the timestamp, or mid UTF-8 sequence: truncated too.
+        for cut in [&b"(1.0) vcan0 123#01\n(1.0"[..], &b"(1.0) vcan0 123#01\n(1.0) vcan0 \xe2\x82"[..]] {
+            let items: Vec<_> = Reader::new(cut).collect();
+            assert!(matches!(&items[1], Err(LogError::Truncated { line: 2, .. })), "{items:?}");
+        }
+        // A last line without a newline that is a whole frame is a frame.
+        let items: Vec<_> = Reader::new(&b"(1.0) vcan0 123#01\n(1.1) vcan0 123#02"[..]).collect();
+        assert!(matches!(&items[1], Ok(r) if r.frame.data() == [2]));
     }
 
     #[test]
