@@ -65,17 +65,22 @@ pub fn analyze(
 }
 
 /// Analyses a recorded candump log (`bus.log`). Lines that are not classic CAN
-/// frames are skipped and noted; a read error ends the log early (noted too),
-/// so whatever was recorded is still analysed. Fails only if the file cannot be opened.
+/// frames are skipped and noted; an incomplete last line (a node or the
+/// recorder crashed mid-line) is dropped and noted with its number; a read
+/// error or a line too long to be a candump line ends the log early (noted
+/// too), so whatever was recorded is still analysed. Fails only if the file
+/// cannot be opened.
 pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Result<Analysis, ReportError> {
+    use evsil_dbc::log::LogError;
     let reader = evsil_dbc::log::candump::Reader::open(path)
         .map_err(|source| ReportError::Read { path: path.to_path_buf(), source })?;
     let mut builder = TraceBuilder::new();
-    let (mut skipped, mut first_bad, mut io_error) = (0u64, None, None);
+    let (mut skipped, mut first_bad, mut stopped, mut truncated) = (0u64, None, None, None);
     for record in reader {
         match record {
             Ok(r) => builder.push(&r.frame),
-            Err(evsil_dbc::log::LogError::Io(e)) => io_error = Some(e),
+            Err(e) if e.is_truncated() => truncated = Some(e.to_string()),
+            Err(e @ (LogError::Io(_) | LogError::TooLong { .. })) => stopped = Some(e.to_string()),
             Err(e) => {
                 skipped += 1;
                 first_bad.get_or_insert_with(|| e.to_string());
@@ -86,7 +91,11 @@ pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Resul
     if let Some(first) = first_bad {
         a.notes.push(format!("{}: {skipped} lines skipped (first: {first})", path.display()));
     }
-    if let Some(e) = io_error {
+    if let Some(t) = truncated {
+        a.notes
+            .push(format!("{}: {t}; that line was dropped, the frames before it analysed", path.display()));
+    }
+    if let Some(e) = stopped {
         a.notes.push(format!("{}: reading stopped early: {e}", path.display()));
     }
     Ok(a)
