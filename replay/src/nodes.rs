@@ -8,7 +8,7 @@
 //! with its overrides), else the defaults (the VCU: NEDC with the seed's
 //! calibration; the plant: the seed's vehicle on a flat road).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use evsil_ecu::{VcuNode, VcuScenario};
 use evsil_plant::{PlantNode, PlantScenario};
 use std::path::{Path, PathBuf};
@@ -57,8 +57,8 @@ impl ScenarioSource {
 }
 
 fn read(path: &Path) -> Result<(String, PathBuf)> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the scenario {}", path.display()))?;
+    // Bounded (and a directory or /dev/zero named as such): evsil_scenario's reader.
+    let text = evsil_scenario::read_text(path)?;
     Ok((text, path.parent().map(Path::to_path_buf).unwrap_or_default()))
 }
 

@@ -27,6 +27,9 @@ use evsil_dbc::msg::MESSAGES;
 use evsil_dbc::{MessageDef, SignalDef};
 use std::path::Path;
 
+/// Largest `--tol-file` read (a tolerance file is a few lines).
+pub const MAX_TOL_FILE_BYTES: u64 = 1 << 20;
+
 /// Why a tolerance or an `--ignore` could not be taken.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TolError {
@@ -292,8 +295,16 @@ impl Tolerances {
 
     /// Reads a `--tol-file`.
     pub fn load_file(&mut self, path: &Path) -> Result<(), TolError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| TolError::File { path: path.display().to_string(), reason: e.to_string() })?;
+        use std::io::Read;
+        let bad = |reason: String| TolError::File { path: path.display().to_string(), reason };
+        let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+        let mut text = String::new();
+        file.take(MAX_TOL_FILE_BYTES + 1).read_to_string(&mut text).map_err(|e| bad(e.to_string()))?;
+        if text.len() as u64 > MAX_TOL_FILE_BYTES {
+            return Err(bad(format!(
+                "larger than {MAX_TOL_FILE_BYTES} bytes: not a tolerance file (SIGNAL = TOL lines)"
+            )));
+        }
         self.parse_toml(&path.display().to_string(), &text)
     }
 
