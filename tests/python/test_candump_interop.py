@@ -55,7 +55,7 @@ def test_evsil_reads_python_cans_log(evsil, tmp_path):
     with log.open("a") as f:
         f.write("this line is not a frame\n(1700000001.000000) vcan0 123##1112233\n")
     r = evsil.run("dump", "--from", str(log))
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 1, r.stderr  # a bad line: printed, counted, exit status 1
     lines = r.stdout.splitlines()
     assert len(lines) == len(sent), r.stdout
     for line, m in zip(lines, sent):
@@ -67,7 +67,8 @@ def test_evsil_reads_python_cans_log(evsil, tmp_path):
         assert line == f"{want_ts} vcan0 {want_frame}"
     assert f"line {len(sent) + 1}: " in r.stderr and "is not a timestamp" in r.stderr, r.stderr
     assert f"line {len(sent) + 2}: CAN FD frame skipped" in r.stderr, r.stderr
-    assert f"{len(sent)} frames read" in r.stderr and "2 lines skipped" in r.stderr
+    assert f"{len(sent)} frames read" in r.stderr and "2 lines skipped: 1 bad, 1 CAN FD" in r.stderr
+    assert f"1 line is not a candump frame (first: line {len(sent) + 1})" in r.stderr, r.stderr
 
 
 def test_evsil_reads_can_utils_lines(evsil, tmp_path):

@@ -112,14 +112,18 @@ fn decode_lines(frame: &CanFrame, out: &mut impl Write) -> io::Result<()> {
     Ok(())
 }
 
-/// Prints the frames of a log file; bad lines are reported (with their
-/// number) and skipped.
+/// Prints the frames of a log file. Bad lines are reported (with their
+/// number) and skipped, and make the exit status 1; CAN FD lines are skipped;
+/// an incomplete last line (a crashed recording) is dropped with a warning; a
+/// line too long to be a candump line ends the reading (a bad line too).
 fn from_log(args: &Args, path: &std::path::Path, opts: &OpenOptions) -> anyhow::Result<ExitCode> {
     let reader = Reader::open(path).with_context(|| format!("cannot open the log {}", path.display()))?;
     let stdout = io::stdout();
     let mut out = io::BufWriter::with_capacity(64 * 1024, stdout.lock());
     let limit = args.count.unwrap_or(u64::MAX);
-    let (mut frames, mut skipped, mut filtered) = (0u64, 0u64, 0u64);
+    let (mut frames, mut bad, mut fd, mut filtered) = (0u64, 0u64, 0u64, 0u64);
+    let mut first_bad: Option<u64> = None;
+    let mut truncated = false;
     for item in reader {
         if frames >= limit {
             break;
@@ -127,8 +131,21 @@ fn from_log(args: &Args, path: &std::path::Path, opts: &OpenOptions) -> anyhow::
         let rec = match item {
             Ok(r) => r,
             Err(e @ LogError::Io(_)) => return Err(e).with_context(|| format!("reading {}", path.display())),
+            Err(e) if e.is_truncated() => {
+                truncated = true;
+                eprintln!(
+                    "evsil dump: warning: {}: {e}; the line is dropped (a recording that stopped mid-line)",
+                    path.display()
+                );
+                continue;
+            }
             Err(e) => {
-                skipped += 1;
+                if e.is_unsupported() {
+                    fd += 1;
+                } else {
+                    bad += 1;
+                    first_bad = first_bad.or(e.line());
+                }
                 eprintln!("evsil dump: {}: {e}", path.display());
                 continue;
             }
@@ -156,9 +173,21 @@ fn from_log(args: &Args, path: &std::path::Path, opts: &OpenOptions) -> anyhow::
     }
     let _ = out.flush();
     eprintln!(
-        "evsil dump: {frames} frames read from {} ({skipped} lines skipped, {filtered} frames filtered)",
-        path.display()
+        "evsil dump: {frames} frames read from {} ({} lines skipped: {bad} bad, {fd} CAN FD; {filtered} frames \
+         filtered{})",
+        path.display(),
+        bad + fd,
+        if truncated { ", the incomplete last line dropped" } else { "" }
     );
+    if bad > 0 {
+        eprintln!(
+            "evsil dump: {}: {bad} {} (first: line {}); exit status 1",
+            path.display(),
+            if bad == 1 { "line is not a candump frame" } else { "lines are not candump frames" },
+            first_bad.unwrap_or(0)
+        );
+        return Ok(ExitCode::from(1));
+    }
     Ok(ExitCode::SUCCESS)
 }
 
