@@ -14,12 +14,14 @@
 
 pub mod inproc;
 pub mod launch;
+pub mod preflight;
 pub mod record;
 pub mod resolve;
 pub mod supervise;
 pub mod timefmt;
 
-pub use resolve::{kind_of, resolve, Resolved};
+pub use preflight::{check_out_dir, PreflightError};
+pub use resolve::{kind_of, resolve, Resolved, MAX_DURATION_S};
 
 use anyhow::{bail, Context, Result};
 use evsil_report::{self as report, Mode, NodeReport, RunMeta};
@@ -73,10 +75,17 @@ pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode> {
     }
 }
 
-/// Runs one resolved scenario and writes its run directory.
+/// Runs one resolved scenario and writes its run directory. The bus and the
+/// free space (against the run's expected size) are checked first, before
+/// the directory is created; whether `out` may be written over is the
+/// caller's to check ([`check_out_dir`]: sweeps and validations write fresh
+/// sub-directories of their own).
 pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
     let resolved = req.resolved;
     let out = &req.out;
+    // Before the run directory exists: a refused run leaves nothing behind.
+    preflight::check_bus(&req.bus, req.mode)?;
+    preflight::check_disk_space(out, resolved.duration_s)?;
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create the run directory {}", out.display()))?;
     let scenario_path = out.join("scenario.toml");

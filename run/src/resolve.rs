@@ -8,6 +8,11 @@ use evsil_scenario::{self as scenario, NodeSource, ScenarioDoc};
 use std::path::Path;
 use toml::Value;
 
+/// Longest scenario, in simulated seconds: 10 days. It covers range-cltc's
+/// 200 000 s; its bus.log alone would be about 43 GB
+/// ([`crate::preflight::expected_bytes`]).
+pub const MAX_DURATION_S: f64 = 10.0 * 86_400.0;
+
 /// A scenario checked and resolved for running.
 #[derive(Debug, Clone)]
 pub struct Resolved {
@@ -60,6 +65,18 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
         }
         None => cycle.end_time_s(),
     };
+    if duration_s > MAX_DURATION_S {
+        let (log, trace) = crate::preflight::expected_bytes(duration_s);
+        let human = crate::preflight::human_bytes;
+        bail!(
+            "scenario {}: duration {duration_s} s is longer than the maximum, {MAX_DURATION_S} s (10 days \
+             of simulated time); it would write about {} of bus.log and {} of trace.csv: give a shorter \
+             duration (--set duration=SECONDS) or fewer cycle repeats",
+            doc.path.display(),
+            human(log),
+            human(trace)
+        )
+    }
     let target_kmh = match doc.doc.get("cycle") {
         Some(Value::Table(t)) => {
             t.get("step_kmh").and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))

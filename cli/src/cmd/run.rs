@@ -8,11 +8,13 @@
 //!
 //! Exit status: 0 the run completed and met the scenario's pass criteria;
 //! 1 the criteria failed or a process died (the run directory still holds
-//! what was recorded); 2 usage or set-up errors.
+//! what was recorded); 2 usage or set-up errors (a bad scenario or `--bus`,
+//! an `--out` that holds a previous run without `--force`, not enough free
+//! space for the run's expected size): then nothing is written.
 
 use anyhow::Result;
 use evsil_report::{self as report, Mode};
-use evsil_run::{execute, mode_for, resolve, timefmt, RunRequest};
+use evsil_run::{check_out_dir, execute, mode_for, resolve, timefmt, RunRequest};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -28,9 +30,13 @@ pub struct Args {
     /// auto (vcan0 if it exists, else udp).
     #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
     pub bus: String,
-    /// The run directory (default runs/<scenario>-<UTC time>/).
+    /// The run directory (default runs/<scenario>-<UTC time>/). It must not exist yet, or be empty,
+    /// unless --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write over the files of an existing run directory given with --out.
+    #[arg(long)]
+    pub force: bool,
     /// Override a scenario or parameter value, e.g. --set duration=20 --set driver.kp=0.01
     /// --set plant.SOCIni=80 (repeatable).
     #[arg(long = "set", short = 's', value_name = "KEY=VALUE")]
@@ -52,6 +58,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
         None => PathBuf::from("runs").join(format!("{name}-{}", timefmt::compact_utc(timefmt::now_secs()))),
     };
     let mode = mode_for(&args.bus, args.realtime)?;
+    // The bus and the free space are checked by execute, before it creates `out`.
+    check_out_dir(&out, args.force)?;
     let interactive = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
     eprintln!(
         "evsil run {name}: {} s of {} ({}), {} -> {}",

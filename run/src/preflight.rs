@@ -1,0 +1,275 @@
+//! Checks made before a run creates or writes anything: the run directory
+//! ([`check_out_dir`]), the bus ([`check_bus`]) and the room the run's files
+//! need ([`check_disk_space`]). A run refused here leaves nothing behind.
+
+use evsil_bus::{BusError, BusUrl};
+use evsil_report::Mode;
+use std::path::{Path, PathBuf};
+
+/// Plant ticks per simulated second (10 ms ticks).
+pub const TICKS_PER_S: f64 = 100.0;
+/// Frames on the bus per tick in lockstep and `--bus mem` (plant, VCU and the
+/// protocol's frames: 10.04 in the bundled scenarios), rounded up.
+pub const FRAMES_PER_TICK: u64 = 11;
+/// Bytes of one bus.log line, about (`(1797062696.123456) vcan0 120#0011223344556677`;
+/// an NEDC log averages 44.8).
+pub const BYTES_PER_FRAME: u64 = 45;
+/// Bytes of one trace.csv row, about (an NEDC trace averages 138).
+pub const TRACE_BYTES_PER_TICK: u64 = 150;
+/// Room kept free besides the expected files (plots, node logs, reports, and
+/// whatever else writes to the same filesystem meanwhile).
+pub const HEADROOM_BYTES: u64 = 256 << 20;
+
+/// Why a run cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum PreflightError {
+    /// `--out` names a directory that already holds files.
+    #[error(
+        "the run directory {path} already exists and is not empty ({what}): pass --force to write over \
+         it, or give another --out (or leave --out out for a fresh runs/<scenario>-<time>/)"
+    )]
+    OutExists {
+        /// The directory.
+        path: PathBuf,
+        /// A few of the names in it.
+        what: String,
+    },
+    /// `--out` names something that is not a directory.
+    #[error("--out {path} exists and is not a directory: give another --out")]
+    OutNotADir {
+        /// The path.
+        path: PathBuf,
+    },
+    /// `--out` could not be inspected.
+    #[error("cannot read the run directory {path}: {source}; give another --out")]
+    OutUnreadable {
+        /// The directory.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The bus URL is not usable.
+    #[error("--bus {bus}: {source}")]
+    Bus {
+        /// The URL as given.
+        bus: String,
+        /// What is wrong.
+        source: BusError,
+    },
+    /// An in-process bus was asked for where processes need a real one.
+    #[error("--bus {bus}: an in-process bus cannot reach other processes; use --bus mem")]
+    MemBus {
+        /// The URL as given.
+        bus: String,
+    },
+    /// Not enough free space for the run's files.
+    #[error(
+        "not enough free space for this run: {duration_s} s simulated write about {} (bus.log {}, \
+         trace.csv {}), and the filesystem of {} has {} free (keeping {} spare): give a shorter duration \
+         (--set duration=SECONDS), free some space, or pass an --out on a filesystem with room",
+        human_bytes(log.saturating_add(*trace)),
+        human_bytes(*log),
+        human_bytes(*trace),
+        dir.display(),
+        human_bytes(*free),
+        human_bytes(HEADROOM_BYTES)
+    )]
+    DiskSpace {
+        /// Scenario length, s.
+        duration_s: f64,
+        /// bus.log's expected size, bytes.
+        log: u64,
+        /// trace.csv's expected size, bytes.
+        trace: u64,
+        /// The directory whose filesystem was checked.
+        dir: PathBuf,
+        /// Free bytes there.
+        free: u64,
+    },
+    /// The free space could not be found out.
+    #[error("cannot find the free space of {dir} (statvfs: {source}); give another --out")]
+    Statvfs {
+        /// The directory.
+        dir: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// `--out`: absent or an empty directory is fine; a directory with files in
+/// it (a previous run) only with `force`; anything else never.
+pub fn check_out_dir(out: &Path, force: bool) -> Result<(), PreflightError> {
+    let meta = match std::fs::metadata(out) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(source) => return Err(PreflightError::OutUnreadable { path: out.to_path_buf(), source }),
+    };
+    if !meta.is_dir() {
+        return Err(PreflightError::OutNotADir { path: out.to_path_buf() });
+    }
+    let unreadable = |source| PreflightError::OutUnreadable { path: out.to_path_buf(), source };
+    let mut names: Vec<String> = Vec::new();
+    let mut count = 0usize;
+    for entry in std::fs::read_dir(out).map_err(unreadable)? {
+        let entry = entry.map_err(unreadable)?;
+        count += 1;
+        if names.len() < 3 {
+            names.push(entry.file_name().to_string_lossy().into_owned());
+        }
+    }
+    if count == 0 || force {
+        return Ok(());
+    }
+    names.sort();
+    let more = if count > names.len() { format!(", ... {count} entries") } else { String::new() };
+    Err(PreflightError::OutExists { path: out.to_path_buf(), what: format!("{}{more}", names.join(", ")) })
+}
+
+/// The bus of a two-process run, parsed and checked (a SocketCAN interface
+/// must exist) without opening it. `Mode::Mem` needs none.
+pub fn check_bus(bus: &str, mode: Mode) -> Result<Option<BusUrl>, PreflightError> {
+    if mode == Mode::Mem {
+        return Ok(None);
+    }
+    let err = |source| PreflightError::Bus { bus: bus.to_string(), source };
+    let url: BusUrl = bus.parse().map_err(err)?;
+    let url = url.resolve();
+    if matches!(url, BusUrl::Mem { .. }) {
+        return Err(PreflightError::MemBus { bus: bus.to_string() });
+    }
+    url.check_available().map_err(err)?;
+    Ok(Some(url))
+}
+
+/// The expected sizes of bus.log and trace.csv for `duration_s` simulated
+/// seconds (an upper bound for runs that stop early, like range-cltc at SOC_min).
+pub fn expected_bytes(duration_s: f64) -> (u64, u64) {
+    let ticks = (duration_s.max(0.0) * TICKS_PER_S).ceil();
+    let ticks = if ticks.is_finite() && ticks < u64::MAX as f64 { ticks as u64 } else { u64::MAX };
+    (ticks.saturating_mul(FRAMES_PER_TICK * BYTES_PER_FRAME), ticks.saturating_mul(TRACE_BYTES_PER_TICK))
+}
+
+/// Bytes as people read them: `512 B`, `3.4 MB`, `8.8 GB`.
+pub fn human_bytes(b: u64) -> String {
+    let f = b as f64;
+    match b {
+        0..1_000 => format!("{b} B"),
+        1_000..1_000_000 => format!("{:.1} kB", f / 1e3),
+        1_000_000..1_000_000_000 => format!("{:.1} MB", f / 1e6),
+        1_000_000_000..1_000_000_000_000 => format!("{:.1} GB", f / 1e9),
+        _ => format!("{:.1} TB", f / 1e12),
+    }
+}
+
+/// The space a run of `duration_s` simulated seconds needs, against `free`
+/// bytes in `dir`'s filesystem.
+pub fn check_space(duration_s: f64, dir: &Path, free: u64) -> Result<(), PreflightError> {
+    let (log, trace) = expected_bytes(duration_s);
+    let expected = log.saturating_add(trace);
+    if expected.saturating_add(HEADROOM_BYTES) <= free {
+        return Ok(());
+    }
+    Err(PreflightError::DiskSpace { duration_s, log, trace, dir: dir.to_path_buf(), free })
+}
+
+/// [`check_space`] for the run directory `out` (or, before it exists, its
+/// nearest existing parent).
+pub fn check_disk_space(out: &Path, duration_s: f64) -> Result<(), PreflightError> {
+    let dir = existing_ancestor(out);
+    let free = free_bytes(&dir).map_err(|source| PreflightError::Statvfs { dir: dir.clone(), source })?;
+    check_space(duration_s, &dir, free)
+}
+
+fn existing_ancestor(out: &Path) -> PathBuf {
+    let mut p = out;
+    loop {
+        if p.is_dir() {
+            return p.to_path_buf();
+        }
+        match p.parent() {
+            Some(parent) if !parent.as_os_str().is_empty() => p = parent,
+            _ => return PathBuf::from("."),
+        }
+    }
+}
+
+/// Bytes available to an unprivileged user in the filesystem of `dir`.
+pub fn free_bytes(dir: &Path) -> std::io::Result<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes())
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidInput, "path with a NUL byte"))?;
+    let mut st = std::mem::MaybeUninit::<libc::statvfs>::zeroed();
+    // SAFETY: `c` is a NUL-terminated path that lives across the call, and
+    // `st` points to writable memory of the type statvfs fills in.
+    let rc = unsafe { libc::statvfs(c.as_ptr(), st.as_mut_ptr()) };
+    if rc != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    // SAFETY: statvfs returned 0, so it initialised the whole struct (and it
+    // was zeroed before, so no byte is uninitialised either way).
+    let st = unsafe { st.assume_init() };
+    // Both are u64 on 64-bit Linux, narrower elsewhere.
+    #[allow(clippy::useless_conversion)]
+    let (avail, frsize) = (u64::from(st.f_bavail), u64::from(st.f_frsize));
+    Ok(avail.saturating_mul(frsize))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("evsil-preflight-{}-{name}", std::process::id()))
+    }
+
+    #[test]
+    fn an_existing_run_directory_needs_force() -> Result<(), Box<dyn std::error::Error>> {
+        let d = scratch("out");
+        let _ = std::fs::remove_dir_all(&d);
+        check_out_dir(&d, false)?;
+        std::fs::create_dir_all(&d)?;
+        check_out_dir(&d, false)?; // empty: fine
+        std::fs::write(d.join("summary.json"), "{}")?;
+        let e = check_out_dir(&d, false).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("already exists") && e.contains("summary.json") && e.contains("--force"), "{e}");
+        check_out_dir(&d, true)?;
+        let f = d.join("summary.json");
+        let e = check_out_dir(&f, true).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("is not a directory"), "{e}");
+        std::fs::remove_dir_all(&d)?;
+        Ok(())
+    }
+
+    #[test]
+    fn buses_are_checked_without_opening_them() {
+        assert!(check_bus("bogus:x", Mode::Lockstep).is_err_and(|e| e.to_string().contains("unknown bus")));
+        let e =
+            check_bus("socketcan:nosuch7", Mode::Realtime).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("--bus socketcan:nosuch7: nosuch7 does not exist"), "{e}");
+        assert!(matches!(check_bus("mem:x", Mode::Lockstep), Err(PreflightError::MemBus { .. })));
+        assert!(matches!(check_bus("anything", Mode::Mem), Ok(None)));
+        assert!(matches!(check_bus("udp", Mode::Lockstep), Ok(Some(BusUrl::Udp(_)))));
+    }
+
+    #[test]
+    fn the_expected_size_is_checked_against_the_free_space() {
+        // range-cltc: 200 000 s, at most about 9.9 GB of bus.log (it stops at SOC_min near 2 GB).
+        let (log, trace) = expected_bytes(200_000.0);
+        assert_eq!(log, 20_000_000 * FRAMES_PER_TICK * BYTES_PER_FRAME);
+        assert_eq!(trace, 20_000_000 * TRACE_BYTES_PER_TICK);
+        assert_eq!(human_bytes(log), "9.9 GB");
+        let dir = Path::new("/data");
+        assert!(check_space(200_000.0, dir, 100_000_000_000).is_ok());
+        let e = check_space(200_000.0, dir, 5_000_000_000).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(
+            e.contains("bus.log 9.9 GB")
+                && e.contains("/data has 5.0 GB free")
+                && e.contains("shorter duration"),
+            "{e}"
+        );
+        assert!(check_space(1e300, dir, u64::MAX).is_err());
+        assert_eq!(expected_bytes(f64::NAN), (0, 0));
+        assert!(free_bytes(&std::env::temp_dir()).is_ok_and(|b| b > 0));
+        assert_eq!(existing_ancestor(&std::env::temp_dir().join("no/such/dir")), std::env::temp_dir());
+    }
+}
