@@ -166,7 +166,7 @@ pub fn human_bytes(b: u64) -> String {
 pub fn check_space(duration_s: f64, dir: &Path, free: u64) -> Result<(), PreflightError> {
     let (log, trace) = expected_bytes(duration_s);
     let expected = log.saturating_add(trace);
-    if expected.saturating_add(HEADROOM_BYTES) <= free {
+    if expected <= free.saturating_sub(HEADROOM_BYTES) {
         return Ok(());
     }
     Err(PreflightError::DiskSpace { duration_s, log, trace, dir: dir.to_path_buf(), free })
