@@ -18,7 +18,7 @@ pub const BYTES_PER_FRAME: u64 = 45;
 pub const TRACE_BYTES_PER_TICK: u64 = 150;
 /// Room kept free besides the expected files (plots, node logs, reports, and
 /// whatever else writes to the same filesystem meanwhile).
-pub const HEADROOM_BYTES: u64 = 256 << 20;
+pub const HEADROOM_BYTES: u64 = 250_000_000;
 
 /// Why a run cannot start.
 #[derive(Debug, thiserror::Error)]
@@ -41,20 +41,20 @@ pub enum PreflightError {
         path: PathBuf,
     },
     /// `--out` could not be inspected.
-    #[error("cannot read the run directory {path}: {source}; give another --out")]
+    #[error("cannot read the run directory {path}: {cause}; give another --out")]
     OutUnreadable {
         /// The directory.
         path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause (in the message, so not a `source`).
+        cause: std::io::Error,
     },
     /// The bus URL is not usable.
-    #[error("--bus {bus}: {source}")]
+    #[error("--bus {bus}: {cause}")]
     Bus {
         /// The URL as given.
         bus: String,
-        /// What is wrong.
-        source: BusError,
+        /// What is wrong (in the message, so not a `source`).
+        cause: BusError,
     },
     /// An in-process bus was asked for where processes need a real one.
     #[error("--bus {bus}: an in-process bus cannot reach other processes; use --bus mem")]
@@ -87,12 +87,12 @@ pub enum PreflightError {
         free: u64,
     },
     /// The free space could not be found out.
-    #[error("cannot find the free space of {dir} (statvfs: {source}); give another --out")]
+    #[error("cannot find the free space of {dir} (statvfs: {cause}); give another --out")]
     Statvfs {
         /// The directory.
         dir: PathBuf,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause (in the message, so not a `source`).
+        cause: std::io::Error,
     },
 }
 
@@ -102,12 +102,12 @@ pub fn check_out_dir(out: &Path, force: bool) -> Result<(), PreflightError> {
     let meta = match std::fs::metadata(out) {
         Ok(m) => m,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(source) => return Err(PreflightError::OutUnreadable { path: out.to_path_buf(), source }),
+        Err(cause) => return Err(PreflightError::OutUnreadable { path: out.to_path_buf(), cause }),
     };
     if !meta.is_dir() {
         return Err(PreflightError::OutNotADir { path: out.to_path_buf() });
     }
-    let unreadable = |source| PreflightError::OutUnreadable { path: out.to_path_buf(), source };
+    let unreadable = |cause| PreflightError::OutUnreadable { path: out.to_path_buf(), cause };
     let mut names: Vec<String> = Vec::new();
     let mut count = 0usize;
     for entry in std::fs::read_dir(out).map_err(unreadable)? {
@@ -131,7 +131,7 @@ pub fn check_bus(bus: &str, mode: Mode) -> Result<Option<BusUrl>, PreflightError
     if mode == Mode::Mem {
         return Ok(None);
     }
-    let err = |source| PreflightError::Bus { bus: bus.to_string(), source };
+    let err = |cause| PreflightError::Bus { bus: bus.to_string(), cause };
     let url: BusUrl = bus.parse().map_err(err)?;
     let url = url.resolve();
     if matches!(url, BusUrl::Mem { .. }) {
@@ -176,7 +176,7 @@ pub fn check_space(duration_s: f64, dir: &Path, free: u64) -> Result<(), Preflig
 /// nearest existing parent).
 pub fn check_disk_space(out: &Path, duration_s: f64) -> Result<(), PreflightError> {
     let dir = existing_ancestor(out);
-    let free = free_bytes(&dir).map_err(|source| PreflightError::Statvfs { dir: dir.clone(), source })?;
+    let free = free_bytes(&dir).map_err(|cause| PreflightError::Statvfs { dir: dir.clone(), cause })?;
     check_space(duration_s, &dir, free)
 }
 
