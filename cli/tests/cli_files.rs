@@ -1,0 +1,303 @@
+//! Issue 19, files and commands: what `evsil` does with files that are not
+//! what they should be (`/dev/zero`, a log cut off by a crash, a junk log, a
+//! directory or an empty file for a scenario) and with run directories and
+//! buses that cannot be used. In process (`--bus mem`) or without running
+//! anything: no sockets needed.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Runs evsil; kills it and fails the test if it takes longer than `limit`.
+fn evsil_within(args: &[&str], limit: Duration) -> Output {
+    let mut child = match Command::new(env!("CARGO_BIN_EXE_evsil"))
+        .args(args)
+        .current_dir(repo())
+        .env_remove("EVSIL_BUS")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+    {
+        Ok(c) => c,
+        Err(e) => panic!("cannot run evsil: {e}"),
+    };
+    // Drain both pipes on threads: a chatty child must not block on a full pipe.
+    let out = drain(child.stdout.take());
+    let err = drain(child.stderr.take());
+    let start = Instant::now();
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(s)) => break s,
+            Ok(None) if start.elapsed() > limit => {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("evsil {args:?} still running after {limit:?}: killed");
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => panic!("waiting for evsil: {e}"),
+        }
+    };
+    Output { status, stdout: out.join().unwrap_or_default(), stderr: err.join().unwrap_or_default() }
+}
+
+fn drain<R: Read + Send + 'static>(r: Option<R>) -> std::thread::JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut buf = Vec::new();
+        if let Some(mut r) = r {
+            let _ = r.read_to_end(&mut buf);
+        }
+        buf
+    })
+}
+
+fn evsil(args: &[&str]) -> Output {
+    evsil_within(args, Duration::from_secs(120))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("evsil-files-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> String {
+    p.to_string_lossy().into_owned()
+}
+
+/// A short in-process run's directory (bus.log, scenario.toml, ...).
+fn recorded_run(name: &str) -> PathBuf {
+    let out = scratch(name);
+    let o = evsil(&["run", "accel-50", "--bus", "mem", "--set", "duration=3", "--out", &s(&out), "--quiet"]);
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", stderr(&o));
+    assert!(out.join("bus.log").is_file());
+    out
+}
+
+#[test]
+fn dev_zero_is_refused_at_once_by_replay_and_dump() {
+    if !Path::new("/dev/zero").exists() {
+        return;
+    }
+    for args in [
+        &["replay", "ecu", "/dev/zero"][..],
+        &["replay", "plant", "/dev/zero"],
+        &["replay", "bus", "/dev/zero", "--bus", "udp"],
+    ] {
+        let o = evsil_within(args, Duration::from_secs(30));
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains("/dev/zero: line 1: longer than 1024 bytes"), "{args:?}: {}", stderr(&o));
+    }
+    let o = evsil_within(&["dump", "--from", "/dev/zero"], Duration::from_secs(30));
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("/dev/zero: line 1: longer than 1024 bytes"), "{}", stderr(&o));
+    // The same with a scenario or a tolerance file that is /dev/zero.
+    let run = recorded_run("zero-scenario");
+    let log = s(&run.join("bus.log"));
+    for args in [
+        &["replay", "ecu", &log, "--scenario", "/dev/zero"][..],
+        &["replay", "ecu", &log, "--tol-file", "/dev/zero"],
+    ] {
+        let o = evsil_within(args, Duration::from_secs(60));
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains("larger than 1048576 bytes"), "{args:?}: {}", stderr(&o));
+    }
+    let _ = std::fs::remove_dir_all(&run);
+}
+
+#[test]
+fn a_10_mb_line_ends_the_reading_with_its_number() -> std::io::Result<()> {
+    let dir = scratch("huge");
+    std::fs::create_dir_all(&dir)?;
+    let log = dir.join("huge.log");
+    let mut text = b"(1.000000) vcan0 120#01\n".to_vec();
+    text.extend(std::iter::repeat_n(b'A', 10_000_000));
+    text.extend_from_slice(b"\n(1.010000) vcan0 120#02\n");
+    std::fs::write(&log, text)?;
+    let o = evsil_within(&["replay", "ecu", &s(&log)], Duration::from_secs(30));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&format!("{}: line 2: longer than 1024 bytes", log.display())),
+        "{}",
+        stderr(&o)
+    );
+    let o = evsil_within(&["dump", "--from", &s(&log)], Duration::from_secs(30));
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("line 2: longer than 1024 bytes"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir)
+}
+
+#[test]
+fn a_log_cut_off_mid_line_is_replayed_and_dumped_with_a_warning() -> std::io::Result<()> {
+    let run = recorded_run("cut");
+    let full = std::fs::read(run.join("bus.log"))?;
+    let lines = full.iter().filter(|&&b| b == b'\n').count();
+    // What a crash leaves: the last line half written, no newline.
+    let cut = run.join("cut.log");
+    let mut text = full.clone();
+    text.extend_from_slice(b"(1797062696.123456) vcan0 12");
+    std::fs::write(&cut, &text)?;
+    let scenario = s(&run.join("scenario.toml"));
+    let want = format!("{}: line {} dropped", cut.display(), lines + 1);
+    let o = evsil(&["replay", "ecu", &s(&cut), "--scenario", &scenario]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&want), "{want}: {}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("line {} dropped", lines + 1)));
+    let o = evsil(&["dump", "--from", &s(&cut), "--quiet"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&format!("{}: line {}: the last line is incomplete", cut.display(), lines + 1)),
+        "{}",
+        stderr(&o)
+    );
+    assert!(stderr(&o).contains(&format!("{lines} frames read")), "{}", stderr(&o));
+    // The same bad line in the middle: replay refuses the log, dump counts it (exit 1).
+    let mut mid = b"(1797062696.123456) vcan0 12\n".to_vec();
+    mid.extend_from_slice(&full);
+    let mid_log = run.join("mid.log");
+    std::fs::write(&mid_log, mid)?;
+    let o = evsil(&["replay", "ecu", &s(&mid_log), "--scenario", &scenario]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("{}: line 1: ", mid_log.display())), "{}", stderr(&o));
+    let o = evsil(&["dump", "--from", &s(&mid_log), "--quiet"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    std::fs::remove_dir_all(&run)
+}
+
+#[test]
+fn dump_of_a_junk_log_exits_1_and_counts_the_bad_lines() -> std::io::Result<()> {
+    let dir = scratch("junk");
+    std::fs::create_dir_all(&dir)?;
+    let log = dir.join("junk.log");
+    std::fs::write(
+        &log,
+        "(1.0) vcan0 120#01\nhello\n(1.1) vcan0 120#0\n(1.2) vcan0 123##1\n(1.3) vcan0 120#02\n",
+    )?;
+    let o = evsil(&["dump", "--from", &s(&log)]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(String::from_utf8_lossy(&o.stdout).lines().count(), 2);
+    let e = stderr(&o);
+    assert!(e.contains(&format!("{}: line 2: ", log.display())) && e.contains("line 3: "), "{e}");
+    assert!(e.contains("3 lines skipped: 2 bad, 1 CAN FD"), "{e}");
+    assert!(e.contains("2 lines are not candump frames (first: line 2); exit status 1"), "{e}");
+    // A clean log (CAN FD lines are skipped, not bad) still exits 0.
+    std::fs::write(&log, "(1.0) vcan0 120#01\n(1.2) vcan0 123##1\n")?;
+    let o = evsil(&["dump", "--from", &s(&log)]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir)
+}
+
+#[test]
+fn a_directory_as_scenario_says_it_is_one() {
+    for dir in ["scenarios/", "/tmp"] {
+        let o = evsil(&["run", dir, "--bus", "mem", "--out", "/nonexistent/never"]);
+        assert_eq!(o.status.code(), Some(2), "{dir}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains("is a directory") && !e.contains("does not exist"), "{dir}: {e}");
+    }
+}
+
+#[test]
+fn an_empty_scenario_file_is_refused_and_the_listing_still_works() -> std::io::Result<()> {
+    let dir = scratch("empty-scenario");
+    std::fs::create_dir_all(&dir)?;
+    let empty = dir.join("blank.toml");
+    std::fs::write(&empty, "# just a comment\n\n")?;
+    let out = dir.join("run");
+    let o = evsil(&["run", &s(&empty), "--bus", "mem", "--out", &s(&out)]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("is empty") && e.contains("[cycle] section") && e.contains("scenarios/"), "{e}");
+    assert!(!out.exists(), "a refused run leaves no directory");
+    let o = Command::new(env!("CARGO_BIN_EXE_evsil"))
+        .arg("scenarios")
+        .current_dir(repo())
+        .env("EVSIL_SCENARIO_PATH", &dir)
+        .output()?;
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.lines().any(|l| l.starts_with("blank ") && l.contains("is empty")), "{text}");
+    assert!(text.lines().any(|l| l.starts_with("accel-50 ") && l.contains(" s ")), "{text}");
+    std::fs::remove_dir_all(&dir)
+}
+
+#[test]
+fn an_existing_run_directory_is_not_overwritten_without_force() -> std::io::Result<()> {
+    let out = recorded_run("again");
+    let before = std::fs::read(out.join("summary.json"))?;
+    std::fs::write(out.join("summary.json"), b"{\"marker\": 1}")?;
+    let args = ["run", "accel-50", "--bus", "mem", "--set", "duration=2", "--quiet", "--out"];
+    let o = evsil(&[&args[..], &[&s(&out)]].concat());
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("already exists") && e.contains("--force") && e.contains("another --out"), "{e}");
+    assert_eq!(std::fs::read(out.join("summary.json"))?, b"{\"marker\": 1}", "untouched");
+    let o = evsil(&[&args[..], &[&s(&out), "--force"]].concat());
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", stderr(&o));
+    let after = std::fs::read(out.join("summary.json"))?;
+    assert!(after != b"{\"marker\": 1}" && after != before, "rewritten with --force");
+    std::fs::remove_dir_all(&out)?;
+    // An existing empty directory is fine.
+    std::fs::create_dir_all(&out)?;
+    let o = evsil(&[&args[..], &[&s(&out)]].concat());
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", stderr(&o));
+    assert!(out.join("summary.json").is_file());
+    std::fs::remove_dir_all(&out)
+}
+
+#[test]
+fn a_bad_bus_leaves_no_run_directory() {
+    for (bus, says) in [
+        ("bogus:x", "unknown bus"),
+        ("socketcan:nosuch0", "nosuch0 does not exist"),
+        ("mem:x", "use --bus mem"),
+    ] {
+        let out = scratch("badbus");
+        let o = evsil(&["run", "accel-50", "--bus", bus, "--out", &s(&out), "--quiet"]);
+        assert_eq!(o.status.code(), Some(2), "{bus}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{bus}: {}", stderr(&o));
+        assert_eq!(stderr(&o).matches(says).count(), 1, "said once: {}", stderr(&o));
+        assert!(!out.exists(), "{bus}: {} was created", out.display());
+    }
+}
+
+#[test]
+fn an_endless_duration_is_refused_before_anything_is_written() {
+    let out = scratch("forever");
+    let o = evsil(&["run", "nedc", "--bus", "mem", "--set", "duration=1e12", "--out", &s(&out), "--quiet"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("longer than the maximum, 864000 s") && e.contains("TB of bus.log"), "{e}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_run_larger_than_the_free_space_is_refused() {
+    // /dev/shm is a tmpfs, usually smaller than a 10-day run (about 40 GB).
+    let shm = Path::new("/dev/shm");
+    let free = evsil_run::preflight::free_bytes(shm).unwrap_or(u64::MAX);
+    let duration = 860_000.0;
+    let (log, trace) = evsil_run::preflight::expected_bytes(duration);
+    if free > log + trace {
+        eprintln!("skipped: /dev/shm has room for a 10-day run");
+        return;
+    }
+    let out = shm.join(format!("evsil-files-{}-full", std::process::id()));
+    let o =
+        evsil(&["run", "nedc", "--bus", "mem", "--set", &format!("duration={duration}"), "--out", &s(&out)]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("not enough free space") && e.contains("/dev/shm has") && e.contains("shorter duration"),
+        "{e}"
+    );
+    assert!(!out.exists());
+}
