@@ -75,25 +75,17 @@ pub enum ShellError {
     },
 }
 
-/// SIGINT or SIGTERM, as an awaitable.
-pub(crate) struct Stop {
-    term: tokio::signal::unix::Signal,
-    int: tokio::signal::unix::Signal,
-}
+/// SIGINT or SIGTERM, as an awaitable: [`signals::StopSignal`] with the
+/// shell's error type.
+pub(crate) struct Stop(signals::StopSignal);
 
 impl Stop {
     pub(crate) fn new() -> Result<Self, ShellError> {
-        use tokio::signal::unix::{signal, SignalKind};
-        let term = signal(SignalKind::terminate()).map_err(|e| ShellError::Runtime(e.to_string()))?;
-        let int = signal(SignalKind::interrupt()).map_err(|e| ShellError::Runtime(e.to_string()))?;
-        Ok(Self { term, int })
+        signals::StopSignal::new().map(Self).map_err(|e| ShellError::Runtime(format!("stop signals: {e}")))
     }
 
     pub(crate) async fn recv(&mut self) {
-        tokio::select! {
-            _ = self.term.recv() => {}
-            _ = self.int.recv() => {}
-        }
+        self.0.recv().await;
     }
 }
 

@@ -23,8 +23,8 @@ use evsil_dbc::msg::MESSAGES;
 use evsil_dbc::{CanFrame, CanId, Timestamp};
 use evsil_node::clock::{monotonic_ns, sleep_until_ns};
 use evsil_node::report::{Percentiles, UsHistogram};
+use evsil_node::signals;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Most frames handed to one `send_batch`.
@@ -192,35 +192,16 @@ pub fn check(path: &Path, select: &IdSelect) -> Result<(u64, u64), SourceError> 
     Ok((src.stats().frames, selected))
 }
 
-/// SIGINT and SIGTERM set this (the playback stops cleanly at the next frame or slice).
-static STOP: AtomicBool = AtomicBool::new(false);
-static STOP_SIGNAL: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
-
-extern "C" fn on_signal(sig: libc::c_int) {
-    STOP_SIGNAL.store(sig, Ordering::Relaxed);
-    STOP.store(true, Ordering::Relaxed);
-}
-
-fn install_stop_handlers() {
-    STOP.store(false, Ordering::Relaxed);
-    // SAFETY: the handler only stores to atomics, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
-}
-
-fn stop_reason() -> &'static str {
-    match STOP_SIGNAL.load(Ordering::Relaxed) {
-        libc::SIGTERM => "SIGTERM",
-        _ => "SIGINT",
-    }
+/// The stop signal's name, once SIGINT or SIGTERM arrived (the playback stops
+/// cleanly at the next frame or slice).
+fn stop_reason() -> Option<&'static str> {
+    signals::requested().map(signals::name)
 }
 
 /// Sleeps until `deadline_ns` in slices; false when a stop was requested.
 fn wait_until(deadline_ns: u64) -> bool {
     loop {
-        if STOP.load(Ordering::Relaxed) {
+        if signals::stop_requested() {
             return false;
         }
         let now = monotonic_ns();
@@ -270,7 +251,7 @@ impl Sender<'_> {
 
 /// Plays the log onto `tx`. Blocks until done or stopped (SIGINT, SIGTERM).
 pub fn play(path: &Path, tx: &BusTx, opts: &PlaybackOptions) -> Result<PlaybackReport, SourceError> {
-    install_stop_handlers();
+    signals::install();
     let mut line = Timeline::new(opts.speed, opts.skip_gaps, opts.loop_gap);
     let start = monotonic_ns() + LEAD_NS;
     let mut s = Sender {
@@ -294,7 +275,7 @@ pub fn play(path: &Path, tx: &BusTx, opts: &PlaybackOptions) -> Result<PlaybackR
                 s.flush();
             }
             if s.batch.is_empty() && !wait_until(deadline) {
-                s.report.stopped = Some(stop_reason());
+                s.report.stopped = stop_reason();
                 break 'passes;
             }
             s.batch.push((deadline, rec.frame));

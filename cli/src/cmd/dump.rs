@@ -198,9 +198,8 @@ async fn dump(args: Args, url: BusUrl, opts: OpenOptions) -> anyhow::Result<Exit
         None => None,
     };
     // Installed before anything is received, so no signal is lost between batches.
-    use tokio::signal::unix::{signal, SignalKind};
-    let mut sigint = signal(SignalKind::interrupt()).context("cannot handle SIGINT")?;
-    let mut sigterm = signal(SignalKind::terminate()).context("cannot handle SIGTERM")?;
+    let mut stop_signal =
+        evsil_node::signals::StopSignal::new().context("cannot handle SIGINT and SIGTERM")?;
     eprintln!("evsil dump: listening on {description}");
     let stdout = io::stdout();
     let mut out = io::BufWriter::with_capacity(64 * 1024, stdout.lock());
@@ -223,8 +222,7 @@ async fn dump(args: Args, url: BusUrl, opts: OpenOptions) -> anyhow::Result<Exit
         tokio::select! {
             r = rx.recv() => batch.push(r?),
             _ = sleep => break Stop::Duration,
-            _ = sigint.recv() => break Stop::Signal("SIGINT"),
-            _ = sigterm.recv() => break Stop::Signal("SIGTERM"),
+            sig = stop_signal.recv() => break Stop::Signal(evsil_node::signals::name(sig)),
         }
         // Whatever else is queued, without going back to the reactor.
         let room = (limit - frames).saturating_sub(1) as usize;
