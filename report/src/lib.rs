@@ -96,9 +96,26 @@ pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Resul
 pub fn analyze_trace(trace: Trace, meta: &RunMeta, reports: &[NodeReport]) -> Analysis {
     let mut summary = summary::summarize(&trace, meta, reports);
     summary.criteria = check(&meta.criteria, &summary);
-    summary.pass = summary.criteria.iter().all(|v| v.pass);
+    summary.failure = meta.failure.clone().or_else(|| incomplete(&trace, &summary));
+    summary.pass = summary.failure.is_none() && summary.criteria.iter().all(|v| v.pass);
     let notes = notes(&trace, &summary, reports);
     Analysis { trace, summary, notes }
+}
+
+/// Why a log whose run went well by its caller's account still shows an
+/// incomplete run: no tick at all, or no `TickEnd`.
+fn incomplete(trace: &Trace, s: &Summary) -> Option<String> {
+    if trace.rows.is_empty() {
+        Some("the run did not complete: no plant tick (SIL_Tick) in the log".to_string())
+    } else if !s.scenario_completed {
+        Some(format!(
+            "the run did not complete: the log ends at {} s (tick {}) without the plant's last tick (TickEnd)",
+            MetricValue::Number(s.sim_time_s),
+            s.ticks
+        ))
+    } else {
+        None
+    }
 }
 
 fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {

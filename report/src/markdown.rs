@@ -33,7 +33,26 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
     let kind = if s.kind.is_empty() { String::new() } else { format!(" ({})", s.kind) };
     let _ = writeln!(md, "Scenario **{}**{kind}, mode **{}**, bus `{}`.\n", s.scenario, s.mode, s.bus);
     let passed = s.criteria.iter().filter(|v| v.pass).count();
-    if s.criteria.is_empty() {
+    if let Some(why) = &s.failure {
+        // A run that did not complete never passes, whatever its criteria say.
+        let verdict = if s.interrupted { "INTERRUPTED" } else { "FAIL" };
+        let criteria = if s.criteria.is_empty() {
+            String::new()
+        } else {
+            format!(" ({passed} of {} criteria met by what was recorded)", s.criteria.len())
+        };
+        let _ = writeln!(md, "Result: **{verdict}**, the run did not complete{criteria}.\n");
+        let mut lines = why.lines();
+        let _ = writeln!(md, "Why: {}\n", cell(lines.next().unwrap_or_default()));
+        let rest: Vec<&str> = lines.collect();
+        if !rest.is_empty() {
+            // An indented block: the text as it was, whatever it holds.
+            for l in rest {
+                let _ = writeln!(md, "    {l}");
+            }
+            md.push('\n');
+        }
+    } else if s.criteria.is_empty() {
         let _ = writeln!(md, "Result: **no pass criteria** set by the scenario.\n");
     } else {
         let verdict = if s.pass { "PASS" } else { "FAIL" };

@@ -24,6 +24,11 @@ pub struct RunMeta {
     pub target_kmh: Option<f64>,
     /// The scenario's `[pass]` table, already validated by [`super::load_criteria`].
     pub criteria: Criteria,
+    /// Why the run went wrong, as the caller saw it (a process died or
+    /// stalled, the run was interrupted): such a run never passes.
+    pub failure: Option<String>,
+    /// The run was stopped by SIGINT or SIGTERM before the scenario's end.
+    pub interrupted: bool,
 }
 
 impl RunMeta {
@@ -37,6 +42,8 @@ impl RunMeta {
             wall_time_s: 0.0,
             target_kmh: None,
             criteria: Criteria::default(),
+            failure: None,
+            interrupted: false,
         }
     }
 }

@@ -114,7 +114,13 @@ pub struct Summary {
     pub tick_jitter_us: PerSide<Option<Percentiles>>,
     /// Every node that reported: frames logged == frames sent.
     pub log_complete: bool,
-    /// Every criterion passed.
+    /// The run was stopped by SIGINT or SIGTERM before the scenario's end.
+    pub interrupted: bool,
+    /// Why the run cannot pass whatever its criteria say: it was interrupted,
+    /// lost a process or stalled (as the launcher saw it), or the scenario did
+    /// not finish (no `TickEnd` in the log). Null for a run that completed.
+    pub failure: Option<String>,
+    /// The run completed (no `failure`) and every criterion passed.
     pub pass: bool,
     /// The criteria with their values and verdicts.
     pub criteria: Vec<Verdict>,
@@ -171,7 +177,8 @@ fn cruise_throttle(rows: &[TraceRow], t_target: f64) -> Option<f64> {
     (n > 0).then(|| sum / n as f64)
 }
 
-/// Computes the summary (criteria verdicts empty, `pass` true: see [`super::analyze`]).
+/// Computes the summary (criteria verdicts empty, `failure` null, `pass` true:
+/// see [`super::analyze`]).
 pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summary {
     let rows = &trace.rows;
     let mut v_max: Option<f64> = None;
@@ -247,6 +254,8 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
             vcu: by.vcu.and_then(|r| r.tick_lateness_us),
         },
         log_complete,
+        interrupted: meta.interrupted,
+        failure: None,
         pass: true,
         criteria: Vec::new(),
     }

@@ -355,3 +355,76 @@ fn large_run_figures() -> Result<(), Box<dyn std::error::Error>> {
     eprintln!("write (all files): {:.2} s", t.elapsed().as_secs_f64());
     Ok(())
 }
+
+#[test]
+fn a_run_that_did_not_complete_never_passes_and_says_why() -> Result<(), Box<dyn std::error::Error>> {
+    let summary_json = |a: &report::Analysis| -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+        Ok(serde_json::from_str(&a.summary_json()?)?)
+    };
+    let md = |a: &report::Analysis| report::markdown::render(&a.summary, &[], &a.notes);
+    let mut m = meta(Some(120.0));
+    m.criteria = criteria("t_0_50_s = { max = 1.4 }")?;
+    let (frames, _, _) = clean_run(ramp(), 1000, true);
+
+    // The run as it should be: it completed and met its criterion.
+    let a = analyze(frames.clone(), &m, &[]);
+    assert!(a.summary.pass && a.summary.failure.is_none() && !a.summary.interrupted);
+    let json = summary_json(&a)?;
+    assert_eq!((json["pass"].clone(), json["failure"].clone()), (true.into(), serde_json::Value::Null));
+    assert_eq!(json["interrupted"], false);
+    assert!(md(&a).contains("Result: **PASS**"), "{}", md(&a));
+
+    // The same frames, but the launcher lost a process: never a pass.
+    m.failure = Some(
+        "evsil-ecu was killed by signal 9 (SIGKILL); its last words (vcu.log):\nline one\nline two".into(),
+    );
+    let a = analyze(frames.clone(), &m, &[]);
+    assert!(!a.summary.pass);
+    let json = summary_json(&a)?;
+    assert_eq!(json["pass"], false);
+    assert_eq!(json["interrupted"], false);
+    assert!(json["failure"].as_str().is_some_and(|f| f.starts_with("evsil-ecu was killed by signal 9")));
+    let text = md(&a);
+    assert!(
+        text.contains(
+            "Result: **FAIL**, the run did not complete (1 of 1 criteria met by what was recorded)"
+        ),
+        "{text}"
+    );
+    assert!(text.contains("Why: evsil-ecu was killed by signal 9 (SIGKILL)"), "{text}");
+    assert!(text.contains("\n    line two\n"), "{text}");
+    assert!(!text.contains("PASS"), "{text}");
+    // The verdict comes before everything else.
+    let result_at = text.find("Result:").unwrap_or(usize::MAX);
+    assert!(result_at < text.find("## Summary").unwrap_or(0), "{text}");
+
+    // Interrupted.
+    m.failure = Some("interrupted by SIGINT at tick 500 (5.00 s of 10 s)".into());
+    m.interrupted = true;
+    let a = analyze(frames.clone(), &m, &[]);
+    let json = summary_json(&a)?;
+    assert_eq!((json["pass"].clone(), json["interrupted"].clone()), (false.into(), true.into()));
+    let text = md(&a);
+    assert!(text.contains("Result: **INTERRUPTED**, the run did not complete"), "{text}");
+    assert!(text.contains("Why: interrupted by SIGINT at tick 500"), "{text}");
+    assert!(!text.contains("PASS"), "{text}");
+
+    // Nothing wrong as far as the caller knows, but the log ends before the
+    // scenario's last tick: not a pass either, and the files say so.
+    let mut m = meta(Some(120.0));
+    m.criteria = criteria("t_0_50_s = { max = 1.4 }")?;
+    let cut: Vec<_> = frames.iter().copied().take(frames.len() / 2).collect();
+    let a = analyze(cut, &m, &[]);
+    assert!(!a.summary.scenario_completed && !a.summary.pass);
+    let why = a.summary.failure.clone().unwrap_or_default();
+    assert!(why.contains("did not complete") && why.contains("TickEnd"), "{why}");
+    assert!(md(&a).contains("Result: **FAIL**"), "{}", md(&a));
+    // Without criteria as well.
+    let a = analyze(frames.iter().copied().take(frames.len() / 2), &meta(None), &[]);
+    assert!(!a.summary.pass && a.summary.failure.is_some());
+    // And a log without a single tick.
+    let a = analyze(std::iter::empty(), &meta(None), &[]);
+    assert!(!a.summary.pass);
+    assert!(a.summary.failure.as_deref().is_some_and(|f| f.contains("no plant tick")));
+    Ok(())
+}

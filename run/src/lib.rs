@@ -53,7 +53,8 @@ pub struct RunRequest<'a> {
 pub struct RunResult {
     /// The analysis (already written to the run directory).
     pub analysis: report::Analysis,
-    /// Why the run failed, if a process died or stalled.
+    /// Why the run failed, if a process died or stalled or the run was
+    /// interrupted (also in the summary, which then does not pass).
     pub failure: Option<String>,
     /// Files written.
     pub written: Vec<PathBuf>,
@@ -95,6 +96,8 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         wall_time_s: outcome.wall_time_s,
         target_kmh: resolved.target_kmh,
         criteria: resolved.criteria.clone(),
+        failure: outcome.failure.clone(),
+        interrupted: false,
     };
     let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
         .map_err(|e| anyhow::anyhow!("cannot analyse the run: {e}"))?;

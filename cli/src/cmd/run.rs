@@ -71,8 +71,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     let result = execute(&req)?;
     print_summary(&result.analysis, &out, &result.written);
-    if let Some(why) = &result.failure {
-        eprintln!("evsil run {name}: FAILED: {why}");
+    // The launcher's account first (a process died, the run was interrupted), else
+    // the analysis's (the scenario did not finish).
+    if let Some(why) = result.failure.as_ref().or(result.analysis.summary.failure.as_ref()) {
+        let what = if result.analysis.summary.interrupted { "INTERRUPTED" } else { "FAILED" };
+        eprintln!("evsil run {name}: {what}: {why}");
         eprintln!("  partial results in {}", out.display());
         return Ok(ExitCode::from(1));
     }
