@@ -48,5 +48,5 @@ pub(crate) fn run(r: &Resolved, out: &Path, interactive: bool) -> Result<Outcome
         let _ = rep.write(&out.join(name));
     }
     let reports = vec![rep.master, rep.follower];
-    Ok(Outcome { bus: "mem".into(), wall_time_s: wall, reports, failure: None })
+    Ok(Outcome { bus: "mem".into(), wall_time_s: wall, reports, failure: None, interrupted: false })
 }

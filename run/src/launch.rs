@@ -225,6 +225,14 @@ impl Proc {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+        self.kill();
+    }
+
+    /// Kills it (SIGKILL) and reaps it.
+    fn kill(&mut self) {
+        if self.exited() {
+            return;
+        }
         let _ = self.child.kill();
         if let Ok(st) = self.child.wait() {
             self.status = Some(st);
@@ -244,6 +252,26 @@ impl Proc {
         let text = std::fs::read_to_string(&self.log).unwrap_or_default();
         let lines: Vec<&str> = text.lines().collect();
         lines[lines.len().saturating_sub(n)..].join("\n")
+    }
+}
+
+/// Stops them all together: SIGTERM to each one still running, then SIGKILL
+/// to whichever has not exited after `grace`.
+pub fn stop_all(procs: &mut [&mut Proc], grace: Duration) {
+    for p in procs.iter_mut() {
+        if !p.exited() {
+            p.signal(libc::SIGTERM);
+        }
+    }
+    let t = Instant::now();
+    while t.elapsed() < grace && !procs.iter_mut().all(|p| p.exited()) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for p in procs.iter_mut() {
+        if !p.exited() {
+            tracing::warn!(pid = p.pid(), "evsil-{} did not stop within {grace:?}: killing it", p.exe_name());
+            p.kill();
+        }
     }
 }
 

@@ -31,6 +31,8 @@ pub(crate) struct Outcome {
     pub(crate) wall_time_s: f64,
     pub(crate) reports: Vec<NodeReport>,
     pub(crate) failure: Option<String>,
+    /// Stopped by SIGINT or SIGTERM before the scenario's end.
+    pub(crate) interrupted: bool,
 }
 
 /// Clocking and transport of one run.
@@ -97,7 +99,7 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         target_kmh: resolved.target_kmh,
         criteria: resolved.criteria.clone(),
         failure: outcome.failure.clone(),
-        interrupted: false,
+        interrupted: outcome.interrupted,
     };
     let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
         .map_err(|e| anyhow::anyhow!("cannot analyse the run: {e}"))?;

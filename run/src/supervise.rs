@@ -1,12 +1,13 @@
 //! The two node processes on a real bus, with the recorder: started,
 //! watched (progress, deaths, stalls, signals) and stopped.
 
-use crate::launch::{sibling, Proc};
+use crate::launch::{sibling, stop_all, Proc};
 use crate::record::{Recorder, RecorderConfig, WINDOW};
 use crate::{progress_bar, Outcome, RunRequest};
 use anyhow::{bail, Result};
 use evsil_bus::BusUrl;
 use evsil_node::clock::monotonic_ns;
+use evsil_node::signals;
 use evsil_report::{Mode, NodeReport};
 use std::path::Path;
 use std::sync::atomic::Ordering;
@@ -20,6 +21,9 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome>
     if matches!(url, BusUrl::Mem { .. }) {
         bail!("--bus {}: an in-process bus cannot reach other processes; use --bus mem", req.bus);
     }
+    // SIGINT and SIGTERM from here on stop the run: the nodes are stopped and
+    // what was recorded is written, marked interrupted.
+    signals::install();
     let plant_exe = sibling("evsil-plant")?;
     let ecu_exe = sibling("evsil-ecu")?;
     let lockstep = mode == Mode::Lockstep;
@@ -72,15 +76,26 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome>
     let bar = progress_bar(interactive, r.duration_s);
     let progress = recorder.progress.clone();
     let mut failure: Option<String> = None;
+    let mut interrupted = false;
     let mut last_ticks = 0u64;
     let mut last_change = Instant::now();
     // Real time cannot be faster than the scenario; lockstep may stall only briefly.
     let stall_limit = Duration::from_secs(30);
-    let interrupted = install_sigint();
     let mut vcu_told = false;
     loop {
         std::thread::sleep(Duration::from_millis(50));
         let ticks = progress.ticks.load(Ordering::Relaxed);
+        // First: a Ctrl-C reaches the nodes too, and they may exit before we look.
+        if let Some(sig) = signals::requested() {
+            interrupted = true;
+            failure = Some(format!(
+                "interrupted by {} at tick {ticks} ({:.2} s of {} s): stopped before the scenario's end",
+                signals::name(sig),
+                ticks as f64 * evsil_dbc::TICK.as_secs_f64(),
+                r.duration_s
+            ));
+            break;
+        }
         if let Some(b) = &bar {
             b.set_position(ticks / 100);
             b.set_message(format!(
@@ -94,10 +109,6 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome>
         }
         let (pe, ee) = (plant.exited(), ecu.exited());
         if pe && ee {
-            break;
-        }
-        if interrupted.load(Ordering::Relaxed) {
-            failure = Some("interrupted (SIGINT)".into());
             break;
         }
         for p in [&mut plant, &mut ecu] {
@@ -139,9 +150,7 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome>
         b.finish_and_clear();
     }
     // Stop whatever still runs, politely first.
-    for p in [&mut plant, &mut ecu] {
-        p.stop(Duration::from_secs(2));
-    }
+    stop_all(&mut [&mut plant, &mut ecu], Duration::from_secs(2));
     if failure.is_none() {
         for p in [&mut plant, &mut ecu] {
             if let Some(st) = p.poll() {
@@ -168,23 +177,5 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path) -> Result<Outcome>
             Err(e) => tracing::warn!("no report from {}: {e}", p.name),
         }
     }
-    Ok(Outcome { bus, wall_time_s, reports, failure })
-}
-
-/// SIGINT sets a flag (the launcher stops the nodes and still writes results).
-fn install_sigint() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
-    use std::sync::atomic::AtomicBool;
-    use std::sync::{Arc, OnceLock};
-    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
-    let flag = FLAG.get_or_init(|| Arc::new(AtomicBool::new(false))).clone();
-    extern "C" fn on_sigint(_: libc::c_int) {
-        if let Some(f) = FLAG.get() {
-            f.store(true, Ordering::Relaxed);
-        }
-    }
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t);
-    }
-    flag
+    Ok(Outcome { bus, wall_time_s, reports, failure, interrupted })
 }

@@ -1,0 +1,284 @@
+//! `evsil run` and signals, as a user (or a CI job's timeout) sends them,
+//! over evsil's own UDP bus (loopback only, a group and port per test):
+//!
+//! * SIGTERM, and Ctrl-C (SIGINT to the whole process group), stop both nodes,
+//!   write the run directory marked interrupted and exit 1, in lockstep and in
+//!   real time;
+//! * a node killed with SIGKILL fails the run, and the files say so.
+//!
+//! Needs `evsil-plant` and `evsil-ecu` next to `evsil` (`cargo build --release`).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+fn evsil() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_evsil"))
+}
+
+/// `evsil-plant` or `evsil-ecu` beside `evsil`.
+fn node_exe(name: &str) -> Result<PathBuf, String> {
+    let p = evsil().with_file_name(name);
+    if p.is_file() {
+        Ok(p)
+    } else {
+        Err(format!("{} not found: build the workspace first (cargo build --release)", p.display()))
+    }
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A UDP bus of this test's own.
+fn bus(n: u32) -> String {
+    let pid = std::process::id();
+    format!("udp:239.74.165.{}:{}", 1 + (pid + n) % 250, 40_000 + (pid * 13 + n * 101) % 20_000)
+}
+
+fn scratch(name: &str) -> Result<PathBuf, std::io::Error> {
+    let d = std::env::temp_dir().join(format!("evsil-signals-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
+/// One line of /proc/PID/stat: (command name, state, parent pid).
+fn stat(pid: u32) -> Option<(String, char, u32)> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let open = text.find('(')?;
+    let close = text.rfind(')')?;
+    let comm = text.get(open + 1..close)?.to_string();
+    let mut rest = text.get(close + 1..)?.split_whitespace();
+    let state = rest.next()?.chars().next()?;
+    let ppid = rest.next()?.parse().ok()?;
+    Some((comm, state, ppid))
+}
+
+/// Alive: exists and is not a zombie.
+fn alive(pid: u32) -> bool {
+    stat(pid).is_some_and(|(_, state, _)| state != 'Z' && state != 'X')
+}
+
+fn all_pids() -> Vec<u32> {
+    std::fs::read_dir("/proc")
+        .map(|d| d.filter_map(Result::ok).filter_map(|e| e.file_name().to_str()?.parse().ok()).collect())
+        .unwrap_or_default()
+}
+
+/// The live evsil-plant / evsil-ecu processes whose command line names `dir`
+/// (their scenario and report are in the run directory).
+fn nodes_of_run(dir: &Path) -> Vec<u32> {
+    let needle = dir.to_string_lossy().into_owned();
+    all_pids()
+        .into_iter()
+        .filter(|pid| {
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            (cmd.contains("evsil-plant") || cmd.contains("evsil-ecu")) && cmd.contains(&needle) && alive(*pid)
+        })
+        .collect()
+}
+
+/// The node processes `launcher` started.
+fn children(launcher: u32) -> Vec<(u32, String)> {
+    all_pids()
+        .into_iter()
+        .filter_map(|pid| {
+            let (comm, state, ppid) = stat(pid)?;
+            (ppid == launcher && state != 'Z' && comm.starts_with("evsil-")).then_some((pid, comm))
+        })
+        .collect()
+}
+
+fn send(pid: i32, sig: i32) {
+    // SAFETY: kill(2) to a process (or, negative, a process group) this test started.
+    unsafe {
+        libc::kill(pid, sig);
+    }
+}
+
+/// A running `evsil run`, in a process group of its own (as a shell job).
+struct Run {
+    child: Child,
+    out: PathBuf,
+    stderr: PathBuf,
+}
+
+impl Run {
+    fn start(name: &str, scenario: &str, realtime: bool, n: u32) -> Result<Self, Box<dyn std::error::Error>> {
+        node_exe("evsil-plant")?;
+        node_exe("evsil-ecu")?;
+        let dir = scratch(name)?;
+        let out = dir.join("run");
+        let stderr = dir.join("stderr.txt");
+        let mut cmd = Command::new(evsil());
+        cmd.args(["run", scenario, "--quiet", "--bus", &bus(n), "--out"]).arg(&out);
+        if realtime {
+            cmd.arg("--realtime");
+        }
+        let child = std::os::unix::process::CommandExt::process_group(&mut cmd, 0)
+            .current_dir(repo())
+            .env_remove("EVSIL_BUS")
+            .env_remove("EVSIL_LAUNCHER_PID")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&stderr)?)
+            .spawn()?;
+        Ok(Self { child, out, stderr })
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Waits until both nodes run and the bus log has grown for `settle`.
+    fn wait_running(&mut self, settle: Duration) -> Result<Vec<u32>, Box<dyn std::error::Error>> {
+        let t = Instant::now();
+        loop {
+            let kids = children(self.pid());
+            let logged = std::fs::metadata(self.out.join("bus.log")).map(|m| m.len()).unwrap_or(0);
+            if kids.len() == 2 && logged > 10_000 {
+                std::thread::sleep(settle);
+                let kids = children(self.pid());
+                if kids.len() == 2 {
+                    return Ok(kids.into_iter().map(|(p, _)| p).collect());
+                }
+            }
+            if let Some(st) = self.child.try_wait()? {
+                return Err(format!("evsil run ended early ({st}): {}", self.stderr_text()).into());
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                return Err(format!("the run did not get going: {:?}, {}", kids, self.stderr_text()).into());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn wait_exit(&mut self, limit: Duration) -> Result<ExitStatus, Box<dyn std::error::Error>> {
+        let t = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait()? {
+                return Ok(st);
+            }
+            if t.elapsed() > limit {
+                return Err(format!("evsil run still running after {limit:?}: {}", self.stderr_text()).into());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn stderr_text(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    fn summary(&self) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+        Ok(serde_json::from_str(&std::fs::read_to_string(self.out.join("summary.json"))?)?)
+    }
+
+    fn report_md(&self) -> Result<String, std::io::Error> {
+        std::fs::read_to_string(self.out.join("report.md"))
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            send(-(self.child.id() as i32), libc::SIGKILL);
+            let _ = self.child.wait();
+        }
+        for pid in nodes_of_run(&self.out) {
+            send(pid as i32, libc::SIGKILL);
+        }
+        if let Some(dir) = self.out.parent() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+/// Waits up to `limit` for every pid to be gone; the ones left.
+fn left_after(pids: &[u32], limit: Duration) -> Vec<u32> {
+    let t = Instant::now();
+    loop {
+        let left: Vec<u32> = pids.iter().copied().filter(|p| alive(*p)).collect();
+        if left.is_empty() || t.elapsed() > limit {
+            return left;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Interrupts a run with `sig` (to the launcher alone, or to its whole process
+/// group as Ctrl-C does) and checks what it leaves.
+fn interrupt(name: &str, scenario: &str, realtime: bool, sig: i32, group: bool, n: u32) -> TestResult {
+    let mut run = Run::start(name, scenario, realtime, n)?;
+    let nodes = run.wait_running(Duration::from_millis(1500))?;
+    send(if group { -(run.pid() as i32) } else { run.pid() as i32 }, sig);
+    let st = run.wait_exit(Duration::from_secs(20))?;
+    let err = run.stderr_text();
+    assert_eq!(st.code(), Some(1), "{err}");
+    assert!(left_after(&nodes, Duration::from_secs(1)).is_empty(), "nodes left after the launcher exited");
+    assert!(nodes_of_run(&run.out).is_empty());
+    let signame = if sig == libc::SIGTERM { "SIGTERM" } else { "SIGINT" };
+    assert!(err.contains(&format!("INTERRUPTED: interrupted by {signame}")), "{err}");
+    for f in ["bus.log", "trace.csv", "summary.json", "report.md", "plant.json", "vcu.json"] {
+        assert!(run.out.join(f).is_file(), "{f} missing: {err}");
+    }
+    let s = run.summary()?;
+    assert_eq!(s["interrupted"], true, "{s}");
+    assert_eq!(s["pass"], false, "{s}");
+    assert_eq!(s["scenario_completed"], false, "{s}");
+    let why = s["failure"].as_str().unwrap_or_default();
+    assert!(why.starts_with(&format!("interrupted by {signame}")), "{s}");
+    assert!(s["sim_time_s"].as_f64().unwrap_or(0.0) > 0.5, "{s}");
+    let md = run.report_md()?;
+    assert!(md.contains("Result: **INTERRUPTED**"), "{md}");
+    assert!(md.contains(&format!("Why: interrupted by {signame}")), "{md}");
+    assert!(!md.contains("PASS"), "{md}");
+    Ok(())
+}
+
+#[test]
+fn sigterm_stops_a_lockstep_run_and_writes_it_as_interrupted() -> TestResult {
+    interrupt("term-lockstep", "nedc", false, libc::SIGTERM, false, 1)
+}
+
+#[test]
+fn ctrl_c_stops_a_lockstep_run_and_writes_it_as_interrupted() -> TestResult {
+    interrupt("int-lockstep", "nedc", false, libc::SIGINT, true, 2)
+}
+
+#[test]
+fn sigterm_stops_a_realtime_run_and_writes_it_as_interrupted() -> TestResult {
+    interrupt("term-realtime", "hill-30", true, libc::SIGTERM, false, 3)
+}
+
+#[test]
+fn sigint_stops_a_realtime_run_and_writes_it_as_interrupted() -> TestResult {
+    interrupt("int-realtime", "hill-30", true, libc::SIGINT, false, 4)
+}
+
+#[test]
+fn a_killed_node_fails_the_run_and_the_files_say_why() -> TestResult {
+    let mut run = Run::start("kill-ecu", "nedc", false, 7)?;
+    let nodes = run.wait_running(Duration::from_millis(1000))?;
+    let ecu = children(run.pid()).into_iter().find(|(_, c)| c == "evsil-ecu").map(|(p, _)| p);
+    let Some(ecu) = ecu else { return Err(format!("no evsil-ecu among {nodes:?}").into()) };
+    send(ecu as i32, libc::SIGKILL);
+    let st = run.wait_exit(Duration::from_secs(30))?;
+    let err = run.stderr_text();
+    assert_eq!(st.code(), Some(1), "{err}");
+    assert!(err.contains("evsil-ecu was killed by signal 9 (SIGKILL)"), "{err}");
+    assert!(left_after(&nodes, Duration::from_secs(1)).is_empty());
+    let s = run.summary()?;
+    assert_eq!(s["pass"], false, "{s}");
+    assert_eq!(s["interrupted"], false, "{s}");
+    assert!(s["failure"].as_str().unwrap_or_default().starts_with("evsil-ecu was killed by signal 9"), "{s}");
+    let md = run.report_md()?;
+    assert!(md.contains("Result: **FAIL**, the run did not complete"), "{md}");
+    assert!(md.contains("Why: evsil-ecu was killed by signal 9 (SIGKILL)"), "{md}");
+    assert!(!md.contains("PASS"), "{md}");
+    Ok(())
+}
