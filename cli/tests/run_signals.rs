@@ -4,6 +4,9 @@
 //! * SIGTERM, and Ctrl-C (SIGINT to the whole process group), stop both nodes,
 //!   write the run directory marked interrupted and exit 1, in lockstep and in
 //!   real time;
+//! * SIGKILL of the launcher takes its nodes with it within a few seconds
+//!   (PR_SET_PDEATHSIG), in both modes; a node started by hand is not tied to
+//!   its parent, and one whose launcher is already gone stops at once;
 //! * a node killed with SIGKILL fails the run, and the files say so.
 //!
 //! Needs `evsil-plant` and `evsil-ecu` next to `evsil` (`cargo build --release`).
@@ -260,6 +263,28 @@ fn sigint_stops_a_realtime_run_and_writes_it_as_interrupted() -> TestResult {
     interrupt("int-realtime", "hill-30", true, libc::SIGINT, false, 4)
 }
 
+/// SIGKILL of the launcher: its nodes must not outlive it by more than a few seconds.
+fn launcher_killed(name: &str, scenario: &str, realtime: bool, n: u32) -> TestResult {
+    let mut run = Run::start(name, scenario, realtime, n)?;
+    let nodes = run.wait_running(Duration::from_millis(500))?;
+    send(run.pid() as i32, libc::SIGKILL);
+    let _ = run.wait_exit(Duration::from_secs(5))?;
+    let left = left_after(&nodes, Duration::from_secs(3));
+    assert!(left.is_empty(), "nodes {left:?} of {nodes:?} still running 3 s after the launcher was killed");
+    assert!(nodes_of_run(&run.out).is_empty(), "{:?}", nodes_of_run(&run.out));
+    Ok(())
+}
+
+#[test]
+fn nodes_die_with_a_killed_launcher_in_lockstep() -> TestResult {
+    launcher_killed("kill-launcher-lockstep", "nedc", false, 5)
+}
+
+#[test]
+fn nodes_die_with_a_killed_launcher_in_real_time() -> TestResult {
+    launcher_killed("kill-launcher-realtime", "hill-30", true, 6)
+}
+
 #[test]
 fn a_killed_node_fails_the_run_and_the_files_say_why() -> TestResult {
     let mut run = Run::start("kill-ecu", "nedc", false, 7)?;
@@ -280,5 +305,61 @@ fn a_killed_node_fails_the_run_and_the_files_say_why() -> TestResult {
     assert!(md.contains("Result: **FAIL**, the run did not complete"), "{md}");
     assert!(md.contains("Why: evsil-ecu was killed by signal 9 (SIGKILL)"), "{md}");
     assert!(!md.contains("PASS"), "{md}");
+    Ok(())
+}
+
+/// `evsil-plant` in lockstep on a bus of its own, waiting for a peer that never comes.
+fn lone_plant(n: u32) -> Result<Command, String> {
+    let mut cmd = Command::new(node_exe("evsil-plant")?);
+    cmd.args(["--mode", "lockstep", "--bus", &bus(n), "--peer-timeout", "60"])
+        .env_remove("EVSIL_LAUNCHER_PID")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null());
+    Ok(cmd)
+}
+
+#[test]
+fn a_node_whose_launcher_is_already_gone_stops_at_once() -> TestResult {
+    // The launcher's pid is not this node's parent: it died before the node
+    // could tie itself to it.
+    let t = Instant::now();
+    let out = lone_plant(8)?.env("EVSIL_LAUNCHER_PID", "999999999").stderr(Stdio::piped()).output()?;
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("the launcher (pid 999999999) is gone"), "{err}");
+    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+    Ok(())
+}
+
+#[test]
+fn a_node_started_by_hand_is_not_tied_to_its_parent() -> TestResult {
+    // A shell starts the plant in the background and exits at once, as
+    // `evsil-plant ... &` in a script does: the plant carries on.
+    let plant = node_exe("evsil-plant")?;
+    let script = format!(
+        "'{}' --mode lockstep --bus {} --peer-timeout 60 >/dev/null 2>&1 </dev/null & echo $!",
+        plant.display(),
+        bus(9)
+    );
+    let out = Command::new("sh").args(["-c", &script]).env_remove("EVSIL_LAUNCHER_PID").output()?;
+    let pid: u32 = String::from_utf8_lossy(&out.stdout).trim().parse()?;
+    std::thread::sleep(Duration::from_millis(1500));
+    let was_alive = alive(pid);
+    send(pid as i32, libc::SIGKILL);
+    assert!(was_alive, "the plant started by hand stopped when its parent shell exited");
+    // And the same through a parent that names itself as launcher: it goes with it.
+    let script = format!(
+        "EVSIL_LAUNCHER_PID=$$ '{}' --mode lockstep --bus {} --peer-timeout 60 >/dev/null 2>&1 </dev/null & \
+         echo $!; sleep 0.5",
+        plant.display(),
+        bus(10)
+    );
+    let out = Command::new("sh").args(["-c", &script]).output()?;
+    let pid: u32 = String::from_utf8_lossy(&out.stdout).trim().parse()?;
+    let left = left_after(&[pid], Duration::from_secs(3));
+    for p in &left {
+        send(*p as i32, libc::SIGKILL);
+    }
+    assert!(left.is_empty(), "a node outlived the parent that named itself its launcher");
     Ok(())
 }

@@ -62,6 +62,15 @@ pub enum ShellError {
     /// The bus could not be opened.
     #[error("{0}")]
     Bus(#[from] evsil_bus::BusError),
+    /// The `evsil run` that started this node is gone (it died before the
+    /// node could tie itself to it).
+    #[error("the launcher (pid {launcher}) is gone (parent now pid {parent}): stopping")]
+    LauncherGone {
+        /// The pid the launcher gave.
+        launcher: u32,
+        /// The parent now.
+        parent: u32,
+    },
     /// The async runtime or signal handling could not be set up.
     #[error("cannot set up the runtime: {0}")]
     Runtime(String),

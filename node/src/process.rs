@@ -42,6 +42,7 @@ pub fn run_process<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Resul
 }
 
 fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<NodeReport, ShellError> {
+    die_with_launcher()?;
     let url: BusUrl = args.bus.parse().map_err(ShellError::Bus)?;
     let rt = crate::runtime()?;
     // A node's own frames looped back by UDP multicast are dropped in the
@@ -91,6 +92,44 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
             realtime::run(node, &tx, rx, &cfg, rt)
         }
     }
+}
+
+/// The environment variable in which `evsil run` gives the nodes it starts
+/// its own pid.
+pub const LAUNCHER_PID_ENV: &str = "EVSIL_LAUNCHER_PID";
+
+/// A node started by `evsil run` (which sets [`LAUNCHER_PID_ENV`]) dies with
+/// it, even when the launcher is SIGKILLed: the kernel sends this process
+/// SIGTERM when its parent goes (`PR_SET_PDEATHSIG`), and the node stops as on
+/// any SIGTERM, within a tick in real time and at once in lockstep. If the
+/// launcher died before the request was made (the parent is no longer the pid
+/// it gave), the node gives up at once. A node started by hand, without the
+/// variable, is left alone.
+///
+/// The kernel ties the death signal to the thread that forked the child: the
+/// launcher must start nodes from a thread that outlives them (it does: the
+/// one that supervises and stops them).
+pub fn die_with_launcher() -> Result<(), ShellError> {
+    let Some(raw) = std::env::var_os(LAUNCHER_PID_ENV) else { return Ok(()) };
+    let Some(launcher) = raw.to_str().and_then(|s| s.trim().parse::<u32>().ok()).filter(|p| *p > 1) else {
+        tracing::warn!("{LAUNCHER_PID_ENV}={raw:?} is not a process id: not tied to a launcher");
+        return Ok(());
+    };
+    // SAFETY: prctl(PR_SET_PDEATHSIG, sig) only sets this process's parent-death
+    // signal; the trailing arguments are unused and passed as 0.
+    let rc = unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0) };
+    if rc != 0 {
+        tracing::warn!(
+            "cannot ask to die with the launcher (PR_SET_PDEATHSIG): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    // Checked after the request: a launcher that dies from here on sends the signal.
+    let parent = std::os::unix::process::parent_id();
+    if parent != launcher {
+        return Err(ShellError::LauncherGone { launcher, parent });
+    }
+    Ok(())
 }
 
 /// `--wait-start`: says `ready` on stdout once the bus is open, then reads the

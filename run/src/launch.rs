@@ -5,6 +5,7 @@
 //! run says which one died and why, with the tail of its log.
 
 use anyhow::{bail, Context, Result};
+use evsil_node::process::LAUNCHER_PID_ENV;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -81,7 +82,9 @@ impl Proc {
         let f = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
         let f2 = f.try_clone().with_context(|| format!("cannot reopen {}", log.display()))?;
         let mut cmd = Command::new(exe);
-        cmd.args(args).stderr(Stdio::from(f));
+        // The node dies with this process, even a SIGKILLed one (see
+        // evsil_node::process::die_with_launcher).
+        cmd.args(args).stderr(Stdio::from(f)).env(LAUNCHER_PID_ENV, std::process::id().to_string());
         if handshake {
             cmd.stdin(Stdio::piped()).stdout(Stdio::piped());
         } else {
