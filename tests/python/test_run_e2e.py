@@ -126,3 +126,8 @@ def test_killing_a_node_fails_the_run_with_a_partial_result(evsil_bin, netns, tm
     assert 1.5 < s["sim_time_s"] < 20
     assert s["frames_sent"]["vcu"] is None, "a killed process writes no report"
     assert s["scenario_completed"] is False
+    # A run that lost a process never passes, and the files say why.
+    assert s["pass"] is False and s["interrupted"] is False, s
+    assert s["failure"].startswith("evsil-ecu was killed by signal 9"), s["failure"]
+    md = (out / "report.md").read_text()
+    assert "Result: **FAIL**, the run did not complete" in md and "PASS" not in md, md
