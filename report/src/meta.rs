@@ -28,6 +28,11 @@ pub struct RunMeta {
     /// The run's protocol session, when known: `SIL_Tick`s of another
     /// session in the log are not the run's and are left out of the trace.
     pub session: Option<Session>,
+    /// Why the run went wrong, as the caller saw it (a process died or
+    /// stalled, the run was interrupted): such a run never passes.
+    pub failure: Option<String>,
+    /// The run was stopped by SIGINT or SIGTERM before the scenario's end.
+    pub interrupted: bool,
 }
 
 impl RunMeta {
@@ -42,6 +47,8 @@ impl RunMeta {
             target_kmh: None,
             criteria: Criteria::default(),
             session: None,
+            failure: None,
+            interrupted: false,
         }
     }
 }

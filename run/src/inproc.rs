@@ -49,5 +49,5 @@ pub(crate) fn run(r: &Resolved, out: &Path, session: Session, interactive: bool)
         let _ = rep.write(&out.join(name));
     }
     let reports = vec![rep.master, rep.follower];
-    Ok(Outcome { bus: "mem".into(), wall_time_s: wall, reports, failure: None })
+    Ok(Outcome { bus: "mem".into(), wall_time_s: wall, reports, failure: None, interrupted: false })
 }

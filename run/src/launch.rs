@@ -5,6 +5,7 @@
 //! run says which one died and why, with the tail of its log.
 
 use anyhow::{bail, Context, Result};
+use evsil_node::process::LAUNCHER_PID_ENV;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -81,7 +82,9 @@ impl Proc {
         let f = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
         let f2 = f.try_clone().with_context(|| format!("cannot reopen {}", log.display()))?;
         let mut cmd = Command::new(exe);
-        cmd.args(args).stderr(Stdio::from(f));
+        // The node dies with this process, even a SIGKILLed one (see
+        // evsil_node::process::die_with_launcher).
+        cmd.args(args).stderr(Stdio::from(f)).env(LAUNCHER_PID_ENV, std::process::id().to_string());
         if handshake {
             cmd.stdin(Stdio::piped()).stdout(Stdio::piped());
         } else {
@@ -225,6 +228,14 @@ impl Proc {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+        self.kill();
+    }
+
+    /// Kills it (SIGKILL) and reaps it.
+    fn kill(&mut self) {
+        if self.exited() {
+            return;
+        }
         let _ = self.child.kill();
         if let Ok(st) = self.child.wait() {
             self.status = Some(st);
@@ -244,6 +255,26 @@ impl Proc {
         let text = std::fs::read_to_string(&self.log).unwrap_or_default();
         let lines: Vec<&str> = text.lines().collect();
         lines[lines.len().saturating_sub(n)..].join("\n")
+    }
+}
+
+/// Stops them all together: SIGTERM to each one still running, then SIGKILL
+/// to whichever has not exited after `grace`.
+pub fn stop_all(procs: &mut [&mut Proc], grace: Duration) {
+    for p in procs.iter_mut() {
+        if !p.exited() {
+            p.signal(libc::SIGTERM);
+        }
+    }
+    let t = Instant::now();
+    while t.elapsed() < grace && !procs.iter_mut().all(|p| p.exited()) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for p in procs.iter_mut() {
+        if !p.exited() {
+            tracing::warn!(pid = p.pid(), "evsil-{} did not stop within {grace:?}: killing it", p.exe_name());
+            p.kill();
+        }
     }
 }
 

@@ -34,6 +34,8 @@ pub(crate) struct Outcome {
     pub(crate) wall_time_s: f64,
     pub(crate) reports: Vec<NodeReport>,
     pub(crate) failure: Option<String>,
+    /// Stopped by SIGINT or SIGTERM before the scenario's end.
+    pub(crate) interrupted: bool,
 }
 
 /// Clocking and transport of one run.
@@ -56,7 +58,8 @@ pub struct RunRequest<'a> {
 pub struct RunResult {
     /// The analysis (already written to the run directory).
     pub analysis: report::Analysis,
-    /// Why the run failed, if a process died or stalled.
+    /// Why the run failed, if a process died or stalled or the run was
+    /// interrupted (also in the summary, which then does not pass).
     pub failure: Option<String>,
     /// Files written.
     pub written: Vec<PathBuf>,
@@ -109,6 +112,8 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         target_kmh: resolved.target_kmh,
         criteria: resolved.criteria.clone(),
         session: Some(session),
+        failure: outcome.failure.clone(),
+        interrupted: outcome.interrupted,
     };
     let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
         .map_err(|e| anyhow::anyhow!("cannot analyse the run: {e}"))?;
