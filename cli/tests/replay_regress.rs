@@ -225,7 +225,7 @@ fn a_corrupted_crc_shows_in_the_vcus_fault_flag() -> TestResult {
         "{}",
         r.stdout
     );
-    assert!(r.stdout.contains("the replayed VCU counted: rejected_crc 1"), "{}", r.stdout);
+    assert!(r.stdout.contains("the replayed VCU counted: e2e_crc_error 1"), "{}", r.stdout);
     // The torque command did not change: the VCU kept the previous speed for one tick.
     assert!(r.stdout.contains("VCU_MotorCmd    1001      1001       1001          0"), "{}", r.stdout);
     std::fs::remove_dir_all(&dir)?;

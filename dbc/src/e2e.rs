@@ -5,9 +5,12 @@
 //! without the CRC byte. The alive counter runs 0..=14 and wraps to 0; 15 is
 //! never sent.
 //!
-//! The sender fills counter and CRC into an encoded frame. The checker, one
-//! per received message, classifies every frame and, called once per receive
-//! cycle, reports a timeout when no valid frame arrived for a number of cycles.
+//! The sender ([`E2eSender`]) fills counter and CRC into an encoded frame.
+//! The receiver ([`E2eReceiver`], one per received message, the same type in
+//! every node) judges every frame ([`FrameVerdict`]) and, called once per
+//! receive cycle, says whether the cycle brought a valid frame, none, or ends
+//! in a timeout ([`CycleStatus`]). Its policy after a timeout is documented in
+//! [`E2eReceiver`].
 
 use crate::signal::MessageDef;
 use crate::CanFrame;
@@ -125,192 +128,9 @@ impl E2eSender {
     }
 }
 
-/// What the checker concluded about one frame, or about a receive cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum E2eStatus {
-    /// CRC correct, counter advanced by 1..=max_delta (or the first frame).
-    Ok,
-    /// CRC correct, same counter as the previous valid frame.
-    Repeated,
-    /// CRC correct, but the counter jumped by more than max_delta (or is 15).
-    WrongSequence,
-    /// CRC wrong, wrong length, or not a data frame.
-    CrcError,
-    /// No valid frame for the configured number of receive cycles.
-    Timeout,
-}
+mod receiver;
 
-impl E2eStatus {
-    /// The AUTOSAR-style name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Ok => "OK",
-            Self::Repeated => "REPEATED",
-            Self::WrongSequence => "WRONG_SEQUENCE",
-            Self::CrcError => "CRC_ERROR",
-            Self::Timeout => "TIMEOUT",
-        }
-    }
-}
-
-impl core::fmt::Display for E2eStatus {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// Receiver-side settings.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct E2eConfig {
-    /// Largest counter step still accepted as OK (1: no frame may be lost;
-    /// 2: one lost frame is tolerated).
-    pub max_delta_counter: u8,
-    /// Receive cycles without a valid frame before TIMEOUT.
-    pub timeout_cycles: u32,
-}
-
-impl Default for E2eConfig {
-    fn default() -> Self {
-        Self { max_delta_counter: 2, timeout_cycles: 3 }
-    }
-}
-
-/// Counts of what a checker has seen.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct E2eCounts {
-    /// Frames accepted.
-    pub ok: u64,
-    /// Frames lost in between accepted ones (counter gaps within max_delta).
-    pub lost: u64,
-    /// Frames rejected as repeated.
-    pub repeated: u64,
-    /// Frames rejected as out of sequence.
-    pub wrong_sequence: u64,
-    /// Frames rejected for CRC or length.
-    pub crc_error: u64,
-    /// Receive cycles that ended in TIMEOUT.
-    pub timeout_cycles: u64,
-}
-
-impl E2eCounts {
-    /// Frames rejected for any reason.
-    pub fn rejected(&self) -> u64 {
-        self.repeated + self.wrong_sequence + self.crc_error
-    }
-}
-
-/// Checks one received message stream.
-#[derive(Debug, Clone)]
-pub struct E2eChecker {
-    def: &'static MessageDef,
-    cfg: E2eConfig,
-    last_counter: Option<u8>,
-    ok_this_cycle: bool,
-    cycles_without_ok: u32,
-    counts: E2eCounts,
-}
-
-impl E2eChecker {
-    /// A checker for the message `def` (which must be E2E protected).
-    pub fn new(def: &'static MessageDef, cfg: E2eConfig) -> Self {
-        Self {
-            def,
-            cfg,
-            last_counter: None,
-            ok_this_cycle: false,
-            cycles_without_ok: 0,
-            counts: E2eCounts::default(),
-        }
-    }
-
-    /// The message this checker guards.
-    pub fn def(&self) -> &'static MessageDef {
-        self.def
-    }
-
-    /// Classifies one received frame of this message.
-    pub fn check(&mut self, frame: &CanFrame) -> E2eStatus {
-        let status = self.classify(frame);
-        match status {
-            E2eStatus::Ok => {
-                self.counts.ok += 1;
-                self.ok_this_cycle = true;
-            }
-            E2eStatus::Repeated => self.counts.repeated += 1,
-            E2eStatus::WrongSequence => self.counts.wrong_sequence += 1,
-            E2eStatus::CrcError => self.counts.crc_error += 1,
-            E2eStatus::Timeout => {}
-        }
-        status
-    }
-
-    fn classify(&mut self, frame: &CanFrame) -> E2eStatus {
-        let (crc_sig, ctr_sig) = match (self.def.crc_signal(), self.def.counter_signal()) {
-            (Some(c), Some(k)) => (c, k),
-            _ => return E2eStatus::CrcError,
-        };
-        if !frame.is_data() || frame.id() != self.def.id || frame.len() != usize::from(self.def.dlc) {
-            return E2eStatus::CrcError;
-        }
-        let data = frame.data();
-        let crc_byte = usize::from(crc_sig.start_bit / 8);
-        if crc(frame.id().data_id(), data, crc_byte) != data[crc_byte] {
-            return E2eStatus::CrcError;
-        }
-        let counter = ctr_sig.extract_raw(data) as u8;
-        if counter >= COUNTER_MODULO {
-            return E2eStatus::WrongSequence;
-        }
-        let Some(last) = self.last_counter else {
-            self.last_counter = Some(counter);
-            return E2eStatus::Ok;
-        };
-        let delta = (counter + COUNTER_MODULO - last) % COUNTER_MODULO;
-        if delta == 0 {
-            E2eStatus::Repeated
-        } else if delta <= self.cfg.max_delta_counter {
-            self.counts.lost += u64::from(delta - 1);
-            self.last_counter = Some(counter);
-            E2eStatus::Ok
-        } else {
-            // Resynchronise on the new sequence; the jump itself is the error.
-            self.last_counter = Some(counter);
-            E2eStatus::WrongSequence
-        }
-    }
-
-    /// Ends a receive cycle: `Timeout` when no valid frame arrived in the last
-    /// `timeout_cycles` cycles, `Ok` otherwise.
-    pub fn end_cycle(&mut self) -> E2eStatus {
-        if self.ok_this_cycle {
-            self.cycles_without_ok = 0;
-        } else {
-            self.cycles_without_ok = self.cycles_without_ok.saturating_add(1);
-        }
-        self.ok_this_cycle = false;
-        if self.cycles_without_ok >= self.cfg.timeout_cycles {
-            self.counts.timeout_cycles += 1;
-            E2eStatus::Timeout
-        } else {
-            E2eStatus::Ok
-        }
-    }
-
-    /// Receive cycles since the last valid frame.
-    pub fn cycles_without_ok(&self) -> u32 {
-        self.cycles_without_ok
-    }
-
-    /// What the checker has counted.
-    pub fn counts(&self) -> E2eCounts {
-        self.counts
-    }
-
-    /// Forgets the counter reference (after a deliberate restart of the peer).
-    pub fn reset_sequence(&mut self) {
-        self.last_counter = None;
-    }
-}
+pub use receiver::{CycleResult, CycleStatus, E2eConfig, E2eCounts, E2eReceiver, FrameVerdict};
 
 #[cfg(test)]
 mod tests {
@@ -318,7 +138,7 @@ mod tests {
     use crate::msg::{defs, VcuBrakeCmd, VcuMotorCmd};
 
     const J1850: crc::Crc<u8> = crc::Crc::<u8>::new(&crc::CRC_8_SAE_J1850);
-    use crate::{CanId, Message};
+    use crate::Message;
 
     // Hand-computed: CRC-8-SAE-J1850 (0x1D, init 0xFF, xorout 0xFF).
     // The catalogue check value over "123456789" is 0x4B.
@@ -406,57 +226,5 @@ mod tests {
         let want: Vec<u8> = (0..15).chain(0..2).collect();
         assert_eq!(seen, want);
         Ok(())
-    }
-
-    #[test]
-    fn checker_states() {
-        let mut c =
-            E2eChecker::new(&defs::VCU_MOTOR_CMD, E2eConfig { max_delta_counter: 2, timeout_cycles: 3 });
-        assert_eq!(c.check(&cmd(3)), E2eStatus::Ok); // first frame
-        assert_eq!(c.check(&cmd(4)), E2eStatus::Ok);
-        assert_eq!(c.check(&cmd(4)), E2eStatus::Repeated);
-        assert_eq!(c.check(&cmd(6)), E2eStatus::Ok); // one lost
-        assert_eq!(c.counts().lost, 1);
-        assert_eq!(c.check(&cmd(10)), E2eStatus::WrongSequence);
-        assert_eq!(c.check(&cmd(11)), E2eStatus::Ok); // resynchronised
-        assert_eq!(c.check(&cmd(14)), E2eStatus::WrongSequence);
-        assert_eq!(c.check(&cmd(0)), E2eStatus::Ok); // wrap 14 -> 0
-        let mut bad = cmd(1);
-        bad.data_mut()[2] ^= 0x01;
-        assert_eq!(c.check(&bad), E2eStatus::CrcError);
-        let short = CanFrame::new(CanId::Standard(0xA0), &cmd(1).data()[..7]).unwrap_or(cmd(1));
-        assert_eq!(c.check(&short), E2eStatus::CrcError);
-        let mut fifteen = cmd(0);
-        let _ = protect_with_counter(&defs::VCU_MOTOR_CMD, &mut fifteen, 15);
-        assert_eq!(c.check(&fifteen), E2eStatus::WrongSequence);
-        let counts = c.counts();
-        assert_eq!((counts.ok, counts.repeated, counts.wrong_sequence, counts.crc_error), (5, 1, 3, 2));
-    }
-
-    #[test]
-    fn checker_times_out_after_three_silent_cycles() {
-        let mut c = E2eChecker::new(&defs::VCU_MOTOR_CMD, E2eConfig::default());
-        assert_eq!(c.check(&cmd(0)), E2eStatus::Ok);
-        assert_eq!(c.end_cycle(), E2eStatus::Ok);
-        assert_eq!(c.end_cycle(), E2eStatus::Ok);
-        assert_eq!(c.end_cycle(), E2eStatus::Ok);
-        assert_eq!(c.end_cycle(), E2eStatus::Timeout);
-        assert_eq!(c.check(&cmd(1)), E2eStatus::Ok);
-        assert_eq!(c.end_cycle(), E2eStatus::Ok);
-    }
-
-    #[test]
-    fn bad_frames_never_time_out_the_clock_backwards() {
-        // A stream of CRC errors is not a valid frame: it still times out.
-        let mut c = E2eChecker::new(&defs::VCU_BRAKE_CMD, E2eConfig::default());
-        for _ in 0..3 {
-            let f = match (VcuBrakeCmd { hyd_brake_torque_req: 100.0, ..Default::default() }).encode() {
-                Ok(f) => f,
-                Err(e) => panic!("encode: {e}"),
-            };
-            assert_eq!(c.check(&f), E2eStatus::CrcError); // CRC byte left at 0
-            let _ = c.end_cycle();
-        }
-        assert_eq!(c.cycles_without_ok(), 3);
     }
 }

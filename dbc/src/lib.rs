@@ -28,7 +28,7 @@ pub mod msg {
 }
 
 pub use frame::{CanFrame, CanId, FrameError, FrameKind, RxFrame, Timestamp};
-pub use node::{Diagnostic, Node, Tick, TICK};
+pub use node::{Diagnostic, Node, NodeStats, Tick, TICK};
 pub use signal::{DecodeError, EncodeError, Message, MessageDef, SignalDef};
 
 /// The DBC text this crate was generated from (for tools that hand it to cantools).

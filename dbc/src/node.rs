@@ -6,7 +6,9 @@
 //! [`Tick`]. The same node then runs unchanged in real time, in lockstep, in
 //! process (benchmarks, sweeps) and in log replay.
 
-use crate::{CanFrame, RxFrame};
+use crate::e2e::{E2eCounts, E2eSender};
+use crate::{CanFrame, Message, RxFrame};
+use std::collections::BTreeMap;
 use std::time::Duration;
 
 /// Nominal tick period of the bench.
@@ -69,14 +71,157 @@ pub trait Node {
         false
     }
 
-    /// Named counters for the exit report (frames rejected per reason, commands
-    /// clamped, safe-state entries, ...).
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        Vec::new()
+    /// What the node has counted, for the exit report: E2E verdicts per
+    /// received message, the other frames received by kind, frames sent, and
+    /// the node's reactions (commands clamped, safe-state entries, ...).
+    fn stats(&self) -> NodeStats {
+        NodeStats::default()
     }
 
     /// The node's fault memory (diagnostic records), for the exit report.
     fn diagnostics(&self) -> Vec<Diagnostic> {
         Vec::new()
     }
+}
+
+/// What a node counted since it started: the exit report's typed statistics.
+///
+/// Every frame a node receives is counted once: by its E2E receiver (in
+/// [`NodeStats::e2e`], one verdict per frame) or, when no receiver judges it,
+/// in [`NodeStats::rx`] by kind.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct NodeStats {
+    /// E2E counts per received protected message, by message name.
+    pub e2e: BTreeMap<String, E2eCounts>,
+    /// Received frames no E2E receiver judged, by kind.
+    pub rx: RxCounts,
+    /// Frames the node built.
+    pub tx: TxCounts,
+    /// The node's reactions.
+    pub reactions: Reactions,
+}
+
+/// Received frames no E2E receiver judged, by kind.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct RxCounts {
+    /// Frames with an ID the DBC does not define.
+    pub unknown_id: u64,
+    /// Frames with an ID this node's side sends (an echo, or a second node).
+    pub own_id: u64,
+    /// Other nodes' messages this node does not read (bench `SIL_` frames, testers).
+    pub ignored: u64,
+    /// Remote frames not handed to a receiver.
+    pub not_data: u64,
+    /// Error frames (the bus reporting errors).
+    pub error_frames: u64,
+}
+
+/// Frames the node built.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct TxCounts {
+    /// Frames handed to the shell.
+    pub sent: u64,
+    /// Frames that could not be encoded or protected (a bug: logged and dropped).
+    pub encode_errors: u64,
+}
+
+/// What the node did about what it received (zero where a node has no such reaction).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct Reactions {
+    /// Commands clamped to the actuator's capability (MCU).
+    pub cmd_clamped: u64,
+    /// Entries into the safe state (MCU safe torque off, VCU SAFE).
+    pub safe_state_entries: u64,
+    /// Of those, caused by a sequence error (MCU).
+    pub safe_entries_sequence: u64,
+    /// Of those, caused by a timeout (MCU).
+    pub safe_entries_timeout: u64,
+    /// Brake requests released because the brake command timed out while moving (ESC).
+    pub brake_timeout_releases: u64,
+}
+
+impl NodeStats {
+    /// The E2E counts of every received message, summed.
+    pub fn e2e_total(&self) -> E2eCounts {
+        let mut sum = E2eCounts::default();
+        for c in self.e2e.values() {
+            sum.add(c);
+        }
+        sum
+    }
+
+    /// Frames rejected by the node's E2E receivers, for any reason.
+    pub fn rejected(&self) -> u64 {
+        self.e2e_total().rejected()
+    }
+
+    /// Frames received: judged by a receiver or counted by kind.
+    pub fn received(&self) -> u64 {
+        let r = self.rx;
+        self.e2e_total().received() + r.unknown_id + r.own_id + r.ignored + r.not_data + r.error_frames
+    }
+
+    /// The statistics as one flat list of named counts (the E2E counts summed
+    /// over the messages, as `e2e_*`), the same names for every node.
+    pub fn counters(&self) -> Vec<(&'static str, u64)> {
+        let e = self.e2e_total();
+        let (r, t, a) = (self.rx, self.tx, self.reactions);
+        vec![
+            ("e2e_ok", e.ok),
+            ("e2e_crc_error", e.crc_error),
+            ("e2e_malformed", e.malformed),
+            ("e2e_undecodable", e.undecodable),
+            ("e2e_repeated", e.repeated),
+            ("e2e_wrong_sequence", e.wrong_sequence),
+            ("e2e_rejected", e.rejected()),
+            ("e2e_lost", e.lost),
+            ("e2e_timeout_cycles", e.timeout_cycles),
+            ("rx_unknown_id", r.unknown_id),
+            ("rx_own_id", r.own_id),
+            ("rx_ignored", r.ignored),
+            ("rx_not_data", r.not_data),
+            ("rx_error_frames", r.error_frames),
+            ("sent", t.sent),
+            ("encode_errors", t.encode_errors),
+            ("cmd_clamped", a.cmd_clamped),
+            ("safe_state_entries", a.safe_state_entries),
+            ("safe_entries_sequence", a.safe_entries_sequence),
+            ("safe_entries_timeout", a.safe_entries_timeout),
+            ("brake_timeout_releases", a.brake_timeout_releases),
+        ]
+    }
+}
+
+/// Encodes `m`, protects it with `e2e` when given (counter and CRC), and
+/// appends it to `tx`, counting it in `counts`. A frame that cannot be built
+/// is logged, counted in `counts.encode_errors` and not sent. `node` names the
+/// sender in the log.
+pub fn send<M: Message>(
+    node: &str,
+    m: &M,
+    e2e: Option<&mut E2eSender>,
+    tx: &mut Vec<CanFrame>,
+    counts: &mut TxCounts,
+) {
+    let mut frame = match m.encode() {
+        Ok(f) => f,
+        Err(e) => {
+            counts.encode_errors += 1;
+            tracing::error!(error = %e, "{node}: cannot encode {}", M::DEF.name);
+            return;
+        }
+    };
+    if let Some(s) = e2e {
+        if let Err(e) = s.protect(M::DEF, &mut frame) {
+            counts.encode_errors += 1;
+            tracing::error!(error = %e, "{node}: cannot protect {}", M::DEF.name);
+            return;
+        }
+    }
+    tx.push(frame);
+    counts.sent += 1;
 }

@@ -35,6 +35,6 @@ pub use config::{
 };
 pub use cycle::{CycleError, CycleInfo, DriveCycle};
 pub use monitor::{DiagnosticLog, DiagnosticRecord, FaultCode, FaultFlags, LinkStatus};
-pub use node::{NodeCounters, VcuNode};
+pub use node::VcuNode;
 pub use state::VcuState;
 pub use vcu::{BmsValues, EscValues, McuValues, Vcu, VcuInputs, VcuOutputs};

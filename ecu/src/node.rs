@@ -1,10 +1,12 @@
 //! `VcuNode`: the VCU on the network. Plant frames in, command frames out,
 //! once per tick, as an [`evsil_dbc::Node`].
 //!
-//! Per tick: every received frame is classified (plant message, the VCU's
-//! own ID, bench-only `SIL_` frame, unknown); plant messages go through one
-//! E2E checker each and are decoded; then every checker ends its receive
-//! cycle (timeouts), [`Vcu::step`] runs at `tick.now`, and the node sends
+//! Per tick: every received frame is classified (remote or error frame,
+//! plant message, the VCU's own ID, another node's frame such as the
+//! bench-only `SIL_` ones, unknown); plant messages go through one
+//! [`E2eReceiver`] each (the network's one policy: after a timeout the next
+//! frame with a valid CRC re-synchronises, see [`evsil_dbc::e2e`]) and are
+//! decoded; then every receiver ends its receive cycle (timeouts), [`Vcu::step`] runs at `tick.now`, and the node sends
 //! `VCU_MotorCmd`, `VCU_BrakeCmd`, `VCU_Status` (E2E protected, values
 //! clamped into their DBC range), plus `SIL_VcuStats` and `SIL_VcuRejects`
 //! on every 100th tick (index 0, 100, 200, ...). The shell sends
@@ -14,112 +16,52 @@ use crate::config::{ConfigError, DriverConfig, VcuConfig};
 use crate::cycle::DriveCycle;
 use crate::monitor::LinkStatus;
 use crate::vcu::{BmsValues, EscValues, McuValues, Vcu, VcuInputs, VcuOutputs};
-use evsil_dbc::e2e::{E2eChecker, E2eConfig, E2eSender, E2eStatus};
+use evsil_dbc::e2e::{CycleResult, E2eConfig, E2eReceiver, E2eSender};
 use evsil_dbc::msg::{self, defs};
-use evsil_dbc::{CanFrame, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
+use evsil_dbc::network::{message_by_id, Side};
+use evsil_dbc::node::{send, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::{CanFrame, FrameKind, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
 
 /// Ticks between two `SIL_VcuStats` / `SIL_VcuRejects` frames (1 s).
 pub const STATS_PERIOD_TICKS: u64 = 100;
 
-/// What the node has counted since it started.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct NodeCounters {
-    /// Frames with the ID of `MCU_State` (valid or not).
-    pub rx_mcu_state: u64,
-    /// Frames with the ID of `BMS_State`.
-    pub rx_bms_state: u64,
-    /// Frames with the ID of `ESC_State`.
-    pub rx_esc_state: u64,
-    /// Plant frames accepted (E2E OK and decoded).
-    pub accepted: u64,
-    /// Plant frames rejected with E2E CRC_ERROR (bad CRC or wrong length).
-    pub rejected_crc: u64,
-    /// Of those, frames whose length differs from the DBC.
-    pub rejected_length: u64,
-    /// Plant frames rejected as REPEATED.
-    pub rejected_repeated: u64,
-    /// Plant frames rejected as WRONG_SEQUENCE.
-    pub rejected_wrong_sequence: u64,
-    /// Plant frames with a correct CRC but an undefined value.
-    pub rejected_content: u64,
-    /// Receive cycles that ended in TIMEOUT, summed over the three messages.
-    pub timeout_cycles: u64,
-    /// Frames with an ID the network does not define.
-    pub unknown_id: u64,
-    /// Remote and error frames.
-    pub non_data: u64,
-    /// Frames with an ID the VCU itself sends (echo or spoofing).
-    pub own_id: u64,
-    /// Bench-only `SIL_` frames (ignored).
-    pub sil_ignored: u64,
-    /// Frames the node failed to encode (a bug: reported, the frame is dropped).
-    pub encode_errors: u64,
-    /// Frames sent by this node.
-    pub sent: u64,
-}
-
-/// One received plant message: its checker, latest value and this cycle's status.
+/// One received plant message: its receiver, latest value and this cycle's status.
 #[derive(Debug, Clone)]
 struct PlantRx<T> {
-    checker: E2eChecker,
+    receiver: E2eReceiver,
     latest: Option<T>,
-    link: LinkStatus,
 }
 
 impl<T> PlantRx<T> {
     fn new(def: &'static MessageDef, cfg: E2eConfig) -> Self {
-        Self { checker: E2eChecker::new(def, cfg), latest: None, link: LinkStatus::default() }
+        Self { receiver: E2eReceiver::new(def, cfg), latest: None }
     }
 
     /// Checks and decodes one frame, keeping its value if valid.
-    fn receive<M>(&mut self, frame: &CanFrame, c: &mut NodeCounters)
+    fn receive<M>(&mut self, frame: &CanFrame)
     where
         M: Message,
         T: for<'a> From<&'a M>,
     {
-        match self.checker.check(frame) {
-            E2eStatus::Ok => match M::decode(frame) {
-                Ok(m) => {
-                    self.latest = Some(T::from(&m));
-                    self.link.valid_frames = self.link.valid_frames.saturating_add(1);
-                    c.accepted += 1;
-                }
-                Err(e) => {
-                    tracing::debug!(error = %e, "plant frame with valid CRC but undecodable content");
-                    self.link.crc_errors = self.link.crc_errors.saturating_add(1);
-                    c.rejected_content += 1;
-                }
-            },
-            E2eStatus::CrcError => {
-                self.link.crc_errors = self.link.crc_errors.saturating_add(1);
-                c.rejected_crc += 1;
-                if frame.len() != usize::from(self.checker.def().dlc) {
-                    c.rejected_length += 1;
-                }
-            }
-            E2eStatus::Repeated => {
-                self.link.sequence_errors = self.link.sequence_errors.saturating_add(1);
-                c.rejected_repeated += 1;
-            }
-            E2eStatus::WrongSequence | E2eStatus::Timeout => {
-                self.link.sequence_errors = self.link.sequence_errors.saturating_add(1);
-                c.rejected_wrong_sequence += 1;
-            }
+        if let Ok(m) = self.receiver.receive::<M>(frame) {
+            self.latest = Some(T::from(&m));
         }
     }
 
     /// Ends the receive cycle and returns what it saw.
-    fn end_cycle(&mut self, c: &mut NodeCounters) -> LinkStatus {
-        let mut link = self.link;
-        link.timed_out = self.checker.end_cycle() == E2eStatus::Timeout;
-        if link.timed_out {
-            c.timeout_cycles += 1;
-            // A peer that comes back after a silence restarts its sequence:
-            // its first frame is accepted, not a WRONG_SEQUENCE.
-            self.checker.reset_sequence();
-        }
-        self.link = LinkStatus::default();
-        link
+    fn end_cycle(&mut self) -> LinkStatus {
+        link_status(&self.receiver.end_cycle())
+    }
+}
+
+/// What the monitors see of one receive cycle.
+fn link_status(c: &CycleResult) -> LinkStatus {
+    let n = |v: u64| u32::try_from(v).unwrap_or(u32::MAX);
+    LinkStatus {
+        valid_frames: n(c.frames.ok),
+        crc_errors: n(c.frames.content_errors()),
+        sequence_errors: n(c.frames.sequence_errors()),
+        timed_out: c.timed_out(),
     }
 }
 
@@ -151,7 +93,8 @@ pub struct VcuNode {
     brake_tx: E2eSender,
     status_tx: E2eSender,
     ranges: Ranges,
-    counters: NodeCounters,
+    rx_counts: RxCounts,
+    tx_counts: TxCounts,
     last: Option<VcuOutputs>,
     finished: bool,
 }
@@ -182,7 +125,8 @@ impl VcuNode {
             brake_tx: E2eSender::new(),
             status_tx: E2eSender::new(),
             ranges,
-            counters: NodeCounters::default(),
+            rx_counts: RxCounts::default(),
+            tx_counts: TxCounts::default(),
             last: None,
             finished: false,
         }
@@ -198,73 +142,44 @@ impl VcuNode {
         self.last.as_ref()
     }
 
-    /// The node's counters.
-    pub fn node_counters(&self) -> &NodeCounters {
-        &self.counters
-    }
-
     fn classify(&mut self, frame: &CanFrame) {
-        let c = &mut self.counters;
+        let c = &mut self.rx_counts;
         let id = frame.id();
         // Remote and error frames carry no signal values: never plant data.
-        if !frame.is_data() {
-            c.non_data += 1;
-            return;
+        match frame.kind() {
+            FrameKind::Data => {}
+            FrameKind::Error => {
+                c.error_frames += 1;
+                return;
+            }
+            FrameKind::Remote => {
+                c.not_data += 1;
+                return;
+            }
         }
         if id == defs::MCU_STATE.id {
-            c.rx_mcu_state += 1;
-            self.mcu.receive::<msg::McuState>(frame, c);
+            self.mcu.receive::<msg::McuState>(frame);
         } else if id == defs::BMS_STATE.id {
-            c.rx_bms_state += 1;
-            self.bms.receive::<msg::BmsState>(frame, c);
+            self.bms.receive::<msg::BmsState>(frame);
         } else if id == defs::ESC_STATE.id {
-            c.rx_esc_state += 1;
-            self.esc.receive::<msg::EscState>(frame, c);
+            self.esc.receive::<msg::EscState>(frame);
         } else {
-            match msg::MESSAGES.iter().find(|m| m.id == id) {
-                Some(m) if m.transmitter == "VCU" => c.own_id += 1,
-                Some(m) if m.name.starts_with("SIL_") => c.sil_ignored += 1,
-                // Defined, but neither the VCU's input nor bench-only.
-                Some(_) | None => c.unknown_id += 1,
+            match message_by_id(id) {
+                Some(m) if Side::of_message(m) == Some(Side::Vcu) => c.own_id += 1,
+                // Defined, but not the VCU's input: bench-only SIL_ frames, testers.
+                Some(_) => c.ignored += 1,
+                None => c.unknown_id += 1,
             }
         }
     }
 
-    fn send_protected<M: Message>(
-        msg: &M,
-        sender: &mut E2eSender,
-        counters: &mut NodeCounters,
-        tx: &mut Vec<CanFrame>,
-    ) {
-        match msg.encode() {
-            Ok(mut f) => match sender.protect(M::DEF, &mut f) {
-                Ok(()) => {
-                    tx.push(f);
-                    counters.sent += 1;
-                }
-                Err(e) => {
-                    tracing::error!(error = %e, "cannot protect {}", M::DEF.name);
-                    counters.encode_errors += 1;
-                }
-            },
-            Err(e) => {
-                tracing::error!(error = %e, "cannot encode {}", M::DEF.name);
-                counters.encode_errors += 1;
-            }
+    /// The E2E counts of the three plant messages, summed.
+    fn e2e_total(&self) -> evsil_dbc::e2e::E2eCounts {
+        let mut sum = evsil_dbc::e2e::E2eCounts::default();
+        for r in [&self.mcu.receiver, &self.bms.receiver, &self.esc.receiver] {
+            sum.add(&r.counts());
         }
-    }
-
-    fn send_plain<M: Message>(msg: &M, counters: &mut NodeCounters, tx: &mut Vec<CanFrame>) {
-        match msg.encode() {
-            Ok(f) => {
-                tx.push(f);
-                counters.sent += 1;
-            }
-            Err(e) => {
-                tracing::error!(error = %e, "cannot encode {}", M::DEF.name);
-                counters.encode_errors += 1;
-            }
-        }
+        sum
     }
 
     fn emit(&mut self, tick: &Tick, out: &VcuOutputs, tx: &mut Vec<CanFrame>) {
@@ -295,9 +210,9 @@ impl VcuNode {
             ..Default::default()
         };
         let first = tx.len();
-        Self::send_protected(&motor, &mut self.motor_tx, &mut self.counters, tx);
-        Self::send_protected(&brake, &mut self.brake_tx, &mut self.counters, tx);
-        Self::send_protected(&status, &mut self.status_tx, &mut self.counters, tx);
+        send("vcu", &motor, Some(&mut self.motor_tx), tx, &mut self.tx_counts);
+        send("vcu", &brake, Some(&mut self.brake_tx), tx, &mut self.tx_counts);
+        send("vcu", &status, Some(&mut self.status_tx), tx, &mut self.tx_counts);
         // `%` rather than is_multiple_of: the workspace's rust-version is 1.85.
         #[allow(clippy::manual_is_multiple_of)]
         let stats_tick = tick.index % STATS_PERIOD_TICKS == 0;
@@ -307,15 +222,16 @@ impl VcuNode {
                 vcu_frames_sent: sent_before as u32,
                 vcu_frames_received: tick.frames_received as u32,
             };
-            Self::send_plain(&stats, &mut self.counters, tx);
-            let c = &self.counters;
+            send("vcu", &stats, None, tx, &mut self.tx_counts);
+            let e2e = self.e2e_total();
             let rejects = msg::SilVcuRejects {
-                vcu_rejected_crc: (c.rejected_crc + c.rejected_content) as u16,
-                vcu_rejected_sequence: (c.rejected_repeated + c.rejected_wrong_sequence) as u16,
+                // CRC, length and undefined content.
+                vcu_rejected_crc: e2e.content_errors() as u16,
+                vcu_rejected_sequence: e2e.sequence_errors() as u16,
                 vcu_safe_entries: self.vcu.safe_entries() as u16,
                 vcu_deadline_misses: tick.deadline_misses as u16,
             };
-            Self::send_plain(&rejects, &mut self.counters, tx);
+            send("vcu", &rejects, None, tx, &mut self.tx_counts);
         }
     }
 }
@@ -329,11 +245,10 @@ impl Node for VcuNode {
         for f in rx {
             self.classify(&f.frame);
         }
-        let c = &mut self.counters;
         let inputs = VcuInputs {
-            mcu_link: self.mcu.end_cycle(c),
-            bms_link: self.bms.end_cycle(c),
-            esc_link: self.esc.end_cycle(c),
+            mcu_link: self.mcu.end_cycle(),
+            bms_link: self.bms.end_cycle(),
+            esc_link: self.esc.end_cycle(),
             mcu: self.mcu.latest,
             bms: self.bms.latest,
             esc: self.esc.latest,
@@ -363,26 +278,12 @@ impl Node for VcuNode {
             .collect()
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        let c = &self.counters;
-        vec![
-            ("rx_mcu_state", c.rx_mcu_state),
-            ("rx_bms_state", c.rx_bms_state),
-            ("rx_esc_state", c.rx_esc_state),
-            ("accepted", c.accepted),
-            ("rejected_crc", c.rejected_crc),
-            ("rejected_length", c.rejected_length),
-            ("rejected_repeated", c.rejected_repeated),
-            ("rejected_wrong_sequence", c.rejected_wrong_sequence),
-            ("rejected_content", c.rejected_content),
-            ("timeout_cycles", c.timeout_cycles),
-            ("safe_entries", self.vcu.safe_entries()),
-            ("unknown_id", c.unknown_id),
-            ("non_data", c.non_data),
-            ("own_id", c.own_id),
-            ("sil_ignored", c.sil_ignored),
-            ("encode_errors", c.encode_errors),
-            ("sent", c.sent),
-        ]
+    fn stats(&self) -> NodeStats {
+        let e2e = [&self.mcu.receiver, &self.bms.receiver, &self.esc.receiver]
+            .into_iter()
+            .map(|r| (r.def().name.to_string(), r.counts()))
+            .collect();
+        let reactions = Reactions { safe_state_entries: self.vcu.safe_entries(), ..Reactions::default() };
+        NodeStats { e2e, rx: self.rx_counts, tx: self.tx_counts, reactions }
     }
 }

@@ -1,7 +1,7 @@
 //! `VcuNode` end to end through frames: E2E-protected plant frames in,
 //! decoded VCU commands out; faults injected at the frame level.
 
-use evsil_dbc::e2e::{E2eChecker, E2eConfig, E2eSender, E2eStatus};
+use evsil_dbc::e2e::{E2eConfig, E2eCounts, E2eReceiver, E2eSender, FrameVerdict};
 use evsil_dbc::msg::val::{BmsState, McuState, MotorMode, VcuState};
 use evsil_dbc::msg::{self, defs};
 use evsil_dbc::{CanFrame, CanId, Message, Node, RxFrame, Tick, Timestamp};
@@ -117,15 +117,20 @@ impl Bench {
     }
 }
 
+/// The VCU's E2E counts over the three plant messages.
+fn e2e(node: &VcuNode) -> E2eCounts {
+    node.stats().e2e_total()
+}
+
 #[test]
 fn plant_frames_in_motor_command_out() -> R {
     let mut b = Bench::new()?;
-    let mut checker = E2eChecker::new(&defs::VCU_MOTOR_CMD, E2eConfig::default());
+    let mut checker = E2eReceiver::new(&defs::VCU_MOTOR_CMD, E2eConfig::default());
     let mut last = None;
     for k in 0..20 {
         let f = b.plant.all()?;
         let s = b.tick(&f)?;
-        assert_eq!(checker.check(&s.frames[0]), E2eStatus::Ok, "tick {k}: VCU_MotorCmd E2E");
+        assert_eq!(checker.check(&s.frames[0]), FrameVerdict::Ok, "tick {k}: VCU_MotorCmd E2E");
         last = Some(s);
     }
     let s = last.ok_or("no tick")?;
@@ -208,7 +213,7 @@ fn corrupted_frames_are_rejected_and_persistent_corruption_goes_safe_then_recove
     let s = b.tick(&f)?;
     assert_eq!(s.status.vcu_state, VcuState::Drive);
     assert!(s.status.fault_e2e_crc && !s.status.fault_e2e_sequence);
-    assert_eq!(b.node.node_counters().rejected_crc, 1);
+    assert_eq!(e2e(&b.node).crc_error, 1);
     b.healthy(5)?;
     // Every MCU_State corrupted for 3 cycles: no valid frame, so the timeout takes it to SAFE.
     let mut s = b.healthy(1)?;
@@ -220,7 +225,7 @@ fn corrupted_frames_are_rejected_and_persistent_corruption_goes_safe_then_recove
     assert_eq!(s.status.vcu_state, VcuState::Safe);
     assert!(s.status.fault_mcu_timeout && s.status.fault_e2e_crc);
     assert_eq!(s.motor.motor_torque_req, 0.0);
-    assert_eq!(b.node.node_counters().rejected_crc, 4);
+    assert_eq!(e2e(&b.node).crc_error, 4);
     for _ in 0..9 {
         assert_eq!(b.healthy(1)?.status.vcu_state, VcuState::Safe);
     }
@@ -243,7 +248,7 @@ fn replayed_frame_goes_safe() -> R {
     let s = b.tick(&f)?;
     assert_eq!(s.status.vcu_state, VcuState::Safe);
     assert!(s.status.fault_e2e_sequence && !s.status.fault_e2e_crc);
-    assert_eq!(b.node.node_counters().rejected_repeated, 1);
+    assert_eq!(e2e(&b.node).repeated, 1);
     Ok(())
 }
 
@@ -262,7 +267,7 @@ fn second_sender_goes_safe() -> R {
     let s = b.tick(&f)?;
     assert_eq!(s.status.vcu_state, VcuState::Safe);
     assert!(s.status.fault_e2e_sequence);
-    assert_eq!(b.node.node_counters().rejected_wrong_sequence, 1);
+    assert_eq!(e2e(&b.node).wrong_sequence, 1);
     Ok(())
 }
 
@@ -276,7 +281,8 @@ fn wrong_length_plant_frame_fails_the_length_check() -> R {
     let s = b.tick(&f)?;
     assert_eq!(s.status.vcu_state, VcuState::Drive, "a malformed frame is dropped, not a reason for SAFE");
     assert!(s.status.fault_e2e_crc);
-    assert_eq!((b.node.node_counters().rejected_crc, b.node.node_counters().rejected_length), (1, 1));
+    let n = e2e(&b.node);
+    assert_eq!((n.crc_error, n.malformed, n.rejected()), (0, 1, 1));
     Ok(())
 }
 
@@ -295,14 +301,20 @@ fn foreign_frames_are_counted_and_ignored() -> R {
     let s = b.tick(&f)?;
     assert_eq!(s.status.vcu_state, VcuState::Drive);
     assert_eq!(s.motor.motor_torque_req, 100.0);
-    let c = *b.node.node_counters();
-    assert_eq!((c.unknown_id, c.non_data, c.own_id, c.sil_ignored), (2, 2, 1, 2));
-    assert_eq!((c.rx_mcu_state, c.rx_bms_state, c.rx_esc_state, c.accepted), (21, 21, 21, 63));
-    assert_eq!(c.rejected_crc + c.rejected_repeated + c.rejected_wrong_sequence, 0);
-    let named: std::collections::HashMap<_, _> = b.node.counters().into_iter().collect();
+    let st = b.node.stats();
+    let r = st.rx;
+    assert_eq!((r.unknown_id, r.not_data, r.error_frames, r.own_id, r.ignored), (2, 1, 1, 1, 2));
+    let received = |m: &str| st.e2e.get(m).map(E2eCounts::received);
     assert_eq!(
-        (named.get("unknown_id"), named.get("safe_entries"), named.get("rx_mcu_state")),
-        (Some(&2), Some(&0), Some(&21))
+        (received("MCU_State"), received("BMS_State"), received("ESC_State"), st.e2e_total().ok),
+        (Some(21), Some(21), Some(21), 63)
+    );
+    assert_eq!(st.rejected(), 0);
+    assert_eq!(st.received(), 21 * 3 + 7, "every frame counted once");
+    let named: std::collections::HashMap<_, _> = st.counters().into_iter().collect();
+    assert_eq!(
+        (named.get("rx_unknown_id"), named.get("safe_state_entries"), named.get("e2e_ok")),
+        (Some(&2), Some(&0), Some(&63))
     );
     Ok(())
 }
@@ -362,8 +374,7 @@ proptest! {
                 prop_assert_eq!(s.motor.motor_mode, MotorMode::SafeOff);
             }
         }
-        let c = *b.node.node_counters();
-        prop_assert_eq!(c.encode_errors, 0);
+        prop_assert_eq!(b.node.stats().tx.encode_errors, 0);
     }
 }
 

@@ -108,8 +108,8 @@ pub fn run_pair<M: Node, F: Node>(
     }
     mrep.tick_work_us = work_m.percentiles();
     frep.tick_work_us = work_f.percentiles();
-    mrep.set_counters(master.counters());
-    frep.set_counters(follower.counters());
+    mrep.set_stats(master.stats());
+    frep.set_stats(follower.stats());
     mrep.diagnostics = master.diagnostics().into_iter().map(Into::into).collect();
     frep.diagnostics = follower.diagnostics().into_iter().map(Into::into).collect();
     let rss = peak_rss_kb();

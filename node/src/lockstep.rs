@@ -195,7 +195,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         Role::Follower => follower(node, &mut lp, cfg, &mut sigterm, max_ticks).await,
     };
     lp.report.tick_work_us = lp.work.percentiles();
-    lp.report.set_counters(node.counters());
+    lp.report.set_stats(node.stats());
     lp.report.diagnostics = node.diagnostics().into_iter().map(Into::into).collect();
     lp.report.bus_stats = lp.rx.stats().into_iter().collect();
     lp.report.peak_rss_kb = peak_rss_kb();

@@ -4,6 +4,7 @@
 use crate::clock::RtStatus;
 use crate::mode::Mode;
 use crate::protocol::Side;
+use evsil_dbc::NodeStats;
 use hdrhistogram::Histogram;
 use std::collections::BTreeMap;
 
@@ -165,7 +166,8 @@ pub struct NodeReport {
     pub deadline_misses: u64,
     /// Frames a lockstep peer announced that never arrived.
     pub lockstep_missing_frames: u64,
-    /// Sum of the node's E2E rejections (counters named `rejected_*`).
+    /// Frames the node's E2E receivers rejected, for any reason
+    /// ([`evsil_dbc::NodeStats::rejected`]).
     pub e2e_rejected: u64,
     /// Wake-up lateness against the ideal 10 ms grid (real time).
     pub tick_lateness_us: Option<Percentiles>,
@@ -178,8 +180,13 @@ pub struct NodeReport {
     pub tick_work_us: Option<Percentiles>,
     /// What `--rt` obtained.
     pub rt: Option<RtStatus>,
-    /// The node's own counters.
+    /// The node's own counters, flat: [`NodeStats::counters`] of
+    /// [`NodeReport::stats`] (the same names for every node; for scripts).
     pub counters: BTreeMap<String, u64>,
+    /// The node's statistics: E2E counts per received message, frames by
+    /// kind, frames sent, reactions.
+    #[serde(default)]
+    pub stats: NodeStats,
     /// Transport counters (malformed datagrams, own echoes, ...).
     pub bus_stats: BTreeMap<String, u64>,
     /// The node's fault memory at exit.
@@ -210,6 +217,7 @@ impl Default for NodeReport {
             tick_work_us: None,
             rt: None,
             counters: BTreeMap::new(),
+            stats: NodeStats::default(),
             bus_stats: BTreeMap::new(),
             diagnostics: Vec::new(),
             peak_rss_kb: 0,
@@ -261,10 +269,11 @@ impl NodeReport {
         Side::from_name(&self.node)
     }
 
-    /// Takes the node's counters and sums its E2E rejections.
-    pub fn set_counters(&mut self, counters: Vec<(&'static str, u64)>) {
-        self.e2e_rejected = counters.iter().filter(|(k, _)| k.starts_with("rejected_")).map(|(_, v)| v).sum();
-        self.counters = counters.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    /// Takes the node's statistics: `e2e_rejected` and the flat `counters` follow from them.
+    pub fn set_stats(&mut self, stats: NodeStats) {
+        self.e2e_rejected = stats.rejected();
+        self.counters = stats.counters().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+        self.stats = stats;
     }
 
     /// Writes the report as pretty JSON.
@@ -303,10 +312,36 @@ mod tests {
     }
 
     #[test]
-    fn rejections_are_summed_from_counters() {
-        let mut r = NodeReport::default();
-        r.set_counters(vec![("rejected_crc", 2), ("rejected_sequence", 3), ("clamped", 7)]);
-        assert_eq!(r.e2e_rejected, 5);
+    fn rejections_are_summed_from_the_stats_of_every_message() -> Result<(), ReportFileError> {
+        use evsil_dbc::e2e::E2eCounts;
+        let mut stats = NodeStats::default();
+        let a = E2eCounts {
+            ok: 100,
+            crc_error: 2,
+            malformed: 1,
+            lost: 4,
+            timeout_cycles: 9,
+            ..E2eCounts::default()
+        };
+        let b = E2eCounts { ok: 50, repeated: 3, wrong_sequence: 1, undecodable: 1, ..E2eCounts::default() };
+        stats.e2e.insert("VCU_MotorCmd".into(), a);
+        stats.e2e.insert("VCU_BrakeCmd".into(), b);
+        stats.reactions.cmd_clamped = 7;
+        let mut r = NodeReport { node: "plant".into(), ..NodeReport::default() };
+        r.set_stats(stats.clone());
+        // Lost frames and timeout cycles are not rejections; clamps are not E2E.
+        assert_eq!(r.e2e_rejected, 2 + 1 + 3 + 1 + 1);
+        assert_eq!(r.counters.get("e2e_rejected"), Some(&r.e2e_rejected));
+        assert_eq!(r.counters.get("e2e_crc_error"), Some(&2));
+        assert_eq!(r.counters.get("cmd_clamped"), Some(&7));
+        // The JSON carries the typed stats, and reads back the same.
+        let text = serde_json::to_string_pretty(&r)
+            .map_err(|source| ReportFileError::Parse { origin: "t".into(), source })?;
+        assert!(text.contains("\"VCU_MotorCmd\": {"), "{text}");
+        let back = NodeReport::from_json(&text)?;
+        assert_eq!(back.stats, stats);
+        assert_eq!(back, r);
+        Ok(())
     }
 
     #[test]

@@ -33,7 +33,7 @@ pub mod road;
 pub mod vehicle;
 
 pub use config::{PlantNodeConfig, PlantScenario, PlantScenarioError, PlantSection};
-pub use node::{PlantNode, PlantNodeCounters};
+pub use node::PlantNode;
 pub use params::{EfficiencyModel, FieldProblem, ParamError, PlantParams, Problem};
 pub use plant::{EnergyCounters, Plant, PlantInputs, PlantOutputs};
 pub use road::{Grade, GradeProfileConfig, Road, RoadConfig, RoadError};

@@ -2,7 +2,7 @@
 //! MCU's safe torque off, E2E rejections, clamping, the ESC's brake-timeout
 //! policy, and garbage that is counted and ignored.
 
-use evsil_dbc::e2e::{protect_with_counter, E2eChecker, E2eConfig, E2eSender, E2eStatus};
+use evsil_dbc::e2e::{protect_with_counter, E2eConfig, E2eReceiver, E2eSender, FrameVerdict};
 use evsil_dbc::msg::{self, defs, val};
 use evsil_dbc::{CanFrame, CanId, Message, Node, RxFrame, Tick, Timestamp};
 use evsil_plant::{PlantNode, PlantNodeConfig, PlantParams, Road};
@@ -102,7 +102,7 @@ fn mcu(tx: &[CanFrame]) -> Result<msg::McuState, Box<dyn std::error::Error>> {
 }
 
 fn counter(node: &PlantNode, name: &str) -> u64 {
-    node.counters().iter().find(|(n, _)| *n == name).map_or(u64::MAX, |(_, v)| *v)
+    node.stats().counters().iter().find(|(n, _)| *n == name).map_or(u64::MAX, |(_, v)| *v)
 }
 
 #[test]
@@ -110,9 +110,9 @@ fn frames_decode_to_the_model_values_within_an_lsb() -> TestResult {
     let mut b = Bench::default_at(15.0)?;
     let mut vcu = Vcu::new();
     let mut checkers = [
-        E2eChecker::new(&defs::MCU_STATE, E2eConfig::default()),
-        E2eChecker::new(&defs::BMS_STATE, E2eConfig::default()),
-        E2eChecker::new(&defs::ESC_STATE, E2eConfig::default()),
+        E2eReceiver::new(&defs::MCU_STATE, E2eConfig::default()),
+        E2eReceiver::new(&defs::BMS_STATE, E2eConfig::default()),
+        E2eReceiver::new(&defs::ESC_STATE, E2eConfig::default()),
     ];
     for k in 0..150 {
         let tx = b.tick(&vcu.all(120.0, 300.0)?);
@@ -129,7 +129,7 @@ fn frames_decode_to_the_model_values_within_an_lsb() -> TestResult {
         }
         assert_eq!(ids, want, "tick {k}: frames and their order");
         for (c, f) in checkers.iter_mut().zip(&tx) {
-            assert_eq!(c.check(f), E2eStatus::Ok, "tick {k}: {} fails its E2E check", c.def().name);
+            assert_eq!(c.check(f), FrameVerdict::Ok, "tick {k}: {} fails its E2E check", c.def().name);
         }
         let o = *b.node.outputs();
         let m = mcu(&tx)?;
@@ -214,7 +214,7 @@ fn missing_commands_give_safe_torque_off_in_the_third_tick_and_valid_ones_resume
     let m = mcu(&tx)?;
     assert_eq!((m.mcu_state, m.motor_torque), (val::McuState::SafeTorqueOff, 0.0));
     assert_eq!(b.node.inputs().motor_torque_cmd_nm, 0.0);
-    assert_eq!(b.node.stats().safe_state_entries, 1);
+    assert_eq!(b.node.stats().reactions.safe_state_entries, 1);
     // One valid cycle is not enough ...
     let tx = b.tick(&vcu.all(100.0, 0.0)?);
     assert_eq!(mcu(&tx)?.mcu_state, val::McuState::SafeTorqueOff);
@@ -223,7 +223,10 @@ fn missing_commands_give_safe_torque_off_in_the_third_tick_and_valid_ones_resume
     let tx = b.tick(&vcu.all(100.0, 0.0)?);
     let m = mcu(&tx)?;
     assert_eq!((m.mcu_state, m.motor_torque), (val::McuState::Run, 100.0));
-    assert_eq!((b.node.stats().safe_state_entries, b.node.stats().safe_entries_timeout), (1, 1));
+    assert_eq!(
+        (b.node.stats().reactions.safe_state_entries, b.node.stats().reactions.safe_entries_timeout),
+        (1, 1)
+    );
     Ok(())
 }
 
@@ -234,7 +237,7 @@ fn silence_before_the_first_command_is_standby_not_a_fault() -> TestResult {
         let tx = b.tick(&[]);
         assert_eq!(mcu(&tx)?.mcu_state, val::McuState::Standby);
     }
-    assert_eq!(b.node.stats().safe_state_entries, 0);
+    assert_eq!(b.node.stats().reactions.safe_state_entries, 0);
     Ok(())
 }
 
@@ -270,7 +273,7 @@ fn a_replayed_command_causes_safe_torque_off() -> TestResult {
     let cmd = vcu.motor_cmd(val::MotorMode::Drive, 60.0)?;
     let tx = b.tick(&[rx(cmd), rx(cmd)]); // the second is a replay: same counter
     assert_eq!((mcu(&tx)?.mcu_state, mcu(&tx)?.motor_torque), (val::McuState::SafeTorqueOff, 0.0));
-    assert_eq!(b.node.stats().safe_entries_sequence, 1);
+    assert_eq!(b.node.stats().reactions.safe_entries_sequence, 1);
     assert_eq!(counter(&b.node, "e2e_repeated"), 1);
     // A second sender with its own counter sequence: wrong sequence, still safe.
     b.tick(&vcu.all(60.0, 0.0)?);
@@ -297,16 +300,16 @@ fn over_capability_commands_are_clamped_and_counted() -> TestResult {
     assert!((mcu(&tx)?.motor_torque - cap).abs() <= 0.25);
     let within = b.node.outputs().motor_torque_max_drive_nm + 1.5;
     b.tick(&vcu.all(within, 0.0)?);
-    assert_eq!(b.node.stats().cmd_clamped, 0);
+    assert_eq!(b.node.stats().reactions.cmd_clamped, 0);
     // Far above: clamped to the capability, counted.
     let tx = b.tick(&vcu.all(400.0, 0.0)?);
     let applied = b.node.inputs().motor_torque_cmd_nm;
     assert!((applied - b.node.outputs().motor_torque_max_drive_nm).abs() < 1e-9);
     assert!(mcu(&tx)?.motor_torque < 295.0);
-    assert_eq!(b.node.stats().cmd_clamped, 1);
+    assert_eq!(b.node.stats().reactions.cmd_clamped, 1);
     // Regeneration beyond the generating capability likewise.
     b.tick(&vcu.all(-450.0, 0.0)?);
-    assert_eq!(b.node.stats().cmd_clamped, 2);
+    assert_eq!(b.node.stats().reactions.cmd_clamped, 2);
     assert!(b.node.inputs().motor_torque_cmd_nm >= -b.node.outputs().motor_torque_max_regen_nm - 1e-9);
     Ok(())
 }
@@ -339,7 +342,7 @@ fn brake_timeout_releases_while_moving_and_holds_at_standstill() -> TestResult {
         assert_eq!(b.node.inputs().brake_torque_req_nm, want, "missing cycle {}", k + 1);
     }
     assert!(b.node.brake_timed_out());
-    assert_eq!(b.node.stats().brake_timeout_releases, 1);
+    assert_eq!(b.node.stats().reactions.brake_timeout_releases, 1);
     // Valid requests apply at once.
     b.tick(&vcu.all(0.0, 200.0)?);
     assert_eq!(b.node.inputs().brake_torque_req_nm, 200.0);
@@ -354,7 +357,7 @@ fn brake_timeout_releases_while_moving_and_holds_at_standstill() -> TestResult {
         b.tick(&[rx(vcu.motor_cmd(val::MotorMode::Drive, 0.0)?)]);
     }
     assert_eq!(b.node.inputs().brake_torque_req_nm, 3000.0);
-    assert_eq!(b.node.stats().brake_timeout_releases, 0);
+    assert_eq!(b.node.stats().reactions.brake_timeout_releases, 0);
     Ok(())
 }
 
@@ -362,7 +365,8 @@ fn brake_timeout_releases_while_moving_and_holds_at_standstill() -> TestResult {
 fn garbage_frames_are_counted_and_ignored() -> TestResult {
     let mut b = Bench::default_at(10.0)?;
     let mut vcu = Vcu::new();
-    b.tick(&vcu.all(70.0, 0.0)?);
+    let first = vcu.all(70.0, 0.0)?;
+    b.tick(&first);
     let good = vcu.motor_cmd(val::MotorMode::Drive, 70.0)?;
     let garbage = vec![
         rx(CanFrame::new(CanId::Standard(0x555), &[1, 2, 3])?), // unknown ID
@@ -380,13 +384,17 @@ fn garbage_frames_are_counted_and_ignored() -> TestResult {
     let tx = b.tick(&frames);
     assert_eq!((mcu(&tx)?.mcu_state, mcu(&tx)?.motor_torque), (val::McuState::Run, 70.0));
     let s = b.node.stats();
-    assert_eq!(s.rx_unknown_id, 2);
-    assert_eq!(s.rx_wrong_length, 1);
-    assert_eq!(s.rx_not_data, 1);
-    assert_eq!(s.rx_error_frames, 1);
-    assert_eq!(s.rx_own_id, 1);
-    assert_eq!(s.rx_ignored, 1);
-    assert_eq!(counter(&b.node, "e2e_crc_error"), 3, "wrong DLC, remote and bad-CRC frames");
+    assert_eq!(s.rx.unknown_id, 2);
+    assert_eq!(s.rx.error_frames, 1);
+    assert_eq!(s.rx.own_id, 1);
+    assert_eq!(s.rx.ignored, 1);
+    // Wrong DLC and remote frames with the command's ID are its receiver's: MALFORMED.
+    let motor = s.e2e.get("VCU_MotorCmd").copied().unwrap_or_default();
+    assert_eq!((motor.ok, motor.malformed, motor.received()), (2, 2, 4));
+    assert_eq!(counter(&b.node, "e2e_malformed"), 2, "wrong DLC and remote");
+    assert_eq!(counter(&b.node, "e2e_crc_error"), 1, "bad-CRC brake command");
+    // Every frame counted once.
+    assert_eq!(s.received(), (first.len() + frames.len()) as u64);
     assert_eq!(b.node.inputs().brake_torque_req_nm, 0.0);
     Ok(())
 }

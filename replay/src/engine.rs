@@ -83,8 +83,8 @@ pub struct Outcome {
     pub comparison: Comparator,
     /// Wall time of the replay, s.
     pub wall_s: f64,
-    /// The replayed node's counters at the end.
-    pub counters: Vec<(&'static str, u64)>,
+    /// The replayed node's statistics at the end.
+    pub stats: evsil_dbc::NodeStats,
     /// Ticks with a timing anomaly, with the first kind seen (at most [`MAX_ANOMALY_TICKS`]).
     pub anomalies: Vec<(u64, Anomaly)>,
     /// Anomalies per kind.
@@ -300,7 +300,7 @@ pub fn run<N: Node + Clone, R: BufRead>(
         tick_range: range,
         comparison: comparator,
         wall_s,
-        counters: node.counters(),
+        stats: node.stats(),
         anomalies,
         anomaly_counts: counts.into_iter().collect(),
         divergent_near_anomaly: 0,

@@ -252,11 +252,14 @@ pub fn notes(o: &Outcome) -> Vec<String> {
         }
         n.push(s);
     }
+    // The E2E rejections by reason, and what timed out.
     let rejects: Vec<String> = o
-        .counters
-        .iter()
+        .stats
+        .counters()
+        .into_iter()
         .filter(|(k, v)| {
-            *v > 0 && (k.starts_with("rejected_") || k.starts_with("e2e_crc") || k.contains("timeout"))
+            let rejection = k.starts_with("e2e_") && !matches!(*k, "e2e_ok" | "e2e_lost" | "e2e_rejected");
+            *v > 0 && (rejection || k.contains("timeout"))
         })
         .map(|(k, v)| format!("{k} {v}"))
         .collect();

@@ -2,7 +2,7 @@
 //! A test below makes sure the list covers every message of the DBC.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use evsil_dbc::e2e::{E2eChecker, E2eConfig, E2eSender};
+use evsil_dbc::e2e::{E2eConfig, E2eReceiver, E2eSender};
 use evsil_dbc::msg;
 use evsil_dbc::{CanFrame, Message};
 use std::hint::black_box;
@@ -104,7 +104,7 @@ fn e2e_of<M: Message + Copy>(c: &mut Criterion, value: M) {
             f
         })
         .collect();
-    let mut checker = E2eChecker::new(def, E2eConfig::default());
+    let mut checker = E2eReceiver::new(def, E2eConfig::default());
     let mut i = 0;
     c.bench_function(&format!("e2e check {}", def.name), |b| {
         b.iter(|| {

@@ -214,7 +214,8 @@ fn node_ticks_do_not_allocate() -> TestResult {
     }
     let (n, frames) = allocations(|| (TICKS..2 * TICKS).map(|k| pair.tick(k)).sum::<usize>());
     assert!(frames >= 8 * TICKS as usize, "{frames} frames in {TICKS} ticks");
-    assert!(pair.vcu.node_counters().accepted > 0 && pair.plant.stats().rx_motor_cmd > 0);
+    let (vcu, plant) = (pair.vcu.stats().e2e_total(), pair.plant.stats().e2e_total());
+    assert!(vcu.ok > 0 && plant.ok > 0 && vcu.rejected() + plant.rejected() == 0, "{vcu:?} {plant:?}");
     assert_eq!(n, 0, "PlantNode::tick + VcuNode::tick allocated {n} times in {TICKS} ticks");
     Ok(())
 }
