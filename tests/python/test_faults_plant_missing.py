@@ -100,15 +100,15 @@ def test_vcu_state_safe_with_the_timeout_flag(run):
 def test_counters_record_the_timeout(run):
     r, how = run
     c = r.report["counters"]
-    assert c["safe_entries"] >= 1, c
+    assert c["safe_state_entries"] >= 1, c
     # Every cycle in timeout is counted: as many as the log shows (VCU ticks after a 3rd interval without
     # a valid frame, over the three plant messages).
     # A thawed plant's first tick comes at whatever moment SIGCONT lands, possibly inside the VCU's own
     # tick: that interval is ambiguous in the log, one cycle per plant message.
     slack = 0 if how == "drop" else 3
-    assert abs(c["timeout_cycles"] - r.predicted_timeouts) <= slack, (c["timeout_cycles"], r.predicted_timeouts)
+    assert abs(c["e2e_timeout_cycles"] - r.predicted_timeouts) <= slack, (c["e2e_timeout_cycles"], r.predicted_timeouts)
     if how == "drop":
-        assert c["timeout_cycles"] >= r.dropped - 2 - 1, (r.dropped, c)
+        assert c["e2e_timeout_cycles"] >= r.dropped - 2 - 1, (r.dropped, c)
 
 
 def test_diagnostic_record_is_set(run):

@@ -171,7 +171,7 @@ def test_gateway_drop_no_crash_and_complete_logs(dropped):
     d = dropped
     for node, c in d["health"].items():
         assert c["log"] == c["reports"], (node, c)
-    assert d["vcu"]["counters"]["safe_entries"] >= 1, d["vcu"]["counters"]
+    assert d["vcu"]["counters"]["safe_state_entries"] >= 1, d["vcu"]["counters"]
 
 
 # -- spoof with invalid E2E ---------------------------------------------------------------------------
@@ -281,4 +281,4 @@ def test_freeze_of_the_plant_vcu_safe_within_40ms(frozen, harness):
 def test_freeze_of_the_plant_no_crash_and_complete_logs(frozen):
     for node, c in frozen["health"].items():
         assert c["log"] == c["reports"], (node, c)
-    assert frozen["vcu"]["counters"]["safe_entries"] >= 1, frozen["vcu"]["counters"]
+    assert frozen["vcu"]["counters"]["safe_state_entries"] >= 1, frozen["vcu"]["counters"]

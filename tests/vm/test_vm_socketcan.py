@@ -136,4 +136,4 @@ def test_kernel_filters_keep_foreign_ids_out_of_the_node_processes(foreign):
     for name in ("socketcan", "udp"):
         c = foreign[name]["plant"]["counters"]
         assert (c["rx_unknown_id"], c["rx_error_frames"]) == (0, 0), (name, c)
-        assert foreign[name]["vcu"]["counters"]["unknown_id"] == 0, (name, foreign[name]["vcu"]["counters"])
+        assert foreign[name]["vcu"]["counters"]["rx_unknown_id"] == 0, (name, foreign[name]["vcu"]["counters"])

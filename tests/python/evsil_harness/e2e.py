@@ -89,7 +89,8 @@ def is_protected(msg) -> bool:
 
 
 class Status(enum.Enum):
-    """What evsil's ``E2eChecker`` concludes about one frame."""
+    """What evsil's ``E2eReceiver`` concludes about one frame's protection (``FrameVerdict``; a wrong
+    length, evsil's MALFORMED, is CRC_ERROR here)."""
 
     OK = "OK"
     REPEATED = "REPEATED"
@@ -99,10 +100,11 @@ class Status(enum.Enum):
 
 @dataclasses.dataclass
 class Checker:
-    """A Python model of ``evsil_dbc::e2e::E2eChecker``'s frame classification.
+    """A Python model of ``evsil_dbc::e2e::E2eReceiver``'s frame verdicts.
 
     Feed it the frames of one message in bus order (from a log) to predict what
-    the receiver counted. ``reset()`` is what the VCU does after a timeout.
+    the receiver counted. ``reset()`` is what the receiver does after a timeout
+    (in both nodes: the next frame with a valid CRC re-synchronises).
     """
 
     can_id: int

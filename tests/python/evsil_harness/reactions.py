@@ -9,6 +9,8 @@ over the measured interval (else :class:`~evsil_harness.measure.PlatformStall`).
 
 from __future__ import annotations
 
+import bisect
+
 import types
 
 from . import e2e
@@ -133,18 +135,33 @@ def mcu_reaction_to_missing_commands(b: Bench, t_fault: float):
     return types.SimpleNamespace(last=last, sto=sto, reaction_ms=ms(last.t, sto.t), grid=grid, log=log)
 
 
-def plant_cycles(log: Log, with_status: bool = False):
+def plant_cycles(log: Log, with_status: bool = False, timeout_cycles: int = 3):
     """Each plant tick (its ``MCU_State``) with what the interval before it brought of ``VCU_MotorCmd``,
-    classified in bus order by a model of the plant's checker (no reset after a timeout, as the plant
-    does): "seq" (a repeated or out-of-sequence frame), "valid" (a valid frame, no sequence error), "none"."""
+    classified in bus order by a model of the plant's receiver (which, after ``timeout_cycles`` ticks
+    without a valid frame, forgets the counter: the next valid-CRC frame re-synchronises):
+    "seq" (a repeated or out-of-sequence frame), "valid" (a valid frame, no sequence error), "none"."""
     db = log.records[0]._db if log.records else None
     if db is None:
         return []
     msg = db.get_message_by_name("VCU_MotorCmd")
     chk = e2e.Checker(msg.frame_id, msg.length)
-    status = {id(r): chk.check(r.data) for r in log.in_order("VCU_MotorCmd")}
-    out = []
     mcus = log.of("MCU_State")
+    ticks = [m.t for m in mcus]
+    # Frames in bus order; a frame between two plant ticks is read by the later one, which then ends
+    # its receive cycle (a timeout after `timeout_cycles` cycles without a valid frame resets the model).
+    status = {}
+    closed, silent, valid_in = 0, 0, False
+    for r in log.in_order("VCU_MotorCmd"):
+        cycle = bisect.bisect_left(ticks, r.t)
+        while closed < cycle:
+            silent = 0 if valid_in else silent + 1
+            valid_in = False
+            if silent >= timeout_cycles:
+                chk.reset()
+            closed += 1
+        status[id(r)] = s = chk.check(r.data)
+        valid_in |= s == e2e.Status.OK
+    out = []
     for prev, cur in zip(mcus, mcus[1:]):
         got = [status[id(r)] for r in log.of("VCU_MotorCmd", after=prev.t, before=cur.t)]
         if any(g in (e2e.Status.REPEATED, e2e.Status.WRONG_SEQUENCE) for g in got):
