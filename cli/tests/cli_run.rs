@@ -130,6 +130,8 @@ fn standard_cycles_run_from_any_directory_without_a_cycle_path() {
         panic!("{}: {e}", dir.display());
     }
     for name in ["cltc", "wltc"] {
+        // A fresh run directory each (evsil run refuses to write over a run).
+        let out = out.join(name);
         let o = evsil_in(
             &dir,
             &[
