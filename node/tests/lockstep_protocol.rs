@@ -3,7 +3,6 @@
 
 use evsil_dbc::msg::{SilPlantTruth, VcuBrakeCmd};
 use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick};
-use evsil_node::link::mem::Medium;
 use evsil_node::lockstep::{run, LockstepConfig};
 use evsil_node::protocol::Role;
 use std::time::Duration;
@@ -61,9 +60,7 @@ fn one_run() -> (Seen, Seen) {
 type Counts = (Vec<(u64, u64)>, Vec<(u64, u64)>);
 
 fn one_run_counts() -> (Seen, Seen, Counts) {
-    let medium = Medium::new();
-    let (mtx, mut mrx) = medium.attach();
-    let (ftx, mut frx) = medium.attach();
+    let ((mtx, mut mrx), (ftx, mut frx)) = mem_pair();
     let cfg = |role| LockstepConfig {
         role,
         peer_timeout: Duration::from_secs(5),
@@ -138,4 +135,20 @@ fn rt() -> tokio::runtime::Runtime {
         Ok(rt) => rt,
         Err(e) => panic!("runtime: {e}"),
     }
+}
+
+/// Two endpoints of a fresh in-process bus (`mem:NAME`, evsil-bus's, the one
+/// in-memory bus): each sees the other's frames, never its own.
+fn mem_pair() -> ((evsil_bus::BusTx, evsil_bus::BusRx), (evsil_bus::BusTx, evsil_bus::BusRx)) {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let url: evsil_bus::BusUrl = match format!("mem:{}-{}-{n}", module_path!(), std::process::id()).parse() {
+        Ok(u) => u,
+        Err(e) => panic!("bus url: {e}"),
+    };
+    let open = || match evsil_bus::Bus::open(&url) {
+        Ok(b) => b.split(),
+        Err(e) => panic!("mem bus: {e}"),
+    };
+    (open(), open())
 }

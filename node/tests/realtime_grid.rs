@@ -4,7 +4,6 @@
 use evsil_dbc::msg::{SilPlantTruth, VcuBrakeCmd};
 use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick};
 use evsil_node::clock::monotonic_ns;
-use evsil_node::link::mem::Medium;
 use evsil_node::protocol::Role;
 use evsil_node::realtime::{run, RealtimeConfig};
 use std::time::Duration;
@@ -51,9 +50,7 @@ impl Node for Probe {
 
 #[test]
 fn follower_answers_the_same_tick_of_the_master() {
-    let medium = Medium::new();
-    let (mtx, mrx) = medium.attach();
-    let (ftx, frx) = medium.attach();
+    let ((mtx, mrx), (ftx, frx)) = mem_pair();
     let start = monotonic_ns() + 50_000_000;
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let cfg = |role, phase_ms| RealtimeConfig {
@@ -105,4 +102,20 @@ fn rt() -> tokio::runtime::Runtime {
         Ok(rt) => rt,
         Err(e) => panic!("runtime: {e}"),
     }
+}
+
+/// Two endpoints of a fresh in-process bus (`mem:NAME`, evsil-bus's, the one
+/// in-memory bus): each sees the other's frames, never its own.
+fn mem_pair() -> ((evsil_bus::BusTx, evsil_bus::BusRx), (evsil_bus::BusTx, evsil_bus::BusRx)) {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let url: evsil_bus::BusUrl = match format!("mem:{}-{}-{n}", module_path!(), std::process::id()).parse() {
+        Ok(u) => u,
+        Err(e) => panic!("bus url: {e}"),
+    };
+    let open = || match evsil_bus::Bus::open(&url) {
+        Ok(b) => b.split(),
+        Err(e) => panic!("mem bus: {e}"),
+    };
+    (open(), open())
 }
