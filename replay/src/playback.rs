@@ -294,8 +294,8 @@ pub fn play(path: &Path, tx: &BusTx, opts: &PlaybackOptions) -> Result<PlaybackR
 
 /// Opens the bus for sending (its receive half is not needed and is closed).
 pub fn open_tx(url: &str) -> Result<(BusTx, String, tokio::runtime::Runtime)> {
-    let url: BusUrl = url.parse().map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
-    let rt = evsil_node::runtime().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let url: BusUrl = url.parse().context("--bus")?;
+    let rt = evsil_node::runtime()?;
     let bus = {
         let _g = rt.enter();
         Bus::open(&url)?
@@ -347,8 +347,8 @@ mod tests {
         assert!(parse_id("800").is_err());
         assert!(parse_id("ESC_Stat").err().map(|e| e.to_string()).unwrap_or_default().contains("neither"));
         let only = IdSelect::Only(vec![CanId::Standard(0x140)]);
-        let f = CanFrame::new(CanId::Standard(0x140), &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let g = CanFrame::new(CanId::Standard(0x120), &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let f = CanFrame::new(CanId::Standard(0x140), &[])?;
+        let g = CanFrame::new(CanId::Standard(0x120), &[])?;
         assert!(only.accepts(&f) && !only.accepts(&g));
         let except = IdSelect::Except(vec![CanId::Standard(0x140)]);
         assert!(!except.accepts(&f) && except.accepts(&g));

@@ -116,8 +116,8 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         interrupted: outcome.interrupted,
     };
     let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
-        .map_err(|e| anyhow::anyhow!("cannot analyse the run: {e}"))?;
-    let written = analysis.write(out).map_err(|e| anyhow::anyhow!("cannot write the results: {e}"))?;
+        .context("cannot analyse the run")?;
+    let written = analysis.write(out).context("cannot write the results")?;
     Ok(RunResult { analysis, failure: outcome.failure, written })
 }
 

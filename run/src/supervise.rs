@@ -4,7 +4,7 @@
 use crate::launch::{sibling, stop_all, Proc};
 use crate::record::{Recorder, RecorderConfig, WINDOW};
 use crate::{progress_bar, Outcome, RunRequest};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use evsil_bus::BusUrl;
 use evsil_node::clock::monotonic_ns;
 use evsil_node::protocol::Session;
@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 /// The two node processes on a real bus, with the recorder.
 pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) -> Result<Outcome> {
     let (r, out, mode, interactive) = (req.resolved, req.out.as_path(), req.mode, req.interactive);
-    let url: BusUrl = req.bus.parse().map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
+    let url: BusUrl = req.bus.parse().context("--bus")?;
     let url = url.resolve();
     if matches!(url, BusUrl::Mem { .. }) {
         bail!("--bus {}: an in-process bus cannot reach other processes; use --bus mem", req.bus);
