@@ -8,10 +8,10 @@
 //! with its overrides), else the defaults (the VCU: NEDC with the seed's
 //! calibration; the plant: the seed's vehicle on a flat road).
 
-use anyhow::Result;
 use evsil_ecu::VcuNode;
 use evsil_plant::PlantNode;
 use evsil_scenario::NodeSource;
+use evsil_scenario::ScenarioError;
 use std::path::{Path, PathBuf};
 
 /// Where the calibration of a replay came from.
@@ -57,18 +57,18 @@ impl ScenarioSource {
     }
 }
 
-fn source(source: &ScenarioSource) -> Result<NodeSource> {
-    Ok(NodeSource::read_or_defaults(source.path())?)
+fn source(source: &ScenarioSource) -> Result<NodeSource, ScenarioError> {
+    NodeSource::read_or_defaults(source.path())
 }
 
 /// The VCU as `evsil-ecu` would build it from this scenario.
-pub fn vcu(source: &ScenarioSource) -> Result<VcuNode> {
-    Ok(self::source(source)?.vcu()?)
+pub fn vcu(source: &ScenarioSource) -> Result<VcuNode, ScenarioError> {
+    self::source(source)?.vcu()
 }
 
 /// The plant as `evsil-plant` would build it from this scenario.
-pub fn plant(source: &ScenarioSource) -> Result<PlantNode> {
-    Ok(self::source(source)?.plant(None)?)
+pub fn plant(source: &ScenarioSource) -> Result<PlantNode, ScenarioError> {
+    self::source(source)?.plant(None)
 }
 
 #[cfg(test)]
@@ -76,7 +76,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn scenario_next_to_the_log_wins_over_defaults() -> Result<()> {
+    fn scenario_next_to_the_log_wins_over_defaults() -> Result<(), Box<dyn std::error::Error>> {
         let dir = std::env::temp_dir().join(format!("evsil-replay-nodes-{}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
         let log = dir.join("bus.log");

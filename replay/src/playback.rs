@@ -17,7 +17,6 @@
 //! just not sent.
 
 use super::source::{LogSource, SourceError};
-use anyhow::{bail, Context, Result};
 use evsil_bus::{Bus, BusError, BusTx, BusUrl};
 use evsil_dbc::msg::MESSAGES;
 use evsil_dbc::{CanFrame, CanId, Timestamp};
@@ -57,19 +56,37 @@ impl IdSelect {
     }
 }
 
+/// Why playback cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum PlaybackError {
+    /// An `--only`/`--except` item that names no message and is no CAN ID.
+    #[error("{0:?} is neither a DBC message name (see `evsil network`) nor a hexadecimal CAN ID")]
+    NotAnId(String),
+    /// A hexadecimal ID beyond the standard or extended range.
+    #[error("CAN ID {0:?} is out of range (7FF standard, 1FFFFFFF extended)")]
+    IdOutOfRange(String),
+    /// The bus URL or the bus itself.
+    #[error("--bus")]
+    Bus(#[from] evsil_bus::BusError),
+    /// The runtime the bus needs.
+    #[error(transparent)]
+    Runtime(#[from] evsil_node::ShellError),
+    /// `mem:NAME` plays to nobody.
+    #[error("--bus {0}: an in-process bus has no other listener; use udp or socketcan:IFACE")]
+    InProcess(String),
+}
+
 /// Parses one `--only`/`--except` item: a DBC message name, or a hex ID as
 /// candump writes it (3 digits standard, 8 extended; `0x` allowed).
-pub fn parse_id(item: &str) -> Result<CanId> {
+pub fn parse_id(item: &str) -> Result<CanId, PlaybackError> {
     let s = item.trim();
     if let Some(d) = MESSAGES.iter().find(|d| d.name == s) {
         return Ok(d.id);
     }
     let t = s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")).unwrap_or(s);
-    let v = u32::from_str_radix(t, 16).with_context(|| {
-        format!("{item:?} is neither a DBC message name (see `evsil network`) nor a hexadecimal CAN ID")
-    })?;
+    let v = u32::from_str_radix(t, 16).map_err(|_| PlaybackError::NotAnId(item.to_string()))?;
     let id = if t.len() > 3 { CanId::extended(v) } else { u16::try_from(v).ok().and_then(CanId::standard) };
-    id.with_context(|| format!("CAN ID {item:?} is out of range (7FF standard, 1FFFFFFF extended)"))
+    id.ok_or_else(|| PlaybackError::IdOutOfRange(item.to_string()))
 }
 
 /// The times frames are due, relative to the start of playback (pure).
@@ -293,8 +310,8 @@ pub fn play(path: &Path, tx: &BusTx, opts: &PlaybackOptions) -> Result<PlaybackR
 }
 
 /// Opens the bus for sending (its receive half is not needed and is closed).
-pub fn open_tx(url: &str) -> Result<(BusTx, String, tokio::runtime::Runtime)> {
-    let url: BusUrl = url.parse().context("--bus")?;
+pub fn open_tx(url: &str) -> Result<(BusTx, String, tokio::runtime::Runtime), PlaybackError> {
+    let url: BusUrl = url.parse()?;
     let rt = evsil_node::runtime()?;
     let bus = {
         let _g = rt.enter();
@@ -302,7 +319,7 @@ pub fn open_tx(url: &str) -> Result<(BusTx, String, tokio::runtime::Runtime)> {
     };
     let description = bus.description().to_string();
     if matches!(bus.url(), BusUrl::Mem { .. }) {
-        bail!("--bus {url}: an in-process bus has no other listener; use udp or socketcan:IFACE");
+        return Err(PlaybackError::InProcess(url.to_string()));
     }
     let (tx, _rx) = bus.split();
     Ok((tx, description, rt))
@@ -339,7 +356,7 @@ mod tests {
     }
 
     #[test]
-    fn ids_by_name_or_hex() -> Result<()> {
+    fn ids_by_name_or_hex() -> Result<(), Box<dyn std::error::Error>> {
         assert_eq!(parse_id("ESC_State")?, CanId::Standard(0x140));
         assert_eq!(parse_id("0x120")?, CanId::Standard(0x120));
         assert_eq!(parse_id("7ff")?, CanId::Standard(0x7FF));

@@ -143,7 +143,7 @@ fn bus(a: BusArgs) -> Result<ExitCode> {
     }
     let skip_gaps = a.skip_gaps.map(|s| seconds("--skip-gaps", s, false)).transpose()?;
     let loop_gap = seconds("--loop-gap", a.loop_gap, true)?;
-    let parse = |items: &[String]| items.iter().map(|s| playback::parse_id(s)).collect::<Result<Vec<_>>>();
+    let parse = |items: &[String]| items.iter().map(|s| playback::parse_id(s)).collect::<Result<Vec<_>, _>>();
     let select = if !a.only.is_empty() {
         IdSelect::Only(parse(&a.only)?)
     } else if !a.except.is_empty() {
