@@ -135,23 +135,20 @@ def mcu_reaction_to_missing_commands(b: Bench, t_fault: float):
     return types.SimpleNamespace(last=last, sto=sto, reaction_ms=ms(last.t, sto.t), grid=grid, log=log)
 
 
-def plant_cycles(log: Log, with_status: bool = False, timeout_cycles: int = 3):
-    """Each plant tick (its ``MCU_State``) with what the interval before it brought of ``VCU_MotorCmd``,
-    classified in bus order by a model of the plant's receiver (which, after ``timeout_cycles`` ticks
-    without a valid frame, forgets the counter: the next valid-CRC frame re-synchronises):
-    "seq" (a repeated or out-of-sequence frame), "valid" (a valid frame, no sequence error), "none"."""
-    db = log.records[0]._db if log.records else None
-    if db is None:
-        return []
-    msg = db.get_message_by_name("VCU_MotorCmd")
+def receiver_verdicts(log: Log, message: str, timeout_cycles: int = 3) -> dict:
+    """The plant receiver's verdict on each frame of ``message`` (by ``id`` of the record), modelled
+    in bus order: a frame between two plant ticks (``MCU_State``) is read by the later tick, which
+    then ends its receive cycle; after ``timeout_cycles`` cycles without a valid frame the receiver
+    forgets the counter (``evsil_dbc::e2e::E2eReceiver``), so the next valid-CRC frame
+    re-synchronises."""
+    msg = log.records[0]._db.get_message_by_name(message) if log.records else None
+    if msg is None:
+        return {}
     chk = e2e.Checker(msg.frame_id, msg.length)
-    mcus = log.of("MCU_State")
-    ticks = [m.t for m in mcus]
-    # Frames in bus order; a frame between two plant ticks is read by the later one, which then ends
-    # its receive cycle (a timeout after `timeout_cycles` cycles without a valid frame resets the model).
+    ticks = [m.t for m in log.of("MCU_State")]
     status = {}
     closed, silent, valid_in = 0, 0, False
-    for r in log.in_order("VCU_MotorCmd"):
+    for r in log.in_order(message):
         cycle = bisect.bisect_left(ticks, r.t)
         while closed < cycle:
             silent = 0 if valid_in else silent + 1
@@ -159,8 +156,20 @@ def plant_cycles(log: Log, with_status: bool = False, timeout_cycles: int = 3):
             if silent >= timeout_cycles:
                 chk.reset()
             closed += 1
-        status[id(r)] = s = chk.check(r.data)
-        valid_in |= s == e2e.Status.OK
+        status[id(r)] = st = chk.check(r.data)
+        valid_in |= st == e2e.Status.OK
+    return status
+
+
+def plant_cycles(log: Log, with_status: bool = False, timeout_cycles: int = 3):
+    """Each plant tick (its ``MCU_State``) with what the interval before it brought of ``VCU_MotorCmd``,
+    classified in bus order by a model of the plant's receiver (which, after ``timeout_cycles`` ticks
+    without a valid frame, forgets the counter: the next valid-CRC frame re-synchronises):
+    "seq" (a repeated or out-of-sequence frame), "valid" (a valid frame, no sequence error), "none"."""
+    if not log.records:
+        return []
+    mcus = log.of("MCU_State")
+    status = receiver_verdicts(log, "VCU_MotorCmd", timeout_cycles)
     out = []
     for prev, cur in zip(mcus, mcus[1:]):
         got = [status[id(r)] for r in log.of("VCU_MotorCmd", after=prev.t, before=cur.t)]
@@ -242,21 +251,19 @@ def plant_follows_commands(log: Log, after: float, before: float | None = None, 
     return checked, bad
 
 
-def e2e_prediction(log: Log, message: str) -> dict:
-    """What an E2E checker (the Rust one, modelled in :class:`e2e.Checker`) concludes over a message's
-    frames in this log's order: counts per status."""
-    msg = log.records[0]._db.get_message_by_name(message) if log.records else None
-    if msg is None:
-        return {}
-    chk = e2e.Checker(msg.frame_id, msg.length)
-    for r in log.in_order(message):
-        chk.check(r.data)
-    return {s.value: n for s, n in chk.counts.items()}
+def e2e_prediction(log: Log, message: str, timeout_cycles: int = 3) -> dict:
+    """What the plant's E2E receiver (the Rust one, modelled per frame by :class:`e2e.Checker` and
+    per plant tick by :func:`receiver_verdicts`, timeouts included) concludes over a message's frames
+    in this log's order: counts per status."""
+    counts = {s.value: 0 for s in e2e.Status}
+    for st in receiver_verdicts(log, message, timeout_cycles).values():
+        counts[st.value] += 1
+    return counts
 
 
 __all__ = ["Grid", "PlatformStall", "clean_cycles", "vcu_reaction_to_missing_plant_frames",
            "mcu_reaction_to_missing_commands", "mcu_resume", "plant_cycles", "plant_follows_commands",
-           "predicted_timeout_cycles", "e2e_prediction", "valid_gaps", "unexpected_safe_states"]
+           "predicted_timeout_cycles", "e2e_prediction", "receiver_verdicts", "valid_gaps", "unexpected_safe_states"]
 
 
 def valid_gaps(log: Log, message: str, after: float, before: float, min_gap: float = 0.025):
