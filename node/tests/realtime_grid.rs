@@ -104,18 +104,10 @@ fn rt() -> tokio::runtime::Runtime {
     }
 }
 
-/// Two endpoints of a fresh in-process bus (`mem:NAME`, evsil-bus's, the one
-/// in-memory bus): each sees the other's frames, never its own.
+/// Two endpoints of a fresh in-process bus: each sees the other's frames, never its own.
 fn mem_pair() -> ((evsil_bus::BusTx, evsil_bus::BusRx), (evsil_bus::BusTx, evsil_bus::BusRx)) {
-    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let url: evsil_bus::BusUrl = match format!("mem:{}-{}-{n}", module_path!(), std::process::id()).parse() {
-        Ok(u) => u,
-        Err(e) => panic!("bus url: {e}"),
-    };
-    let open = || match evsil_bus::Bus::open(&url) {
-        Ok(b) => b.split(),
+    match evsil_bus::Bus::mem_pair() {
+        Ok((a, b)) => (a.split(), b.split()),
         Err(e) => panic!("mem bus: {e}"),
-    };
-    (open(), open())
+    }
 }

@@ -167,6 +167,14 @@ impl Bus {
         })
     }
 
+    /// Two endpoints of a fresh in-process bus ([`BusUrl::fresh_mem`]): each
+    /// sees the other's frames, never its own. For tests of the shells and
+    /// in-process pairs; needs no runtime.
+    pub fn mem_pair() -> Result<(Bus, Bus), BusError> {
+        let url = BusUrl::fresh_mem();
+        Ok((Self::open(&url)?, Self::open(&url)?))
+    }
+
     /// The two halves.
     pub fn split(self) -> (BusTx, BusRx) {
         (self.tx, self.rx)

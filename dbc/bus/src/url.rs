@@ -90,6 +90,15 @@ impl BusUrl {
         Self::Udp(UdpConfig::default())
     }
 
+    /// A new in-process bus that no other `mem:` URL in this process names
+    /// (`mem:fresh-PID-N`): each call gives another bus, so tests running in
+    /// parallel threads never see each other's frames.
+    pub fn fresh_mem() -> Self {
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Self::Mem { name: format!("fresh-{}-{n}", std::process::id()) }
+    }
+
     /// `auto` becomes `socketcan:vcan0` when this network namespace has an
     /// interface `vcan0`, else `udp`; every other URL stays as it is.
     pub fn resolve(&self) -> BusUrl {
@@ -315,5 +324,17 @@ mod tests {
         assert_eq!(c.ttl(), 0);
         let c = UdpConfig { iface: Some(Ipv4Addr::new(192, 168, 1, 2)), ..c };
         assert_eq!(c.ttl(), 1);
+    }
+}
+
+#[cfg(test)]
+mod fresh_tests {
+    use super::BusUrl;
+
+    #[test]
+    fn fresh_mem_buses_are_distinct() {
+        let (a, b) = (BusUrl::fresh_mem(), BusUrl::fresh_mem());
+        assert!(matches!(a, BusUrl::Mem { .. }));
+        assert_ne!(a, b, "two fresh buses must not share a name");
     }
 }
