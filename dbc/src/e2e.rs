@@ -203,7 +203,9 @@ mod tests {
         c ^ 0xFF
     }
 
-    fn cmd(counter: u8) -> CanFrame {
+    /// A `VCU_MotorCmd` (12.3 Nm) protected with `counter`; the receiver's
+    /// tests use it too.
+    pub(crate) fn cmd(counter: u8) -> CanFrame {
         let mut f = match (VcuMotorCmd { motor_torque_req: 12.3, ..Default::default() }).encode() {
             Ok(f) => f,
             Err(e) => panic!("encode: {e}"),

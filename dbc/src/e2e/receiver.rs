@@ -344,19 +344,9 @@ impl E2eReceiver {
 mod tests {
     use super::*;
     use crate::e2e::protect_with_counter;
-    use crate::msg::{defs, VcuBrakeCmd, VcuMotorCmd};
+    use crate::e2e::tests::cmd;
+    use crate::msg::{defs, VcuBrakeCmd};
     use crate::CanId;
-
-    fn cmd(counter: u8) -> CanFrame {
-        let mut f = match (VcuMotorCmd { motor_torque_req: 12.3, ..Default::default() }).encode() {
-            Ok(f) => f,
-            Err(e) => panic!("encode: {e}"),
-        };
-        if let Err(e) = protect_with_counter(&defs::VCU_MOTOR_CMD, &mut f, counter) {
-            panic!("protect: {e}");
-        }
-        f
-    }
 
     #[test]
     fn verdicts_and_counts_that_add_up() {
