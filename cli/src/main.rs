@@ -38,6 +38,8 @@ enum Command {
     Replay(cmd::replay::Args),
     /// Measure what this machine's timer gives a bare 10 ms tick thread (the floor under --realtime).
     Tickprobe(cmd::tickprobe::Args),
+    /// The plant or the VCU as an FMI co-simulation FMU (export; see docs/fmi.md).
+    Fmu(cmd::fmu::Args),
     /// Encode or decode signal values through the DBC (JSON lines; used by the cantools cross-check).
     #[command(hide = true)]
     Codec(cmd::codec::Args),
@@ -64,6 +66,7 @@ fn main() -> ExitCode {
         Command::Replay(a) => cmd::replay::run(a),
         Command::Tickprobe(a) => cmd::tickprobe::run(a),
         Command::Codec(a) => cmd::codec::run(a),
+        Command::Fmu(a) => cmd::fmu::run(a),
     };
     match result {
         Ok(code) => code,

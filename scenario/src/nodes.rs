@@ -46,6 +46,12 @@ impl NodeSource {
         path.map_or_else(|| Ok(Self::defaults()), Self::read)
     }
 
+    /// A scenario's text from elsewhere (an FMU's resources): relative paths
+    /// start at `dir`, messages name `origin`.
+    pub fn from_text(text: String, dir: PathBuf, origin: String) -> Self {
+        Self { text, dir, origin }
+    }
+
     /// A scenario already in memory (a loaded [`crate::ScenarioDoc`]).
     pub fn from_doc(doc: &crate::ScenarioDoc) -> Result<Self, ScenarioError> {
         let text = toml::to_string(&doc.doc).map_err(|e| ScenarioError::Serialize(e.to_string()))?;

@@ -3,6 +3,7 @@
 pub mod codec;
 pub mod cycles;
 pub mod dump;
+pub mod fmu;
 pub mod network;
 pub mod replay;
 pub mod run;
