@@ -252,12 +252,12 @@ pub fn log_to(logger: Logger, name: &CStr, status: Status, category: &str, messa
     let message = CString::new(message.replace('\0', " ")).unwrap_or_default();
     match logger {
         Logger::Fmi2 { cb: Some(cb), env } => {
-            // FMI 2's message is a format string: pass the text as an argument.
+            // FMI 2's message is a format string: '%' escaped, no arguments (so
+            // importers that cannot read variadic arguments show it right).
+            let escaped = CString::new(message.to_string_lossy().replace('%', "%%")).unwrap_or_default();
             // SAFETY: the importer gave this callback for this purpose; every
             // pointer is a valid NUL-terminated string living through the call.
-            unsafe {
-                cb(env, name.as_ptr(), status as c_int, category.as_ptr(), c"%s".as_ptr(), message.as_ptr())
-            }
+            unsafe { cb(env, name.as_ptr(), status as c_int, category.as_ptr(), escaped.as_ptr()) }
         }
         Logger::Fmi3 { cb: Some(cb), env } => {
             // SAFETY: as above, FMI 3's callback takes the message as is.

@@ -1,0 +1,469 @@
+//! Which DBC signal feeds which FMU input, and which FMU output makes which
+//! signal: by name by default, or as a mapping file says.
+//!
+//! ```toml
+//! # DBC signal (or bench value) -> FMU input: fmu = signal * scale + offset
+//! [[input]]
+//! variable = "v_meas"
+//! signal = "VehicleSpeed"
+//! scale = 0.2777777777777778     # km/h -> m/s
+//! [[input]]
+//! variable = "enable"
+//! constant = 1.0                 # an input nothing on the bus feeds
+//!
+//! # FMU output -> DBC signal: signal = fmu * scale + offset
+//! [[output]]
+//! signal = "MotorTorqueReq"
+//! variable = "tq"
+//! [[output]]
+//! signal = "MotorMode"
+//! constant = 1                   # DRIVE
+//! ```
+//!
+//! Entries of the file come first; every other FMU input and every other
+//! signal the side sends is matched by name. Besides the DBC signals the side
+//! reads, the host offers bench values: `bench.time_s` (scenario time) and,
+//! on the VCU side, `bench.target_speed_kmh` (the scenario's drive cycle).
+//! A signal the FMU does not make is sent as 0 (listed in the report as
+//! unconnected).
+
+use crate::import::{Description, VarKind, Variable};
+use evsil_dbc::network::Side;
+use evsil_fmu::signals::{self, SignalRef};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Values the bench offers an FMU besides the DBC signals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Bench {
+    /// Scenario time, s.
+    #[serde(rename = "bench.time_s")]
+    Time,
+    /// The scenario's drive-cycle target, km/h (VCU side).
+    #[serde(rename = "bench.target_speed_kmh")]
+    TargetSpeed,
+}
+
+impl Bench {
+    fn from_name(side: Side, s: &str) -> Option<Self> {
+        match s {
+            "bench.time_s" => Some(Self::Time),
+            "bench.target_speed_kmh" if side == Side::Vcu => Some(Self::TargetSpeed),
+            _ => None,
+        }
+    }
+
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Time => "bench.time_s",
+            Self::TargetSpeed => "bench.target_speed_kmh",
+        }
+    }
+}
+
+/// One entry of `[[input]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct InputEntry {
+    variable: String,
+    signal: Option<String>,
+    constant: Option<f64>,
+    #[serde(default = "one")]
+    scale: f64,
+    #[serde(default)]
+    offset: f64,
+}
+
+/// One entry of `[[output]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OutputEntry {
+    signal: String,
+    variable: Option<String>,
+    constant: Option<f64>,
+    #[serde(default = "one")]
+    scale: f64,
+    #[serde(default)]
+    offset: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// A mapping file.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MapFile {
+    #[serde(default)]
+    input: Vec<InputEntry>,
+    #[serde(default)]
+    output: Vec<OutputEntry>,
+}
+
+/// What feeds an FMU input.
+#[derive(Debug, Clone, PartialEq)]
+pub enum InSource {
+    /// A received signal (index into the side's inputs), scaled.
+    Signal {
+        /// Index into [`signals::inputs`].
+        index: usize,
+        /// Factor.
+        scale: f64,
+        /// Offset.
+        offset: f64,
+    },
+    /// A bench value, scaled.
+    Bench {
+        /// Which.
+        which: Bench,
+        /// Factor.
+        scale: f64,
+        /// Offset.
+        offset: f64,
+    },
+    /// A constant.
+    Constant(f64),
+}
+
+/// What makes a sent signal.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OutSource {
+    /// An FMU output, scaled.
+    Variable {
+        /// Its value reference.
+        vr: u32,
+        /// Its type.
+        kind: VarKind,
+        /// Its name.
+        name: String,
+        /// Factor.
+        scale: f64,
+        /// Offset.
+        offset: f64,
+    },
+    /// A constant (also 0 for an unconnected signal).
+    Constant(f64),
+}
+
+/// An FMU input and what feeds it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InBinding {
+    /// The variable's name.
+    pub name: String,
+    /// Its value reference.
+    pub vr: u32,
+    /// Its type.
+    pub kind: VarKind,
+    /// The source.
+    pub source: InSource,
+}
+
+/// A sent signal and what makes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutBinding {
+    /// The signal.
+    pub signal: SignalRef,
+    /// The source.
+    pub source: OutSource,
+    /// Nothing connected (sent as 0).
+    pub unconnected: bool,
+}
+
+/// The resolved mapping.
+#[derive(Debug, Clone)]
+pub struct Mapping {
+    /// The side's input signals (what [`InSource::Signal`] indexes).
+    pub side_inputs: Vec<SignalRef>,
+    /// FMU inputs.
+    pub inputs: Vec<InBinding>,
+    /// Sent signals, in the order of [`signals::outputs`].
+    pub outputs: Vec<OutBinding>,
+    /// FMU inputs nothing feeds (they keep their start values).
+    pub unfed_inputs: Vec<String>,
+    /// The mapping file, if one was used.
+    pub file: Option<PathBuf>,
+}
+
+/// Why a mapping cannot be made.
+#[derive(Debug, thiserror::Error)]
+pub enum MappingError {
+    /// The file cannot be read.
+    #[error("mapping file {}: cannot read it", .0.display())]
+    Read(PathBuf, #[source] std::io::Error),
+    /// The file is not a valid mapping.
+    #[error("mapping file {}: {}", .0.display(), .1)]
+    Parse(PathBuf, String),
+    /// A mapped variable is missing.
+    #[error("FMU {fmu}: has no variable {variable:?} (mapped {place})")]
+    MissingVariable {
+        /// The FMU.
+        fmu: String,
+        /// The variable.
+        variable: String,
+        /// Where the mapping came from.
+        place: String,
+    },
+    /// A mapped signal is not one the side reads or sends.
+    #[error("{place}: {signal:?} is not a signal the {side} {what} (see `evsil network`)")]
+    UnknownSignal {
+        /// Where.
+        place: String,
+        /// The signal.
+        signal: String,
+        /// The side.
+        side: &'static str,
+        /// "reads" / "sends".
+        what: &'static str,
+    },
+    /// A variable of a type or causality the host cannot use there.
+    #[error("FMU {fmu}: variable {variable:?} is {found}; {needed}")]
+    Mismatch {
+        /// The FMU.
+        fmu: String,
+        /// The variable.
+        variable: String,
+        /// What it is.
+        found: String,
+        /// What the host needs.
+        needed: String,
+    },
+    /// An entry with neither or both sources.
+    #[error("{place}: give exactly one of `{a}` and `constant`")]
+    Ambiguous {
+        /// Where.
+        place: String,
+        /// The other key.
+        a: &'static str,
+    },
+    /// Nothing the side sends comes from the FMU.
+    #[error("FMU {fmu}: none of its outputs is a signal the {side} sends ({examples}, ...): wrong side, or give a mapping file (--map)")]
+    NothingConnected {
+        /// The FMU.
+        fmu: String,
+        /// The side.
+        side: &'static str,
+        /// Some signal names.
+        examples: String,
+    },
+}
+
+fn check_kind(fmu: &str, v: &Variable, causality: &str) -> Result<(), MappingError> {
+    if let VarKind::Other(t) = v.kind {
+        return Err(MappingError::Mismatch {
+            fmu: fmu.into(),
+            variable: v.name.clone(),
+            found: format!("of type {t}"),
+            needed: "the host exchanges Real/Float64 and Integer/Int32 variables".into(),
+        });
+    }
+    if v.causality != causality {
+        return Err(MappingError::Mismatch {
+            fmu: fmu.into(),
+            variable: v.name.clone(),
+            found: format!("a variable of causality {:?}", v.causality),
+            needed: format!("it is mapped as an {causality}"),
+        });
+    }
+    Ok(())
+}
+
+impl Mapping {
+    /// Resolves the mapping of `side` for an FMU with `description`, from the file if given.
+    pub fn resolve(
+        side: Side,
+        fmu: &str,
+        d: &Description,
+        file: Option<&Path>,
+    ) -> Result<Self, MappingError> {
+        let map = match file {
+            None => MapFile::default(),
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| MappingError::Read(p.to_path_buf(), e))?;
+                toml::from_str(&text)
+                    .map_err(|e| MappingError::Parse(p.to_path_buf(), e.message().to_string()))?
+            }
+        };
+        let place = |what: &str| match file {
+            Some(p) => format!("in {} ({what})", p.display()),
+            None => format!("by name ({what})"),
+        };
+        let side_inputs = signals::inputs(side);
+        let side_outputs = signals::outputs(side);
+        let var = |name: &str, what: &str| {
+            d.variable(name).ok_or_else(|| MappingError::MissingVariable {
+                fmu: fmu.into(),
+                variable: name.into(),
+                place: place(what),
+            })
+        };
+        let mut inputs = Vec::new();
+        for e in &map.input {
+            let v = var(&e.variable, "[[input]]")?;
+            check_kind(fmu, v, "input")?;
+            let source = match (&e.signal, e.constant) {
+                (Some(s), None) => {
+                    if let Some(which) = Bench::from_name(side, s) {
+                        InSource::Bench { which, scale: e.scale, offset: e.offset }
+                    } else {
+                        let index = side_inputs.iter().position(|r| r.signal.name == s).ok_or_else(|| {
+                            MappingError::UnknownSignal {
+                                place: place("[[input]]"),
+                                signal: s.clone(),
+                                side: side.name(),
+                                what: "reads",
+                            }
+                        })?;
+                        InSource::Signal { index, scale: e.scale, offset: e.offset }
+                    }
+                }
+                (None, Some(c)) => InSource::Constant(c),
+                _ => return Err(MappingError::Ambiguous { place: place(&e.variable), a: "signal" }),
+            };
+            inputs.push(InBinding { name: v.name.clone(), vr: v.vr, kind: v.kind, source });
+        }
+        // Every other FMU input, by name.
+        let mut unfed_inputs = Vec::new();
+        for v in d.variables.iter().filter(|v| v.causality == "input") {
+            if inputs.iter().any(|b| b.name == v.name) {
+                continue;
+            }
+            let source = if let Some(index) = side_inputs.iter().position(|r| r.signal.name == v.name) {
+                InSource::Signal { index, scale: 1.0, offset: 0.0 }
+            } else if let Some(which) = Bench::from_name(side, &v.name) {
+                InSource::Bench { which, scale: 1.0, offset: 0.0 }
+            } else {
+                unfed_inputs.push(v.name.clone());
+                continue;
+            };
+            check_kind(fmu, v, "input")?;
+            inputs.push(InBinding { name: v.name.clone(), vr: v.vr, kind: v.kind, source });
+        }
+        let mut outputs = Vec::new();
+        for e in &map.output {
+            if !side_outputs.iter().any(|r| r.signal.name == e.signal) {
+                return Err(MappingError::UnknownSignal {
+                    place: place("[[output]]"),
+                    signal: e.signal.clone(),
+                    side: side.name(),
+                    what: "sends",
+                });
+            }
+        }
+        for r in &side_outputs {
+            let entry = map.output.iter().find(|e| e.signal == r.signal.name);
+            let (source, unconnected) = match entry {
+                Some(e) => match (&e.variable, e.constant) {
+                    (Some(name), None) => {
+                        let v = var(name, "[[output]]")?;
+                        check_kind(fmu, v, "output")?;
+                        (
+                            OutSource::Variable {
+                                vr: v.vr,
+                                kind: v.kind,
+                                name: v.name.clone(),
+                                scale: e.scale,
+                                offset: e.offset,
+                            },
+                            false,
+                        )
+                    }
+                    (None, Some(c)) => (OutSource::Constant(c), false),
+                    _ => return Err(MappingError::Ambiguous { place: place(&e.signal), a: "variable" }),
+                },
+                None => match d.variable(r.signal.name).filter(|v| v.causality == "output") {
+                    Some(v) => {
+                        check_kind(fmu, v, "output")?;
+                        let out = OutSource::Variable {
+                            vr: v.vr,
+                            kind: v.kind,
+                            name: v.name.clone(),
+                            scale: 1.0,
+                            offset: 0.0,
+                        };
+                        (out, false)
+                    }
+                    None => (OutSource::Constant(0.0), true),
+                },
+            };
+            outputs.push(OutBinding { signal: *r, source, unconnected });
+        }
+        if !outputs.iter().any(|o| matches!(o.source, OutSource::Variable { .. })) {
+            let examples: Vec<&str> = side_outputs.iter().take(3).map(|r| r.signal.name).collect();
+            return Err(MappingError::NothingConnected {
+                fmu: fmu.into(),
+                side: side.name(),
+                examples: examples.join(", "),
+            });
+        }
+        Ok(Self { side_inputs, inputs, outputs, unfed_inputs, file: file.map(Path::to_path_buf) })
+    }
+
+    /// The mapping as the report shows it.
+    pub fn summary(&self) -> MappingSummary {
+        let inputs = self
+            .inputs
+            .iter()
+            .map(|b| {
+                let from = match &b.source {
+                    InSource::Signal { index, scale, offset } => {
+                        let s = self.side_inputs.get(*index).map_or("?", |r| r.signal.name);
+                        scaled(s, *scale, *offset)
+                    }
+                    InSource::Bench { which, scale, offset } => scaled(which.name(), *scale, *offset),
+                    InSource::Constant(c) => format!("constant {c}"),
+                };
+                (b.name.clone(), from)
+            })
+            .collect();
+        let outputs = self
+            .outputs
+            .iter()
+            .filter(|o| !o.unconnected)
+            .map(|o| {
+                let from = match &o.source {
+                    OutSource::Variable { name, scale, offset, .. } => scaled(name, *scale, *offset),
+                    OutSource::Constant(c) => format!("constant {c}"),
+                };
+                (o.signal.signal.name.to_string(), from)
+            })
+            .collect();
+        MappingSummary {
+            file: self.file.as_ref().map(|p| p.display().to_string()),
+            inputs,
+            outputs,
+            unconnected_signals: self
+                .outputs
+                .iter()
+                .filter(|o| o.unconnected)
+                .map(|o| o.signal.signal.name.to_string())
+                .collect(),
+            unfed_inputs: self.unfed_inputs.clone(),
+        }
+    }
+}
+
+fn scaled(name: &str, scale: f64, offset: f64) -> String {
+    match (scale == 1.0, offset == 0.0) {
+        (true, true) => name.to_string(),
+        (false, true) => format!("{name} * {scale}"),
+        (true, false) => format!("{name} + {offset}"),
+        (false, false) => format!("{name} * {scale} + {offset}"),
+    }
+}
+
+/// The mapping in the exit report.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MappingSummary {
+    /// The file, or none (by name).
+    pub file: Option<String>,
+    /// FMU input <- source.
+    pub inputs: std::collections::BTreeMap<String, String>,
+    /// Signal <- source.
+    pub outputs: std::collections::BTreeMap<String, String>,
+    /// Signals sent as 0.
+    pub unconnected_signals: Vec<String>,
+    /// FMU inputs left at their start values.
+    pub unfed_inputs: Vec<String>,
+}
