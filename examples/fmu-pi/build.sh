@@ -9,7 +9,7 @@ out="$2"
 stage="$(mktemp -d)"
 trap 'rm -rf "$stage"' EXIT
 mkdir -p "$stage/binaries/linux64"
-"${CC:-cc}" -std=c99 -O2 -Wall -Wextra -shared -fPIC -I"$headers" -o "$stage/binaries/linux64/evsil_pi.so" "$here/pi.c"
+"${CC:-cc}" -std=c99 -O2 -Wall -Wextra ${PI_CFLAGS:-} -shared -fPIC -I"$headers" -o "$stage/binaries/linux64/evsil_pi.so" "$here/pi.c"
 cp "$here/modelDescription.xml" "$stage/"
 out_abs="$(cd "$(dirname "$out")" && pwd)/$(basename "$out")"
 (cd "$stage" && python3 -m zipfile -c "$out_abs" modelDescription.xml binaries)

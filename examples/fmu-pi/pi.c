@@ -68,6 +68,11 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
                               const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
     (void)res; (void)visible; (void)logging;
     if (type != fmi2CoSimulation) return NULL;
+#ifdef EVSIL_PI_CRASH
+    /* The bad-input tests build a variant that crashes here. */
+    volatile int *nowhere = NULL;
+    *nowhere = 1;
+#endif
     if (guid && strcmp(guid, GUID) != 0) return NULL;
     Pi *p = calloc(1, sizeof(Pi));
     if (!p) return NULL;
