@@ -21,7 +21,7 @@ env_missing() {  # prints what the stages need and do not find
   done
   if [ ! -x .venv/bin/python ]; then
     echo ".venv"
-  elif ! .venv/bin/python -c 'import can, cantools, msgpack, pytest' >/dev/null 2>&1; then
+  elif ! .venv/bin/python -c 'import can, cantools, msgpack, pytest, fmpy' >/dev/null 2>  elif ! .venv/bin/python -c 'import can, cantools, msgpack, pytest' >/dev/null 2>&1; then1; then
     echo ".venv packages (scripts/requirements.txt)"
   fi
 }
