@@ -47,7 +47,10 @@ fn build_pi(dir: &Path) -> Result<PathBuf, Box<dyn std::error::Error>> {
 
 /// (RMS of VehicleSpeed - target, time to 49.5 km/h, final speed, ESC_State frames).
 /// (A PI controller closes the last 0.5 km/h asymptotically; the bench's VCU overshoots.)
-fn drive(scenario: &str, fmu: &Path) -> Result<(f64, Option<f64>, f64, u64), Box<dyn std::error::Error>> {
+/// What one drive gave: (RMS error km/h, time to 49.5 km/h, final speed, ESC_State frames).
+type Drive = (f64, Option<f64>, f64, u64);
+
+fn drive(scenario: &str, fmu: &Path) -> Result<Drive, Box<dyn std::error::Error>> {
     let s = NodeSource::read(&root().join(format!("scenarios/{scenario}.toml")))?;
     let cycle = s.vcu()?.vcu().cycle().clone();
     let f = Fmu::load(fmu, "vcu")?;
