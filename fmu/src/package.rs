@@ -141,3 +141,44 @@ pub fn export(spec: &ExportSpec, out: &Path) -> Result<Exported, ExportError> {
     zip.finish().map_err(zerr)?;
     Ok(exported)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_library_says_how_to_build_it() {
+        let spec = ExportSpec {
+            side: Side::Plant,
+            version: FmiVersion::V2,
+            scenario_name: "defaults".into(),
+            scenario: String::new(),
+            library: PathBuf::from("/nonexistent/libevsil_fmu.so"),
+        };
+        let out = std::env::temp_dir().join("evsil-fmu-never-written.fmu");
+        let e = export(&spec, &out).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(
+            e.contains("libevsil_fmu.so is missing") && e.contains("cargo build --release --workspace"),
+            "{e}"
+        );
+        assert!(!out.exists());
+    }
+
+    #[test]
+    fn the_token_follows_the_scenario_not_the_fmi_version() -> Result<(), ExportError> {
+        let spec = |version, scenario: &str| ExportSpec {
+            side: Side::Vcu,
+            version,
+            scenario_name: "s".into(),
+            scenario: scenario.into(),
+            library: PathBuf::new(),
+        };
+        let (x2, _, a) = describe(&spec(FmiVersion::V2, ""))?;
+        let (x3, _, b) = describe(&spec(FmiVersion::V3, ""))?;
+        let (_, _, c) = describe(&spec(FmiVersion::V2, "[driver]\nkp = 2.0\n"))?;
+        assert_eq!(a.token, b.token);
+        assert_ne!(a.token, c.token);
+        assert!(x2.contains(&a.token) && x3.contains(&a.token));
+        Ok(())
+    }
+}

@@ -58,6 +58,12 @@ fn load(args: &Args) -> Result<HostNode, String> {
         Side::Vcu => {
             let vcu = source.vcu().map_err(|e| e.to_string())?;
             cfg.cycle = Some(vcu.vcu().cycle().clone());
+            // The same receive policy as the native VCU's (its calibration).
+            let cal = vcu.vcu().calibration();
+            cfg.e2e = evsil_dbc::e2e::E2eConfig {
+                max_delta_counter: cal.max_delta_counter,
+                timeout_cycles: cal.timeout_cycles,
+            };
             cfg.duration = args.duration.filter(|d| d.is_finite() && *d > 0.0).map(Duration::from_secs_f64);
         }
     }
