@@ -15,7 +15,7 @@
     <ScalarVariable name="HydBrakeTorqueReq" valueReference="3" causality="output" variability="continuous" initial="calculated"><Real unit="Nm"/></ScalarVariable>
     <ScalarVariable name="TargetSpeed" valueReference="4" causality="output" variability="continuous" initial="calculated"><Real unit="km/h"/></ScalarVariable>
     <ScalarVariable name="kp" valueReference="5" causality="parameter" variability="fixed" initial="exact"><Real start="400"/></ScalarVariable>
-    <ScalarVariable name="ki" valueReference="6" causality="parameter" variability="fixed" initial="exact"><Real start="100"/></ScalarVariable>
+    <ScalarVariable name="ki" valueReference="6" causality="parameter" variability="fixed" initial="exact"><Real start="1000"/></ScalarVariable>
     <ScalarVariable name="torque_max" valueReference="7" causality="parameter" variability="fixed" initial="exact"><Real unit="Nm" start="500"/></ScalarVariable>
     <ScalarVariable name="brake_ratio" valueReference="8" causality="parameter" variability="fixed" initial="exact"><Real start="10"/></ScalarVariable>
     <ScalarVariable name="MotorTorqueMaxDrive" valueReference="9" causality="input" variability="continuous"><Real unit="Nm" start="0"/></ScalarVariable>

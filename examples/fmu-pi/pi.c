@@ -79,7 +79,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     p->cb = cb;
     p->name = name;
     p->r[VR_KP] = 400.0;
-    p->r[VR_KI] = 100.0;
+    p->r[VR_KI] = 1000.0;
     p->r[VR_TMAX] = 500.0;
     p->r[VR_BRATIO] = 10.0;
     return p;

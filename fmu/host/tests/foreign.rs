@@ -45,9 +45,7 @@ fn build_pi(dir: &Path) -> Result<PathBuf, Box<dyn std::error::Error>> {
     Ok(fmu)
 }
 
-/// (RMS of VehicleSpeed - target, time to 49.5 km/h, final speed, ESC_State frames).
-/// (A PI controller closes the last 0.5 km/h asymptotically; the bench's VCU overshoots.)
-/// What one drive gave: (RMS error km/h, time to 49.5 km/h, final speed, ESC_State frames).
+/// What one drive gave: (RMS error km/h, time to 50 km/h, final speed, ESC_State frames).
 type Drive = (f64, Option<f64>, f64, u64);
 
 fn drive(scenario: &str, fmu: &Path) -> Result<Drive, Box<dyn std::error::Error>> {
@@ -69,7 +67,7 @@ fn drive(scenario: &str, fmu: &Path) -> Result<Drive, Box<dyn std::error::Error>
                 let e = m.vehicle_speed - cycle.speed_at(t);
                 sq += e * e;
                 n += 1;
-                if t50.is_none() && m.vehicle_speed >= 49.5 {
+                if t50.is_none() && m.vehicle_speed >= 50.0 {
                     t50 = Some(t);
                 }
                 last = m.vehicle_speed;
@@ -87,11 +85,11 @@ fn a_pi_controller_in_c_completes_accel_50_and_nedc() -> Res {
     let (_, t50, last, n) = drive("accel-50", &fmu)?;
     assert_eq!(n, 1001, "10 s of ticks");
     let t50 = t50.ok_or("50 km/h never reached")?;
-    assert!((2.9..=3.4).contains(&t50), "0-49.5 km/h in {t50} s");
+    assert!((2.9..=3.3).contains(&t50), "0-50 km/h in {t50} s (the scenario's criterion: 2.9 to 3.3 s)");
     assert!((last - 50.0).abs() < 0.1, "holds the target: {last} km/h at the end");
     let (rms, _, _, n) = drive("nedc", &fmu)?;
     assert_eq!(n, 118_001, "the whole cycle");
-    eprintln!("accel-50: 0-49.5 km/h in {t50:.2} s; NEDC: speed RMS error {rms:.3} km/h");
+    eprintln!("accel-50: 0-50 km/h in {t50:.2} s; NEDC: speed RMS error {rms:.3} km/h");
     assert!(rms < 1.0, "NEDC speed RMS error {rms} km/h (the scenario's criterion: 1.0)");
     Ok(())
 }
