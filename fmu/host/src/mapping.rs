@@ -467,3 +467,84 @@ pub struct MappingSummary {
     /// FMU inputs left at their start values.
     pub unfed_inputs: Vec<String>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::import::parse_description;
+
+    const MD: &str = r#"<fmiModelDescription fmiVersion="3.0" modelName="ctl" instantiationToken="t">
+      <CoSimulation modelIdentifier="ctl"/><ModelVariables>
+      <Float64 name="v_ms" valueReference="1" causality="input"/>
+      <Float64 name="enable" valueReference="2" causality="input"/>
+      <Float64 name="PackSoc" valueReference="3" causality="input"/>
+      <Float64 name="spare" valueReference="4" causality="input"/>
+      <Float64 name="tq" valueReference="10" causality="output"/>
+      <Float64 name="HydBrakeTorqueReq" valueReference="11" causality="output"/>
+      </ModelVariables></fmiModelDescription>"#;
+
+    const MAP: &str = r#"
+[[input]]
+variable = "v_ms"
+signal = "VehicleSpeed"
+scale = 0.25
+[[input]]
+variable = "enable"
+constant = 1.0
+[[output]]
+signal = "MotorTorqueReq"
+variable = "tq"
+offset = -1.5
+[[output]]
+signal = "MotorMode"
+constant = 1
+"#;
+
+    #[test]
+    fn a_mapping_file_and_names_combine() -> Result<(), Box<dyn std::error::Error>> {
+        let d = parse_description("ctl.fmu", MD)?;
+        let dir = tempfile::tempdir()?;
+        let file = dir.path().join("map.toml");
+        std::fs::write(&file, MAP)?;
+        let m = Mapping::resolve(Side::Vcu, "ctl.fmu", &d, Some(&file))?;
+        let s = m.summary();
+        assert_eq!(s.inputs.get("v_ms").map(String::as_str), Some("VehicleSpeed * 0.25"));
+        assert_eq!(s.inputs.get("enable").map(String::as_str), Some("constant 1"));
+        assert_eq!(s.inputs.get("PackSoc").map(String::as_str), Some("PackSoc"), "by name");
+        assert_eq!(s.unfed_inputs, ["spare"]);
+        assert_eq!(s.outputs.get("MotorTorqueReq").map(String::as_str), Some("tq + -1.5"));
+        assert_eq!(s.outputs.get("MotorMode").map(String::as_str), Some("constant 1"));
+        assert_eq!(
+            s.outputs.get("HydBrakeTorqueReq").map(String::as_str),
+            Some("HydBrakeTorqueReq"),
+            "by name"
+        );
+        assert!(s.unconnected_signals.contains(&"VcuState".to_string()));
+        Ok(())
+    }
+
+    #[test]
+    fn mapping_file_mistakes_are_named() -> Result<(), Box<dyn std::error::Error>> {
+        let d = parse_description("ctl.fmu", MD)?;
+        let dir = tempfile::tempdir()?;
+        let file = dir.path().join("map.toml");
+        for (text, needle) in [
+            (
+                "[[input]]\nvariable = \"v_ms\"\nsignal = \"VehicleSped\"\n",
+                "\"VehicleSped\" is not a signal the vcu reads",
+            ),
+            (
+                "[[input]]\nvariable = \"v_ms\"\nsignal = \"VehicleSpeed\"\nconstant = 2.0\n",
+                "exactly one of `signal` and `constant`",
+            ),
+            ("[[input]]\nvariable = \"tq\"\nconstant = 2.0\n", "causality \"output\""),
+            ("[[inputs]]\nvariable = \"v_ms\"\n", "map.toml"),
+        ] {
+            std::fs::write(&file, text)?;
+            let e =
+                Mapping::resolve(Side::Vcu, "ctl.fmu", &d, Some(&file)).err().ok_or("resolved")?.to_string();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+        Ok(())
+    }
+}
