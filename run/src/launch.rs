@@ -32,10 +32,21 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
     bail!("{name} not found next to evsil or on PATH: build it with `cargo build --release` (it is part of the workspace)")
 }
 
+/// "evsil-ecu" or "evsil-plant".
+fn default_label(name: &str) -> String {
+    if name == "vcu" {
+        "evsil-ecu".into()
+    } else {
+        "evsil-plant".into()
+    }
+}
+
 /// A running node process.
 pub struct Proc {
     /// "plant" or "vcu".
     pub name: &'static str,
+    /// How messages name it ("evsil-ecu", "the VCU program `./vcu`").
+    pub label: String,
     child: Child,
     /// Its stderr log.
     pub log: PathBuf,
@@ -44,6 +55,28 @@ pub struct Proc {
     status: Option<ExitStatus>,
     /// `--wait-start`: the first line of its stdout arrives here.
     ready: Option<std::sync::mpsc::Receiver<String>>,
+}
+
+/// What to start for one side.
+#[derive(Debug, Clone)]
+pub struct LaunchSpec {
+    /// "plant" or "vcu".
+    pub name: &'static str,
+    /// How messages name it: "evsil-ecu", "the VCU program `./vcu`".
+    pub label: String,
+    /// The program.
+    pub program: PathBuf,
+    /// Its arguments.
+    pub args: Vec<String>,
+    /// Environment variables added to this process's.
+    pub env: Vec<(String, String)>,
+    /// Its stderr (and stdout) log.
+    pub log: PathBuf,
+    /// Its exit report (JSON), if it writes one.
+    pub report: PathBuf,
+    /// `--wait-start`: it says `ready` on stdout and then reads the start
+    /// instant from stdin ([`Proc::wait_ready`], [`Proc::release`]).
+    pub handshake: bool,
 }
 
 impl Proc {
@@ -55,7 +88,16 @@ impl Proc {
         log: PathBuf,
         report: PathBuf,
     ) -> Result<Self> {
-        Self::spawn(name, exe, args, log, report, false)
+        Self::spawn(&LaunchSpec {
+            name,
+            label: default_label(name),
+            program: exe.to_path_buf(),
+            args: args.to_vec(),
+            env: Vec::new(),
+            log,
+            report,
+            handshake: false,
+        })
     }
 
     /// Starts a node that was given `--wait-start`: it says `ready` on stdout
@@ -68,30 +110,44 @@ impl Proc {
         log: PathBuf,
         report: PathBuf,
     ) -> Result<Self> {
-        Self::spawn(name, exe, args, log, report, true)
+        Self::spawn(&LaunchSpec {
+            name,
+            label: default_label(name),
+            program: exe.to_path_buf(),
+            args: args.to_vec(),
+            env: Vec::new(),
+            log,
+            report,
+            handshake: true,
+        })
     }
 
-    fn spawn(
-        name: &'static str,
-        exe: &Path,
-        args: &[String],
-        log: PathBuf,
-        report: PathBuf,
-        handshake: bool,
-    ) -> Result<Self> {
+    /// Starts what `spec` says.
+    pub fn spawn(spec: &LaunchSpec) -> Result<Self> {
+        let (name, log, report, handshake) =
+            (spec.name, spec.log.clone(), spec.report.clone(), spec.handshake);
         let f = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
         let f2 = f.try_clone().with_context(|| format!("cannot reopen {}", log.display()))?;
-        let mut cmd = Command::new(exe);
+        let mut cmd = Command::new(&spec.program);
         // The node dies with this process, even a SIGKILLed one (see
         // evsil_node::process::die_with_launcher).
-        cmd.args(args).stderr(Stdio::from(f)).env(LAUNCHER_PID_ENV, std::process::id().to_string());
+        cmd.args(&spec.args)
+            .envs(spec.env.iter().map(|(k, v)| (k, v)))
+            .stderr(Stdio::from(f))
+            .env(LAUNCHER_PID_ENV, std::process::id().to_string());
         if handshake {
             cmd.stdin(Stdio::piped()).stdout(Stdio::piped());
         } else {
             cmd.stdin(Stdio::null())
                 .stdout(Stdio::from(f2.try_clone().with_context(|| "cannot reopen the log")?));
         }
-        let mut child = cmd.spawn().with_context(|| format!("cannot start {}", exe.display()))?;
+        let mut child = cmd.spawn().with_context(|| {
+            format!(
+                "cannot start {} ({}): check the path (relative to the current directory) and that it is executable",
+                spec.label,
+                spec.program.display()
+            )
+        })?;
         let ready = match child.stdout.take() {
             Some(out) if handshake => {
                 let (tx, rx) = std::sync::mpsc::channel();
@@ -112,7 +168,7 @@ impl Proc {
             }
             _ => None,
         };
-        Ok(Self { name, child, log, report, status: None, ready })
+        Ok(Self { name, label: spec.label.clone(), child, log, report, status: None, ready })
     }
 
     /// Waits until a `--wait-start` node says it is ready (its bus is open).
@@ -122,12 +178,12 @@ impl Proc {
         loop {
             match rx.recv_timeout(Duration::from_millis(50)) {
                 Ok(line) if line.trim() == "ready" => return Ok(()),
-                Ok(line) => bail!("evsil-{} said {line:?} instead of ready", self.exe_name()),
+                Ok(line) => bail!("{} said {line:?} instead of ready", self.label),
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
                 Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
                     bail!(
-                        "evsil-{} {} before it was ready{}",
-                        self.exe_name(),
+                        "{} {} before it was ready{}",
+                        self.label.clone(),
                         self.describe_exit_now(),
                         self.tail_note()
                     )
@@ -135,14 +191,14 @@ impl Proc {
             }
             if self.exited() {
                 bail!(
-                    "evsil-{} {} before it was ready{}",
-                    self.exe_name(),
+                    "{} {} before it was ready{}",
+                    self.label.clone(),
                     self.describe_exit(),
                     self.tail_note()
                 );
             }
             if started.elapsed() > timeout {
-                bail!("evsil-{} was not ready after {} s", self.exe_name(), timeout.as_secs());
+                bail!("{} was not ready after {} s", self.label, timeout.as_secs());
             }
         }
     }
@@ -151,8 +207,7 @@ impl Proc {
     pub fn release(&mut self, start_at_ns: u64) -> Result<()> {
         use std::io::Write;
         if let Some(mut stdin) = self.child.stdin.take() {
-            writeln!(stdin, "{start_at_ns}")
-                .with_context(|| format!("cannot start evsil-{}", self.exe_name()))?;
+            writeln!(stdin, "{start_at_ns}").with_context(|| format!("cannot start {}", self.label))?;
         }
         Ok(())
     }
@@ -183,6 +238,12 @@ impl Proc {
         } else {
             format!("; its last words ({}):\n{}", self.log.display(), tail)
         }
+    }
+
+    /// "LABEL exited with status 1; its last words (...): ...", for messages.
+    pub fn account(&mut self) -> String {
+        let how = self.describe_exit();
+        format!("{} {how}{}", self.label, self.tail_note())
     }
 
     /// The process id.
@@ -272,7 +333,7 @@ pub fn stop_all(procs: &mut [&mut Proc], grace: Duration) {
     }
     for p in procs.iter_mut() {
         if !p.exited() {
-            tracing::warn!(pid = p.pid(), "evsil-{} did not stop within {grace:?}: killing it", p.exe_name());
+            tracing::warn!(pid = p.pid(), "{} did not stop within {grace:?}: killing it", p.label);
             p.kill();
         }
     }

@@ -12,6 +12,7 @@
 //!
 //! The analysis of the recorded frames is `evsil_report`'s.
 
+pub mod choice;
 pub mod inproc;
 pub mod launch;
 pub mod preflight;
@@ -20,6 +21,7 @@ pub mod resolve;
 pub mod supervise;
 pub mod timefmt;
 
+pub use choice::{NodeChoice, Nodes};
 pub use preflight::{check_out_dir, PreflightError};
 pub use resolve::{kind_of, resolve, Resolved, MAX_DURATION_S};
 
@@ -85,7 +87,20 @@ pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode> {
 /// caller's to check ([`check_out_dir`]: sweeps and validations write fresh
 /// sub-directories of their own).
 pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
+    execute_with(req, &Nodes::default())
+}
+
+/// [`execute`] with the programs that play the two sides ([`Nodes`]: evsil's
+/// own, a command, an external node, an FMU).
+pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult> {
     let resolved = req.resolved;
+    if req.mode == Mode::Mem && !nodes.all_builtin() {
+        bail!(
+            "--bus mem runs evsil's own nodes in this process: --vcu {} / --plant {} need a real bus              (udp, socketcan:IFACE)",
+            nodes.vcu,
+            nodes.plant
+        );
+    }
     let out = &req.out;
     // Before the run directory exists: a refused run leaves nothing behind.
     preflight::check_bus(&req.bus, req.mode)?;
@@ -101,7 +116,7 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
     let session = Session::of_scenario(&text);
     let outcome = match req.mode {
         Mode::Mem => inproc::run(resolved, out, session, req.interactive)?,
-        _ => supervise::run(req, &scenario_path, session)?,
+        _ => supervise::run(req, nodes, &scenario_path, session)?,
     };
     let meta = RunMeta {
         scenario: resolved.doc.name.clone(),
@@ -115,8 +130,9 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         failure: outcome.failure.clone(),
         interrupted: outcome.interrupted,
     };
-    let analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
+    let mut analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
         .context("cannot analyse the run")?;
+    byoc_notes(&mut analysis, nodes, &outcome.reports);
     let written = analysis.write(out).context("cannot write the results")?;
     Ok(RunResult { analysis, failure: outcome.failure, written })
 }
@@ -133,4 +149,44 @@ pub(crate) fn progress_bar(interactive: bool, duration_s: f64) -> Option<indicat
         bar.set_style(style);
     }
     Some(bar)
+}
+
+/// The analysis's notes about sides evsil does not play: which program it
+/// was, and what the plant made of its frames (E2E rejections, clamped
+/// commands, safe reactions), instead of "did it crash?" for a program that
+/// writes no node report.
+fn byoc_notes(a: &mut report::Analysis, nodes: &Nodes, reports: &[NodeReport]) {
+    use evsil_node::protocol::Side;
+    for (side, choice) in [(Side::Vcu, &nodes.vcu), (Side::Plant, &nodes.plant)] {
+        if choice.is_builtin() {
+            continue;
+        }
+        let name = side.name();
+        let prefix = format!("{name} wrote no node report");
+        let had_report = reports.iter().any(|r| r.side() == Some(side));
+        a.notes.retain(|n| !n.starts_with(&prefix));
+        a.notes.push(format!(
+            "{name} was played by {choice}{}",
+            if had_report { "" } else { " (no node report: its own counts are unknown)" }
+        ));
+    }
+    if !nodes.vcu.is_builtin() {
+        if let Some(plant) = reports.iter().find(|r| r.side() == Some(Side::Plant)) {
+            let e = plant.stats.e2e_total();
+            let re = &plant.stats.reactions;
+            a.notes.push(format!(
+                "the plant judged the VCU's frames: {} rejected by E2E ({} CRC, {} repeated or out of sequence, \
+                 {} malformed or out of range), {} torque commands clamped to the motor's capability, {} \
+                 safe-state entries ({} on sequence errors, {} on timeouts)",
+                e.rejected(),
+                e.crc_error,
+                e.repeated + e.wrong_sequence,
+                e.malformed + e.undecodable,
+                re.cmd_clamped,
+                re.safe_state_entries,
+                re.safe_entries_sequence,
+                re.safe_entries_timeout
+            ));
+        }
+    }
 }

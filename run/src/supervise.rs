@@ -1,21 +1,29 @@
 //! The two node processes on a real bus, with the recorder: started,
 //! watched (progress, deaths, stalls, signals) and stopped.
 
-use crate::launch::{sibling, stop_all, Proc};
-use crate::record::{Recorder, RecorderConfig, WINDOW};
+use crate::choice::{command_line, NodeChoice, Nodes, ENV_VARS};
+use crate::launch::{sibling, stop_all, LaunchSpec, Proc};
+use crate::record::{Progress, Recorder, RecorderConfig, WINDOW};
+use crate::resolve::Resolved;
 use crate::{progress_bar, Outcome, RunRequest};
 use anyhow::{bail, Context, Result};
 use evsil_bus::BusUrl;
 use evsil_node::clock::monotonic_ns;
-use evsil_node::protocol::Session;
+use evsil_node::protocol::{Session, Side};
 use evsil_node::signals;
 use evsil_report::{Mode, NodeReport};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// The two node processes on a real bus, with the recorder.
-pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) -> Result<Outcome> {
+pub(crate) fn run(
+    req: &RunRequest<'_>,
+    nodes: &Nodes,
+    scenario_path: &Path,
+    session: Session,
+) -> Result<Outcome> {
     let (r, out, mode, interactive) = (req.resolved, req.out.as_path(), req.mode, req.interactive);
     let url: BusUrl = req.bus.parse().context("--bus")?;
     let url = url.resolve();
@@ -25,8 +33,6 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) 
     // SIGINT and SIGTERM from here on stop the run: the nodes are stopped and
     // what was recorded is written, marked interrupted.
     signals::install();
-    let plant_exe = sibling("evsil-plant")?;
-    let ecu_exe = sibling("evsil-ecu")?;
     let lockstep = mode == Mode::Lockstep;
     let recorder = Recorder::start(RecorderConfig {
         url: url.clone(),
@@ -46,39 +52,278 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) 
     ];
     common.push("--mode".into());
     common.push(if lockstep { "lockstep" } else { "realtime" }.into());
-    if !lockstep {
-        // Both wait, bus open, for one start instant: their grids align and
-        // neither starts late, however slowly the machine brings them up.
-        common.push("--wait-start".into());
-        if req.rt {
-            common.push("--rt".into());
-        }
-    }
-    let mut ecu_args = common.clone();
-    ecu_args.extend(["--report".into(), out.join("vcu.json").to_string_lossy().into_owned()]);
-    let mut plant_args = common;
-    plant_args.extend(["--report".into(), out.join("plant.json").to_string_lossy().into_owned()]);
-    if lockstep {
-        plant_args.extend(["--recorder-window".into(), WINDOW.to_string()]);
-    }
+    let env = run_env(r, out, scenario_path, &bus, lockstep, session, nodes)?;
     let _ = std::fs::remove_file(out.join("vcu.json"));
     let _ = std::fs::remove_file(out.join("plant.json"));
-    let start = if lockstep { Proc::start } else { Proc::start_waiting };
-    let mut ecu = start("vcu", &ecu_exe, &ecu_args, out.join("vcu.log"), out.join("vcu.json"))?;
-    let mut plant = start("plant", &plant_exe, &plant_args, out.join("plant.log"), out.join("plant.json"))?;
-    if !lockstep {
-        for p in [&mut ecu, &mut plant] {
-            p.wait_ready(Duration::from_secs(60))?;
+    let vcu_spec = launch_spec(Side::Vcu, &nodes.vcu, &common, &env, out, lockstep, req.rt)?;
+    let plant_spec = launch_spec(Side::Plant, &nodes.plant, &common, &env, out, lockstep, req.rt)?;
+    let mut run = Running {
+        vcu: None,
+        plant: None,
+        progress: recorder.progress.clone(),
+        bus: bus.clone(),
+        session,
+        timeout: nodes.appear_timeout,
+    };
+    let started = start_nodes(&mut run, nodes, vcu_spec, plant_spec, lockstep);
+    let (mut failure, interrupted) = match started {
+        Ok(()) => {
+            tracing::info!(
+                plant = run.plant.as_ref().map(Proc::pid),
+                vcu = run.vcu.as_ref().map(Proc::pid),
+                "nodes started"
+            );
+            watch(&mut run, r, nodes, lockstep, interactive)
         }
-        let at = monotonic_ns() + 200_000_000;
-        for p in [&mut ecu, &mut plant] {
-            p.release(at)?;
+        Err(Start::Failed(why)) => (Some(why), false),
+        Err(Start::Interrupted(why)) => (Some(why), true),
+        Err(Start::Error(e)) => {
+            stop_running(&mut run);
+            let _ = recorder.finish();
+            return Err(e);
+        }
+    };
+    // Stop whatever still runs, politely first.
+    stop_running(&mut run);
+    if failure.is_none() {
+        for p in run.procs() {
+            if let Some(st) = p.poll() {
+                if !st.success() && (p.name == "plant" || nodes.vcu.is_builtin()) {
+                    failure = Some(p.account());
+                }
+            }
         }
     }
-    tracing::info!(plant = plant.pid(), vcu = ecu.pid(), "nodes started");
+    let progress = run.progress.clone();
+    let first = progress.first_tick_ns.load(Ordering::Relaxed);
+    let last = progress.last_tick_ns.load(Ordering::Relaxed);
+    let wall_time_s = if last > first { (last - first) as f64 / 1e9 } else { 0.0 };
+    let rec = recorder.finish()?;
+    tracing::info!(frames = rec.frames_logged, stats = %rec.bus_stats, "recorder done");
+    let mut reports = Vec::new();
+    for (side, choice) in [(Side::Plant, &nodes.plant), (Side::Vcu, &nodes.vcu)] {
+        if matches!(choice, NodeChoice::External) {
+            continue;
+        }
+        let path = out.join(format!("{}.json", side.name()));
+        match NodeReport::load(&path) {
+            Ok(rep) => reports.push(rep),
+            Err(e) if choice.is_builtin() => tracing::warn!("no report from {}: {e}", side.name()),
+            Err(e) => tracing::info!("no report from the {} program ({choice}): {e}", side.name()),
+        }
+    }
+    Ok(Outcome { bus, wall_time_s, reports, failure, interrupted })
+}
 
+/// The launched processes of a run and what the launcher watches.
+struct Running {
+    vcu: Option<Proc>,
+    plant: Option<Proc>,
+    progress: Arc<Progress>,
+    bus: String,
+    session: Session,
+    timeout: Duration,
+}
+
+impl Running {
+    fn procs(&mut self) -> impl Iterator<Item = &mut Proc> {
+        self.plant.iter_mut().chain(self.vcu.iter_mut())
+    }
+}
+
+fn stop_running(run: &mut Running) {
+    let mut procs: Vec<&mut Proc> = run.procs().collect();
+    stop_all(&mut procs, Duration::from_secs(2));
+}
+
+/// Why the nodes could not be started.
+enum Start {
+    /// A node did not come up: the run fails with this account (what was recorded is kept).
+    Failed(String),
+    /// SIGINT or SIGTERM while starting.
+    Interrupted(String),
+    /// A set-up error (a program not found, a file not written).
+    Error(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Start {
+    fn from(e: anyhow::Error) -> Self {
+        Self::Error(e)
+    }
+}
+
+/// How a side shows itself on the bus before the run: what the launcher waits for.
+#[derive(Debug, Clone, Copy)]
+enum Presence {
+    /// Lockstep VCU: its announcement (SIL_TickAck HELLO) of the run's session.
+    Hello,
+    /// Lockstep plant: its first SIL_Tick of the run's session.
+    FirstTick,
+    /// Real time: frames with the side's DBC IDs.
+    Frames(Side),
+}
+
+impl Presence {
+    fn seen(self, p: &Progress) -> bool {
+        match self {
+            Self::Hello => p.vcu_hello.load(Ordering::Relaxed),
+            Self::FirstTick => p.ticks.load(Ordering::Relaxed) > 0,
+            Self::Frames(Side::Vcu) => p.vcu_frames.load(Ordering::Relaxed) > 0,
+            Self::Frames(Side::Plant) => p.plant_frames.load(Ordering::Relaxed) > 0,
+        }
+    }
+
+    fn describe(self, session: Session) -> String {
+        match self {
+            Self::Hello => format!(
+                "its start-up announcement SIL_TickAck (0x701) with AckIndex 0xFFFFFFFF and AckSession {session}, \
+                 every 50 ms before tick 0 (docs/protocol.md, Start)"
+            ),
+            Self::FirstTick => format!("its first SIL_Tick (0x700) with TickSession {session} (docs/protocol.md)"),
+            Self::Frames(Side::Vcu) => {
+                "its frames VCU_MotorCmd, VCU_BrakeCmd, VCU_Status (every 10 ms)".to_string()
+            }
+            Self::Frames(Side::Plant) => "its frames MCU_State, BMS_State, ESC_State (every 10 ms)".to_string(),
+        }
+    }
+}
+
+/// Waits until `side`'s node shows itself on the bus, or its process exits,
+/// or the timeout passes.
+fn await_presence(
+    run: &mut Running,
+    side: Side,
+    choice: &NodeChoice,
+    presence: Presence,
+) -> Result<(), Start> {
+    let t = Instant::now();
+    let (progress, bus, session, timeout) = (run.progress.clone(), run.bus.clone(), run.session, run.timeout);
+    if matches!(choice, NodeChoice::External) {
+        eprintln!(
+            "evsil run: waiting up to {} s for an external {} on {bus} (session {session}: give it \
+             --session {session} or EVSIL_SESSION={session})",
+            timeout.as_secs_f64(),
+            side_title(side)
+        );
+    }
+    loop {
+        if presence.seen(&progress) {
+            tracing::info!(side = side.name(), after_ms = t.elapsed().as_millis() as u64, "node on the bus");
+            return Ok(());
+        }
+        if let Some(sig) = signals::requested() {
+            return Err(Start::Interrupted(format!(
+                "interrupted by {} while waiting for the {} to appear on the bus",
+                signals::name(sig),
+                side.name()
+            )));
+        }
+        let proc = match side {
+            Side::Vcu => run.vcu.as_mut(),
+            Side::Plant => run.plant.as_mut(),
+        };
+        if let Some(p) = proc {
+            if p.exited() {
+                let (label, how, tail) = (p.label.clone(), p.describe_exit(), p.tail_note());
+                return Err(Start::Failed(format!(
+                    "{label} {how} before it appeared on the bus (awaited: {}){tail}",
+                    presence.describe(session)
+                )));
+            }
+        }
+        if t.elapsed() >= timeout {
+            let who = match side {
+                Side::Vcu => run.vcu.as_ref().map(|p| p.label.clone()),
+                Side::Plant => run.plant.as_ref().map(|p| p.label.clone()),
+            };
+            let who = who.unwrap_or_else(|| format!("no external {}", side_title(side)));
+            let hint = match presence {
+                Presence::Hello | Presence::FirstTick => format!(
+                    "; is it in lockstep mode, on this bus, with session {session}? (--wait-external S waits longer)"
+                ),
+                Presence::Frames(_) => "; is it on this bus? (--wait-external S waits longer)".to_string(),
+            };
+            let verb = if who.starts_with("no ") { "appeared" } else { "did not appear" };
+            return Err(Start::Failed(format!(
+                "{who} {verb} on {bus} within {} s: awaited {}{hint}",
+                timeout.as_secs_f64(),
+                presence.describe(session)
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn side_title(side: Side) -> &'static str {
+    match side {
+        Side::Vcu => "VCU",
+        Side::Plant => "plant",
+    }
+}
+
+/// Starts the sides in the protocol's order and waits for each that is not
+/// evsil's own to show itself on the bus.
+///
+/// Lockstep: the VCU first (it announces itself), then the plant (the
+/// master, which waits for the announcement). Real time: the nodes that
+/// speak the start handshake wait, bus open, for one start instant; a
+/// program that does not is started at once and must be sending before the
+/// others are released.
+fn start_nodes(
+    run: &mut Running,
+    nodes: &Nodes,
+    vcu: Option<LaunchSpec>,
+    plant: Option<LaunchSpec>,
+    lockstep: bool,
+) -> Result<(), Start> {
+    if lockstep {
+        if let Some(spec) = vcu {
+            run.vcu = Some(Proc::spawn(&spec)?);
+        }
+        if !nodes.vcu.speaks_shell_args() {
+            await_presence(run, Side::Vcu, &nodes.vcu, Presence::Hello)?;
+        }
+        if let Some(spec) = plant {
+            run.plant = Some(Proc::spawn(&spec)?);
+        }
+        if !nodes.plant.speaks_shell_args() {
+            await_presence(run, Side::Plant, &nodes.plant, Presence::FirstTick)?;
+        }
+    } else {
+        if let Some(spec) = vcu {
+            run.vcu = Some(Proc::spawn(&spec)?);
+        }
+        if let Some(spec) = plant {
+            run.plant = Some(Proc::spawn(&spec)?);
+        }
+        for p in run.procs() {
+            p.wait_ready(Duration::from_secs(60)).map_err(Start::Error)?;
+        }
+        if !nodes.vcu.speaks_shell_args() {
+            await_presence(run, Side::Vcu, &nodes.vcu, Presence::Frames(Side::Vcu))?;
+        }
+        let at = monotonic_ns() + 200_000_000;
+        for p in run.procs() {
+            p.release(at)?;
+        }
+        if !nodes.plant.speaks_shell_args() {
+            await_presence(run, Side::Plant, &nodes.plant, Presence::Frames(Side::Plant))?;
+        }
+    }
+    Ok(())
+}
+
+/// Watches the run until the scenario's end, a death, a stall or a signal:
+/// (failure, interrupted).
+fn watch(
+    run: &mut Running,
+    r: &Resolved,
+    nodes: &Nodes,
+    lockstep: bool,
+    interactive: bool,
+) -> (Option<String>, bool) {
     let bar = progress_bar(interactive, r.duration_s);
-    let progress = recorder.progress.clone();
+    let progress = run.progress.clone();
     let mut failure: Option<String> = None;
     let mut interrupted = false;
     let mut last_ticks = 0u64;
@@ -86,6 +331,7 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) 
     // Real time cannot be faster than the scenario; lockstep may stall only briefly.
     let stall_limit = Duration::from_secs(30);
     let mut vcu_told = false;
+    let mut plant_done_at: Option<Instant> = None;
     loop {
         std::thread::sleep(Duration::from_millis(50));
         let ticks = progress.ticks.load(Ordering::Relaxed);
@@ -111,40 +357,68 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) 
             last_ticks = ticks;
             last_change = Instant::now();
         }
-        let (pe, ee) = (plant.exited(), ecu.exited());
+        // The plant is done when its process exited, or (an external plant) when
+        // its last tick went by.
+        let ended = progress.ended.load(Ordering::Relaxed);
+        let pe = match run.plant.as_mut() {
+            Some(p) => p.exited(),
+            None => ended,
+        };
+        let ee = run.vcu.as_mut().is_none_or(Proc::exited);
         if pe && ee {
             break;
         }
-        for p in [&mut plant, &mut ecu] {
+        for p in run.procs() {
             if let Some(st) = p.poll() {
-                if !st.success() && failure.is_none() {
-                    failure = Some(format!(
-                        "evsil-{} {}{}",
-                        if p.name == "vcu" { "ecu" } else { "plant" },
-                        p.describe_exit(),
-                        p.tail_note()
-                    ));
+                let told = p.name == "vcu" && vcu_told;
+                if !st.success() && !told && failure.is_none() {
+                    failure = Some(p.account());
                 }
             }
         }
-        if failure.is_some() {
+        if let Some(f) = failure.as_mut() {
+            // Who was on the other side, when the plant gave up on a VCU that is not ours.
+            if run.plant.as_mut().is_some_and(Proc::exited) && !nodes.vcu.is_builtin() {
+                let vcu = match run.vcu.as_mut() {
+                    Some(v) => {
+                        let how = v.describe_exit();
+                        format!("{} ({how})", v.label)
+                    }
+                    None => "the external VCU".to_string(),
+                };
+                f.push_str(&format!("\n  the VCU was {vcu}: did it stop answering?"));
+            }
             break;
         }
         // The plant has finished the scenario. In real time the VCU runs until it
-        // is told to stop, like an ECU; in lockstep it stops on the last tick.
+        // is told to stop, like an ECU; in lockstep it stops on the last tick
+        // (a program that does not is told to after 2 s).
         if pe && !ee {
-            if !lockstep && !vcu_told {
-                ecu.signal(libc::SIGTERM);
+            let since = *plant_done_at.get_or_insert_with(Instant::now);
+            let tell = !lockstep || (!nodes.vcu.is_builtin() && since.elapsed() > Duration::from_secs(2));
+            if tell && !vcu_told {
+                if let Some(v) = run.vcu.as_ref() {
+                    if lockstep {
+                        tracing::warn!(
+                            "{} did not exit after the scenario's last tick: stopping it",
+                            v.label
+                        );
+                    }
+                    v.signal(libc::SIGTERM);
+                }
                 vcu_told = true;
             }
             if last_change.elapsed() > Duration::from_secs(5) {
-                failure = Some("evsil-ecu did not stop after the plant's last tick".into());
+                let label = run.vcu.as_ref().map_or_else(|| "the VCU".to_string(), |v| v.label.clone());
+                if nodes.vcu.is_builtin() {
+                    failure = Some(format!("{label} did not stop after the plant's last tick"));
+                }
                 break;
             }
         }
         if last_change.elapsed() > stall_limit && !(pe || ee) {
             failure = Some(format!(
-                "no progress for {} s (tick {ticks}): both nodes alive but stalled",
+                "no progress for {} s (tick {ticks}): the nodes are alive but stalled",
                 stall_limit.as_secs()
             ));
             break;
@@ -153,33 +427,121 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) 
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    // Stop whatever still runs, politely first.
-    stop_all(&mut [&mut plant, &mut ecu], Duration::from_secs(2));
-    if failure.is_none() {
-        for p in [&mut plant, &mut ecu] {
-            if let Some(st) = p.poll() {
-                if !st.success() {
-                    failure = Some(format!(
-                        "evsil-{} {}{}",
-                        if p.name == "vcu" { "ecu" } else { "plant" },
-                        p.describe_exit(),
-                        p.tail_note()
-                    ));
-                }
+    (failure, interrupted)
+}
+
+/// The environment of every launched node ([`ENV_VARS`]); writes the drive
+/// cycle as `cycle.csv` when a side is not evsil's own.
+fn run_env(
+    r: &Resolved,
+    out: &Path,
+    scenario_path: &Path,
+    bus: &str,
+    lockstep: bool,
+    session: Session,
+    nodes: &Nodes,
+) -> Result<Vec<(String, String)>> {
+    let cycle_path = out.join("cycle.csv");
+    if !nodes.all_builtin() {
+        let cycle = evsil_scenario::NodeSource::from_doc(&r.doc)?.vcu()?.vcu().cycle().clone();
+        let mut text = String::from("time_s,speed_kmh\n");
+        for s in cycle.samples() {
+            text.push_str(&format!("{},{}\n", s.time_s, s.speed_kmh));
+        }
+        std::fs::write(&cycle_path, text)
+            .with_context(|| format!("cannot write {}", cycle_path.display()))?;
+    }
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let vals = [
+        ("EVSIL_BUS", bus.to_string()),
+        ("EVSIL_MODE", if lockstep { "lockstep" } else { "realtime" }.to_string()),
+        ("EVSIL_TICK_MS", evsil_dbc::TICK.as_millis().to_string()),
+        ("EVSIL_SESSION", session.to_string()),
+        ("EVSIL_SCENARIO", s(scenario_path)),
+        ("EVSIL_CYCLE", s(&cycle_path)),
+        ("EVSIL_DURATION_S", format!("{}", r.duration_s)),
+        ("EVSIL_RUN_DIR", s(out)),
+    ];
+    debug_assert!(vals.iter().all(|(k, _)| ENV_VARS.iter().any(|(n, _)| n == k)));
+    Ok(vals.into_iter().map(|(k, v)| (k.to_string(), v)).collect())
+}
+
+/// What to start for `side`, or nothing (an external node).
+fn launch_spec(
+    side: Side,
+    choice: &NodeChoice,
+    common: &[String],
+    env: &[(String, String)],
+    out: &Path,
+    lockstep: bool,
+    rt: bool,
+) -> Result<Option<LaunchSpec>> {
+    let name: &'static str = side.name();
+    let report = out.join(format!("{name}.json"));
+    let mut args = common.to_vec();
+    args.extend(["--report".into(), report.to_string_lossy().into_owned()]);
+    let mut env = env.to_vec();
+    env.push(("EVSIL_SIDE".into(), name.into()));
+    env.push(("EVSIL_REPORT".into(), report.to_string_lossy().into_owned()));
+    if choice.speaks_shell_args() {
+        if !lockstep {
+            // Both wait, bus open, for one start instant: their grids align and
+            // neither starts late, however slowly the machine brings them up.
+            args.push("--wait-start".into());
+            if rt {
+                args.push("--rt".into());
             }
         }
-    }
-    let first = progress.first_tick_ns.load(Ordering::Relaxed);
-    let last = progress.last_tick_ns.load(Ordering::Relaxed);
-    let wall_time_s = if last > first { (last - first) as f64 / 1e9 } else { 0.0 };
-    let rec = recorder.finish()?;
-    tracing::info!(frames = rec.frames_logged, stats = %rec.bus_stats, "recorder done");
-    let mut reports = Vec::new();
-    for p in [&plant, &ecu] {
-        match NodeReport::load(&p.report) {
-            Ok(rep) => reports.push(rep),
-            Err(e) => tracing::warn!("no report from {}: {e}", p.name),
+        if lockstep && side == Side::Plant {
+            args.extend(["--recorder-window".into(), WINDOW.to_string()]);
         }
     }
-    Ok(Outcome { bus, wall_time_s, reports, failure, interrupted })
+    let log = out.join(format!("{name}.log"));
+    let (label, program, args) = match choice {
+        NodeChoice::External => return Ok(None),
+        NodeChoice::Builtin => {
+            let exe = if side == Side::Vcu { "evsil-ecu" } else { "evsil-plant" };
+            (exe.to_string(), sibling(exe)?, args)
+        }
+        NodeChoice::Fmu { path, map } => {
+            let host = sibling("evsil-fmu-host").map_err(|e| {
+                e.context(format!(
+                    "--{name} {choice}: an FMU runs in evsil-fmu-host, which was not found (build the \
+                     workspace with `cargo build --release`, or put it on PATH)"
+                ))
+            })?;
+            let mut a = vec![
+                "--side".to_string(),
+                name.to_string(),
+                "--fmu".into(),
+                path.to_string_lossy().into_owned(),
+            ];
+            if let Some(m) = map {
+                a.extend(["--map".into(), m.to_string_lossy().into_owned()]);
+            }
+            a.extend(args);
+            (format!("evsil-fmu-host ({name}, {})", path.display()), host, a)
+        }
+        NodeChoice::Command(words) => {
+            let line = command_line(words, &args);
+            let Some((program, rest)) = line.split_first() else {
+                bail!("--{name}: empty command line");
+            };
+            (
+                format!("the {} program `{}`", side_title(side), shell_words::join(words)),
+                PathBuf::from(program),
+                rest.to_vec(),
+            )
+        }
+    };
+    Ok(Some(LaunchSpec {
+        name,
+        label,
+        program,
+        args,
+        env,
+        log,
+        report,
+        handshake: choice.speaks_shell_args() && !lockstep,
+    }))
 }

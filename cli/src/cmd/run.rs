@@ -14,7 +14,7 @@
 
 use anyhow::Result;
 use evsil_report::{self as report, Mode};
-use evsil_run::{check_out_dir, execute, mode_for, resolve, timefmt, RunRequest};
+use evsil_run::{check_out_dir, execute_with, mode_for, resolve, timefmt, NodeChoice, Nodes, RunRequest};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -47,6 +47,17 @@ pub struct Args {
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+    /// The VCU: builtin (evsil-ecu), a command line (split like a shell would; it gets the run in
+    /// EVSIL_* variables and the node arguments, appended or in place of a `{}` word), external
+    /// (a VCU already on the bus), or fmu:PATH[,map=FILE]. See docs/byoc.md.
+    #[arg(long, default_value = "builtin", value_name = "builtin|CMD|external|fmu:PATH")]
+    pub vcu: NodeChoice,
+    /// The plant, as --vcu: builtin (evsil-plant), a command line, external or fmu:PATH[,map=FILE].
+    #[arg(long, default_value = "builtin", value_name = "builtin|CMD|external|fmu:PATH")]
+    pub plant: NodeChoice,
+    /// How long a program or an external node may take to appear on the bus, s.
+    #[arg(long, default_value_t = 10.0, value_name = "S")]
+    pub wait_external: f64,
 }
 
 /// Runs `evsil run`.
@@ -77,7 +88,15 @@ pub fn run(args: Args) -> Result<ExitCode> {
         rt: args.rt,
         interactive,
     };
-    let result = execute(&req)?;
+    if !(args.wait_external.is_finite() && args.wait_external > 0.0 && args.wait_external <= 3600.0) {
+        anyhow::bail!("--wait-external {}: give a number of seconds in (0, 3600]", args.wait_external);
+    }
+    let nodes = Nodes {
+        vcu: args.vcu.clone(),
+        plant: args.plant.clone(),
+        appear_timeout: std::time::Duration::from_secs_f64(args.wait_external),
+    };
+    let result = execute_with(&req, &nodes)?;
     print_summary(&result.analysis, &out, &result.written);
     // The launcher's account first (a process died, the run was interrupted), else
     // the analysis's (the scenario did not finish).

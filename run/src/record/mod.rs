@@ -52,6 +52,12 @@ pub struct Progress {
     pub last_tick_ns: AtomicU64,
     /// The plant's last tick (TickEnd) was seen.
     pub ended: AtomicBool,
+    /// A VCU start-up announcement (HELLO) of the run's session was seen.
+    pub vcu_hello: AtomicBool,
+    /// Frames with the VCU's DBC IDs seen (not protocol frames).
+    pub vcu_frames: AtomicU64,
+    /// Frames with the plant's DBC IDs seen (not protocol frames).
+    pub plant_frames: AtomicU64,
 }
 
 /// How to record.
@@ -184,7 +190,23 @@ impl Sink {
             return Ok(());
         }
         self.log(ts, f)?;
-        if let Class::Protocol(ProtocolFrame::Tick(m)) = classify(f) {
+        let class = classify(f);
+        match class {
+            Class::Protocol(ProtocolFrame::Hello(s)) if s == self.session => {
+                self.progress.vcu_hello.store(true, Ordering::Relaxed);
+            }
+            Class::NotProtocol => match evsil_dbc::network::Side::of_id(f.id()) {
+                Some(evsil_dbc::network::Side::Vcu) => {
+                    self.progress.vcu_frames.fetch_add(1, Ordering::Relaxed);
+                }
+                Some(evsil_dbc::network::Side::Plant) => {
+                    self.progress.plant_frames.fetch_add(1, Ordering::Relaxed);
+                }
+                None => {}
+            },
+            _ => {}
+        }
+        if let Class::Protocol(ProtocolFrame::Tick(m)) = class {
             if m.session == self.session {
                 let t = (m.index, m.end);
                 let now = monotonic_ns();
