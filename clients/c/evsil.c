@@ -1,0 +1,765 @@
+/* evsil.c: see evsil.h. C99 + POSIX sockets; libc only. */
+#define _GNU_SOURCE
+#include "evsil.h"
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <math.h>
+#include <net/if.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/ioctl.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+#ifdef __linux__
+#include <linux/can.h>
+#include <linux/can/raw.h>
+#endif
+
+#ifndef EVSIL_SECOC_DEFAULT
+#define EVSIL_SECOC_DEFAULT 1
+#endif
+
+enum { KIND_UDP = 1, KIND_CAN = 2 };
+
+/* ---- the bus --------------------------------------------------------------- */
+
+static void set_err(char *err, size_t n, const char *what) {
+    if (err && n) snprintf(err, n, "%s: %s", what, strerror(errno));
+}
+
+static int open_udp(evsil_bus *b, const char *spec, char *err, size_t errlen) {
+    char group[96] = "239.74.163.2";
+    unsigned port = 43113;
+    if (spec && *spec) {
+        char tmp[96];
+        snprintf(tmp, sizeof tmp, "%s", spec);
+        if (strchr(tmp, '@')) {
+            snprintf(err, errlen, "udp:%s: this library uses loopback only (no @ADDR)", spec);
+            return -1;
+        }
+        char *colon = strchr(tmp, ':');
+        if (colon) {
+            *colon = 0;
+            port = (unsigned)strtoul(colon + 1, NULL, 10);
+        }
+        snprintf(group, sizeof group, "%s", tmp);
+    }
+    struct in_addr g, lo;
+    if (inet_pton(AF_INET, group, &g) != 1 || port == 0 || port > 65535) {
+        snprintf(err, errlen, "udp:%s: expected udp[:GROUP[:PORT]]", spec ? spec : "");
+        return -1;
+    }
+    lo.s_addr = htonl(INADDR_LOOPBACK);
+    b->kind = KIND_UDP;
+    b->group = g.s_addr;
+    b->port = (uint16_t)port;
+    /* Receiver: the group's port, shared (python-can binds it too), joined on loopback. */
+    b->rx_fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+    if (b->rx_fd < 0) { set_err(err, errlen, "socket"); return -1; }
+    int one = 1, zero = 0;
+    setsockopt(b->rx_fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+    setsockopt(b->rx_fd, SOL_SOCKET, SO_REUSEPORT, &one, sizeof one);
+#ifdef IP_MULTICAST_ALL
+    setsockopt(b->rx_fd, IPPROTO_IP, IP_MULTICAST_ALL, &zero, sizeof zero);
+#endif
+    int rcvbuf = 1 << 20;
+    setsockopt(b->rx_fd, SOL_SOCKET, SO_RCVBUF, &rcvbuf, sizeof rcvbuf);
+    struct sockaddr_in a;
+    memset(&a, 0, sizeof a);
+    a.sin_family = AF_INET;
+    a.sin_port = htons((uint16_t)port);
+    a.sin_addr = g;
+    if (bind(b->rx_fd, (struct sockaddr *)&a, sizeof a) < 0) { set_err(err, errlen, "bind the group port"); return -1; }
+    struct ip_mreq m;
+    m.imr_multiaddr = g;
+    m.imr_interface = lo;
+    if (setsockopt(b->rx_fd, IPPROTO_IP, IP_ADD_MEMBERSHIP, &m, sizeof m) < 0) {
+        set_err(err, errlen, "join the group on loopback (inside scripts/netns-run?)");
+        return -1;
+    }
+    /* Sender: its own ephemeral port on 127.0.0.1, TTL 0: nothing leaves the host. */
+    b->tx_fd = socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+    if (b->tx_fd < 0) { set_err(err, errlen, "socket"); return -1; }
+    unsigned char ttl = 0, loop = 1;
+    setsockopt(b->tx_fd, IPPROTO_IP, IP_MULTICAST_IF, &lo, sizeof lo);
+    setsockopt(b->tx_fd, IPPROTO_IP, IP_MULTICAST_TTL, &ttl, sizeof ttl);
+    setsockopt(b->tx_fd, IPPROTO_IP, IP_MULTICAST_LOOP, &loop, sizeof loop);
+    memset(&a, 0, sizeof a);
+    a.sin_family = AF_INET;
+    a.sin_addr = lo;
+    if (bind(b->tx_fd, (struct sockaddr *)&a, sizeof a) < 0) { set_err(err, errlen, "bind the send socket"); return -1; }
+    socklen_t al = sizeof a;
+    getsockname(b->tx_fd, (struct sockaddr *)&a, &al);
+    b->own_addr = a.sin_addr.s_addr;
+    b->own_port = ntohs(a.sin_port);
+    snprintf(b->desc, sizeof b->desc, "udp:%s:%u via 127.0.0.1", group, port);
+    (void)zero;
+    return 0;
+}
+
+static int open_can(evsil_bus *b, const char *iface, char *err, size_t errlen) {
+#ifdef __linux__
+    b->kind = KIND_CAN;
+    b->rx_fd = socket(PF_CAN, SOCK_RAW | SOCK_CLOEXEC, CAN_RAW);
+    if (b->rx_fd < 0) { set_err(err, errlen, "socket(PF_CAN) (is CAN in this kernel?)"); return -1; }
+    struct ifreq ifr;
+    memset(&ifr, 0, sizeof ifr);
+    snprintf(ifr.ifr_name, sizeof ifr.ifr_name, "%s", iface);
+    if (ioctl(b->rx_fd, SIOCGIFINDEX, &ifr) < 0) { set_err(err, errlen, iface); return -1; }
+    struct sockaddr_can a;
+    memset(&a, 0, sizeof a);
+    a.can_family = AF_CAN;
+    a.can_ifindex = ifr.ifr_ifindex;
+    if (bind(b->rx_fd, (struct sockaddr *)&a, sizeof a) < 0) { set_err(err, errlen, "bind"); return -1; }
+    b->tx_fd = b->rx_fd;
+    snprintf(b->desc, sizeof b->desc, "socketcan:%s", iface);
+    return 0;
+#else
+    (void)b; (void)iface;
+    snprintf(err, errlen, "SocketCAN needs Linux");
+    return -1;
+#endif
+}
+
+int evsil_bus_open(evsil_bus *b, const char *url, char *err, size_t errlen) {
+    memset(b, 0, sizeof *b);
+    b->rx_fd = b->tx_fd = -1;
+    if (!url || !*url || strcmp(url, "auto") == 0) url = "udp";
+    if (strcmp(url, "udp") == 0) return open_udp(b, NULL, err, errlen);
+    if (strncmp(url, "udp:", 4) == 0) return open_udp(b, url + 4, err, errlen);
+    if (strncmp(url, "socketcan:", 10) == 0) return open_can(b, url + 10, err, errlen);
+    snprintf(err, errlen, "bus %s: use udp, udp:GROUP:PORT or socketcan:IFACE", url);
+    return -1;
+}
+
+void evsil_bus_close(evsil_bus *b) {
+    if (b->tx_fd >= 0 && b->tx_fd != b->rx_fd) close(b->tx_fd);
+    if (b->rx_fd >= 0) close(b->rx_fd);
+    b->rx_fd = b->tx_fd = -1;
+}
+
+/* msgpack, as python-can's udp_multicast writes a message (see dbc/bus/src/udp/wire.rs). */
+static size_t mp_str(uint8_t *o, const char *s) {
+    size_t n = strlen(s);
+    o[0] = (uint8_t)(0xA0 | n);
+    memcpy(o + 1, s, n);
+    return n + 1;
+}
+
+static size_t mp_uint(uint8_t *o, uint32_t v) {
+    if (v < 0x80) { o[0] = (uint8_t)v; return 1; }
+    if (v <= 0xFF) { o[0] = 0xCC; o[1] = (uint8_t)v; return 2; }
+    if (v <= 0xFFFF) { o[0] = 0xCD; o[1] = (uint8_t)(v >> 8); o[2] = (uint8_t)v; return 3; }
+    o[0] = 0xCE;
+    for (int i = 0; i < 4; i++) o[1 + i] = (uint8_t)(v >> (24 - 8 * i));
+    return 5;
+}
+
+static size_t encode(const evsil_frame *f, uint8_t *o) {
+    size_t p = 0;
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    double t = (double)ts.tv_sec + ts.tv_nsec / 1e9;
+    uint64_t bits;
+    memcpy(&bits, &t, 8);
+    o[p++] = 0x8B;
+    p += mp_str(o + p, "timestamp");
+    o[p++] = 0xCB;
+    for (int i = 0; i < 8; i++) o[p++] = (uint8_t)(bits >> (56 - 8 * i));
+    p += mp_str(o + p, "arbitration_id");
+    p += mp_uint(o + p, f->id);
+    p += mp_str(o + p, "is_extended_id");
+    o[p++] = f->extended ? 0xC3 : 0xC2;
+    p += mp_str(o + p, "is_remote_frame");
+    o[p++] = 0xC2;
+    p += mp_str(o + p, "is_error_frame");
+    o[p++] = 0xC2;
+    p += mp_str(o + p, "channel");
+    o[p++] = 0xC0;
+    p += mp_str(o + p, "dlc");
+    p += mp_uint(o + p, f->len);
+    p += mp_str(o + p, "data");
+    o[p++] = 0xC4;
+    o[p++] = f->len;
+    memcpy(o + p, f->data, f->len);
+    p += f->len;
+    p += mp_str(o + p, "is_fd");
+    o[p++] = 0xC2;
+    p += mp_str(o + p, "bitrate_switch");
+    o[p++] = 0xC2;
+    p += mp_str(o + p, "error_state_indicator");
+    o[p++] = 0xC2;
+    return p;
+}
+
+typedef struct { const uint8_t *b; size_t n, p; } rd;
+
+static int rd_u8(rd *r, uint8_t *v) { if (r->p >= r->n) return -1; *v = r->b[r->p++]; return 0; }
+static int rd_be(rd *r, int k, uint64_t *v) {
+    if (r->p + (size_t)k > r->n) return -1;
+    *v = 0;
+    for (int i = 0; i < k; i++) *v = (*v << 8) | r->b[r->p++];
+    return 0;
+}
+
+/* One scalar: kind 'i' int, 'b' bool, 'n' nil, 'f' float, 's' str, 'x' bin; str/bin: ptr+len. */
+typedef struct { char kind; int64_t i; double f; const uint8_t *ptr; size_t len; } mval;
+
+static int rd_val(rd *r, mval *v) {
+    uint8_t t;
+    uint64_t x;
+    if (rd_u8(r, &t)) return -1;
+    memset(v, 0, sizeof *v);
+    if (t < 0x80) { v->kind = 'i'; v->i = t; return 0; }
+    if (t >= 0xE0) { v->kind = 'i'; v->i = (int8_t)t; return 0; }
+    if ((t & 0xE0) == 0xA0) { v->kind = 's'; v->len = t & 0x1F; goto bytes; }
+    switch (t) {
+    case 0xC0: v->kind = 'n'; return 0;
+    case 0xC2: case 0xC3: v->kind = 'b'; v->i = t == 0xC3; return 0;
+    case 0xCC: case 0xCD: case 0xCE: case 0xCF:
+        if (rd_be(r, 1 << (t - 0xCC), &x)) return -1;
+        v->kind = 'i'; v->i = (int64_t)x; return 0;
+    case 0xD0: case 0xD1: case 0xD2: case 0xD3: {
+        int k = 1 << (t - 0xD0);
+        if (rd_be(r, k, &x)) return -1;
+        int sh = 64 - 8 * k;
+        v->kind = 'i'; v->i = (int64_t)(x << sh) >> sh; return 0;
+    }
+    case 0xCA: { uint32_t u; float fl; if (rd_be(r, 4, &x)) return -1; u = (uint32_t)x; memcpy(&fl, &u, 4); v->kind = 'f'; v->f = fl; return 0; }
+    case 0xCB: { double d; if (rd_be(r, 8, &x)) return -1; memcpy(&d, &x, 8); v->kind = 'f'; v->f = d; return 0; }
+    case 0xD9: case 0xC4: if (rd_be(r, 1, &x)) return -1; v->kind = t == 0xC4 ? 'x' : 's'; v->len = x; goto bytes;
+    case 0xDA: case 0xC5: if (rd_be(r, 2, &x)) return -1; v->kind = t == 0xC5 ? 'x' : 's'; v->len = x; goto bytes;
+    default: return -1; /* arrays, maps, ext: not in a python-can message this library reads */
+    }
+bytes:
+    if (r->p + v->len > r->n) return -1;
+    v->ptr = r->b + r->p;
+    r->p += v->len;
+    return 0;
+}
+
+static bool key_is(const mval *k, const char *s) {
+    return k->kind == 's' && k->len == strlen(s) && memcmp(k->ptr, s, k->len) == 0;
+}
+
+/* 1 a classic data frame, 0 something else (skipped). */
+static int decode(const uint8_t *buf, size_t n, evsil_frame *f) {
+    rd r = {buf, n, 0};
+    uint8_t t;
+    if (rd_u8(&r, &t)) return 0;
+    size_t entries;
+    if ((t & 0xF0) == 0x80) entries = t & 0x0F;
+    else if (t == 0xDE) { uint64_t x; if (rd_be(&r, 2, &x)) return 0; entries = x; }
+    else return 0;
+    memset(f, 0, sizeof *f);
+    f->extended = true; /* python-can's default */
+    long dlc = -1;
+    bool have_id = false;
+    for (size_t e = 0; e < entries; e++) {
+        mval k, v;
+        if (rd_val(&r, &k) || rd_val(&r, &v)) return 0;
+        bool truth = (v.kind == 'b' || v.kind == 'i') ? v.i != 0 : (v.kind == 'f' ? v.f != 0 : false);
+        if (key_is(&k, "arbitration_id")) {
+            if (v.kind == 'i') f->id = (uint32_t)v.i;
+            else if (v.kind == 'f') f->id = (uint32_t)v.f;
+            else return 0;
+            have_id = true;
+        } else if (key_is(&k, "is_extended_id")) f->extended = truth;
+        else if (key_is(&k, "is_remote_frame") || key_is(&k, "is_error_frame") || key_is(&k, "is_fd")) {
+            if (truth) return 0;
+        } else if (key_is(&k, "dlc")) dlc = v.kind == 'i' ? (long)v.i : (v.kind == 'f' ? (long)v.f : -1);
+        else if (key_is(&k, "data")) {
+            if ((v.kind != 'x' && v.kind != 's') || v.len > 8) return 0;
+            f->len = (uint8_t)v.len;
+            memcpy(f->data, v.ptr, v.len);
+        }
+    }
+    if (!have_id || r.p != n) return 0;
+    if (dlc >= 0 && dlc != f->len) return 0;
+    if (!f->extended && f->id > 0x7FF) return 0;
+    return 1;
+}
+
+int evsil_bus_send(evsil_bus *b, const evsil_frame *f) {
+    if (b->kind == KIND_UDP) {
+        uint8_t buf[160];
+        size_t n = encode(f, buf);
+        struct sockaddr_in a;
+        memset(&a, 0, sizeof a);
+        a.sin_family = AF_INET;
+        a.sin_port = htons(b->port);
+        a.sin_addr.s_addr = b->group;
+        return sendto(b->tx_fd, buf, n, 0, (struct sockaddr *)&a, sizeof a) == (ssize_t)n ? 0 : -1;
+    }
+#ifdef __linux__
+    struct can_frame cf;
+    memset(&cf, 0, sizeof cf);
+    cf.can_id = f->id | (f->extended ? CAN_EFF_FLAG : 0);
+    cf.can_dlc = f->len;
+    memcpy(cf.data, f->data, f->len);
+    return write(b->tx_fd, &cf, sizeof cf) == (ssize_t)sizeof cf ? 0 : -1;
+#else
+    return -1;
+#endif
+}
+
+int evsil_bus_recv(evsil_bus *b, evsil_frame *f, int timeout_ms) {
+    for (;;) {
+        struct pollfd p = {b->rx_fd, POLLIN, 0};
+        int r = poll(&p, 1, timeout_ms);
+        if (r < 0) return errno == EINTR ? 0 : -1;
+        if (r == 0) return 0;
+        if (b->kind == KIND_UDP) {
+            uint8_t buf[4096];
+            struct sockaddr_in src;
+            socklen_t sl = sizeof src;
+            ssize_t n = recvfrom(b->rx_fd, buf, sizeof buf, 0, (struct sockaddr *)&src, &sl);
+            if (n < 0) return errno == EINTR || errno == EAGAIN ? 0 : -1;
+            if (src.sin_addr.s_addr == b->own_addr && ntohs(src.sin_port) == b->own_port) {
+                timeout_ms = 0; /* our own echo */
+                continue;
+            }
+            if (decode(buf, (size_t)n, f)) return 1;
+            timeout_ms = 0;
+            continue;
+        }
+#ifdef __linux__
+        struct can_frame cf;
+        ssize_t n = read(b->rx_fd, &cf, sizeof cf);
+        if (n != (ssize_t)sizeof cf) return errno == EINTR ? 0 : -1;
+        if (cf.can_id & (CAN_RTR_FLAG | CAN_ERR_FLAG)) { timeout_ms = 0; continue; }
+        f->extended = (cf.can_id & CAN_EFF_FLAG) != 0;
+        f->id = cf.can_id & (f->extended ? CAN_EFF_MASK : CAN_SFF_MASK);
+        f->len = cf.can_dlc > 8 ? 8 : cf.can_dlc;
+        memcpy(f->data, cf.data, f->len);
+        return 1;
+#else
+        return -1;
+#endif
+    }
+}
+
+/* ---- signals ----------------------------------------------------------------- */
+
+uint64_t evsil_get_raw(const uint8_t *d, unsigned start, unsigned len) {
+    uint64_t v = 0;
+    for (unsigned i = 0; i < len; i++) {
+        unsigned bit = start + i;
+        v |= (uint64_t)((d[bit / 8] >> (bit % 8)) & 1u) << i;
+    }
+    return v;
+}
+
+int64_t evsil_get_signed(const uint8_t *d, unsigned start, unsigned len) {
+    uint64_t v = evsil_get_raw(d, start, len);
+    if (len < 64 && (v >> (len - 1)) & 1u) v |= ~0ull << len;
+    return (int64_t)v;
+}
+
+void evsil_set_raw(uint8_t *d, unsigned start, unsigned len, uint64_t raw) {
+    for (unsigned i = 0; i < len; i++) {
+        unsigned bit = start + i;
+        uint8_t m = (uint8_t)(1u << (bit % 8));
+        if ((raw >> i) & 1u) d[bit / 8] |= m;
+        else d[bit / 8] &= (uint8_t)~m;
+    }
+}
+
+int64_t evsil_to_raw(double value, double factor, double offset, double min, double max) {
+    if (value != value) value = 0; /* NaN */
+    if (value < min) value = min;
+    if (value > max) value = max;
+    return (int64_t)llround((value - offset) / factor);
+}
+
+/* ---- E2E ------------------------------------------------------------------- */
+
+uint8_t evsil_crc8(const uint8_t *data, size_t len) {
+    uint8_t c = 0xFF;
+    for (size_t i = 0; i < len; i++) {
+        c ^= data[i];
+        for (int k = 0; k < 8; k++) c = (uint8_t)(c & 0x80 ? (c << 1) ^ 0x1D : c << 1);
+    }
+    return (uint8_t)(c ^ 0xFF);
+}
+
+uint8_t evsil_e2e_crc(uint32_t can_id, const uint8_t *data, uint8_t len) {
+    uint8_t buf[10];
+    buf[0] = (uint8_t)(can_id >> 8);
+    buf[1] = (uint8_t)can_id;
+    size_t n = len > 0 ? len - 1u : 0;
+    memcpy(buf + 2, data + 1, n);
+    return evsil_crc8(buf, 2 + n);
+}
+
+void evsil_e2e_set_counter(evsil_frame *f, uint8_t counter) {
+    f->data[1] = (uint8_t)((f->data[1] & 0xF0) | (counter & 0x0F));
+}
+
+void evsil_e2e_seal(evsil_frame *f) { f->data[0] = evsil_e2e_crc(f->id, f->data, f->len); }
+
+bool evsil_e2e_ok(const evsil_frame *f) {
+    return f->len >= 2 && f->data[0] == evsil_e2e_crc(f->id, f->data, f->len);
+}
+
+/* ---- AES-128 and CMAC (FIPS 197, RFC 4493) ----------------------------------- */
+
+static const uint8_t SBOX[256] = {
+    0x63,0x7c,0x77,0x7b,0xf2,0x6b,0x6f,0xc5,0x30,0x01,0x67,0x2b,0xfe,0xd7,0xab,0x76,
+    0xca,0x82,0xc9,0x7d,0xfa,0x59,0x47,0xf0,0xad,0xd4,0xa2,0xaf,0x9c,0xa4,0x72,0xc0,
+    0xb7,0xfd,0x93,0x26,0x36,0x3f,0xf7,0xcc,0x34,0xa5,0xe5,0xf1,0x71,0xd8,0x31,0x15,
+    0x04,0xc7,0x23,0xc3,0x18,0x96,0x05,0x9a,0x07,0x12,0x80,0xe2,0xeb,0x27,0xb2,0x75,
+    0x09,0x83,0x2c,0x1a,0x1b,0x6e,0x5a,0xa0,0x52,0x3b,0xd6,0xb3,0x29,0xe3,0x2f,0x84,
+    0x53,0xd1,0x00,0xed,0x20,0xfc,0xb1,0x5b,0x6a,0xcb,0xbe,0x39,0x4a,0x4c,0x58,0xcf,
+    0xd0,0xef,0xaa,0xfb,0x43,0x4d,0x33,0x85,0x45,0xf9,0x02,0x7f,0x50,0x3c,0x9f,0xa8,
+    0x51,0xa3,0x40,0x8f,0x92,0x9d,0x38,0xf5,0xbc,0xb6,0xda,0x21,0x10,0xff,0xf3,0xd2,
+    0xcd,0x0c,0x13,0xec,0x5f,0x97,0x44,0x17,0xc4,0xa7,0x7e,0x3d,0x64,0x5d,0x19,0x73,
+    0x60,0x81,0x4f,0xdc,0x22,0x2a,0x90,0x88,0x46,0xee,0xb8,0x14,0xde,0x5e,0x0b,0xdb,
+    0xe0,0x32,0x3a,0x0a,0x49,0x06,0x24,0x5c,0xc2,0xd3,0xac,0x62,0x91,0x95,0xe4,0x79,
+    0xe7,0xc8,0x37,0x6d,0x8d,0xd5,0x4e,0xa9,0x6c,0x56,0xf4,0xea,0x65,0x7a,0xae,0x08,
+    0xba,0x78,0x25,0x2e,0x1c,0xa6,0xb4,0xc6,0xe8,0xdd,0x74,0x1f,0x4b,0xbd,0x8b,0x8a,
+    0x70,0x3e,0xb5,0x66,0x48,0x03,0xf6,0x0e,0x61,0x35,0x57,0xb9,0x86,0xc1,0x1d,0x9e,
+    0xe1,0xf8,0x98,0x11,0x69,0xd9,0x8e,0x94,0x9b,0x1e,0x87,0xe9,0xce,0x55,0x28,0xdf,
+    0x8c,0xa1,0x89,0x0d,0xbf,0xe6,0x42,0x68,0x41,0x99,0x2d,0x0f,0xb0,0x54,0xbb,0x16};
+
+static uint8_t xtime(uint8_t x) { return (uint8_t)((x << 1) ^ ((x & 0x80) ? 0x1B : 0)); }
+
+void evsil_aes128_encrypt(const uint8_t key[16], const uint8_t in[16], uint8_t out[16]) {
+    uint8_t rk[176], s[16], rcon = 1;
+    memcpy(rk, key, 16);
+    for (int i = 16; i < 176; i += 4) {
+        uint8_t t[4] = {rk[i - 4], rk[i - 3], rk[i - 2], rk[i - 1]};
+        if (i % 16 == 0) {
+            uint8_t u = t[0];
+            t[0] = (uint8_t)(SBOX[t[1]] ^ rcon);
+            t[1] = SBOX[t[2]];
+            t[2] = SBOX[t[3]];
+            t[3] = SBOX[u];
+            rcon = xtime(rcon);
+        }
+        for (int k = 0; k < 4; k++) rk[i + k] = (uint8_t)(rk[i - 16 + k] ^ t[k]);
+    }
+    for (int i = 0; i < 16; i++) s[i] = (uint8_t)(in[i] ^ rk[i]);
+    for (int round = 1; round <= 10; round++) {
+        uint8_t t[16];
+        /* SubBytes + ShiftRows (state is column-major: s[4*c + r]) */
+        for (int c = 0; c < 4; c++)
+            for (int r = 0; r < 4; r++) t[4 * c + r] = SBOX[s[4 * ((c + r) % 4) + r]];
+        if (round < 10) {
+            for (int c = 0; c < 4; c++) {
+                uint8_t *a = t + 4 * c, a0 = a[0], a1 = a[1], a2 = a[2], a3 = a[3];
+                uint8_t all = (uint8_t)(a0 ^ a1 ^ a2 ^ a3);
+                a[0] = (uint8_t)(a0 ^ all ^ xtime((uint8_t)(a0 ^ a1)));
+                a[1] = (uint8_t)(a1 ^ all ^ xtime((uint8_t)(a1 ^ a2)));
+                a[2] = (uint8_t)(a2 ^ all ^ xtime((uint8_t)(a2 ^ a3)));
+                a[3] = (uint8_t)(a3 ^ all ^ xtime((uint8_t)(a3 ^ a0)));
+            }
+        }
+        for (int i = 0; i < 16; i++) s[i] = (uint8_t)(t[i] ^ rk[16 * round + i]);
+    }
+    memcpy(out, s, 16);
+}
+
+static void dbl(uint8_t b[16]) {
+    uint8_t carry = (uint8_t)(b[0] >> 7);
+    for (int i = 0; i < 15; i++) b[i] = (uint8_t)((b[i] << 1) | (b[i + 1] >> 7));
+    b[15] = (uint8_t)((b[15] << 1) ^ (carry ? 0x87 : 0));
+}
+
+void evsil_aes_cmac(const uint8_t key[16], const uint8_t *msg, size_t len, uint8_t mac[16]) {
+    uint8_t k1[16] = {0}, k2[16], x[16] = {0}, last[16];
+    evsil_aes128_encrypt(key, k1, k1);
+    dbl(k1);
+    memcpy(k2, k1, 16);
+    dbl(k2);
+    size_t blocks = len == 0 ? 1 : (len + 15) / 16;
+    bool complete = len != 0 && len % 16 == 0;
+    for (size_t b = 0; b + 1 < blocks; b++) {
+        for (int i = 0; i < 16; i++) x[i] ^= msg[16 * b + i];
+        evsil_aes128_encrypt(key, x, x);
+    }
+    size_t off = 16 * (blocks - 1), rest = len - off;
+    for (size_t i = 0; i < 16; i++) {
+        uint8_t m = i < rest ? msg[off + i] : (i == rest ? 0x80 : 0);
+        last[i] = (uint8_t)(m ^ (complete ? k1[i] : k2[i]));
+    }
+    for (int i = 0; i < 16; i++) x[i] ^= last[i];
+    evsil_aes128_encrypt(key, x, mac);
+}
+
+void evsil_secoc_default_key(uint32_t can_id, uint8_t key[16]) {
+    memcpy(key, "EVSIL-TEST-KEY", 14);
+    key[14] = (uint8_t)(can_id >> 8);
+    key[15] = (uint8_t)can_id;
+}
+
+void evsil_secoc_mac(const uint8_t key[16], uint16_t data_id, const uint8_t *payload, size_t n,
+                     uint64_t fv, uint8_t mac3[3]) {
+    uint8_t buf[2 + 8 + 8], mac[16];
+    buf[0] = (uint8_t)(data_id >> 8);
+    buf[1] = (uint8_t)data_id;
+    memcpy(buf + 2, payload, n);
+    for (int i = 0; i < 8; i++) buf[2 + n + (size_t)i] = (uint8_t)(fv >> (56 - 8 * i));
+    evsil_aes_cmac(key, buf, 2 + n + 8, mac);
+    memcpy(mac3, mac, 3);
+}
+
+void evsil_secoc_init(evsil_secoc *s) {
+    memset(s, 0, sizeof *s);
+    const char *env = getenv("EVSIL_SECOC");
+    s->enabled = env ? strcmp(env, "0") != 0 : EVSIL_SECOC_DEFAULT != 0;
+    evsil_secoc_default_key(EVSIL_ID_VCU_MOTOR_CMD, s->key_motor);
+    evsil_secoc_default_key(EVSIL_ID_VCU_BRAKE_CMD, s->key_brake);
+    evsil_secoc_default_key(EVSIL_ID_VCU_STATUS, s->key_status);
+}
+
+/* Freshness + MAC into bytes 4..7 of `dst`, authenticating `auth` bytes 1..n. */
+static void secoc_put(const uint8_t key[16], uint16_t data_id, const uint8_t *auth_bytes, size_t n,
+                      uint64_t *fv, uint8_t *dst) {
+    *fv += 1;
+    uint8_t mac[3];
+    evsil_secoc_mac(key, data_id, auth_bytes, n, *fv, mac);
+    dst[4] = (uint8_t)(*fv & 0xFF);
+    dst[5] = mac[0];
+    dst[6] = mac[1];
+    dst[7] = mac[2];
+}
+
+/* ---- the VCU's frames ----------------------------------------------------------- */
+
+void evsil_vcu_tx_init(evsil_vcu_tx *t) {
+    memset(t, 0, sizeof *t);
+    evsil_secoc_init(&t->secoc);
+}
+
+static uint8_t next_counter(uint8_t *c) {
+    uint8_t v = *c;
+    *c = (uint8_t)((v + 1) % 15);
+    return v;
+}
+
+int evsil_vcu_frames(evsil_vcu_tx *t, int mode, double torque_nm, double hyd_brake_nm, int state,
+                     double throttle_pct, double brake_pct, double target_kmh, evsil_frame *out) {
+    evsil_secoc *s = &t->secoc;
+    int n = 0;
+    /* VCU_MotorCmd: MotorMode 12|2, MotorTorqueReq 16|16 signed 0.1 Nm. */
+    evsil_frame *m = &out[n++];
+    memset(m, 0, sizeof *m);
+    m->id = EVSIL_ID_VCU_MOTOR_CMD;
+    m->len = 8;
+    evsil_e2e_set_counter(m, next_counter(&t->motor));
+    evsil_set_raw(m->data, 12, 2, (uint64_t)(mode & 3));
+    evsil_set_raw(m->data, 16, 16, (uint64_t)evsil_to_raw(torque_nm, 0.1, 0, -500, 500));
+    if (s->enabled) secoc_put(s->key_motor, EVSIL_ID_VCU_MOTOR_CMD, m->data + 1, 3, &s->fv_motor, m->data);
+    evsil_e2e_seal(m);
+    /* VCU_BrakeCmd: HydBrakeTorqueReq 16|16 0.5 Nm; 8 bytes with SecOC, 4 without. */
+    evsil_frame *b = &out[n++];
+    memset(b, 0, sizeof *b);
+    b->id = EVSIL_ID_VCU_BRAKE_CMD;
+    b->len = s->enabled ? 8 : 4;
+    evsil_e2e_set_counter(b, next_counter(&t->brake));
+    evsil_set_raw(b->data, 16, 16, (uint64_t)evsil_to_raw(hyd_brake_nm, 0.5, 0, 0, 20000));
+    if (s->enabled) secoc_put(s->key_brake, EVSIL_ID_VCU_BRAKE_CMD, b->data + 1, 3, &s->fv_brake, b->data);
+    evsil_e2e_seal(b);
+    /* VCU_Status: VcuState 12|3, ThrottlePedal 16|10 0.1 %, BrakePedal 26|10, TargetSpeed 36|15 0.01 km/h. */
+    evsil_frame *st = &out[n++];
+    memset(st, 0, sizeof *st);
+    st->id = EVSIL_ID_VCU_STATUS;
+    st->len = 8;
+    evsil_e2e_set_counter(st, next_counter(&t->status));
+    evsil_set_raw(st->data, 12, 3, (uint64_t)(state & 7));
+    evsil_set_raw(st->data, 16, 10, (uint64_t)evsil_to_raw(throttle_pct, 0.1, 0, 0, 100));
+    evsil_set_raw(st->data, 26, 10, (uint64_t)evsil_to_raw(brake_pct, 0.1, 0, 0, 100));
+    evsil_set_raw(st->data, 36, 15, (uint64_t)evsil_to_raw(target_kmh, 0.01, 0, 0, 300));
+    evsil_e2e_seal(st);
+    if (s->enabled) {
+        /* VCU_StatusAuth authenticates the VCU_Status just built (its bytes 1..7). */
+        evsil_frame *a = &out[n++];
+        memset(a, 0, sizeof *a);
+        a->id = EVSIL_ID_VCU_STATUS_AUTH;
+        a->len = 8;
+        evsil_e2e_set_counter(a, next_counter(&s->auth_counter));
+        secoc_put(s->key_status, EVSIL_ID_VCU_STATUS, st->data + 1, 7, &s->fv_status, a->data);
+        evsil_e2e_seal(a);
+    }
+    return n;
+}
+
+/* ---- running a node ---------------------------------------------------------------- */
+
+static volatile sig_atomic_t stop_signal = 0;
+static void on_signal(int sig) { stop_signal = sig; }
+
+static void install_signals(void) {
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGINT, &sa, NULL);
+}
+
+static double mono_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + ts.tv_nsec / 1e9;
+}
+
+void evsil_run_opts_default(evsil_run_opts *o) {
+    memset(o, 0, sizeof *o);
+    const char *s = getenv("EVSIL_SESSION");
+    o->session = s ? (uint16_t)strtoul(s, NULL, 16) : 0;
+    o->peer_timeout_s = 10.0;
+    o->start_timeout_s = 30.0;
+}
+
+/* The plant's side of the DBC (MCU, BMS, ESC and its SIL_ frames). */
+static bool from_plant(uint32_t id) {
+    switch (id) {
+    case 0x120: case 0x130: case 0x140: case 0x710: case 0x711: case 0x720: case 0x721: return true;
+    default: return false;
+    }
+}
+
+typedef struct { bool ok; uint32_t index; uint8_t frames; bool end; uint16_t session; } tick_marker;
+
+static tick_marker decode_tick(const evsil_frame *f) {
+    tick_marker m = {0};
+    if (f->id != EVSIL_ID_SIL_TICK || f->extended || f->len != 8) return m;
+    m.ok = true;
+    m.index = (uint32_t)evsil_get_raw(f->data, 0, 32);
+    m.frames = (uint8_t)evsil_get_raw(f->data, 32, 8);
+    m.end = evsil_get_raw(f->data, 41, 1) != 0;
+    m.session = (uint16_t)evsil_get_raw(f->data, 48, 16);
+    return m;
+}
+
+static evsil_frame ack_frame(uint16_t session, uint32_t index, int frames) {
+    evsil_frame f;
+    memset(&f, 0, sizeof f);
+    f.id = EVSIL_ID_SIL_TICK_ACK;
+    f.len = 8;
+    evsil_set_raw(f.data, 0, 32, index);
+    evsil_set_raw(f.data, 32, 8, (uint64_t)frames);
+    evsil_set_raw(f.data, 48, 16, session);
+    return f;
+}
+
+#define MAX_PENDING 256
+#define MAX_OUT 32
+
+int evsil_run_lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user) {
+    install_signals();
+    evsil_frame pending[MAX_PENDING], out[MAX_OUT + 1];
+    int n_pending = 0;
+    uint64_t expect = 0;           /* the next tick index accepted */
+    bool started = false;
+    tick_marker marker = {0};
+    double marker_at = 0, last_heard = mono_s(), t0 = mono_s(), next_hello = 0;
+    for (;;) {
+        if (stop_signal) return 0;
+        double now = mono_s();
+        if (!started && now >= next_hello) {
+            evsil_frame hello = ack_frame(o->session, 0xFFFFFFFFu, 0);
+            evsil_bus_send(bus, &hello);
+            next_hello = now + 0.05;
+            if (now - t0 > o->start_timeout_s) {
+                fprintf(stderr, "evsil: no SIL_Tick 0 of session %04x within %.0f s on %s\n", o->session,
+                        o->start_timeout_s, bus->desc);
+                return 1;
+            }
+        }
+        /* A marker and all the frames it announces: run the tick. */
+        if (marker.ok && (n_pending >= marker.frames || now - marker_at > 0.25)) {
+            int n_in = n_pending < marker.frames ? n_pending : marker.frames;
+            if (n_in < marker.frames)
+                fprintf(stderr, "evsil: tick %u: %d of %u announced frames arrived\n", marker.index, n_in,
+                        marker.frames);
+            int n = tick(user, marker.index, pending, n_in, out, MAX_OUT);
+            if (n < 0) n = 0;
+            if (n > MAX_OUT) n = MAX_OUT;
+            out[n] = ack_frame(o->session, marker.index, n);
+            for (int i = 0; i <= n; i++) evsil_bus_send(bus, &out[i]);
+            memmove(pending, pending + n_in, sizeof(evsil_frame) * (size_t)(n_pending - n_in));
+            n_pending -= n_in;
+            if (marker.end) return 0;
+            expect = (uint64_t)marker.index + 1;
+            marker.ok = false;
+            continue;
+        }
+        int wait_ms = started ? (marker.ok ? 5 : 100) : 10;
+        evsil_frame f;
+        int r = evsil_bus_recv(bus, &f, wait_ms);
+        if (r < 0) {
+            fprintf(stderr, "evsil: bus %s: %s\n", bus->desc, strerror(errno));
+            return 1;
+        }
+        if (r == 0) {
+            if (started && mono_s() - last_heard > o->peer_timeout_s) {
+                fprintf(stderr, "evsil: the plant was silent for %.0f s (last tick %llu)\n", o->peer_timeout_s,
+                        (unsigned long long)expect);
+                return 1;
+            }
+            continue;
+        }
+        if (f.id == EVSIL_ID_SIL_TICK) {
+            tick_marker m = decode_tick(&f);
+            if (!m.ok || m.session != o->session) continue; /* foreign */
+            if (m.index != expect || marker.ok) continue;   /* stray */
+            if (!started) n_pending = 0;                    /* nothing before tick 0 counts */
+            started = true;
+            marker = m;
+            marker_at = mono_s();
+            last_heard = marker_at;
+        } else if (from_plant(f.id) && !f.extended && n_pending < MAX_PENDING) {
+            pending[n_pending++] = f;
+            last_heard = mono_s();
+        }
+    }
+}
+
+int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user) {
+    install_signals();
+    evsil_frame pending[MAX_PENDING], out[MAX_OUT];
+    int n_pending = 0;
+    uint64_t index = 0, ticks = 0;
+    bool end = false;
+    struct timespec next;
+    clock_gettime(CLOCK_MONOTONIC, &next);
+    while (!stop_signal) {
+        next.tv_nsec += 10000000L;
+        if (next.tv_nsec >= 1000000000L) { next.tv_nsec -= 1000000000L; next.tv_sec += 1; }
+        /* Take what arrives until the next tick instant. */
+        for (;;) {
+            struct timespec now;
+            clock_gettime(CLOCK_MONOTONIC, &now);
+            long left_ms = (long)((next.tv_sec - now.tv_sec) * 1000 + (next.tv_nsec - now.tv_nsec) / 1000000);
+            if (left_ms <= 0 || stop_signal) break;
+            evsil_frame f;
+            int r = evsil_bus_recv(bus, &f, (int)left_ms);
+            if (r < 0) return 1;
+            if (r == 0) continue;
+            if (f.id == EVSIL_ID_SIL_TICK) {
+                tick_marker m = decode_tick(&f);
+                if (m.ok && m.session == o->session) {
+                    index = m.index; /* the plant's clock: scenario time */
+                    end = end || m.end;
+                }
+            } else if (from_plant(f.id) && n_pending < MAX_PENDING) {
+                pending[n_pending++] = f;
+            }
+        }
+        clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL);
+        int n = tick(user, index, pending, n_pending, out, MAX_OUT);
+        for (int i = 0; i < n && i < MAX_OUT; i++) evsil_bus_send(bus, &out[i]);
+        n_pending = 0;
+        ticks++;
+        if (end || (o->max_ticks && ticks >= o->max_ticks)) break;
+    }
+    return 0;
+}

@@ -1,0 +1,147 @@
+/*
+ * evsil.h: a client library for the evsil SIL bench, C99, libc only (one
+ * header, one source: evsil.c).
+ *
+ *  - the bus: python-can's udp_multicast format (msgpack datagrams on a
+ *    loopback multicast group) and Linux SocketCAN;
+ *  - little-endian (Intel) signal packing as the DBC defines it;
+ *  - E2E (CRC-8-SAE-J1850 over the data ID and the payload, 4-bit alive
+ *    counter) and SecOC (AES-128-CMAC truncated to 24 bits, 8-bit truncated
+ *    freshness) as evsil's plant checks them;
+ *  - the bench protocol in lockstep (docs/protocol.md) and a 10 ms real-time
+ *    loop: the user writes one tick function.
+ *
+ * See docs/byoc/c.md and examples/vcu-c/vcu.c.
+ */
+#ifndef EVSIL_H
+#define EVSIL_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ---- frames and the bus ------------------------------------------------ */
+
+typedef struct {
+    uint32_t id;      /* 11-bit (or 29-bit with extended) identifier */
+    bool extended;
+    uint8_t len;      /* 0..8 */
+    uint8_t data[8];
+} evsil_frame;
+
+typedef struct {
+    int kind;         /* 1 UDP, 2 SocketCAN */
+    int rx_fd, tx_fd;
+    uint32_t group;   /* UDP: group address, network order */
+    uint16_t port;    /* UDP: port, host order */
+    uint32_t own_addr;/* UDP: the send socket's address and port (its echoes are dropped) */
+    uint16_t own_port;
+    char desc[96];
+} evsil_bus;
+
+/* Opens "udp", "udp:GROUP", "udp:GROUP:PORT" (loopback only, TTL 0) or
+ * "socketcan:IFACE". Returns 0, or -1 with a message in err. */
+int evsil_bus_open(evsil_bus *bus, const char *url, char *err, size_t errlen);
+void evsil_bus_close(evsil_bus *bus);
+/* Sends one frame: 0, or -1. */
+int evsil_bus_send(evsil_bus *bus, const evsil_frame *f);
+/* Waits up to timeout_ms (0: no wait) for one frame: 1 got one, 0 none, -1 error.
+ * Datagrams that are not classic CAN frames are skipped. */
+int evsil_bus_recv(evsil_bus *bus, evsil_frame *f, int timeout_ms);
+
+/* ---- signals (little-endian / Intel, as in dbc/evsil.dbc) --------------- */
+
+uint64_t evsil_get_raw(const uint8_t *data, unsigned start, unsigned len);
+int64_t evsil_get_signed(const uint8_t *data, unsigned start, unsigned len);
+void evsil_set_raw(uint8_t *data, unsigned start, unsigned len, uint64_t raw);
+/* Physical value -> raw counts (round to nearest, saturate into [min, max]). */
+int64_t evsil_to_raw(double value, double factor, double offset, double min, double max);
+
+/* ---- E2E ----------------------------------------------------------------- */
+
+/* CRC-8-SAE-J1850 (poly 0x1D, init 0xFF, xor-out 0xFF). */
+uint8_t evsil_crc8(const uint8_t *data, size_t len);
+/* The E2E CRC of a frame: over the 16-bit data ID (the CAN ID, high byte
+ * first), then every payload byte but byte 0. */
+uint8_t evsil_e2e_crc(uint32_t can_id, const uint8_t *data, uint8_t len);
+/* Counter 0..14 into bits 8..11 (the caller keeps it), then the CRC. */
+void evsil_e2e_set_counter(evsil_frame *f, uint8_t counter);
+void evsil_e2e_seal(evsil_frame *f);
+bool evsil_e2e_ok(const evsil_frame *f);
+
+/* ---- SecOC --------------------------------------------------------------- */
+
+void evsil_aes128_encrypt(const uint8_t key[16], const uint8_t in[16], uint8_t out[16]);
+void evsil_aes_cmac(const uint8_t key[16], const uint8_t *msg, size_t len, uint8_t mac[16]);
+/* The insecure default key of a message (ASCII "EVSIL-TEST-KEY" + the CAN ID, 16-bit BE). */
+void evsil_secoc_default_key(uint32_t can_id, uint8_t key[16]);
+/* The truncated (24-bit) MAC over DataID (16-bit BE) || payload || FV (64-bit BE). */
+void evsil_secoc_mac(const uint8_t key[16], uint16_t data_id, const uint8_t *payload, size_t n,
+                     uint64_t fv, uint8_t mac3[3]);
+
+typedef struct {
+    bool enabled;
+    uint8_t key_motor[16], key_brake[16], key_status[16];
+    uint64_t fv_motor, fv_brake, fv_status; /* last freshness value sent */
+    uint8_t auth_counter;                   /* E2E counter of VCU_StatusAuth */
+} evsil_secoc;
+
+/* Default keys; enabled unless EVSIL_SECOC=0 in the environment (or the
+ * library was built with -DEVSIL_SECOC_DEFAULT=0). */
+void evsil_secoc_init(evsil_secoc *s);
+
+/* ---- the VCU's frames ---------------------------------------------------- */
+
+#define EVSIL_ID_VCU_MOTOR_CMD 0x0A0u
+#define EVSIL_ID_VCU_BRAKE_CMD 0x0A1u
+#define EVSIL_ID_VCU_STATUS 0x0A2u
+#define EVSIL_ID_VCU_STATUS_AUTH 0x0A3u
+#define EVSIL_ID_MCU_STATE 0x120u
+#define EVSIL_ID_BMS_STATE 0x130u
+#define EVSIL_ID_ESC_STATE 0x140u
+#define EVSIL_ID_SIL_TICK 0x700u
+#define EVSIL_ID_SIL_TICK_ACK 0x701u
+
+typedef struct {
+    uint8_t motor, brake, status;  /* E2E alive counters, 0..14 */
+    evsil_secoc secoc;
+} evsil_vcu_tx;
+
+void evsil_vcu_tx_init(evsil_vcu_tx *t);
+/* Builds the VCU's frames of one tick, E2E (and SecOC) protected, into out
+ * (room for 4): VCU_MotorCmd, VCU_BrakeCmd, VCU_Status[, VCU_StatusAuth].
+ * mode: 0 STANDBY 1 DRIVE 2 REGEN 3 SAFE_OFF; state: 0 INIT .. 4 SAFE.
+ * Returns the number of frames. */
+int evsil_vcu_frames(evsil_vcu_tx *t, int mode, double torque_nm, double hyd_brake_nm, int state,
+                     double throttle_pct, double brake_pct, double target_kmh, evsil_frame *out);
+
+/* ---- running a node ------------------------------------------------------ */
+
+/* One tick: index (10 ms each), the plant's frames of the tick (lockstep:
+ * exactly those its SIL_Tick announced; real time: those received since the
+ * last tick), room for max_out frames. Returns how many it put in out. */
+typedef int (*evsil_tick_fn)(void *user, uint64_t index, const evsil_frame *in, int n_in,
+                             evsil_frame *out, int max_out);
+
+typedef struct {
+    uint16_t session;     /* EVSIL_SESSION / --session */
+    double peer_timeout_s;/* lockstep: give up when the plant is silent this long (10) */
+    double start_timeout_s;/* lockstep: wait this long for the first SIL_Tick (30) */
+    uint64_t max_ticks;   /* real time: stop after this many ticks (0: until SIGTERM/TickEnd) */
+} evsil_run_opts;
+
+void evsil_run_opts_default(evsil_run_opts *o);
+/* Runs as the lockstep follower (the VCU) until the plant's last tick.
+ * Returns 0 at the scenario's end or on SIGTERM/SIGINT, 1 on a timeout or a bus error. */
+int evsil_run_lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user);
+/* Runs every 10 ms of CLOCK_MONOTONIC until SIGTERM/SIGINT, the plant's TickEnd, or max_ticks. */
+int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user);
+
+#ifdef __cplusplus
+}
+#endif
+#endif
