@@ -1,0 +1,348 @@
+"""Bring your own controller, in Python: a node for the evsil bench whose user writes only ``tick``.
+
+    from evsil_harness.client import LockstepNode
+
+    class Vcu(LockstepNode):
+        def tick(self, now, frames):            # now: scenario time, s; frames: the plant's can.Messages
+            esc = self.latest("ESC_State")       # decoded signals of the last valid one, or None
+            return [self.message("VCU_MotorCmd", {"MotorMode": "DRIVE", "MotorTorqueReq": 20.0}), ...]
+
+    Vcu.from_args().run()                        # lockstep or real time, as evsil run says
+
+``evsil run SCENARIO --vcu ".venv/bin/python my_vcu.py"`` starts it with the run in ``EVSIL_*``
+variables and the node arguments (``--bus --mode --session --scenario --report``), which
+:meth:`LockstepNode.from_args` reads. The protocol (docs/protocol.md) is done here: the start-up
+announcement, waiting for each ``SIL_Tick`` and the frames it announces, ``SIL_TickAck``, the end.
+:meth:`LockstepNode.message` fills the E2E counter and CRC and, on a network with SecOC
+(``VCU_StatusAuth`` in the DBC), the freshness and the AES-128-CMAC authenticator with the
+documented insecure default keys (``secoc=False`` or ``EVSIL_SECOC=0`` turns it off);
+``VCU_StatusAuth`` is appended after ``VCU_Status`` by itself.
+
+python-can's UDP bus joins a multicast group: run it inside ``scripts/netns-run`` (``evsil run``
+there starts it there too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+
+import can
+
+from . import e2e
+
+#: The messages SecOC protects (sender VCU) and the payload bytes each MAC covers.
+SECURED = {0x0A0: (1, 4), 0x0A1: (1, 4), 0x0A2: (1, 8)}
+STATUS_AUTH_ID = 0x0A3
+SIL_TICK_ID, SIL_TICK_ACK_ID = 0x700, 0x701
+HELLO = 0xFFFFFFFF
+HELLO_PERIOD_S = 0.05
+MISSING_GRACE_S = 0.25
+TICK_S = 0.01
+
+
+# -- SecOC -----------------------------------------------------------------------------------------
+def default_key(can_id: int) -> bytes:
+    """The documented, INSECURE test key of a message: ASCII ``EVSIL-TEST-KEY`` + the CAN ID (16-bit BE)."""
+    return b"EVSIL-TEST-KEY" + can_id.to_bytes(2, "big")
+
+
+def cmac(key: bytes, data: bytes) -> bytes:
+    """AES-128-CMAC (RFC 4493) by the ``cryptography`` package."""
+    from cryptography.hazmat.primitives.cmac import CMAC
+    from cryptography.hazmat.primitives.ciphers import algorithms
+
+    c = CMAC(algorithms.AES(key))
+    c.update(data)
+    return c.finalize()
+
+
+def mac24(key: bytes, data_id: int, payload: bytes, fv: int) -> bytes:
+    """The truncated MAC: the first 3 bytes of CMAC(DataID 16-bit BE || payload || FV 64-bit BE)."""
+    return cmac(key, data_id.to_bytes(2, "big") + bytes(payload) + fv.to_bytes(8, "big"))[:3]
+
+
+class SecocSender:
+    """Freshness values (64-bit, first frame 1) and authenticators of the VCU's secured messages."""
+
+    def __init__(self, keys: dict[int, bytes] | None = None):
+        self.keys = {i: default_key(i) for i in SECURED}
+        self.keys.update(keys or {})
+        self.fv = {i: 0 for i in SECURED}
+
+    def authenticator(self, can_id: int, authentic: bytes) -> bytes:
+        """Bytes 4..7 (truncated freshness, MAC[0..3]) for the next frame of ``can_id`` with payload ``authentic``."""
+        lo, hi = SECURED[can_id]
+        self.fv[can_id] += 1
+        fv = self.fv[can_id]
+        return bytes([fv & 0xFF]) + mac24(self.keys[can_id], can_id, authentic[lo:hi], fv)
+
+
+# -- the node --------------------------------------------------------------------------------------
+def _env(name: str, default: str) -> str:
+    v = os.environ.get(name)
+    return v if v else default
+
+
+class LockstepNode:
+    """A bench node (the VCU by default): subclass it and write :meth:`tick`."""
+
+    #: The DBC transmitter names this node plays; frames of the other side are handed to tick.
+    side = "vcu"
+
+    def __init__(self, bus: str | None = None, mode: str | None = None, session: int | None = None,
+                 secoc: bool | None = None, db=None, peer_timeout_s: float = 10.0,
+                 start_timeout_s: float = 30.0, log=None):
+        from .bench import load_db
+
+        self.bus_url = bus or _env("EVSIL_BUS", "udp")
+        self.mode = mode or _env("EVSIL_MODE", "lockstep")
+        if self.mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode {self.mode!r}: lockstep or realtime")
+        self.session = int(_env("EVSIL_SESSION", "0"), 16) if session is None else session
+        self.db = db if db is not None else load_db()
+        has_auth = any(m.frame_id == STATUS_AUTH_ID for m in self.db.messages)
+        if secoc is None:
+            env = os.environ.get("EVSIL_SECOC")
+            secoc = has_auth if env is None else env != "0"
+        if secoc and not has_auth:
+            raise ValueError("SecOC asked for, but this DBC has no VCU_StatusAuth (a network without SecOC): "
+                             "use secoc=False")
+        self.secoc = SecocSender() if secoc else None
+        self.peer_timeout_s = peer_timeout_s
+        self.start_timeout_s = start_timeout_s
+        self.log = log or (lambda msg: print(f"{type(self).__name__}: {msg}", file=sys.stderr, flush=True))
+        self._counters: dict[int, int] = {}
+        self._latest: dict[str, dict] = {}
+        self._plant_ids = {m.frame_id for m in self.db.messages
+                           if set(m.senders) & ({"MCU", "BMS", "ESC"} if self.side == "vcu" else {"VCU"})}
+        self._plant_ids.discard(SIL_TICK_ID)
+        self.ticks = 0
+        self.e2e_rejected = 0
+        self._stop = False
+
+    # -- what the user writes ------------------------------------------------------------------------
+    def tick(self, now: float, frames: list[can.Message]) -> list[can.Message]:
+        """One tick at scenario time ``now`` (s) with the other side's frames of it; returns this side's frames."""
+        raise NotImplementedError("write tick(now, frames) -> frames")
+
+    # -- helpers for tick ----------------------------------------------------------------------------
+    def decode(self, msg: can.Message) -> tuple[str, dict] | None:
+        """(name, signals) of a frame with a valid E2E CRC (E2E-protected messages), else None (counted)."""
+        try:
+            m = self.db.get_message_by_frame_id(msg.arbitration_id)
+        except KeyError:
+            return None
+        if any(s.name.endswith("_CRC") for s in m.signals) and not e2e.crc_ok(msg.arbitration_id, msg.data):
+            self.e2e_rejected += 1
+            return None
+        try:
+            return m.name, m.decode(bytes(msg.data), decode_choices=False)
+        except Exception:  # noqa: BLE001 - a frame that does not decode is bad input: counted, skipped
+            self.e2e_rejected += 1
+            return None
+
+    def update(self, frames: list[can.Message]) -> None:
+        """Decodes ``frames`` into :meth:`latest` (called before :meth:`tick`)."""
+        for f in frames:
+            d = self.decode(f)
+            if d is not None:
+                self._latest[d[0]] = d[1]
+
+    def latest(self, name: str) -> dict | None:
+        """The signals of the last valid frame of ``name`` received, or None."""
+        return self._latest.get(name)
+
+    def message(self, name: str, signals: dict) -> list[can.Message]:
+        """The frame(s) of ``name``: E2E counter and CRC, SecOC authenticator where the network has one.
+        A list, because VCU_Status is followed by its VCU_StatusAuth."""
+        m = self.db.get_message_by_name(name)
+        values = {s.name: 0 for s in m.signals}
+        values.update(signals)
+        data = bytearray(m.encode(values, strict=False))
+        cid = m.frame_id
+        has_e2e = len(data) >= 2 and any(s.name.endswith("_Counter") for s in m.signals)
+        if has_e2e:
+            c = self._counters.get(cid, 0)
+            self._counters[cid] = (c + 1) % e2e.COUNTER_MODULO
+            data[1] = (data[1] & 0xF0) | c
+        out = []
+        if self.secoc is not None and cid in SECURED and cid != 0x0A2:
+            data[4:8] = self.secoc.authenticator(cid, bytes(data))
+        if has_e2e:
+            data[0] = e2e.crc(cid, data)
+        out.append(can.Message(arbitration_id=cid, data=bytes(data), is_extended_id=False))
+        if self.secoc is not None and cid == 0x0A2:
+            a = bytearray(8)
+            c = self._counters.get(STATUS_AUTH_ID, 0)
+            self._counters[STATUS_AUTH_ID] = (c + 1) % e2e.COUNTER_MODULO
+            a[1] = c
+            a[4:8] = self.secoc.authenticator(0x0A2, bytes(data))
+            a[0] = e2e.crc(STATUS_AUTH_ID, a)
+            out.append(can.Message(arbitration_id=STATUS_AUTH_ID, data=bytes(a), is_extended_id=False))
+        return out
+
+    # -- running -------------------------------------------------------------------------------------
+    @classmethod
+    def from_args(cls, argv: list[str] | None = None, **kw) -> "LockstepNode":
+        """Built from the node arguments evsil run passes (unknown ones ignored) and the EVSIL_* variables."""
+        p = argparse.ArgumentParser(add_help=False)
+        p.add_argument("--bus")
+        p.add_argument("--mode")
+        p.add_argument("--realtime", action="store_true")
+        p.add_argument("--session")
+        p.add_argument("--no-secoc", action="store_true")
+        a, _ = p.parse_known_args(argv)
+        mode = "realtime" if a.realtime else a.mode
+        return cls(bus=a.bus, mode=mode, session=int(a.session, 16) if a.session else None,
+                   secoc=False if a.no_secoc else kw.pop("secoc", None), **kw)
+
+    def _on_signal(self, *_):
+        self._stop = True
+
+    def run(self) -> int:
+        """Runs until the scenario's end (lockstep: the plant's last tick), SIGTERM or SIGINT; returns an exit status."""
+        from .udpbus import open_bus
+
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+        bus = open_bus(self.bus_url)
+        self.log(f"{self.mode} on {self.bus_url}, session {self.session:04x}, "
+                 f"SecOC {'on' if self.secoc else 'off'}")
+        try:
+            return self._lockstep(bus) if self.mode == "lockstep" else self._realtime(bus)
+        finally:
+            bus.shutdown()
+
+    def _tick_marker(self, msg: can.Message):
+        if msg.arbitration_id != SIL_TICK_ID or msg.is_extended_id or len(msg.data) != 8:
+            return None
+        d = bytes(msg.data)
+        index = int.from_bytes(d[0:4], "little")
+        session = int.from_bytes(d[6:8], "little")
+        if session != self.session:
+            return None
+        return index, d[4], bool(d[5] & 0x02)
+
+    def _ack(self, index: int, frames: int) -> can.Message:
+        d = index.to_bytes(4, "little") + bytes([frames, 0]) + self.session.to_bytes(2, "little")
+        return can.Message(arbitration_id=SIL_TICK_ACK_ID, data=d, is_extended_id=False)
+
+    def _run_tick(self, index: int, frames: list[can.Message]) -> list[can.Message]:
+        self.update(frames)
+        out = list(self.tick(index * TICK_S, frames) or [])
+        self.ticks += 1
+        return out
+
+    def _lockstep(self, bus) -> int:
+        pending: list[can.Message] = []
+        expect, started = 0, False
+        marker = None
+        marker_at = 0.0
+        t0 = last_heard = time.monotonic()
+        next_hello = 0.0
+        while not self._stop:
+            now = time.monotonic()
+            if not started and now >= next_hello:
+                bus.send(self._ack(HELLO, 0))
+                next_hello = now + HELLO_PERIOD_S
+                if now - t0 > self.start_timeout_s:
+                    self.log(f"no SIL_Tick 0 of session {self.session:04x} within {self.start_timeout_s:.0f} s")
+                    return 1
+            if marker is not None and (len(pending) >= marker[1] or now - marker_at > MISSING_GRACE_S):
+                index, n, end = marker
+                frames, pending = pending[:n], pending[n:]
+                if len(frames) < n:
+                    self.log(f"tick {index}: {len(frames)} of {n} announced frames arrived")
+                out = self._run_tick(index, frames)
+                for f in out:
+                    bus.send(f)
+                bus.send(self._ack(index, len(out)))
+                if end:
+                    return 0
+                expect, marker = index + 1, None
+                continue
+            msg = bus.recv(0.01 if not started else (0.005 if marker else 0.1))
+            if msg is None:
+                if started and time.monotonic() - last_heard > self.peer_timeout_s:
+                    self.log(f"the plant was silent for {self.peer_timeout_s:.0f} s (waiting for tick {expect})")
+                    return 1
+                continue
+            if msg.arbitration_id == SIL_TICK_ID:
+                m = self._tick_marker(msg)
+                if m is None or m[0] != expect or marker is not None:
+                    continue
+                if not started:
+                    pending = []
+                started, marker = True, m
+                marker_at = last_heard = time.monotonic()
+            elif msg.arbitration_id in self._plant_ids and not msg.is_extended_id:
+                pending.append(msg)
+                last_heard = time.monotonic()
+        return 0
+
+    def _realtime(self, bus) -> int:
+        pending: list[can.Message] = []
+        index, end = 0, False
+        next_t = time.monotonic()
+        while not self._stop:
+            next_t += TICK_S
+            while True:
+                left = next_t - time.monotonic()
+                if left <= 0:
+                    break
+                msg = bus.recv(left)
+                if msg is None:
+                    continue
+                if msg.arbitration_id == SIL_TICK_ID:
+                    m = self._tick_marker(msg)
+                    if m is not None:
+                        index, end = m[0], end or m[2]
+                elif msg.arbitration_id in self._plant_ids:
+                    pending.append(msg)
+            for f in self._run_tick(index, pending):
+                bus.send(f)
+            pending = []
+            if end:
+                break
+            if time.monotonic() - next_t > 0.1:
+                next_t = time.monotonic()  # fell behind (a stall): do not burst to catch up
+        return 0
+
+
+def read_cycle(path: str | None = None) -> list[tuple[float, float]]:
+    """The drive cycle evsil run writes (``EVSIL_CYCLE``, CSV ``time_s,speed_kmh``) as (t, v) pairs."""
+    path = path or os.environ.get("EVSIL_CYCLE")
+    if not path:
+        raise ValueError("no drive cycle: EVSIL_CYCLE is not set (evsil run sets it)")
+    rows = []
+    with open(path) as f:
+        for line in f:
+            parts = line.strip().split(",")
+            try:
+                rows.append((float(parts[0]), float(parts[1])))
+            except (ValueError, IndexError):
+                continue  # the header
+    if len(rows) < 2:
+        raise ValueError(f"{path}: a drive cycle needs at least two rows time_s,speed_kmh")
+    return rows
+
+
+def interpolate(rows: list[tuple[float, float]], t: float, hint: list[int] | None = None) -> float:
+    """The speed at ``t`` (linear between samples; first/last outside). ``hint`` ([i]) speeds up forward scans."""
+    if t <= rows[0][0]:
+        return rows[0][1]
+    i = hint[0] if hint else 1
+    if i < 1 or rows[i - 1][0] > t:
+        i = 1
+    while i < len(rows) and rows[i][0] < t:
+        i += 1
+    if hint is not None:
+        hint[0] = i
+    if i >= len(rows):
+        return rows[-1][1]
+    (t0, v0), (t1, v1) = rows[i - 1], rows[i]
+    return v0 + (t - t0) / (t1 - t0) * (v1 - v0) if t1 > t0 else v1
