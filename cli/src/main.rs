@@ -36,6 +36,8 @@ enum Command {
     Send(cmd::send::Args),
     /// Replay a recorded log: onto a bus, or through the VCU or plant library with a signal comparison.
     Replay(cmd::replay::Args),
+    /// Compare two runs: metrics with deltas, gates (--fail-on), trace divergence, overlay plots.
+    Compare(cmd::compare::Args),
     /// Measure what this machine's timer gives a bare 10 ms tick thread (the floor under --realtime).
     Tickprobe(cmd::tickprobe::Args),
     /// Encode or decode signal values through the DBC (JSON lines; used by the cantools cross-check).
@@ -63,6 +65,7 @@ fn main() -> ExitCode {
         Command::Send(a) => cmd::send::run(a),
         Command::Replay(a) => cmd::replay::run(a),
         Command::Tickprobe(a) => cmd::tickprobe::run(a),
+        Command::Compare(a) => cmd::compare::run(a),
         Command::Codec(a) => cmd::codec::run(a),
     };
     match result {

@@ -17,6 +17,7 @@
 //! missing, corrupted or foreign are counted, never fatal. Field definitions:
 //! `docs/report.md`.
 
+pub mod compare;
 pub mod criteria;
 pub mod csv;
 pub mod error;

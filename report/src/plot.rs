@@ -379,6 +379,25 @@ pub fn write_plots(dir: &Path, rows: &[TraceRow], summary: &Summary, text: Optio
     out
 }
 
+/// Two runs' series of one signal on one chart (`evsil compare`): A solid
+/// blue, B orange; series are (time s, value) and reduced by the caller.
+pub fn overlay_png(
+    path: &Path,
+    caption: &str,
+    y_desc: &str,
+    a: (&str, Vec<(f64, f64)>),
+    b: (&str, Vec<(f64, f64)>),
+    text: Option<bool>,
+) -> Result<(), String> {
+    let text = text != Some(false) && text_available();
+    let t = |v: &[(f64, f64)], last: bool| if last { v.last().map(|p| p.0) } else { v.first().map(|p| p.0) };
+    let t0 = t(&a.1, false).into_iter().chain(t(&b.1, false)).fold(f64::INFINITY, f64::min);
+    let t1 = t(&a.1, true).into_iter().chain(t(&b.1, true)).fold(f64::NEG_INFINITY, f64::max);
+    let x = if t0.is_finite() && t1 > t0 { (t0, t1) } else { (0.0, 1.0) };
+    let lines = [line(a.0, BLUE_, a.1), Line { dashed: true, ..line(b.0, ORANGE, b.1) }];
+    draw_png(path, (1200, 500), |root| panel(root, Some(caption), y_desc, x, None, &lines, text))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

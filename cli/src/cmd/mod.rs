@@ -1,6 +1,7 @@
 //! One module per subcommand: each has `Args` (clap) and `run(Args)`.
 
 pub mod codec;
+pub mod compare;
 pub mod cycles;
 pub mod dump;
 pub mod network;

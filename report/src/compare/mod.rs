@@ -1,0 +1,529 @@
+//! `evsil compare RUN_A RUN_B`: two run directories side by side.
+//!
+//! * the metrics of both `summary.json`s with their deltas (B - A, absolute and relative);
+//! * gates (`--fail-on METRIC=+5%`, `METRIC=+0.2`): a gate fails when B moved past A by more
+//!   than allowed in the gate's direction (`+` up, `-` down, `~` either);
+//! * the first time the traces (`trace.csv`, matched by `time_s`) diverge beyond a tolerance
+//!   per signal (speed, torque request, SOC, VCU state);
+//! * overlay plots (speed, torque, SOC, states) and `compare.md`.
+//!
+//! Bad input (a missing run directory, an unknown metric, a malformed gate) is a
+//! [`CompareError`], which the command turns into exit status 2.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Why two runs could not be compared.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    /// A run directory or one of its files cannot be read.
+    #[error("cannot read {path}: {source} (is it a run directory of `evsil run`?)")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// summary.json is not JSON.
+    #[error("{path} is not a summary.json of evsil run: {source}")]
+    Summary {
+        /// The file.
+        path: PathBuf,
+        /// The parser's error.
+        source: serde_json::Error,
+    },
+    /// A gate that does not parse.
+    #[error("--fail-on {0:?}: expected METRIC=+5% (relative) or METRIC=+0.2 (absolute); + fails on an increase, - on a decrease, ~ on either")]
+    Gate(String),
+    /// A gate on a metric neither summary has.
+    #[error("--fail-on {gate:?}: unknown metric {metric:?}; the numeric metrics are: {known}")]
+    UnknownMetric {
+        /// The gate as written.
+        gate: String,
+        /// The metric.
+        metric: String,
+        /// The metrics there are.
+        known: String,
+    },
+    /// The comparison could not be written.
+    #[error("cannot write {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+/// Which way a metric may not move.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    /// B above A by more than the limit fails.
+    Up,
+    /// B below A by more than the limit fails.
+    Down,
+    /// Either.
+    Either,
+}
+
+/// A limit: relative (a fraction of |A|) or absolute (the metric's unit).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Limit {
+    /// A fraction: 0.05 for 5 %.
+    Relative(f64),
+    /// In the metric's unit.
+    Absolute(f64),
+}
+
+/// One `--fail-on`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gate {
+    /// As written.
+    pub text: String,
+    /// The summary.json metric.
+    pub metric: String,
+    /// Which way.
+    pub direction: Direction,
+    /// How far.
+    pub limit: Limit,
+}
+
+impl std::str::FromStr for Gate {
+    type Err = CompareError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = || CompareError::Gate(s.to_string());
+        let (metric, rest) = s.split_once('=').ok_or_else(bad)?;
+        let metric = metric.trim();
+        let rest = rest.trim();
+        if metric.is_empty() {
+            return Err(bad());
+        }
+        let (direction, num) = match rest.chars().next() {
+            Some('+') => (Direction::Up, &rest[1..]),
+            Some('-') => (Direction::Down, &rest[1..]),
+            Some('~') => (Direction::Either, &rest[1..]),
+            _ => return Err(bad()),
+        };
+        let (num, relative) = match num.strip_suffix('%') {
+            Some(n) => (n, true),
+            None => (num, false),
+        };
+        let v: f64 = num.trim().parse().map_err(|_| bad())?;
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(bad());
+        }
+        let limit = if relative { Limit::Relative(v / 100.0) } else { Limit::Absolute(v) };
+        Ok(Self { text: s.to_string(), metric: metric.to_string(), direction, limit })
+    }
+}
+
+/// One metric of both runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MetricRow {
+    /// The summary.json key.
+    pub metric: String,
+    /// Run A's value.
+    pub a: Option<f64>,
+    /// Run B's value.
+    pub b: Option<f64>,
+}
+
+impl MetricRow {
+    /// B - A.
+    pub fn delta(&self) -> Option<f64> {
+        Some(self.b? - self.a?)
+    }
+    /// (B - A) / |A|, when A is not 0.
+    pub fn relative(&self) -> Option<f64> {
+        let a = self.a?;
+        let b = self.b?;
+        (a != 0.0).then(|| (b - a) / a.abs())
+    }
+}
+
+/// A gate's verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GateVerdict {
+    /// The gate.
+    pub gate: Gate,
+    /// A and B.
+    pub row: MetricRow,
+    /// Passed.
+    pub pass: bool,
+    /// Why, in words.
+    pub why: String,
+}
+
+/// A traced signal compared tick by tick.
+#[derive(Debug, Clone, Copy)]
+pub struct Signal {
+    /// trace.csv's column.
+    pub column: &'static str,
+    /// The largest difference that is not a divergence, in the column's unit.
+    pub tolerance: f64,
+}
+
+/// The signals whose divergence is reported, with their default tolerances.
+pub const SIGNALS: &[Signal] = &[
+    Signal { column: "speed_kmh", tolerance: 0.5 },
+    Signal { column: "torque_req_nm", tolerance: 5.0 },
+    Signal { column: "soc_pct", tolerance: 0.1 },
+    Signal { column: "vcu_state", tolerance: 0.0 },
+];
+
+/// Where a signal first diverged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Divergence {
+    /// The column.
+    pub column: String,
+    /// Scenario time, s.
+    pub time_s: f64,
+    /// A's and B's values there.
+    pub a: f64,
+    /// See `a`.
+    pub b: f64,
+    /// The tolerance it exceeded.
+    pub tolerance: f64,
+}
+
+/// The comparison.
+#[derive(Debug, Clone)]
+pub struct Comparison {
+    /// The runs.
+    pub a: PathBuf,
+    /// See `a`.
+    pub b: PathBuf,
+    /// Every numeric metric of either summary.
+    pub metrics: Vec<MetricRow>,
+    /// The gates' verdicts.
+    pub gates: Vec<GateVerdict>,
+    /// Per signal: the first divergence, if any (None: within tolerance throughout).
+    pub divergence: Vec<(Signal, Option<Divergence>)>,
+    /// Rows matched by time.
+    pub rows_compared: usize,
+    traces: Option<(Trace, Trace)>,
+}
+
+/// trace.csv as columns.
+#[derive(Debug, Clone, Default)]
+struct Trace {
+    cols: BTreeMap<String, Vec<f64>>,
+}
+
+impl Trace {
+    fn col(&self, name: &str) -> &[f64] {
+        self.cols.get(name).map_or(&[], Vec::as_slice)
+    }
+}
+
+fn read(path: &Path) -> Result<String, CompareError> {
+    std::fs::read_to_string(path).map_err(|source| CompareError::Read { path: path.to_path_buf(), source })
+}
+
+fn numbers(v: &serde_json::Value) -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    if let Some(o) = v.as_object() {
+        for (k, x) in o {
+            if let Some(n) = x.as_f64().filter(|_| !x.is_boolean()) {
+                out.insert(k.clone(), n);
+            } else if let Some(b) = x.as_bool() {
+                out.insert(k.clone(), if b { 1.0 } else { 0.0 });
+            }
+        }
+    }
+    out
+}
+
+/// Reads trace.csv (empty values are NaN); a missing file is an empty trace.
+fn read_trace(dir: &Path) -> Result<Option<Trace>, CompareError> {
+    let path = dir.join("trace.csv");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let text = read(&path)?;
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap_or_default().split(',').map(str::to_string).collect();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
+    for line in lines {
+        for (i, v) in line.split(',').enumerate().take(header.len()) {
+            cols[i].push(v.trim().parse().unwrap_or(f64::NAN));
+        }
+    }
+    Ok(Some(Trace { cols: header.into_iter().zip(cols).collect() }))
+}
+
+/// Time in ms as an integer key (rows are 10 ms apart).
+fn key(t: f64) -> i64 {
+    (t * 1000.0).round() as i64
+}
+
+fn first_divergence(a: &Trace, b: &Trace, sig: Signal) -> (Option<Divergence>, usize) {
+    let (ta, tb) = (a.col("time_s"), b.col("time_s"));
+    let (va, vb) = (a.col(sig.column), b.col(sig.column));
+    let index: BTreeMap<i64, usize> = tb.iter().enumerate().map(|(i, t)| (key(*t), i)).collect();
+    let mut n = 0;
+    for (i, t) in ta.iter().enumerate() {
+        let Some(&j) = index.get(&key(*t)) else { continue };
+        let (Some(&x), Some(&y)) = (va.get(i), vb.get(j)) else { continue };
+        n += 1;
+        let differ = if x.is_nan() || y.is_nan() {
+            x.is_nan() != y.is_nan()
+        } else {
+            (x - y).abs() > sig.tolerance + 1e-9
+        };
+        if differ {
+            return (
+                Some(Divergence {
+                    column: sig.column.into(),
+                    time_s: *t,
+                    a: x,
+                    b: y,
+                    tolerance: sig.tolerance,
+                }),
+                n,
+            );
+        }
+    }
+    (None, n)
+}
+
+fn judge(gate: &Gate, row: &MetricRow) -> (bool, String) {
+    let (Some(a), Some(b)) = (row.a, row.b) else {
+        return (false, "missing in one run".into());
+    };
+    let d = b - a;
+    let allowed = match gate.limit {
+        Limit::Absolute(x) => x,
+        Limit::Relative(r) => r * a.abs(),
+    };
+    let over = match gate.direction {
+        Direction::Up => d > allowed,
+        Direction::Down => -d > allowed,
+        Direction::Either => d.abs() > allowed,
+    };
+    let lim = match gate.limit {
+        Limit::Absolute(x) => format!("{x}"),
+        Limit::Relative(r) => format!("{}% of {a} = {allowed}", r * 100.0),
+    };
+    (!over, format!("delta {d:+} (allowed {lim})"))
+}
+
+/// Compares two run directories with `gates`; `tolerances` overrides the
+/// signals' tolerances by column.
+pub fn compare(
+    a: &Path,
+    b: &Path,
+    gates: &[Gate],
+    tolerances: &BTreeMap<String, f64>,
+) -> Result<Comparison, CompareError> {
+    let mut sums = Vec::new();
+    for dir in [a, b] {
+        let p = dir.join("summary.json");
+        if !dir.is_dir() {
+            return Err(CompareError::Read {
+                path: dir.to_path_buf(),
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such directory"),
+            });
+        }
+        let v: serde_json::Value = serde_json::from_str(&read(&p)?)
+            .map_err(|source| CompareError::Summary { path: p.clone(), source })?;
+        sums.push(numbers(&v));
+    }
+    let keys: std::collections::BTreeSet<&String> = sums[0].keys().chain(sums[1].keys()).collect();
+    // wall_time_s is the machine's, not the strategy's; still shown, gateable.
+    let metrics: Vec<MetricRow> = keys
+        .iter()
+        .map(|k| MetricRow { metric: (*k).clone(), a: sums[0].get(*k).copied(), b: sums[1].get(*k).copied() })
+        .collect();
+    let mut verdicts = Vec::new();
+    for g in gates {
+        let Some(row) = metrics.iter().find(|r| r.metric == g.metric) else {
+            return Err(CompareError::UnknownMetric {
+                gate: g.text.clone(),
+                metric: g.metric.clone(),
+                known: metrics.iter().map(|r| r.metric.as_str()).collect::<Vec<_>>().join(", "),
+            });
+        };
+        let (pass, why) = judge(g, row);
+        verdicts.push(GateVerdict { gate: g.clone(), row: row.clone(), pass, why });
+    }
+    let traces = match (read_trace(a)?, read_trace(b)?) {
+        (Some(x), Some(y)) => Some((x, y)),
+        _ => None,
+    };
+    let mut divergence = Vec::new();
+    let mut rows_compared = 0;
+    if let Some((x, y)) = &traces {
+        for s in SIGNALS {
+            let sig = Signal { tolerance: tolerances.get(s.column).copied().unwrap_or(s.tolerance), ..*s };
+            let (d, n) = first_divergence(x, y, sig);
+            rows_compared = rows_compared.max(n);
+            divergence.push((sig, d));
+        }
+    }
+    Ok(Comparison {
+        a: a.to_path_buf(),
+        b: b.to_path_buf(),
+        metrics,
+        gates: verdicts,
+        divergence,
+        rows_compared,
+        traces,
+    })
+}
+
+impl Comparison {
+    /// True when every gate passed.
+    pub fn pass(&self) -> bool {
+        self.gates.iter().all(|g| g.pass)
+    }
+
+    /// The markdown report.
+    pub fn markdown(&self) -> String {
+        let f = |v: Option<f64>| {
+            v.map_or("-".to_string(), |x| {
+                format!("{x:.6}").trim_end_matches('0').trim_end_matches('.').to_string()
+            })
+        };
+        let mut s =
+            format!("# evsil compare\n\n* A: `{}`\n* B: `{}`\n\n", self.a.display(), self.b.display());
+        if !self.gates.is_empty() {
+            s.push_str(&format!(
+                "## Gates: {}\n\n| gate | A | B | verdict |\n|---|---|---|---|\n",
+                if self.pass() { "pass" } else { "FAIL" }
+            ));
+            for g in &self.gates {
+                s.push_str(&format!(
+                    "| `{}` | {} | {} | {} ({}) |\n",
+                    g.gate.text,
+                    f(g.row.a),
+                    f(g.row.b),
+                    if g.pass { "pass" } else { "FAIL" },
+                    g.why
+                ));
+            }
+            s.push('\n');
+        }
+        s.push_str("## Metrics\n\n| metric | A | B | B - A | relative |\n|---|---|---|---|---|\n");
+        for r in &self.metrics {
+            let rel = r.relative().map_or("-".into(), |x| format!("{:+.2} %", x * 100.0));
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} |\n",
+                r.metric,
+                f(r.a),
+                f(r.b),
+                r.delta().map_or("-".into(), |d| format!("{d:+.6}")),
+                rel
+            ));
+        }
+        s.push_str("\n## Traces\n\n");
+        if self.divergence.is_empty() {
+            s.push_str("No trace.csv in one of the runs: traces not compared.\n");
+        } else {
+            s.push_str(&format!(
+                "{} rows matched by time.\n\n| signal | tolerance | first divergence |\n|---|---|---|\n",
+                self.rows_compared
+            ));
+            for (sig, d) in &self.divergence {
+                let what = match d {
+                    None => "none".to_string(),
+                    Some(d) => format!("t = {:.2} s: A {} B {}", d.time_s, d.a, d.b),
+                };
+                s.push_str(&format!("| {} | {} | {} |\n", sig.column, sig.tolerance, what));
+            }
+            s.push_str("\n![speed](compare-speed.png)\n![torque](compare-torque.png)\n![soc](compare-soc.png)\n![states](compare-states.png)\n");
+        }
+        s
+    }
+
+    /// Writes `compare.md` and the overlay plots into `dir`; returns the files.
+    pub fn write(&self, dir: &Path, plots: bool) -> Result<Vec<PathBuf>, CompareError> {
+        std::fs::create_dir_all(dir)
+            .map_err(|source| CompareError::Write { path: dir.to_path_buf(), source })?;
+        let mut written = Vec::new();
+        let md = dir.join("compare.md");
+        std::fs::write(&md, self.markdown())
+            .map_err(|source| CompareError::Write { path: md.clone(), source })?;
+        written.push(md);
+        if let (true, Some((a, b))) = (plots, &self.traces) {
+            for (name, col, unit) in [
+                ("speed", "speed_kmh", "km/h"),
+                ("torque", "torque_req_nm", "Nm"),
+                ("soc", "soc_pct", "%"),
+                ("states", "vcu_state", "VCU state"),
+            ] {
+                let path = dir.join(format!("compare-{name}.png"));
+                let series = |t: &Trace| reduce(t.col("time_s"), t.col(col));
+                match crate::plot::overlay_png(
+                    &path,
+                    &format!("{col}: A vs B"),
+                    unit,
+                    ("A", series(a)),
+                    ("B", series(b)),
+                    None,
+                ) {
+                    Ok(()) => written.push(path),
+                    Err(e) => tracing::warn!(plot = name, error = %e, "overlay plot not written"),
+                }
+            }
+        }
+        Ok(written)
+    }
+}
+
+/// At most about 4000 points: each bucket's minimum and maximum, in time order.
+fn reduce(t: &[f64], v: &[f64]) -> Vec<(f64, f64)> {
+    let pts: Vec<(f64, f64)> =
+        t.iter().zip(v).filter(|(_, y)| y.is_finite()).map(|(a, b)| (*a, *b)).collect();
+    let per = pts.len().div_ceil(2000).max(1);
+    let mut out = Vec::new();
+    for c in pts.chunks(per) {
+        let lo = c
+            .iter()
+            .copied()
+            .fold(None, |m: Option<(f64, f64)>, p| Some(m.map_or(p, |m| if p.1 < m.1 { p } else { m })));
+        let hi = c
+            .iter()
+            .copied()
+            .fold(None, |m: Option<(f64, f64)>, p| Some(m.map_or(p, |m| if p.1 > m.1 { p } else { m })));
+        if let (Some(lo), Some(hi)) = (lo, hi) {
+            let (x, y) = if lo.0 <= hi.0 { (lo, hi) } else { (hi, lo) };
+            out.push(x);
+            if y != x {
+                out.push(y);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gates_parse() {
+        let g: Gate = "energy_kwh=+5%".parse().expect("gate");
+        assert_eq!((g.direction, g.limit), (Direction::Up, Limit::Relative(0.05)));
+        let g: Gate = "speed_rms_error_kmh=+0.2".parse().expect("gate");
+        assert_eq!((g.direction, g.limit), (Direction::Up, Limit::Absolute(0.2)));
+        let g: Gate = "distance_km=-1%".parse().expect("gate");
+        assert_eq!(g.direction, Direction::Down);
+        let g: Gate = "soc_end=~0.5".parse().expect("gate");
+        assert_eq!(g.direction, Direction::Either);
+        for bad in ["energy_kwh", "=+5%", "energy_kwh=5%", "energy_kwh=+x", "energy_kwh=+-1", "e=+inf"] {
+            assert!(bad.parse::<Gate>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn judging() {
+        let row = MetricRow { metric: "m".into(), a: Some(10.0), b: Some(10.4) };
+        let g = |s: &str| s.parse::<Gate>().expect("gate");
+        assert!(judge(&g("m=+5%"), &row).0);
+        assert!(!judge(&g("m=+3%"), &row).0);
+        assert!(!judge(&g("m=+0.2"), &row).0);
+        assert!(judge(&g("m=-0.1"), &row).0, "an increase never fails a decrease gate");
+        assert!(!judge(&g("m=~0.3"), &row).0);
+    }
+}
