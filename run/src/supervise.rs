@@ -34,13 +34,6 @@ pub(crate) fn run(
     // what was recorded is written, marked interrupted.
     signals::install();
     let lockstep = mode == Mode::Lockstep;
-    let recorder = Recorder::start(RecorderConfig {
-        url: url.clone(),
-        log: out.join("bus.log"),
-        lockstep,
-        t0: evsil_dbc::Timestamp::now(),
-        session,
-    })?;
     let bus = url.to_string();
     let mut common = vec![
         "--scenario".to_string(),
@@ -57,6 +50,13 @@ pub(crate) fn run(
     let _ = std::fs::remove_file(out.join("plant.json"));
     let vcu_spec = launch_spec(Side::Vcu, &nodes.vcu, &common, &env, out, lockstep, req.rt)?;
     let plant_spec = launch_spec(Side::Plant, &nodes.plant, &common, &env, out, lockstep, req.rt)?;
+    let recorder = Recorder::start(RecorderConfig {
+        url: url.clone(),
+        log: out.join("bus.log"),
+        lockstep,
+        t0: evsil_dbc::Timestamp::now(),
+        session,
+    })?;
     let mut run = Running {
         vcu: None,
         plant: None,
@@ -544,4 +544,47 @@ fn launch_spec(
         report,
         handshake: choice.speaks_shell_args() && !lockstep,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_fmu_without_its_host_is_a_clear_error() {
+        let choice: NodeChoice = "fmu:ctl.fmu,map=m.toml".parse().expect("choice");
+        let dir = std::env::temp_dir();
+        match launch_spec(Side::Vcu, &choice, &[], &[], &dir, true, false) {
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(
+                    msg.contains("--vcu fmu:ctl.fmu,map=m.toml") && msg.contains("evsil-fmu-host"),
+                    "{msg}"
+                );
+            }
+            // A host on PATH or next to the test binary: then it is what runs.
+            Ok(Some(spec)) => {
+                assert_eq!(&spec.args[..6], ["--side", "vcu", "--fmu", "ctl.fmu", "--map", "m.toml"]);
+            }
+            Ok(None) => panic!("an FMU is launched"),
+        }
+    }
+
+    #[test]
+    fn a_command_gets_the_node_arguments_and_the_environment() -> Result<()> {
+        let choice: NodeChoice = "./vcu --kp 2 {} --tail".parse()?;
+        let dir = std::env::temp_dir();
+        let common = vec!["--bus".to_string(), "udp".to_string()];
+        let env = vec![("EVSIL_BUS".to_string(), "udp".to_string())];
+        let spec = launch_spec(Side::Vcu, &choice, &common, &env, &dir, false, true)?.expect("a program");
+        assert_eq!(spec.program, PathBuf::from("./vcu"));
+        let report = dir.join("vcu.json").to_string_lossy().into_owned();
+        assert_eq!(spec.args, ["--kp", "2", "--bus", "udp", "--report", &report, "--tail"]);
+        // A program does not get the built-in nodes' start handshake.
+        assert!(!spec.handshake && !spec.args.iter().any(|a| a == "--wait-start" || a == "--rt"));
+        assert!(spec.env.iter().any(|(k, v)| k == "EVSIL_SIDE" && v == "vcu"));
+        assert!(spec.label.contains("`./vcu --kp 2 {} --tail`"));
+        assert!(launch_spec(Side::Plant, &NodeChoice::External, &common, &env, &dir, true, false)?.is_none());
+        Ok(())
+    }
 }

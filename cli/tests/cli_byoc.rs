@@ -1,0 +1,48 @@
+//! `evsil run --vcu/--plant` and `evsil compare` input errors, as a user meets them (no sockets).
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn evsil(args: &[&str]) -> Output {
+    match Command::new(env!("CARGO_BIN_EXE_evsil"))
+        .args(args)
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) => panic!("cannot run evsil: {e}"),
+    }
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn node_choices_that_cannot_run_are_usage_errors() {
+    let out = std::env::temp_dir().join(format!("evsil-byoc-{}", std::process::id()));
+    let out = out.to_string_lossy().into_owned();
+    // Unbalanced quotes: refused by the argument parser, naming the line.
+    let o = evsil(&["run", "nedc", "--bus", "mem", "--out", &out, "--vcu", "./vcu 'unclosed"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("cannot split the command line `./vcu 'unclosed`"), "{}", stderr(&o));
+    let o = evsil(&["run", "nedc", "--bus", "mem", "--out", &out, "--plant", "fmu:"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("fmu: needs the path"), "{}", stderr(&o));
+    // A program cannot run inside this process: --bus mem says so before anything is written.
+    let o = evsil(&["run", "nedc", "--bus", "mem", "--out", &out, "--vcu", "examples/vcu-c/vcu"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--vcu examples/vcu-c/vcu"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("need a real bus"), "{}", stderr(&o));
+    assert!(!Path::new(&out).join("bus.log").exists());
+}
+
+#[test]
+fn compare_refuses_bad_input_with_status_2() {
+    let o = evsil(&["compare", "no/such/run-a", "no/such/run-b"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no/such/run-a"), "{}", stderr(&o));
+    let o = evsil(&["compare", "runs", "runs", "--fail-on", "energy_kwh=5%"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("expected METRIC=+5%"), "{}", stderr(&o));
+}

@@ -1,0 +1,206 @@
+"""Bring your own controller: `evsil run --vcu PROGRAM|external`, the C and Python client
+libraries and their PI examples, SecOC against `cryptography`, and `evsil compare` gates.
+
+- the C example (examples/vcu-c, built here with make) drives nedc in lockstep within its
+  criteria, twice with identical logs (a deterministic external VCU keeps a lockstep run a pure
+  function of its scenario), and in real time;
+- the Python example (evsil_harness.client.LockstepNode) drives nedc in lockstep within its
+  criteria (the first 60 s: a full NEDC in Python takes about a minute);
+- a program that exits, one that never appears, and `--vcu external` with nobody there each fail
+  within seconds with a message naming the program and what was awaited;
+- the AES-128-CMAC of both libraries meets RFC 4493's vectors and `cryptography`'s CMAC;
+- `evsil compare` exits 0 / 1 / 2 for a passing gate / a failing gate / bad input.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import random
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "harness"))
+from evsil_harness import client  # noqa: E402
+
+HANDSHAKE = "701#FFFFFFFF"
+PY_VCU = f"{sys.executable} examples/vcu-python/vcu.py"
+
+# RFC 4493, section 4: key and the four messages' MACs.
+RFC_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
+RFC_MSG = bytes.fromhex(
+    "6bc1bee22e409f96e93d7e117393172aae2d8a571e03ac9c9eb76fac45af8e51"
+    "30c81c46a35ce411e5fbc1191a0a52eff69f2445df4f9b17ad2b417be66c3710")
+RFC_VECTORS = [(0, "bb1d6929e95937287fa37d129b756746"), (16, "070a16b46b4d4144f79bdd9dd04a287c"),
+               (40, "dfa66747de9ae63030ca32611497c827"), (64, "51f0bebf7e3b9d92fc49741779363cfe")]
+
+
+@pytest.fixture(scope="module")
+def c_lib(tmp_path_factory):
+    """The C example and a test driver of the C library's crypto, built with make / cc."""
+    r = subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "vcu-c")], capture_output=True, text=True)
+    assert r.returncode == 0, f"make -C examples/vcu-c failed:\n{r.stdout}{r.stderr}"
+    d = tmp_path_factory.mktemp("clib")
+    src = d / "mac.c"
+    # Reads hex key and hex message lines from stdin, prints the hex CMAC of each.
+    src.write_text(r"""
+#include "evsil.h"
+#include <stdio.h>
+#include <string.h>
+static int unhex(const char *s, unsigned char *o) { int n = 0; while (s[0] && s[1] && s[0] != '\n') { sscanf(s, "%2hhx", &o[n++]); s += 2; } return n; }
+int main(void) { char kl[128], ml[4096]; unsigned char k[16], m[2048], mac[16];
+  while (fgets(kl, sizeof kl, stdin) && fgets(ml, sizeof ml, stdin)) {
+    unhex(kl, k); int n = ml[0] == '-' ? 0 : unhex(ml, m); evsil_aes_cmac(k, m, (size_t)n, mac);
+    for (int i = 0; i < 16; i++) printf("%02x", mac[i]); printf("\n"); }
+  return 0; }
+""")
+    exe = d / "mac"
+    lib = ROOT / "clients" / "c"
+    r = subprocess.run(["cc", "-std=c99", "-O2", f"-I{lib}", "-o", str(exe), str(src), str(lib / "evsil.c"), "-lm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return exe
+
+
+def c_cmac(exe, pairs):
+    text = "".join(f"{k.hex()}\n{m.hex() or '-'}\n" for k, m in pairs)
+    r = subprocess.run([str(exe)], input=text, capture_output=True, text=True, check=True)
+    return r.stdout.split()
+
+
+def test_cmac_of_both_libraries_meets_rfc4493_and_cryptography(c_lib):
+    for n, want in RFC_VECTORS:
+        assert client.cmac(RFC_KEY, RFC_MSG[:n]).hex() == want
+    assert c_cmac(c_lib, [(RFC_KEY, RFC_MSG[:n]) for n, _ in RFC_VECTORS]) == [w for _, w in RFC_VECTORS]
+    # Random keys and the lengths SecOC uses (2 + 3 + 8, 2 + 7 + 8) and others, against cryptography.
+    rnd = random.Random(14)
+    pairs = [(rnd.randbytes(16), rnd.randbytes(n)) for n in (13, 17, 1, 15, 16, 31, 32, 33, 100) for _ in range(3)]
+    assert c_cmac(c_lib, pairs) == [client.cmac(k, m).hex() for k, m in pairs]
+
+
+def test_secoc_authenticator_layout():
+    s = client.SecocSender()
+    assert s.keys[0x0A0] == b"EVSIL-TEST-KEY\x00\xa0"
+    payload = bytes([0, 0x13, 0x2C, 0x01, 0, 0, 0, 0])
+    auth = s.authenticator(0x0A0, payload)
+    assert auth[0] == 1  # the first frame's freshness value is 1
+    want = client.cmac(s.keys[0x0A0], bytes([0x00, 0xA0]) + payload[1:4] + (1).to_bytes(8, "big"))[:3]
+    assert auth[1:] == want
+    assert s.authenticator(0x0A0, payload)[0] == 2
+
+
+def run(*args, timeout=180):
+    evsil = ROOT / "target" / "release" / "evsil"
+    return subprocess.run([str(evsil), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def summary(out: pathlib.Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def frames(log: pathlib.Path) -> list[str]:
+    return [p[2] for p in (line.split() for line in log.read_text().splitlines())
+            if len(p) == 3 and not p[2].startswith(HANDSHAKE)]
+
+
+def test_c_vcu_drives_nedc_in_lockstep_deterministically(c_lib, netns, tmp_path):
+    logs = []
+    for i in range(2):
+        out = tmp_path / f"c{i}"
+        r = run("run", "nedc", "--set", "duration=60", "--bus", "udp", "--out", str(out), "--quiet",
+                "--vcu", "examples/vcu-c/vcu")
+        assert r.returncode == 0, r.stderr
+        s = summary(out)
+        assert s["pass"] and s["log_complete"] and s["speed_rms_error_kmh"] < 1.0, s
+        assert s["frames_e2e_invalid"] == 0
+        assert any("vcu was played by examples/vcu-c/vcu" in n for n in s["notes"]), s["notes"]
+        assert (out / "cycle.csv").read_text().startswith("time_s,speed_kmh\n")
+        logs.append(frames(out / "bus.log"))
+    a, b = logs
+    assert len(a) > 30_000
+    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
+    assert first is None and len(a) == len(b), f"logs differ at frame {first}"
+    # evsil compare: identical runs pass a tight gate; a gate on a worse baseline fails.
+    cmp_out = tmp_path / "cmp"
+    r = run("compare", str(tmp_path / "c0"), str(tmp_path / "c1"), "--fail-on", "energy_kwh=+0.1%",
+            "--fail-on", "speed_rms_error_kmh=+0.01", "--out", str(cmp_out))
+    assert r.returncode == 0, r.stderr
+    assert "| speed_kmh | 0.5 | none |" in r.stdout
+    assert (cmp_out / "compare.md").is_file() and (cmp_out / "compare-speed.png").is_file()
+
+
+def test_python_vcu_drives_nedc_in_lockstep(netns, tmp_path):
+    out = tmp_path / "py"
+    r = run("run", "nedc", "--set", "duration=60", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", PY_VCU)
+    assert r.returncode == 0, r.stderr + (out / "vcu.log").read_text()
+    s = summary(out)
+    assert s["pass"] and s["speed_rms_error_kmh"] < 1.0 and s["frames_e2e_invalid"] == 0, s
+    # compare against evsil's own VCU on the same scenario: the gate holds, the report names both.
+    base = tmp_path / "builtin"
+    assert run("run", "nedc", "--set", "duration=60", "--bus", "mem", "--out", str(base), "--quiet").returncode == 0
+    r = run("compare", str(base), str(out), "--fail-on", "speed_rms_error_kmh=+0.5", "--no-plots")
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = run("compare", str(base), str(out), "--fail-on", "distance_km=~0%", "--no-plots")
+    assert r.returncode == 1 and "gate FAILED: distance_km=~0%" in r.stderr, r.stderr
+
+
+def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
+    out = tmp_path / "rt"
+    r = run("run", "nedc", "--set", "duration=20", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
+            "--vcu", "examples/vcu-c/vcu")
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["mode"] == "realtime" and s["pass"] and s["v_max_kmh"] > 10.0, s
+
+
+def test_a_program_that_exits_is_named_with_its_last_words(netns, tmp_path):
+    out = tmp_path / "exits"
+    r = run("run", "nedc", "--bus", "udp", "--out", str(out), "--quiet",
+            "--vcu", "sh -c 'echo my vcu gives up >&2; exit 3' sh", timeout=30)
+    assert r.returncode == 1
+    assert "the VCU program `sh -c 'echo my vcu gives up >&2; exit 3' sh` exited with status 3" in r.stderr, r.stderr
+    assert "my vcu gives up" in r.stderr and "SIL_TickAck" in r.stderr
+    assert (out / "bus.log").is_file() and (out / "summary.json").is_file()
+
+
+def test_external_vcu_that_never_comes_says_what_was_awaited(netns, tmp_path):
+    out = tmp_path / "ext"
+    r = run("run", "nedc", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", "external",
+            "--wait-external", "1", timeout=30)
+    assert r.returncode == 1
+    assert "no external VCU appeared on udp:239.74.163.2:43113 within 1 s" in r.stderr, r.stderr
+    assert "AckIndex 0xFFFFFFFF" in r.stderr
+
+
+def test_external_vcu_started_by_hand_runs(c_lib, netns, tmp_path):
+    """--vcu external: the C example started by hand with the run's session (printed, and EVSIL_SESSION)."""
+    from evsil_harness.bench import load_db  # noqa: F401 - the harness is importable here
+    out = tmp_path / "byhand"
+    scen = ROOT / "scenarios" / "nedc.toml"
+    cycle = tmp_path / "cycle.csv"
+    cycle.write_text("time_s,speed_kmh\n0,0\n5,0\n10,10\n20,10\n")
+    evsil = subprocess.Popen([str(ROOT / "target/release/evsil"), "run", str(scen), "--set", "duration=20",
+                              "--bus", "udp", "--out", str(out), "--quiet", "--vcu", "external"],
+                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        line = evsil.stderr.readline()
+        while "session" not in line:
+            line = evsil.stderr.readline()
+            assert line, "evsil run ended before naming the session"
+        session = line.split("EVSIL_SESSION=")[1].split(")")[0]
+        vcu = subprocess.run([str(ROOT / "examples/vcu-c/vcu"), "--bus", "udp", "--session", session,
+                              "--cycle", str(cycle)], capture_output=True, text=True, timeout=60)
+        assert vcu.returncode == 0, vcu.stderr
+        rest = evsil.stderr.read()
+        assert evsil.wait(timeout=60) == 0, rest
+    finally:
+        if evsil.poll() is None:
+            evsil.kill()
+    s = summary(out)
+    assert s["scenario_completed"] and s["log_complete"], s
+    assert s["v_max_kmh"] > 9.0, s
