@@ -204,3 +204,54 @@ def test_external_vcu_started_by_hand_runs(c_lib, netns, tmp_path):
     s = summary(out)
     assert s["scenario_completed"] and s["log_complete"], s
     assert s["v_max_kmh"] > 9.0, s
+
+
+def test_rust_example_runs_through_the_same_shells(netns, tmp_path):
+    exe = ROOT / "target" / "release" / "vcu-rust"
+    if not exe.is_file():
+        pytest.fail("target/release/vcu-rust is not built: cargo build --release --workspace")
+    out = tmp_path / "rs"
+    r = run("run", "nedc", "--set", "duration=30", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", str(exe))
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["pass"] and s["log_complete"], s  # it writes a node report: log completeness is checked for it too
+    assert (out / "vcu.json").is_file()
+
+
+BAD_VCU = r'''
+import sys
+sys.path.insert(0, sys.argv[1])
+from vcu import PiVcu
+
+class Corrupting(PiVcu):
+    """Every 25th VCU_MotorCmd with a wrong CRC, and a torque request far outside the capability from 20 s."""
+    n = 0
+    def message(self, name, signals):
+        if name == "VCU_MotorCmd" and self.ticks >= 2000:
+            signals = dict(signals, MotorTorqueReq=450.0, MotorMode=1)
+        out = super().message(name, signals)
+        if name == "VCU_MotorCmd":
+            self.n += 1
+            if self.n % 25 == 0:
+                out[0].data[0] ^= 0xFF
+        return out
+
+sys.exit(Corrupting.from_args().run())
+'''
+
+
+def test_bad_e2e_and_out_of_range_commands_are_counted_and_reported(netns, tmp_path):
+    script = tmp_path / "bad_vcu.py"
+    script.write_text(BAD_VCU)
+    out = tmp_path / "bad"
+    r = run("run", "nedc", "--set", "duration=25", "--bus", "udp", "--out", str(out), "--quiet",
+            "--vcu", f"{sys.executable} {script} {ROOT / 'examples' / 'vcu-python'}")
+    s = summary(out)
+    assert s["scenario_completed"], r.stderr
+    plant = json.loads((out / "plant.json").read_text())
+    rejected = plant["stats"]["e2e"]["VCU_MotorCmd"]["crc_error"]
+    assert rejected == 2500 // 25, plant["stats"]["e2e"]["VCU_MotorCmd"]
+    assert plant["stats"]["reactions"]["cmd_clamped"] > 0
+    note = next(n for n in s["notes"] if n.startswith("the plant judged the VCU's frames"))
+    assert f"{rejected} rejected by E2E ({rejected} CRC" in note, note
+    assert s["frames_e2e_invalid"] == rejected

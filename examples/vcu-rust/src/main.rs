@@ -1,0 +1,204 @@
+//! Your own VCU in Rust: a PI speed controller as an [`evsil_dbc::Node`], run by the same
+//! shells as evsil's VCU (lockstep and real time, [`evsil_node::run_process`]).
+//!
+//! ```text
+//! cargo build --release -p evsil-example-vcu-rust
+//! evsil run nedc --vcu target/release/vcu-rust
+//! ```
+//!
+//! It takes the node arguments `evsil run` passes (`--bus --mode --session --report`, and
+//! `--scenario`, not needed here) and follows the drive cycle of `EVSIL_CYCLE` (or `--cycle`).
+//! The same control law as examples/vcu-c and examples/vcu-python.
+
+use clap::Parser;
+use evsil_dbc::e2e::E2eSender;
+use evsil_dbc::msg::{self, defs, val};
+use evsil_dbc::node::{send, NodeStats, TxCounts};
+use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick};
+use evsil_node::{run_process, Role, ShellArgs};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// A PI speed controller as the VCU under test.
+#[derive(Parser, Debug)]
+#[command(name = "vcu-rust")]
+struct Args {
+    /// The drive cycle, CSV time_s,speed_kmh (default: $EVSIL_CYCLE, which evsil run sets).
+    #[arg(long, env = "EVSIL_CYCLE")]
+    cycle: PathBuf,
+    /// The scenario (given by evsil run; not used: the cycle is enough).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Proportional gain, Nm per km/h.
+    #[arg(long, default_value_t = 150.0)]
+    kp: f64,
+    /// Integral gain, Nm per km/h s.
+    #[arg(long, default_value_t = 50.0)]
+    ki: f64,
+    #[command(flatten)]
+    shell: ShellArgs,
+}
+
+/// Motor torque per m/s^2 of the default vehicle: the feed-forward.
+const NM_PER_MPS2: f64 = 45.0;
+/// Motor torque -> wheel torque, for the hydraulic brake's share.
+const GEAR_RATIO: f64 = 11.886;
+
+struct PiVcu {
+    cycle: Vec<(f64, f64)>,
+    kp: f64,
+    ki: f64,
+    integral: f64,
+    esc: Option<msg::EscState>,
+    mcu: Option<msg::McuState>,
+    bms_seen: bool,
+    motor_tx: E2eSender,
+    brake_tx: E2eSender,
+    status_tx: E2eSender,
+    tx: TxCounts,
+}
+
+impl PiVcu {
+    fn target(&self, t: f64) -> f64 {
+        let c = &self.cycle;
+        match c.iter().position(|p| p.0 >= t) {
+            None => c.last().map_or(0.0, |p| p.1),
+            Some(0) => c[0].1,
+            Some(i) => {
+                let ((t0, v0), (t1, v1)) = (c[i - 1], c[i]);
+                if t1 > t0 {
+                    v0 + (t - t0) / (t1 - t0) * (v1 - v0)
+                } else {
+                    v1
+                }
+            }
+        }
+    }
+}
+
+/// A frame with an intact E2E CRC, decoded.
+fn valid<M: Message>(f: &CanFrame) -> Option<M> {
+    let d = f.data();
+    (d.len() >= 2 && evsil_dbc::e2e::crc(f.id().raw() as u16, d, 0) == d[0])
+        .then(|| M::decode(f).ok())
+        .flatten()
+}
+
+impl Node for PiVcu {
+    fn name(&self) -> &'static str {
+        "vcu"
+    }
+
+    fn tick(&mut self, tick: &Tick, rx: &[RxFrame], tx: &mut Vec<CanFrame>) {
+        for r in rx {
+            let id = r.frame.id();
+            if id == defs::ESC_STATE.id {
+                self.esc = valid(&r.frame).or(self.esc);
+            } else if id == defs::MCU_STATE.id {
+                self.mcu = valid(&r.frame).or(self.mcu);
+            } else if id == defs::BMS_STATE.id && valid::<msg::BmsState>(&r.frame).is_some() {
+                self.bms_seen = true;
+            }
+        }
+        let t = tick.now.as_secs_f64();
+        let target = self.target(t);
+        let accel = (self.target(t + 0.5) - self.target(t - 0.5)) / 3.6;
+        let (mut torque, mut hyd) = (0.0, 0.0);
+        let ready = self.bms_seen && self.esc.is_some() && self.mcu.is_some();
+        if let (true, Some(esc), Some(mcu)) = (ready, self.esc, self.mcu) {
+            let e = target - esc.vehicle_speed;
+            if target < 0.1 && esc.vehicle_speed < 0.5 {
+                self.integral = 0.0;
+                hyd = 400.0; // standstill: hold with the brake
+            } else {
+                self.integral = (self.integral + self.ki * e * 0.01).clamp(-100.0, 100.0);
+                let u = self.kp * e + self.integral + NM_PER_MPS2 * accel;
+                if u >= 0.0 {
+                    torque = u.min(mcu.motor_torque_max_drive);
+                } else {
+                    torque = u.max(-mcu.motor_torque_max_regen);
+                    hyd = (torque - u) * GEAR_RATIO;
+                }
+            }
+        }
+        let mode = match (ready, torque < 0.0) {
+            (false, _) => val::MotorMode::Standby,
+            (true, true) => val::MotorMode::Regen,
+            (true, false) => val::MotorMode::Drive,
+        };
+        let max_drive = self.mcu.map_or(0.0, |m| m.motor_torque_max_drive);
+        let motor = msg::VcuMotorCmd { motor_mode: mode, motor_torque_req: torque, ..Default::default() };
+        let brake = msg::VcuBrakeCmd { hyd_brake_torque_req: hyd, ..Default::default() };
+        let status = msg::VcuStatus {
+            vcu_state: if ready { val::VcuState::Drive } else { val::VcuState::Init },
+            throttle_pedal: if torque > 0.0 && max_drive > 0.0 {
+                (100.0 * torque / max_drive).min(100.0)
+            } else {
+                0.0
+            },
+            brake_pedal: if hyd > 0.0 || torque < 0.0 {
+                ((hyd / GEAR_RATIO - torque.min(0.0)) / 3.0).min(100.0)
+            } else {
+                0.0
+            },
+            target_speed: target.max(0.0),
+            ..Default::default()
+        };
+        send("vcu", &motor, Some(&mut self.motor_tx), tx, &mut self.tx);
+        send("vcu", &brake, Some(&mut self.brake_tx), tx, &mut self.tx);
+        send("vcu", &status, Some(&mut self.status_tx), tx, &mut self.tx);
+    }
+
+    fn finished(&self) -> bool {
+        false // the plant ends the run (lockstep: its last SIL_Tick)
+    }
+
+    fn stats(&self) -> NodeStats {
+        NodeStats { tx: self.tx, ..NodeStats::default() }
+    }
+}
+
+fn read_cycle(path: &std::path::Path) -> Result<Vec<(f64, f64)>, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read the cycle {}: {e}", path.display()))?;
+    let rows: Vec<(f64, f64)> = text
+        .lines()
+        .filter_map(|l| {
+            let (a, b) = l.split_once(',')?;
+            Some((a.trim().parse().ok()?, b.trim().parse().ok()?))
+        })
+        .collect();
+    if rows.len() < 2 {
+        return Err(format!("{}: a drive cycle needs at least two rows time_s,speed_kmh", path.display()));
+    }
+    Ok(rows)
+}
+
+fn main() -> ExitCode {
+    let _log = evsil_node::process::init_logging();
+    let args: Args = match evsil_node::process::parse_args() {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
+    let cycle = match read_cycle(&args.cycle) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("vcu-rust: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut node = PiVcu {
+        cycle,
+        kp: args.kp,
+        ki: args.ki,
+        integral: 0.0,
+        esc: None,
+        mcu: None,
+        bms_seen: false,
+        motor_tx: E2eSender::new(),
+        brake_tx: E2eSender::new(),
+        status_tx: E2eSender::new(),
+        tx: TxCounts::default(),
+    };
+    evsil_node::process::finish("vcu-rust", run_process(&mut node, Role::Follower, &args.shell))
+}
