@@ -70,6 +70,29 @@ PRIO_GATEWAY = 35
 PRIO_RECORDER = 30
 
 
+def node_choice(text: str) -> tuple[str, object]:
+    """``--vcu``/``--plant`` as evsil run parses them (run/src/choice.rs): ("builtin", None),
+    ("external", None), ("fmu", (path, map or None)) or ("command", [words])."""
+    import shlex
+
+    t = (text or "").strip()
+    if t in ("builtin", "external"):
+        return t, None
+    if not t:
+        raise ValueError("empty node choice: builtin, external, fmu:PATH[,map=FILE] or a command line")
+    if t.startswith("fmu:"):
+        parts = t[4:].split(",")
+        if not parts[0]:
+            raise ValueError(f"{text!r}: fmu: needs the path of the .fmu file")
+        fmap = None
+        for opt in parts[1:]:
+            if not opt.startswith("map=") or len(opt) == 4:
+                raise ValueError(f"{text!r}: unknown FMU option {opt!r}; the only one is map=FILE")
+            fmap = opt[4:]
+        return "fmu", (parts[0], fmap)
+    return "command", shlex.split(t)
+
+
 @functools.lru_cache(maxsize=4)
 def load_db(path: str | None = None):
     """The network as cantools loads it (default: dbc/evsil.dbc of the repository, :func:`paths.dbc_path`)."""
@@ -132,7 +155,8 @@ class Bench:
 
     def __init__(self, workdir, *, topology: str = "direct", transport: str | None = None, scenario=None,
                  duration: float = 30.0, start_delay_s: float = 0.3, rt: bool | None = None,
-                 plant_args: tuple = (), vcu_args: tuple = (), db=None):
+                 plant_args: tuple = (), vcu_args: tuple = (), db=None, vcu: str | None = None,
+                 plant: str | None = None):
         if topology not in ("direct", "gateway"):
             raise ValueError(f"topology {topology!r}: direct or gateway")
         self.workdir = pathlib.Path(workdir)
@@ -154,6 +178,12 @@ class Bench:
         self.plant_args = tuple(str(a) for a in plant_args)
         self.vcu_args = tuple(str(a) for a in vcu_args)
         self.db = db if db is not None else load_db()
+        # Who plays each side, as `evsil run --vcu/--plant` takes it: builtin, external (started by the
+        # test, nothing launched), fmu:PATH[,map=FILE], or a command line (split like a shell would).
+        # Default: $EVSIL_TEST_VCU / $EVSIL_TEST_PLANT, else builtin. Programs start in the current directory.
+        self.choice = {"vcu": node_choice(vcu or os.environ.get("EVSIL_TEST_VCU", "builtin")),
+                       "plant": node_choice(plant or os.environ.get("EVSIL_TEST_PLANT", "builtin"))}
+        self.cwd = pathlib.Path.cwd()
         self.procs: dict[str, Proc] = {}
         self.instances: dict[str, list[Proc]] = {"plant": [], "vcu": []}
         self.recorders: dict[str, Proc] = {}
@@ -242,8 +272,23 @@ class Bench:
         return open_bus(self.urls[side])
 
     def _node_argv(self, node: str, report: pathlib.Path) -> list:
+        kind, value = self.choice[node]
+        if kind == "command":
+            # What evsil run gives a program: the node arguments, appended or in place of a `{}` word.
+            args = ["--scenario", self.workdir / "scenario.toml", "--bus", self.urls[self.side(node)],
+                    "--session", "0000", "--mode", "realtime", "--report", report]
+            words = list(value)
+            if "{}" in words:
+                i = words.index("{}")
+                return words[:i] + args + words[i + 1:]
+            return words + args
         exe = binary("evsil-plant" if node == "plant" else "evsil-ecu")
-        argv = [exe, "--realtime", "--start-at-ns", str(self.start_at_ns), "--scenario",
+        head = [exe]
+        if kind == "fmu":
+            head = [binary("evsil-fmu-host"), "--side", node, "--fmu", value[0]]
+            if value[1]:
+                head += ["--map", value[1]]
+        argv = [*head, "--realtime", "--start-at-ns", str(self.start_at_ns), "--scenario",
                 self.workdir / "scenario.toml", "--bus", self.urls[self.side(node)], "--report", report]
         if self.rt:
             argv.append("--rt")
@@ -253,12 +298,36 @@ class Bench:
             argv += [*self.vcu_args]
         return argv
 
-    def _start_node(self, node: str) -> Proc:
+    def node_env(self, node: str) -> dict:
+        """The EVSIL_* variables a program playing ``node`` gets (as from evsil run; EVSIL_CYCLE only
+        for step scenarios, whose cycle is known here)."""
+        env = {"EVSIL_SIDE": node, "EVSIL_BUS": self.urls[self.side(node)], "EVSIL_MODE": "realtime",
+               "EVSIL_TICK_MS": "10", "EVSIL_SESSION": "0000", "EVSIL_SCENARIO": str(self.workdir / "scenario.toml"),
+               "EVSIL_DURATION_S": f"{self.duration:g}", "EVSIL_RUN_DIR": str(self.workdir),
+               "EVSIL_START_AT_NS": str(self.start_at_ns)}
+        try:
+            import tomllib
+
+            cyc = tomllib.loads(scenario_text(self.scenario)).get("cycle", {})
+        except Exception:  # noqa: BLE001 - a scenario the nodes will refuse anyway
+            cyc = {}
+        if "step_kmh" in cyc:
+            path = self.workdir / "cycle.csv"
+            v = float(cyc["step_kmh"])
+            path.write_text(f"time_s,speed_kmh\n0,{v}\n{max(self.duration, 1.0):g},{v}\n")
+            env["EVSIL_CYCLE"] = str(path)
+        return env
+
+    def _start_node(self, node: str) -> Proc | None:
+        if self.choice[node][0] == "external":
+            return None  # the test's own node: nothing to launch
         n = len(self.instances[node]) + 1
         name = node if n == 1 else f"{node}-{n}"
         # The standard cycles are built in; EVSIL_CYCLE_PATH, if set, passes through.
+        env = self.node_env(node) if self.choice[node][0] == "command" else None
         p = Proc(name, self._node_argv(node, self.workdir / f"{name}.json"), self.workdir,
-                 rt_priority=PRIO_NODE if self.rt else None)
+                 rt_priority=PRIO_NODE if self.rt else None, env=env,
+                 cwd=self.cwd if env is not None else None)
         p.start()
         self.procs[name] = p
         self.instances[node].append(p)

@@ -50,8 +50,9 @@ class Proc:
     """One child process; output to ``<dir>/<name>.out`` / ``.err``; stopped by :meth:`stop` whatever happens."""
 
     def __init__(self, name: str, argv: list[str], workdir: pathlib.Path, *, rt_priority: int | None = None,
-                 env: dict | None = None):
+                 env: dict | None = None, cwd=None):
         self.name = name
+        self.cwd = cwd
         self.argv = [str(a) for a in argv]
         self.workdir = pathlib.Path(workdir)
         self.rt_priority = rt_priority
@@ -78,7 +79,7 @@ class Proc:
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
             try:
                 self.p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=env,
-                                          cwd=self.workdir)
+                                          cwd=self.cwd or self.workdir)
             except OSError as e:
                 raise HarnessError(f"cannot start {self.name} ({' '.join(cmd)}): {e}") from e
         self.started_at = time.time()

@@ -255,3 +255,16 @@ def test_bad_e2e_and_out_of_range_commands_are_counted_and_reported(netns, tmp_p
     note = next(n for n in s["notes"] if n.startswith("the plant judged the VCU's frames"))
     assert f"{rejected} rejected by E2E ({rejected} CRC" in note, note
     assert s["frames_e2e_invalid"] == rejected
+
+
+def test_harness_bench_takes_the_same_choice(c_lib, bench):
+    """The fault harness's bench with the C example as its VCU (a command line, as --vcu takes it)."""
+    from evsil_harness.bench import node_choice
+
+    assert node_choice("fmu:a.fmu,map=m.toml") == ("fmu", ("a.fmu", "m.toml"))
+    assert node_choice("./vcu 'a b'") == ("command", ["./vcu", "a b"])
+    b = bench(vcu="examples/vcu-c/vcu", duration=8.0)
+    rec = b.expect("ESC_State", lambda r: abs(r["VehicleSpeed"] - 30.0) <= 1.0, timeout=8)
+    assert rec is not None
+    b.stop()
+    assert b.report("plant")["stats"]["e2e"]["VCU_MotorCmd"]["crc_error"] == 0
