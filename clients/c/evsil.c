@@ -510,13 +510,60 @@ void evsil_secoc_mac(const uint8_t key[16], uint16_t data_id, const uint8_t *pay
     memcpy(mac3, mac, 3);
 }
 
-void evsil_secoc_init(evsil_secoc *s) {
+/* Reads a key file (docs/secoc.md): `MESSAGE = 32 HEX DIGITS` per line, # comments. Keys never printed. */
+static int load_keys(evsil_secoc *s, const char *path, char *err, size_t errlen) {
+    FILE *f = fopen(path, "r");
+    if (!f) { set_err(err, errlen, path); return -1; }
+    char line[256];
+    int lineno = 0, seen = 0;
+    while (fgets(line, sizeof line, f)) {
+        lineno++;
+        char *p = line;
+        while (*p == ' ' || *p == '\t') p++;
+        if (*p == '#' || *p == '\n' || *p == '\r' || *p == 0) continue;
+        char name[64], hex[80];
+        if (sscanf(p, "%63[A-Za-z_] = %79s", name, hex) != 2 || strlen(hex) != 32) {
+            snprintf(err, errlen, "%s:%d: expected MESSAGE = 32 hex digits", path, lineno);
+            fclose(f);
+            return -1;
+        }
+        uint8_t *key = strcmp(name, "VCU_MotorCmd") == 0 ? s->key_motor
+                       : strcmp(name, "VCU_BrakeCmd") == 0 ? s->key_brake
+                       : strcmp(name, "VCU_Status") == 0 ? s->key_status : NULL;
+        if (!key) {
+            snprintf(err, errlen, "%s:%d: unknown message %s (VCU_MotorCmd, VCU_BrakeCmd, VCU_Status)", path, lineno, name);
+            fclose(f);
+            return -1;
+        }
+        for (int i = 0; i < 16; i++) {
+            unsigned v;
+            if (sscanf(hex + 2 * i, "%2x", &v) != 1) {
+                snprintf(err, errlen, "%s:%d: the key is not hex", path, lineno);
+                fclose(f);
+                return -1;
+            }
+            key[i] = (uint8_t)v;
+        }
+        seen |= key == s->key_motor ? 1 : key == s->key_brake ? 2 : 4;
+    }
+    fclose(f);
+    if (seen != 7) {
+        snprintf(err, errlen, "%s: needs a key for each of VCU_MotorCmd, VCU_BrakeCmd, VCU_Status", path);
+        return -1;
+    }
+    return 0;
+}
+
+int evsil_secoc_init(evsil_secoc *s, char *err, size_t errlen) {
     memset(s, 0, sizeof *s);
     const char *env = getenv("EVSIL_SECOC");
     s->enabled = env ? strcmp(env, "0") != 0 : EVSIL_SECOC_DEFAULT != 0;
     evsil_secoc_default_key(EVSIL_ID_VCU_MOTOR_CMD, s->key_motor);
     evsil_secoc_default_key(EVSIL_ID_VCU_BRAKE_CMD, s->key_brake);
     evsil_secoc_default_key(EVSIL_ID_VCU_STATUS, s->key_status);
+    const char *keys = getenv("EVSIL_SECOC_KEYS");
+    if (keys && *keys) return load_keys(s, keys, err, errlen);
+    return 0;
 }
 
 /* Freshness + MAC into bytes 4..7 of `dst`, authenticating `auth` bytes 1..n. */
@@ -533,9 +580,9 @@ static void secoc_put(const uint8_t key[16], uint16_t data_id, const uint8_t *au
 
 /* ---- the VCU's frames ----------------------------------------------------------- */
 
-void evsil_vcu_tx_init(evsil_vcu_tx *t) {
+int evsil_vcu_tx_init(evsil_vcu_tx *t, char *err, size_t errlen) {
     memset(t, 0, sizeof *t);
-    evsil_secoc_init(&t->secoc);
+    return evsil_secoc_init(&t->secoc, err, errlen);
 }
 
 static uint8_t next_counter(uint8_t *c) {
@@ -711,7 +758,11 @@ int evsil_run_lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn ti
             tick_marker m = decode_tick(&f);
             if (!m.ok || m.session != o->session) continue; /* foreign */
             if (m.index != expect || marker.ok) continue;   /* stray */
-            if (!started) n_pending = 0;                    /* nothing before tick 0 counts */
+            if (!started && n_pending > m.frames) {
+                /* Tick 0's frames come before its marker; anything older is not the run's. */
+                memmove(pending, pending + (n_pending - m.frames), sizeof(evsil_frame) * m.frames);
+                n_pending = m.frames;
+            }
             started = true;
             marker = m;
             marker_at = mono_s();

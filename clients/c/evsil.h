@@ -90,9 +90,10 @@ typedef struct {
     uint8_t auth_counter;                   /* E2E counter of VCU_StatusAuth */
 } evsil_secoc;
 
-/* Default keys; enabled unless EVSIL_SECOC=0 in the environment (or the
- * library was built with -DEVSIL_SECOC_DEFAULT=0). */
-void evsil_secoc_init(evsil_secoc *s);
+/* Keys from the file EVSIL_SECOC_KEYS names (docs/secoc.md: `MESSAGE = HEX` lines), else the
+ * insecure defaults; enabled unless EVSIL_SECOC=0 (or built with -DEVSIL_SECOC_DEFAULT=0 and
+ * EVSIL_SECOC unset). Returns 0, or -1 with a message in err (a bad key file; no key printed). */
+int evsil_secoc_init(evsil_secoc *s, char *err, size_t errlen);
 
 /* ---- the VCU's frames ---------------------------------------------------- */
 
@@ -111,7 +112,8 @@ typedef struct {
     evsil_secoc secoc;
 } evsil_vcu_tx;
 
-void evsil_vcu_tx_init(evsil_vcu_tx *t);
+/* Counters at 0 and evsil_secoc_init: 0, or -1 with a message in err. */
+int evsil_vcu_tx_init(evsil_vcu_tx *t, char *err, size_t errlen);
 /* Builds the VCU's frames of one tick, E2E (and SecOC) protected, into out
  * (room for 4): VCU_MotorCmd, VCU_BrakeCmd, VCU_Status[, VCU_StatusAuth].
  * mode: 0 STANDBY 1 DRIVE 2 REGEN 3 SAFE_OFF; state: 0 INIT .. 4 SAFE.

@@ -6,7 +6,8 @@ CC ?= cc
 CFLAGS ?= -O2 -std=c99 -Wall -Wextra -Wpedantic
 SECOC_DEFAULT := $(shell grep -q 'VCU_StatusAuth' ../../dbc/evsil.dbc 2>/dev/null && echo 1 || echo 0)
 
-vcu: vcu.c $(LIB)/evsil.c $(LIB)/evsil.h
+# The DBC is a prerequisite: a network that gains (or loses) SecOC rebuilds the example.
+vcu: vcu.c $(LIB)/evsil.c $(LIB)/evsil.h $(wildcard ../../dbc/evsil.dbc)
 	$(CC) $(CFLAGS) -DEVSIL_SECOC_DEFAULT=$(SECOC_DEFAULT) -I$(LIB) -o $@ vcu.c $(LIB)/evsil.c -lm
 
 clean:

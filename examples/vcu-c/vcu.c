@@ -131,11 +131,14 @@ int main(int argc, char **argv) {
         fprintf(stderr, "vcu: no drive cycle: give --cycle FILE or EVSIL_CYCLE (evsil run sets it), a CSV time_s,speed_kmh\n");
         return 2;
     }
-    evsil_vcu_tx_init(&s.tx);
+    char err[256];
+    if (evsil_vcu_tx_init(&s.tx, err, sizeof err) != 0) {
+        fprintf(stderr, "vcu: SecOC keys: %s\n", err);
+        return 2;
+    }
     for (int i = 1; i < argc; i++)
         if (strcmp(argv[i], "--no-secoc") == 0) s.tx.secoc.enabled = false;
     evsil_bus bus;
-    char err[256];
     if (evsil_bus_open(&bus, bus_url, err, sizeof err) != 0) {
         fprintf(stderr, "vcu: %s\n", err);
         return 2;

@@ -65,11 +65,41 @@ def mac24(key: bytes, data_id: int, payload: bytes, fv: int) -> bytes:
     return cmac(key, data_id.to_bytes(2, "big") + bytes(payload) + fv.to_bytes(8, "big"))[:3]
 
 
+_KEY_NAMES = {"VCU_MotorCmd": 0x0A0, "VCU_BrakeCmd": 0x0A1, "VCU_Status": 0x0A2}
+
+
+def read_keys(path: str) -> dict[int, bytes]:
+    """A key file (docs/secoc.md): ``MESSAGE = 32 hex digits`` per line, ``#`` comments; all three
+    messages, each once. Errors name the file and line, never a key."""
+    keys: dict[int, bytes] = {}
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            t = line.strip()
+            if not t or t.startswith("#"):
+                continue
+            name, _, hexkey = (x.strip() for x in t.partition("="))
+            if name not in _KEY_NAMES or _KEY_NAMES[name] in keys:
+                raise ValueError(f"{path}:{n}: unknown or repeated message {name!r} "
+                                 f"(one line each for {', '.join(_KEY_NAMES)})")
+            try:
+                key = bytes.fromhex(hexkey)
+            except ValueError:
+                key = b""
+            if len(key) != 16:
+                raise ValueError(f"{path}:{n}: {name}: the key must be 32 hex digits")
+            keys[_KEY_NAMES[name]] = key
+    if len(keys) != 3:
+        raise ValueError(f"{path}: needs a key for each of {', '.join(_KEY_NAMES)}")
+    return keys
+
+
 class SecocSender:
     """Freshness values (64-bit, first frame 1) and authenticators of the VCU's secured messages."""
 
     def __init__(self, keys: dict[int, bytes] | None = None):
         self.keys = {i: default_key(i) for i in SECURED}
+        if keys is None and os.environ.get("EVSIL_SECOC_KEYS"):
+            keys = read_keys(os.environ["EVSIL_SECOC_KEYS"])
         self.keys.update(keys or {})
         self.fv = {i: 0 for i in SECURED}
 
@@ -276,7 +306,7 @@ class LockstepNode:
                 if m is None or m[0] != expect or marker is not None:
                     continue
                 if not started:
-                    pending = []
+                    pending = pending[len(pending) - m[1]:] if m[1] else []  # tick 0's frames precede it; older ones are not the run's
                 started, marker = True, m
                 marker_at = last_heard = time.monotonic()
             elif msg.arbitration_id in self._plant_ids and not msg.is_extended_id:

@@ -268,3 +268,30 @@ def test_harness_bench_takes_the_same_choice(c_lib, bench):
     assert rec is not None
     b.stop()
     assert b.report("plant")["stats"]["e2e"]["VCU_MotorCmd"]["crc_error"] == 0
+
+
+def test_key_files_as_docs_secoc_defines_them(tmp_path):
+    good = tmp_path / "keys"
+    good.write_text("# private\nVCU_MotorCmd = 000102030405060708090a0b0c0d0e0f\n\n"
+                    "VCU_BrakeCmd = 101112131415161718191A1B1C1D1E1F\nVCU_Status   = 202122232425262728292a2b2c2d2e2f\n")
+    keys = client.read_keys(str(good))
+    assert keys[0x0A1] == bytes(range(0x10, 0x20)) and len(keys) == 3
+    for text, why in [("VCU_MotorCmd = 00\n", "32 hex digits"), ("VCU_Motor = " + "00" * 16 + "\n", "unknown"),
+                      ("VCU_MotorCmd = " + "00" * 16 + "\n", "needs a key for each")]:
+        bad = tmp_path / "bad"
+        bad.write_text(text)
+        with pytest.raises(ValueError, match=why) as e:
+            client.read_keys(str(bad))
+        assert "0000000000" not in str(e.value)  # a key never appears in a message
+
+
+def test_secoc_authenticated_commands_are_accepted_by_the_plant(c_lib, netns, tmp_path):
+    """On the authenticated network (VCU_StatusAuth in the DBC, issue 16), both examples' frames verify."""
+    if "VCU_StatusAuth" not in (ROOT / "dbc" / "evsil.dbc").read_text():
+        pytest.skip("this DBC has no SecOC (VCU_StatusAuth): the clients' MACs are checked against RFC 4493 above")
+    for name, vcu in [("c", "examples/vcu-c/vcu"), ("py", PY_VCU)]:
+        out = tmp_path / name
+        r = run("run", "nedc", "--set", "duration=20", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", vcu)
+        assert r.returncode == 0, r.stderr
+        c = json.loads((out / "plant.json").read_text())["counters"]
+        assert c["secoc_ok"] >= 3 * 1990 and c["secoc_rejected"] == 0, c  # 3 messages, one per tick
