@@ -69,11 +69,25 @@ pub fn run(args: Args) -> Result<ExitCode> {
         None => PathBuf::from("runs").join(format!("{name}-{}", timefmt::compact_utc(timefmt::now_secs()))),
     };
     let mode = mode_for(&args.bus, args.realtime)?;
+    if !(args.wait_external.is_finite() && args.wait_external > 0.0 && args.wait_external <= 3600.0) {
+        anyhow::bail!("--wait-external {}: give a number of seconds in (0, 3600]", args.wait_external);
+    }
+    let nodes = Nodes {
+        vcu: args.vcu.clone(),
+        plant: args.plant.clone(),
+        appear_timeout: std::time::Duration::from_secs_f64(args.wait_external),
+    };
+
     // The bus and the free space are checked by execute, before it creates `out`.
     check_out_dir(&out, args.force)?;
     let interactive = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let who = [("VCU", &nodes.vcu), ("plant", &nodes.plant)]
+        .iter()
+        .filter(|(_, c)| !c.is_builtin())
+        .map(|(side, c)| format!(", {side}: {c}"))
+        .collect::<String>();
     eprintln!(
-        "evsil run {name}: {} s of {} ({}), {} -> {}",
+        "evsil run {name}: {} s of {} ({}), {} -> {}{who}",
         resolved.duration_s,
         resolved.cycle_name,
         mode.name(),
@@ -87,14 +101,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
         bus: args.bus.clone(),
         rt: args.rt,
         interactive,
-    };
-    if !(args.wait_external.is_finite() && args.wait_external > 0.0 && args.wait_external <= 3600.0) {
-        anyhow::bail!("--wait-external {}: give a number of seconds in (0, 3600]", args.wait_external);
-    }
-    let nodes = Nodes {
-        vcu: args.vcu.clone(),
-        plant: args.plant.clone(),
-        appear_timeout: std::time::Duration::from_secs_f64(args.wait_external),
     };
     let result = execute_with(&req, &nodes)?;
     print_summary(&result.analysis, &out, &result.written);
