@@ -370,7 +370,7 @@ fn watch(
         }
         for p in run.procs() {
             if let Some(st) = p.poll() {
-                let told = p.name == "vcu" && vcu_told;
+                let told = p.name == "vcu" && vcu_told && !nodes.vcu.is_builtin();
                 if !st.success() && !told && failure.is_none() {
                     failure = Some(p.account());
                 }
