@@ -151,7 +151,7 @@ def test_python_vcu_drives_nedc_in_lockstep(netns, tmp_path):
 
 def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
     out = tmp_path / "rt"
-    r = run("run", "nedc", "--set", "duration=20", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
+    r = run("run", "nedc", "--set", "duration=15", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
             "--vcu", "examples/vcu-c/vcu")
     assert r.returncode == 0, r.stderr
     s = summary(out)
