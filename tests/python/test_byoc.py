@@ -21,6 +21,7 @@ import random
 import subprocess
 import sys
 
+import can
 import pytest
 
 from conftest import ROOT
@@ -295,3 +296,70 @@ def test_secoc_authenticated_commands_are_accepted_by_the_plant(c_lib, netns, tm
         assert r.returncode == 0, r.stderr
         c = json.loads((out / "plant.json").read_text())["counters"]
         assert c["secoc_ok"] >= 3 * 1990 and c["secoc_rejected"] == 0, c  # 3 messages, one per tick
+
+
+class ScriptedBus:
+    """A python-can-like bus that hands out scripted frames and keeps what is sent."""
+
+    def __init__(self, frames):
+        self.frames, self.sent = list(frames), []
+
+    def recv(self, timeout=None):
+        return self.frames.pop(0) if self.frames else None
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+
+def test_python_client_follows_the_protocol_without_a_bus():
+    """The gate of LockstepNode: tick 0's frames precede its marker, other sessions and out-of-sequence
+    markers are ignored, each tick gets exactly its announced frames, the ack follows the node's frames,
+    and TickEnd ends the run."""
+    import can
+
+    session = 0x4AD0
+
+    def tick(k, n, end=False, sess=session):
+        d = k.to_bytes(4, "little") + bytes([n, 0x01 | (0x02 if end else 0)]) + sess.to_bytes(2, "little")
+        return can.Message(arbitration_id=0x700, data=d, is_extended_id=False)
+
+    def plant(i):
+        return can.Message(arbitration_id=0x710, data=bytes([i] * 8), is_extended_id=False)
+
+    seen = []
+
+    class Echo(client.LockstepNode):
+        def tick(self, now, frames):
+            seen.append((round(now, 2), [f.data[0] for f in frames]))
+            return [can.Message(arbitration_id=0x730, data=bytes(8), is_extended_id=False)]
+
+    script = [plant(99),                      # before the run: not tick 0's (one too many)
+              plant(1), plant(2), tick(0, 2),
+              tick(0, 0, sess=0x1111),         # another bench's marker: foreign
+              plant(3), tick(5, 1),            # out of sequence: stray
+              tick(1, 1, end=True)]
+    node = Echo(bus="udp", session=session, secoc=False, peer_timeout_s=1.0)
+    bus = ScriptedBus(script)
+    assert node._lockstep(bus) == 0
+    assert seen == [(0.0, [1, 2]), (0.01, [3])]
+    acks = [m for m in bus.sent if m.arbitration_id == 0x701 and m.data[:4] != b"\xff\xff\xff\xff"]
+    assert [int.from_bytes(a.data[:4], "little") for a in acks] == [0, 1]
+    assert all(a.data[4] == 1 and int.from_bytes(a.data[6:8], "little") == session for a in acks)
+    # Each ack comes right after the node's own frame of that tick.
+    order = [m.arbitration_id for m in bus.sent if m.data[:4] != b"\xff\xff\xff\xff"]
+    assert order == [0x730, 0x701, 0x730, 0x701]
+    assert bus.sent[0].arbitration_id == 0x701 and bus.sent[0].data[:4] == b"\xff\xff\xff\xff"  # HELLO first
+
+
+def test_python_client_message_protection():
+    node = client.LockstepNode(bus="udp", session=0, secoc=False)
+    a = node.message("VCU_MotorCmd", {"MotorMode": 1, "MotorTorqueReq": 12.3})
+    b = node.message("VCU_MotorCmd", {"MotorMode": 1, "MotorTorqueReq": 12.3})
+    assert len(a) == 1 and a[0].data[1] & 0x0F == 0 and b[0].data[1] & 0x0F == 1
+    from evsil_harness import e2e
+
+    assert e2e.crc_ok(0x0A0, a[0].data) and e2e.crc_ok(0x0A0, b[0].data)
+    name, sig = node.decode(a[0])
+    assert name == "VCU_MotorCmd" and abs(sig["MotorTorqueReq"] - 12.3) < 0.05
+    bad = can.Message(arbitration_id=0x0A0, data=e2e.with_wrong_crc(0x0A0, a[0].data), is_extended_id=False)
+    assert node.decode(bad) is None and node.e2e_rejected == 1
