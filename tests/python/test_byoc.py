@@ -1,0 +1,365 @@
+"""Bring your own controller: `evsil run --vcu PROGRAM|external`, the C and Python client
+libraries and their PI examples, SecOC against `cryptography`, and `evsil compare` gates.
+
+- the C example (examples/vcu-c, built here with make) drives nedc in lockstep within its
+  criteria, twice with identical logs (a deterministic external VCU keeps a lockstep run a pure
+  function of its scenario), and in real time;
+- the Python example (evsil_harness.client.LockstepNode) drives nedc in lockstep within its
+  criteria (the first 60 s: a full NEDC in Python takes about a minute);
+- a program that exits, one that never appears, and `--vcu external` with nobody there each fail
+  within seconds with a message naming the program and what was awaited;
+- the AES-128-CMAC of both libraries meets RFC 4493's vectors and `cryptography`'s CMAC;
+- `evsil compare` exits 0 / 1 / 2 for a passing gate / a failing gate / bad input.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import random
+import subprocess
+import sys
+
+import can
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "harness"))
+from evsil_harness import client  # noqa: E402
+
+HANDSHAKE = "701#FFFFFFFF"
+PY_VCU = f"{sys.executable} examples/vcu-python/vcu.py"
+
+# RFC 4493, section 4: key and the four messages' MACs.
+RFC_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
+RFC_MSG = bytes.fromhex(
+    "6bc1bee22e409f96e93d7e117393172aae2d8a571e03ac9c9eb76fac45af8e51"
+    "30c81c46a35ce411e5fbc1191a0a52eff69f2445df4f9b17ad2b417be66c3710")
+RFC_VECTORS = [(0, "bb1d6929e95937287fa37d129b756746"), (16, "070a16b46b4d4144f79bdd9dd04a287c"),
+               (40, "dfa66747de9ae63030ca32611497c827"), (64, "51f0bebf7e3b9d92fc49741779363cfe")]
+
+
+@pytest.fixture(scope="module")
+def c_lib(tmp_path_factory):
+    """The C example and a test driver of the C library's crypto, built with make / cc."""
+    r = subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "vcu-c")], capture_output=True, text=True)
+    assert r.returncode == 0, f"make -C examples/vcu-c failed:\n{r.stdout}{r.stderr}"
+    d = tmp_path_factory.mktemp("clib")
+    src = d / "mac.c"
+    # Reads hex key and hex message lines from stdin, prints the hex CMAC of each.
+    src.write_text(r"""
+#include "evsil.h"
+#include <stdio.h>
+#include <string.h>
+static int unhex(const char *s, unsigned char *o) { int n = 0; while (s[0] && s[1] && s[0] != '\n') { sscanf(s, "%2hhx", &o[n++]); s += 2; } return n; }
+int main(void) { char kl[128], ml[4096]; unsigned char k[16], m[2048], mac[16];
+  while (fgets(kl, sizeof kl, stdin) && fgets(ml, sizeof ml, stdin)) {
+    unhex(kl, k); int n = ml[0] == '-' ? 0 : unhex(ml, m); evsil_aes_cmac(k, m, (size_t)n, mac);
+    for (int i = 0; i < 16; i++) printf("%02x", mac[i]); printf("\n"); }
+  return 0; }
+""")
+    exe = d / "mac"
+    lib = ROOT / "clients" / "c"
+    r = subprocess.run(["cc", "-std=c99", "-O2", f"-I{lib}", "-o", str(exe), str(src), str(lib / "evsil.c"), "-lm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return exe
+
+
+def c_cmac(exe, pairs):
+    text = "".join(f"{k.hex()}\n{m.hex() or '-'}\n" for k, m in pairs)
+    r = subprocess.run([str(exe)], input=text, capture_output=True, text=True, check=True)
+    return r.stdout.split()
+
+
+def test_cmac_of_both_libraries_meets_rfc4493_and_cryptography(c_lib):
+    for n, want in RFC_VECTORS:
+        assert client.cmac(RFC_KEY, RFC_MSG[:n]).hex() == want
+    assert c_cmac(c_lib, [(RFC_KEY, RFC_MSG[:n]) for n, _ in RFC_VECTORS]) == [w for _, w in RFC_VECTORS]
+    # Random keys and the lengths SecOC uses (2 + 3 + 8, 2 + 7 + 8) and others, against cryptography.
+    rnd = random.Random(14)
+    pairs = [(rnd.randbytes(16), rnd.randbytes(n)) for n in (13, 17, 1, 15, 16, 31, 32, 33, 100) for _ in range(3)]
+    assert c_cmac(c_lib, pairs) == [client.cmac(k, m).hex() for k, m in pairs]
+
+
+def test_secoc_authenticator_layout():
+    s = client.SecocSender()
+    assert s.keys[0x0A0] == b"EVSIL-TEST-KEY\x00\xa0"
+    payload = bytes([0, 0x13, 0x2C, 0x01, 0, 0, 0, 0])
+    auth = s.authenticator(0x0A0, payload)
+    assert auth[0] == 1  # the first frame's freshness value is 1
+    want = client.cmac(s.keys[0x0A0], bytes([0x00, 0xA0]) + payload[1:4] + (1).to_bytes(8, "big"))[:3]
+    assert auth[1:] == want
+    assert s.authenticator(0x0A0, payload)[0] == 2
+
+
+def run(*args, timeout=180):
+    evsil = ROOT / "target" / "release" / "evsil"
+    return subprocess.run([str(evsil), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def summary(out: pathlib.Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def frames(log: pathlib.Path) -> list[str]:
+    return [p[2] for p in (line.split() for line in log.read_text().splitlines())
+            if len(p) == 3 and not p[2].startswith(HANDSHAKE)]
+
+
+def test_c_vcu_drives_nedc_in_lockstep_deterministically(c_lib, netns, tmp_path):
+    logs = []
+    for i in range(2):
+        out = tmp_path / f"c{i}"
+        r = run("run", "nedc", "--set", "duration=60", "--bus", "udp", "--out", str(out), "--quiet",
+                "--vcu", "examples/vcu-c/vcu")
+        assert r.returncode == 0, r.stderr
+        s = summary(out)
+        assert s["pass"] and s["log_complete"] and s["speed_rms_error_kmh"] < 1.0, s
+        assert s["frames_e2e_invalid"] == 0
+        assert any("vcu was played by examples/vcu-c/vcu" in n for n in s["notes"]), s["notes"]
+        assert (out / "cycle.csv").read_text().startswith("time_s,speed_kmh\n")
+        logs.append(frames(out / "bus.log"))
+    a, b = logs
+    assert len(a) > 30_000
+    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
+    assert first is None and len(a) == len(b), f"logs differ at frame {first}"
+    # evsil compare: identical runs pass a tight gate; a gate on a worse baseline fails.
+    cmp_out = tmp_path / "cmp"
+    r = run("compare", str(tmp_path / "c0"), str(tmp_path / "c1"), "--fail-on", "energy_kwh=+0.1%",
+            "--fail-on", "speed_rms_error_kmh=+0.01", "--out", str(cmp_out))
+    assert r.returncode == 0, r.stderr
+    assert "| speed_kmh | 0.5 | none |" in r.stdout
+    assert (cmp_out / "compare.md").is_file() and (cmp_out / "compare-speed.png").is_file()
+
+
+def test_python_vcu_drives_nedc_in_lockstep(netns, tmp_path):
+    out = tmp_path / "py"
+    r = run("run", "nedc", "--set", "duration=60", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", PY_VCU)
+    assert r.returncode == 0, r.stderr + (out / "vcu.log").read_text()
+    s = summary(out)
+    assert s["pass"] and s["speed_rms_error_kmh"] < 1.0 and s["frames_e2e_invalid"] == 0, s
+    # compare against evsil's own VCU on the same scenario: the gate holds, the report names both.
+    base = tmp_path / "builtin"
+    assert run("run", "nedc", "--set", "duration=60", "--bus", "mem", "--out", str(base), "--quiet").returncode == 0
+    r = run("compare", str(base), str(out), "--fail-on", "speed_rms_error_kmh=+0.5", "--no-plots")
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = run("compare", str(base), str(out), "--fail-on", "distance_km=~0%", "--no-plots")
+    assert r.returncode == 1 and "gate FAILED: distance_km=~0%" in r.stderr, r.stderr
+
+
+def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
+    out = tmp_path / "rt"
+    r = run("run", "nedc", "--set", "duration=15", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
+            "--vcu", "examples/vcu-c/vcu")
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["mode"] == "realtime" and s["pass"] and s["v_max_kmh"] > 10.0, s
+
+
+def test_a_program_that_exits_is_named_with_its_last_words(netns, tmp_path):
+    out = tmp_path / "exits"
+    r = run("run", "nedc", "--bus", "udp", "--out", str(out), "--quiet",
+            "--vcu", "sh -c 'echo my vcu gives up >&2; exit 3' sh", timeout=30)
+    assert r.returncode == 1
+    assert "the VCU program `sh -c 'echo my vcu gives up >&2; exit 3' sh` exited with status 3" in r.stderr, r.stderr
+    assert "my vcu gives up" in r.stderr and "SIL_TickAck" in r.stderr
+    assert (out / "bus.log").is_file() and (out / "summary.json").is_file()
+
+
+def test_external_vcu_that_never_comes_says_what_was_awaited(netns, tmp_path):
+    out = tmp_path / "ext"
+    r = run("run", "nedc", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", "external",
+            "--wait-external", "1", timeout=30)
+    assert r.returncode == 1
+    assert "no external VCU appeared on udp:239.74.163.2:43113 within 1 s" in r.stderr, r.stderr
+    assert "AckIndex 0xFFFFFFFF" in r.stderr
+
+
+def test_external_vcu_started_by_hand_runs(c_lib, netns, tmp_path):
+    """--vcu external: the C example started by hand with the run's session (printed, and EVSIL_SESSION)."""
+    from evsil_harness.bench import load_db  # noqa: F401 - the harness is importable here
+    out = tmp_path / "byhand"
+    scen = ROOT / "scenarios" / "nedc.toml"
+    cycle = tmp_path / "cycle.csv"
+    cycle.write_text("time_s,speed_kmh\n0,0\n5,0\n10,10\n20,10\n")
+    evsil = subprocess.Popen([str(ROOT / "target/release/evsil"), "run", str(scen), "--set", "duration=20",
+                              "--bus", "udp", "--out", str(out), "--quiet", "--vcu", "external"],
+                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        line = evsil.stderr.readline()
+        while "session" not in line:
+            line = evsil.stderr.readline()
+            assert line, "evsil run ended before naming the session"
+        session = line.split("EVSIL_SESSION=")[1].split(")")[0]
+        vcu = subprocess.run([str(ROOT / "examples/vcu-c/vcu"), "--bus", "udp", "--session", session,
+                              "--cycle", str(cycle)], capture_output=True, text=True, timeout=60)
+        assert vcu.returncode == 0, vcu.stderr
+        rest = evsil.stderr.read()
+        assert evsil.wait(timeout=60) == 0, rest
+    finally:
+        if evsil.poll() is None:
+            evsil.kill()
+    s = summary(out)
+    assert s["scenario_completed"] and s["log_complete"], s
+    assert s["v_max_kmh"] > 9.0, s
+
+
+def test_rust_example_runs_through_the_same_shells(netns, tmp_path):
+    exe = ROOT / "target" / "release" / "vcu-rust"
+    if not exe.is_file():
+        pytest.fail("target/release/vcu-rust is not built: cargo build --release --workspace")
+    out = tmp_path / "rs"
+    r = run("run", "nedc", "--set", "duration=30", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", str(exe))
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["pass"] and s["log_complete"], s  # it writes a node report: log completeness is checked for it too
+    assert (out / "vcu.json").is_file()
+
+
+BAD_VCU = r'''
+import sys
+sys.path.insert(0, sys.argv[1])
+from vcu import PiVcu
+
+class Corrupting(PiVcu):
+    """Every 25th VCU_MotorCmd with a wrong CRC, and a torque request far outside the capability from 20 s."""
+    n = 0
+    def message(self, name, signals):
+        if name == "VCU_MotorCmd" and self.ticks >= 2000:
+            signals = dict(signals, MotorTorqueReq=450.0, MotorMode=1)
+        out = super().message(name, signals)
+        if name == "VCU_MotorCmd":
+            self.n += 1
+            if self.n % 25 == 0:
+                out[0].data[0] ^= 0xFF
+        return out
+
+sys.exit(Corrupting.from_args().run())
+'''
+
+
+def test_bad_e2e_and_out_of_range_commands_are_counted_and_reported(netns, tmp_path):
+    script = tmp_path / "bad_vcu.py"
+    script.write_text(BAD_VCU)
+    out = tmp_path / "bad"
+    r = run("run", "nedc", "--set", "duration=25", "--bus", "udp", "--out", str(out), "--quiet",
+            "--vcu", f"{sys.executable} {script} {ROOT / 'examples' / 'vcu-python'}")
+    s = summary(out)
+    assert s["scenario_completed"], r.stderr
+    plant = json.loads((out / "plant.json").read_text())
+    rejected = plant["stats"]["e2e"]["VCU_MotorCmd"]["crc_error"]
+    assert rejected == 2500 // 25, plant["stats"]["e2e"]["VCU_MotorCmd"]
+    assert plant["stats"]["reactions"]["cmd_clamped"] > 0
+    note = next(n for n in s["notes"] if n.startswith("the plant judged the VCU's frames"))
+    assert f"{rejected} rejected by E2E ({rejected} CRC" in note, note
+    assert s["frames_e2e_invalid"] == rejected
+
+
+def test_harness_bench_takes_the_same_choice(c_lib, bench):
+    """The fault harness's bench with the C example as its VCU (a command line, as --vcu takes it)."""
+    from evsil_harness.bench import node_choice
+
+    assert node_choice("fmu:a.fmu,map=m.toml") == ("fmu", ("a.fmu", "m.toml"))
+    assert node_choice("./vcu 'a b'") == ("command", ["./vcu", "a b"])
+    b = bench(vcu="examples/vcu-c/vcu", duration=8.0)
+    rec = b.expect("ESC_State", lambda r: abs(r["VehicleSpeed"] - 30.0) <= 1.0, timeout=8)
+    assert rec is not None
+    b.stop()
+    assert b.report("plant")["stats"]["e2e"]["VCU_MotorCmd"]["crc_error"] == 0
+
+
+def test_key_files_as_docs_secoc_defines_them(tmp_path):
+    good = tmp_path / "keys"
+    good.write_text("# private\nVCU_MotorCmd = 000102030405060708090a0b0c0d0e0f\n\n"
+                    "VCU_BrakeCmd = 101112131415161718191A1B1C1D1E1F\nVCU_Status   = 202122232425262728292a2b2c2d2e2f\n")
+    keys = client.read_keys(str(good))
+    assert keys[0x0A1] == bytes(range(0x10, 0x20)) and len(keys) == 3
+    for text, why in [("VCU_MotorCmd = 00\n", "32 hex digits"), ("VCU_Motor = " + "00" * 16 + "\n", "unknown"),
+                      ("VCU_MotorCmd = " + "00" * 16 + "\n", "needs a key for each")]:
+        bad = tmp_path / "bad"
+        bad.write_text(text)
+        with pytest.raises(ValueError, match=why) as e:
+            client.read_keys(str(bad))
+        assert "0000000000" not in str(e.value)  # a key never appears in a message
+
+
+def test_secoc_authenticated_commands_are_accepted_by_the_plant(c_lib, netns, tmp_path):
+    """On the authenticated network (VCU_StatusAuth in the DBC, issue 16), both examples' frames verify."""
+    if "VCU_StatusAuth" not in (ROOT / "dbc" / "evsil.dbc").read_text():
+        pytest.skip("this DBC has no SecOC (VCU_StatusAuth): the clients' MACs are checked against RFC 4493 above")
+    for name, vcu in [("c", "examples/vcu-c/vcu"), ("py", PY_VCU)]:
+        out = tmp_path / name
+        r = run("run", "nedc", "--set", "duration=20", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", vcu)
+        assert r.returncode == 0, r.stderr
+        c = json.loads((out / "plant.json").read_text())["counters"]
+        assert c["secoc_ok"] >= 3 * 1990 and c["secoc_rejected"] == 0, c  # 3 messages, one per tick
+
+
+class ScriptedBus:
+    """A python-can-like bus that hands out scripted frames and keeps what is sent."""
+
+    def __init__(self, frames):
+        self.frames, self.sent = list(frames), []
+
+    def recv(self, timeout=None):
+        return self.frames.pop(0) if self.frames else None
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+
+def test_python_client_follows_the_protocol_without_a_bus():
+    """The gate of LockstepNode: tick 0's frames precede its marker, other sessions and out-of-sequence
+    markers are ignored, each tick gets exactly its announced frames, the ack follows the node's frames,
+    and TickEnd ends the run."""
+    import can
+
+    session = 0x4AD0
+
+    def tick(k, n, end=False, sess=session):
+        d = k.to_bytes(4, "little") + bytes([n, 0x01 | (0x02 if end else 0)]) + sess.to_bytes(2, "little")
+        return can.Message(arbitration_id=0x700, data=d, is_extended_id=False)
+
+    def plant(i):
+        return can.Message(arbitration_id=0x710, data=bytes([i] * 8), is_extended_id=False)
+
+    seen = []
+
+    class Echo(client.LockstepNode):
+        def tick(self, now, frames):
+            seen.append((round(now, 2), [f.data[0] for f in frames]))
+            return [can.Message(arbitration_id=0x730, data=bytes(8), is_extended_id=False)]
+
+    script = [plant(99),                      # before the run: not tick 0's (one too many)
+              plant(1), plant(2), tick(0, 2),
+              tick(0, 0, sess=0x1111),         # another bench's marker: foreign
+              plant(3), tick(5, 1),            # out of sequence: stray
+              tick(1, 1, end=True)]
+    node = Echo(bus="udp", session=session, secoc=False, peer_timeout_s=1.0)
+    bus = ScriptedBus(script)
+    assert node._lockstep(bus) == 0
+    assert seen == [(0.0, [1, 2]), (0.01, [3])]
+    acks = [m for m in bus.sent if m.arbitration_id == 0x701 and m.data[:4] != b"\xff\xff\xff\xff"]
+    assert [int.from_bytes(a.data[:4], "little") for a in acks] == [0, 1]
+    assert all(a.data[4] == 1 and int.from_bytes(a.data[6:8], "little") == session for a in acks)
+    # Each ack comes right after the node's own frame of that tick.
+    order = [m.arbitration_id for m in bus.sent if m.data[:4] != b"\xff\xff\xff\xff"]
+    assert order == [0x730, 0x701, 0x730, 0x701]
+    assert bus.sent[0].arbitration_id == 0x701 and bus.sent[0].data[:4] == b"\xff\xff\xff\xff"  # HELLO first
+
+
+def test_python_client_message_protection():
+    node = client.LockstepNode(bus="udp", session=0, secoc=False)
+    a = node.message("VCU_MotorCmd", {"MotorMode": 1, "MotorTorqueReq": 12.3})
+    b = node.message("VCU_MotorCmd", {"MotorMode": 1, "MotorTorqueReq": 12.3})
+    assert len(a) == 1 and a[0].data[1] & 0x0F == 0 and b[0].data[1] & 0x0F == 1
+    from evsil_harness import e2e
+
+    assert e2e.crc_ok(0x0A0, a[0].data) and e2e.crc_ok(0x0A0, b[0].data)
+    name, sig = node.decode(a[0])
+    assert name == "VCU_MotorCmd" and abs(sig["MotorTorqueReq"] - 12.3) < 0.05
+    bad = can.Message(arbitration_id=0x0A0, data=e2e.with_wrong_crc(0x0A0, a[0].data), is_extended_id=False)
+    assert node.decode(bad) is None and node.e2e_rejected == 1
