@@ -16,6 +16,7 @@
 
 pub mod e2e;
 pub mod frame;
+pub mod isotp;
 pub mod log;
 pub mod network;
 pub mod node;
