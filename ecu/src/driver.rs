@@ -68,6 +68,18 @@ impl PiController {
         (p + self.integral).clamp(-1.0, 1.0)
     }
 
+    /// The gains (Kp, Ki).
+    pub fn gains(&self) -> (f64, f64) {
+        (self.kp, self.ki)
+    }
+
+    /// New gains from the next step on; the integral (in output units) is
+    /// kept, so the pedal does not jump (bumpless).
+    pub fn set_gains(&mut self, kp: f64, ki: f64) {
+        self.kp = kp;
+        self.ki = ki;
+    }
+
     /// The integral part, pedal fraction.
     pub fn integral(&self) -> f64 {
         self.integral

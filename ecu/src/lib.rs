@@ -13,6 +13,7 @@
 //!   machine with its SAFE state;
 //! * [`vcu`]: [`Vcu::step`], which ties them together;
 //! * [`node`]: [`VcuNode`], the VCU on the CAN network ([`evsil_dbc::Node`]);
+//! * [`diag`]: the VCU as a UDS server over ISO-TP (services, DIDs, DTCs);
 //! * [`config`]: the `[cycle]`, `[driver]` and `[vcu]` scenario sections.
 //!
 //! `docs/vcu.md` describes the control laws, states, faults and calibration.
@@ -22,6 +23,7 @@
 pub mod brake;
 pub mod config;
 pub mod cycle;
+pub mod diag;
 pub mod driver;
 pub mod monitor;
 pub mod node;

@@ -11,9 +11,12 @@
 //! clamped into their DBC range), plus `SIL_VcuStats` and `SIL_VcuRejects`
 //! on every 100th tick (index 0, 100, 200, ...). The shell sends
 //! `SIL_TickAck`. `SIL_` frames are ignored: the VCU never sees ground truth.
+//! A tester's requests (0x7E0, 0x7DF) go to the [`DiagServer`] after the
+//! step; its answers (0x7E8) follow the VCU's own frames.
 
 use crate::config::{ConfigError, DriverConfig, VcuConfig};
 use crate::cycle::DriveCycle;
+use crate::diag::DiagServer;
 use crate::monitor::LinkStatus;
 use crate::vcu::{BmsValues, EscValues, McuValues, Vcu, VcuInputs, VcuOutputs};
 use evsil_dbc::e2e::{CycleResult, E2eConfig, E2eReceiver, E2eSender};
@@ -97,6 +100,8 @@ pub struct VcuNode {
     tx_counts: TxCounts,
     last: Option<VcuOutputs>,
     finished: bool,
+    /// The UDS server (answers testers on 0x7E0/0x7DF; idle, it sends nothing).
+    diag: DiagServer,
 }
 
 impl VcuNode {
@@ -129,12 +134,18 @@ impl VcuNode {
             tx_counts: TxCounts::default(),
             last: None,
             finished: false,
+            diag: DiagServer::default(),
         }
     }
 
     /// The VCU inside.
     pub fn vcu(&self) -> &Vcu {
         &self.vcu
+    }
+
+    /// The diagnostic server.
+    pub fn diag(&self) -> &DiagServer {
+        &self.diag
     }
 
     /// What the VCU decided in the last tick.
@@ -163,6 +174,9 @@ impl VcuNode {
             self.bms.receive::<msg::BmsState>(frame);
         } else if id == defs::ESC_STATE.id {
             self.esc.receive::<msg::EscState>(frame);
+        } else if DiagServer::is_request(frame) {
+            // A tester's request: served by the diagnostic server after the step.
+            c.ignored += 1;
         } else {
             match message_by_id(id) {
                 Some(m) if Side::of_message(m) == Some(Side::Vcu) => c.own_id += 1,
@@ -255,6 +269,8 @@ impl Node for VcuNode {
         };
         let out = self.vcu.step(tick.now, tick.dt, &inputs);
         self.emit(tick, &out, tx);
+        // Diagnostics after the VCU's own frames: a tester never delays them.
+        self.diag.tick(tick.now, rx, &mut self.vcu, &inputs, &out, tx);
         self.last = Some(out);
         self.finished = self.vcu.cycle_finished(tick.now);
     }

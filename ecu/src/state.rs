@@ -79,6 +79,19 @@ impl StateMachine {
         self.streak
     }
 
+    /// Leaves SAFE at once, as the recovery after `recovery_cycles` clean
+    /// cycles would (into DEGRADED, the torque limit ramping in from 0); for
+    /// the diagnostic routine. False (nothing changes) outside SAFE.
+    pub fn leave_safe(&mut self) -> bool {
+        if self.state != VcuState::Safe {
+            return false;
+        }
+        self.state = VcuState::Degraded;
+        self.streak = 0;
+        self.ramp = 0.0;
+        true
+    }
+
     /// One cycle of `dt_s` seconds.
     pub fn step(&mut self, inp: &StateInputs, dt_s: f64, cal: &VcuConfig) -> StateOutput {
         let degrade = if inp.degrade_limit.is_finite() { inp.degrade_limit.clamp(0.0, 1.0) } else { 0.0 };

@@ -190,6 +190,52 @@ impl Vcu {
         &self.cal
     }
 
+    /// The driver model's gains (Kp, Ki).
+    pub fn driver_gains(&self) -> (f64, f64) {
+        self.driver.gains()
+    }
+
+    /// Changes the driver model's gains (diagnostic calibration write);
+    /// checked like the scenario's `[driver]`.
+    pub fn set_driver_gains(&mut self, kp: f64, ki: f64) -> Result<(), ConfigError> {
+        DriverConfig { kp, ki, ..DriverConfig::default() }.validate()?;
+        self.driver.set_gains(kp, ki);
+        Ok(())
+    }
+
+    /// Changes the speed limit (diagnostic calibration write); checked like
+    /// the scenario's `[vcu]`.
+    pub fn set_speed_limit_kmh(&mut self, kmh: f64) -> Result<(), ConfigError> {
+        let cal = VcuConfig { speed_limit_kmh: kmh, ..self.cal.clone() };
+        cal.validate()?;
+        self.cal = cal;
+        Ok(())
+    }
+
+    /// Leaves SAFE at once if no SAFE fault was detected in `detected` (the
+    /// latest cycle's): into DEGRADED, torque ramping in, fault flags
+    /// cleared. False (nothing changes) outside SAFE or with a fault present.
+    pub fn leave_safe(&mut self, detected: FaultSet) -> bool {
+        if detected.any(Reaction::Safe) || !self.states.leave_safe() {
+            return false;
+        }
+        tracing::info!("VCU leaves SAFE on a diagnostic request");
+        self.latched = FaultSet::EMPTY;
+        true
+    }
+
+    /// A restart (ECU reset): the state machine back to INIT, the driver's
+    /// integral, the torque limiter and the latched flags forgotten. The
+    /// calibration and the fault memory are kept (non-volatile).
+    pub fn restart(&mut self) {
+        self.states = StateMachine::new();
+        self.driver.reset();
+        self.limiter.reset();
+        self.latched = FaultSet::EMPTY;
+        self.mcu_off_streak = 0;
+        self.last_mode = MotorMode::Standby;
+    }
+
     /// The drive cycle.
     pub fn cycle(&self) -> &DriveCycle {
         &self.cycle

@@ -1,0 +1,253 @@
+//! Diagnostics: the VCU as a UDS (ISO 14229-1) server over ISO-TP
+//! (ISO 15765-2, [`evsil_dbc::isotp`]) on 0x7E0 / 0x7DF -> 0x7E8.
+//!
+//! Pure, like the rest of the VCU: [`DiagServer::tick`] runs once per VCU
+//! tick with the tick's time, the frames received and the tick's inputs and
+//! outputs; no clock reads, no I/O. Idle it sends nothing, allocates nothing
+//! and changes nothing, so a run without a tester is exactly what it was.
+//!
+//! * [`server`]: the services, session, P2/P2*/S3 timing, pending responses;
+//! * [`security`]: SecurityAccess seed and key;
+//! * [`did`]: the data identifiers (identification, live values, calibration);
+//! * [`dtc`]: the DTC memory (SAE J2012 codes, ISO 14229 status bits);
+//! * [`nrc`]: service IDs and negative response codes.
+//!
+//! `docs/diagnostics.md` is the tester's view of all of it.
+
+pub mod did;
+pub mod dtc;
+pub mod nrc;
+pub mod security;
+pub mod server;
+
+use crate::config::ConfigError;
+use crate::monitor::FaultSet;
+use crate::vcu::{Vcu, VcuInputs, VcuOutputs};
+use did::{Calibration, LiveValues};
+use dtc::{DtcMemory, Observation};
+use evsil_dbc::isotp::{Channel, ChannelEvent, IsoTpConfig, RxEvent, TxEvent};
+use evsil_dbc::{CanFrame, RxFrame, SignalDef};
+use server::{Reply, Uds};
+use std::time::Duration;
+
+/// What the diagnostic server may do to the ECU it serves (small on
+/// purpose, embedded-hal style).
+pub trait DiagTarget {
+    /// The calibration values.
+    fn calibration(&self) -> Calibration;
+    /// Writes the calibration values (they act from the next tick).
+    fn write_calibration(&mut self, c: &Calibration) -> Result<(), ConfigError>;
+    /// Leaves the SAFE state if the conditions allow (false otherwise).
+    fn leave_safe(&mut self) -> bool;
+    /// Restarts the ECU's control (ECUReset).
+    fn reset(&mut self);
+}
+
+/// The VCU as a [`DiagTarget`], with the faults of its latest tick.
+#[derive(Debug)]
+pub struct VcuTarget<'a> {
+    /// The VCU.
+    pub vcu: &'a mut Vcu,
+    /// The faults detected in its latest tick.
+    pub detected: FaultSet,
+}
+
+impl DiagTarget for VcuTarget<'_> {
+    fn calibration(&self) -> Calibration {
+        let (kp, ki) = self.vcu.driver_gains();
+        Calibration { kp, ki, speed_limit_kmh: self.vcu.calibration().speed_limit_kmh }
+    }
+
+    fn write_calibration(&mut self, c: &Calibration) -> Result<(), ConfigError> {
+        let before = self.calibration();
+        if (c.kp, c.ki) != (before.kp, before.ki) {
+            self.vcu.set_driver_gains(c.kp, c.ki)?;
+        }
+        if c.speed_limit_kmh != before.speed_limit_kmh {
+            self.vcu.set_speed_limit_kmh(c.speed_limit_kmh)?;
+        }
+        Ok(())
+    }
+
+    fn leave_safe(&mut self) -> bool {
+        self.vcu.leave_safe(self.detected)
+    }
+
+    fn reset(&mut self) {
+        self.vcu.restart();
+    }
+}
+
+/// Diagnostic counters for the node's report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DiagCounts {
+    /// Requests served (answered or silently).
+    pub requests: u64,
+    /// Responses handed to ISO-TP.
+    pub responses: u64,
+    /// Receptions or transmissions ISO-TP abandoned.
+    pub transport_errors: u64,
+}
+
+/// The DBC ranges of the VCU's commands, for the out-of-range monitor.
+#[derive(Debug, Clone, Copy)]
+struct CommandRanges {
+    torque: Option<&'static SignalDef>,
+    hyd: Option<&'static SignalDef>,
+}
+
+fn out_of_range(sig: Option<&'static SignalDef>, v: f64) -> bool {
+    sig.is_some_and(|s| s.saturate(v) != v)
+}
+
+/// The VCU's diagnostic server: ISO-TP, UDS and the DTC memory.
+#[derive(Debug, Clone)]
+pub struct DiagServer {
+    channel: Channel,
+    uds: Uds,
+    dtcs: DtcMemory,
+    request: Vec<u8>,
+    response: Vec<u8>,
+    ranges: CommandRanges,
+    counts: DiagCounts,
+}
+
+impl Default for DiagServer {
+    fn default() -> Self {
+        Self::new(IsoTpConfig::default())
+    }
+}
+
+impl DiagServer {
+    /// A server on this ISO-TP configuration, in the default session, at
+    /// the start of an operation cycle. Buffers are allocated here, once.
+    pub fn new(cfg: IsoTpConfig) -> Self {
+        let defs = &evsil_dbc::msg::defs::VCU_MOTOR_CMD;
+        let mut dtcs = DtcMemory::default();
+        dtcs.new_operation_cycle();
+        Self {
+            channel: Channel::new(cfg),
+            uds: Uds::default(),
+            dtcs,
+            request: Vec::with_capacity(evsil_dbc::isotp::MAX_MESSAGE_LEN),
+            response: Vec::with_capacity(evsil_dbc::isotp::MAX_MESSAGE_LEN),
+            ranges: CommandRanges {
+                torque: defs.signal("MotorTorqueReq"),
+                hyd: evsil_dbc::msg::defs::VCU_BRAKE_CMD.signal("HydBrakeTorqueReq"),
+            },
+            counts: DiagCounts::default(),
+        }
+    }
+
+    /// True for frames a tester sends the VCU (the node hands them here).
+    pub fn is_request(frame: &CanFrame) -> bool {
+        evsil_dbc::isotp::is_request_id(frame.id())
+    }
+
+    /// The DTC memory.
+    pub fn dtcs(&self) -> &DtcMemory {
+        &self.dtcs
+    }
+
+    /// The service layer (session, security).
+    pub fn uds(&self) -> &Uds {
+        &self.uds
+    }
+
+    /// What it counted.
+    pub fn counts(&self) -> DiagCounts {
+        self.counts
+    }
+
+    fn send_response(&mut self, now: Duration) {
+        if self.response.is_empty() {
+            return;
+        }
+        // A tester that sends a new request no longer waits for the rest
+        // of the previous response.
+        if self.channel.sender.busy() {
+            self.channel.sender.abort();
+            self.counts.transport_errors += 1;
+        }
+        match self.channel.send(now, &self.response) {
+            Ok(()) => self.counts.responses += 1,
+            Err(e) => tracing::warn!(error = %e, "diagnostics: response not sent"),
+        }
+    }
+
+    /// One VCU tick at `now`: the DTC memory learns the tick's monitor
+    /// results, the tester's frames among `rx` are served, and the frames
+    /// due (flow control, responses) are appended to `tx`. `vcu` is the VCU
+    /// after its step with `inputs` and `outputs`.
+    pub fn tick(
+        &mut self,
+        now: Duration,
+        rx: &[RxFrame],
+        vcu: &mut Vcu,
+        inputs: &VcuInputs,
+        outputs: &VcuOutputs,
+        tx: &mut Vec<CanFrame>,
+    ) {
+        let live = LiveValues::new(inputs, outputs);
+        let r = self.ranges;
+        let observation = Observation {
+            detected: outputs.detected,
+            links: [inputs.mcu_link, inputs.bms_link, inputs.esc_link],
+            seen: [inputs.mcu.is_some(), inputs.bms.is_some(), inputs.esc.is_some()],
+            secoc_failures: [0; 3],
+            command_out_of_range: out_of_range(r.torque, outputs.motor_torque_req_nm)
+                || out_of_range(r.hyd, outputs.hyd_brake_req_nm),
+            live,
+        };
+        self.dtcs.update(&observation);
+        let mut target = VcuTarget { vcu, detected: outputs.detected };
+        for f in rx.iter().filter(|f| Self::is_request(&f.frame)) {
+            let event = self.channel.on_frame(now, &f.frame, tx);
+            match event {
+                Some(ChannelEvent::Rx(RxEvent::Message { functional })) => {
+                    self.request.clear();
+                    self.request.extend_from_slice(self.channel.message());
+                    self.counts.requests += 1;
+                    let reply = self.uds.handle(
+                        now,
+                        &self.request,
+                        functional,
+                        &live,
+                        &mut self.dtcs,
+                        &mut target,
+                        &mut self.response,
+                    );
+                    if reply == Reply::Send {
+                        self.send_response(now);
+                    }
+                }
+                Some(ChannelEvent::Rx(RxEvent::Error(e))) => {
+                    self.counts.transport_errors += 1;
+                    tracing::debug!(error = %e, "diagnostics: ISO-TP reception abandoned");
+                }
+                Some(ChannelEvent::Tx(TxEvent::Error(e))) => {
+                    self.counts.transport_errors += 1;
+                    tracing::debug!(error = %e, "diagnostics: ISO-TP transmission abandoned");
+                }
+                Some(ChannelEvent::Tx(TxEvent::Done)) | None => {}
+            }
+        }
+        if self.uds.poll(now, &mut self.dtcs, &mut target, &mut self.response) == Reply::Send {
+            self.send_response(now);
+        }
+        match self.channel.poll(now, tx) {
+            Some(ChannelEvent::Rx(RxEvent::Error(e))) => {
+                self.counts.transport_errors += 1;
+                tracing::debug!(error = %e, "diagnostics: ISO-TP reception abandoned");
+            }
+            Some(ChannelEvent::Tx(TxEvent::Error(e))) => {
+                self.counts.transport_errors += 1;
+                tracing::debug!(error = %e, "diagnostics: ISO-TP transmission abandoned");
+            }
+            _ => {}
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
