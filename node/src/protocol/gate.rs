@@ -21,7 +21,7 @@
 use super::marker::{self, Marker, Session, HELLO};
 use super::Role;
 use evsil_dbc::msg::defs;
-use evsil_dbc::{CanFrame, CanId, Origin, RxFrame};
+use evsil_dbc::{isotp, CanFrame, CanId, Origin, RxFrame};
 
 /// A tick's worth of frames, released by the gate.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -67,7 +67,13 @@ impl Gate {
             Role::Master => defs::SIL_TICK_ACK.id,
             Role::Follower => defs::SIL_TICK.id,
         };
-        let peer_ids = role.side().peer().messages().filter(|d| d.id != marker_id).map(|d| d.id).collect();
+        let mut peer_ids: Vec<CanId> =
+            role.side().peer().messages().filter(|d| d.id != marker_id).map(|d| d.id).collect();
+        // The VCU's diagnostic responses are frames of its tick like its
+        // messages (its ack counts them); they are not in the DBC.
+        if role == Role::Master {
+            peer_ids.push(isotp::RESPONSE_ID);
+        }
         Self {
             role,
             peer_ids,
@@ -129,8 +135,14 @@ impl Gate {
     /// this session has fixed its address. A marker of this session that
     /// does not fit the sequence (a repeat, a jump) is counted as stray and
     /// passed on (the node ignores `SIL_` frames).
+    ///
+    /// A tester's diagnostic requests (0x7E0, 0x7DF, see
+    /// [`evsil_dbc::isotp`]) come from a third sender by nature: the
+    /// follower (the VCU) takes them from anyone and passes them on with the
+    /// tick's frames, so a tester can talk to a lockstep VCU. They are not
+    /// peer frames (the plant's marker does not count them).
     pub fn push(&mut self, rx: RxFrame) {
-        if self.peer_origin.is_some_and(|o| rx.origin.is_known() && rx.origin != o) {
+        if self.peer_origin.is_some_and(|o| rx.origin.is_known() && rx.origin != o) && !self.tester_frame(&rx) {
             self.foreign += 1;
             return;
         }
@@ -155,6 +167,11 @@ impl Gate {
         self.pending.push(rx);
     }
 
+    /// A diagnostic request the follower takes from any sender.
+    fn tester_frame(&self, rx: &RxFrame) -> bool {
+        self.role == Role::Follower && isotp::is_request_id(rx.frame.id())
+    }
+
     /// Fixes the peer's address (the first time only) and drops what other
     /// senders put in the pending frames before it was known.
     fn lock_peer(&mut self, origin: Origin) {
@@ -163,7 +180,10 @@ impl Gate {
         }
         self.peer_origin = Some(origin);
         let before = self.pending.len();
-        self.pending.retain(|r| !r.origin.is_known() || r.origin == origin);
+        let follower = self.role == Role::Follower;
+        self.pending.retain(|r| {
+            !r.origin.is_known() || r.origin == origin || (follower && isotp::is_request_id(r.frame.id()))
+        });
         self.foreign += (before - self.pending.len()) as u64;
         let ids = &self.peer_ids;
         self.peer_count = self.pending.iter().filter(|r| ids.contains(&r.frame.id())).count() as u32;
@@ -327,6 +347,35 @@ mod tests {
         assert_eq!((f.marker(), f.foreign(), f.stray_markers()), (None, 2, 1));
         f.push(rx(some(tick_frame(S, 0, 0, true, false))));
         assert_eq!(some(f.poll()).marker.index, 0);
+        Ok(())
+    }
+
+    /// A tester's diagnostic requests reach the VCU from a third sender; the
+    /// VCU's responses are frames of its tick for the plant's gate.
+    #[test]
+    fn diagnostic_requests_pass_the_follower_and_responses_count_for_the_master(
+    ) -> Result<(), evsil_dbc::FrameError> {
+        let (plant, tester) = (40_001, 40_003);
+        let mut g = Gate::new(Role::Follower, S);
+        let req = CanFrame::new(isotp::REQUEST_ID, &[0x02, 0x10, 0x03])?;
+        g.push(from(req, tester)); // before the peer is known
+        g.push(from(some(tick_frame(S, 0, 0, true, false)), plant));
+        g.push(from(CanFrame::new(isotp::FUNCTIONAL_ID, &[0x02, 0x3E, 0x80])?, tester));
+        g.push(from(CanFrame::new(CanId::Standard(0x7E1), &[0x02, 0x10, 0x03])?, tester));
+        let r = some(g.poll());
+        let ids: Vec<CanId> = r.frames.iter().map(|f| f.frame.id()).collect();
+        assert_eq!(ids, [isotp::REQUEST_ID, defs::SIL_TICK.id, isotp::FUNCTIONAL_ID]);
+        assert_eq!(g.foreign(), 1, "another ECU's request ID from the tester is foreign");
+
+        let mut m = Gate::new(Role::Master, S);
+        m.expect(0);
+        m.push(rx(some(ack_frame(S, 0, 2))));
+        m.push(rx(frame(VcuMotorCmd::default())));
+        assert_eq!(m.poll(), None, "the ack announces 2 frames");
+        m.push(rx(CanFrame::new(isotp::RESPONSE_ID, &[0x06, 0x50, 0x03, 0x00, 0x32, 0x01, 0xF4])?));
+        assert_eq!(some(m.poll()).frames.len(), 3);
+        // The master takes no requests from others.
+        assert!(!m.tester_frame(&from(req, tester)));
         Ok(())
     }
 
