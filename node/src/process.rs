@@ -13,14 +13,22 @@ use std::time::Duration;
 
 /// Receive filters for a node: every message of the DBC that it does not
 /// send itself, except the recorder's flow control, which only the plant
-/// reads (SocketCAN applies them in the kernel, CAN_RAW_FILTER).
+/// reads (SocketCAN applies them in the kernel, CAN_RAW_FILTER); and the
+/// diagnostic IDs (not in the DBC, see `evsil_dbc::isotp`): a tester's
+/// requests for the VCU, the VCU's responses for the plant (in lockstep
+/// they are frames of the VCU's tick, which the plant's gate counts).
 pub fn filters_for(role: Role) -> Vec<IdFilter> {
     let own = role.side();
+    let diag: &[evsil_dbc::CanId] = match role {
+        Role::Follower => &[evsil_dbc::isotp::REQUEST_ID, evsil_dbc::isotp::FUNCTIONAL_ID],
+        Role::Master => &[evsil_dbc::isotp::RESPONSE_ID],
+    };
     MESSAGES
         .iter()
         .filter(|d| evsil_dbc::network::Side::of_message(d) != Some(own))
         .filter(|d| role == Role::Master || d.id != defs::SIL_RECORDER_ACK.id)
         .map(|d| IdFilter::exact(d.id))
+        .chain(diag.iter().map(|id| IdFilter::exact(*id)))
         .collect()
 }
 

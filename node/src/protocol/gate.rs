@@ -142,7 +142,8 @@ impl Gate {
     /// tick's frames, so a tester can talk to a lockstep VCU. They are not
     /// peer frames (the plant's marker does not count them).
     pub fn push(&mut self, rx: RxFrame) {
-        if self.peer_origin.is_some_and(|o| rx.origin.is_known() && rx.origin != o) && !self.tester_frame(&rx) {
+        if self.peer_origin.is_some_and(|o| rx.origin.is_known() && rx.origin != o) && !self.tester_frame(&rx)
+        {
             self.foreign += 1;
             return;
         }

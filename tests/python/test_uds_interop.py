@@ -1,0 +1,172 @@
+"""The VCU as a UDS server: udsoncan with can-isotp, the real peers, against a real-time run.
+
+python-can's own ``udp_multicast`` bus carries the tester (inside scripts/netns-run). One
+bench, one tester session, in the order a test engineer works: session, identification,
+live values against the bus, a DTC after a frozen plant (snapshot, occurrence counter),
+clear, security access, and a calibration write (driver Kp) that changes what the driver
+model does on the bus, and back.
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+
+import can
+import isotp
+import pytest
+import udsoncan
+from udsoncan.client import Client
+from udsoncan.connections import PythonIsoTpConnection
+from udsoncan.exceptions import NegativeResponseException
+
+from evsil_harness import Bench
+from evsil_harness.udpbus import parse_url
+
+REQUEST_ID, RESPONSE_ID = 0x7E0, 0x7E8
+LOST = {0xC11087: "U0110-87 MCU", 0xC11187: "U0111-87 BMS", 0xC12187: "U0121-87 ESC"}
+KP_DID, SPEED_DID, SOC_DID, STATE_DID, TARGET_DID, PEDALS_DID, TORQUE_DID = (
+    0x0300, 0x0100, 0x0101, 0x0102, 0x0103, 0x0104, 0x0105)
+DRIVE, SAFE = 2, 4
+
+
+def key_for(seed: int) -> int:
+    """docs/diagnostics.md: key = rotl32(seed ^ 0x4556534C, 5) + 0x20171125."""
+    x = (seed ^ 0x4556534C) & 0xFFFFFFFF
+    return ((((x << 5) | (x >> 27)) & 0xFFFFFFFF) + 0x20171125) & 0xFFFFFFFF
+
+
+def security_algo(level, seed, params=None):
+    return struct.pack(">I", key_for(struct.unpack(">I", bytes(seed))[0]))
+
+
+class Scaled(udsoncan.DidCodec):
+    def __init__(self, fmt: str, resolution: float):
+        self.fmt, self.resolution = fmt, resolution
+
+    def encode(self, value):
+        return struct.pack(self.fmt, round(value / self.resolution))
+
+    def decode(self, payload):
+        v = struct.unpack(self.fmt, payload)
+        return v[0] * self.resolution if len(v) == 1 else tuple(x * self.resolution for x in v)
+
+    def __len__(self):
+        return struct.calcsize(self.fmt)
+
+
+def client_config():
+    cfg = dict(udsoncan.configs.default_client_config)
+    cfg["data_identifiers"] = {
+        0xF190: udsoncan.AsciiCodec(17),
+        0xF195: udsoncan.AsciiCodec(16),
+        0xF18C: udsoncan.AsciiCodec(10),
+        SPEED_DID: Scaled(">h", 0.01),
+        SOC_DID: Scaled(">H", 0.01),
+        STATE_DID: Scaled(">B", 1),
+        TARGET_DID: Scaled(">H", 0.01),
+        PEDALS_DID: Scaled(">HH", 0.01),
+        TORQUE_DID: Scaled(">h", 0.1),
+        KP_DID: Scaled(">H", 0.01),
+        0x1234: Scaled(">H", 1),  # not the VCU's: the negative response
+    }
+    cfg["security_algo"] = security_algo
+    cfg["request_timeout"] = 3.0
+    cfg["p2_timeout"] = 1.0
+    cfg["dtc_snapshot_did_size"] = 2
+    cfg["extended_data_size"] = 1
+    return cfg
+
+
+def make_tester(bus):
+    addr = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=REQUEST_ID, rxid=RESPONSE_ID)
+    stack = isotp.CanStack(bus, address=addr, params={"tx_padding": 0xCC, "blocking_send": False})
+    return Client(PythonIsoTpConnection(stack), config=client_config())
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    from evsil_harness.fixtures import transport_skip_reason
+    reason = transport_skip_reason("direct")
+    if reason:
+        pytest.skip(reason)
+    b = Bench(tmp_path_factory.mktemp("uds"), topology="direct", duration=25.0)
+    u = parse_url(b.urls["vcu"])
+    with b:
+        bus = can.Bus(interface="udp_multicast", channel=u.group, port=u.port)
+        try:
+            with make_tester(bus) as client:
+                yield b, client
+        finally:
+            bus.shutdown()
+
+
+def test_session_identification_and_live_values(session):
+    b, client = session
+    b.wait_cruise()
+    r = client.change_session(udsoncan.services.DiagnosticSessionControl.Session.extendedDiagnosticSession)
+    assert (r.service_data.p2_server_max, r.service_data.p2_star_server_max) == (0.05, 5.0)
+    vin = client.read_data_by_identifier(0xF190).service_data.values[0xF190]
+    assert vin == "WEVSTB00000000017"
+    assert client.read_data_by_identifier(0xF195).service_data.values[0xF195].startswith("evsil-ecu ")
+    v = client.read_data_by_identifier([SPEED_DID, SOC_DID, STATE_DID, TARGET_DID]).service_data.values
+    bus_speed = b.expect("ESC_State")["VehicleSpeed"]
+    assert abs(v[SPEED_DID] - bus_speed) < 1.0, (v, bus_speed)
+    assert v[STATE_DID] == DRIVE and v[TARGET_DID] == pytest.approx(30.0)
+    assert 0 < v[SOC_DID] <= 100
+    with pytest.raises(NegativeResponseException) as e:
+        client.read_data_by_identifier(0x1234)
+    assert e.value.response.code == 0x31
+
+
+def test_a_frozen_plant_leaves_lost_communication_dtcs_with_snapshot_then_clear(session):
+    b, client = session
+    b.wait_cruise()
+    speed = b.expect("ESC_State")["VehicleSpeed"]
+    b.freeze("plant", 0.3)
+    b.expect("VCU_Status", {"VcuState": "DEGRADED"}, timeout=3)
+    client.tester_present()
+    r = client.get_dtc_by_status_mask(0x08)  # confirmed
+    found = {d.id: d.status for d in r.service_data.dtcs}
+    assert set(LOST) <= set(found), {hex(k): v for k, v in found.items()}
+    for dtc in LOST:
+        st = found[dtc]
+        assert st.confirmed and st.pending and st.test_failed_this_operation_cycle and st.test_failed_since_last_clear
+        assert not st.test_failed, "the plant is back: the test passes again"
+    count = client.get_number_of_dtc_by_status_mask(0x08).service_data.dtc_count
+    assert count >= 3
+    snap = client.get_dtc_snapshot_by_dtc_number(0xC11087, record_number=1).service_data.dtcs[0]
+    data = {s.did: s.data for s in snap.snapshots if s.record_number == 1}
+    assert abs(data[SPEED_DID] - speed) < 3.0, data
+    assert data[STATE_DID] == SAFE, "the snapshot is of the tick it was detected, when the VCU went SAFE"
+    ext = client.get_dtc_extended_data_by_dtc_number(0xC11087, record_number=1, data_size=1)
+    assert ext.service_data.dtcs[0].extended_data[0].raw_data == b"\x01", "one occurrence"
+    client.clear_dtc(0xFFFFFF)  # the VCU answers 0x78 first (NVM), udsoncan waits
+    r = client.get_dtc_by_status_mask(0x08)
+    assert [d for d in r.service_data.dtcs if d.id in LOST] == []
+
+
+def test_security_access_and_a_calibration_write_change_the_driver(session):
+    b, client = session
+    client.change_session(udsoncan.services.DiagnosticSessionControl.Session.extendedDiagnosticSession)
+    with pytest.raises(NegativeResponseException) as e:
+        client.write_data_by_identifier(KP_DID, 0.0)
+    assert e.value.response.code == 0x33, "locked"
+    client.unlock_security_access(1)
+    assert client.read_data_by_identifier(KP_DID).service_data.values[KP_DID] == pytest.approx(5.0)
+    b.expect("VCU_Status", {"VcuState": "DRIVE"}, timeout=5)
+    b.expect("VCU_Status", lambda r: r["ThrottlePedal"] > 0, timeout=2)
+    # Kp = 0 with Ki = 0: the driver model lets go of the pedal; the car coasts below target.
+    client.write_data_by_identifier(KP_DID, 0.0)
+    t = time.time()
+    r = b.expect("VCU_Status", lambda r: r["ThrottlePedal"] == 0 and r["BrakePedal"] == 0, timeout=1)
+    assert r.t - t < 0.5
+    v0 = b.expect("ESC_State")["VehicleSpeed"]
+    time.sleep(1.0)
+    v1 = client.read_data_by_identifier(SPEED_DID).service_data.values[SPEED_DID]
+    assert v1 < v0 - 0.1, f"coasting: {v0:.2f} -> {v1:.2f} km/h"
+    pedals = client.read_data_by_identifier(PEDALS_DID).service_data.values[PEDALS_DID]
+    assert pedals == (0.0, 0.0)
+    # Back to 5: full throttle again below target.
+    client.write_data_by_identifier(KP_DID, 5.0)
+    b.expect("VCU_Status", lambda r: r["ThrottlePedal"] > 50, timeout=1)
