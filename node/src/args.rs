@@ -62,6 +62,12 @@ pub struct ShellArgs {
     /// Lockstep: give up when the peer has not answered for this long, s.
     #[arg(long, default_value_t = 10.0)]
     pub peer_timeout: f64,
+    /// Lockstep, VCU: take diagnostic requests (0x7E0, 0x7DF) from a tester,
+    /// a sender outside the run (by default they are foreign, so a lockstep
+    /// run stays a pure function of its scenario). `EVSIL_LOCKSTEP_TESTER=1`
+    /// sets it through `evsil run`.
+    #[arg(long, env = "EVSIL_LOCKSTEP_TESTER", value_parser = clap::builder::FalseyValueParser::new())]
+    pub lockstep_tester: bool,
 }
 
 impl ShellArgs {

@@ -33,6 +33,9 @@ pub struct LockstepConfig {
     pub recorder_window: Option<u32>,
     /// The run's session: protocol frames of another are foreign.
     pub session: Session,
+    /// Follower: take diagnostic requests from senders outside the run
+    /// (see [`Gate::accept_testers`]).
+    pub accept_testers: bool,
 }
 
 /// Runs `node` in lockstep until the scenario ends (the master's node is
@@ -209,7 +212,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
     let mut lp = Loop {
         tx,
         rx,
-        gate: Gate::new(cfg.role, cfg.session),
+        gate: Gate::new(cfg.role, cfg.session).accept_testers(cfg.accept_testers),
         report: NodeReport {
             node: node.name().to_string(),
             mode: crate::Mode::Lockstep,

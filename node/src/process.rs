@@ -76,6 +76,7 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
                 bus: description,
                 recorder_window: if role == Role::Master { args.recorder_window } else { None },
                 session: args.session,
+                accept_testers: args.lockstep_tester,
             };
             lockstep::run(node, &tx, &mut rx, &cfg, &rt)
         }

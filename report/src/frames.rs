@@ -58,10 +58,13 @@ pub enum Classified {
     Undecodable(Side),
     /// An E2E-protected message whose CRC is wrong.
     E2eInvalid(Side),
-    /// An ID the DBC does not define (or error frames).
+    /// An ID the DBC does not define (or error frames; a diagnostic
+    /// tester's requests too: the tester is another sender).
     Foreign,
     /// A bench tool's frame of the DBC (`SIL_RecorderAck`, sent by the recorder itself).
     Tester,
+    /// A node's diagnostic response (the VCU's, 0x7E8; ISO-TP, not in the DBC).
+    Diagnostic(Side),
 }
 
 /// Sorts one frame.
@@ -97,6 +100,8 @@ pub fn classify(frame: &CanFrame) -> Classified {
         take(frame, Decoded::VcuRejects)
     } else if id == SilRecorderAck::ID {
         Classified::Tester
+    } else if id == evsil_dbc::isotp::RESPONSE_ID {
+        Classified::Diagnostic(Side::Vcu)
     } else {
         Classified::Foreign
     }
@@ -137,8 +142,11 @@ fn crc_ok(def: &MessageDef, frame: &CanFrame) -> bool {
 pub struct FrameCounts {
     /// Every frame of the log.
     pub total: u64,
-    /// Frames that decoded, by the side the DBC names as their transmitter.
+    /// Frames that decoded, by the side the DBC names as their transmitter,
+    /// and the nodes' diagnostic responses (by their sender).
     pub logged: PerSide<u64>,
+    /// Of `logged`: diagnostic responses.
+    pub diagnostic: u64,
     /// Frames with IDs the DBC does not define.
     pub foreign: u64,
     /// The recorder's own flow-control frames.
@@ -170,6 +178,10 @@ impl FrameCounts {
             Classified::E2eInvalid(side) => *self.e2e_invalid.get_mut(side) += 1,
             Classified::Foreign => self.foreign += 1,
             Classified::Tester => self.tester += 1,
+            Classified::Diagnostic(side) => {
+                *self.logged.get_mut(side) += 1;
+                self.diagnostic += 1;
+            }
         }
     }
 }

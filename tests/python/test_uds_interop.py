@@ -170,3 +170,44 @@ def test_security_access_and_a_calibration_write_change_the_driver(session):
     # Back to 5: full throttle again below target.
     client.write_data_by_identifier(KP_DID, 5.0)
     b.expect("VCU_Status", lambda r: r["ThrottlePedal"] > 50, timeout=1)
+
+
+def test_a_tester_reaches_a_lockstep_vcu_when_asked(evsil_bin, netns, tmp_path):
+    """EVSIL_LOCKSTEP_TESTER=1: the lockstep VCU takes the tester's requests (a third sender) and
+    answers within its ticks; the run still completes and passes, the tester's frames are logged as
+    foreign, the VCU's answers with the VCU's frames.
+
+    Single-frame requests and responses: lockstep runs far faster than real time (about 6000
+    ticks/s here), so the VCU's ISO-TP timers (N_Bs 1 s of scenario time) may expire before a
+    wall-clock tester's flow control arrives (docs/diagnostics.md)."""
+    import os
+    import subprocess
+
+    from conftest import ROOT
+
+    # A bus of its own: the real-time bench of the tests above may still be running.
+    group, port = "239.74.163.17", 43117
+    out = tmp_path / "lockstep"
+    env = dict(os.environ, EVSIL_LOCKSTEP_TESTER="1")
+    run = subprocess.Popen([str(evsil_bin), "run", "accel-50", "--set", "duration=120", "--bus", f"udp:{group}:{port}", "--out",
+                            str(out), "--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    bus = can.Bus(interface="udp_multicast", channel=group, port=port)
+    state = None
+    try:
+        with make_tester(bus) as client:
+            client.config["request_timeout"] = 0.2
+            deadline = time.time() + 60
+            while state is None and run.poll() is None and time.time() < deadline:
+                try:
+                    state = client.read_data_by_identifier(STATE_DID).service_data.values[STATE_DID]
+                except udsoncan.exceptions.TimeoutException:
+                    pass  # before the VCU's first tick
+    finally:
+        bus.shutdown()
+        _, err = run.communicate(timeout=120)
+    assert state in (0, 1, 2), state
+    assert run.returncode == 0, err[-3000:]
+    lines = (out / "bus.log").read_text().splitlines()
+    assert any(" foreign 7E0#" in l for l in lines)
+    assert any(" vcan0 7E8#" in l for l in lines)

@@ -57,6 +57,8 @@ pub struct Gate {
     peer_origin: Option<Origin>,
     stray_markers: u64,
     foreign: u64,
+    /// Follower: diagnostic requests from any sender pass.
+    testers: bool,
 }
 
 impl Gate {
@@ -89,7 +91,17 @@ impl Gate {
             peer_origin: None,
             stray_markers: 0,
             foreign: 0,
+            testers: false,
         }
+    }
+
+    /// Follower: with `yes`, a tester's diagnostic requests (0x7E0, 0x7DF)
+    /// pass from any sender (see [`Gate::push`]). Off by default: then they
+    /// are foreign like any third sender's frames, and a run stays a pure
+    /// function of its scenario however much junk hits those IDs.
+    pub fn accept_testers(mut self, yes: bool) -> Self {
+        self.testers = yes && self.role == Role::Follower;
+        self
     }
 
     /// The role this gate plays.
@@ -137,10 +149,11 @@ impl Gate {
     /// passed on (the node ignores `SIL_` frames).
     ///
     /// A tester's diagnostic requests (0x7E0, 0x7DF, see
-    /// [`evsil_dbc::isotp`]) come from a third sender by nature: the
-    /// follower (the VCU) takes them from anyone and passes them on with the
-    /// tick's frames, so a tester can talk to a lockstep VCU. They are not
-    /// peer frames (the plant's marker does not count them).
+    /// [`evsil_dbc::isotp`]) come from a third sender by nature: a follower
+    /// (the VCU) that [`Gate::accept_testers`] takes them from anyone and
+    /// passes them on with the tick's frames, so a tester can talk to a
+    /// lockstep VCU. They are not peer frames (the plant's marker does not
+    /// count them).
     pub fn push(&mut self, rx: RxFrame) {
         if self.peer_origin.is_some_and(|o| rx.origin.is_known() && rx.origin != o) && !self.tester_frame(&rx)
         {
@@ -170,7 +183,7 @@ impl Gate {
 
     /// A diagnostic request the follower takes from any sender.
     fn tester_frame(&self, rx: &RxFrame) -> bool {
-        self.role == Role::Follower && isotp::is_request_id(rx.frame.id())
+        self.testers && isotp::is_request_id(rx.frame.id())
     }
 
     /// Fixes the peer's address (the first time only) and drops what other
@@ -181,9 +194,9 @@ impl Gate {
         }
         self.peer_origin = Some(origin);
         let before = self.pending.len();
-        let follower = self.role == Role::Follower;
+        let testers = self.testers;
         self.pending.retain(|r| {
-            !r.origin.is_known() || r.origin == origin || (follower && isotp::is_request_id(r.frame.id()))
+            !r.origin.is_known() || r.origin == origin || (testers && isotp::is_request_id(r.frame.id()))
         });
         self.foreign += (before - self.pending.len()) as u64;
         let ids = &self.peer_ids;
@@ -357,7 +370,12 @@ mod tests {
     fn diagnostic_requests_pass_the_follower_and_responses_count_for_the_master(
     ) -> Result<(), evsil_dbc::FrameError> {
         let (plant, tester) = (40_001, 40_003);
+        // By default a tester is a third sender like any other.
         let mut g = Gate::new(Role::Follower, S);
+        g.push(from(some(tick_frame(S, 0, 0, true, false)), plant));
+        g.push(from(CanFrame::new(isotp::REQUEST_ID, &[0x02, 0x10, 0x03])?, tester));
+        assert_eq!((some(g.poll()).frames.len(), g.foreign()), (1, 1));
+        let mut g = Gate::new(Role::Follower, S).accept_testers(true);
         let req = CanFrame::new(isotp::REQUEST_ID, &[0x02, 0x10, 0x03])?;
         g.push(from(req, tester)); // before the peer is known
         g.push(from(some(tick_frame(S, 0, 0, true, false)), plant));
@@ -368,7 +386,7 @@ mod tests {
         assert_eq!(ids, [isotp::REQUEST_ID, defs::SIL_TICK.id, isotp::FUNCTIONAL_ID]);
         assert_eq!(g.foreign(), 1, "another ECU's request ID from the tester is foreign");
 
-        let mut m = Gate::new(Role::Master, S);
+        let mut m = Gate::new(Role::Master, S).accept_testers(true);
         m.expect(0);
         m.push(rx(some(ack_frame(S, 0, 2))));
         m.push(rx(frame(VcuMotorCmd::default())));
