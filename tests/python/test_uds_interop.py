@@ -73,6 +73,8 @@ def client_config():
     cfg["security_algo"] = security_algo
     cfg["request_timeout"] = 3.0
     cfg["p2_timeout"] = 1.0
+    # P2client = P2server (50 ms) + the network: do not take the 50 ms over (ISO 14229-2).
+    cfg["use_server_timing"] = False
     cfg["dtc_snapshot_did_size"] = 2
     cfg["extended_data_size"] = 1
     return cfg
@@ -141,6 +143,15 @@ def test_a_frozen_plant_leaves_lost_communication_dtcs_with_snapshot_then_clear(
     assert data[STATE_DID] == SAFE, "the snapshot is of the tick it was detected, when the VCU went SAFE"
     ext = client.get_dtc_extended_data_by_dtc_number(0xC11087, record_number=1, data_size=1)
     assert ext.service_data.dtcs[0].extended_data[0].raw_data == b"\x01", "one occurrence"
+    # The example script, as a user runs it (a second tester on the bus, taking turns).
+    import subprocess
+    import sys
+    from conftest import ROOT
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "read-dtcs.py"), "--bus", b.urls["vcu"],
+                        "--mask", "0x08", "--details"], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 1, r.stdout + r.stderr  # 1: confirmed DTCs present
+    assert "U0110-87" in r.stdout and "lost communication with the MCU" in r.stdout, r.stdout
+    assert "VCU SAFE" in r.stdout and "occurrences 1" in r.stdout, r.stdout
     client.clear_dtc(0xFFFFFF)  # the VCU answers 0x78 first (NVM), udsoncan waits
     r = client.get_dtc_by_status_mask(0x08)
     assert [d for d in r.service_data.dtcs if d.id in LOST] == []
