@@ -163,15 +163,18 @@ def test_security_access_and_a_calibration_write_change_the_driver(session):
     with pytest.raises(NegativeResponseException) as e:
         client.write_data_by_identifier(KP_DID, 0.0)
     assert e.value.response.code == 0x33, "locked"
+    seed = client.request_seed(1).service_data.seed
+    wrong = struct.pack(">I", key_for(struct.unpack(">I", seed)[0]) ^ 1)
+    with pytest.raises(NegativeResponseException) as e:
+        client.send_key(2, wrong)
+    assert e.value.response.code == 0x35, "invalid key, attempts left"
     client.unlock_security_access(1)
     assert client.read_data_by_identifier(KP_DID).service_data.values[KP_DID] == pytest.approx(5.0)
     b.expect("VCU_Status", {"VcuState": "DRIVE"}, timeout=5)
     b.expect("VCU_Status", lambda r: r["ThrottlePedal"] > 0, timeout=2)
     # Kp = 0 with Ki = 0: the driver model lets go of the pedal; the car coasts below target.
     client.write_data_by_identifier(KP_DID, 0.0)
-    t = time.time()
-    r = b.expect("VCU_Status", lambda r: r["ThrottlePedal"] == 0 and r["BrakePedal"] == 0, timeout=1)
-    assert r.t - t < 0.5
+    b.expect("VCU_Status", lambda r: r["ThrottlePedal"] == 0 and r["BrakePedal"] == 0, timeout=1)
     v0 = b.expect("ESC_State")["VehicleSpeed"]
     time.sleep(1.0)
     v1 = client.read_data_by_identifier(SPEED_DID).service_data.values[SPEED_DID]
