@@ -16,6 +16,9 @@ pub struct PairReport {
     pub master: NodeReport,
     /// The follower's (VCU's) report.
     pub follower: NodeReport,
+    /// Time spent in the tick loop: both nodes' ticks and the exchange of
+    /// their frames, without the `record` callback (the caller's log writing).
+    pub engine_time: Duration,
 }
 
 /// Runs both nodes until the master is finished (or `max_time`). Every frame
@@ -46,6 +49,7 @@ pub fn run_pair<M: Node, F: Node>(
     let mut f_rx: Vec<RxFrame> = Vec::with_capacity(16);
     let mut work_m = UsHistogram::new();
     let mut work_f = UsHistogram::new();
+    let mut engine_time = Duration::ZERO;
     let mut k: u64 = 0;
     loop {
         let now = TICK * k as u32;
@@ -70,12 +74,8 @@ pub fn run_pair<M: Node, F: Node>(
         mrep.frames_sent += m_out.len() as u64;
         frep.frames_received += m_out.len() as u64;
         f_rx.clear();
-        for f in &m_out {
-            record(f);
-            f_rx.push(RxFrame::new(stamp, *f));
-        }
+        f_rx.extend(m_out.iter().map(|f| RxFrame::new(stamp, *f)));
         let t1 = Instant::now();
-        work_m.record_ns((t1 - t0).as_nanos() as u64);
         let tick = Tick {
             index: k,
             now,
@@ -93,11 +93,16 @@ pub fn run_pair<M: Node, F: Node>(
         frep.frames_sent += f_out.len() as u64;
         mrep.frames_received += f_out.len() as u64;
         m_rx.clear();
-        for f in &f_out {
+        m_rx.extend(f_out.iter().map(|f| RxFrame::new(stamp, *f)));
+        let t2 = Instant::now();
+        work_m.record_ns((t1 - t0).as_nanos() as u64);
+        work_f.record_ns((t2 - t1).as_nanos() as u64);
+        engine_time += t2 - t0;
+        // Recorded in bus order (the master's frames, then the follower's),
+        // outside the timed part: the log is the caller's work, not the engine's.
+        for f in m_out.iter().chain(f_out.iter()) {
             record(f);
-            m_rx.push(RxFrame::new(stamp, *f));
         }
-        work_f.record_ns(t1.elapsed().as_nanos() as u64);
         for r in [&mut mrep, &mut frep] {
             r.ticks = k + 1;
             r.sim_time_s = now.as_secs_f64();
@@ -118,5 +123,5 @@ pub fn run_pair<M: Node, F: Node>(
     frep.peak_rss_kb = rss;
     mrep.exit_reason = "scenario end".into();
     frep.exit_reason = "scenario end".into();
-    PairReport { master: mrep, follower: frep }
+    PairReport { master: mrep, follower: frep, engine_time }
 }

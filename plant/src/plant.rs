@@ -1,9 +1,13 @@
 //! The vehicle as one pure state machine: `Plant::step(now, dt, inputs)`.
 //!
-//! State (one vector, integrated together by classic RK4 with fixed
-//! sub-steps of at most `SubStep`): position, speed, SOC, odometer, the
-//! energy integrals, the charge drawn and the hydraulic brake torque (a
-//! first-order lag). No I/O, no clock: time comes in through `now`.
+//! State, integrated together by classic RK4 with fixed sub-steps of at most
+//! `SubStep`: the dynamic state (position, speed, SOC and the hydraulic brake
+//! torque, a first-order lag: the four quantities the right-hand side reads)
+//! and twelve integrals that nothing reads back (the odometer, the energy
+//! integrals and the charge drawn). The integrals ride along with the same
+//! RK4 weights, so they are exactly what a 16-element RK4 state gives (bit
+//! for bit), but the stage states are formed for the four dynamic elements
+//! only. No I/O, no clock: time comes in through `now`.
 //!
 //! Equation of motion (ERRATA 1): `delta m dv/dt = F_t - F_i - F_w - s (F_f + F_b)`
 //! where `s = sign(v)`: rolling resistance and the brake act against the
@@ -27,26 +31,38 @@ use std::time::Duration;
 /// Joules per watt-hour.
 const J_PER_WH: f64 = 3600.0;
 
-// Indices into the state vector.
+// Indices into the dynamic state vector (what the right-hand side reads).
 const POS: usize = 0;
 const SPEED: usize = 1;
 const SOC: usize = 2;
-const ODO: usize = 3;
-const E_OUT: usize = 4;
-const E_IN: usize = 5;
-const E_OCV: usize = 6;
-const E_RES: usize = 7;
-const E_WHEEL: usize = 8;
-const E_RED: usize = 9;
-const E_MOT: usize = 10;
-const E_BRAKE: usize = 11;
-const E_ROAD: usize = 12;
-const E_GRADE: usize = 13;
-const CHARGE: usize = 14;
-const BRAKE: usize = 15;
-const N: usize = 16;
+const BRAKE: usize = 3;
+const N: usize = 4;
+
+// Indices into the integrals (rates of the right-hand side, never read by it).
+const ODO: usize = 0;
+const E_OUT: usize = 1;
+const E_IN: usize = 2;
+const E_OCV: usize = 3;
+const E_RES: usize = 4;
+const E_WHEEL: usize = 5;
+const E_RED: usize = 6;
+const E_MOT: usize = 7;
+const E_BRAKE: usize = 8;
+const E_ROAD: usize = 9;
+const E_GRADE: usize = 10;
+const CHARGE: usize = 11;
+const NI: usize = 12;
 
 type State = SVector<f64, N>;
+/// The integrals (m, J, C: SI units; converted in [`Plant::outputs`]).
+type Integrals = [f64; NI];
+
+/// The dynamic state and the integrals at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Point {
+    y: State,
+    acc: Integrals,
+}
 
 /// What the plant is told, held constant over a step.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -150,6 +166,8 @@ pub struct PlantOutputs {
 #[derive(Debug, Clone, Copy)]
 struct Eval {
     dy: State,
+    /// Rates of the integrals.
+    rates: Integrals,
     accel: f64,
     grade_pct: f64,
     loads: RoadLoads,
@@ -174,12 +192,20 @@ pub struct Plant {
     road: Road,
     brake_tau_s: f64,
     sub_step_s: f64,
+    /// Dynamic state.
     y: State,
+    /// Integrals (odometer, energies, charge).
+    acc: Integrals,
     time_s: f64,
     /// Grade forces of the last grade evaluated (most roads are constant, and
     /// profiles change slowly against 40 evaluations per tick).
     grade_memo: Cell<GradeForces>,
+    /// Torque capability at the (speed, SOC) bits of its last evaluation.
+    capability_memo: Cell<Option<CapabilityMemo>>,
 }
+
+/// (speed bits, SOC bits) and the (drive, regen) capability there (Nm).
+type CapabilityMemo = ((u64, u64), (f64, f64));
 
 fn table_problem(field: &'static str, e: crate::lookup::TableError) -> ParamError {
     ParamError::Invalid(vec![crate::params::FieldProblem {
@@ -208,8 +234,10 @@ impl Plant {
             brake_tau_s: params.brake_tau_s,
             sub_step_s: params.sub_step_s,
             y,
+            acc: [0.0; NI],
             time_s: 0.0,
             grade_memo,
+            capability_memo: Cell::new(None),
         })
     }
 
@@ -296,10 +324,20 @@ impl Plant {
 
     /// Drive and regenerative torque capability (Nm, both >= 0) at the present state.
     pub fn torque_capability(&self) -> (f64, f64) {
+        // It depends on speed and SOC only; the plant node asks for it, then
+        // for the outputs, which include it, at the same state.
+        let key = (self.y[SPEED].to_bits(), self.y[SOC].to_bits());
+        if let Some((k, cap)) = self.capability_memo.get() {
+            if k == key {
+                return cap;
+            }
+        }
         let n = self.motor_speed_rpm(self.y[SPEED]);
         let soc = self.y[SOC];
         let (dis, chg) = (self.battery.discharge_limit_kw(soc), self.battery.charge_limit_kw(soc));
-        (self.motor.drive_capability(n, dis, chg), self.motor.regen_capability(n, dis, chg))
+        let cap = (self.motor.drive_capability(n, dis, chg), self.motor.regen_capability(n, dis, chg));
+        self.capability_memo.set(Some((key, cap)));
+        cap
     }
 
     /// The right-hand side. `dir` is the direction of motion the resistive
@@ -331,29 +369,31 @@ impl Plant {
         let battery = self.battery.solve_at_ocv(motor.power_elec_kw * 1000.0, cell_ocv);
         let p_term = battery.power_w;
         let mut dy = State::zeros();
+        let mut rates: Integrals = [0.0; NI];
         if dir != 0.0 {
             dy[POS] = v;
             dy[SPEED] = accel;
-            dy[ODO] = v.abs();
+            rates[ODO] = v.abs();
         }
         dy[SOC] = self.battery.soc_rate(battery.current_a);
-        dy[E_OUT] = p_term.max(0.0);
-        dy[E_IN] = (-p_term).max(0.0);
-        dy[E_OCV] = battery.ocv_v * battery.current_a;
-        dy[E_RES] = (battery.ocv_v - battery.voltage_v) * battery.current_a;
-        dy[E_WHEEL] = tractive * v;
-        dy[E_RED] = motor.power_mech_kw * 1000.0 - tractive * v;
-        dy[E_MOT] = (motor.power_elec_kw - motor.power_mech_kw) * 1000.0;
-        dy[E_BRAKE] = brake_force * v.abs();
-        dy[E_ROAD] = loads.rolling_n * v.abs() + loads.aero_n * v;
-        dy[E_GRADE] = loads.grade_n * v;
-        dy[CHARGE] = battery.current_a;
+        rates[E_OUT] = p_term.max(0.0);
+        rates[E_IN] = (-p_term).max(0.0);
+        rates[E_OCV] = battery.ocv_v * battery.current_a;
+        rates[E_RES] = (battery.ocv_v - battery.voltage_v) * battery.current_a;
+        rates[E_WHEEL] = tractive * v;
+        rates[E_RED] = motor.power_mech_kw * 1000.0 - tractive * v;
+        rates[E_MOT] = (motor.power_elec_kw - motor.power_mech_kw) * 1000.0;
+        rates[E_BRAKE] = brake_force * v.abs();
+        rates[E_ROAD] = loads.rolling_n * v.abs() + loads.aero_n * v;
+        rates[E_GRADE] = loads.grade_n * v;
+        rates[CHARGE] = battery.current_a;
         if self.brake_tau_s > 0.0 {
             let req = clean_brake(u.brake_torque_req_nm);
             dy[BRAKE] = (req - y[BRAKE]) / self.brake_tau_s;
         }
         Eval {
             dy,
+            rates,
             accel,
             grade_pct,
             loads,
@@ -368,18 +408,45 @@ impl Plant {
         }
     }
 
-    fn rk4(&self, t: f64, y: &State, h: f64, u: &PlantInputs, dir: f64) -> State {
-        let k1 = self.eval(t, y, u, dir).dy;
-        let k2 = self.eval(t + 0.5 * h, &(y + k1 * (0.5 * h)), u, dir).dy;
-        let k3 = self.eval(t + 0.5 * h, &(y + k2 * (0.5 * h)), u, dir).dy;
-        let k4 = self.eval(t + h, &(y + k3 * h), u, dir).dy;
-        y + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
+    /// One classic RK4 step of length `h` from `p` at time `t`. The stage
+    /// states are formed for the dynamic state only; the integrals get the
+    /// same weights, in the same order of operations as a 16-element
+    /// nalgebra RK4 state (`y + (k1 + 2 k2 + 2 k3 + k4) (h / 6)` element by
+    /// element), so they are bit for bit what that gives.
+    fn rk4(&self, t: f64, p: &Point, h: f64, u: &PlantInputs, dir: f64) -> Point {
+        let y = &p.y;
+        let e1 = self.eval(t, y, u, dir);
+        let e2 = self.eval(t + 0.5 * h, &(y + e1.dy * (0.5 * h)), u, dir);
+        let e3 = self.eval(t + 0.5 * h, &(y + e2.dy * (0.5 * h)), u, dir);
+        let e4 = self.eval(t + h, &(y + e3.dy * h), u, dir);
+        let w = h / 6.0;
+        let y1 = y + (e1.dy + e2.dy * 2.0 + e3.dy * 2.0 + e4.dy) * w;
+        let mut acc = p.acc;
+        for (i, a) in acc.iter_mut().enumerate() {
+            let k = e1.rates[i] + e2.rates[i] * 2.0 + e3.rates[i] * 2.0 + e4.rates[i];
+            *a += k * w;
+        }
+        Point { y: y1, acc }
+    }
+
+    /// The present state and integrals.
+    fn point(&self) -> Point {
+        Point { y: self.y, acc: self.acc }
+    }
+
+    fn set_point(&mut self, p: Point) {
+        self.y = p.y;
+        self.acc = p.acc;
     }
 
     /// At standstill: the direction the vehicle starts moving in, or 0 when
     /// rolling resistance and brake hold it (or rollback is not allowed).
     fn breakaway(&self, t: f64, y: &State, u: &PlantInputs) -> f64 {
-        let e = self.eval(t, y, u, 0.0);
+        self.breakaway_of(&self.eval(t, y, u, 0.0))
+    }
+
+    /// [`Plant::breakaway`] from the evaluation at rest (`dir` 0).
+    fn breakaway_of(&self, e: &Eval) -> f64 {
         let active = e.tractive - e.loads.grade_n;
         let holding = e.loads.rolling_n + e.brake_force;
         if active > holding {
@@ -402,6 +469,27 @@ impl Plant {
         }
     }
 
+    /// The evaluation at the present state in its direction of motion. At
+    /// standstill the breakaway test evaluates at rest first; when the
+    /// vehicle stays at rest that is the evaluation wanted, not done twice.
+    fn eval_here(&self, t: f64, u: &PlantInputs) -> Eval {
+        let y = &self.y;
+        let v = y[SPEED];
+        if v > 0.0 {
+            self.eval(t, y, u, 1.0)
+        } else if v < 0.0 {
+            self.eval(t, y, u, -1.0)
+        } else {
+            let rest = self.eval(t, y, u, 0.0);
+            let dir = self.breakaway_of(&rest);
+            if dir == 0.0 {
+                rest
+            } else {
+                self.eval(t, y, u, dir)
+            }
+        }
+    }
+
     /// One sub-step of length `h` from time `t`, cut where the vehicle stops.
     fn sub_step(&mut self, t: f64, h: f64, u: &PlantInputs) {
         let mut t = t;
@@ -413,26 +501,29 @@ impl Plant {
             }
             let dir = self.direction(t, &self.y, u);
             if dir == 0.0 {
-                self.y = self.rk4(t, &self.y, rem, u, 0.0);
-                self.y[SPEED] = 0.0;
+                let mut p = self.rk4(t, &self.point(), rem, u, 0.0);
+                p.y[SPEED] = 0.0;
+                self.set_point(p);
                 return;
             }
-            let y1 = self.rk4(t, &self.y, rem, u, dir);
-            if dir * y1[SPEED] > 0.0 {
-                self.y = y1;
+            let p0 = self.point();
+            let p1 = self.rk4(t, &p0, rem, u, dir);
+            if dir * p1.y[SPEED] > 0.0 {
+                self.set_point(p1);
                 return;
             }
             if self.y[SPEED] == 0.0 {
                 // Breakaway said move, the step says reverse: the forces balance. Stay.
-                self.y = self.rk4(t, &self.y, rem, u, 0.0);
-                self.y[SPEED] = 0.0;
+                let mut p = self.rk4(t, &p0, rem, u, 0.0);
+                p.y[SPEED] = 0.0;
+                self.set_point(p);
                 return;
             }
             // The speed reaches zero inside the step: find when, stop there.
             let (mut lo, mut hi) = (0.0, rem);
             for _ in 0..60 {
                 let mid = 0.5 * (lo + hi);
-                if dir * self.rk4(t, &self.y, mid, u, dir)[SPEED] > 0.0 {
+                if dir * self.rk4(t, &p0, mid, u, dir).y[SPEED] > 0.0 {
                     lo = mid;
                 } else {
                     hi = mid;
@@ -441,9 +532,9 @@ impl Plant {
                     break;
                 }
             }
-            let mut ys = self.rk4(t, &self.y, hi, u, dir);
-            ys[SPEED] = 0.0;
-            self.y = ys;
+            let mut ps = self.rk4(t, &p0, hi, u, dir);
+            ps.y[SPEED] = 0.0;
+            self.set_point(ps);
             t += hi;
             rem -= hi;
         }
@@ -452,6 +543,14 @@ impl Plant {
     /// Advances the state from scenario time `now` over `dt` with the inputs
     /// held constant, and returns the outputs at `now + dt`.
     pub fn step(&mut self, now: Duration, dt: Duration, inputs: &PlantInputs) -> PlantOutputs {
+        self.advance(now, dt, inputs);
+        self.outputs(inputs)
+    }
+
+    /// [`Plant::step`] without the outputs: for a caller that asks for them
+    /// with other inputs afterwards (the plant node sets the next inputs from
+    /// the frames of the tick first), which saves an evaluation per tick.
+    pub fn advance(&mut self, now: Duration, dt: Duration, inputs: &PlantInputs) {
         let t0 = now.as_secs_f64();
         let span = dt.as_secs_f64();
         if span > 0.0 {
@@ -467,23 +566,21 @@ impl Plant {
             }
         }
         self.time_s = t0 + span;
-        self.outputs(inputs)
     }
 
     /// The outputs at the present state with these inputs (no time passes).
     pub fn outputs(&self, inputs: &PlantInputs) -> PlantOutputs {
         let t = self.time_s;
-        let dir = self.direction(t, &self.y, inputs);
-        let e = self.eval(t, &self.y, inputs, dir);
+        let e = self.eval_here(t, inputs);
         let (max_drive, max_regen) = self.torque_capability();
-        let y = &self.y;
+        let (y, a) = (&self.y, &self.acc);
         PlantOutputs {
             time_s: t,
             speed_mps: y[SPEED],
             speed_kmh: y[SPEED] * KMH_PER_MPS,
             accel_mps2: e.accel,
             position_m: y[POS],
-            distance_m: y[ODO],
+            distance_m: a[ODO],
             grade_pct: e.grade_pct,
             motor_speed_rpm: e.motor_speed_rpm,
             motor_torque_nm: e.motor.torque_nm,
@@ -503,17 +600,17 @@ impl Plant {
             battery_limited: e.battery.limited,
             soc_low: self.soc_low(),
             energy: EnergyCounters {
-                battery_out_wh: y[E_OUT] / J_PER_WH,
-                battery_in_wh: y[E_IN] / J_PER_WH,
-                ocv_wh: y[E_OCV] / J_PER_WH,
-                resistive_wh: y[E_RES] / J_PER_WH,
-                wheel_wh: y[E_WHEEL] / J_PER_WH,
-                reducer_loss_wh: y[E_RED] / J_PER_WH,
-                motor_loss_wh: y[E_MOT] / J_PER_WH,
-                brake_wh: y[E_BRAKE] / J_PER_WH,
-                road_loss_wh: y[E_ROAD] / J_PER_WH,
-                grade_wh: y[E_GRADE] / J_PER_WH,
-                charge_ah: y[CHARGE] / 3600.0,
+                battery_out_wh: a[E_OUT] / J_PER_WH,
+                battery_in_wh: a[E_IN] / J_PER_WH,
+                ocv_wh: a[E_OCV] / J_PER_WH,
+                resistive_wh: a[E_RES] / J_PER_WH,
+                wheel_wh: a[E_WHEEL] / J_PER_WH,
+                reducer_loss_wh: a[E_RED] / J_PER_WH,
+                motor_loss_wh: a[E_MOT] / J_PER_WH,
+                brake_wh: a[E_BRAKE] / J_PER_WH,
+                road_loss_wh: a[E_ROAD] / J_PER_WH,
+                grade_wh: a[E_GRADE] / J_PER_WH,
+                charge_ah: a[CHARGE] / 3600.0,
             },
         }
     }

@@ -21,6 +21,9 @@ pub struct RunMeta {
     pub bus: String,
     /// Wall-clock duration of the run, s (measured by the caller).
     pub wall_time_s: f64,
+    /// Time in the in-process engine's tick loop, s: both nodes' ticks and
+    /// the exchange of frames, without writing the log (`--bus mem` only).
+    pub engine_time_s: Option<f64>,
     /// Target speed of acceleration and hill scenarios, km/h (`None` for drive cycles).
     pub target_kmh: Option<f64>,
     /// The scenario's `[pass]` table, already validated by [`super::load_criteria`].
@@ -44,6 +47,7 @@ impl RunMeta {
             mode,
             bus: bus.into(),
             wall_time_s: 0.0,
+            engine_time_s: None,
             target_kmh: None,
             criteria: Criteria::default(),
             session: None,

@@ -2,7 +2,7 @@
 //! counts and the node reports.
 //!
 //! Field order is the struct's. Between two identical lockstep runs only
-//! `wall_time_s`, `mode`, `bus` and `tick_jitter_us` may differ (and the
+//! `wall_time_s`, `engine_time_s`, `mode`, `bus` and `tick_jitter_us` may differ (and the
 //! `criteria` verdicts that use them); everything else is a function of the
 //! recorded frames and the node reports' frame counts.
 
@@ -58,6 +58,8 @@ pub struct Summary {
     pub sim_time_s: f64,
     /// Wall-clock duration of the run, s.
     pub wall_time_s: f64,
+    /// Time in the in-process engine's tick loop (`--bus mem`), s; null otherwise.
+    pub engine_time_s: Option<f64>,
     /// Rows in the trace.
     pub ticks: u64,
     /// Tick indices lost between `SIL_Tick` frames.
@@ -232,6 +234,7 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         bus: meta.bus.clone(),
         sim_time_s: last.map_or(0.0, TraceRow::time_s),
         wall_time_s: meta.wall_time_s,
+        engine_time_s: meta.engine_time_s,
         ticks: rows.len() as u64,
         ticks_missing: trace.ticks.missing,
         ticks_unanswered: trace.ticks.unanswered,

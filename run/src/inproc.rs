@@ -48,6 +48,14 @@ pub(crate) fn run(r: &Resolved, out: &Path, session: Session, interactive: bool)
     for (rep, name) in [(&rep.master, "plant.json"), (&rep.follower, "vcu.json")] {
         let _ = rep.write(&out.join(name));
     }
+    let engine_time_s = Some(rep.engine_time.as_secs_f64());
     let reports = vec![rep.master, rep.follower];
-    Ok(Outcome { bus: "mem".into(), wall_time_s: wall, reports, failure: None, interrupted: false })
+    Ok(Outcome {
+        bus: "mem".into(),
+        wall_time_s: wall,
+        engine_time_s,
+        reports,
+        failure: None,
+        interrupted: false,
+    })
 }

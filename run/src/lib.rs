@@ -32,6 +32,8 @@ use std::path::PathBuf;
 pub(crate) struct Outcome {
     pub(crate) bus: String,
     pub(crate) wall_time_s: f64,
+    /// Time in the in-process engine's tick loop, s (`--bus mem` only).
+    pub(crate) engine_time_s: Option<f64>,
     pub(crate) reports: Vec<NodeReport>,
     pub(crate) failure: Option<String>,
     /// Stopped by SIGINT or SIGTERM before the scenario's end.
@@ -109,6 +111,7 @@ pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
         mode: req.mode,
         bus: outcome.bus.clone(),
         wall_time_s: outcome.wall_time_s,
+        engine_time_s: outcome.engine_time_s,
         target_kmh: resolved.target_kmh,
         criteria: resolved.criteria.clone(),
         session: Some(session),

@@ -181,5 +181,5 @@ pub(crate) fn run(req: &RunRequest<'_>, scenario_path: &Path, session: Session) 
             Err(e) => tracing::warn!("no report from {}: {e}", p.name),
         }
     }
-    Ok(Outcome { bus, wall_time_s, reports, failure, interrupted })
+    Ok(Outcome { bus, wall_time_s, engine_time_s: None, reports, failure, interrupted })
 }

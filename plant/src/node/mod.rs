@@ -330,7 +330,7 @@ impl Node for PlantNode {
         // 1. Physics over the elapsed interval, with the inputs held since the last tick.
         if tick.index > 0 && !tick.dt.is_zero() {
             let start = tick.now.saturating_sub(tick.dt);
-            self.plant.step(start, tick.dt, &self.inputs);
+            self.plant.advance(start, tick.dt, &self.inputs);
         }
         self.now = tick.now;
         // 2. Frames.
