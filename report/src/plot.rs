@@ -379,6 +379,105 @@ pub fn write_plots(dir: &Path, rows: &[TraceRow], summary: &Summary, text: Optio
     out
 }
 
+/// One point of a one-dimensional sweep (`evsil sweep`): the swept value and
+/// the two metrics its plot shows (None: the point did not run).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SweepPoint {
+    /// The swept value.
+    pub x: f64,
+    /// `speed_rms_error_kmh` of the point's summary.
+    pub speed_rms_error_kmh: Option<f64>,
+    /// `consumption_kwh_per_100km` of the point's summary.
+    pub consumption_kwh_per_100km: Option<f64>,
+}
+
+/// `sweep.png` of `evsil sweep`: speed RMS error and consumption against a
+/// numeric swept value `x_key`, two panels, one marker per point (a log x
+/// axis when the values span 50x or more). Ok(false): nothing to draw.
+pub fn sweep_1d(path: &Path, name: &str, x_key: &str, points: &[SweepPoint]) -> Result<bool, String> {
+    let xs: Vec<f64> = points.iter().map(|p| p.x).collect();
+    let series = |get: fn(&SweepPoint) -> Option<f64>| -> Vec<(f64, f64)> {
+        let mut pts: Vec<(f64, f64)> = points
+            .iter()
+            .filter_map(|p| get(p).map(|y| (p.x, y)))
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        pts
+    };
+    let rms = series(|p| p.speed_rms_error_kmh);
+    let cons = series(|p| p.consumption_kwh_per_100km);
+    if rms.is_empty() && cons.is_empty() {
+        return Ok(false);
+    }
+    let (lo, hi) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    // Calibration values often span decades (Kp 0.01 to 5): a log axis then.
+    let log_x = lo > 0.0 && hi / lo >= 50.0;
+    let text = text_available();
+    let font = FONT;
+    let root = BitMapBackend::new(path, (1280, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let panels = root.split_evenly((2, 1));
+    let specs = [
+        (&rms, "speed RMS error [km/h]", RGBColor(214, 39, 40)),
+        (&cons, "consumption [kWh/100 km]", RGBColor(31, 119, 180)),
+    ];
+    for (i, (area, (pts, y_desc, color))) in panels.iter().zip(specs).enumerate() {
+        let (y0, y1) =
+            pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &(_, y)| (a.min(y), b.max(y)));
+        let (y0, y1) = if !(y0.is_finite() && y1.is_finite()) {
+            (0.0, 1.0)
+        } else if y1 - y0 < 1e-9 {
+            (y0 - 1.0, y1 + 1.0)
+        } else {
+            let pad = (y1 - y0) * 0.08;
+            (y0 - pad, y1 + pad)
+        };
+        let mut b = ChartBuilder::on(area);
+        b.margin(14);
+        if text {
+            if i == 0 {
+                b.caption(format!("{name}: sweep of {x_key}"), (font, 22));
+            }
+            b.x_label_area_size(42).y_label_area_size(80);
+        } else {
+            b.x_label_area_size(4).y_label_area_size(4);
+        }
+        let style = color.stroke_width(2);
+        let x_desc = x_key.to_string();
+        macro_rules! draw {
+            ($chart:expr) => {{
+                let mut chart = $chart;
+                let mut mesh = chart.configure_mesh();
+                if text {
+                    mesh.x_desc(x_desc.as_str())
+                        .y_desc(y_desc)
+                        .label_style((font, 14))
+                        .axis_desc_style((font, 15));
+                } else {
+                    mesh.x_labels(0).y_labels(0);
+                }
+                mesh.light_line_style(RGBColor(235, 235, 235)).draw().map_err(|e| e.to_string())?;
+                chart.draw_series(LineSeries::new(pts.iter().copied(), style)).map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 5, color.filled())))
+                    .map_err(|e| e.to_string())?;
+            }};
+        }
+        let (x0, x1) = if hi - lo < 1e-12 { (lo - 1.0, hi + 1.0) } else { (lo, hi) };
+        if log_x {
+            draw!(b
+                .build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), y0..y1)
+                .map_err(|e| e.to_string())?);
+        } else {
+            let pad = (x1 - x0) * 0.04;
+            draw!(b.build_cartesian_2d(x0 - pad..x1 + pad, y0..y1).map_err(|e| e.to_string())?);
+        }
+    }
+    root.present().map_err(|e| e.to_string())?;
+    Ok(true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

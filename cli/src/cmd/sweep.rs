@@ -13,6 +13,9 @@
 //! summary metrics), and for a one-dimensional sweep over numbers
 //! `sweep.png` (speed RMS error and consumption against the swept value).
 //!
+//! With `--ray ADDRESS` the points run as Ray tasks instead (`ray.rs`, the
+//! harness package's driver; docs/sweep.md): same table, same plot.
+//!
 //! Every value is checked before anything runs; an error names the key and
 //! the value. Exit status: 0 every point ran and met the scenario's pass
 //! criteria, 1 some point failed its criteria or could not run (the table
@@ -27,6 +30,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
+
+mod ray;
 
 /// Largest grid a sweep accepts (a typo like `--set x=1,...` with a huge
 /// list should not start a day of work).
@@ -50,6 +55,21 @@ pub struct Args {
     /// No per-point progress lines.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Run the points as Ray tasks: `local` (a private Ray on this machine, --jobs CPUs) or a
+    /// cluster's address (HOST:PORT of its head, ray://HOST:PORT, auto). Needs Python with `ray`
+    /// (--ray-python) and the evsil binary and the scenario files on every worker (docs/sweep.md).
+    #[arg(long, value_name = "ADDRESS|local")]
+    pub ray: Option<String>,
+    /// The evsil binary's path on the Ray workers (default: this binary's path).
+    #[arg(long, value_name = "PATH", requires = "ray")]
+    pub ray_evsil: Option<PathBuf>,
+    /// The Python that runs the Ray driver (default: $EVSIL_PYTHON, else the checkout's
+    /// .venv/bin/python, else python3).
+    #[arg(long, value_name = "PATH", requires = "ray")]
+    pub ray_python: Option<PathBuf>,
+    /// Retries of a point whose Ray worker died mid-run.
+    #[arg(long, value_name = "N", default_value_t = 3, requires = "ray")]
+    pub ray_retries: u32,
 }
 
 /// One `--set`: a key and the values it takes.
@@ -159,8 +179,8 @@ pub struct PointResult {
     pub assignments: Vec<(String, String)>,
     /// Its run directory.
     pub dir: PathBuf,
-    /// The run's summary, if it ran.
-    pub summary: Option<Summary>,
+    /// The metrics of the run's summary, if it ran.
+    pub metrics: Option<Metrics>,
     /// Why it did not run or did not finish.
     pub failure: Option<String>,
     /// Wall time of the whole point (run, analysis, files), s.
@@ -170,7 +190,50 @@ pub struct PointResult {
 impl PointResult {
     /// Ran and met the scenario's pass criteria.
     pub fn pass(&self) -> bool {
-        self.failure.is_none() && self.summary.as_ref().is_some_and(|s| s.pass)
+        self.failure.is_none() && self.metrics.as_ref().is_some_and(|m| m.pass)
+    }
+}
+
+/// What the table takes from a point's `summary.json`: the [`COLUMNS`] and
+/// the verdict. Read from the summary's JSON form, so a point run here and a
+/// point run on a Ray worker (which sends its summary.json back) give the
+/// same row, bit for bit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Metrics {
+    /// One value per [`COLUMNS`] entry (None: null in the summary).
+    pub values: Vec<Option<f64>>,
+    /// The summary's `pass`.
+    pub pass: bool,
+}
+
+impl Metrics {
+    /// From a summary's JSON object (`summary.json`); missing fields are None.
+    pub fn from_json(summary: &serde_json::Value) -> Self {
+        Self {
+            values: COLUMNS
+                .iter()
+                .map(|(name, _)| summary.get(name).and_then(serde_json::Value::as_f64))
+                .collect(),
+            pass: summary.get("pass").and_then(serde_json::Value::as_bool).unwrap_or(false),
+        }
+    }
+
+    /// From a run's summary.
+    pub fn of(summary: &Summary) -> Self {
+        match serde_json::to_value(summary) {
+            Ok(v) => Self::from_json(&v),
+            Err(_) => Self { values: vec![None; COLUMNS.len()], pass: false },
+        }
+    }
+
+    /// A column's value by name.
+    pub fn get(&self, column: &str) -> Option<f64> {
+        COLUMNS.iter().position(|(n, _)| *n == column).and_then(|i| self.values.get(i).copied().flatten())
+    }
+
+    /// The simulated time (`sim_time_s`), 0 when missing.
+    pub fn sim_time_s(&self) -> f64 {
+        self.get("sim_time_s").unwrap_or(0.0)
     }
 }
 
@@ -229,8 +292,13 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .with_context(|| format!("cannot create the sweep directory {}", out.display()))?;
     let swept: Vec<&Axis> = axes.iter().filter(|a| a.values.len() > 1).collect();
     let fixed: Vec<&Axis> = axes.iter().filter(|a| a.values.len() == 1).collect();
+    let on = match &args.ray {
+        None => format!("on {jobs} thread(s) (in process)"),
+        Some(a) if a == "local" => format!("on a local Ray with {jobs} CPU(s)"),
+        Some(a) => format!("on the Ray cluster at {a}"),
+    };
     eprintln!(
-        "evsil sweep {name}: {} point(s) over {} on {jobs} thread(s) (in process) -> {}",
+        "evsil sweep {name}: {} point(s) over {} {on} -> {}",
         points.len(),
         if swept.is_empty() {
             "no axis".to_string()
@@ -239,36 +307,54 @@ pub fn run(args: Args) -> Result<ExitCode> {
         },
         out.display()
     );
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .thread_name(|i| format!("evsil-sweep-{i}"))
-        .build()
-        .context("cannot start the sweep's threads")?;
     let started = Instant::now();
     let total = points.len();
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let mut results: Vec<PointResult> = pool.install(|| {
-        points
-            .par_iter()
-            .enumerate()
-            .map(|(index, (assignments, resolved))| {
-                let label = label_of(assignments, &fixed);
-                let dir = out.join("points").join(dir_name(index, &label));
-                let r = run_point(index, assignments, resolved, dir);
-                let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                if !args.quiet {
-                    eprintln!("  [{n}/{total}] {label}: {}", one_line(&r));
-                }
-                r
-            })
-            .collect()
-    });
+    let labels: Vec<String> = points.iter().map(|(a, _)| label_of(a, &fixed)).collect();
+    let dirs: Vec<PathBuf> =
+        labels.iter().enumerate().map(|(i, l)| out.join("points").join(dir_name(i, l))).collect();
+    let mut results: Vec<PointResult> = if let Some(address) = &args.ray {
+        let opts = ray::RayOptions {
+            address: address.clone(),
+            evsil: match &args.ray_evsil {
+                Some(p) => p.clone(),
+                None => std::env::current_exe()
+                    .context("cannot find this evsil binary's path; give --ray-evsil")?,
+            },
+            python: args.ray_python.clone().unwrap_or_else(ray::RayOptions::python_default),
+            max_retries: args.ray_retries,
+            jobs,
+        };
+        ray::run_points(&opts, &args.scenario, &points, &dirs, &labels, &out, args.quiet)?
+    } else {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(jobs)
+            .thread_name(|i| format!("evsil-sweep-{i}"))
+            .build()
+            .context("cannot start the sweep's threads")?;
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        pool.install(|| {
+            points
+                .par_iter()
+                .enumerate()
+                .map(|(index, (assignments, resolved))| {
+                    let label = labels.get(index).map_or("", String::as_str);
+                    let dir = dirs.get(index).cloned().unwrap_or_default();
+                    let r = run_point(index, assignments, resolved, dir);
+                    let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                    if !args.quiet {
+                        eprintln!("  [{n}/{total}] {label}: {}", one_line(&r));
+                    }
+                    r
+                })
+                .collect()
+        })
+    };
     results.sort_by_key(|r| r.index);
     let wall = started.elapsed().as_secs_f64();
     let written = write_results(&out, &name, &swept, &results)?;
     let passed = results.iter().filter(|r| r.pass()).count();
     let failed: Vec<&PointResult> = results.iter().filter(|r| r.failure.is_some()).collect();
-    let sim: f64 = results.iter().filter_map(|r| r.summary.as_ref()).map(|s| s.sim_time_s).sum();
+    let sim: f64 = results.iter().filter_map(|r| r.metrics.as_ref()).map(Metrics::sim_time_s).sum();
     eprintln!(
         "  {total} point(s) in {wall:.2} s ({:.0} s simulated, {:.0}x real time); {passed} met the pass criteria",
         sim,
@@ -298,27 +384,27 @@ fn run_point(
         rt: false,
         interactive: false,
     };
-    let (summary, failure) = match execute(&req) {
-        Ok(r) => (Some(r.analysis.summary), r.failure),
+    let (metrics, failure) = match execute(&req) {
+        Ok(r) => (Some(Metrics::of(&r.analysis.summary)), r.failure),
         Err(e) => (None, Some(format!("{e:#}"))),
     };
     PointResult {
         index,
         assignments: assignments.to_vec(),
         dir,
-        summary,
+        metrics,
         failure,
         wall_s: t0.elapsed().as_secs_f64(),
     }
 }
 
-fn one_line(r: &PointResult) -> String {
-    match (&r.summary, &r.failure) {
+pub(crate) fn one_line(r: &PointResult) -> String {
+    match (&r.metrics, &r.failure) {
         (_, Some(f)) => format!("FAILED: {f}"),
         (Some(s), None) => format!(
             "RMS error {} km/h, {} kWh/100 km{} ({:.2} s)",
-            fmt_opt(s.speed_rms_error_kmh, 3),
-            fmt_opt(s.consumption_kwh_per_100km, 2),
+            fmt_opt(s.get("speed_rms_error_kmh"), 3),
+            fmt_opt(s.get("consumption_kwh_per_100km"), 2),
             if s.pass { "" } else { ", pass criteria NOT met" },
             r.wall_s
         ),
@@ -330,20 +416,21 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
 }
 
-/// The metric columns of the table: header, unit, value.
-type Column = (&'static str, &'static str, fn(&Summary) -> Option<f64>);
+/// The metric columns of the table: the summary field (`summary.json` key,
+/// see docs/report.md) and its unit.
+type Column = (&'static str, &'static str);
 
-const COLUMNS: &[Column] = &[
-    ("speed_rms_error_kmh", "km/h", |s| s.speed_rms_error_kmh),
-    ("consumption_kwh_per_100km", "kWh/100 km", |s| s.consumption_kwh_per_100km),
-    ("energy_kwh", "kWh", |s| s.energy_kwh),
-    ("regen_kwh", "kWh", |s| s.regen_kwh),
-    ("t_0_50_s", "s", |s| s.t_0_50_s),
-    ("t_0_100_s", "s", |s| s.t_0_100_s),
-    ("v_max_kmh", "km/h", |s| s.v_max_kmh),
-    ("distance_km", "km", |s| s.distance_km),
-    ("soc_end", "%", |s| s.soc_end),
-    ("sim_time_s", "s", |s| Some(s.sim_time_s)),
+pub const COLUMNS: &[Column] = &[
+    ("speed_rms_error_kmh", "km/h"),
+    ("consumption_kwh_per_100km", "kWh/100 km"),
+    ("energy_kwh", "kWh"),
+    ("regen_kwh", "kWh"),
+    ("t_0_50_s", "s"),
+    ("t_0_100_s", "s"),
+    ("v_max_kmh", "km/h"),
+    ("distance_km", "km"),
+    ("soc_end", "%"),
+    ("sim_time_s", "s"),
 ];
 
 /// A CSV cell: quoted when it holds a comma, quote or newline.
@@ -365,7 +452,7 @@ pub fn csv_table(swept: &[&Axis], results: &[PointResult]) -> String {
     for a in swept {
         let _ = write!(out, ",{}", csv_cell(&a.key));
     }
-    for (name, _, _) in COLUMNS {
+    for (name, _) in COLUMNS {
         let _ = write!(out, ",{name}");
     }
     out.push_str(",pass,failure,wall_time_s,dir\n");
@@ -374,8 +461,8 @@ pub fn csv_table(swept: &[&Axis], results: &[PointResult]) -> String {
         for a in swept {
             let _ = write!(out, ",{}", csv_cell(value_of(r, &a.key)));
         }
-        for (_, _, get) in COLUMNS {
-            let v = r.summary.as_ref().and_then(get);
+        for i in 0..COLUMNS.len() {
+            let v = r.metrics.as_ref().and_then(|m| m.values.get(i).copied().flatten());
             let _ = write!(out, ",{}", v.map(|x| format!("{x}")).unwrap_or_default());
         }
         let _ = writeln!(
@@ -429,7 +516,7 @@ pub fn markdown_table(name: &str, swept: &[&Axis], fixed: &[String], results: &[
             let _ = write!(out, " {} |", value_of(r, &a.key).replace('|', "\\|"));
         }
         for (_, _, col) in &shown {
-            let v = COLUMNS.get(*col).and_then(|(_, _, get)| r.summary.as_ref().and_then(get));
+            let v = r.metrics.as_ref().and_then(|m| m.values.get(*col).copied().flatten());
             let digits = if *col == 0 { 3 } else { 2 };
             let _ = write!(out, " {} |", fmt_opt(v, digits));
         }
@@ -483,93 +570,23 @@ fn write_results(out: &Path, name: &str, swept: &[&Axis], results: &[PointResult
     Ok(written)
 }
 
-/// Speed RMS error and consumption against a numeric swept value, two
-/// panels, one point per run. Ok(false): the values are not all numbers.
+/// `sweep.png` for a one-dimensional sweep over numbers (drawn by
+/// [`report::plot::sweep_1d`]). Ok(false): the values are not all numbers.
 fn plot_1d(path: &Path, name: &str, axis: &Axis, results: &[PointResult]) -> Result<bool, String> {
-    use plotters::prelude::*;
-    let xs: Option<Vec<f64>> = results.iter().map(|r| value_of(r, &axis.key).parse::<f64>().ok()).collect();
-    let Some(xs) = xs else { return Ok(false) };
-    let series = |get: fn(&Summary) -> Option<f64>| -> Vec<(f64, f64)> {
-        let mut pts: Vec<(f64, f64)> = xs
-            .iter()
-            .zip(results)
-            .filter_map(|(x, r)| r.summary.as_ref().and_then(get).map(|y| (*x, y)))
-            .filter(|(x, y)| x.is_finite() && y.is_finite())
-            .collect();
-        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
-        pts
-    };
-    let rms = series(|s| s.speed_rms_error_kmh);
-    let cons = series(|s| s.consumption_kwh_per_100km);
-    if rms.is_empty() && cons.is_empty() {
-        return Ok(false);
-    }
-    let (lo, hi) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-    // Calibration values often span decades (Kp 0.01 to 5): a log axis then.
-    let log_x = lo > 0.0 && hi / lo >= 50.0;
-    let text = report::plot::text_available();
-    let font = "sans-serif";
-    let root = BitMapBackend::new(path, (1280, 900)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let panels = root.split_evenly((2, 1));
-    let specs = [
-        (&rms, "speed RMS error [km/h]", RGBColor(214, 39, 40)),
-        (&cons, "consumption [kWh/100 km]", RGBColor(31, 119, 180)),
-    ];
-    for (i, (area, (pts, y_desc, color))) in panels.iter().zip(specs).enumerate() {
-        let (y0, y1) =
-            pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &(_, y)| (a.min(y), b.max(y)));
-        let (y0, y1) = if !(y0.is_finite() && y1.is_finite()) {
-            (0.0, 1.0)
-        } else if y1 - y0 < 1e-9 {
-            (y0 - 1.0, y1 + 1.0)
-        } else {
-            let pad = (y1 - y0) * 0.08;
-            (y0 - pad, y1 + pad)
-        };
-        let mut b = ChartBuilder::on(area);
-        b.margin(14);
-        if text {
-            if i == 0 {
-                b.caption(format!("{name}: sweep of {}", axis.key), (font, 22));
-            }
-            b.x_label_area_size(42).y_label_area_size(80);
-        } else {
-            b.x_label_area_size(4).y_label_area_size(4);
-        }
-        let style = color.stroke_width(2);
-        let x_desc = axis.key.clone();
-        macro_rules! draw {
-            ($chart:expr) => {{
-                let mut chart = $chart;
-                let mut mesh = chart.configure_mesh();
-                if text {
-                    mesh.x_desc(x_desc.as_str())
-                        .y_desc(y_desc)
-                        .label_style((font, 14))
-                        .axis_desc_style((font, 15));
-                } else {
-                    mesh.x_labels(0).y_labels(0);
-                }
-                mesh.light_line_style(RGBColor(235, 235, 235)).draw().map_err(|e| e.to_string())?;
-                chart.draw_series(LineSeries::new(pts.iter().copied(), style)).map_err(|e| e.to_string())?;
-                chart
-                    .draw_series(pts.iter().map(|&p| Circle::new(p, 5, color.filled())))
-                    .map_err(|e| e.to_string())?;
-            }};
-        }
-        let (x0, x1) = if hi - lo < 1e-12 { (lo - 1.0, hi + 1.0) } else { (lo, hi) };
-        if log_x {
-            draw!(b
-                .build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), y0..y1)
-                .map_err(|e| e.to_string())?);
-        } else {
-            let pad = (x1 - x0) * 0.04;
-            draw!(b.build_cartesian_2d(x0 - pad..x1 + pad, y0..y1).map_err(|e| e.to_string())?);
-        }
-    }
-    root.present().map_err(|e| e.to_string())?;
-    Ok(true)
+    let points: Option<Vec<report::plot::SweepPoint>> = results
+        .iter()
+        .map(|r| {
+            let x = value_of(r, &axis.key).parse::<f64>().ok()?;
+            let m = r.metrics.as_ref();
+            Some(report::plot::SweepPoint {
+                x,
+                speed_rms_error_kmh: m.and_then(|m| m.get("speed_rms_error_kmh")),
+                consumption_kwh_per_100km: m.and_then(|m| m.get("consumption_kwh_per_100km")),
+            })
+        })
+        .collect();
+    let Some(points) = points else { return Ok(false) };
+    report::plot::sweep_1d(path, name, &axis.key, &points)
 }
 
 #[cfg(test)]
@@ -620,7 +637,7 @@ mod tests {
                 index: 0,
                 assignments: vec![("driver.kp".into(), "0.5".into())],
                 dir: PathBuf::from("p/000"),
-                summary: None,
+                metrics: None,
                 failure: Some("bad, value".into()),
                 wall_s: 0.5,
             },
@@ -628,7 +645,7 @@ mod tests {
                 index: 1,
                 assignments: vec![("driver.kp".into(), "1".into())],
                 dir: PathBuf::from("p/001"),
-                summary: None,
+                metrics: None,
                 failure: None,
                 wall_s: 0.25,
             },

@@ -1,0 +1,197 @@
+//! `evsil sweep --ray ADDRESS`: the grid's points as Ray tasks.
+//!
+//! The grid is checked and resolved here, as for a local sweep; then the
+//! points go to the harness package's Ray driver (`python -m
+//! evsil_harness.ray_sweep JOB.json`, see its docstring), which runs each as
+//! `evsil run SCENARIO --bus mem --set ...` on a Ray worker and prints one
+//! JSON line per finished point with the run's `summary.json`. Those are
+//! turned into the same [`PointResult`]s, table and plot as a local sweep;
+//! each point's directory holds the summary.json its worker sent back.
+//!
+//! Failures stay per point: a point whose worker has no evsil binary, whose
+//! run failed, or that Ray gave up on carries the reason in the table, and
+//! the others complete. A cluster that does not answer, or a driver that
+//! cannot start (no Python, no `ray` package), puts its error on every point.
+
+use super::{one_line, Metrics, Point, PointResult};
+use anyhow::{Context, Result};
+use evsil_run::Resolved;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+/// How to reach Ray and run the points there.
+#[derive(Debug, Clone)]
+pub struct RayOptions {
+    /// `local` (a private Ray on this machine), `auto`, `HOST:PORT` or `ray://HOST:PORT`.
+    pub address: String,
+    /// The evsil binary's path on the workers.
+    pub evsil: PathBuf,
+    /// The Python that runs the driver (with `ray` installed).
+    pub python: PathBuf,
+    /// Retries of a point whose worker process died.
+    pub max_retries: u32,
+    /// CPUs of a local Ray.
+    pub jobs: usize,
+}
+
+impl RayOptions {
+    /// The driver's Python: `--ray-python`, else `$EVSIL_PYTHON`, else the
+    /// checkout's `.venv/bin/python` when evsil runs from its build tree, else `python3`.
+    pub fn python_default() -> PathBuf {
+        if let Some(p) = std::env::var_os("EVSIL_PYTHON").filter(|v| !v.is_empty()) {
+            return PathBuf::from(p);
+        }
+        if let Some(venv) = evsil_scenario::repo_root().map(|r| r.join(".venv/bin/python")) {
+            if venv.is_file() {
+                return venv;
+            }
+        }
+        PathBuf::from("python3")
+    }
+}
+
+/// One line of the driver.
+#[derive(Debug, serde::Deserialize)]
+struct DriverLine {
+    index: Option<usize>,
+    summary: Option<serde_json::Value>,
+    failure: Option<String>,
+    #[serde(default)]
+    wall_s: f64,
+    node: Option<String>,
+    error: Option<String>,
+}
+
+/// The scenario as a worker can find it: an absolute path when it is a file here.
+fn scenario_for_workers(resolved: &Resolved, spec: &str) -> String {
+    std::fs::canonicalize(&resolved.doc.path).map_or_else(|_| spec.to_string(), |p| p.display().to_string())
+}
+
+/// Runs the points on Ray. `dirs[i]` is point i's directory under `OUT/points/`.
+pub fn run_points(
+    opts: &RayOptions,
+    spec: &str,
+    points: &[(Point, Resolved)],
+    dirs: &[PathBuf],
+    labels: &[String],
+    out: &Path,
+    quiet: bool,
+) -> Result<Vec<PointResult>> {
+    let job_points: Vec<serde_json::Value> = points
+        .iter()
+        .enumerate()
+        .map(|(index, (p, r))| {
+            serde_json::json!({
+                "index": index,
+                "scenario": scenario_for_workers(r, spec),
+                "sets": super::sets_of(p),
+            })
+        })
+        .collect();
+    let job = serde_json::json!({
+        "address": opts.address,
+        "evsil": opts.evsil.display().to_string(),
+        "jobs": opts.jobs,
+        "max_retries": opts.max_retries,
+        "timeout_s": 3600,
+        "points": job_points,
+    });
+    let job_path = out.join("ray-job.json");
+    std::fs::write(&job_path, serde_json::to_string_pretty(&job).context("cannot encode the Ray job")?)
+        .with_context(|| format!("cannot write {}", job_path.display()))?;
+
+    let mut results: Vec<Option<PointResult>> = vec![None; points.len()];
+    let make = |index: usize, metrics: Option<Metrics>, failure: Option<String>, wall_s: f64| PointResult {
+        index,
+        assignments: points.get(index).map(|(p, _)| p.clone()).unwrap_or_default(),
+        dir: dirs.get(index).cloned().unwrap_or_default(),
+        metrics,
+        failure,
+        wall_s,
+    };
+    let mut cmd = Command::new(&opts.python);
+    cmd.arg("-m").arg("evsil_harness.ray_sweep").arg(&job_path);
+    if let Some(harness) = evsil_scenario::repo_root().map(|r| r.join("harness")) {
+        if harness.join("evsil_harness").is_dir() {
+            let mut path = std::ffi::OsString::from(harness.as_os_str());
+            if let Some(old) = std::env::var_os("PYTHONPATH").filter(|v| !v.is_empty()) {
+                path.push(":");
+                path.push(old);
+            }
+            cmd.env("PYTHONPATH", path);
+        }
+    }
+    cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::inherit());
+    let mut whole_sweep_error: Option<String> = None;
+    match cmd.spawn() {
+        Err(e) => {
+            whole_sweep_error = Some(format!(
+                "cannot start the Ray driver with {} ({e}); give a Python with `ray` installed with --ray-python",
+                opts.python.display()
+            ));
+        }
+        Ok(mut child) => {
+            let total = points.len();
+            let mut done = 0usize;
+            if let Some(stdout) = child.stdout.take() {
+                for line in BufReader::new(stdout).lines() {
+                    let Ok(line) = line else { break };
+                    let Ok(l) = serde_json::from_str::<DriverLine>(&line) else {
+                        tracing::warn!("the Ray driver printed a line that is not a point: {line}");
+                        continue;
+                    };
+                    if let Some(e) = l.error {
+                        whole_sweep_error = Some(e);
+                        continue;
+                    }
+                    let Some(index) = l.index.filter(|i| *i < total) else { continue };
+                    let metrics = l.summary.as_ref().map(Metrics::from_json);
+                    if let (Some(s), Some(dir)) = (&l.summary, dirs.get(index)) {
+                        let written = std::fs::create_dir_all(dir).and_then(|()| {
+                            std::fs::write(
+                                dir.join("summary.json"),
+                                serde_json::to_vec_pretty(s).unwrap_or_default(),
+                            )
+                        });
+                        if let Err(e) = written {
+                            tracing::warn!("cannot write {}: {e}", dir.join("summary.json").display());
+                        }
+                    }
+                    let r = make(index, metrics, l.failure, l.wall_s);
+                    done += 1;
+                    if !quiet {
+                        let label = labels.get(index).map_or("", String::as_str);
+                        let node = l.node.as_deref().map(|n| format!(" on {n}")).unwrap_or_default();
+                        eprintln!("  [{done}/{total}] {label}{node}: {}", one_line(&r));
+                    }
+                    if let Some(slot) = results.get_mut(index) {
+                        *slot = Some(r);
+                    }
+                }
+            }
+            match child.wait() {
+                Ok(status) if !status.success() && whole_sweep_error.is_none() => {
+                    whole_sweep_error = Some(format!(
+                        "the Ray driver ({} -m evsil_harness.ray_sweep) exited with {status} (its messages are above)",
+                        opts.python.display()
+                    ));
+                }
+                Err(e) => whole_sweep_error = Some(format!("cannot wait for the Ray driver: {e}")),
+                _ => {}
+            }
+        }
+    }
+    Ok(results
+        .into_iter()
+        .enumerate()
+        .map(|(index, r)| {
+            r.unwrap_or_else(|| {
+                let why = whole_sweep_error
+                    .clone()
+                    .unwrap_or_else(|| "the Ray driver ended without a result for this point".into());
+                make(index, None, Some(why), 0.0)
+            })
+        })
+        .collect())
+}

@@ -1,0 +1,207 @@
+"""The Ray driver of ``evsil sweep --ray ADDRESS``: the grid's points as Ray tasks.
+
+``evsil sweep`` checks and resolves the grid itself, then runs this module
+(``python -m evsil_harness.ray_sweep JOB.json``) with a job file that lists
+the points. Each point becomes one Ray task that runs the in-process engine
+on whichever worker Ray picks::
+
+    evsil run SCENARIO --bus mem --out TMP --quiet --set K=V ...
+
+and returns the run's ``summary.json``; the worker's run directory is
+removed. The driver writes one JSON line per finished point to stdout (in the
+order they finish; ``evsil sweep`` sorts them and draws the same table and
+plot as a local sweep) and its messages to stderr.
+
+Failures stay per point: a worker without the evsil binary, a run that
+exits without a summary, a task that Ray gave up on: the point's line
+carries ``failure`` and the rest of the sweep goes on. A worker process
+that dies mid-point (killed, out of memory) costs a retry (``max_retries``
+in the job), not the point. A cluster that does not answer is one
+``{"error": ...}`` line and exit status 3: ``evsil sweep`` then puts that
+error on every point.
+
+Job file (written by ``evsil sweep``)::
+
+    {"address": "local" | "HOST:PORT" | "ray://HOST:PORT" | "auto",
+     "evsil": "/path/to/evsil on the workers",
+     "jobs": 2,                  # CPUs of a local Ray (ignored for a cluster)
+     "max_retries": 3,           # retries of a point whose worker died
+     "timeout_s": 3600,          # one point's run, on the worker
+     "points": [{"index": 0, "scenario": "nedc or /abs/path.toml",
+                 "sets": ["driver.kp=0.5", ...]}, ...]}
+
+Output lines::
+
+    {"index": 0, "summary": {...} | null, "failure": null | "why",
+     "wall_s": 1.23, "node": "127.0.0.1", "pid": 4242}
+
+Only the standard library and ``ray`` are used here, and the task function
+is pickled by value (this module runs as ``__main__``), so workers need
+``ray`` and the ``evsil`` binary, not this package.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+import time
+
+#: Exit status when the cluster cannot be reached or Ray is missing.
+EXIT_NO_CLUSTER = 3
+#: How long a cluster address may take to accept a TCP connection, s.
+CONNECT_TIMEOUT_S = 5.0
+
+
+def _emit(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()
+
+
+def _say(msg: str) -> None:
+    sys.stderr.write(f"ray_sweep: {msg}\n")
+    sys.stderr.flush()
+
+
+def run_point(evsil: str, scenario: str, sets: list[str], index: int, timeout_s: float) -> dict:
+    """One point on a worker: ``evsil run ... --bus mem``; its summary or why not."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    t0 = time.monotonic()
+    try:
+        import ray
+
+        node = ray.util.get_node_ip_address()
+    except Exception:  # noqa: BLE001 - outside Ray (the unit tests call this directly)
+        node = socket.gethostname()
+    result = {"index": index, "summary": None, "failure": None, "node": node, "pid": os.getpid()}
+    exe = evsil if os.path.isabs(evsil) else shutil.which(evsil)
+    if exe is None or not os.path.isfile(exe) or not os.access(exe, os.X_OK):
+        result["failure"] = (
+            f"the evsil binary {evsil} is not on worker {node}: install it there at that path "
+            "(or give its path on the workers with --ray-evsil)"
+        )
+        result["wall_s"] = time.monotonic() - t0
+        return result
+    with tempfile.TemporaryDirectory(prefix="evsil-ray-") as tmp:
+        out = os.path.join(tmp, "run")
+        cmd = [exe, "run", scenario, "--bus", "mem", "--out", out, "--quiet"]
+        for s in sets:
+            cmd += ["--set", s]
+        try:
+            p = subprocess.run(
+                cmd, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL
+            )
+        except subprocess.TimeoutExpired:
+            result["failure"] = f"evsil run did not finish within {timeout_s:g} s on worker {node}"
+            result["wall_s"] = time.monotonic() - t0
+            return result
+        except OSError as e:
+            result["failure"] = f"cannot start {exe} on worker {node}: {e}"
+            result["wall_s"] = time.monotonic() - t0
+            return result
+        summary_path = os.path.join(out, "summary.json")
+        try:
+            with open(summary_path, encoding="utf-8") as f:
+                result["summary"] = json.load(f)
+        except (OSError, ValueError):
+            tail = " ".join((p.stderr or "").strip().splitlines()[-3:])
+            result["failure"] = (
+                f"evsil run exited with status {p.returncode} on worker {node} without a summary"
+                + (f": {tail}" if tail else "")
+            )
+    if result["summary"] is not None:
+        # A completed run's own verdict (null for every run that finished).
+        result["failure"] = result["summary"].get("failure")
+    result["wall_s"] = time.monotonic() - t0
+    return result
+
+
+def _check_reachable(address: str) -> str | None:
+    """None when HOST:PORT accepts a TCP connection, else why not."""
+    target = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        return f"Ray address {address!r} is not HOST:PORT (or local, auto, ray://HOST:PORT)"
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
+            return None
+    except OSError as e:
+        return (
+            f"the Ray cluster at {address} does not answer ({e}); start it with "
+            f"`ray start --head --port {port}` there, or use --ray local"
+        )
+
+
+def _connect(address: str, jobs: int):
+    """ray.init for a local Ray on loopback or a cluster; returns ray or raises SystemExit."""
+    try:
+        import ray
+    except ImportError as e:
+        _emit({"error": f"the ray package is not installed for {sys.executable} ({e}): pip install ray"})
+        raise SystemExit(EXIT_NO_CLUSTER) from e
+    quiet = {"include_dashboard": False, "log_to_driver": False, "logging_level": "WARNING"}
+    try:
+        if address == "local":
+            # A private single-machine Ray: every server on loopback.
+            ray.init(
+                address="local",
+                _node_ip_address="127.0.0.1",
+                num_cpus=max(1, jobs),
+                **quiet,
+            )
+        else:
+            if address != "auto":
+                why = _check_reachable(address)
+                if why:
+                    _emit({"error": why})
+                    raise SystemExit(EXIT_NO_CLUSTER)
+            ray.init(address=address, **{k: v for k, v in quiet.items() if k != "include_dashboard"})
+    except SystemExit:
+        raise
+    except Exception as e:  # noqa: BLE001 - any failure to connect is the cluster's
+        _emit({"error": f"cannot connect to the Ray cluster at {address}: {type(e).__name__}: {e}"})
+        raise SystemExit(EXIT_NO_CLUSTER) from e
+    return ray
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 1:
+        _say("usage: python -m evsil_harness.ray_sweep JOB.json (written by `evsil sweep --ray`)")
+        return 2
+    with open(argv[0], encoding="utf-8") as f:
+        job = json.load(f)
+    points = job["points"]
+    ray = _connect(str(job.get("address", "local")), int(job.get("jobs", os.cpu_count() or 1)))
+    try:
+        task = ray.remote(num_cpus=1, max_retries=int(job.get("max_retries", 3)))(run_point)
+        timeout_s = float(job.get("timeout_s", 3600))
+        pending = {
+            task.remote(job["evsil"], p["scenario"], p["sets"], p["index"], timeout_s): p["index"]
+            for p in points
+        }
+        t0 = time.monotonic()
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                index = pending.pop(ref)
+                try:
+                    _emit(ray.get(ref))
+                except Exception as e:  # noqa: BLE001 - Ray gave up on this point
+                    _emit({
+                        "index": index,
+                        "summary": None,
+                        "failure": f"Ray could not run the point: {type(e).__name__}: "
+                        + " ".join(str(e).split())[:400],
+                        "wall_s": time.monotonic() - t0,
+                    })
+    finally:
+        ray.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
