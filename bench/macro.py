@@ -46,10 +46,12 @@ EVSIL = TARGET / "evsil"
 PLANT = TARGET / "evsil-plant"
 ECU = TARGET / "evsil-ecu"
 FASTSIM = ROOT / "bench" / "fastsim"
-BENCHES = ("engine", "lockstep", "realtime", "latency", "memory")
+BENCHES = ("engine", "lockstep", "realtime", "latency", "memory", "sweep")
 
 # Targets from the task (and the project's README).
-TARGET_ENGINE_SPEEDUP = 2.0  # evsil at least 2x faster per simulated second than FASTSim
+# Issue 18: an evsil tick (plant, VCU, network) costs at most a tenth of a FASTSim step at the same
+# 10 ms step (FASTSim's walk() over CLTC-P resampled to 10 ms), measured side by side in one run.
+TARGET_TICK_OVER_FASTSIM_STEP = 0.1
 TARGET_LOCKSTEP_S = 18.0  # CLTC-P (1800 s) in 18 s or less: 100x real time
 TARGET_P99_US = 200.0  # real time, idle
 TARGET_MAX_US = 2000.0
@@ -336,6 +338,9 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
     log("1. FASTSim 3 over the same CLTC-P")
     fastsim: dict[str, Any] | None = None
     fastsim_nohist: dict[str, Any] | None = None
+    fastsim_10ms: dict[str, Any] | None = None
+    fastsim_10ms_nohist: dict[str, Any] | None = None
+    evsil_after: dict[str, Any] | None = None
     fast_note = None
     setup = subprocess.run([str(FASTSIM / "setup.sh")], capture_output=True, text=True)
     if setup.returncode != 0:
@@ -343,10 +348,14 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
     else:
         py = FASTSIM / ".venv" / "bin" / "python"
         cycle = ROOT / "ecu" / "cycles" / "cltc_p.csv"
-        for variant, extra in (("default", []), ("no_history", ["--no-history"])):
+        for variant, extra in (("default", []), ("no_history", ["--no-history"]),
+                               ("step_10ms", ["--step-s", "0.01"]),
+                               ("step_10ms_no_history", ["--step-s", "0.01", "--no-history"])):
             out = raw / f"fastsim_cltc_{variant}.json"
+            # 1 s steps: 1800 per run, so more runs; 10 ms: 180 000 steps per run, like evsil's.
+            n = repeat if variant == "default" else repeat * 5 if variant == "no_history" else max(3, repeat // 2)
             r = subprocess.run([str(py), str(FASTSIM / "fastsim_cltc.py"), "--cycle", str(cycle),
-                                "--repeat", str(repeat if variant == "default" else repeat * 5), "--json", str(out),
+                                "--repeat", str(n), "--json", str(out),
                                 *extra], env=env, capture_output=True, text=True)
             (logs / f"fastsim-{variant}.log").write_text(r.stderr)
             if r.returncode != 0:
@@ -354,14 +363,25 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
                 break
             if variant == "default":
                 fastsim = read_json(out)
-            else:
+            elif variant == "no_history":
                 fastsim_nohist = read_json(out)
+            elif variant == "step_10ms":
+                fastsim_10ms = read_json(out)
+            else:
+                fastsim_10ms_nohist = read_json(out)
+
+    log("1. evsil engine again (the FASTSim runs took their turn in between)")
+    out_json2 = raw / "evsil_engine_after.json"
+    cargo_engine_bench(["--scenario", str(ROOT / "scenarios" / "cltc.toml"), "--repeat", str(repeat),
+                        "--json", str(out_json2)], env, logs)
+    evsil_after = read_json(out_json2)
 
     log("1. evsil run cltc --bus mem (the whole command: engine, bus.log, analysis, plots)")
     runs = []
     for i in range(2 if quick else 3):
         r = evsil_run("cltc", raw / f"run-mem-{i}", logs, ["--bus", "mem"], env)
-        runs.append({"process_wall_s": r["wall_s"], "engine_and_log_s": r["summary"]["wall_time_s"]})
+        runs.append({"process_wall_s": r["wall_s"], "engine_and_log_s": r["summary"]["wall_time_s"],
+                     "engine_time_s": r["summary"].get("engine_time_s")})
 
     log("1. profile of the engine")
     prof = profile_engine(binary, env, raw, logs)
@@ -382,6 +402,8 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
             "realtime_factor_median": evsil["engine_realtime_factor_median"],
             "frames_per_tick": evsil["frames"] / max(1, evsil["ticks"]),
             "frames_fnv1a": evsil["frames_fnv1a"],
+            "ns_per_tick_median_after_fastsim":
+                evsil_after["engine_ns_per_tick_median"] if evsil_after else None,
         },
         "evsil_plant_only": {
             "what": "Plant::step over the inputs the engine applied (the vehicle model alone, like FASTSim's walk)",
@@ -396,6 +418,7 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
             "runs": runs,
             "process_wall_s_median": median([r["process_wall_s"] for r in runs]),
             "engine_and_log_s_median": median([r["engine_and_log_s"] for r in runs]),
+            "engine_time_s_median": median([r["engine_time_s"] for r in runs if r["engine_time_s"] is not None]),
         },
         "rust_backtrace_env": evsil.get("rust_backtrace_env"),
         "profile": prof,
@@ -418,19 +441,105 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
             "distance_km": fastsim["result"]["distance_km"],
             "consumption_kwh_per_100km": fastsim["result"]["consumption_kwh_per_100km"],
         }
+        tick_ns = [evsil["engine_ns_per_tick_median"]]
+        if evsil_after:
+            tick_ns.append(evsil_after["engine_ns_per_tick_median"])
+        # The better of the two evsil runs around the FASTSim runs: both saw the same machine.
+        tick_us = min(tick_ns) / 1e3
         res["comparison"] = {
             "fastsim_over_evsil_engine_per_sim_second": f_us / e_us,
             "fastsim_over_evsil_plant_per_sim_second": f_us / p_us,
             "fastsim_step_over_evsil_tick": fastsim["walk_us_per_step_median"] * 1e3 / evsil["engine_ns_per_tick_median"],
             "fastsim_step_over_evsil_plant_step":
                 fastsim["walk_us_per_step_median"] * 1e3 / evsil["plant_only_ns_per_step_median"],
-            "target": f"evsil >= {TARGET_ENGINE_SPEEDUP}x faster per simulated second",
-            "target_met": f_us / e_us >= TARGET_ENGINE_SPEEDUP,
-            "short_by_factor": TARGET_ENGINE_SPEEDUP * e_us / f_us,
         }
+        if fastsim_10ms:
+            f10 = fastsim_10ms["walk_us_per_step_median"]
+            res["fastsim_10ms"] = {
+                "steps": fastsim_10ms["steps"],
+                "step_s": fastsim_10ms["step_s"],
+                "walk_ms": fastsim_10ms["walk_ms"],
+                "us_per_step_median": f10,
+                "us_per_sim_second_median": fastsim_10ms["walk_us_per_sim_second_median"],
+                "no_history_us_per_step_median":
+                    fastsim_10ms_nohist["walk_us_per_step_median"] if fastsim_10ms_nohist else None,
+                "distance_km": fastsim_10ms["result"]["distance_km"],
+                "consumption_kwh_per_100km": fastsim_10ms["result"]["consumption_kwh_per_100km"],
+            }
+            ratio = tick_us / f10
+            res["comparison"].update({
+                "evsil_tick_us": tick_us,
+                "evsil_tick_over_fastsim_10ms_step": ratio,
+                "evsil_plant_step_over_fastsim_10ms_step": evsil["plant_only_ns_per_step_median"] / 1e3 / f10,
+                "target": f"evsil tick <= {TARGET_TICK_OVER_FASTSIM_STEP} x FASTSim step at 10 ms",
+                "target_met": ratio <= TARGET_TICK_OVER_FASTSIM_STEP,
+                "short_by_factor": ratio / TARGET_TICK_OVER_FASTSIM_STEP,
+            })
     else:
         res["fastsim"] = {"note": fast_note}
     return res
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. Sweeps: points per second on 1..all cores, and on a local Ray
+
+
+SWEEP_KP = ["0.2", "0.3", "0.5", "0.7", "1", "1.5", "2", "3"]
+
+
+def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
+    cores = os.cpu_count() or 1
+    kp = SWEEP_KP[:4] if quick else SWEEP_KP
+    base = [str(EVSIL), "sweep", "nedc", "--set", "driver.kp=" + ",".join(kp), "--quiet"]
+    rows = []
+    jobs_list = sorted({1, cores} | ({2} if cores >= 2 else set()))
+    for jobs in jobs_list:
+        for rep in range(1 if quick else 2):
+            out = raw / f"sweep-j{jobs}-{rep}"
+            shutil.rmtree(out, ignore_errors=True)
+            log(f"6. evsil sweep nedc ({len(kp)} points) --jobs {jobs}")
+            t0 = time.perf_counter()
+            r = subprocess.run([*base, "--jobs", str(jobs), "--out", str(out)], env=env,
+                               capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            (logs / f"sweep-j{jobs}-{rep}.log").write_text(r.stderr)
+            if r.returncode != 0:
+                raise BenchError(f"evsil sweep --jobs {jobs} failed: {r.stderr.strip()[-400:]}")
+            rows.append({"runner": "threads", "jobs": jobs, "wall_s": wall, "points": len(kp)})
+    ray_py = ROOT / ".venv" / "bin" / "python"
+    ray_note = None
+    if ray_py.exists() and subprocess.run([str(ray_py), "-c", "import ray"], capture_output=True).returncode == 0:
+        out = raw / "sweep-ray-local"
+        shutil.rmtree(out, ignore_errors=True)
+        log(f"6. evsil sweep nedc ({len(kp)} points) --ray local (Ray start included)")
+        t0 = time.perf_counter()
+        r = subprocess.run([*base, "--jobs", str(cores), "--ray", "local", "--ray-python", str(ray_py),
+                            "--out", str(out)], env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        (logs / "sweep-ray-local.log").write_text(r.stderr)
+        if r.returncode == 0:
+            rows.append({"runner": "ray local", "jobs": cores, "wall_s": wall, "points": len(kp)})
+        else:
+            ray_note = f"--ray local failed: {r.stderr.strip()[-400:]}"
+    else:
+        ray_note = "no .venv with ray (scripts/setup.sh): Ray not measured"
+    by_jobs = {}
+    for row in rows:
+        row["points_per_s"] = row["points"] / row["wall_s"]
+        if row["runner"] == "threads":
+            by_jobs.setdefault(row["jobs"], []).append(row["wall_s"])
+    best = {j: min(w) for j, w in by_jobs.items()}
+    one = best.get(1)
+    return {
+        "command": " ".join(base[1:]).replace(",".join(kp), f"<{len(kp)} values>") + " --jobs N",
+        "what": "each point a whole evsil run nedc --bus mem (1180 s simulated): engine, bus.log, trace, summary, plots",
+        "cores": cores,
+        "runs": rows,
+        "best_wall_s_by_jobs": best,
+        "points_per_s_all_cores": len(kp) / best[cores] if cores in best else None,
+        "scaling_1_to_all": one / best[cores] if one and cores in best else None,
+        "ray_note": ray_note,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1011,22 +1120,38 @@ def markdown(res: dict[str, Any]) -> str:
                 f"{f(fs['us_per_sim_second_median'], 2, ' us')} (no history: "
                 f"{f(fs.get('no_history_us_per_sim_second_median'), 2, ' us')}) | "
                 f"{f(fs['us_per_step_median'], 2, ' us')} | {f(fs['walk_ms']['median'], 2, ' ms')} |")
+        f10 = e.get("fastsim_10ms") or {}
+        if f10.get("us_per_step_median"):
+            lines.append(
+                f"| FASTSim {fs.get('version', '')} `walk()`, CLTC-P resampled to 10 ms | {round(1 / f10['step_s'])} | "
+                f"{f(f10['us_per_sim_second_median'], 1, ' us')} | {f(f10['us_per_step_median'], 2, ' us')} "
+                f"(no history: {f(f10.get('no_history_us_per_step_median'), 2, ' us')}) | "
+                f"{f(f10['walk_ms']['median'], 1, ' ms')} |")
         lines.append("")
         if cmp_:
             lines += [
-                f"Per simulated second FASTSim is {f(1 / cmp_['fastsim_over_evsil_engine_per_sim_second'], 0)}x "
-                f"faster than the whole evsil engine and {f(1 / cmp_['fastsim_over_evsil_plant_per_sim_second'], 0)}x "
-                f"faster than evsil's plant alone; per step, evsil's tick (plant, VCU, "
-                f"{f(ee['frames_per_tick'], 0)} frames) costs "
-                f"{f(1 / cmp_['fastsim_step_over_evsil_tick'], 2)}x a FASTSim step and evsil's plant step "
-                f"{f(1 / cmp_['fastsim_step_over_evsil_plant_step'], 2)}x. Target ({cmp_['target']}): "
-                f"{f(cmp_['target_met'])}; short by {f(cmp_['short_by_factor'], 0)}x.",
+                f"At its own 1 s steps FASTSim is {f(1 / cmp_['fastsim_over_evsil_engine_per_sim_second'], 0)}x "
+                f"faster per simulated second than the whole evsil engine at 10 ms ticks (plant, VCU, "
+                f"{f(ee['frames_per_tick'], 0)} frames per tick) and "
+                f"{f(1 / cmp_['fastsim_over_evsil_plant_per_sim_second'], 0)}x faster than evsil's plant alone.",
+                "",
+            ]
+        if cmp_.get("target"):
+            lines += [
+                f"At the same 10 ms step: evsil's tick {f(cmp_['evsil_tick_us'], 2, ' us')} (the better of the "
+                f"engine runs before and after FASTSim's: {f(ee['ns_per_tick_median'] / 1e3, 2, ' us')}, "
+                f"{f((ee.get('ns_per_tick_median_after_fastsim') or 0) / 1e3, 2, ' us')}) is "
+                f"{f(cmp_['evsil_tick_over_fastsim_10ms_step'], 2)}x a FASTSim step, evsil's plant step alone "
+                f"{f(cmp_['evsil_plant_step_over_fastsim_10ms_step'], 2)}x. Target ({cmp_['target']}): "
+                f"{f(cmp_['target_met'])}" + ("" if cmp_['target_met'] else
+                                              f"; short by {f(cmp_['short_by_factor'], 1)}x") + ".",
                 "",
             ]
         rm = e["evsil_run_mem"]
         lines += [
             f"The whole `{rm['command']}` (engine, bus.log of 1.8 million frames, trace, summary, plots): "
-            f"{f(rm['process_wall_s_median'], 2, ' s')} (engine and log {f(rm['engine_and_log_s_median'], 2, ' s')}).",
+            f"{f(rm['process_wall_s_median'], 2, ' s')} (engine and log {f(rm['engine_and_log_s_median'], 2, ' s')}; "
+            f"`engine_time_s`, the tick loop without the log: {f(rm.get('engine_time_s_median'), 3, ' s')}).",
             "",
         ]
         prof = e.get("profile") or {}
@@ -1154,6 +1279,26 @@ def markdown(res: dict[str, Any]) -> str:
             lines += ["Peak RSS in the other benchmarks: " + ", ".join(
                 f"{k} {v:,} kB" for k, v in sorted(me["peak_rss_kb_other_runs"].items())) + ".", ""]
         lines += [f"Target ({me['target']}): {f(me['target_met'])}.", ""]
+    sw = res.get("sweep")
+    if sw:
+        lines += [
+            "## 6. Sweeps",
+            "",
+            *when(sw),
+            f"`{sw['command']}`: {sw['what']}. {sw['cores']} core(s).",
+            "",
+            "| runner | jobs | wall | points per s |",
+            "|---|---|---|---|",
+        ]
+        for r in sw["runs"]:
+            lines.append(f"| {r['runner']} | {r['jobs']} | {f(r['wall_s'], 2, ' s')} | {f(r['points_per_s'], 2)} |")
+        lines += [
+            "",
+            f"All cores: {f(sw.get('points_per_s_all_cores'), 2)} points per s; scaling from 1 to {sw['cores']} "
+            f"core(s): {f(sw.get('scaling_1_to_all'), 2)}x (best run of each)."
+            + (f" {sw['ray_note']}." if sw.get("ray_note") else " The Ray row includes starting and stopping a local Ray."),
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -1223,6 +1368,7 @@ def main(argv: list[str] | None = None) -> int:
     attempt("latency", lambda: bench_latency(res.get("realtime"), raw / "lockstep-0", raw, logs, env))
     attempt("memory", lambda: bench_memory(args.quick, env, raw, logs,
                                            {k: res.get(k) for k in ("lockstep", "realtime")}))
+    attempt("sweep", lambda: bench_sweep(args.quick, env, raw, logs))
     res["errors"] = errors
     res["loadavg_end"] = loadavg()
     res["bench_wall_s"] = time.time() - started

@@ -124,6 +124,32 @@ def load_cycle_csv(path: Path) -> SpeedTrace:
     return SpeedTrace(time_s=time_s, speed_mps=speed_mps)
 
 
+def resample(trace: SpeedTrace, step_s: float) -> SpeedTrace:
+    """The trace linearly interpolated onto a grid of ``step_s`` from its first sample (the last grid
+    point is the trace's end when the duration is a whole number of steps, as for CLTC-P at 10 ms).
+
+    FASTSim then takes one step per ``step_s``, which is how evsil's 10 ms tick is compared with a
+    FASTSim step of the same length: the same cycle, the same number of steps per simulated second.
+    """
+    if not (step_s > 0.0 and math.isfinite(step_s)):
+        raise CycleError(f"--step-s {step_s}: give a positive step in seconds")
+    t0, duration = trace.time_s[0], trace.duration_s
+    n = int(round(duration / step_s))
+    if n < 1 or abs(n * step_s - duration) > 1e-9 * max(1.0, duration):
+        raise CycleError(f"--step-s {step_s}: the cycle's {duration} s is not a whole number of steps")
+    times = [t0 + k * step_s for k in range(n + 1)]
+    speeds: list[float] = []
+    j = 0
+    for t in times:
+        while j + 1 < len(trace.time_s) - 1 and trace.time_s[j + 1] < t:
+            j += 1
+        ta, tb = trace.time_s[j], trace.time_s[j + 1]
+        va, vb = trace.speed_mps[j], trace.speed_mps[j + 1]
+        f = min(1.0, max(0.0, (t - ta) / (tb - ta)))
+        speeds.append(va + (vb - va) * f)
+    return SpeedTrace(time_s=times, speed_mps=speeds)
+
+
 def _finite_cell(path: Path, line: int, column: str, cell: str | None) -> float:
     if cell is None or cell.strip() == "":
         raise CycleError(f"{path}:{line}: {column} is empty")
@@ -283,6 +309,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=default_cycle_path(),
         help="time_s,speed_kmh CSV (default: ecu/cycles/cltc_p.csv of this repository)",
     )
+    parser.add_argument(
+        "--step-s",
+        type=float,
+        default=None,
+        help="resample the cycle linearly to this step (s), e.g. 0.01 for evsil's 10 ms tick "
+        "(default: the file's own steps, 1 s for CLTC-P)",
+    )
     parser.add_argument("--repeat", type=int, default=20, help="timed runs after the cold run (default: 20)")
     parser.add_argument("--json", type=Path, metavar="OUT", help="also write the JSON report to OUT")
     parser.add_argument(
@@ -328,6 +361,8 @@ def load_vehicle(fastsim: Any, vehicle: str) -> Any:
 def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
     load_before = machine_info()
     trace = load_cycle_csv(args.cycle)
+    if args.step_s is not None:
+        trace = resample(trace, args.step_s)
 
     rust_env = configure_rust_backtraces(keep=args.rust_backtraces)
     t0 = time.perf_counter()
