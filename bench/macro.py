@@ -572,6 +572,31 @@ def strace_counts(env: dict[str, str], raw: Path, logs: Path, bus: str) -> dict[
     return {"command": " ".join(cmd), "ticks": ticks, "per_tick": dict(sorted(hot.items(), key=lambda kv: -kv[1]["calls"]))}
 
 
+def udp_pingpong(env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any] | None:
+    """tests/benches/udp_pingpong.rs inside scripts/netns-run: the bare round trip under a lockstep tick."""
+    build = subprocess.run(["cargo", "bench", "-q", "-p", "evsil-tests", "--bench", "udp_pingpong", "--no-run",
+                            "--message-format", "json"], cwd=ROOT, env=env, capture_output=True, text=True)
+    exe = None
+    for line in build.stdout.splitlines():
+        try:
+            m = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if m.get("reason") == "compiler-artifact" and m.get("target", {}).get("name") == "udp_pingpong":
+            exe = m.get("executable") or exe
+    if not exe:
+        log(f"udp_pingpong: not built: {build.stderr.strip()[-300:]}")
+        return None
+    out = raw / "udp_pingpong.json"
+    r = subprocess.run([str(ROOT / "scripts" / "netns-run"), exe, "--rounds", "20000", "--json", str(out)],
+                       env=env, capture_output=True, text=True)
+    (logs / "udp_pingpong.log").write_text(r.stderr)
+    if r.returncode != 0 or not out.exists():
+        log(f"udp_pingpong failed: {r.stderr.strip()[-300:]}")
+        return None
+    return read_json(out)
+
+
 def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
     n = 1 if quick else 3
     bus = private_bus(2)
@@ -631,7 +656,21 @@ def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
 
     log("2. system calls per tick (strace -c -f, 100 s of NEDC)")
     sc = strace_counts(env, raw, logs, private_bus(4))
+
+    log("2. bare UDP multicast ping-pong between two processes (scripts/netns-run)")
+    ping = udp_pingpong(env, raw, logs)
+    med = median(walls)
+    tick_us = med / runs[0]["ticks"] * 1e6 if runs and runs[0]["ticks"] else None
+    pair_tick_us = (pair["wall_s"] / pair["ticks"] * 1e6) if pair and pair.get("ticks") else None
+    rtt = (ping or {}).get("rtt_us", {}).get("p50")
     return {
+        "tick_us_median": tick_us,
+        "nodes_alone_tick_us": pair_tick_us,
+        "udp_pingpong": ping,
+        "tick_over_round_trip": tick_us / rtt if tick_us and rtt else None,
+        "nodes_alone_tick_over_round_trip": pair_tick_us / rtt if pair_tick_us and rtt else None,
+        "target_round_trips": 2,
+        "round_trip_target_met": bool(tick_us and rtt and tick_us <= 2 * rtt),
         "command": f"evsil run cltc --bus {bus} (lockstep, recorder included)",
         "runs": runs,
         "wall_time_s_median": median(walls),
@@ -1161,6 +1200,20 @@ def markdown(res: dict[str, Any]) -> str:
                 lines.append(f"| {k} | {v:.1f} % |")
             lines.append("")
     lk = res.get("lockstep")
+    if lk and lk.get("udp_pingpong"):
+        pp = lk["udp_pingpong"]["rtt_us"]
+        lk_rtt_lines = [
+            f"Against the floor: a bare UDP multicast ping-pong between two processes on loopback "
+            f"(`tests/benches/udp_pingpong.rs` in scripts/netns-run, 20 000 round trips, blocking recv): "
+            f"median {f(pp['p50'], 1, ' us')}, p99 {f(pp['p99'], 1, ' us')}. A lockstep tick with the recorder "
+            f"costs {f(lk.get('tick_us_median'), 1, ' us')} = {f(lk.get('tick_over_round_trip'), 1)} round trips "
+            f"(the two nodes alone: {f(lk.get('nodes_alone_tick_us'), 1, ' us')} = "
+            f"{f(lk.get('nodes_alone_tick_over_round_trip'), 1)}). Target (<= 2 round trips): "
+            f"{f(lk.get('round_trip_target_met'))}.",
+            "",
+        ]
+    else:
+        lk_rtt_lines = []
     if lk:
         lines += [
             "## 2. Lockstep over the UDP bus",
@@ -1191,6 +1244,7 @@ def markdown(res: dict[str, Any]) -> str:
         if sc:
             lines += [f"System calls per tick, plant + VCU + recorder (`strace -c -f`, {sc['ticks']} ticks): " +
                       ", ".join(f"{k} {v['per_tick']}" for k, v in sc["per_tick"].items()) + ".", ""]
+        lines += lk_rtt_lines
     rt = res.get("realtime")
     if rt:
         lines += [
