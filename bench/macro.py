@@ -55,6 +55,8 @@ TARGET_TICK_OVER_FASTSIM_STEP = 0.1
 TARGET_LOCKSTEP_S = 18.0  # CLTC-P (1800 s) in 18 s or less: 100x real time
 TARGET_P99_US = 200.0  # real time, idle
 TARGET_MAX_US = 2000.0
+# Issue 18: idle max lateness within 0.5 ms of what `evsil tickprobe` measures at the same time.
+TARGET_MAX_OVER_PROBE_US = 500.0
 TARGET_LATENCY_TICKS = 2
 TARGET_RSS_KB = 20 * 1024
 GROWTH_LIMIT_KB = 256  # "no growth": at most 64 pages between the end of warm-up and the end
@@ -805,11 +807,12 @@ def shared_stalls(run: dict[str, Any], probe: dict[str, Any] | None) -> dict[str
     return {"node_stalls": len(stalls), "shared_with_probe": shared, "stalls": stalls}
 
 
-def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
+def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path,
+                   idle_only: bool = False) -> dict[str, Any]:
     seconds = 10 if quick else 60
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     conds = []
-    for loaded in (False, True):
+    for loaded in ((False,) if idle_only else (False, True)):
         for rt in (False, True):
             name = f"{'loaded' if loaded else 'idle'}{'-rt' if rt else ''}"
             log(f"3. real time, {seconds} s of NEDC, {name}")
@@ -854,10 +857,12 @@ def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
         "seconds": seconds,
         "conditions": conds,
         "rt_permitted": rt_status,
-        "targets_idle": f"p99 <= {TARGET_P99_US} us, max <= {TARGET_MAX_US} us, no deadline misses",
+        "targets_idle": f"p99 <= {TARGET_P99_US} us, max within {TARGET_MAX_OVER_PROBE_US} us of the bare "
+                        f"timer thread's (evsil tickprobe beside the run), no deadline misses",
         "targets_idle_met": {
             c["condition"]: worst(c, "lateness_p99_us") <= TARGET_P99_US
-            and worst(c, "lateness_max_us") <= TARGET_MAX_US
+            and worst(c, "lateness_max_us")
+            <= ((c.get("probe") or {}).get("lateness_us") or {}).get("max", 0.0) + TARGET_MAX_OVER_PROBE_US
             and worst(c, "deadline_misses") == 0
             for c in conds if c["condition"].startswith("idle")
         },
@@ -1368,6 +1373,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--merge", action="store_true",
                     help="with --only: keep the other sections of an existing results.json (each section "
                          "records when it was measured)")
+    ap.add_argument("--realtime-idle-only", action="store_true",
+                    help="real time: only the idle conditions (no busy loops beside a shared machine's other work)")
     args = ap.parse_args(argv)
     only = [b.strip() for b in args.only.split(",") if b.strip()]
     bad = [b for b in only if b not in BENCHES]
@@ -1418,7 +1425,7 @@ def main(argv: list[str] | None = None) -> int:
 
     attempt("engine", lambda: bench_engine(args.quick, env, raw, logs))
     attempt("lockstep", lambda: bench_lockstep(args.quick, env, raw, logs))
-    attempt("realtime", lambda: bench_realtime(args.quick, env, raw, logs))
+    attempt("realtime", lambda: bench_realtime(args.quick, env, raw, logs, args.realtime_idle_only))
     attempt("latency", lambda: bench_latency(res.get("realtime"), raw / "lockstep-0", raw, logs, env))
     attempt("memory", lambda: bench_memory(args.quick, env, raw, logs,
                                            {k: res.get(k) for k in ("lockstep", "realtime")}))
