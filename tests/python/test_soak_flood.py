@@ -29,7 +29,7 @@ import pytest
 from conftest import ROOT, UDP_GROUP, UDP_PORT
 
 #: Fields of summary.json that describe the run, or count the flood itself.
-NOT_RESULTS = {"mode", "bus", "wall_time_s", "tick_jitter_us", "frames_protocol", "frames_outside_run", "foreign_dropped"}
+NOT_RESULTS = {"mode", "bus", "wall_time_s", "engine_time_s", "tick_jitter_us", "frames_protocol", "frames_outside_run", "foreign_dropped"}
 TIMING = ("701#FFFFFFFF", "702#")  # start-up announcements and recorder acks: their number depends on timing
 
 

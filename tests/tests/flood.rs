@@ -22,6 +22,7 @@ const NOT_RESULTS: &[&str] = &[
     "mode",
     "bus",
     "wall_time_s",
+    "engine_time_s",
     "tick_jitter_us",
     "frames_protocol",
     "frames_outside_run",
