@@ -98,6 +98,34 @@ class CycleLoaderTest(unittest.TestCase):
         self.assertIn("negative", err.getvalue())
 
 
+class ResampleTest(unittest.TestCase):
+    """--step-s: the cycle on a finer grid, for FASTSim at evsil's 10 ms tick."""
+
+    def test_interpolates_linearly_between_samples(self) -> None:
+        trace = bench.SpeedTrace(time_s=[0.0, 1.0, 2.0], speed_mps=[0.0, 1.0, 3.0])
+        fine = bench.resample(trace, 0.25)
+        self.assertEqual(fine.time_s, [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0])
+        for got, want in zip(fine.speed_mps, [0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0]):
+            self.assertAlmostEqual(got, want, places=12)
+        self.assertEqual(fine.steps, 8)
+
+    def test_cltc_p_at_10_ms_keeps_its_length_and_distance(self) -> None:
+        if not CLTC_P.exists():
+            self.skipTest(f"{CLTC_P} not present")
+        trace = bench.load_cycle_csv(CLTC_P)
+        fine = bench.resample(trace, 0.01)
+        self.assertEqual(fine.steps, 180_000)
+        self.assertAlmostEqual(fine.duration_s, trace.duration_s, places=6)
+        self.assertAlmostEqual(fine.distance_km(), trace.distance_km(), places=6)
+
+    def test_rejects_a_step_that_does_not_divide_the_cycle(self) -> None:
+        trace = bench.SpeedTrace(time_s=[0.0, 1.0], speed_mps=[0.0, 1.0])
+        with self.assertRaisesRegex(bench.CycleError, "whole number of steps"):
+            bench.resample(trace, 0.3)
+        with self.assertRaisesRegex(bench.CycleError, "positive"):
+            bench.resample(trace, 0.0)
+
+
 @unittest.skipUnless(HAVE_FASTSIM, "fastsim not installed: run bench/fastsim/setup.sh")
 @unittest.skipUnless(CLTC_P.exists(), f"CLTC-P cycle not found at {CLTC_P}")
 class CltcPRunTest(unittest.TestCase):
