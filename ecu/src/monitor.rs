@@ -131,7 +131,19 @@ impl FaultSet {
 
     /// True if any code triggers `reaction`.
     pub fn any(self, reaction: Reaction) -> bool {
-        self.iter().any(|c| c.reaction() == reaction)
+        !self.only(reaction).is_empty()
+    }
+
+    /// Every code with this reaction (a bit mask; the VCU asks each tick,
+    /// almost always of an empty set, so no iteration over the codes).
+    fn with_reaction(reaction: Reaction) -> Self {
+        let mut out = Self::EMPTY;
+        for c in FaultCode::ALL {
+            if c.reaction() == reaction {
+                out.insert(c);
+            }
+        }
+        out
     }
 
     /// The union.
@@ -146,11 +158,10 @@ impl FaultSet {
 
     /// Keeps only codes with this reaction.
     pub fn only(self, reaction: Reaction) -> Self {
-        let mut out = Self::EMPTY;
-        for c in self.iter().filter(|c| c.reaction() == reaction) {
-            out.insert(c);
+        if self.is_empty() {
+            return Self::EMPTY;
         }
-        out
+        Self(self.0 & Self::with_reaction(reaction).0)
     }
 }
 
@@ -223,6 +234,8 @@ pub struct DiagnosticRecord {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DiagnosticLog {
     records: [Option<DiagnosticRecord>; 9],
+    /// The codes whose record is active (detected at the last update).
+    active: FaultSet,
 }
 
 impl DiagnosticLog {
@@ -233,6 +246,11 @@ impl DiagnosticLog {
 
     /// Updates the memory with the faults detected at `now_s`.
     pub fn update(&mut self, now_s: f64, detected: FaultSet) {
+        // Almost every tick: nothing detected, nothing active. Nothing to do.
+        if detected.is_empty() && self.active.is_empty() {
+            return;
+        }
+        self.active = detected;
         for c in FaultCode::ALL {
             let slot = self.records.get_mut(c.index());
             let Some(slot) = slot else { continue };
