@@ -43,7 +43,8 @@ def cluster(tmp_path_factory):
         pytest.skip("Ray's servers listen on every interface: run inside scripts/netns-run")
     tmp = tmp_path_factory.mktemp("ray")
     ray_bin = pathlib.Path(sys.executable).with_name("ray")
-    env = dict(os.environ, TMPDIR=str(tmp), RAY_USAGE_STATS_ENABLED="0")
+    # A loaded CI machine can take longer than Ray's default 10 s to register the raylet.
+    env = dict(os.environ, TMPDIR=str(tmp), RAY_USAGE_STATS_ENABLED="0", RAY_raylet_start_wait_time_s="120")
     start = [
         str(ray_bin), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(PORT),
         "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
@@ -58,7 +59,7 @@ def cluster(tmp_path_factory):
 
 
 def sweep(evsil_bin, out, *args, env=None, timeout=180):
-    cmd = [str(evsil_bin), "sweep", "cltc", "--set", "driver.kp=0.5,2", "--out", str(out), *args]
+    cmd = [str(evsil_bin), "sweep", "nedc", "--set", "driver.kp=0.5,2", "--out", str(out), *args]
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
@@ -68,8 +69,11 @@ def table(out):
     return [{k: v for k, v in r.items() if k not in VARYING} for r in rows]
 
 
-def kill_first_worker(stop: threading.Event, killed: list):
-    """SIGKILLs the Ray worker (the parent) of the first `evsil run` it sees, and that evsil."""
+def kill_first_worker(stop: threading.Event, killed: list, tmpdir: str):
+    """SIGKILLs the Ray worker (the parent) of the first `evsil run` of this cluster it sees, and
+    that evsil. Only a run whose --out is under the cluster's TMPDIR counts: /proc shows every
+    process of the machine (netns-run is a network namespace, not a PID namespace)."""
+    mine = tmpdir.encode()
     while not stop.is_set() and not killed:
         for pid in os.listdir("/proc"):
             if not pid.isdigit():
@@ -79,7 +83,8 @@ def kill_first_worker(stop: threading.Event, killed: list):
                 stat = pathlib.Path(f"/proc/{pid}/stat").read_text()
             except OSError:
                 continue
-            if len(args) > 2 and args[0].endswith(b"/evsil") and args[1] == b"run" and b"mem" in args:
+            ours = any(a.startswith(mine) for a in args)
+            if len(args) > 2 and args[0].endswith(b"/evsil") and args[1] == b"run" and b"mem" in args and ours:
                 ppid = int(stat.rsplit(")", 1)[1].split()[1])
                 point = next((a.decode() for a in args if a.startswith(b"driver.kp=")), "?")
                 for victim in (ppid, int(pid)):
@@ -96,7 +101,7 @@ def test_ray_table_equals_local_and_a_killed_worker_costs_a_retry(cluster, evsil
     local = sweep(evsil_bin, tmp_path / "local", "--quiet")
     assert local.returncode == 0, local.stderr
     stop, killed = threading.Event(), []
-    killer = threading.Thread(target=kill_first_worker, args=(stop, killed))
+    killer = threading.Thread(target=kill_first_worker, args=(stop, killed, cluster["TMPDIR"]))
     killer.start()
     try:
         r = sweep(evsil_bin, tmp_path / "ray", "--ray", ADDRESS, env=cluster)
@@ -146,3 +151,18 @@ def test_a_worker_without_the_evsil_binary_says_so(tmp_path):
     r = ray_sweep.run_point(str(missing), "nedc", ["duration=1"], 4, 60.0)
     assert r["index"] == 4 and r["summary"] is None
     assert f"the evsil binary {missing} is not on worker" in r["failure"]
+
+
+def test_a_suite_of_scenarios_fans_out_the_same_way(cluster, evsil_bin, tmp_path):
+    def suite(out, *extra, env=None):
+        cmd = [str(evsil_bin), "sweep", "nedc", "accel-50", "--set", "duration=10", "--out", str(out), "--quiet",
+               *extra]
+        return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180, cwd=ROOT)
+
+    local = suite(tmp_path / "local")
+    assert local.returncode in (0, 1), local.stderr
+    r = suite(tmp_path / "ray", "--ray", ADDRESS, env=cluster)
+    assert r.returncode == local.returncode, r.stderr
+    rows = table(tmp_path / "ray")
+    assert [row["scenario"] for row in rows] == ["nedc", "accel-50"]
+    assert rows == table(tmp_path / "local")

@@ -13,6 +13,9 @@
 //! summary metrics), and for a one-dimensional sweep over numbers
 //! `sweep.png` (speed RMS error and consumption against the swept value).
 //!
+//! Several scenarios make a suite: the grid runs for each (a `scenario`
+//! column in the tables, no plot); without `--set` one point per scenario.
+//!
 //! With `--ray ADDRESS` the points run as Ray tasks instead (`ray.rs`, the
 //! harness package's driver; docs/sweep.md): same table, same plot.
 //!
@@ -40,11 +43,13 @@ pub const MAX_POINTS: usize = 10_000;
 /// Arguments of `evsil sweep`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A scenario name from `evsil scenarios` or a path to a scenario TOML.
-    pub scenario: String,
+    /// A scenario name from `evsil scenarios` or a path to a scenario TOML. Several: a suite,
+    /// the grid runs for each of them (the table gets a `scenario` column).
+    #[arg(required = true, num_args = 1..)]
+    pub scenario: Vec<String>,
     /// A swept key and its values, e.g. --set driver.kp=0.5,1,2,5 (repeatable: the grid is the
     /// cartesian product). One value applies to every point, as in `evsil run --set`.
-    #[arg(long = "set", short = 's', value_name = "KEY=V1,V2,...", required = true)]
+    #[arg(long = "set", short = 's', value_name = "KEY=V1,V2,...")]
     pub set: Vec<String>,
     /// The sweep directory (default runs/sweep-<scenario>-<UTC time>/).
     #[arg(long)]
@@ -175,6 +180,8 @@ fn dir_name(index: usize, label: &str) -> String {
 pub struct PointResult {
     /// Position in the grid.
     pub index: usize,
+    /// The point's scenario (its name), shown when the sweep runs a suite.
+    pub scenario: String,
     /// The point's `KEY=VALUE` overrides (swept and fixed).
     pub assignments: Vec<(String, String)>,
     /// Its run directory.
@@ -274,14 +281,41 @@ fn check(spec: &str, axes: &[Axis]) -> Result<Vec<(Point, Resolved)>> {
 /// Runs `evsil sweep`.
 pub fn run(args: Args) -> Result<ExitCode> {
     let axes = args.set.iter().map(|s| parse_axis(s)).collect::<Result<Vec<_>>>()?;
-    let points = check(&args.scenario, &axes)?;
+    if axes.is_empty() && args.scenario.len() < 2 {
+        bail!("nothing to sweep: give --set KEY=V1,V2,... or several scenarios (a suite)");
+    }
+    let mut points = Vec::new();
+    let mut specs: Vec<&str> = Vec::new();
+    for spec in &args.scenario {
+        let these = check(spec, &axes)?;
+        specs.extend(std::iter::repeat_n(spec.as_str(), these.len()));
+        points.extend(these);
+    }
+    if points.len() > MAX_POINTS {
+        bail!(
+            "the suite's grid has {} points, more than {MAX_POINTS}: sweep fewer values at a time",
+            points.len()
+        );
+    }
     let Some((_, first)) = points.first() else { bail!("the grid is empty") };
-    let name = first.doc.name.clone();
+    let suite = args.scenario.len() > 1;
+    let name = if suite {
+        let names: Vec<&str> = points.iter().map(|(_, r)| r.doc.name.as_str()).collect();
+        let mut uniq: Vec<&str> = Vec::new();
+        for n in names {
+            if !uniq.contains(&n) {
+                uniq.push(n);
+            }
+        }
+        uniq.join(", ")
+    } else {
+        first.doc.name.clone()
+    };
+    let dir_stem = if suite { "suite".to_string() } else { name.clone() };
     let out = match &args.out {
         Some(o) => o.clone(),
-        None => {
-            PathBuf::from("runs").join(format!("sweep-{name}-{}", timefmt::compact_utc(timefmt::now_secs())))
-        }
+        None => PathBuf::from("runs")
+            .join(format!("sweep-{dir_stem}-{}", timefmt::compact_utc(timefmt::now_secs()))),
     };
     let jobs = match args.jobs {
         Some(0) => bail!("--jobs 0: give at least 1 (or leave it out for one per core)"),
@@ -309,7 +343,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
     );
     let started = Instant::now();
     let total = points.len();
-    let labels: Vec<String> = points.iter().map(|(a, _)| label_of(a, &fixed)).collect();
+    let labels: Vec<String> = points
+        .iter()
+        .map(|(a, r)| {
+            let l = label_of(a, &fixed);
+            if suite {
+                format!("{} {l}", r.doc.name)
+            } else {
+                l
+            }
+        })
+        .collect();
     let dirs: Vec<PathBuf> =
         labels.iter().enumerate().map(|(i, l)| out.join("points").join(dir_name(i, l))).collect();
     let mut results: Vec<PointResult> = if let Some(address) = &args.ray {
@@ -324,7 +368,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             max_retries: args.ray_retries,
             jobs,
         };
-        ray::run_points(&opts, &args.scenario, &points, &dirs, &labels, &out, args.quiet)?
+        ray::run_points(&opts, &specs, &points, &dirs, &labels, &out, args.quiet)?
     } else {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(jobs)
@@ -351,7 +395,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     results.sort_by_key(|r| r.index);
     let wall = started.elapsed().as_secs_f64();
-    let written = write_results(&out, &name, &swept, &results)?;
+    let written = write_results(&out, &name, suite, &swept, &results)?;
     let passed = results.iter().filter(|r| r.pass()).count();
     let failed: Vec<&PointResult> = results.iter().filter(|r| r.failure.is_some()).collect();
     let sim: f64 = results.iter().filter_map(|r| r.metrics.as_ref()).map(Metrics::sim_time_s).sum();
@@ -390,6 +434,7 @@ fn run_point(
     };
     PointResult {
         index,
+        scenario: resolved.doc.name.clone(),
         assignments: assignments.to_vec(),
         dir,
         metrics,
@@ -447,8 +492,8 @@ fn value_of<'a>(r: &'a PointResult, key: &str) -> &'a str {
 }
 
 /// `sweep.csv`: full precision, one row per point.
-pub fn csv_table(swept: &[&Axis], results: &[PointResult]) -> String {
-    let mut out = String::from("point");
+pub fn csv_table(suite: bool, swept: &[&Axis], results: &[PointResult]) -> String {
+    let mut out = String::from(if suite { "point,scenario" } else { "point" });
     for a in swept {
         let _ = write!(out, ",{}", csv_cell(&a.key));
     }
@@ -458,6 +503,9 @@ pub fn csv_table(swept: &[&Axis], results: &[PointResult]) -> String {
     out.push_str(",pass,failure,wall_time_s,dir\n");
     for r in results {
         let _ = write!(out, "{}", r.index);
+        if suite {
+            let _ = write!(out, ",{}", csv_cell(&r.scenario));
+        }
         for a in swept {
             let _ = write!(out, ",{}", csv_cell(value_of(r, &a.key)));
         }
@@ -478,15 +526,22 @@ pub fn csv_table(swept: &[&Axis], results: &[PointResult]) -> String {
 }
 
 /// `sweep.md`: the table for people.
-pub fn markdown_table(name: &str, swept: &[&Axis], fixed: &[String], results: &[PointResult]) -> String {
+pub fn markdown_table(
+    name: &str,
+    suite: bool,
+    swept: &[&Axis],
+    fixed: &[String],
+    results: &[PointResult],
+) -> String {
     let mut out = format!("# Sweep of {name}\n\n");
     if !fixed.is_empty() {
         let _ = writeln!(out, "Fixed: `{}`.\n", fixed.join("`, `"));
     }
     let _ = writeln!(
         out,
-        "{} point(s), each `evsil run {name} --bus mem`; run directories under `points/`.\n",
-        results.len()
+        "{} point(s), each `evsil run {} --bus mem`; run directories under `points/`.\n",
+        results.len(),
+        if suite { "SCENARIO" } else { name }
     );
     let shown: [(&str, &str, usize); 7] = [
         ("speed RMS error", "km/h", 0),
@@ -499,6 +554,9 @@ pub fn markdown_table(name: &str, swept: &[&Axis], fixed: &[String], results: &[
     ];
     out.push('|');
     out.push_str(" # |");
+    if suite {
+        out.push_str(" scenario |");
+    }
     for a in swept {
         let _ = write!(out, " `{}` |", a.key);
     }
@@ -506,12 +564,15 @@ pub fn markdown_table(name: &str, swept: &[&Axis], fixed: &[String], results: &[
         let _ = write!(out, " {h} ({unit}) |");
     }
     out.push_str(" pass |\n|");
-    for _ in 0..1 + swept.len() + shown.len() + 1 {
+    for _ in 0..1 + usize::from(suite) + swept.len() + shown.len() + 1 {
         out.push_str("---|");
     }
     out.push('\n');
     for r in results {
         let _ = write!(out, "| {} |", r.index);
+        if suite {
+            let _ = write!(out, " {} |", r.scenario.replace('|', "\\|"));
+        }
         for a in swept {
             let _ = write!(out, " {} |", value_of(r, &a.key).replace('|', "\\|"));
         }
@@ -533,7 +594,13 @@ pub fn markdown_table(name: &str, swept: &[&Axis], fixed: &[String], results: &[
     out
 }
 
-fn write_results(out: &Path, name: &str, swept: &[&Axis], results: &[PointResult]) -> Result<Vec<PathBuf>> {
+fn write_results(
+    out: &Path,
+    name: &str,
+    suite: bool,
+    swept: &[&Axis],
+    results: &[PointResult],
+) -> Result<Vec<PathBuf>> {
     let fixed: Vec<String> = results
         .first()
         .map(|r| {
@@ -546,12 +613,12 @@ fn write_results(out: &Path, name: &str, swept: &[&Axis], results: &[PointResult
         .unwrap_or_default();
     let mut written = Vec::new();
     let csv = out.join("sweep.csv");
-    std::fs::write(&csv, csv_table(swept, results))
+    std::fs::write(&csv, csv_table(suite, swept, results))
         .with_context(|| format!("cannot write {}", csv.display()))?;
     written.push(csv);
     let md = out.join("sweep.md");
-    let mut text = markdown_table(name, swept, &fixed, results);
-    if let [axis] = swept {
+    let mut text = markdown_table(name, suite, swept, &fixed, results);
+    if let ([axis], false) = (swept, suite) {
         let png = out.join("sweep.png");
         match plot_1d(&png, name, axis, results) {
             Ok(true) => {
@@ -635,6 +702,7 @@ mod tests {
         let results = vec![
             PointResult {
                 index: 0,
+                scenario: "nedc".into(),
                 assignments: vec![("driver.kp".into(), "0.5".into())],
                 dir: PathBuf::from("p/000"),
                 metrics: None,
@@ -643,6 +711,7 @@ mod tests {
             },
             PointResult {
                 index: 1,
+                scenario: "accel-50".into(),
                 assignments: vec![("driver.kp".into(), "1".into())],
                 dir: PathBuf::from("p/001"),
                 metrics: None,
@@ -650,13 +719,19 @@ mod tests {
                 wall_s: 0.25,
             },
         ];
-        let csv = csv_table(&[&axis], &results);
+        let csv = csv_table(false, &[&axis], &results);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 3);
         assert!(lines[0].starts_with("point,driver.kp,speed_rms_error_kmh,consumption_kwh_per_100km"));
         assert!(lines[1].contains(",false,\"bad, value\",0.500,p/000"), "{}", lines[1]);
-        let md = markdown_table("nedc", &[&axis], &[], &results);
+        let md = markdown_table("nedc", false, &[&axis], &[], &results);
         assert!(md.contains("| 0 | 0.5 |"), "{md}");
         assert!(md.contains("did not run"), "{md}");
+        // A suite: a scenario column after the point number.
+        let csv = csv_table(true, &[&axis], &results);
+        assert!(csv.starts_with("point,scenario,driver.kp,"), "{csv}");
+        assert!(csv.lines().nth(2).is_some_and(|l| l.starts_with("1,accel-50,1,")), "{csv}");
+        let md = markdown_table("nedc, accel-50", true, &[&axis], &[], &results);
+        assert!(md.contains("| 1 | accel-50 | 1 |"), "{md}");
     }
 }

@@ -71,7 +71,7 @@ fn scenario_for_workers(resolved: &Resolved, spec: &str) -> String {
 /// Runs the points on Ray. `dirs[i]` is point i's directory under `OUT/points/`.
 pub fn run_points(
     opts: &RayOptions,
-    spec: &str,
+    specs: &[&str],
     points: &[(Point, Resolved)],
     dirs: &[PathBuf],
     labels: &[String],
@@ -84,7 +84,7 @@ pub fn run_points(
         .map(|(index, (p, r))| {
             serde_json::json!({
                 "index": index,
-                "scenario": scenario_for_workers(r, spec),
+                "scenario": scenario_for_workers(r, specs.get(index).copied().unwrap_or("")),
                 "sets": super::sets_of(p),
             })
         })
@@ -104,6 +104,7 @@ pub fn run_points(
     let mut results: Vec<Option<PointResult>> = vec![None; points.len()];
     let make = |index: usize, metrics: Option<Metrics>, failure: Option<String>, wall_s: f64| PointResult {
         index,
+        scenario: points.get(index).map(|(_, r)| r.doc.name.clone()).unwrap_or_default(),
         assignments: points.get(index).map(|(p, _)| p.clone()).unwrap_or_default(),
         dir: dirs.get(index).cloned().unwrap_or_default(),
         metrics,
