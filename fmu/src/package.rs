@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 pub const CONFIG_FILE: &str = "evsil.toml";
 
 /// The file name of the FMU shared object cargo builds.
-pub const CDYLIB_NAME: &str = "libevsil_fmu.so";
+pub const CDYLIB_NAME: &str = "libevsil_fmi.so";
 
 /// What to export.
 #[derive(Debug, Clone)]
@@ -153,12 +153,12 @@ mod tests {
             version: FmiVersion::V2,
             scenario_name: "defaults".into(),
             scenario: String::new(),
-            library: PathBuf::from("/nonexistent/libevsil_fmu.so"),
+            library: PathBuf::from("/nonexistent/libevsil_fmi.so"),
         };
         let out = std::env::temp_dir().join("evsil-fmu-never-written.fmu");
         let e = export(&spec, &out).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(
-            e.contains("libevsil_fmu.so is missing") && e.contains("cargo build --release --workspace"),
+            e.contains("libevsil_fmi.so is missing") && e.contains("cargo build --release --workspace"),
             "{e}"
         );
         assert!(!out.exists());

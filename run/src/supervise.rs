@@ -112,7 +112,7 @@ pub(crate) fn run(
             Err(e) => tracing::info!("no report from the {} program ({choice}): {e}", side.name()),
         }
     }
-    Ok(Outcome { bus, wall_time_s, reports, failure, interrupted })
+    Ok(Outcome { bus, wall_time_s, engine_time_s: None, reports, failure, interrupted })
 }
 
 /// The launched processes of a run and what the launcher watches.
