@@ -203,7 +203,7 @@ def test_a_tester_reaches_a_lockstep_vcu_when_asked(evsil_bin, netns, tmp_path):
     group, port = "239.74.163.17", 43117
     out = tmp_path / "lockstep"
     env = dict(os.environ, EVSIL_LOCKSTEP_TESTER="1")
-    run = subprocess.Popen([str(evsil_bin), "run", "accel-50", "--set", "duration=120", "--bus", f"udp:{group}:{port}", "--out",
+    run = subprocess.Popen([str(evsil_bin), "run", "accel-50", "--set", "duration=400", "--bus", f"udp:{group}:{port}", "--out",
                             str(out), "--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     bus = can.Bus(interface="udp_multicast", channel=group, port=port)
