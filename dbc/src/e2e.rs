@@ -187,7 +187,9 @@ mod tests {
         let b = VcuBrakeCmd { hyd_brake_torque_req: 1500.5, ..Default::default() };
         let mut f = b.encode().map_err(|e| e.to_string())?;
         E2eSender::starting_at(14).protect(&defs::VCU_BRAKE_CMD, &mut f).map_err(|e| e.to_string())?;
-        assert_eq!(f.data(), &[0x2A, 0x0E, 0xB9, 0x0B]);
+        // 8 bytes since SecOC (bytes 4..7: the authenticator, zero before SecOC writes it).
+        assert_eq!(f.data(), &[0xA8, 0x0E, 0xB9, 0x0B, 0, 0, 0, 0]);
+        assert_eq!(bitwise(&[0x00, 0xA1, 0x0E, 0xB9, 0x0B, 0, 0, 0, 0]), 0xA8);
         Ok(())
     }
 

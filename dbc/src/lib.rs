@@ -9,6 +9,7 @@
 //! * [`msg::defs`] and [`msg::MESSAGES`]: the layout tables generic code uses.
 //!
 //! Around the codecs live the [`e2e`] protection (CRC + alive counter), the
+//! [`secoc`] authentication (freshness + truncated AES-CMAC), the
 //! [`network`] view (senders, cycle times, bus load), the transports and the
 //! CAN log formats.
 
@@ -19,6 +20,7 @@ pub mod frame;
 pub mod log;
 pub mod network;
 pub mod node;
+pub mod secoc;
 pub mod signal;
 
 /// Typed messages generated from `evsil.dbc`.

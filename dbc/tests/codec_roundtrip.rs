@@ -157,8 +157,9 @@ macro_rules! typed_round_trip {
     };
 }
 
-typed_round_trip!(vcu_motor_cmd, VcuMotorCmd, [crc: Int, counter: Int, motor_mode: Enum, motor_torque_req: Phys]);
-typed_round_trip!(vcu_brake_cmd, VcuBrakeCmd, [crc: Int, counter: Int, hyd_brake_torque_req: Phys]);
+typed_round_trip!(vcu_motor_cmd, VcuMotorCmd, [crc: Int, counter: Int, motor_mode: Enum, motor_torque_req: Phys, freshness: Int, mac: Int]);
+typed_round_trip!(vcu_brake_cmd, VcuBrakeCmd, [crc: Int, counter: Int, hyd_brake_torque_req: Phys, freshness: Int, mac: Int]);
+typed_round_trip!(vcu_status_auth, VcuStatusAuth, [crc: Int, counter: Int, freshness: Int, mac: Int]);
 typed_round_trip!(vcu_status, VcuStatus, [
     crc: Int, counter: Int, vcu_state: Enum, throttle_pedal: Phys, brake_pedal: Phys, target_speed: Phys,
     fault_mcu_timeout: Int, fault_bms_timeout: Int, fault_esc_timeout: Int, fault_e2e_crc: Int,

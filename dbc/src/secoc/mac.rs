@@ -1,0 +1,117 @@
+//! The MAC: AES-128-CMAC (RFC 4493, NIST SP 800-38B) over the data to
+//! authenticate, truncated to its first [`MAC_BYTES`] bytes (the most
+//! significant 24 bits), as the AUTOSAR SecOC profiles truncate it.
+//!
+//! The data to authenticate is `DataID (16 bit, big-endian) || the authentic
+//! payload bytes || the full 64-bit freshness value (big-endian)`; at most
+//! 2 + 7 + 8 = 17 bytes for a classic CAN frame, built on the stack.
+
+use super::keys::Key;
+use aes::Aes128;
+use cmac::{Cmac, Mac};
+
+/// Bytes of the truncated MAC carried on the bus (24 bits).
+pub const MAC_BYTES: usize = 3;
+
+/// The largest data to authenticate: data ID, 8 payload bytes, freshness.
+const MAX_DATA: usize = 2 + 8 + 8;
+
+/// A key ready for use: the AES key schedule and the CMAC subkeys computed
+/// once, cloned per frame (no key expansion on the hot path).
+#[derive(Clone)]
+pub struct MacKey {
+    cmac: Cmac<Aes128>,
+}
+
+impl core::fmt::Debug for MacKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("MacKey(<redacted>)")
+    }
+}
+
+impl MacKey {
+    /// The CMAC state of this key.
+    pub fn new(key: &Key) -> Self {
+        Self { cmac: <Cmac<Aes128> as cmac::digest::KeyInit>::new(key.bytes().into()) }
+    }
+
+    /// The full 16-byte AES-128-CMAC of `data`.
+    pub fn cmac(&self, data: &[u8]) -> [u8; 16] {
+        let mut m = self.cmac.clone();
+        m.update(data);
+        m.finalize().into_bytes().into()
+    }
+
+    /// The truncated MAC of one authentic payload under `freshness`.
+    ///
+    /// `data_id` is the authentic message's CAN ID, `authentic` the payload
+    /// bytes covered (for the VCU commands bytes 1..3, for `VCU_Status` 1..7).
+    pub fn truncated(&self, data_id: u16, authentic: &[u8], freshness: u64) -> [u8; MAC_BYTES] {
+        let mut buf = [0u8; MAX_DATA];
+        let n = data_to_authenticate(&mut buf, data_id, authentic, freshness);
+        let full = self.cmac(&buf[..n]);
+        [full[0], full[1], full[2]]
+    }
+}
+
+/// Writes `DataID || authentic || freshness` into `buf`; the length written.
+/// `authentic` longer than 8 bytes is cut to 8 (no classic CAN payload is).
+pub fn data_to_authenticate(buf: &mut [u8; MAX_DATA], data_id: u16, authentic: &[u8], freshness: u64) -> usize {
+    let a = &authentic[..authentic.len().min(8)];
+    buf[..2].copy_from_slice(&data_id.to_be_bytes());
+    buf[2..2 + a.len()].copy_from_slice(a);
+    let end = 2 + a.len() + 8;
+    buf[2 + a.len()..end].copy_from_slice(&freshness.to_be_bytes());
+    end
+}
+
+/// Compares two MACs without an early exit on the first differing byte.
+pub fn mac_eq(a: &[u8; MAC_BYTES], b: &[u8; MAC_BYTES]) -> bool {
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hex(s: &str) -> Vec<u8> {
+        (0..s.len()).step_by(2).filter_map(|i| u8::from_str_radix(&s[i..i + 2], 16).ok()).collect()
+    }
+
+    fn rfc_key() -> MacKey {
+        let mut k = [0u8; 16];
+        k.copy_from_slice(&hex("2b7e151628aed2a6abf7158809cf4f3c"));
+        MacKey::new(&Key::from_bytes(k))
+    }
+
+    const MSG: &str = "6bc1bee22e409f96e93d7e117393172aae2d8a571e03ac9c9eb76fac45af8e5130c81c46a35ce411e5fbc1191a0a52eff69f2445df4f9b17ad2b417be66c3710";
+
+    // RFC 4493 section 4, examples 1 to 4.
+    #[test]
+    fn rfc4493_vectors() {
+        let k = rfc_key();
+        let m = hex(MSG);
+        assert_eq!(k.cmac(&[]).to_vec(), hex("bb1d6929e95937287fa37d129b756746"));
+        assert_eq!(k.cmac(&m[..16]).to_vec(), hex("070a16b46b4d4144f79bdd9dd04a287c"));
+        assert_eq!(k.cmac(&m[..40]).to_vec(), hex("dfa66747de9ae63030ca32611497c827"));
+        assert_eq!(k.cmac(&m[..64]).to_vec(), hex("51f0bebf7e3b9d92fc49741779363cfe"));
+    }
+
+    #[test]
+    fn data_to_authenticate_layout() {
+        let mut buf = [0u8; MAX_DATA];
+        let n = data_to_authenticate(&mut buf, 0x00A0, &[0x15, 0x7B, 0x00], 0x0102);
+        assert_eq!(&buf[..n], &[0x00, 0xA0, 0x15, 0x7B, 0x00, 0, 0, 0, 0, 0, 0, 0x01, 0x02]);
+    }
+
+    #[test]
+    fn truncation_is_the_first_three_bytes() {
+        let k = rfc_key();
+        let mut buf = [0u8; MAX_DATA];
+        let n = data_to_authenticate(&mut buf, 0x00A1, &[1, 2, 3], 7);
+        let full = k.cmac(&buf[..n]);
+        assert_eq!(k.truncated(0x00A1, &[1, 2, 3], 7), [full[0], full[1], full[2]]);
+        assert!(mac_eq(&[1, 2, 3], &[1, 2, 3]));
+        assert!(!mac_eq(&[1, 2, 3], &[1, 2, 4]));
+    }
+}
