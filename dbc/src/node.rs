@@ -7,6 +7,7 @@
 //! process (benchmarks, sweeps) and in log replay.
 
 use crate::e2e::{E2eCounts, E2eSender};
+use crate::secoc::{SecocCounts, SecocSender};
 use crate::{CanFrame, Message, RxFrame};
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -94,6 +95,9 @@ pub trait Node {
 pub struct NodeStats {
     /// E2E counts per received protected message, by message name.
     pub e2e: BTreeMap<String, E2eCounts>,
+    /// SecOC counts per received authenticated message, by message name
+    /// (frames that passed E2E; docs/secoc.md).
+    pub secoc: BTreeMap<String, SecocCounts>,
     /// Received frames no E2E receiver judged, by kind.
     pub rx: RxCounts,
     /// Frames the node built.
@@ -140,6 +144,8 @@ pub struct Reactions {
     pub safe_entries_sequence: u64,
     /// Of those, caused by a timeout (MCU).
     pub safe_entries_timeout: u64,
+    /// Of those, caused by commands failing SecOC verification (MCU).
+    pub safe_entries_auth: u64,
     /// Brake requests released because the brake command timed out while moving (ESC).
     pub brake_timeout_releases: u64,
 }
@@ -149,6 +155,15 @@ impl NodeStats {
     pub fn e2e_total(&self) -> E2eCounts {
         let mut sum = E2eCounts::default();
         for c in self.e2e.values() {
+            sum.add(c);
+        }
+        sum
+    }
+
+    /// The SecOC counts of every received message, summed.
+    pub fn secoc_total(&self) -> SecocCounts {
+        let mut sum = SecocCounts::default();
+        for c in self.secoc.values() {
             sum.add(c);
         }
         sum
@@ -169,6 +184,7 @@ impl NodeStats {
     /// over the messages, as `e2e_*`), the same names for every node.
     pub fn counters(&self) -> Vec<(&'static str, u64)> {
         let e = self.e2e_total();
+        let s = self.secoc_total();
         let (r, t, a) = (self.rx, self.tx, self.reactions);
         vec![
             ("e2e_ok", e.ok),
@@ -180,6 +196,13 @@ impl NodeStats {
             ("e2e_rejected", e.rejected()),
             ("e2e_lost", e.lost),
             ("e2e_timeout_cycles", e.timeout_cycles),
+            ("secoc_ok", s.ok),
+            ("secoc_mac_error", s.mac_error),
+            ("secoc_freshness_replay", s.freshness_replay),
+            ("secoc_freshness_out_of_window", s.freshness_out_of_window),
+            ("secoc_missing_authenticator", s.missing_authenticator),
+            ("secoc_rejected", s.rejected()),
+            ("secoc_resyncs", s.resyncs),
             ("rx_unknown_id", r.unknown_id),
             ("rx_own_id", r.own_id),
             ("rx_ignored", r.ignored),
@@ -191,6 +214,7 @@ impl NodeStats {
             ("safe_state_entries", a.safe_state_entries),
             ("safe_entries_sequence", a.safe_entries_sequence),
             ("safe_entries_timeout", a.safe_entries_timeout),
+            ("safe_entries_auth", a.safe_entries_auth),
             ("brake_timeout_releases", a.brake_timeout_releases),
         ]
     }
@@ -224,4 +248,76 @@ pub fn send<M: Message>(
     }
     tx.push(frame);
     counts.sent += 1;
+}
+
+/// Like [`send`], for an authenticated message: E2E counter, then the SecOC
+/// authenticator, then the E2E CRC (docs/secoc.md). `secoc` is `None` only
+/// when the node could not set SecOC up (then the frame is counted as an
+/// encode error and not sent: never unauthenticated). Returns the frame sent.
+pub fn send_authenticated<M: Message>(
+    node: &str,
+    m: &M,
+    e2e: &mut E2eSender,
+    secoc: Option<&mut SecocSender>,
+    tx: &mut Vec<CanFrame>,
+    counts: &mut TxCounts,
+) -> Option<CanFrame> {
+    let frame = build(node, m, e2e, counts)?;
+    let Some(sec) = secoc else {
+        counts.encode_errors += 1;
+        tracing::error!("{node}: no SecOC sender for {}: frame not sent", M::DEF.name);
+        return None;
+    };
+    let mut frame = frame;
+    if let Err(e) = sec.authenticate(&mut frame) {
+        counts.encode_errors += 1;
+        tracing::error!(error = %e, "{node}: cannot authenticate {}", M::DEF.name);
+        return None;
+    }
+    tx.push(frame);
+    counts.sent += 1;
+    Some(frame)
+}
+
+/// Sends the separate cryptographic PDU `pdu` (e.g. `VCU_StatusAuth`) that
+/// authenticates `authentic`, the frame sent just before it.
+pub fn send_auth_pdu<M: Message>(
+    node: &str,
+    pdu: &M,
+    authentic: &CanFrame,
+    e2e: &mut E2eSender,
+    secoc: Option<&mut SecocSender>,
+    tx: &mut Vec<CanFrame>,
+    counts: &mut TxCounts,
+) {
+    let Some(mut frame) = build(node, pdu, e2e, counts) else { return };
+    let Some(sec) = secoc else {
+        counts.encode_errors += 1;
+        tracing::error!("{node}: no SecOC sender for {}: frame not sent", M::DEF.name);
+        return;
+    };
+    if let Err(e) = sec.authenticate_into(authentic, &mut frame) {
+        counts.encode_errors += 1;
+        tracing::error!(error = %e, "{node}: cannot authenticate into {}", M::DEF.name);
+        return;
+    }
+    tx.push(frame);
+    counts.sent += 1;
+}
+
+fn build<M: Message>(node: &str, m: &M, e2e: &mut E2eSender, counts: &mut TxCounts) -> Option<CanFrame> {
+    let mut frame = match m.encode() {
+        Ok(f) => f,
+        Err(e) => {
+            counts.encode_errors += 1;
+            tracing::error!(error = %e, "{node}: cannot encode {}", M::DEF.name);
+            return None;
+        }
+    };
+    if let Err(e) = e2e.protect(M::DEF, &mut frame) {
+        counts.encode_errors += 1;
+        tracing::error!(error = %e, "{node}: cannot protect {}", M::DEF.name);
+        return None;
+    }
+    Some(frame)
 }

@@ -243,7 +243,8 @@ mod tests {
         assert!(matches!(s.key_set(Path::new("."), None), Err(KeyError::Required)));
         let d = SecocSection::default().key_set(Path::new("."), None);
         assert!(d.is_ok_and(|k| k.is_insecure_default()));
-        let e = SecocSection { keys: Some("k.txt".into()), ..Default::default() }.key_set(Path::new("some/dir"), None);
+        let e = SecocSection { keys: Some("k.txt".into()), ..Default::default() }
+            .key_set(Path::new("some/dir"), None);
         assert!(matches!(e, Err(KeyError::Read { path, .. }) if path == Path::new("some/dir/k.txt")));
     }
 }

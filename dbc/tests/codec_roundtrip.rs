@@ -196,6 +196,7 @@ fn every_message_has_a_typed_round_trip() {
         "VCU_MotorCmd",
         "VCU_BrakeCmd",
         "VCU_Status",
+        "VCU_StatusAuth",
         "MCU_State",
         "BMS_State",
         "ESC_State",

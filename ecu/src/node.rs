@@ -8,7 +8,9 @@
 //! frame with a valid CRC re-synchronises, see [`evsil_dbc::e2e`]) and are
 //! decoded; then every receiver ends its receive cycle (timeouts), [`Vcu::step`] runs at `tick.now`, and the node sends
 //! `VCU_MotorCmd`, `VCU_BrakeCmd`, `VCU_Status` (E2E protected, values
-//! clamped into their DBC range), plus `SIL_VcuStats` and `SIL_VcuRejects`
+//! clamped into their DBC range; the two commands SecOC authenticated in their
+//! bytes 4..7, `VCU_Status` by the `VCU_StatusAuth` sent right after it, see
+//! [`evsil_dbc::secoc`]), plus `SIL_VcuStats` and `SIL_VcuRejects`
 //! on every 100th tick (index 0, 100, 200, ...). The shell sends
 //! `SIL_TickAck`. `SIL_` frames are ignored: the VCU never sees ground truth.
 
@@ -19,7 +21,8 @@ use crate::vcu::{BmsValues, EscValues, McuValues, Vcu, VcuInputs, VcuOutputs};
 use evsil_dbc::e2e::{CycleResult, E2eConfig, E2eReceiver, E2eSender};
 use evsil_dbc::msg::{self, defs};
 use evsil_dbc::network::{message_by_id, Side};
-use evsil_dbc::node::{send, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::node::{send, send_auth_pdu, send_authenticated, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::secoc::{self, KeySet, SecocError, SecocSender};
 use evsil_dbc::{CanFrame, FrameKind, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
 
 /// Ticks between two `SIL_VcuStats` / `SIL_VcuRejects` frames (1 s).
@@ -82,6 +85,35 @@ fn clamp_to(sig: Option<&'static SignalDef>, v: f64) -> f64 {
     }
 }
 
+/// The SecOC senders of the three protected messages (`None`: SecOC could
+/// not be set up; the message is then not sent at all, see
+/// [`evsil_dbc::node::send_authenticated`]).
+#[derive(Debug, Clone)]
+struct Senders {
+    motor: Option<SecocSender>,
+    brake: Option<SecocSender>,
+    status: Option<SecocSender>,
+}
+
+impl Senders {
+    fn new(keys: &KeySet) -> Result<Self, SecocError> {
+        Ok(Self {
+            motor: Some(SecocSender::new(&secoc::MOTOR_CMD, keys)?),
+            brake: Some(SecocSender::new(&secoc::BRAKE_CMD, keys)?),
+            status: Some(SecocSender::new(&secoc::STATUS, keys)?),
+        })
+    }
+
+    /// With the documented insecure default keys (the bench's default).
+    fn insecure_default() -> Self {
+        let ids: Vec<u16> = secoc::keyed_messages().into_iter().map(|(_, id)| id).collect();
+        Self::new(&KeySet::insecure_default(&ids)).unwrap_or_else(|e| {
+            tracing::error!(error = %e, "SecOC: cannot set up the senders; protected frames will not be sent");
+            Self { motor: None, brake: None, status: None }
+        })
+    }
+}
+
 /// The VCU as a network node.
 #[derive(Debug, Clone)]
 pub struct VcuNode {
@@ -92,6 +124,8 @@ pub struct VcuNode {
     motor_tx: E2eSender,
     brake_tx: E2eSender,
     status_tx: E2eSender,
+    status_auth_tx: E2eSender,
+    secoc: Senders,
     ranges: Ranges,
     rx_counts: RxCounts,
     tx_counts: TxCounts,
@@ -124,12 +158,21 @@ impl VcuNode {
             motor_tx: E2eSender::new(),
             brake_tx: E2eSender::new(),
             status_tx: E2eSender::new(),
+            status_auth_tx: E2eSender::new(),
+            secoc: Senders::insecure_default(),
             ranges,
             rx_counts: RxCounts::default(),
             tx_counts: TxCounts::default(),
             last: None,
             finished: false,
         }
+    }
+
+    /// The node authenticating with these keys (default: the documented
+    /// insecure test keys). Fails when a protected message has no key.
+    pub fn with_secoc_keys(mut self, keys: &KeySet) -> Result<Self, SecocError> {
+        self.secoc = Senders::new(keys)?;
+        Ok(self)
     }
 
     /// The VCU inside.
@@ -210,9 +253,16 @@ impl VcuNode {
             ..Default::default()
         };
         let first = tx.len();
-        send("vcu", &motor, Some(&mut self.motor_tx), tx, &mut self.tx_counts);
-        send("vcu", &brake, Some(&mut self.brake_tx), tx, &mut self.tx_counts);
-        send("vcu", &status, Some(&mut self.status_tx), tx, &mut self.tx_counts);
+        let (n, c) = ("vcu", &mut self.tx_counts);
+        send_authenticated(n, &motor, &mut self.motor_tx, self.secoc.motor.as_mut(), tx, c);
+        send_authenticated(n, &brake, &mut self.brake_tx, self.secoc.brake.as_mut(), tx, c);
+        let before = tx.len();
+        send(n, &status, Some(&mut self.status_tx), tx, c);
+        // VCU_Status is full: its authenticator follows in VCU_StatusAuth.
+        if let Some(sent) = tx.get(before).copied() {
+            let auth = msg::VcuStatusAuth::default();
+            send_auth_pdu(n, &auth, &sent, &mut self.status_auth_tx, self.secoc.status.as_mut(), tx, c);
+        }
         // `%` rather than is_multiple_of: the workspace's rust-version is 1.85.
         #[allow(clippy::manual_is_multiple_of)]
         let stats_tick = tick.index % STATS_PERIOD_TICKS == 0;
@@ -284,6 +334,6 @@ impl Node for VcuNode {
             .map(|r| (r.def().name.to_string(), r.counts()))
             .collect();
         let reactions = Reactions { safe_state_entries: self.vcu.safe_entries(), ..Reactions::default() };
-        NodeStats { e2e, rx: self.rx_counts, tx: self.tx_counts, reactions }
+        NodeStats { e2e, rx: self.rx_counts, tx: self.tx_counts, reactions, ..NodeStats::default() }
     }
 }

@@ -149,7 +149,8 @@ fn plant_frames_in_motor_command_out() -> R {
 fn frames_come_in_order_with_stats_once_a_second() -> R {
     let mut b = Bench::new()?;
     let ids = |s: &Sent| s.frames.iter().map(|f| f.id()).collect::<Vec<_>>();
-    let cmds = vec![defs::VCU_MOTOR_CMD.id, defs::VCU_BRAKE_CMD.id, defs::VCU_STATUS.id];
+    let cmds =
+        vec![defs::VCU_MOTOR_CMD.id, defs::VCU_BRAKE_CMD.id, defs::VCU_STATUS.id, defs::VCU_STATUS_AUTH.id];
     let mut with_stats = cmds.clone();
     with_stats.extend([defs::SIL_VCU_STATS.id, defs::SIL_VCU_REJECTS.id]);
     assert_eq!(ids(&b.healthy(1)?), with_stats, "tick 0");
@@ -161,9 +162,9 @@ fn frames_come_in_order_with_stats_once_a_second() -> R {
     let tick = Tick { frames_sent: 302, frames_received: 300, deadline_misses: 7, ..Tick::nominal(100) };
     let f = b.plant.all()?;
     b.node.tick(&tick, &rx(&f), &mut tx);
-    let stats = msg::SilVcuStats::decode(tx.get(3).ok_or("no stats")?)?;
-    assert_eq!((stats.vcu_frames_sent, stats.vcu_frames_received), (305, 300));
-    let rej = msg::SilVcuRejects::decode(tx.get(4).ok_or("no rejects")?)?;
+    let stats = msg::SilVcuStats::decode(tx.get(4).ok_or("no stats")?)?;
+    assert_eq!((stats.vcu_frames_sent, stats.vcu_frames_received), (306, 300));
+    let rej = msg::SilVcuRejects::decode(tx.get(5).ok_or("no rejects")?)?;
     assert_eq!(
         (rej.vcu_rejected_crc, rej.vcu_rejected_sequence, rej.vcu_safe_entries, rej.vcu_deadline_misses),
         (0, 0, 0, 7)
@@ -393,7 +394,7 @@ fn rejects_frame_reports_the_counts() -> R {
     }
     let f = b.plant.all()?;
     let s = b.tick(&f)?;
-    let rej = msg::SilVcuRejects::decode(s.frames.get(4).ok_or("no rejects frame")?)?;
+    let rej = msg::SilVcuRejects::decode(s.frames.get(5).ok_or("no rejects frame")?)?;
     assert_eq!((rej.vcu_rejected_crc, rej.vcu_rejected_sequence, rej.vcu_safe_entries), (1, 1, 1));
     assert_eq!(s.status.vcu_state, VcuState::Degraded, "recovered, ramping in");
     Ok(())

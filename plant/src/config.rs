@@ -9,6 +9,7 @@
 use crate::params::{ParamError, PlantParams, DEFAULT_PARAMS_TOML};
 use crate::road::Road;
 use evsil_dbc::e2e::E2eConfig;
+use evsil_dbc::secoc::{self, KeySet, SecocConfig};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -90,6 +91,11 @@ pub struct PlantNodeConfig {
     /// Below this speed magnitude (m/s) the ESC treats the vehicle as at
     /// standstill for its brake-timeout policy (default 0.05 m/s = 0.18 km/h).
     pub standstill_mps: f64,
+    /// The SecOC keys of the VCU's messages (default: the documented
+    /// insecure test keys; docs/secoc.md).
+    pub secoc_keys: KeySet,
+    /// SecOC receive settings (window 16; `timeout_cycles` as E2E's).
+    pub secoc: SecocConfig,
 }
 
 impl PlantNodeConfig {
@@ -103,6 +109,10 @@ impl PlantNodeConfig {
             resume_valid_cycles: 2,
             e2e: E2eConfig::default(),
             standstill_mps: 0.05,
+            secoc_keys: KeySet::insecure_default(
+                &secoc::keyed_messages().into_iter().map(|(_, id)| id).collect::<Vec<_>>(),
+            ),
+            secoc: SecocConfig::default(),
         }
     }
 

@@ -268,6 +268,9 @@ pub enum ParamError {
     /// Values outside their ranges or inconsistent with each other.
     #[error("plant parameters: {} problem(s): {}", .0.len(), join(.0))]
     Invalid(Vec<FieldProblem>),
+    /// SecOC could not be set up (a key missing, a DBC without authenticator signals).
+    #[error("SecOC set-up: {0}")]
+    Secoc(#[from] evsil_dbc::secoc::SecocError),
 }
 
 fn join(problems: &[FieldProblem]) -> String {

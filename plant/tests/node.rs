@@ -4,6 +4,7 @@
 
 use evsil_dbc::e2e::{protect_with_counter, E2eConfig, E2eReceiver, E2eSender, FrameVerdict};
 use evsil_dbc::msg::{self, defs, val};
+use evsil_dbc::secoc::{self, KeySet, SecocSender};
 use evsil_dbc::{CanFrame, CanId, Message, Node, RxFrame, Tick, Timestamp};
 use evsil_plant::{PlantNode, PlantNodeConfig, PlantParams, Road};
 use proptest::prelude::*;
@@ -15,19 +16,42 @@ fn rx(frame: CanFrame) -> RxFrame {
     RxFrame::new(Timestamp(0), frame)
 }
 
-/// A VCU stand-in: E2E-protected commands with running counters.
+/// A VCU stand-in: E2E-protected, SecOC-authenticated commands (the
+/// insecure default keys) with running counters.
 struct Vcu {
     motor: E2eSender,
     brake: E2eSender,
     status: E2eSender,
+    status_auth: E2eSender,
+    motor_sec: SecocSender,
+    brake_sec: SecocSender,
+    status_sec: SecocSender,
+}
+
+fn default_keys() -> KeySet {
+    KeySet::insecure_default(&[0xA0, 0xA1, 0xA2])
 }
 
 impl Vcu {
     fn new() -> Self {
-        Self { motor: E2eSender::new(), brake: E2eSender::new(), status: E2eSender::new() }
+        let k = default_keys();
+        let sender = |p| match SecocSender::new(p, &k) {
+            Ok(s) => s,
+            Err(e) => panic!("SecOC sender: {e}"),
+        };
+        Self {
+            motor: E2eSender::new(),
+            brake: E2eSender::new(),
+            status: E2eSender::new(),
+            status_auth: E2eSender::new(),
+            motor_sec: sender(&secoc::MOTOR_CMD),
+            brake_sec: sender(&secoc::BRAKE_CMD),
+            status_sec: sender(&secoc::STATUS),
+        }
     }
 
-    fn motor_cmd(
+    /// A motor command with valid E2E but no authenticator (a spoofer without the key).
+    fn motor_cmd_unauthenticated(
         &mut self,
         mode: val::MotorMode,
         torque: f64,
@@ -38,9 +62,29 @@ impl Vcu {
         Ok(f)
     }
 
+    fn status_auth(&mut self, status: &CanFrame) -> Result<CanFrame, Box<dyn std::error::Error>> {
+        let mut a = msg::VcuStatusAuth::default().encode()?;
+        self.status_auth.protect(&defs::VCU_STATUS_AUTH, &mut a)?;
+        self.status_sec.authenticate_into(status, &mut a)?;
+        Ok(a)
+    }
+
+    fn motor_cmd(
+        &mut self,
+        mode: val::MotorMode,
+        torque: f64,
+    ) -> Result<CanFrame, Box<dyn std::error::Error>> {
+        let mut f =
+            msg::VcuMotorCmd { motor_mode: mode, motor_torque_req: torque, ..Default::default() }.encode()?;
+        self.motor.protect(&defs::VCU_MOTOR_CMD, &mut f)?;
+        self.motor_sec.authenticate(&mut f)?;
+        Ok(f)
+    }
+
     fn brake_cmd(&mut self, torque: f64) -> Result<CanFrame, Box<dyn std::error::Error>> {
         let mut f = msg::VcuBrakeCmd { hyd_brake_torque_req: torque, ..Default::default() }.encode()?;
         self.brake.protect(&defs::VCU_BRAKE_CMD, &mut f)?;
+        self.brake_sec.authenticate(&mut f)?;
         Ok(f)
     }
 
@@ -52,10 +96,12 @@ impl Vcu {
 
     /// One tick's worth of commands.
     fn all(&mut self, torque: f64, brake: f64) -> Result<Vec<RxFrame>, Box<dyn std::error::Error>> {
+        let status = self.status()?;
         Ok(vec![
             rx(self.motor_cmd(val::MotorMode::Drive, torque)?),
             rx(self.brake_cmd(brake)?),
-            rx(self.status()?),
+            rx(status),
+            rx(self.status_auth(&status)?),
         ])
     }
 }
@@ -287,6 +333,110 @@ fn a_replayed_command_causes_safe_torque_off() -> TestResult {
 }
 
 #[test]
+fn a_spoof_with_valid_e2e_but_no_key_is_never_applied() -> TestResult {
+    let mut b = Bench::default_at(0.0)?;
+    let mut vcu = Vcu::new();
+    for _ in 0..3 {
+        b.tick(&vcu.all(0.0, 0.0)?);
+    }
+    // The spoofer continues the E2E counter (valid CRC), 400 Nm, no key: the
+    // real VCU falls silent so that nothing but the spoof arrives.
+    let mut applied = 0;
+    for _ in 0..60 {
+        let spoof = vcu.motor_cmd_unauthenticated(val::MotorMode::Drive, 400.0)?;
+        b.tick(&[rx(spoof)]);
+        if b.node.inputs().motor_torque_cmd_nm != 0.0 {
+            applied += 1;
+        }
+    }
+    assert_eq!(applied, 0, "cycles a forged command was applied");
+    let s = b.node.stats();
+    let e2e = s.e2e.get("VCU_MotorCmd").copied().unwrap_or_default();
+    let sec = s.secoc.get("VCU_MotorCmd").copied().unwrap_or_default();
+    assert_eq!(e2e.ok, 63, "the spoof passes E2E");
+    assert_eq!((sec.ok, sec.missing_authenticator), (3, 60));
+    assert_eq!(b.node.mcu_state(), val::McuState::SafeTorqueOff, "consecutive failures: safe torque off");
+    assert_eq!((s.reactions.safe_entries_auth, s.reactions.safe_entries_timeout), (1, 0));
+    assert_eq!(counter(&b.node, "secoc_missing_authenticator"), 60);
+    // Authentic commands again: resumes after resume_valid_cycles.
+    for _ in 0..2 {
+        b.tick(&vcu.all(50.0, 0.0)?);
+    }
+    assert_eq!(b.node.mcu_state(), val::McuState::Run);
+    assert!(b.node.inputs().motor_torque_cmd_nm > 0.0);
+    Ok(())
+}
+
+#[test]
+fn replayed_authentic_frames_are_rejected_and_a_keyed_forgery_is_accepted() -> TestResult {
+    let mut b = Bench::default_at(10.0)?;
+    let mut vcu = Vcu::new();
+    let mut recorded = Vec::new();
+    for _ in 0..20 {
+        let f = vcu.all(60.0, 0.0)?;
+        recorded.push(f[0].frame);
+        b.tick(&f);
+    }
+    // Frame 5 carries E2E counter 5, the next one expected: E2E alone accepts
+    // the replay, SecOC does not (its freshness value is behind).
+    let replay = recorded[5];
+    let torque = b.node.inputs().motor_torque_cmd_nm;
+    b.tick(&[rx(replay)]);
+    let s = b.node.stats();
+    assert_eq!(s.e2e.get("VCU_MotorCmd").map(|c| c.ok), Some(21), "the replay passes E2E");
+    let sec = s.secoc.get("VCU_MotorCmd").copied().unwrap_or_default();
+    assert_eq!((sec.ok, sec.freshness_replay), (20, 1));
+    assert_eq!(b.node.inputs().motor_torque_cmd_nm, torque, "the replay is not applied");
+    // A command forged with the key (test only) is accepted: the MAC is what is checked.
+    let mut forger =
+        SecocSender::new(&secoc::MOTOR_CMD, &default_keys())?.starting_at(vcu.motor_sec.next_freshness());
+    // E2E went on to counter 5 with the replay: the forger continues at 6.
+    let mut e2e = E2eSender::starting_at(6);
+    let mut f =
+        msg::VcuMotorCmd { motor_mode: val::MotorMode::Drive, motor_torque_req: 77.0, ..Default::default() }
+            .encode()?;
+    e2e.protect(&defs::VCU_MOTOR_CMD, &mut f)?;
+    forger.authenticate(&mut f)?;
+    b.tick(&[rx(f)]);
+    assert_eq!(b.node.stats().secoc.get("VCU_MotorCmd").map(|c| c.ok), Some(21));
+    assert_eq!(b.node.inputs().motor_torque_cmd_nm, 77.0);
+    // The same forgery with one bit of the MAC flipped: rejected.
+    let mut g =
+        msg::VcuMotorCmd { motor_mode: val::MotorMode::Drive, motor_torque_req: 88.0, ..Default::default() }
+            .encode()?;
+    e2e.protect(&defs::VCU_MOTOR_CMD, &mut g)?;
+    forger.authenticate(&mut g)?;
+    g.data_mut()[7] ^= 0x01;
+    secoc::reseal_crc(&defs::VCU_MOTOR_CMD, &mut g);
+    b.tick(&[rx(g)]);
+    assert_eq!(b.node.stats().secoc.get("VCU_MotorCmd").map(|c| c.mac_error), Some(1));
+    assert_eq!(b.node.inputs().motor_torque_cmd_nm, 77.0);
+    Ok(())
+}
+
+#[test]
+fn vcu_status_applies_only_with_its_authenticator() -> TestResult {
+    let mut b = Bench::default_at(0.0)?;
+    let mut vcu = Vcu::new();
+    let status = vcu.status()?;
+    b.tick(&[rx(status)]);
+    assert_eq!(b.node.vcu_state(), None, "no VCU_StatusAuth yet");
+    let auth = vcu.status_auth(&status)?;
+    b.tick(&[rx(auth)]);
+    assert_eq!(b.node.vcu_state(), Some(val::VcuState::Drive), "paired across ticks");
+    // An authenticator without a status, and a status whose authenticator is for another one.
+    let lone = vcu.status_auth(&status)?;
+    b.tick(&[rx(lone)]);
+    let s1 = vcu.status()?;
+    let s2 = vcu.status()?;
+    let a1 = vcu.status_auth(&s1)?;
+    b.tick(&[rx(s2), rx(a1)]);
+    let sec = b.node.stats().secoc.get("VCU_Status").copied().unwrap_or_default();
+    assert_eq!((sec.ok, sec.missing_authenticator, sec.mac_error), (1, 1, 1));
+    Ok(())
+}
+
+#[test]
 fn over_capability_commands_are_clamped_and_counted() -> TestResult {
     // 100 km/h: above the base speed, the capability is 165 kW / n.
     let mut b = Bench::default_at(100.0 / 3.6)?;
@@ -376,7 +526,7 @@ fn garbage_frames_are_counted_and_ignored() -> TestResult {
         rx(CanFrame::error(0x4, [0; 8])),                       // error frame
         rx(CanFrame::new(defs::MCU_STATE.id, &[0; 8])?),        // our own ID
         rx(CanFrame::new(defs::SIL_VCU_STATS.id, &[0; 8])?),    // the VCU's bench frame
-        rx(CanFrame::new(defs::VCU_BRAKE_CMD.id, &[0xFF, 0x01, 0xFF, 0xFF])?), // bad CRC brake
+        rx(CanFrame::new(defs::VCU_BRAKE_CMD.id, &[0xFF, 0x01, 0xFF, 0xFF, 0, 0, 0, 0])?), // bad CRC brake
     ];
     let mut frames = garbage.clone();
     frames.push(rx(good));

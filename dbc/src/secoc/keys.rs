@@ -102,7 +102,9 @@ pub enum KeyError {
         source: std::io::Error,
     },
     /// The file is too large to be a key file.
-    #[error("SecOC key file {path}: larger than {MAX_FILE_BYTES} bytes, not a key file (format: docs/secoc.md)")]
+    #[error(
+        "SecOC key file {path}: larger than {MAX_FILE_BYTES} bytes, not a key file (format: docs/secoc.md)"
+    )]
     TooLarge {
         /// The file.
         path: PathBuf,
@@ -214,7 +216,10 @@ impl KeySet {
             let (name, hex) = (name.trim(), hex.trim());
             let Some(&(_, id)) = messages.iter().find(|(m, _)| *m == name) else {
                 let known: Vec<&str> = messages.iter().map(|(m, _)| *m).collect();
-                return Err(syntax(n, format!("`{name}` is not a protected message (known: {})", known.join(", "))));
+                return Err(syntax(
+                    n,
+                    format!("`{name}` is not a protected message (known: {})", known.join(", ")),
+                ));
             };
             if keys.iter().any(|(k, _)| *k == id) {
                 return Err(syntax(n, format!("a second key for {name}")));
@@ -225,12 +230,16 @@ impl KeySet {
             if hex.len() != 32 {
                 return Err(syntax(
                     n,
-                    format!("the key of {name} has {} hex digits, an AES-128 key needs 32 (16 bytes)", hex.len()),
+                    format!(
+                        "the key of {name} has {} hex digits, an AES-128 key needs 32 (16 bytes)",
+                        hex.len()
+                    ),
                 ));
             }
             let mut k = [0u8; 16];
             for (j, b) in k.iter_mut().enumerate() {
-                *b = u8::from_str_radix(&hex[2 * j..2 * j + 2], 16).map_err(|_| syntax(n, "not hex".into()))?;
+                *b = u8::from_str_radix(&hex[2 * j..2 * j + 2], 16)
+                    .map_err(|_| syntax(n, "not hex".into()))?;
             }
             keys.push((id, Key(k)));
         }
@@ -258,7 +267,10 @@ mod tests {
     #[test]
     fn default_key_is_the_documented_one() {
         let k = Key::insecure_default(0x00A0);
-        assert_eq!(k.bytes(), &[0x45, 0x56, 0x53, 0x49, 0x4C, 0x2D, 0x54, 0x45, 0x53, 0x54, 0x2D, 0x4B, 0x45, 0x59, 0x00, 0xA0]);
+        assert_eq!(
+            k.bytes(),
+            &[0x45, 0x56, 0x53, 0x49, 0x4C, 0x2D, 0x54, 0x45, 0x53, 0x54, 0x2D, 0x4B, 0x45, 0x59, 0x00, 0xA0]
+        );
     }
 
     #[test]
@@ -273,7 +285,8 @@ mod tests {
     #[test]
     fn keys_never_show() -> Result<(), KeyError> {
         let s = KeySet::parse(&good(), Path::new("k.txt"), MSGS)?;
-        let shown = format!("{s:?} {} {:?}", s.key(0xA0).map(|k| k.to_string()).unwrap_or_default(), s.key(0xA0));
+        let shown =
+            format!("{s:?} {} {:?}", s.key(0xA0).map(|k| k.to_string()).unwrap_or_default(), s.key(0xA0));
         assert!(!shown.to_lowercase().contains("00112233"), "{shown}");
         assert!(!shown.contains("[0, 17"), "{shown}");
         assert!(shown.contains("redacted"));
@@ -299,7 +312,11 @@ mod tests {
             assert!(e.contains(want) && e.contains("dir/keys.txt"), "{e}");
             assert!(!e.contains("00112233"), "the message shows key material: {e}");
         }
-        let missing = KeySet::load(Path::new("no/such/keys.txt"), MSGS).map(|_| ()).map_err(|e| e.to_string());
-        assert!(matches!(&missing, Err(e) if e.contains("no/such/keys.txt") && e.contains("cannot read")), "{missing:?}");
+        let missing =
+            KeySet::load(Path::new("no/such/keys.txt"), MSGS).map(|_| ()).map_err(|e| e.to_string());
+        assert!(
+            matches!(&missing, Err(e) if e.contains("no/such/keys.txt") && e.contains("cannot read")),
+            "{missing:?}"
+        );
     }
 }

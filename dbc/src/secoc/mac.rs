@@ -56,7 +56,12 @@ impl MacKey {
 
 /// Writes `DataID || authentic || freshness` into `buf`; the length written.
 /// `authentic` longer than 8 bytes is cut to 8 (no classic CAN payload is).
-pub fn data_to_authenticate(buf: &mut [u8; MAX_DATA], data_id: u16, authentic: &[u8], freshness: u64) -> usize {
+pub fn data_to_authenticate(
+    buf: &mut [u8; MAX_DATA],
+    data_id: u16,
+    authentic: &[u8],
+    freshness: u64,
+) -> usize {
     let a = &authentic[..authentic.len().min(8)];
     buf[..2].copy_from_slice(&data_id.to_be_bytes());
     buf[2..2 + a.len()].copy_from_slice(a);

@@ -92,7 +92,12 @@ pub struct SecocConfig {
 
 impl Default for SecocConfig {
     fn default() -> Self {
-        Self { window: super::DEFAULT_WINDOW, timeout_cycles: 3, max_resync_epochs: 64, accept_sender_restart: true }
+        Self {
+            window: super::DEFAULT_WINDOW,
+            timeout_cycles: 3,
+            max_resync_epochs: 64,
+            accept_sender_restart: true,
+        }
     }
 }
 
@@ -227,13 +232,19 @@ impl SecocReceiver {
             self.cycles_without_ok = 0;
         } else {
             self.cycle.rejected += 1;
-            tracing::debug!(message = self.profile.authentic.name, verdict = v.name(), "SecOC: frame rejected");
+            tracing::debug!(
+                message = self.profile.authentic.name,
+                verdict = v.name(),
+                "SecOC: frame rejected"
+            );
         }
     }
 
     fn judge(&mut self, authentic: &CanFrame, carrier: &CanFrame) -> SecocVerdict {
         let (p, l) = (self.profile, self.layout);
-        let shape_ok = |f: &CanFrame, d: &crate::MessageDef| f.is_data() && f.id() == d.id && f.len() == usize::from(d.dlc);
+        let shape_ok = |f: &CanFrame, d: &crate::MessageDef| {
+            f.is_data() && f.id() == d.id && f.len() == usize::from(d.dlc)
+        };
         if !shape_ok(authentic, p.authentic) || !shape_ok(carrier, p.carrier) {
             return SecocVerdict::MissingAuthenticator;
         }
@@ -254,7 +265,10 @@ impl SecocReceiver {
             if let Some(fv) = self.resync_candidate(truncated, &verifies) {
                 self.freshness.accept(fv);
                 self.counts.resyncs += 1;
-                tracing::info!(message = p.authentic.name, "SecOC: freshness re-synchronised after a silence");
+                tracing::info!(
+                    message = p.authentic.name,
+                    "SecOC: freshness re-synchronised after a silence"
+                );
                 return SecocVerdict::Ok;
             }
         }
@@ -384,7 +398,10 @@ mod tests {
         }
         assert_eq!(r.verify(&tx.frame(1.0)), SecocVerdict::FreshnessOutOfWindow);
         let c = r.counts();
-        assert_eq!((c.ok, c.freshness_replay, c.mac_error, c.missing_authenticator, c.freshness_out_of_window), (5, 2, 1, 1, 1));
+        assert_eq!(
+            (c.ok, c.freshness_replay, c.mac_error, c.missing_authenticator, c.freshness_out_of_window),
+            (5, 2, 1, 1, 1)
+        );
     }
 
     #[test]
@@ -450,7 +467,7 @@ mod tests {
         let mut e2e = crate::e2e::E2eReceiver::new(&defs::VCU_STATUS_AUTH, Default::default());
         assert_eq!(e2e.check(&auth), crate::e2e::FrameVerdict::Ok);
         assert_eq!(r.verify_pair(&status, &auth), SecocVerdict::Ok);
-        let mut other = status.clone();
+        let mut other = status;
         other.data_mut()[3] ^= 1;
         assert_eq!(r.verify_pair(&other, &auth), SecocVerdict::MacError);
         Ok(())

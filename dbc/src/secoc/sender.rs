@@ -80,7 +80,11 @@ impl SecocSender {
 
     /// Authenticates `authentic` (final, sent just before) into the separate
     /// cryptographic PDU `carrier` (`VCU_StatusAuth`, its E2E counter set).
-    pub fn authenticate_into(&mut self, authentic: &CanFrame, carrier: &mut CanFrame) -> Result<u64, SecocError> {
+    pub fn authenticate_into(
+        &mut self,
+        authentic: &CanFrame,
+        carrier: &mut CanFrame,
+    ) -> Result<u64, SecocError> {
         check_shape(self.profile.authentic, authentic)?;
         check_shape(self.profile.carrier, carrier)?;
         let fv = self.fv.next_value();

@@ -2,10 +2,13 @@
 //!
 //! **Safe torque off.** When `VCU_MotorCmd` has had no valid frame for the
 //! receiver's timeout (3 cycles), or a frame arrives repeated or out of
-//! sequence (a replay or a second sender), the MCU goes to `SAFE_TORQUE_OFF`
-//! in that same tick: zero torque. It resumes only after
-//! `resume_valid_cycles` (default 2) consecutive cycles each with a valid
-//! command and no sequence error, then follows the latest valid command.
+//! sequence (a replay or a second sender), or no frame has passed SecOC
+//! verification for the timeout's cycles (forged, replayed or
+//! unauthenticated commands: the same reaction as a timeout), the MCU goes to
+//! `SAFE_TORQUE_OFF` in that same tick: zero torque. A frame that fails
+//! SecOC is never applied. It resumes only after `resume_valid_cycles`
+//! (default 2) consecutive cycles each with an authenticated command and no
+//! sequence or SecOC error, then follows the latest valid command.
 //! Before the first valid command the MCU is in `STANDBY` (zero torque) and
 //! silence there is not a fault. A commanded `MotorMode` of `STANDBY` or
 //! `SAFE_OFF` also gives zero torque (reported as `STANDBY`: only the MCU's
@@ -31,6 +34,11 @@ pub(crate) struct MotorCycle {
     pub sequence_error: bool,
     /// The receiver timed out at the end of the cycle.
     pub timed_out: bool,
+    /// A frame with intact E2E failed SecOC verification in the cycle.
+    pub auth_failed: bool,
+    /// No authenticated command for the timeout's cycles (SecOC failures or
+    /// silence): the same reaction as a timeout.
+    pub auth_timed_out: bool,
 }
 
 /// The motor's torque capability and the tolerance of the clamp count.
@@ -42,6 +50,24 @@ pub(crate) struct Capability {
     pub regen_nm: f64,
     /// Excess over the capability not yet counted as clamped, Nm.
     pub tolerance_nm: f64,
+}
+
+/// Why the MCU went to safe torque off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Cause {
+    Sequence,
+    Timeout,
+    Authentication,
+}
+
+impl Cause {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Sequence => "sequence error",
+            Self::Timeout => "timeout",
+            Self::Authentication => "SecOC verification failures",
+        }
+    }
 }
 
 /// The MCU's state machine.
@@ -63,18 +89,18 @@ impl Mcu {
         self.state
     }
 
-    fn enter_safe_torque_off(&mut self, sequence: bool, now: Duration, r: &mut Reactions) {
+    fn enter_safe_torque_off(&mut self, cause: Cause, now: Duration, r: &mut Reactions) {
         if self.state != val::McuState::SafeTorqueOff {
             self.state = val::McuState::SafeTorqueOff;
             r.safe_state_entries += 1;
-            if sequence {
-                r.safe_entries_sequence += 1;
-            } else {
-                r.safe_entries_timeout += 1;
+            match cause {
+                Cause::Sequence => r.safe_entries_sequence += 1,
+                Cause::Timeout => r.safe_entries_timeout += 1,
+                Cause::Authentication => r.safe_entries_auth += 1,
             }
             tracing::warn!(
                 time_s = now.as_secs_f64(),
-                cause = if sequence { "sequence error" } else { "timeout" },
+                cause = cause.name(),
                 "MCU: VCU_MotorCmd lost, safe torque off"
             );
         }
@@ -83,7 +109,7 @@ impl Mcu {
 
     /// The MCU's reaction to this cycle's motor commands; the torque to apply.
     pub(crate) fn step(&mut self, c: &MotorCycle, cap: Capability, now: Duration, r: &mut Reactions) -> f64 {
-        let valid = c.cmd.is_some() && !c.sequence_error;
+        let valid = c.cmd.is_some() && !c.sequence_error && !c.auth_failed;
         self.valid_streak = if valid { self.valid_streak.saturating_add(1) } else { 0 };
         if let Some(m) = c.cmd {
             self.last_cmd = Some(m);
@@ -92,9 +118,11 @@ impl Mcu {
             val::McuState::Standby | val::McuState::Run if self.last_cmd.is_none() => {}
             val::McuState::Standby | val::McuState::Run | val::McuState::Fault => {
                 if c.sequence_error {
-                    self.enter_safe_torque_off(true, now, r);
+                    self.enter_safe_torque_off(Cause::Sequence, now, r);
                 } else if c.timed_out {
-                    self.enter_safe_torque_off(false, now, r);
+                    self.enter_safe_torque_off(Cause::Timeout, now, r);
+                } else if c.auth_timed_out {
+                    self.enter_safe_torque_off(Cause::Authentication, now, r);
                 } else {
                     self.state = val::McuState::Run;
                 }

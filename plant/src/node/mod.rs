@@ -7,7 +7,9 @@
 //!    `VCU_Status`, each through its own E2E checker; anything else (unknown
 //!    IDs, the plant's own IDs, other nodes' bench frames, wrong lengths,
 //!    remote and error frames) is counted and ignored, and a frame the
-//!    checker rejects never reaches the model;
+//!    checker rejects never reaches the model; then the SecOC check
+//!    ([`evsil_dbc::secoc`]): a command applies only once authenticated, a
+//!    `VCU_Status` only once the `VCU_StatusAuth` after it verifies against it;
 //! 3. apply the commands: the MCU's safe-torque-off policy ([`mcu`]) and the
 //!    ESC's brake-timeout policy ([`esc`]);
 //! 4. send `MCU_State`, `BMS_State`, `ESC_State` (E2E protected),
@@ -31,6 +33,7 @@ use evsil_dbc::e2e::{E2eCounts, E2eReceiver, E2eSender};
 use evsil_dbc::msg::{self, defs, val};
 use evsil_dbc::network::{message_by_id, Side};
 use evsil_dbc::node::{send, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::secoc::{self, SecocConfig, SecocCounts, SecocReceiver, SecocVerdict};
 use evsil_dbc::{CanFrame, FrameKind, MessageDef, Node, RxFrame, SignalDef, Tick};
 use mcu::{Capability, Mcu, MotorCycle};
 use std::time::Duration;
@@ -48,6 +51,12 @@ pub struct PlantNode {
     motor_rx: E2eReceiver,
     brake_rx: E2eReceiver,
     status_rx: E2eReceiver,
+    status_auth_rx: E2eReceiver,
+    motor_sec: SecocReceiver,
+    brake_sec: SecocReceiver,
+    status_sec: SecocReceiver,
+    /// The last `VCU_Status` that passed E2E, waiting for its `VCU_StatusAuth`.
+    pending_status: Option<(CanFrame, msg::VcuStatus)>,
     mcu_tx: E2eSender,
     bms_tx: E2eSender,
     esc_tx: E2eSender,
@@ -146,6 +155,11 @@ impl PlantNode {
     pub fn new(cfg: PlantNodeConfig) -> Result<Self, ParamError> {
         let plant = Plant::new(&cfg.params, cfg.road.clone())?;
         let outputs = plant.outputs(&PlantInputs::default());
+        let sc = SecocConfig { timeout_cycles: cfg.e2e.timeout_cycles, ..cfg.secoc };
+        let keys = &cfg.secoc_keys;
+        let motor_sec = SecocReceiver::new(&secoc::MOTOR_CMD, keys, sc)?;
+        let brake_sec = SecocReceiver::new(&secoc::BRAKE_CMD, keys, sc)?;
+        let status_sec = SecocReceiver::new(&secoc::STATUS, keys, sc)?;
         Ok(Self {
             plant,
             inputs: PlantInputs::default(),
@@ -153,6 +167,11 @@ impl PlantNode {
             motor_rx: E2eReceiver::new(&defs::VCU_MOTOR_CMD, cfg.e2e),
             brake_rx: E2eReceiver::new(&defs::VCU_BRAKE_CMD, cfg.e2e),
             status_rx: E2eReceiver::new(&defs::VCU_STATUS, cfg.e2e),
+            status_auth_rx: E2eReceiver::new(&defs::VCU_STATUS_AUTH, cfg.e2e),
+            motor_sec,
+            brake_sec,
+            status_sec,
+            pending_status: None,
             mcu_tx: E2eSender::new(),
             bms_tx: E2eSender::new(),
             esc_tx: E2eSender::new(),
@@ -203,10 +222,19 @@ impl PlantNode {
         self.esc.timed_out()
     }
 
-    /// The E2E counts of the three receive streams, summed.
+    /// The SecOC counts of the three authenticated messages, summed.
+    pub fn secoc_counts(&self) -> SecocCounts {
+        let mut sum = SecocCounts::default();
+        for r in [&self.motor_sec, &self.brake_sec, &self.status_sec] {
+            sum.add(&r.counts());
+        }
+        sum
+    }
+
+    /// The E2E counts of the four receive streams, summed.
     pub fn e2e_counts(&self) -> E2eCounts {
         let mut sum = E2eCounts::default();
-        for r in [&self.motor_rx, &self.brake_rx, &self.status_rx] {
+        for r in [&self.motor_rx, &self.brake_rx, &self.status_rx, &self.status_auth_rx] {
             sum.add(&r.counts());
         }
         sum
@@ -221,18 +249,38 @@ impl PlantNode {
         let id = frame.id();
         // Frames with a command ID go to their receiver whatever their kind or
         // length (a remote frame or a short one is MALFORMED there).
+        // E2E first, then SecOC: only authenticated frames reach `rx`.
         if id == defs::VCU_MOTOR_CMD.id {
             match self.motor_rx.receive::<msg::VcuMotorCmd>(frame) {
-                Ok(m) => rx.motor = Some(m),
+                Ok(m) => match self.motor_sec.verify(frame) {
+                    SecocVerdict::Ok => rx.motor = Some(m),
+                    _ => rx.motor_auth_failed = true,
+                },
                 Err(v) => rx.motor_sequence_error |= v.is_sequence_error(),
             }
         } else if id == defs::VCU_BRAKE_CMD.id {
             if let Ok(b) = self.brake_rx.receive::<msg::VcuBrakeCmd>(frame) {
-                rx.brake = Some(b);
+                if self.brake_sec.verify(frame) == SecocVerdict::Ok {
+                    rx.brake = Some(b);
+                }
             }
         } else if id == defs::VCU_STATUS.id {
             if let Ok(s) = self.status_rx.receive::<msg::VcuStatus>(frame) {
-                self.vcu_state = Some(s.vcu_state);
+                // A status replaced before its authenticator came is unpaired.
+                if self.pending_status.replace((*frame, s)).is_some() {
+                    self.status_sec.unpaired();
+                }
+            }
+        } else if id == defs::VCU_STATUS_AUTH.id {
+            if self.status_auth_rx.receive::<msg::VcuStatusAuth>(frame).is_ok() {
+                match self.pending_status.take() {
+                    Some((authentic, s)) => {
+                        if self.status_sec.verify_pair(&authentic, frame) == SecocVerdict::Ok {
+                            self.vcu_state = Some(s.vcu_state);
+                        }
+                    }
+                    None => self.status_sec.unpaired(),
+                }
             }
         } else {
             match message_by_id(id) {
@@ -318,6 +366,7 @@ impl PlantNode {
 struct Received {
     motor: Option<msg::VcuMotorCmd>,
     motor_sequence_error: bool,
+    motor_auth_failed: bool,
     brake: Option<msg::VcuBrakeCmd>,
 }
 
@@ -341,17 +390,25 @@ impl Node for PlantNode {
         let motor_cycle = self.motor_rx.end_cycle();
         let brake_cycle = self.brake_rx.end_cycle();
         let _ = self.status_rx.end_cycle();
+        let _ = self.status_auth_rx.end_cycle();
+        let motor_auth = self.motor_sec.end_cycle();
+        let brake_auth = self.brake_sec.end_cycle();
+        let _ = self.status_sec.end_cycle();
         // 3. Commands.
         let motor = MotorCycle {
             cmd: received.motor,
             sequence_error: received.motor_sequence_error,
             timed_out: motor_cycle.timed_out(),
+            auth_failed: received.motor_auth_failed,
+            auth_timed_out: motor_auth.timed_out,
         };
         let cap = self.capability();
         let torque = self.mcu.step(&motor, cap, self.now, &mut self.reactions);
         let request = received.brake.map(|b| sat(self.sigs.hyd_brake_torque_req, b.hyd_brake_torque_req));
         let speed = self.plant.speed_mps();
-        let brake = self.esc.step(request, brake_cycle.timed_out(), speed, self.now, &mut self.reactions);
+        // No authenticated brake command for the timeout's cycles: a timeout.
+        let brake_lost = brake_cycle.timed_out() || brake_auth.timed_out;
+        let brake = self.esc.step(request, brake_lost, speed, self.now, &mut self.reactions);
         self.inputs = PlantInputs { motor_torque_cmd_nm: torque, brake_torque_req_nm: brake };
         self.outputs = self.plant.outputs(&self.inputs);
         // 4. Frames out.
@@ -364,10 +421,14 @@ impl Node for PlantNode {
     }
 
     fn stats(&self) -> NodeStats {
-        let e2e = [&self.motor_rx, &self.brake_rx, &self.status_rx]
+        let e2e = [&self.motor_rx, &self.brake_rx, &self.status_rx, &self.status_auth_rx]
             .into_iter()
             .map(|r| (r.def().name.to_string(), r.counts()))
             .collect();
-        NodeStats { e2e, rx: self.rx_counts, tx: self.tx_counts, reactions: self.reactions }
+        let secoc = [&self.motor_sec, &self.brake_sec, &self.status_sec]
+            .into_iter()
+            .map(|r| (r.profile().authentic.name.to_string(), r.counts()))
+            .collect();
+        NodeStats { e2e, secoc, rx: self.rx_counts, tx: self.tx_counts, reactions: self.reactions }
     }
 }
