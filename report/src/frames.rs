@@ -13,6 +13,7 @@ use super::meta::{PerSide, Side};
 use evsil_dbc::msg::{
     BmsState, EscState, McuState, SilPlantEnergy, SilPlantRejects, SilPlantStats, SilPlantTruth,
     SilRecorderAck, SilTick, SilTickAck, SilVcuRejects, SilVcuStats, VcuBrakeCmd, VcuMotorCmd, VcuStatus,
+    VcuStatusAuth,
 };
 use evsil_dbc::{CanFrame, Message, MessageDef};
 
@@ -39,6 +40,8 @@ pub enum Decoded {
     MotorCmd(VcuMotorCmd),
     /// `VCU_BrakeCmd` (VCU).
     BrakeCmd(VcuBrakeCmd),
+    /// `VCU_StatusAuth` (VCU): the SecOC authenticator of the `VCU_Status` before it.
+    StatusAuth(VcuStatusAuth),
     /// `VCU_Status` (VCU).
     Status(VcuStatus),
     /// `SIL_VcuStats` (VCU, 1 Hz).
@@ -85,6 +88,8 @@ pub fn classify(frame: &CanFrame) -> Classified {
         take(frame, Decoded::BrakeCmd)
     } else if id == VcuStatus::ID {
         take(frame, Decoded::Status)
+    } else if id == VcuStatusAuth::ID {
+        take(frame, Decoded::StatusAuth)
     } else if id == SilTickAck::ID {
         take(frame, Decoded::TickAck)
     } else if id == SilPlantStats::ID {

@@ -515,7 +515,8 @@ impl TraceBuilder {
             }
             Decoded::VcuStats(m) => self.out.in_log.vcu_stats = Some(m),
             Decoded::VcuRejects(m) => self.out.in_log.vcu_rejects = Some(m),
-            Decoded::TickAck(_) => {}
+            // The SecOC authenticator of the VCU_Status before it: no signal of the trace.
+            Decoded::TickAck(_) | Decoded::StatusAuth(_) => {}
         }
     }
 

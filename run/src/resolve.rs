@@ -46,7 +46,7 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
     let base = std::fs::canonicalize(&base).unwrap_or(base);
     // Paths inside the scenario are relative to its file; the resolved copy in
     // the run directory must still find them.
-    for (section, key) in [("cycle", "path"), ("plant", "params")] {
+    for (section, key) in [("cycle", "path"), ("plant", "params"), ("secoc", "keys")] {
         if let Some(Value::Table(t)) = doc.doc.get_mut(section) {
             absolutize(t, key, &base);
         }

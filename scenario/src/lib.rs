@@ -7,7 +7,8 @@
 //! A scenario is one TOML document. Its sections belong to the parts that read
 //! them: `[cycle]`, `[driver]`, `[vcu]` to the VCU (`evsil_ecu`), `[road]` and
 //! `[plant]` (parameter overrides) to the plant (`evsil_plant`), `[pass]` to
-//! the report. The launcher checks every section with its owner's strict
+//! the report, `[secoc]` (key file, window) to both nodes
+//! (`evsil_dbc::secoc::SecocSection`). The launcher checks every section with its owner's strict
 //! (unknown-key rejecting) types, resolves the duration, and hands the
 //! resolved document to both processes.
 
@@ -134,7 +135,7 @@ pub fn read_text(path: &Path) -> Result<String, ScenarioError> {
 
 /// Top-level keys a scenario may have.
 pub const TOP_KEYS: &[&str] =
-    &["name", "description", "duration", "cycle", "driver", "vcu", "road", "plant", "pass", "tags"];
+    &["name", "description", "duration", "cycle", "driver", "vcu", "road", "plant", "pass", "tags", "secoc"];
 
 /// A scenario as loaded: its document and where it came from.
 #[derive(Debug, Clone)]

@@ -9,6 +9,7 @@
 //! inside a scenario are relative to its file.
 
 use crate::ScenarioError;
+use evsil_dbc::secoc::{KeySet, SecocConfig, SecocSection};
 use evsil_ecu::{VcuNode, VcuScenario};
 use evsil_plant::{PlantNode, PlantNodeConfig, PlantScenario};
 use std::path::{Path, PathBuf};
@@ -22,13 +23,22 @@ pub struct NodeSource {
     dir: PathBuf,
     /// Where the text came from, for messages ("defaults" when none).
     origin: String,
+    /// `--secoc-keys FILE`: replaces the scenario's `[secoc] keys`.
+    secoc_keys: Option<PathBuf>,
+}
+
+/// The part of a scenario SecOC reads.
+#[derive(Debug, Default, serde::Deserialize)]
+struct SecocView {
+    #[serde(default)]
+    secoc: SecocSection,
 }
 
 impl NodeSource {
     /// No scenario: the VCU drives NEDC with the seed's calibration, the
     /// plant is the seed's vehicle on a flat road.
     pub fn defaults() -> Self {
-        Self { text: String::new(), dir: PathBuf::from("."), origin: "defaults".into() }
+        Self { text: String::new(), dir: PathBuf::from("."), origin: "defaults".into(), secoc_keys: None }
     }
 
     /// A scenario file.
@@ -38,6 +48,7 @@ impl NodeSource {
             text,
             dir: path.parent().map(Path::to_path_buf).unwrap_or_default(),
             origin: path.display().to_string(),
+            secoc_keys: None,
         })
     }
 
@@ -53,20 +64,50 @@ impl NodeSource {
             text,
             dir: doc.path.parent().map(Path::to_path_buf).unwrap_or_default(),
             origin: doc.path.display().to_string(),
+            secoc_keys: None,
         })
+    }
+
+    /// Takes the SecOC keys from this file (`--secoc-keys`) instead of the
+    /// scenario's `[secoc] keys`.
+    pub fn with_secoc_keys(mut self, file: Option<&Path>) -> Self {
+        if file.is_some() {
+            self.secoc_keys = file.map(Path::to_path_buf);
+        }
+        self
+    }
+
+    /// The SecOC keys and receive settings: `--secoc-keys`, else `[secoc]
+    /// keys` (relative to the scenario), else the insecure default (one
+    /// warning per process) unless `[secoc] require_keys = true`.
+    pub fn secoc(&self) -> Result<(KeySet, SecocConfig), ScenarioError> {
+        let view: SecocView =
+            toml::from_str(&self.text).map_err(|e| self.bad(format!("[secoc]: {}", e.message())))?;
+        let keys =
+            view.secoc.key_set(&self.dir, self.secoc_keys.as_deref()).map_err(|e| self.bad(e.to_string()))?;
+        keys.warn_if_insecure();
+        Ok((keys, view.secoc.config()))
     }
 
     /// The VCU this scenario calibrates (cycles looked up on
     /// `EVSIL_CYCLE_PATH` and the bundled ones).
     pub fn vcu(&self) -> Result<VcuNode, ScenarioError> {
         let view = VcuScenario::parse(&self.text).map_err(|e| self.bad(e.message().to_string()))?;
-        view.build(&self.dir, &evsil_ecu::cycle::search::path_from_env()).map_err(|e| self.bad(e.to_string()))
+        let node = view
+            .build(&self.dir, &evsil_ecu::cycle::search::path_from_env())
+            .map_err(|e| self.bad(e.to_string()))?;
+        let (keys, _) = self.secoc()?;
+        node.with_secoc_keys(&keys).map_err(|e| self.bad(format!("[secoc]: {e}")))
     }
 
     /// The plant's configuration; `duration` (s), if given, replaces the scenario's.
     pub fn plant_config(&self, duration: Option<f64>) -> Result<PlantNodeConfig, ScenarioError> {
         let view = PlantScenario::parse(&self.text).map_err(|e| self.bad(e.message().to_string()))?;
-        view.config(&self.dir, duration).map_err(|e| self.bad(e.to_string()))
+        let mut cfg = view.config(&self.dir, duration).map_err(|e| self.bad(e.to_string()))?;
+        let (keys, secoc) = self.secoc()?;
+        cfg.secoc_keys = keys;
+        cfg.secoc = secoc;
+        Ok(cfg)
     }
 
     /// The plant, from [`NodeSource::plant_config`].

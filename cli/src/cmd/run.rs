@@ -47,11 +47,21 @@ pub struct Args {
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+    /// SecOC key file for both nodes (docs/secoc.md); replaces the scenario's [secoc] keys.
+    /// Without either: the documented insecure test keys.
+    #[arg(long, value_name = "FILE", env = "EVSIL_SECOC_KEYS", hide_env_values = true)]
+    pub secoc_keys: Option<PathBuf>,
 }
 
 /// Runs `evsil run`.
 pub fn run(args: Args) -> Result<ExitCode> {
-    let resolved = resolve(&args.scenario, &args.set)?;
+    let mut sets = args.set.clone();
+    if let Some(k) = &args.secoc_keys {
+        // Into the resolved scenario, absolute: both node processes read it from there.
+        let abs = std::path::absolute(k).unwrap_or_else(|_| k.clone());
+        sets.push(format!("secoc.keys={}", toml_string(&abs.to_string_lossy())));
+    }
+    let resolved = resolve(&args.scenario, &sets)?;
     let name = resolved.doc.name.clone();
     let out = match &args.out {
         Some(o) => o.clone(),
@@ -92,6 +102,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A TOML basic string (quoted, escaped) for `--set`.
+fn toml_string(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
 }
 
 fn print_summary(a: &report::Analysis, out: &Path, written: &[PathBuf]) {

@@ -22,12 +22,16 @@ struct Args {
     /// (see docs/vcu.md). Without one: NEDC with the seed's calibration (Kp 5, Ki 0).
     #[arg(long)]
     scenario: Option<PathBuf>,
+    /// SecOC key file (docs/secoc.md); replaces the scenario's [secoc] keys. Without either:
+    /// the documented insecure test keys.
+    #[arg(long, value_name = "FILE", env = "EVSIL_SECOC_KEYS", hide_env_values = true)]
+    secoc_keys: Option<PathBuf>,
     #[command(flatten)]
     shell: ShellArgs,
 }
 
-fn load(path: Option<&Path>) -> Result<VcuNode, String> {
-    NodeSource::read_or_defaults(path).and_then(|s| s.vcu()).map_err(|e| e.to_string())
+fn load(path: Option<&Path>, keys: Option<&Path>) -> Result<VcuNode, String> {
+    NodeSource::read_or_defaults(path).and_then(|s| s.with_secoc_keys(keys).vcu()).map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {
@@ -36,7 +40,7 @@ fn main() -> ExitCode {
         Ok(a) => a,
         Err(code) => return code,
     };
-    let mut node = match load(args.scenario.as_deref()) {
+    let mut node = match load(args.scenario.as_deref(), args.secoc_keys.as_deref()) {
         Ok(n) => n,
         Err(e) => {
             eprintln!("evsil-ecu: {e}");

@@ -30,12 +30,18 @@ struct Args {
     /// Keep running when SOC reaches SOC_min (default: the run ends there).
     #[arg(long)]
     no_stop_at_soc_min: bool,
+    /// SecOC key file (docs/secoc.md); replaces the scenario's [secoc] keys. Without either:
+    /// the documented insecure test keys.
+    #[arg(long, value_name = "FILE", env = "EVSIL_SECOC_KEYS", hide_env_values = true)]
+    secoc_keys: Option<PathBuf>,
     #[command(flatten)]
     shell: ShellArgs,
 }
 
 fn load(args: &Args) -> Result<PlantNode, String> {
-    let source = NodeSource::read_or_defaults(args.scenario.as_deref()).map_err(|e| e.to_string())?;
+    let source = NodeSource::read_or_defaults(args.scenario.as_deref())
+        .map_err(|e| e.to_string())?
+        .with_secoc_keys(args.secoc_keys.as_deref());
     let mut cfg = source.plant_config(args.duration).map_err(|e| e.to_string())?;
     cfg.stop_at_soc_min = !args.no_stop_at_soc_min;
     PlantNode::new(cfg).map_err(|e| format!("{}: [plant]: {e}", source.origin()))
