@@ -124,6 +124,8 @@ pub static METRICS: &[Metric] = &[
     metric!("frames_e2e_invalid", Number, "", |s| MetricValue::count(Some(s.frames_e2e_invalid))),
     metric!("e2e_rejected.plant", Number, "", |s| MetricValue::count(s.e2e_rejected.plant)),
     metric!("e2e_rejected.vcu", Number, "", |s| MetricValue::count(s.e2e_rejected.vcu)),
+    metric!("secoc_rejected.plant", Number, "", |s| MetricValue::count(s.secoc.plant.map(|c| c.rejected()))),
+    metric!("secoc_rejected.vcu", Number, "", |s| MetricValue::count(s.secoc.vcu.map(|c| c.rejected()))),
     metric!("deadline_misses.plant", Number, "", |s| MetricValue::count(s.deadline_misses.plant)),
     metric!("deadline_misses.vcu", Number, "", |s| MetricValue::count(s.deadline_misses.vcu)),
     metric!("tick_jitter_us.plant.p50", Number, "us", |s| p(s.tick_jitter_us.plant, |x| x.p50)),

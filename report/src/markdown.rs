@@ -93,6 +93,23 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
         );
     }
     let _ = writeln!(md, "| other senders | n/a | {} | n/a | n/a | n/a |", s.frames_logged.other);
+    for side in Side::ALL {
+        if let Some(c) = s.secoc.get(side).filter(|c| c.ok + c.rejected() > 0) {
+            let _ = writeln!(
+                md,
+                "\nSecOC ({}): {} authenticated, {} rejected ({} MAC, {} replay, {} out of window, {} missing \
+                 authenticator), {} re-synchronisations.",
+                side.name(),
+                c.ok,
+                c.rejected(),
+                c.mac_error,
+                c.freshness_replay,
+                c.freshness_out_of_window,
+                c.missing_authenticator,
+                c.resyncs
+            );
+        }
+    }
     let p = s.frames_protocol;
     let protocol = if p.hello + p.recorder_acks > 0 {
         format!(

@@ -117,6 +117,9 @@ pub struct Summary {
     pub frames_e2e_invalid: u64,
     /// Frames each node rejected in its E2E checks (its report).
     pub e2e_rejected: PerSide<Option<u64>>,
+    /// SecOC verdicts per node, summed over its authenticated messages (its
+    /// report; docs/secoc.md): frames that passed E2E, by reason.
+    pub secoc: PerSide<Option<evsil_dbc::secoc::SecocCounts>>,
     /// Late ticks per node (its report).
     pub deadline_misses: PerSide<Option<u64>>,
     /// Tick wake-up lateness per node (its report, real time), us.
@@ -260,6 +263,10 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         frames_undecodable: f.undecodable.plant + f.undecodable.vcu,
         frames_e2e_invalid: f.e2e_invalid.plant + f.e2e_invalid.vcu,
         e2e_rejected: from_report(|r| r.e2e_rejected),
+        secoc: PerSide {
+            plant: by.plant.map(|r| r.stats.secoc_total()),
+            vcu: by.vcu.map(|r| r.stats.secoc_total()),
+        },
         deadline_misses: from_report(|r| r.deadline_misses),
         tick_jitter_us: PerSide {
             plant: by.plant.and_then(|r| r.tick_lateness_us),

@@ -1,7 +1,8 @@
 """Replay: VCU_MotorCmd frames recorded during the acceleration (full torque) are sent again on the
 plant's bus while the vehicle cruises (about 15 Nm).
 
-Requirement: rejected by the counter check, counted.
+Requirement: rejected by the counter check, counted; and since SecOC (docs/secoc.md) a replayed
+frame that fits the counter by chance is rejected by its freshness value: never applied.
 """
 
 from __future__ import annotations
@@ -89,8 +90,19 @@ def test_replayed_frames_are_counted(run):
     assert (c["e2e_repeated"], c["e2e_wrong_sequence"]) == (p["REPEATED"], p["WRONG_SEQUENCE"]), (c, p)
 
 
-def test_replayed_torque_is_applied_at_most_one_cycle(run):
-    require("replay", Figure("plant ticks applying a replayed torque", len(run["applied"]), unit="cycles", limit=1))
+def test_replayed_frames_that_fit_the_counter_are_rejected_by_secoc(run):
+    fitted = sum(1 for _, s in run["replayed"] if s == e2e.Status.OK)
+    c = run["plant"]["counters"]
+    record("replay", Figure("replayed frames with a fitting counter rejected by SecOC (replay)",
+                            c["secoc_freshness_replay"], unit="frames", detail=f"{fitted} fitted the counter"))
+    # Recorded about 2.4 s (240 frames) before: recognised as replays (up to 1024 frames), not MAC failures.
+    assert c["secoc_freshness_replay"] == fitted, (c, fitted)
+    assert c["secoc_mac_error"] == 0 and c["secoc_missing_authenticator"] == 0, c
+
+
+def test_replayed_torque_is_never_applied(run):
+    require("replay", Figure("plant ticks applying a replayed torque", len(run["applied"]), unit="cycles", limit=0,
+                             op="=="))
     actual, predicted, resumed = run["resume"]
     assert resumed is not None and actual == predicted, (actual, predicted)
 

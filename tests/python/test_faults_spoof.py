@@ -4,7 +4,9 @@ Requirements:
 - invalid E2E: every forged frame rejected (counted as a CRC error), never applied;
 - valid E2E (counter continuing the real sequence, correct CRC): the MCU sees
   two interleaved counter sequences as a sequence error and goes to safe torque
-  off; a spoofed torque is applied for at most one cycle.
+  off; a spoofed torque is never applied: the spoofer has no SecOC key, so every
+  forged frame that passes E2E fails its authentication (docs/secoc.md; before
+  SecOC it was applied for one cycle).
 Measured on the plant's bus of the gateway topology (the spoofer is a second
 sender there, as on a real CAN bus).
 """
@@ -107,10 +109,18 @@ def test_spoof_with_valid_e2e_is_a_sequence_error_and_safe_state(valid):
     assert p["REPEATED"] + p["WRONG_SEQUENCE"] >= r["summary"]["sent"] // 2, p
 
 
-def test_spoof_with_valid_e2e_is_applied_at_most_one_cycle(valid):
+def test_spoof_with_valid_e2e_is_never_applied(valid):
     r = valid
     require("spoof valid E2E", Figure("plant ticks applying a forged torque", len(r["applied"]), unit="cycles",
-                                      limit=1, detail="; ".join(repr(m) for m, _ in r["applied"][:2])))
+                                      limit=0, op="==", detail="; ".join(repr(m) for m, _ in r["applied"][:2])))
+    # Every forged frame the E2E check let through was stopped by SecOC.
+    p, c = r["prediction"], r["plant"]["counters"]
+    sec = r["plant"]["stats"]["secoc"]["VCU_MotorCmd"]
+    e2e_ok = r["plant"]["stats"]["e2e"]["VCU_MotorCmd"]["ok"]
+    assert sec["ok"] + sec["mac_error"] + sec["freshness_replay"] + sec["freshness_out_of_window"] \
+        + sec["missing_authenticator"] == e2e_ok, (sec, e2e_ok)
+    assert c["secoc_rejected"] >= 1, c
+    assert c["secoc_rejected"] == c["secoc_mac_error"] + c["secoc_missing_authenticator"], c
     actual, predicted, resumed = r["resume"]
     assert resumed is not None and actual == predicted, (actual, predicted)
 

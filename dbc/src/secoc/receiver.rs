@@ -5,14 +5,14 @@
 //!
 //! * `Ok`: the MAC verifies with a freshness value in the window
 //!   (`last < FV <= last + window`); `last` moves to FV;
-//! * `FreshnessReplay`: the MAC verifies with the older FV that has the same
-//!   low bits (at or up to 255 below `last`): an authentic frame played again;
+//! * `FreshnessReplay`: the MAC verifies with an older FV that has the same
+//!   low bits (at or up to 1023 below `last`): an authentic frame played again;
 //! * `FreshnessOutOfWindow`: the MAC verifies with a newer FV beyond the
 //!   window (within 256 of `last`): authentic, but too many frames missed;
 //! * `MissingAuthenticator`: the authenticator bytes are all zero (a sender
 //!   without SecOC), or a `VCU_Status` / `VCU_StatusAuth` without its pair;
 //! * `MacError`: the MAC verifies with none of these (a forgery, a wrong key,
-//!   a replay older than 256 frames).
+//!   a replay older than 1024 frames).
 //!
 //! Only `Ok` frames may be applied.
 //!
@@ -40,6 +40,10 @@ use super::keys::KeySet;
 use super::mac::{mac_eq, MacKey, MAC_BYTES};
 use super::{Layout, Profile, SecocError};
 use crate::CanFrame;
+
+/// How far back (in multiples of 256 frames) a rejected frame is checked for
+/// being an authentic old one, to tell a replay from a forgery.
+const REPLAY_EPOCHS: u64 = 4;
 
 /// What the receiver concluded about one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -272,7 +276,12 @@ impl SecocReceiver {
                 return SecocVerdict::Ok;
             }
         }
-        if c.older.is_some_and(&verifies) {
+        // An authentic old frame: the older FVs with these low bits, up to
+        // REPLAY_EPOCHS x 256 frames back (10 s of 10 ms frames).
+        let older = (0..REPLAY_EPOCHS)
+            .filter_map(|k| c.older.and_then(|fv| fv.checked_sub(k * 256)))
+            .filter(|&fv| fv > 0);
+        if older.into_iter().any(&verifies) {
             SecocVerdict::FreshnessReplay
         } else if c.newer.is_some_and(&verifies) {
             SecocVerdict::FreshnessOutOfWindow
@@ -402,6 +411,21 @@ mod tests {
             (c.ok, c.freshness_replay, c.mac_error, c.missing_authenticator, c.freshness_out_of_window),
             (5, 2, 1, 1, 1)
         );
+    }
+
+    #[test]
+    fn old_replays_are_told_from_forgeries() {
+        let (mut tx, mut r) = (Tx::new(), rx());
+        let old = tx.frame(5.0);
+        assert_eq!(r.verify(&old), SecocVerdict::Ok);
+        for _ in 0..600 {
+            assert_eq!(r.verify(&tx.frame(5.0)), SecocVerdict::Ok);
+        }
+        assert_eq!(r.verify(&old), SecocVerdict::FreshnessReplay, "600 frames old");
+        for _ in 0..1100 {
+            assert_eq!(r.verify(&tx.frame(5.0)), SecocVerdict::Ok);
+        }
+        assert_eq!(r.verify(&old), SecocVerdict::MacError, "beyond 1024 frames: no longer recognised");
     }
 
     #[test]
