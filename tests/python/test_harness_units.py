@@ -27,7 +27,7 @@ def test_sender_frames_are_byte_exact_with_the_rust_sender(bench_db):
     m = E2eSender(bench_db, "VCU_MotorCmd", counter=5).payload(MotorMode="DRIVE", MotorTorqueReq=12.3)
     assert m == bytes([0xCE, 0x15, 0x7B, 0, 0, 0, 0, 0])
     b = E2eSender(bench_db, "VCU_BrakeCmd", counter=14).payload(HydBrakeTorqueReq=1500.5)
-    assert b == bytes([0x2A, 0x0E, 0xB9, 0x0B])
+    assert b == bytes([0xA8, 0x0E, 0xB9, 0x0B, 0, 0, 0, 0])  # 8 bytes since SecOC (authenticator zero here)
 
 
 def test_sender_counts_0_to_14_and_makes_wrong_frames_on_purpose(bench_db):

@@ -93,3 +93,21 @@ impl SecocSender {
         Ok(fv)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::{MOTOR_CMD, STATUS};
+    use super::*;
+
+    // The worked example of docs/secoc.md, also computed with Python's
+    // `cryptography` (tests/python/test_secoc.py): the insecure default keys.
+    #[test]
+    fn worked_examples_match_an_independent_cmac() -> Result<(), SecocError> {
+        let keys = KeySet::insecure_default(&[0xA0, 0xA1, 0xA2]);
+        let s = SecocSender::new(&MOTOR_CMD, &keys)?;
+        assert_eq!(s.mac_of(&[0, 0x15, 0x7B, 0, 0, 0, 0, 0], 1), [0x0E, 0x60, 0xAE]);
+        let st = SecocSender::new(&STATUS, &keys)?;
+        assert_eq!(st.mac_of(&[0, 1, 2, 3, 4, 5, 6, 7], 300), [0x20, 0x4A, 0x09]);
+        Ok(())
+    }
+}
