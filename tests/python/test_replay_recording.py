@@ -73,8 +73,8 @@ def test_the_recorder_loses_nothing(lockstep_run):
     )
     assert len(frames) == plant["frames_sent"] + vcu["frames_sent"] + recorder_acks
     assert plant["send_errors"] == 0 and vcu["send_errors"] == 0
-    # Each side's count, by sender: plant IDs 0x120..0x140, 0x700, 0x710.., VCU 0x0A0.., 0x701, 0x730...
-    vcu_ids = ("0A0#", "0A1#", "0A2#", "701#", "730#", "731#")
+    # Each side's count, by sender: plant IDs 0x120..0x140, 0x700, 0x710.., VCU 0x0A0..0x0A3, 0x701, 0x730...
+    vcu_ids = ("0A0#", "0A1#", "0A2#", "0A3#", "701#", "730#", "731#")
     assert sum(1 for _, f in frames if f.startswith(vcu_ids)) == vcu["frames_sent"]
     summary = json.loads((lockstep_run / "summary.json").read_text())
     assert summary["log_complete"] is True
