@@ -30,7 +30,8 @@ impl Vcu {
     /// One tick's protected frames.
     fn tick(&mut self, torque: f64, out: &mut Vec<CanFrame>) {
         out.clear();
-        let m = VcuMotorCmd { motor_mode: val::MotorMode::Drive, motor_torque_req: torque, ..Default::default() };
+        let m =
+            VcuMotorCmd { motor_mode: val::MotorMode::Drive, motor_torque_req: torque, ..Default::default() };
         let b = VcuBrakeCmd { hyd_brake_torque_req: 10.0, ..Default::default() };
         let s = VcuStatus { vcu_state: val::VcuState::Drive, target_speed: torque, ..Default::default() };
         let (Ok(mut fm), Ok(mut fb), Ok(mut fs)) = (m.encode(), b.encode(), s.encode()) else { return };
@@ -147,7 +148,7 @@ fn bench(c: &mut Criterion) {
         g.bench_function(name, |b| {
             b.iter(|| {
                 // A fresh receiver per pass of the 4096 ticks (the stream restarts).
-                if i % ticks.len() == 0 {
+                if i.is_multiple_of(ticks.len()) {
                     p = Plant::new(secured, &keys);
                 }
                 let n = p.tick(&ticks[i % ticks.len()]);

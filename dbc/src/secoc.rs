@@ -118,7 +118,7 @@ impl Layout {
         let fv = c.signals.iter().find(|s| s.name.strip_suffix("_Freshness") == Some(c.name));
         let mac = c.signals.iter().find(|s| s.name.strip_suffix("_Mac") == Some(c.name));
         let (Some(fv), Some(mac)) = (fv, mac) else { return Err(SecocError::NoAuthenticator(c.name)) };
-        let whole = |s: &crate::SignalDef, bits: u8| s.size == bits && s.start_bit % 8 == 0;
+        let whole = |s: &crate::SignalDef, bits: u8| s.size == bits && s.start_bit.is_multiple_of(8);
         let fits = usize::from(mac.start_bit / 8) + MAC_BYTES <= usize::from(c.dlc);
         if !whole(fv, 8) || !whole(mac, 24) || !fits {
             return Err(SecocError::NoAuthenticator(c.name));

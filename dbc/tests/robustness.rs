@@ -32,6 +32,7 @@ fn typed_decode(frame: &CanFrame) -> Option<Result<(), DecodeError>> {
         VcuMotorCmd,
         VcuBrakeCmd,
         VcuStatus,
+        VcuStatusAuth,
         McuState,
         BmsState,
         EscState,

@@ -96,6 +96,10 @@ pub struct PlantNodeConfig {
     pub secoc_keys: KeySet,
     /// SecOC receive settings (window 16; `timeout_cycles` as E2E's).
     pub secoc: SecocConfig,
+    /// Verify SecOC authenticators (default true). False only for replaying
+    /// logs recorded before SecOC (`evsil replay plant --no-secoc`): commands
+    /// that pass E2E are then applied unchecked.
+    pub secoc_verify: bool,
 }
 
 impl PlantNodeConfig {
@@ -113,6 +117,7 @@ impl PlantNodeConfig {
                 &secoc::keyed_messages().into_iter().map(|(_, id)| id).collect::<Vec<_>>(),
             ),
             secoc: SecocConfig::default(),
+            secoc_verify: true,
         }
     }
 

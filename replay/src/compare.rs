@@ -20,7 +20,7 @@
 
 use super::cut::Side;
 use super::source::Rec;
-use super::tolerance::{is_e2e, Ignore, Origin, Tolerances};
+use super::tolerance::{is_e2e, is_secoc_mac, Ignore, Origin, Tolerances};
 use evsil_dbc::{CanFrame, MessageDef, SignalDef, Timestamp, TICK};
 use std::ops::Range;
 
@@ -276,7 +276,8 @@ impl Comparator {
                 left_out.extend(ignored.iter().map(|n| format!("{}.{n}", def.name)));
             }
             for sig in def.signals {
-                if opts.ignore.ignores(def, sig) || (!opts.e2e && is_e2e(def, sig)) {
+                if opts.ignore.ignores(def, sig) || (!opts.e2e && is_e2e(def, sig)) || is_secoc_mac(def, sig)
+                {
                     continue;
                 }
                 let (tol, tol_origin) = opts.tolerances.for_signal(def, sig);

@@ -429,7 +429,7 @@ mod tests {
         // (The simulation keeps no frame counters: the bookkeeping frames are not compared.)
         let o = replay_with(Side::plant(), &text, &mut plant(), false)?;
         assert!(o.matches(), "{:?}", o.comparison.first);
-        assert_eq!(o.deferred_frames, 3, "the VCU's three frames of tick 4 went to tick 6");
+        assert_eq!(o.deferred_frames, 4, "the VCU's four frames of tick 4 went to tick 6");
         assert!(o.anomalies.iter().any(|(t, a)| *t == 5 && *a == Anomaly::Deferred), "{:?}", o.anomalies);
         assert!(o.comparison.messages.iter().all(|m| m.identical == m.compared));
         // The VCU side of the same log needs nothing of the kind.

@@ -12,6 +12,7 @@
 //! there), [`compare`] judges a tick, [`summary`] and [`plot`] present the
 //! outcome; only [`playback::play`] touches a clock and a socket.
 
+pub mod authenticity;
 pub mod compare;
 pub mod cut;
 pub mod engine;

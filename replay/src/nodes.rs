@@ -57,18 +57,31 @@ impl ScenarioSource {
     }
 }
 
-fn source(source: &ScenarioSource) -> Result<NodeSource, ScenarioError> {
-    NodeSource::read_or_defaults(source.path())
+/// The scenario's nodes source; `secoc_keys` (`--secoc-keys`) replaces its `[secoc] keys`.
+pub fn source(source: &ScenarioSource, secoc_keys: Option<&Path>) -> Result<NodeSource, ScenarioError> {
+    Ok(NodeSource::read_or_defaults(source.path())?.with_secoc_keys(secoc_keys))
 }
 
 /// The VCU as `evsil-ecu` would build it from this scenario.
-pub fn vcu(source: &ScenarioSource) -> Result<VcuNode, ScenarioError> {
-    self::source(source)?.vcu()
+pub fn vcu(source: &ScenarioSource, secoc_keys: Option<&Path>) -> Result<VcuNode, ScenarioError> {
+    self::source(source, secoc_keys)?.vcu()
 }
 
-/// The plant as `evsil-plant` would build it from this scenario.
-pub fn plant(source: &ScenarioSource) -> Result<PlantNode, ScenarioError> {
-    self::source(source)?.plant(None)
+/// The plant as `evsil-plant` would build it from this scenario; `verify_secoc`
+/// false applies the log's commands without checking their authenticators
+/// (`--no-secoc`: logs recorded before SecOC or without the keys).
+pub fn plant(
+    source: &ScenarioSource,
+    secoc_keys: Option<&Path>,
+    verify_secoc: bool,
+) -> Result<PlantNode, ScenarioError> {
+    let src = self::source(source, secoc_keys)?;
+    let mut cfg = src.plant_config(None)?;
+    cfg.secoc_verify = verify_secoc;
+    PlantNode::new(cfg).map_err(|e| ScenarioError::Invalid {
+        origin: src.origin().to_string(),
+        why: format!("[plant]: {e}"),
+    })
 }
 
 #[cfg(test)]
@@ -87,16 +100,16 @@ mod tests {
         )?;
         let src = ScenarioSource::pick(None, &log);
         assert_eq!(src, ScenarioSource::NextToLog(dir.join("scenario.toml")));
-        let v = vcu(&src)?;
+        let v = vcu(&src, None)?;
         assert_eq!(v.vcu().cycle().end_time_s(), 2.0);
-        let p = plant(&src)?;
+        let p = plant(&src, None, true)?;
         assert!((p.outputs().soc_pct - 50.0).abs() < 1e-9, "{}", p.outputs().soc_pct);
         let given = ScenarioSource::pick(Some(Path::new("/x/y.toml")), &log);
         assert_eq!(given.path(), Some(Path::new("/x/y.toml")));
-        let e = vcu(&given).err().map(|e| e.to_string()).unwrap_or_default();
+        let e = vcu(&given, None).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("cannot read the scenario /x/y.toml"), "{e}");
         std::fs::write(dir.join("bad.toml"), "[driver]\nkpp = 1\n")?;
-        let e = vcu(&ScenarioSource::Given(dir.join("bad.toml")))
+        let e = vcu(&ScenarioSource::Given(dir.join("bad.toml")), None)
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();

@@ -229,10 +229,19 @@ pub fn default_tolerance(def: &MessageDef, sig: &SignalDef) -> f64 {
     }
 }
 
-/// True for a message's E2E CRC or counter signal.
+/// True for a message's E2E CRC or counter signal, or its SecOC freshness
+/// (a counter too: a log that starts mid-run has other values).
 pub fn is_e2e(def: &MessageDef, sig: &SignalDef) -> bool {
     def.crc_signal().is_some_and(|c| c.name == sig.name)
         || def.counter_signal().is_some_and(|c| c.name == sig.name)
+        || sig.name.strip_suffix("_Freshness") == Some(def.name)
+}
+
+/// True for a message's SecOC MAC signal: a function of the compared content,
+/// the freshness and the key, never compared itself (`evsil replay` verifies
+/// the log's authenticators separately, `evsil_replay::authenticity`).
+pub fn is_secoc_mac(def: &MessageDef, sig: &SignalDef) -> bool {
+    sig.name.strip_suffix("_Mac") == Some(def.name)
 }
 
 impl Tolerances {

@@ -154,3 +154,51 @@ def test_python_key_file_parser_agrees_on_errors(tmp_path):
     secoc.write_keys(keys, SECRET_KEYS)
     assert secoc.load_keys(keys) == SECRET_KEYS
     assert "c0ffee" not in repr(secoc.Authenticator(SECRET_KEYS))
+
+
+def replay(evsil_bin, *args):
+    e = {k: v for k, v in os.environ.items() if k != secoc.KEYS_ENV}
+    return subprocess.run([str(evsil_bin), "replay", *args], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          env=e)
+
+
+def rewrite_motor_cmd(log: pathlib.Path, out: pathlib.Path, nth: int, forge_key: bytes | None) -> None:
+    """``log`` with the ``nth`` VCU_MotorCmd asking for 400 Nm, E2E valid; authenticated with
+    ``forge_key`` (its own freshness value) or left with the real frame's authenticator."""
+    lines, k = [], 0
+    for line in log.read_text().splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2].startswith("0A0#"):
+            k += 1
+            if k == nth:
+                d = bytearray(bytes.fromhex(parts[2][4:]))
+                d[2:4] = (4000).to_bytes(2, "little", signed=True)  # MotorTorqueReq 400 Nm
+                if forge_key is not None:
+                    fv = secoc.reconstruct(nth - 1, d[4])  # the receiver's last FV is nth - 1
+                    d = bytearray(secoc.with_authenticator(MOTOR, bytes(d), fv, secoc.mac(forge_key, MOTOR, bytes(d), fv)))
+                d[0] = secoc.crc(MOTOR, d)
+                line = f"{parts[0]} {parts[1]} 0A0#{bytes(d).hex().upper()}"
+        lines.append(line)
+    out.write_text("\n".join(lines) + "\n")
+
+
+def test_replay_verifies_the_logs_authenticators(evsil_bin, tmp_path):
+    out = tmp_path / "run"
+    assert run(evsil_bin, out).returncode == 0
+    log = out / "bus.log"
+    ok = replay(evsil_bin, "plant", str(log), "-q")
+    assert ok.returncode == 0 and "3003 VCU frames authenticated, 0 rejected" in ok.stdout, ok.stdout + ok.stderr
+    # A forged torque with valid E2E but no key: one MAC rejection, the replay fails.
+    spoofed = tmp_path / "spoofed.log"
+    rewrite_motor_cmd(log, spoofed, 500, None)
+    r = replay(evsil_bin, "plant", str(spoofed), "-q")
+    assert r.returncode == 1 and "1 rejected (1 MAC" in r.stdout, r.stdout
+    # The same forgery authenticated with the key (test only, Python's CMAC): accepted by evsil's
+    # verifier, so the MAC is what is checked; the plant then diverges (it applied 400 Nm).
+    forged = tmp_path / "forged.log"
+    rewrite_motor_cmd(log, forged, 500, secoc.default_key(MOTOR))
+    f = replay(evsil_bin, "plant", str(forged), "-q")
+    assert "3003 VCU frames authenticated, 0 rejected" in f.stdout, f.stdout
+    # --no-secoc skips the check.
+    n = replay(evsil_bin, "plant", str(spoofed), "-q", "--no-secoc")
+    assert "secoc" not in n.stdout, n.stdout

@@ -116,6 +116,14 @@ struct RegressArgs {
     /// Print only the verdict line.
     #[arg(long, short)]
     quiet: bool,
+    /// SecOC key file the log's authenticators are verified with, and the nodes use (default: the
+    /// scenario's [secoc] keys, else the documented insecure test keys).
+    #[arg(long, value_name = "FILE", env = "EVSIL_SECOC_KEYS", hide_env_values = true)]
+    secoc_keys: Option<PathBuf>,
+    /// Do not verify SecOC authenticators (logs recorded before SecOC, or without their keys); the
+    /// plant then applies the log's commands unchecked.
+    #[arg(long)]
+    no_secoc: bool,
 }
 
 /// Runs `evsil replay`.
@@ -250,11 +258,21 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
         SideKind::Vcu => ("NEDC with the seed's calibration", "evsil_ecu::VcuNode", "ecu"),
         SideKind::Plant => ("the seed's vehicle on a flat road", "evsil_plant::PlantNode", "plant"),
     };
+    let keys = a.secoc_keys.as_deref();
+    // The log's authenticators, with the keys the nodes use (a bad key file is a usage error).
+    let authenticity = if a.no_secoc {
+        None
+    } else {
+        let (key_set, _) = nodes::source(&scenario, keys)?.secoc()?;
+        Some(evsil_replay::authenticity::verify_log(&a.log, &key_set)?)
+    };
     // Build the node before reading the log: a bad scenario is a usage error.
     let run_pass = |comparator: Comparator| -> Result<Outcome> {
         match kind {
-            SideKind::Vcu => pass(side, &a.log, nodes::vcu(&scenario)?, &a, comparator),
-            SideKind::Plant => pass(side, &a.log, nodes::plant(&scenario)?, &a, comparator),
+            SideKind::Vcu => pass(side, &a.log, nodes::vcu(&scenario, keys)?, &a, comparator),
+            SideKind::Plant => {
+                pass(side, &a.log, nodes::plant(&scenario, keys, !a.no_secoc)?, &a, comparator)
+            }
         }
     };
     let outcome = run_pass(Comparator::new(&side, &opts))?;
@@ -286,6 +304,22 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
     } else {
         print!("{}", summary::text(&outcome, &ctx));
     }
+    let mut authentic = true;
+    if let Some(au) = &authenticity {
+        let t = au.total();
+        authentic = t.rejected() == 0;
+        println!(
+            "  secoc     {} VCU frames authenticated, {} rejected ({} MAC, {} replay, {} out of window, {} missing \
+             authenticator){}",
+            t.ok,
+            t.rejected(),
+            t.mac_error,
+            t.freshness_replay,
+            t.freshness_out_of_window,
+            t.missing_authenticator,
+            if authentic { "" } else { ": not the keys of this log? give --secoc-keys FILE, or --no-secoc" }
+        );
+    }
     if let Some(report) = &a.report {
         let plots = draw_plots(&outcome, report, run_pass, &side, &opts)?;
         let md = summary::markdown(&outcome, &ctx, &plots);
@@ -295,7 +329,7 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
             println!("  report    {} ({} plots)", report.display(), plots.len());
         }
     }
-    Ok(if outcome.matches() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if outcome.matches() && authentic { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 /// Re-runs the replay to sample the signals that differ and draws them next

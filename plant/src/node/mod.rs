@@ -240,6 +240,19 @@ impl PlantNode {
         sum
     }
 
+    /// The SecOC verdict of a frame (`Ok` unchecked when verification is off).
+    fn verify(&mut self, s: Stream, authentic: &CanFrame, carrier: &CanFrame) -> SecocVerdict {
+        if !self.cfg.secoc_verify {
+            return SecocVerdict::Ok;
+        }
+        let rx = match s {
+            Stream::Motor => &mut self.motor_sec,
+            Stream::Brake => &mut self.brake_sec,
+            Stream::Status => &mut self.status_sec,
+        };
+        rx.verify_pair(authentic, carrier)
+    }
+
     /// Reads one frame into this cycle's `Received`.
     fn receive(&mut self, frame: &CanFrame, rx: &mut Received) {
         if frame.kind() == FrameKind::Error {
@@ -252,7 +265,7 @@ impl PlantNode {
         // E2E first, then SecOC: only authenticated frames reach `rx`.
         if id == defs::VCU_MOTOR_CMD.id {
             match self.motor_rx.receive::<msg::VcuMotorCmd>(frame) {
-                Ok(m) => match self.motor_sec.verify(frame) {
+                Ok(m) => match self.verify(Stream::Motor, frame, frame) {
                     SecocVerdict::Ok => rx.motor = Some(m),
                     _ => rx.motor_auth_failed = true,
                 },
@@ -260,7 +273,7 @@ impl PlantNode {
             }
         } else if id == defs::VCU_BRAKE_CMD.id {
             if let Ok(b) = self.brake_rx.receive::<msg::VcuBrakeCmd>(frame) {
-                if self.brake_sec.verify(frame) == SecocVerdict::Ok {
+                if self.verify(Stream::Brake, frame, frame) == SecocVerdict::Ok {
                     rx.brake = Some(b);
                 }
             }
@@ -275,7 +288,7 @@ impl PlantNode {
             if self.status_auth_rx.receive::<msg::VcuStatusAuth>(frame).is_ok() {
                 match self.pending_status.take() {
                     Some((authentic, s)) => {
-                        if self.status_sec.verify_pair(&authentic, frame) == SecocVerdict::Ok {
+                        if self.verify(Stream::Status, &authentic, frame) == SecocVerdict::Ok {
                             self.vcu_state = Some(s.vcu_state);
                         }
                     }
@@ -361,6 +374,14 @@ impl PlantNode {
     }
 }
 
+/// The three authenticated streams.
+#[derive(Debug, Clone, Copy)]
+enum Stream {
+    Motor,
+    Brake,
+    Status,
+}
+
 /// What one tick's frames carried.
 #[derive(Debug, Default)]
 struct Received {
@@ -400,14 +421,14 @@ impl Node for PlantNode {
             sequence_error: received.motor_sequence_error,
             timed_out: motor_cycle.timed_out(),
             auth_failed: received.motor_auth_failed,
-            auth_timed_out: motor_auth.timed_out,
+            auth_timed_out: motor_auth.timed_out && self.cfg.secoc_verify,
         };
         let cap = self.capability();
         let torque = self.mcu.step(&motor, cap, self.now, &mut self.reactions);
         let request = received.brake.map(|b| sat(self.sigs.hyd_brake_torque_req, b.hyd_brake_torque_req));
         let speed = self.plant.speed_mps();
         // No authenticated brake command for the timeout's cycles: a timeout.
-        let brake_lost = brake_cycle.timed_out() || brake_auth.timed_out;
+        let brake_lost = brake_cycle.timed_out() || (brake_auth.timed_out && self.cfg.secoc_verify);
         let brake = self.esc.step(request, brake_lost, speed, self.now, &mut self.reactions);
         self.inputs = PlantInputs { motor_torque_cmd_nm: torque, brake_torque_req_nm: brake };
         self.outputs = self.plant.outputs(&self.inputs);
