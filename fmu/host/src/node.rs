@@ -362,6 +362,12 @@ impl Node for HostNode {
             .filter_map(|r| r.receiver.as_ref())
             .map(|r| (r.def().name.to_string(), r.counts()))
             .collect();
-        NodeStats { e2e, rx: self.rx_counts, tx: self.tx_counts, reactions: Reactions::default() }
+        NodeStats {
+            e2e,
+            rx: self.rx_counts,
+            tx: self.tx_counts,
+            reactions: Reactions::default(),
+            secoc: Default::default(),
+        }
     }
 }
