@@ -217,6 +217,9 @@ def test_rust_example_runs_through_the_same_shells(netns, tmp_path):
     s = summary(out)
     assert s["pass"] and s["log_complete"], s  # it writes a node report: log completeness is checked for it too
     assert (out / "vcu.json").is_file()
+    # It authenticates as evsil's own VCU does: every command verified, none rejected.
+    plant = s["secoc"]["plant"]
+    assert plant["ok"] > 0 and all(v == 0 for k, v in plant.items() if k not in ("ok", "resyncs")), plant
 
 
 BAD_VCU = r'''

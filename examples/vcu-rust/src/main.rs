@@ -13,7 +13,8 @@
 use clap::Parser;
 use evsil_dbc::e2e::E2eSender;
 use evsil_dbc::msg::{self, defs, val};
-use evsil_dbc::node::{send, NodeStats, TxCounts};
+use evsil_dbc::node::{send, send_auth_pdu, send_authenticated, NodeStats, TxCounts};
+use evsil_dbc::secoc::{self, KeySet, SecocSender};
 use evsil_dbc::{CanFrame, Message, Node, RxFrame, Tick};
 use evsil_node::{run_process, Role, ShellArgs};
 use std::path::PathBuf;
@@ -35,6 +36,10 @@ struct Args {
     /// Integral gain, Nm per km/h s.
     #[arg(long, default_value_t = 50.0)]
     ki: f64,
+    /// SecOC key file (docs/secoc.md; default: $EVSIL_SECOC_KEYS, which evsil run passes on,
+    /// else the documented insecure test keys).
+    #[arg(long, env = secoc::KEYS_ENV, hide_env_values = true)]
+    secoc_keys: Option<PathBuf>,
     #[command(flatten)]
     shell: ShellArgs,
 }
@@ -55,6 +60,10 @@ struct PiVcu {
     motor_tx: E2eSender,
     brake_tx: E2eSender,
     status_tx: E2eSender,
+    status_auth_tx: E2eSender,
+    /// SecOC senders of VCU_MotorCmd, VCU_BrakeCmd and VCU_Status: the plant
+    /// applies only authenticated commands.
+    secoc: [SecocSender; 3],
     tx: TxCounts,
 }
 
@@ -144,9 +153,16 @@ impl Node for PiVcu {
             target_speed: target.max(0.0),
             ..Default::default()
         };
-        send("vcu", &motor, Some(&mut self.motor_tx), tx, &mut self.tx);
-        send("vcu", &brake, Some(&mut self.brake_tx), tx, &mut self.tx);
+        let [m, b, s] = &mut self.secoc;
+        send_authenticated("vcu", &motor, &mut self.motor_tx, Some(m), tx, &mut self.tx);
+        send_authenticated("vcu", &brake, &mut self.brake_tx, Some(b), tx, &mut self.tx);
+        let before = tx.len();
         send("vcu", &status, Some(&mut self.status_tx), tx, &mut self.tx);
+        // VCU_Status is full: its authenticator follows in VCU_StatusAuth.
+        if let Some(sent) = tx.get(before).copied() {
+            let auth = msg::VcuStatusAuth::default();
+            send_auth_pdu("vcu", &auth, &sent, &mut self.status_auth_tx, Some(s), tx, &mut self.tx);
+        }
     }
 
     fn finished(&self) -> bool {
@@ -174,6 +190,22 @@ fn read_cycle(path: &std::path::Path) -> Result<Vec<(f64, f64)>, String> {
     Ok(rows)
 }
 
+/// The SecOC senders of the three protected messages, with the keys of
+/// `file`, else the documented insecure test keys.
+fn secoc_senders(file: Option<&std::path::Path>) -> Result<[SecocSender; 3], Box<dyn std::error::Error>> {
+    let keyed = secoc::keyed_messages();
+    let keys = match file {
+        Some(path) => KeySet::load(path, &keyed)?,
+        None => KeySet::insecure_default(&keyed.iter().map(|(_, id)| *id).collect::<Vec<_>>()),
+    };
+    keys.warn_if_insecure();
+    Ok([
+        SecocSender::new(&secoc::MOTOR_CMD, &keys)?,
+        SecocSender::new(&secoc::BRAKE_CMD, &keys)?,
+        SecocSender::new(&secoc::STATUS, &keys)?,
+    ])
+}
+
 fn main() -> ExitCode {
     let _log = evsil_node::process::init_logging();
     let args: Args = match evsil_node::process::parse_args() {
@@ -184,6 +216,14 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(e) => {
             eprintln!("vcu-rust: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let senders = secoc_senders(args.secoc_keys.as_deref());
+    let secoc = match senders {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("vcu-rust: SecOC keys: {e}");
             return ExitCode::from(2);
         }
     };
@@ -198,6 +238,8 @@ fn main() -> ExitCode {
         motor_tx: E2eSender::new(),
         brake_tx: E2eSender::new(),
         status_tx: E2eSender::new(),
+        status_auth_tx: E2eSender::new(),
+        secoc,
         tx: TxCounts::default(),
     };
     evsil_node::process::finish("vcu-rust", run_process(&mut node, Role::Follower, &args.shell))
