@@ -34,8 +34,8 @@ import can
 
 from . import e2e
 
-#: The messages SecOC protects (sender VCU) and the payload bytes each MAC covers.
-SECURED = {0x0A0: (1, 4), 0x0A1: (1, 4), 0x0A2: (1, 8)}
+#: The messages SecOC protects (sender VCU): VCU_MotorCmd, VCU_BrakeCmd, VCU_Status.
+SECURED = (0x0A0, 0x0A1, 0x0A2)
 STATUS_AUTH_ID = 0x0A3
 SIL_TICK_ID, SIL_TICK_ACK_ID = 0x700, 0x701
 HELLO = 0xFFFFFFFF
@@ -45,70 +45,28 @@ TICK_S = 0.01
 
 
 # -- SecOC -----------------------------------------------------------------------------------------
-def default_key(can_id: int) -> bytes:
-    """The documented, INSECURE test key of a message: ASCII ``EVSIL-TEST-KEY`` + the CAN ID (16-bit BE)."""
-    return b"EVSIL-TEST-KEY" + can_id.to_bytes(2, "big")
-
-
-def cmac(key: bytes, data: bytes) -> bytes:
-    """AES-128-CMAC (RFC 4493) by the ``cryptography`` package."""
-    from cryptography.hazmat.primitives.cmac import CMAC
-    from cryptography.hazmat.primitives.ciphers import algorithms
-
-    c = CMAC(algorithms.AES(key))
-    c.update(data)
-    return c.finalize()
-
-
-def mac24(key: bytes, data_id: int, payload: bytes, fv: int) -> bytes:
-    """The truncated MAC: the first 3 bytes of CMAC(DataID 16-bit BE || payload || FV 64-bit BE)."""
-    return cmac(key, data_id.to_bytes(2, "big") + bytes(payload) + fv.to_bytes(8, "big"))[:3]
-
-
-_KEY_NAMES = {"VCU_MotorCmd": 0x0A0, "VCU_BrakeCmd": 0x0A1, "VCU_Status": 0x0A2}
-
-
-def read_keys(path: str) -> dict[int, bytes]:
-    """A key file (docs/secoc.md): ``MESSAGE = 32 hex digits`` per line, ``#`` comments; all three
-    messages, each once. Errors name the file and line, never a key."""
-    keys: dict[int, bytes] = {}
-    with open(path, encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            t = line.strip()
-            if not t or t.startswith("#"):
-                continue
-            name, _, hexkey = (x.strip() for x in t.partition("="))
-            if name not in _KEY_NAMES or _KEY_NAMES[name] in keys:
-                raise ValueError(f"{path}:{n}: unknown or repeated message {name!r} "
-                                 f"(one line each for {', '.join(_KEY_NAMES)})")
-            try:
-                key = bytes.fromhex(hexkey)
-            except ValueError:
-                key = b""
-            if len(key) != 16:
-                raise ValueError(f"{path}:{n}: {name}: the key must be 32 hex digits")
-            keys[_KEY_NAMES[name]] = key
-    if len(keys) != 3:
-        raise ValueError(f"{path}: needs a key for each of {', '.join(_KEY_NAMES)}")
-    return keys
-
-
 class SecocSender:
-    """Freshness values (64-bit, first frame 1) and authenticators of the VCU's secured messages."""
+    """Freshness values (64-bit, first frame 1) and authenticators of the VCU's secured messages.
+
+    Keys and MACs are :mod:`evsil_harness.secoc`'s (docs/secoc.md): ``keys`` by CAN ID, else the
+    file in ``$EVSIL_SECOC_KEYS``, else the documented INSECURE test keys. The ``cryptography``
+    package is imported only when SecOC is used."""
 
     def __init__(self, keys: dict[int, bytes] | None = None):
-        self.keys = {i: default_key(i) for i in SECURED}
-        if keys is None and os.environ.get("EVSIL_SECOC_KEYS"):
-            keys = read_keys(os.environ["EVSIL_SECOC_KEYS"])
-        self.keys.update(keys or {})
+        from . import secoc
+
+        self._mac = secoc.mac
+        self.keys = secoc.load_keys() if keys is None else {**secoc.default_keys(), **keys}
         self.fv = {i: 0 for i in SECURED}
+
+    def __repr__(self) -> str:
+        return f"SecocSender(fv={self.fv}, keys=<redacted>)"
 
     def authenticator(self, can_id: int, authentic: bytes) -> bytes:
         """Bytes 4..7 (truncated freshness, MAC[0..3]) for the next frame of ``can_id`` with payload ``authentic``."""
-        lo, hi = SECURED[can_id]
         self.fv[can_id] += 1
         fv = self.fv[can_id]
-        return bytes([fv & 0xFF]) + mac24(self.keys[can_id], can_id, authentic[lo:hi], fv)
+        return bytes([fv & 0xFF]) + self._mac(self.keys[can_id], can_id, authentic, fv)
 
 
 # -- the node --------------------------------------------------------------------------------------

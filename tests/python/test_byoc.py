@@ -27,7 +27,7 @@ import pytest
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "harness"))
-from evsil_harness import client  # noqa: E402
+from evsil_harness import client, secoc  # noqa: E402
 
 HANDSHAKE = "701#FFFFFFFF"
 PY_VCU = f"{sys.executable} examples/vcu-python/vcu.py"
@@ -76,12 +76,12 @@ def c_cmac(exe, pairs):
 
 def test_cmac_of_both_libraries_meets_rfc4493_and_cryptography(c_lib):
     for n, want in RFC_VECTORS:
-        assert client.cmac(RFC_KEY, RFC_MSG[:n]).hex() == want
+        assert secoc.cmac(RFC_KEY, RFC_MSG[:n]).hex() == want
     assert c_cmac(c_lib, [(RFC_KEY, RFC_MSG[:n]) for n, _ in RFC_VECTORS]) == [w for _, w in RFC_VECTORS]
     # Random keys and the lengths SecOC uses (2 + 3 + 8, 2 + 7 + 8) and others, against cryptography.
     rnd = random.Random(14)
     pairs = [(rnd.randbytes(16), rnd.randbytes(n)) for n in (13, 17, 1, 15, 16, 31, 32, 33, 100) for _ in range(3)]
-    assert c_cmac(c_lib, pairs) == [client.cmac(k, m).hex() for k, m in pairs]
+    assert c_cmac(c_lib, pairs) == [secoc.cmac(k, m).hex() for k, m in pairs]
 
 
 def test_secoc_authenticator_layout():
@@ -90,7 +90,7 @@ def test_secoc_authenticator_layout():
     payload = bytes([0, 0x13, 0x2C, 0x01, 0, 0, 0, 0])
     auth = s.authenticator(0x0A0, payload)
     assert auth[0] == 1  # the first frame's freshness value is 1
-    want = client.cmac(s.keys[0x0A0], bytes([0x00, 0xA0]) + payload[1:4] + (1).to_bytes(8, "big"))[:3]
+    want = secoc.cmac(s.keys[0x0A0], bytes([0x00, 0xA0]) + payload[1:4] + (1).to_bytes(8, "big"))[:3]
     assert auth[1:] == want
     assert s.authenticator(0x0A0, payload)[0] == 2
 
@@ -278,14 +278,14 @@ def test_key_files_as_docs_secoc_defines_them(tmp_path):
     good = tmp_path / "keys"
     good.write_text("# private\nVCU_MotorCmd = 000102030405060708090a0b0c0d0e0f\n\n"
                     "VCU_BrakeCmd = 101112131415161718191A1B1C1D1E1F\nVCU_Status   = 202122232425262728292a2b2c2d2e2f\n")
-    keys = client.read_keys(str(good))
+    keys = secoc.load_keys(str(good))
     assert keys[0x0A1] == bytes(range(0x10, 0x20)) and len(keys) == 3
-    for text, why in [("VCU_MotorCmd = 00\n", "32 hex digits"), ("VCU_Motor = " + "00" * 16 + "\n", "unknown"),
-                      ("VCU_MotorCmd = " + "00" * 16 + "\n", "needs a key for each")]:
+    for text, why in [("VCU_MotorCmd = 00\n", "needs 32"), ("VCU_Motor = " + "00" * 16 + "\n", "not a protected message"),
+                      ("VCU_MotorCmd = " + "00" * 16 + "\n", "no key for VCU_BrakeCmd")]:
         bad = tmp_path / "bad"
         bad.write_text(text)
         with pytest.raises(ValueError, match=why) as e:
-            client.read_keys(str(bad))
+            secoc.load_keys(str(bad))
         assert "0000000000" not in str(e.value)  # a key never appears in a message
 
 
