@@ -15,7 +15,7 @@
 //! | U0121-87 | C1 21 87 | lost communication with the ESC (ESC_State timeout) |
 //! | U0110-82 / U0111-82 / U0121-82 | .. .. 82 | E2E sequence error (repeated or out-of-sequence frame) per message |
 //! | U0110-83 / U0111-83 / U0121-83 | .. .. 83 | E2E CRC, length or content error per message |
-//! | U0110-81 / U0111-81 / U0121-81 | .. .. 81 | SecOC verification failure per message (hook: fed once SecOC lands) |
+//! | U0110-81 / U0111-81 / U0121-81 | .. .. 81 | SecOC verification failure per message (reserved: the plant's messages carry no authenticator, docs/secoc.md) |
 //! | P0A7D-00 | 0A 7D 00 | BMS reports SOC low |
 //! | P1A00-00 | 1A 00 00 | BMS allows no discharge power |
 //! | P1A01-00 | 1A 01 00 | BMS reports FAULT |
@@ -183,8 +183,8 @@ pub struct Observation {
     pub links: [LinkStatus; 3],
     /// Each message seen (valid) at least once.
     pub seen: [bool; 3],
-    /// SecOC verification failures this tick per message (the hook for
-    /// SecOC; zero until it lands).
+    /// SecOC verification failures this tick per message (reserved: the
+    /// plant's messages carry no authenticator, so this stays zero).
     pub secoc_failures: [u32; 3],
     /// A command was clamped into its DBC range this tick.
     pub command_out_of_range: bool,
