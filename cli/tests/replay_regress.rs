@@ -163,7 +163,7 @@ fn a_changed_plant_speed_diverges_at_its_tick() -> TestResult {
     assert!(r.stdout.contains("DIFFERENT: "), "{}", r.stdout);
     // The driver brakes: the motor goes from DRIVE to REGEN and the torque request drops.
     assert!(
-        r.stdout.contains("first divergence: tick 150, t = 1.500 s (log line 1515, 1.5001 s into the log), VCU_MotorCmd.MotorMode: expected 1 (DRIVE), got 2 (REGEN)"),
+        r.stdout.contains("first divergence: tick 150, t = 1.500 s (log line 1665, 1.5001 s into the log), VCU_MotorCmd.MotorMode: expected 1 (DRIVE), got 2 (REGEN)"),
         "{}",
         r.stdout
     );
@@ -277,7 +277,7 @@ fn bad_logs_fail_clearly() -> TestResult {
     assert!(r.stdout.contains("1 unknown IDs, 1 error frames"), "{}", r.stdout);
 
     // No frames of the node under test.
-    let vcu_ids = [" 0A0#", " 0A1#", " 0A2#", " 701#", " 730#", " 731#"];
+    let vcu_ids = [" 0A0#", " 0A1#", " 0A2#", " 0A3#", " 701#", " 730#", " 731#"];
     let plant_only: Vec<String> =
         lines.iter().filter(|l| !vcu_ids.iter().any(|id| l.contains(id))).map(|l| l.to_string()).collect();
     let p = write("plant-only.log", join(&plant_only))?;

@@ -176,7 +176,8 @@ mod tests {
     #[test]
     fn encode_then_decode() -> Result<(), String> {
         let e = encode(&obj(json!({"message": "VCU_MotorCmd", "signals": {
-            "VCU_MotorCmd_CRC": 0, "VCU_MotorCmd_Counter": 3, "MotorMode": "DRIVE", "MotorTorqueReq": -12.3}})))?;
+            "VCU_MotorCmd_CRC": 0, "VCU_MotorCmd_Counter": 3, "MotorMode": "DRIVE", "MotorTorqueReq": -12.3,
+            "VCU_MotorCmd_Freshness": 0, "VCU_MotorCmd_Mac": 0}})))?;
         assert_eq!(e["data"], "00".to_string() + "13" + "85ff" + "00000000");
         let d = decode(&obj(json!({"id": 160, "data": e["data"]})))?;
         assert_eq!(d["signals"]["MotorTorqueReq"], json!(-12.3));
@@ -198,7 +199,8 @@ mod tests {
             err(json!({"message": "VCU_BrakeCmd", "signals": {"X": 1}}), true).contains("no signal \"X\"")
         );
         assert!(err(
-            json!({"message": "VCU_BrakeCmd", "signals": {"VCU_BrakeCmd_CRC": 0, "VCU_BrakeCmd_Counter": 0, "HydBrakeTorqueReq": 1e9}}),
+            json!({"message": "VCU_BrakeCmd", "signals": {"VCU_BrakeCmd_CRC": 0, "VCU_BrakeCmd_Counter": 0, "HydBrakeTorqueReq": 1e9,
+                "VCU_BrakeCmd_Freshness": 0, "VCU_BrakeCmd_Mac": 0}}),
             true
         )
         .contains("outside its range"));
