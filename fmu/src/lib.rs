@@ -2,7 +2,7 @@
 //!
 //! * [`signals`]: a side's signal interface from the DBC (what it reads from
 //!   its peer, what it sends), and frames built from physical values: the
-//!   bridge both directions of FMI stand on.
+//!   bridge both directions of FMI stand on; [`auth`]: SecOC at that bridge.
 //! * [`vars`], [`model`]: an exported FMU's variables and the model behind
 //!   them (the plant or VCU node, fed with frames built from the inputs).
 //! * [`description`], [`package`]: `modelDescription.xml` (FMI 2.0 and 3.0
@@ -11,6 +11,7 @@
 //! The C API of the FMU lives in `fmu/export` (the `evsil-fmu-export`
 //! cdylib); the host that runs a foreign FMU on the bus in `fmu/host`.
 
+pub mod auth;
 pub mod description;
 pub mod model;
 pub mod package;

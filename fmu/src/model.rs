@@ -14,7 +14,13 @@
 //! step (Gauss-Seidel), and the pair reproduces `evsil run`. The plant reads
 //! no commands at initialisation (tick 0, as on the bench); the VCU reads the
 //! inputs set during initialisation.
+//!
+//! SecOC: the plant FMU's command frames are authenticated with the keys of
+//! the scenario it was exported with (default: the insecure test keys), as
+//! the native VCU sends them ([`crate::auth::Signer`]), so the plant node
+//! inside verifies and applies them.
 
+use crate::auth::Signer;
 use crate::signals::{self, FrameBuildError};
 use crate::vars::{Causality, Source, VarDef, VarType, Variables};
 use evsil_dbc::e2e::E2eSender;
@@ -65,6 +71,14 @@ pub enum ModelError {
     /// A frame could not be built from the inputs.
     #[error(transparent)]
     Frame(#[from] FrameBuildError),
+    /// The scenario's SecOC keys cannot authenticate the frames fed to the node.
+    #[error("scenario {name}: [secoc]: {source}")]
+    Secoc {
+        /// The scenario.
+        name: String,
+        /// Why.
+        source: evsil_dbc::secoc::SecocError,
+    },
     /// A value reference the FMU does not have.
     #[error("value reference {0}: no such variable")]
     UnknownVr(u32),
@@ -182,6 +196,10 @@ pub struct Model {
     feeds: Vec<Feed>,
     outs: Vec<(CanId, &'static SignalDef, usize)>,
     node: Option<SideNode>,
+    /// Authenticates the fed frames (set at initialisation, from the scenario's keys).
+    signer: Option<Signer>,
+    /// The fed frames of one tick.
+    fed: Vec<CanFrame>,
     /// Index of the last tick run.
     k: u64,
     rx: Vec<RxFrame>,
@@ -228,6 +246,8 @@ impl Model {
             feeds,
             outs,
             node: None,
+            signer: None,
+            fed: Vec::with_capacity(8),
             k: 0,
             rx: Vec::with_capacity(8),
             tx: Vec::with_capacity(16),
@@ -335,6 +355,10 @@ impl Model {
             self.dir.clone(),
             format!("FMU scenario {}", self.config.scenario_name),
         );
+        let (keys, _) = source.secoc()?;
+        let signer = Signer::new(&keys)
+            .map_err(|source| ModelError::Secoc { name: self.config.scenario_name.clone(), source })?;
+        self.signer = Some(signer);
         self.node = Some(match self.side {
             Side::Plant => SideNode::Plant(Box::new(source.plant(None)?)),
             Side::Vcu => SideNode::Vcu(Box::new(source.vcu()?)),
@@ -370,8 +394,10 @@ impl Model {
         let now = TICK * k as u32;
         let tick = Tick { index: k, now, dt: if k == 0 { Duration::ZERO } else { TICK }, ..Tick::default() };
         self.rx.clear();
+        self.fed.clear();
         // The plant reads no commands at tick 0: on the bench the VCU has not spoken yet.
         if self.side == Side::Vcu || k > 0 {
+            let Some(signer) = self.signer.as_mut() else { return Err(ModelError::NotInitialised) };
             let values = &self.values;
             for feed in &mut self.feeds {
                 let inputs = &feed.inputs;
@@ -379,8 +405,10 @@ impl Model {
                     inputs.iter().find(|(n, _)| *n == s.name).map(|(_, i)| values[*i])
                 };
                 let frame = signals::build_frame(feed.def, value, Some(&mut feed.sender))?;
-                self.rx.push(RxFrame::new(Timestamp(now.as_nanos() as u64), frame));
+                signer.push(frame, &mut self.fed)?;
             }
+            let at = Timestamp(now.as_nanos() as u64);
+            self.rx.extend(self.fed.iter().map(|f| RxFrame::new(at, *f)));
         }
         self.tx.clear();
         let Some(node) = self.node.as_mut() else { return Err(ModelError::NotInitialised) };

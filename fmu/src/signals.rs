@@ -7,7 +7,9 @@
 //! The E2E fields (`*_CRC`, `*_Counter`) are never model signals: the bridge
 //! fills and checks them ([`evsil_dbc::e2e`]). The bench-protocol messages
 //! (tick markers, acknowledgements, the nodes' statistics) are not either:
-//! the shells and the nodes make them.
+//! the shells and the nodes make them. Nor are the SecOC authenticators
+//! (`*_Freshness`, `*_Mac`, the whole `VCU_StatusAuth`): the bridge makes and
+//! checks them ([`crate::auth`]).
 
 use evsil_dbc::e2e::{E2eError, E2eSender};
 use evsil_dbc::msg::{defs, MESSAGES};
@@ -28,10 +30,13 @@ fn bench_only(def: &MessageDef) -> bool {
     .contains(&def.id)
 }
 
-/// The E2E CRC or counter of its message.
+/// The E2E CRC or counter of its message, or a SecOC authenticator signal:
+/// filled and checked by the bridge, never a model signal.
 fn is_e2e_field(def: &MessageDef, sig: &SignalDef) -> bool {
     let name = sig.name;
-    def.crc_signal().is_some_and(|s| s.name == name) || def.counter_signal().is_some_and(|s| s.name == name)
+    def.crc_signal().is_some_and(|s| s.name == name)
+        || def.counter_signal().is_some_and(|s| s.name == name)
+        || crate::auth::is_authenticator_field(def, sig)
 }
 
 /// One signal of the interface, with its message.
@@ -52,7 +57,10 @@ impl SignalRef {
 
 /// The messages a side sends that carry model signals.
 pub fn sent_messages(side: Side) -> impl Iterator<Item = &'static MessageDef> {
-    MESSAGES.iter().copied().filter(move |d| Side::of_message(d) == Some(side) && !bench_only(d))
+    MESSAGES
+        .iter()
+        .copied()
+        .filter(move |d| Side::of_message(d) == Some(side) && !bench_only(d) && !crate::auth::is_auth_pdu(d))
 }
 
 /// The peer's messages a side reads.
@@ -104,6 +112,14 @@ pub enum FrameBuildError {
         message: &'static str,
         /// Why.
         source: E2eError,
+    },
+    /// The SecOC authentication failed (a DBC or key set without the message).
+    #[error("{message}: SecOC: {source}")]
+    Secoc {
+        /// The message.
+        message: &'static str,
+        /// Why.
+        source: evsil_dbc::secoc::SecocError,
     },
     /// The DBC's length cannot make a frame.
     #[error("{message}: {source}")]

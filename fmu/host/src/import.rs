@@ -85,6 +85,11 @@ pub enum FmuError {
         /// Why.
         source: std::io::Error,
     },
+    /// The SecOC key set cannot authenticate or verify the VCU's frames.
+    #[error(
+        "SecOC (the host authenticates for the FMU): {0}; give a key file with every message (docs/secoc.md)"
+    )]
+    Secoc(#[from] evsil_dbc::secoc::SecocError),
 }
 
 /// The FMI version.
@@ -242,31 +247,42 @@ fn leave() {
 
 extern "C" fn on_crash(sig: c_int) {
     let p = CURRENT_CALL.load(Ordering::SeqCst);
-    let head = b"evsil-fmu-host: the FMU crashed (signal ";
+    // One write(2) of the whole line: a logging thread writing at the same
+    // time cannot split it (a pipe write up to PIPE_BUF bytes is atomic).
+    let mut buf = [0u8; 512];
+    let mut len = 0;
+    let mut put = |bytes: &[u8]| {
+        for &b in bytes {
+            if len < buf.len() - 1 {
+                buf[len] = b;
+                len += 1;
+            }
+        }
+    };
+    put(b"evsil-fmu-host: the FMU crashed (signal ");
     let mut num = [0u8; 4];
     let mut n = sig.unsigned_abs();
-    let mut len = 0;
+    let mut digits = 0;
     loop {
-        num[3 - len] = b'0' + (n % 10) as u8;
+        num[3 - digits] = b'0' + (n % 10) as u8;
         n /= 10;
-        len += 1;
-        if n == 0 || len == 4 {
+        digits += 1;
+        if n == 0 || digits == 4 {
             break;
         }
     }
-    // SAFETY: write(2) and _exit(2) are async-signal-safe; every buffer is valid.
+    put(&num[4 - digits..]);
+    put(b") in ");
+    if p.is_null() {
+        put(b"evsil-fmu-host itself");
+    } else {
+        // SAFETY: `p` is the NUL-terminated label `enter` set; it lives while the call runs.
+        put(unsafe { CStr::from_ptr(p) }.to_bytes());
+    }
+    put(b"\n");
+    // SAFETY: write(2) and _exit(2) are async-signal-safe; the buffer is valid.
     unsafe {
-        libc::write(2, head.as_ptr().cast(), head.len());
-        libc::write(2, num[4 - len..].as_ptr().cast(), len);
-        let mid = b") in ";
-        libc::write(2, mid.as_ptr().cast(), mid.len());
-        if p.is_null() {
-            let s = b"evsil-fmu-host itself";
-            libc::write(2, s.as_ptr().cast(), s.len());
-        } else {
-            libc::write(2, p.cast(), libc::strlen(p));
-        }
-        libc::write(2, b"\n".as_ptr().cast(), 1);
+        libc::write(2, buf.as_ptr().cast(), len);
         libc::_exit(3);
     }
 }

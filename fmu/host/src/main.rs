@@ -38,6 +38,11 @@ struct Args {
     /// Scenario length, s (plant side; overrides the scenario's).
     #[arg(long)]
     duration: Option<f64>,
+    /// SecOC key file (docs/secoc.md); replaces the scenario's [secoc] keys. Without either:
+    /// the documented insecure test keys. The host authenticates (VCU) or verifies (plant)
+    /// for the FMU.
+    #[arg(long, value_name = "FILE", env = "EVSIL_SECOC_KEYS", hide_env_values = true)]
+    secoc_keys: Option<PathBuf>,
     #[command(flatten)]
     shell: ShellArgs,
 }
@@ -47,8 +52,12 @@ fn side(s: &str) -> Result<Side, String> {
 }
 
 fn load(args: &Args) -> Result<HostNode, String> {
-    let source = NodeSource::read_or_defaults(args.scenario.as_deref()).map_err(|e| e.to_string())?;
-    let mut cfg = HostConfig { exit_on_error: true, ..HostConfig::default() };
+    let source = NodeSource::read_or_defaults(args.scenario.as_deref())
+        .map_err(|e| e.to_string())?
+        .with_secoc_keys(args.secoc_keys.as_deref());
+    // The same keys and receive settings as the native nodes'.
+    let (keys, secoc) = source.secoc().map_err(|e| e.to_string())?;
+    let mut cfg = HostConfig { exit_on_error: true, secoc_keys: Some(keys), secoc, ..HostConfig::default() };
     match args.side {
         Side::Plant => {
             let pc = source.plant_config(args.duration).map_err(|e| e.to_string())?;

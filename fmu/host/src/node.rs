@@ -7,18 +7,23 @@
 //! initialisation instead), read its outputs, and send the side's messages
 //! with E2E protection, plus the statistics frames every 100th tick.
 //!
-//! The FMU sees no E2E: a rejected or missing frame leaves the held value.
-//! SecOC (issue 16), once the native nodes authenticate, belongs here in the
-//! same place: verify with the receivers, sign with the senders.
+//! The FMU sees no E2E and no SecOC: a rejected or missing frame leaves the
+//! held value. SecOC as the native nodes ([`evsil_fmu::auth`]): as the VCU,
+//! the host authenticates the commands and sends `VCU_StatusAuth` after
+//! `VCU_Status`; as the plant, it hands the FMU a command only once it
+//! verifies, a `VCU_Status` only once its `VCU_StatusAuth` verifies, and
+//! counts every verdict (`NodeStats.secoc`, the exit report).
 
 use crate::import::{Fmu, FmuError, VarKind};
 use crate::mapping::{Bench, InSource, Mapping, OutSource};
 use evsil_dbc::e2e::{E2eConfig, E2eCounts, E2eReceiver, E2eSender, FrameVerdict};
-use evsil_dbc::msg;
+use evsil_dbc::msg::{self, MESSAGES};
 use evsil_dbc::network::{message_by_id, Side};
 use evsil_dbc::node::{send, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::secoc::{KeySet, SecocConfig};
 use evsil_dbc::{CanFrame, FrameKind, MessageDef, Node, RxFrame, Tick};
 use evsil_ecu::DriveCycle;
+use evsil_fmu::auth::{self, Signer, Verifier};
 use evsil_fmu::signals::{self, build_frame};
 use std::time::Duration;
 
@@ -34,6 +39,11 @@ pub struct HostConfig {
     pub cycle: Option<DriveCycle>,
     /// E2E receive settings.
     pub e2e: E2eConfig,
+    /// SecOC keys (`None`: the documented insecure test keys), as the native
+    /// nodes get them from `NodeSource::secoc`.
+    pub secoc_keys: Option<KeySet>,
+    /// SecOC receive settings (plant side; its timeout is the E2E one, as the native plant's).
+    pub secoc: SecocConfig,
     /// A failing FMU call ends the process at once (exit status 1, the error
     /// on stderr): a follower cannot end the run itself, and its peer would
     /// otherwise wait for its timeout. Off: the node stops sending and says
@@ -57,6 +67,10 @@ pub struct HostNode {
     rx: Vec<Rx>,
     latest: Vec<f64>,
     tx: Vec<(&'static MessageDef, E2eSender)>,
+    /// VCU side: authenticates the sent commands.
+    signer: Option<Signer>,
+    /// Plant side: verifies the received commands.
+    verifier: Option<Verifier>,
     in_real: (Vec<u32>, Vec<f64>),
     in_int: (Vec<u32>, Vec<i32>),
     out_real: (Vec<u32>, Vec<f64>),
@@ -79,8 +93,22 @@ impl std::fmt::Debug for HostNode {
 impl HostNode {
     /// A node around an instantiated FMU (in initialisation mode after this).
     pub fn new(side: Side, mut fmu: Fmu, mapping: Mapping, cfg: HostConfig) -> Result<Self, FmuError> {
+        let keys = cfg.secoc_keys.clone().unwrap_or_else(auth::default_keys);
+        let (signer, verifier) = match side {
+            Side::Vcu => (Some(Signer::new(&keys)?), None),
+            Side::Plant => {
+                let sc = SecocConfig { timeout_cycles: cfg.e2e.timeout_cycles, ..cfg.secoc };
+                (None, Some(Verifier::new(&keys, sc)?))
+            }
+        };
         fmu.enter_initialisation()?;
+        // The peer's authenticator PDUs (VCU_StatusAuth) are E2E checked too; they carry no signal.
+        let pdus = MESSAGES
+            .iter()
+            .copied()
+            .filter(|d| auth::is_auth_pdu(d) && Side::of_message(d) == Some(side.peer()));
         let rx = signals::read_messages(side)
+            .chain(pdus)
             .map(|def| Rx {
                 receiver: def.e2e.map(|_| E2eReceiver::new(def, cfg.e2e)),
                 def,
@@ -121,6 +149,8 @@ impl HostNode {
             cfg,
             rx,
             tx,
+            signer,
+            verifier,
             cursor: evsil_ecu::cycle::CycleCursor::new(),
             now: Duration::ZERO,
             rx_counts: RxCounts::default(),
@@ -162,10 +192,19 @@ impl HostNode {
                 Some(rcv) => rcv.check(frame) == FrameVerdict::Ok,
                 None => frame.len() == usize::from(r.def.dlc),
             };
-            if ok {
-                for &i in &r.signals {
-                    if let Some(s) = self.mapping.side_inputs.get(i) {
-                        self.latest[i] = s.signal.decode_phys(frame.data());
+            // E2E first, then SecOC: only authenticated values reach the FMU
+            // (a VCU_Status once its VCU_StatusAuth verified).
+            let apply = match (ok, self.verifier.as_mut()) {
+                (false, _) => None,
+                (true, Some(v)) => v.check(frame),
+                (true, None) => Some(*frame),
+            };
+            if let Some(f) = apply {
+                if let Some(r) = self.rx.iter().find(|r| r.def.id == f.id()) {
+                    for &i in &r.signals {
+                        if let Some(s) = self.mapping.side_inputs.get(i) {
+                            self.latest[i] = s.signal.decode_phys(f.data());
+                        }
                     }
                 }
             }
@@ -265,11 +304,17 @@ impl HostNode {
                     .position(|o| o.signal.message.id == def.id && o.signal.signal.name == s.name)
                     .map(|k| vals[k])
             };
-            match build_frame(def, value, def.e2e.map(|_| sender)) {
-                Ok(f) => {
+            let built = build_frame(def, value, def.e2e.map(|_| sender));
+            let before = tx.len();
+            let pushed = built.and_then(|f| match self.signer.as_mut() {
+                Some(s) => s.push(f, tx),
+                None => {
                     tx.push(f);
-                    self.tx_counts.sent += 1;
+                    Ok(())
                 }
+            });
+            match pushed {
+                Ok(()) => self.tx_counts.sent += (tx.len() - before) as u64,
                 Err(e) => {
                     self.tx_counts.encode_errors += 1;
                     tracing::error!(error = %e, "fmu host: cannot encode {}", def.name);
@@ -333,6 +378,9 @@ impl Node for HostNode {
                 let _ = rcv.end_cycle();
             }
         }
+        if let Some(v) = self.verifier.as_mut() {
+            v.end_cycle();
+        }
         if let Err(e) = self.step(tick) {
             if self.cfg.exit_on_error {
                 eprintln!("evsil-fmu-host: {e} (at {:.2} s)", tick.now.as_secs_f64());
@@ -367,7 +415,7 @@ impl Node for HostNode {
             rx: self.rx_counts,
             tx: self.tx_counts,
             reactions: Reactions::default(),
-            secoc: Default::default(),
+            secoc: self.verifier.as_ref().map(Verifier::counts).unwrap_or_default(),
         }
     }
 }
