@@ -483,6 +483,28 @@ mod tests {
     }
 
     #[test]
+    fn the_plant_moves_with_the_scenarios_keys() -> Result<(), Box<dyn std::error::Error>> {
+        // The fed commands are signed with the scenario's keys, which the plant node inside verifies.
+        let dir = tempfile::tempdir()?;
+        let keys = dir.path().join("keys.txt");
+        std::fs::write(
+            &keys,
+            "VCU_MotorCmd = 000102030405060708090a0b0c0d0e0f\n\
+             VCU_BrakeCmd = 101112131415161718191a1b1c1d1e1f\n\
+             VCU_Status = 202122232425262728292a2b2c2d2e2f\n",
+        )?;
+        let mut m = model("plant", &format!("[secoc]\nkeys = {:?}\nrequire_keys = true\n", keys.display()))?;
+        m.initialise()?;
+        let vr = |n: &str| m.variables().by_name(n).map(|(i, _)| i).ok_or(ModelError::UnknownVr(0));
+        let (mode, torque, speed) = (vr("MotorMode")?, vr("MotorTorqueReq")?, vr("speed_kmh")?);
+        m.set(mode, VarType::Integer, 1.0)?;
+        m.set(torque, VarType::Real, 200.0)?;
+        m.do_step(1.0)?;
+        assert!(m.get(speed, VarType::Real)? > 5.0);
+        Ok(())
+    }
+
+    #[test]
     fn parameters_come_from_the_scenario() -> Result<(), ModelError> {
         let m = model("plant", "[plant]\nSOCIni = 55.0\n")?;
         let (_, p) = m.variables().by_name("SOCIni").ok_or(ModelError::UnknownVr(0))?;

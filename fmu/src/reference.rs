@@ -1,10 +1,12 @@
 //! Reference traces from the libraries themselves, to check an FMU against:
 //! the plant node driven with typed `VCU_*` frames as the bench's VCU sends
-//! them (not through the FMU's generic signal bridge).
+//! them, SecOC authenticated with the VCU's helpers (not through the FMU's
+//! generic signal bridge or [`crate::auth`]).
 
 use evsil_dbc::e2e::E2eSender;
 use evsil_dbc::msg::{self, val};
-use evsil_dbc::node::{send, TxCounts};
+use evsil_dbc::node::{send, send_auth_pdu, send_authenticated, TxCounts};
+use evsil_dbc::secoc::{self, KeySet, SecocError, SecocSender};
 use evsil_dbc::{CanFrame, Node, RxFrame, Tick, Timestamp, TICK};
 use evsil_plant::PlantNode;
 use std::time::Duration;
@@ -23,10 +25,18 @@ pub struct PlantRow {
 /// The plant's trace when the torque `torque_nm[k]` is requested (mode
 /// DRIVE) at time `k * 10 ms`: as on the bench, the plant's tick `k + 1`
 /// reads the request of tick `k`. One row per tick, `torque_nm.len()` ticks
-/// after tick 0.
-pub fn plant_trace(mut node: PlantNode, torque_nm: &[f64]) -> Vec<PlantRow> {
+/// after tick 0. The frames are authenticated with `keys` (the plant's).
+pub fn plant_trace(
+    mut node: PlantNode,
+    keys: &KeySet,
+    torque_nm: &[f64],
+) -> Result<Vec<PlantRow>, SecocError> {
     let mut rows = Vec::with_capacity(torque_nm.len() + 1);
     let (mut motor_tx, mut brake_tx, mut status_tx) = (E2eSender::new(), E2eSender::new(), E2eSender::new());
+    let mut status_auth_tx = E2eSender::new();
+    let mut motor_sec = SecocSender::new(&secoc::MOTOR_CMD, keys)?;
+    let mut brake_sec = SecocSender::new(&secoc::BRAKE_CMD, keys)?;
+    let mut status_sec = SecocSender::new(&secoc::STATUS, keys)?;
     let mut counts = TxCounts::default();
     let mut rx: Vec<RxFrame> = Vec::new();
     let mut tx: Vec<CanFrame> = Vec::new();
@@ -52,10 +62,15 @@ pub fn plant_trace(mut node: PlantNode, torque_nm: &[f64]) -> Vec<PlantRow> {
             motor_torque_req: *t,
             ..Default::default()
         };
-        send("reference", &motor, Some(&mut motor_tx), &mut frames, &mut counts);
-        send("reference", &msg::VcuBrakeCmd::default(), Some(&mut brake_tx), &mut frames, &mut counts);
-        send("reference", &msg::VcuStatus::default(), Some(&mut status_tx), &mut frames, &mut counts);
+        let (n, c, f) = ("reference", &mut counts, &mut frames);
+        send_authenticated(n, &motor, &mut motor_tx, Some(&mut motor_sec), f, c);
+        send_authenticated(n, &msg::VcuBrakeCmd::default(), &mut brake_tx, Some(&mut brake_sec), f, c);
+        send(n, &msg::VcuStatus::default(), Some(&mut status_tx), f, c);
+        if let Some(st) = f.last().copied() {
+            let auth = msg::VcuStatusAuth::default();
+            send_auth_pdu(n, &auth, &st, &mut status_auth_tx, Some(&mut status_sec), f, c);
+        }
         rx = frames.iter().map(|f| RxFrame::new(Timestamp(now.as_nanos() as u64), *f)).collect();
     }
-    rows
+    Ok(rows)
 }

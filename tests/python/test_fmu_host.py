@@ -69,6 +69,11 @@ def test_vcu_fmu_in_lockstep_on_udp_matches_the_native_vcu(netns, evsil_bin, fmu
         assert fp[key] == np_[key], key
     assert fp["stats"]["e2e"] == np_["stats"]["e2e"]
     assert fp["e2e_rejected"] == 0 and fv["e2e_rejected"] == 0
+    # The host authenticated the FMU's commands as the native VCU does: the
+    # plant verified every one of them and rejected none.
+    assert fp["stats"]["secoc"] == np_["stats"]["secoc"]
+    assert fp["counters"]["secoc_rejected"] == 0
+    assert fp["counters"]["secoc_ok"] == np_["counters"]["secoc_ok"] > 0
     md = fmpy.read_model_description(str(fmus["vcu"]))
     fmu = fv["fmu"]
     assert fmu["model_name"] == md.modelName
@@ -93,6 +98,9 @@ def test_plant_fmu_in_real_time_against_the_native_vcu(netns, evsil_bin, fmus, t
     p, v = json.loads(pr.read_text()), json.loads(vr.read_text())
     assert p["mode"] == "realtime" and p["ticks"] >= 190
     assert p["fmu"]["version"] == "3.0" and p["fmu"]["model_name"].startswith("evsil plant")
+    # The host verified the native VCU's commands for the plant FMU (counted per message).
+    assert set(p["stats"]["secoc"]) == {"VCU_MotorCmd", "VCU_BrakeCmd", "VCU_Status"}
+    assert all(c["ok"] > 0 for c in p["stats"]["secoc"].values())
     # The VCU received the plant FMU's frames every tick, E2E intact.
     assert v["e2e_rejected"] == 0
     assert v["frames_received"] >= 5 * 190

@@ -120,7 +120,8 @@ fn reference(a: ReferenceArgs) -> anyhow::Result<ExitCode> {
         None => evsil_scenario::NodeSource::defaults(),
         Some(s) => evsil_scenario::NodeSource::from_doc(&evsil_scenario::load(s, &[])?)?,
     };
-    let rows = evsil_fmu::reference::plant_trace(source.plant(None)?, &torque);
+    let (keys, _) = source.secoc()?;
+    let rows = evsil_fmu::reference::plant_trace(source.plant(None)?, &keys, &torque)?;
     let mut out = String::from("time,speed_kmh,VehicleSpeed\n");
     for r in rows {
         out.push_str(&format!("{:?},{:?},{:?}\n", r.time_s, r.speed_kmh, r.vehicle_speed));

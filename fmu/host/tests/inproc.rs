@@ -65,16 +65,22 @@ fn vcu_fmu_against_the_native_plant_gives_the_native_run() -> Res {
     for version in [FmiVersion::V2, FmiVersion::V3] {
         let fmu = export(Side::Vcu, version, dir.path())?;
         let s = source()?;
+        let mut native_plant = s.plant(None)?;
         let native = frames_of(|rec| {
-            let (mut p, mut v) = (s.plant(None).expect("plant"), s.vcu().expect("vcu"));
-            run_pair(&mut p, &mut v, Some(NEDC), Session::default(), rec);
+            let mut v = s.vcu().expect("vcu");
+            run_pair(&mut native_plant, &mut v, Some(NEDC), Session::default(), rec);
         });
         let mut hosted_node = host(Side::Vcu, &fmu)?;
+        let mut plant = s.plant(None)?;
         let hosted = frames_of(|rec| {
-            let mut p = s.plant(None).expect("plant");
-            run_pair(&mut p, &mut hosted_node, Some(NEDC), Session::default(), rec);
+            run_pair(&mut plant, &mut hosted_node, Some(NEDC), Session::default(), rec);
         });
         assert!(native.len() > 1_000_000);
+        // The host authenticated every command of the FMU: the plant rejected none.
+        let secoc = plant.secoc_counts();
+        assert_eq!(secoc.rejected(), 0, "FMI {}: {secoc:?}", version.attr());
+        assert_eq!(secoc, native_plant.secoc_counts(), "FMI {}", version.attr());
+        assert!(secoc.ok > 3 * 118_000, "FMI {}: every motor, brake and status frame", version.attr());
         assert!(hosted_node.error().is_none(), "{:?}", hosted_node.error());
         let first = native.iter().zip(&hosted).position(|(a, b)| a != b);
         assert_eq!(first, None, "FMI {}: first different frame at {first:?}", version.attr());
@@ -88,15 +94,21 @@ fn plant_fmu_against_the_native_vcu_gives_the_native_run() -> Res {
     let dir = tempfile::tempdir()?;
     let fmu = export(Side::Plant, FmiVersion::V3, dir.path())?;
     let s = source()?;
+    let mut native_plant = s.plant(None)?;
     let native = frames_of(|rec| {
-        let (mut p, mut v) = (s.plant(None).expect("plant"), s.vcu().expect("vcu"));
-        run_pair(&mut p, &mut v, Some(NEDC), Session::default(), rec);
+        let mut v = s.vcu().expect("vcu");
+        run_pair(&mut native_plant, &mut v, Some(NEDC), Session::default(), rec);
     });
     let mut hosted_node = host(Side::Plant, &fmu)?;
     let hosted = frames_of(|rec| {
         let mut v = s.vcu().expect("vcu");
         run_pair(&mut hosted_node, &mut v, Some(NEDC), Session::default(), rec);
     });
+    // The host verified the native VCU's frames for the FMU: every one, none rejected.
+    let stats = evsil_dbc::Node::stats(&hosted_node);
+    assert_eq!(stats.secoc, evsil_dbc::Node::stats(&native_plant).secoc, "counted as the native plant");
+    let secoc = stats.secoc_total();
+    assert!(secoc.ok > 3 * 118_000 && secoc.rejected() == 0, "{secoc:?}");
     let first = native.iter().zip(&hosted).position(|(a, b)| a != b);
     assert_eq!(first, None, "first different frame at {first:?}");
     assert_eq!(native.len(), hosted.len());
