@@ -38,19 +38,25 @@ fn absolutize(table: &mut toml::Table, key: &str, base: &Path) {
     }
 }
 
-/// Loads a scenario, applies overrides and checks every section with its
-/// owner's strict types (by building both nodes as the processes will).
-pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
-    let mut doc = scenario::load(spec, sets)?;
-    let base = doc.path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let base = std::fs::canonicalize(&base).unwrap_or(base);
-    // Paths inside the scenario are relative to its file; the resolved copy in
-    // the run directory must still find them.
+/// Makes the paths inside a scenario (`[cycle] path`, `[plant] params`,
+/// `[secoc] keys`), relative to its file, absolute: a copy elsewhere (the
+/// run directory's scenario.toml, an exported FMU's resources) still finds them.
+pub fn absolutize_paths(doc: &mut ScenarioDoc) {
+    // A scenario in the working directory has the empty parent "".
+    let base = doc.path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
     for (section, key) in [("cycle", "path"), ("plant", "params"), ("secoc", "keys")] {
         if let Some(Value::Table(t)) = doc.doc.get_mut(section) {
             absolutize(t, key, &base);
         }
     }
+}
+
+/// Loads a scenario, applies overrides and checks every section with its
+/// owner's strict types (by building both nodes as the processes will).
+pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
+    let mut doc = scenario::load(spec, sets)?;
+    absolutize_paths(&mut doc);
     let pass = scenario::section(&doc.doc, "pass");
     let criteria = evsil_report::load_criteria(&pass)
         .map_err(|e| anyhow::Error::new(e).context(format!("scenario {}: [pass]", doc.path.display())))?;
@@ -95,5 +101,20 @@ pub fn kind_of(r: &Resolved) -> String {
         (Some(_), true) => "hill".into(),
         (Some(_), false) => "acceleration".into(),
         _ => "cycle".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_of_a_scenario_in_the_working_directory_become_absolute() -> Result<(), toml::de::Error> {
+        let doc: toml::Table = toml::from_str("[secoc]\nkeys = \"keys.txt\"\n[cycle]\nname = \"nedc\"\n")?;
+        let mut d = ScenarioDoc { name: "s".into(), path: "s.toml".into(), doc };
+        absolutize_paths(&mut d);
+        let keys = d.doc.get("secoc").and_then(|s| s.get("keys")).and_then(Value::as_str).unwrap_or("");
+        assert!(Path::new(keys).is_absolute() && keys.ends_with("keys.txt"), "{keys}");
+        Ok(())
     }
 }

@@ -77,7 +77,9 @@ fn scenario_text(spec: Option<&str>, sets: &[String]) -> anyhow::Result<(String,
         None if sets.is_empty() => Ok(("defaults".into(), String::new())),
         None => anyhow::bail!("--set needs --scenario"),
         Some(s) => {
-            let doc = evsil_scenario::load(s, sets)?;
+            let mut doc = evsil_scenario::load(s, sets)?;
+            // The FMU reads the key file (and a cycle file) from where the scenario names it.
+            evsil_run::resolve::absolutize_paths(&mut doc);
             let text = toml::to_string(&doc.doc).context("cannot write the scenario back as TOML")?;
             Ok((doc.name, text))
         }
