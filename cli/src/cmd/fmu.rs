@@ -77,7 +77,9 @@ fn scenario_text(spec: Option<&str>, sets: &[String]) -> anyhow::Result<(String,
         None if sets.is_empty() => Ok(("defaults".into(), String::new())),
         None => anyhow::bail!("--set needs --scenario"),
         Some(s) => {
-            let doc = evsil_scenario::load(s, sets)?;
+            let mut doc = evsil_scenario::load(s, sets)?;
+            // The FMU reads the key file (and a cycle file) from where the scenario names it.
+            evsil_run::resolve::absolutize_paths(&mut doc);
             let text = toml::to_string(&doc.doc).context("cannot write the scenario back as TOML")?;
             Ok((doc.name, text))
         }
@@ -120,7 +122,8 @@ fn reference(a: ReferenceArgs) -> anyhow::Result<ExitCode> {
         None => evsil_scenario::NodeSource::defaults(),
         Some(s) => evsil_scenario::NodeSource::from_doc(&evsil_scenario::load(s, &[])?)?,
     };
-    let rows = evsil_fmu::reference::plant_trace(source.plant(None)?, &torque);
+    let (keys, _) = source.secoc()?;
+    let rows = evsil_fmu::reference::plant_trace(source.plant(None)?, &keys, &torque)?;
     let mut out = String::from("time,speed_kmh,VehicleSpeed\n");
     for r in rows {
         out.push_str(&format!("{:?},{:?},{:?}\n", r.time_s, r.speed_kmh, r.vehicle_speed));
