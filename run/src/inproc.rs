@@ -1,8 +1,7 @@
 //! Both nodes in this process (`--bus mem`): the same frames as lockstep,
 //! without processes or sockets.
 
-use crate::{progress_bar, Outcome, Resolved};
-use anyhow::{bail, Context, Result};
+use crate::{progress_bar, Outcome, Resolved, RunError};
 use evsil_dbc::log::candump::Writer;
 use evsil_node::protocol::Session;
 use evsil_scenario::NodeSource;
@@ -10,13 +9,18 @@ use std::path::Path;
 use std::time::Instant;
 
 /// Both nodes in this process (`--bus mem`): the same frames as lockstep.
-pub(crate) fn run(r: &Resolved, out: &Path, session: Session, interactive: bool) -> Result<Outcome> {
+pub(crate) fn run(
+    r: &Resolved,
+    out: &Path,
+    session: Session,
+    interactive: bool,
+) -> Result<Outcome, RunError> {
     let nodes = NodeSource::from_doc(&r.doc)?;
     let mut vcu = nodes.vcu()?;
     let mut plant = nodes.plant(Some(r.duration_s))?;
     let log_path = out.join("bus.log");
     let mut writer =
-        Writer::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
+        Writer::create(&log_path).map_err(|source| RunError::Create { path: log_path.clone(), source })?;
     let mut stamp = evsil_node::protocol::stamp::VirtualStamp::new(evsil_dbc::Timestamp::now());
     let mut write_err: Option<std::io::Error> = None;
     let bar = progress_bar(interactive, r.duration_s);
@@ -41,9 +45,9 @@ pub(crate) fn run(r: &Resolved, out: &Path, session: Session, interactive: bool)
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    writer.finish().with_context(|| format!("cannot finish {}", log_path.display()))?;
-    if let Some(e) = write_err {
-        bail!("cannot write {}: {e}", log_path.display());
+    writer.finish().map_err(|source| RunError::Finish { path: log_path.clone(), source })?;
+    if let Some(source) = write_err {
+        return Err(RunError::Write { path: log_path, source });
     }
     for (rep, name) in [(&rep.master, "plant.json"), (&rep.follower, "vcu.json")] {
         let _ = rep.write(&out.join(name));

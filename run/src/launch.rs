@@ -4,7 +4,7 @@
 //! one of them dies, the other is stopped (SIGTERM, then SIGKILL) and the
 //! run says which one died and why, with the tail of its log.
 
-use anyhow::{bail, Context, Result};
+use crate::{RunError, SiblingNotFound};
 use evsil_node::process::LAUNCHER_PID_ENV;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 /// Finds a sibling executable (`evsil-plant`, `evsil-ecu`): next to this
 /// executable first (the cargo target folder), then on PATH.
-pub fn sibling(name: &str) -> Result<PathBuf> {
+pub fn sibling(name: &str) -> Result<PathBuf, SiblingNotFound> {
     if let Ok(exe) = std::env::current_exe() {
         if let Some(dir) = exe.parent() {
             let p = dir.join(name);
@@ -29,7 +29,7 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
             }
         }
     }
-    bail!("{name} not found next to evsil or on PATH: build it with `cargo build --release` (it is part of the workspace)")
+    Err(SiblingNotFound { name: name.to_string() })
 }
 
 /// "evsil-ecu" or "evsil-plant".
@@ -87,7 +87,7 @@ impl Proc {
         args: &[String],
         log: PathBuf,
         report: PathBuf,
-    ) -> Result<Self> {
+    ) -> Result<Self, RunError> {
         Self::spawn(&LaunchSpec {
             name,
             label: default_label(name),
@@ -109,7 +109,7 @@ impl Proc {
         args: &[String],
         log: PathBuf,
         report: PathBuf,
-    ) -> Result<Self> {
+    ) -> Result<Self, RunError> {
         Self::spawn(&LaunchSpec {
             name,
             label: default_label(name),
@@ -123,11 +123,12 @@ impl Proc {
     }
 
     /// Starts what `spec` says.
-    pub fn spawn(spec: &LaunchSpec) -> Result<Self> {
+    pub fn spawn(spec: &LaunchSpec) -> Result<Self, RunError> {
         let (name, log, report, handshake) =
             (spec.name, spec.log.clone(), spec.report.clone(), spec.handshake);
-        let f = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
-        let f2 = f.try_clone().with_context(|| format!("cannot reopen {}", log.display()))?;
+        let f =
+            std::fs::File::create(&log).map_err(|source| RunError::Create { path: log.clone(), source })?;
+        let f2 = f.try_clone().map_err(|source| RunError::Reopen { path: log.clone(), source })?;
         let mut cmd = Command::new(&spec.program);
         // The node dies with this process, even a SIGKILLed one (see
         // evsil_node::process::die_with_launcher).
@@ -138,15 +139,12 @@ impl Proc {
         if handshake {
             cmd.stdin(Stdio::piped()).stdout(Stdio::piped());
         } else {
-            cmd.stdin(Stdio::null())
-                .stdout(Stdio::from(f2.try_clone().with_context(|| "cannot reopen the log")?));
+            cmd.stdin(Stdio::null()).stdout(Stdio::from(f2.try_clone().map_err(RunError::ReopenLog)?));
         }
-        let mut child = cmd.spawn().with_context(|| {
-            format!(
-                "cannot start {} ({}): check the path (relative to the current directory) and that it is executable",
-                spec.label,
-                spec.program.display()
-            )
+        let mut child = cmd.spawn().map_err(|source| RunError::NodeNotStarted {
+            label: spec.label.clone(),
+            program: spec.program.clone(),
+            source,
         })?;
         let ready = match child.stdout.take() {
             Some(out) if handshake => {
@@ -172,42 +170,46 @@ impl Proc {
     }
 
     /// Waits until a `--wait-start` node says it is ready (its bus is open).
-    pub fn wait_ready(&mut self, timeout: Duration) -> Result<()> {
+    pub fn wait_ready(&mut self, timeout: Duration) -> Result<(), RunError> {
         let Some(rx) = self.ready.take() else { return Ok(()) };
         let started = Instant::now();
         loop {
             match rx.recv_timeout(Duration::from_millis(50)) {
                 Ok(line) if line.trim() == "ready" => return Ok(()),
-                Ok(line) => bail!("{} said {line:?} instead of ready", self.label),
+                Ok(line) => return Err(RunError::NodeNotReadyLine { label: self.label.clone(), line }),
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
                 Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
-                    bail!(
-                        "{} {} before it was ready{}",
-                        self.label.clone(),
-                        self.describe_exit_now(),
-                        self.tail_note()
-                    )
+                    let how = self.describe_exit_now();
+                    return Err(RunError::NodeDiedBeforeReady {
+                        label: self.label.clone(),
+                        how,
+                        tail: self.tail_note(),
+                    });
                 }
             }
             if self.exited() {
-                bail!(
-                    "{} {} before it was ready{}",
-                    self.label.clone(),
-                    self.describe_exit(),
-                    self.tail_note()
-                );
+                let how = self.describe_exit();
+                return Err(RunError::NodeDiedBeforeReady {
+                    label: self.label.clone(),
+                    how,
+                    tail: self.tail_note(),
+                });
             }
             if started.elapsed() > timeout {
-                bail!("{} was not ready after {} s", self.label, timeout.as_secs());
+                return Err(RunError::NodeNotReady {
+                    label: self.label.clone(),
+                    timeout_s: timeout.as_secs(),
+                });
             }
         }
     }
 
     /// Hands a waiting node its start instant (CLOCK_MONOTONIC ns).
-    pub fn release(&mut self, start_at_ns: u64) -> Result<()> {
+    pub fn release(&mut self, start_at_ns: u64) -> Result<(), RunError> {
         use std::io::Write;
         if let Some(mut stdin) = self.child.stdin.take() {
-            writeln!(stdin, "{start_at_ns}").with_context(|| format!("cannot start {}", self.label))?;
+            writeln!(stdin, "{start_at_ns}")
+                .map_err(|source| RunError::NodeNotReleased { label: self.label.clone(), source })?;
         }
         Ok(())
     }

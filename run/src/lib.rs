@@ -13,6 +13,7 @@
 //! The analysis of the recorded frames is `evsil_report`'s.
 
 pub mod choice;
+pub mod error;
 pub mod inproc;
 pub mod launch;
 pub mod preflight;
@@ -22,10 +23,10 @@ pub mod supervise;
 pub mod timefmt;
 
 pub use choice::{NodeChoice, Nodes};
+pub use error::{RunError, SiblingNotFound};
 pub use preflight::{check_out_dir, PreflightError};
 pub use resolve::{kind_of, resolve, Resolved, MAX_DURATION_S};
 
-use anyhow::{bail, Context, Result};
 use evsil_node::protocol::Session;
 use evsil_report::{self as report, Mode, NodeReport, RunMeta};
 use std::path::PathBuf;
@@ -70,10 +71,10 @@ pub struct RunResult {
 }
 
 /// The mode a `--bus` and `--realtime` pair asks for.
-pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode> {
+pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode, RunError> {
     if bus == "mem" {
         if realtime {
-            bail!("--bus mem runs both nodes in this process in virtual time: drop --realtime, or pick a real bus");
+            return Err(RunError::MemRealtime);
         }
         Ok(Mode::Mem)
     } else if realtime {
@@ -88,31 +89,26 @@ pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode> {
 /// the directory is created; whether `out` may be written over is the
 /// caller's to check ([`check_out_dir`]: sweeps and validations write fresh
 /// sub-directories of their own).
-pub fn execute(req: &RunRequest<'_>) -> Result<RunResult> {
+pub fn execute(req: &RunRequest<'_>) -> Result<RunResult, RunError> {
     execute_with(req, &Nodes::default())
 }
 
 /// [`execute`] with the programs that play the two sides ([`Nodes`]: evsil's
 /// own, a command, an external node, an FMU).
-pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult> {
+pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, RunError> {
     let resolved = req.resolved;
     if req.mode == Mode::Mem && !nodes.all_builtin() {
-        bail!(
-            "--bus mem runs evsil's own nodes in this process: --vcu {} / --plant {} need a real bus              (udp, socketcan:IFACE)",
-            nodes.vcu,
-            nodes.plant
-        );
+        return Err(RunError::MemNeedsBuiltin { vcu: nodes.vcu.to_string(), plant: nodes.plant.to_string() });
     }
     let out = &req.out;
     // Before the run directory exists: a refused run leaves nothing behind.
     preflight::check_bus(&req.bus, req.mode)?;
     preflight::check_disk_space(out, resolved.duration_s)?;
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create the run directory {}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
     let scenario_path = out.join("scenario.toml");
-    let text = toml::to_string_pretty(&resolved.doc.doc).context("cannot write the resolved scenario")?;
+    let text = toml::to_string_pretty(&resolved.doc.doc).map_err(RunError::ScenarioToml)?;
     std::fs::write(&scenario_path, &text)
-        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+        .map_err(|source| RunError::Write { path: scenario_path.clone(), source })?;
     // The run's protocol session: a function of the scenario, so that a
     // lockstep run stays a pure function of it.
     let session = Session::of_scenario(&text);
@@ -133,10 +129,10 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult> {
         failure: outcome.failure.clone(),
         interrupted: outcome.interrupted,
     };
-    let mut analysis = report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports)
-        .context("cannot analyse the run")?;
+    let mut analysis =
+        report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports).map_err(RunError::Analyse)?;
     byoc_notes(&mut analysis, nodes, &outcome.reports);
-    let written = analysis.write(out).context("cannot write the results")?;
+    let written = analysis.write(out).map_err(RunError::Results)?;
     Ok(RunResult { analysis, failure: outcome.failure, written })
 }
 

@@ -2,7 +2,7 @@
 //! by its owner, the duration and the pass criteria settled, before anything
 //! starts.
 
-use anyhow::{bail, Result};
+use crate::RunError;
 use evsil_report::Criteria;
 use evsil_scenario::{self as scenario, NodeSource, ScenarioDoc};
 use std::path::Path;
@@ -40,7 +40,7 @@ fn absolutize(table: &mut toml::Table, key: &str, base: &Path) {
 
 /// Loads a scenario, applies overrides and checks every section with its
 /// owner's strict types (by building both nodes as the processes will).
-pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
+pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved, RunError> {
     let mut doc = scenario::load(spec, sets)?;
     let base = doc.path.parent().map(Path::to_path_buf).unwrap_or_default();
     let base = std::fs::canonicalize(&base).unwrap_or(base);
@@ -53,29 +53,25 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved> {
     }
     let pass = scenario::section(&doc.doc, "pass");
     let criteria = evsil_report::load_criteria(&pass)
-        .map_err(|e| anyhow::Error::new(e).context(format!("scenario {}: [pass]", doc.path.display())))?;
+        .map_err(|source| RunError::Criteria { path: doc.path.clone(), source })?;
     let nodes = NodeSource::from_doc(&doc)?;
     let vcu = nodes.vcu()?;
     nodes.plant(None)?;
     let cycle = vcu.vcu().cycle();
     let duration_s = match scenario::number(&doc.doc, "duration") {
         Some(d) if d.is_finite() && d > 0.0 => d,
-        Some(d) => {
-            bail!("scenario {}: duration = {d}: must be a positive number of seconds", doc.path.display())
-        }
+        Some(duration) => return Err(RunError::BadDuration { path: doc.path.clone(), duration }),
         None => cycle.end_time_s(),
     };
     if duration_s > MAX_DURATION_S {
         let (log, trace) = crate::preflight::expected_bytes(duration_s);
-        let human = crate::preflight::human_bytes;
-        bail!(
-            "scenario {}: duration {duration_s} s is longer than the maximum, {MAX_DURATION_S} s (10 days \
-             of simulated time); it would write about {} of bus.log and {} of trace.csv: give a shorter \
-             duration (--set duration=SECONDS) or fewer cycle repeats",
-            doc.path.display(),
-            human(log),
-            human(trace)
-        )
+        return Err(RunError::TooLong {
+            path: doc.path.clone(),
+            duration_s,
+            max_s: MAX_DURATION_S,
+            log,
+            trace,
+        });
     }
     let target_kmh = match doc.doc.get("cycle") {
         Some(Value::Table(t)) => {

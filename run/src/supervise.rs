@@ -6,7 +6,7 @@ use crate::launch::{sibling, stop_all, LaunchSpec, Proc};
 use crate::record::{Progress, Recorder, RecorderConfig, WINDOW};
 use crate::resolve::Resolved;
 use crate::{progress_bar, Outcome, RunRequest};
-use anyhow::{bail, Context, Result};
+use crate::{PreflightError, RunError};
 use evsil_bus::BusUrl;
 use evsil_node::clock::monotonic_ns;
 use evsil_node::protocol::{Session, Side};
@@ -23,12 +23,12 @@ pub(crate) fn run(
     nodes: &Nodes,
     scenario_path: &Path,
     session: Session,
-) -> Result<Outcome> {
+) -> Result<Outcome, RunError> {
     let (r, out, mode, interactive) = (req.resolved, req.out.as_path(), req.mode, req.interactive);
-    let url: BusUrl = req.bus.parse().context("--bus")?;
+    let url: BusUrl = req.bus.parse().map_err(RunError::BusUrl)?;
     let url = url.resolve();
     if matches!(url, BusUrl::Mem { .. }) {
-        bail!("--bus {}: an in-process bus cannot reach other processes; use --bus mem", req.bus);
+        return Err(PreflightError::MemBus { bus: req.bus.clone() }.into());
     }
     // SIGINT and SIGTERM from here on stop the run: the nodes are stopped and
     // what was recorded is written, marked interrupted.
@@ -143,11 +143,11 @@ enum Start {
     /// SIGINT or SIGTERM while starting.
     Interrupted(String),
     /// A set-up error (a program not found, a file not written).
-    Error(anyhow::Error),
+    Error(RunError),
 }
 
-impl From<anyhow::Error> for Start {
-    fn from(e: anyhow::Error) -> Self {
+impl From<RunError> for Start {
+    fn from(e: RunError) -> Self {
         Self::Error(e)
     }
 }
@@ -440,7 +440,7 @@ fn run_env(
     lockstep: bool,
     session: Session,
     nodes: &Nodes,
-) -> Result<Vec<(String, String)>> {
+) -> Result<Vec<(String, String)>, RunError> {
     let cycle_path = out.join("cycle.csv");
     if !nodes.all_builtin() {
         let cycle = evsil_scenario::NodeSource::from_doc(&r.doc)?.vcu()?.vcu().cycle().clone();
@@ -449,7 +449,7 @@ fn run_env(
             text.push_str(&format!("{},{}\n", s.time_s, s.speed_kmh));
         }
         std::fs::write(&cycle_path, text)
-            .with_context(|| format!("cannot write {}", cycle_path.display()))?;
+            .map_err(|source| RunError::Write { path: cycle_path.clone(), source })?;
     }
     let s = |p: &Path| p.to_string_lossy().into_owned();
     let vals = [
@@ -475,7 +475,7 @@ fn launch_spec(
     out: &Path,
     lockstep: bool,
     rt: bool,
-) -> Result<Option<LaunchSpec>> {
+) -> Result<Option<LaunchSpec>, RunError> {
     let name: &'static str = side.name();
     let report = out.join(format!("{name}.json"));
     let mut args = common.to_vec();
@@ -504,11 +504,10 @@ fn launch_spec(
             (exe.to_string(), sibling(exe)?, args)
         }
         NodeChoice::Fmu { path, map } => {
-            let host = sibling("evsil-fmu-host").map_err(|e| {
-                e.context(format!(
-                    "--{name} {choice}: an FMU runs in evsil-fmu-host, which was not found (build the \
-                     workspace with `cargo build --release`, or put it on PATH)"
-                ))
+            let host = sibling("evsil-fmu-host").map_err(|source| RunError::FmuHostNotFound {
+                side: name,
+                choice: choice.to_string(),
+                source,
             })?;
             let mut a = vec![
                 "--side".to_string(),
@@ -525,7 +524,7 @@ fn launch_spec(
         NodeChoice::Command(words) => {
             let line = command_line(words, &args);
             let Some((program, rest)) = line.split_first() else {
-                bail!("--{name}: empty command line");
+                return Err(RunError::EmptyCommand { side: name });
             };
             (
                 format!("the {} program `{}`", side_title(side), shell_words::join(words)),
@@ -571,7 +570,7 @@ mod tests {
     }
 
     #[test]
-    fn a_command_gets_the_node_arguments_and_the_environment() -> Result<()> {
+    fn a_command_gets_the_node_arguments_and_the_environment() -> Result<(), Box<dyn std::error::Error>> {
         let choice: NodeChoice = "./vcu --kp 2 {} --tail".parse()?;
         let dir = std::env::temp_dir();
         let common = vec!["--bus".to_string(), "udp".to_string()];

@@ -43,7 +43,10 @@ pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
                 let dist = if cycle.step_kmh.is_some() { "-".to_string() } else { dist };
                 println!("{name:<12} {:>8.0} s {dist:>10} {vmax:>10}  {desc}", r.duration_s);
             }
-            Err(e) => println!("{name:<12} {:>10} {:>10} {:>10}  unavailable: {e:#}", "-", "-", "-"),
+            Err(e) => {
+                let e = anyhow::Error::from(e);
+                println!("{name:<12} {:>10} {:>10} {:>10}  unavailable: {e:#}", "-", "-", "-")
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -430,7 +430,8 @@ fn run_point(
     };
     let (metrics, failure) = match execute(&req) {
         Ok(r) => (Some(Metrics::of(&r.analysis.summary)), r.failure),
-        Err(e) => (None, Some(format!("{e:#}"))),
+        // As anyhow: `{:#}` then prints the cause chain.
+        Err(e) => (None, Some(format!("{:#}", anyhow::Error::from(e)))),
     };
     PointResult {
         index,

@@ -16,8 +16,7 @@
 //! [`evsil_node::protocol::stamp::VirtualStamp`]) so they replay at real-time pace;
 //! real-time logs carry receive timestamps.
 
-use anyhow::{Context, Result};
-use evsil_bus::{Bus, BusUrl, OpenOptions};
+use evsil_bus::{Bus, BusError, BusUrl, OpenOptions};
 use evsil_dbc::log::candump::Writer;
 use evsil_dbc::msg::{defs, EscState};
 use evsil_dbc::{CanFrame, Message, Origin, RxFrame, Timestamp};
@@ -86,6 +85,49 @@ pub struct RecorderResult {
     pub bus_stats: String,
 }
 
+/// Why the recorder could not record.
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    /// Its thread could not be started.
+    #[error("cannot start the recorder thread")]
+    Thread(#[source] std::io::Error),
+    /// Its runtime could not be set up.
+    #[error(transparent)]
+    Runtime(evsil_node::ShellError),
+    /// The bus could not be opened. `BusError`'s message already carries its
+    /// cause, so it is kept here as a field, not a `source` (a chain would
+    /// print the cause twice).
+    #[error("{0}")]
+    Open(BusError),
+    /// The bus failed while recording (the message carries the cause, as for
+    /// [`RecorderError::Open`]).
+    #[error("recorder: {0}")]
+    Receive(BusError),
+    /// The log could not be created.
+    #[error("cannot create {path}")]
+    Create {
+        /// The log.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A frame could not be written to the log.
+    #[error("cannot write the log")]
+    Write(#[source] std::io::Error),
+    /// The log could not be flushed and closed.
+    #[error("cannot finish the log")]
+    Finish(#[source] std::io::Error),
+    /// It did not say it listens in time.
+    #[error("the recorder did not start within 10 s")]
+    NotStarted,
+    /// Its thread panicked.
+    #[error("the recorder thread panicked")]
+    Panicked,
+}
+
+type Result<T, E = RecorderError> = std::result::Result<T, E>;
+
 /// A running recorder.
 pub struct Recorder {
     stop: Arc<AtomicBool>,
@@ -99,12 +141,12 @@ impl Recorder {
     pub fn start(cfg: RecorderConfig) -> Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let progress = Arc::new(Progress::default());
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<String, String>>();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<String>>();
         let (s, p) = (stop.clone(), progress.clone());
         let handle = std::thread::Builder::new()
             .name("evsil-recorder".into())
             .spawn(move || record(cfg, s, p, ready_tx))
-            .context("cannot start the recorder thread")?;
+            .map_err(RecorderError::Thread)?;
         match ready_rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(description)) => {
                 tracing::info!(bus = %description, "recording");
@@ -112,9 +154,9 @@ impl Recorder {
             }
             Ok(Err(e)) => {
                 let _ = handle.join();
-                anyhow::bail!("{e}")
+                Err(e)
             }
-            Err(_) => anyhow::bail!("the recorder did not start within 10 s"),
+            Err(_) => Err(RecorderError::NotStarted),
         }
     }
 
@@ -125,7 +167,7 @@ impl Recorder {
         match self.handle.take() {
             Some(h) => match h.join() {
                 Ok(r) => r,
-                Err(_) => anyhow::bail!("the recorder thread panicked"),
+                Err(_) => Err(RecorderError::Panicked),
             },
             None => Ok(RecorderResult::default()),
         }
@@ -175,7 +217,7 @@ impl Sink {
             Some(v) => v.stamp(f),
             None => ts,
         };
-        self.writer.write(ts, &self.iface, f).context("cannot write the log")?;
+        self.writer.write(ts, &self.iface, f).map_err(RecorderError::Write)?;
         self.progress.frames.fetch_add(1, Ordering::Relaxed);
         Ok(())
     }
@@ -185,7 +227,7 @@ impl Sink {
         if item.foreign {
             // Where it arrived, on its own channel; the virtual clock does not move for it.
             let ts = self.stamp.as_ref().map_or(ts, VirtualStamp::now);
-            self.writer.write(ts, FOREIGN_CHANNEL, f).context("cannot write the log")?;
+            self.writer.write(ts, FOREIGN_CHANNEL, f).map_err(RecorderError::Write)?;
             self.progress.frames.fetch_add(1, Ordering::Relaxed);
             return Ok(());
         }
@@ -241,36 +283,32 @@ impl Sink {
     }
 }
 
+/// The recorder's runtime, its bus and its log, before it says it listens.
+fn open(cfg: &RecorderConfig) -> Result<(tokio::runtime::Runtime, Bus, Writer<std::fs::File>)> {
+    let rt = evsil_node::runtime().map_err(RecorderError::Runtime)?;
+    let bus = {
+        let _g = rt.enter();
+        Bus::open_with(&cfg.url, &OpenOptions::default())
+    }
+    .map_err(RecorderError::Open)?;
+    let writer =
+        Writer::create(&cfg.log).map_err(|source| RecorderError::Create { path: cfg.log.clone(), source })?;
+    Ok((rt, bus, writer))
+}
+
 fn record(
     cfg: RecorderConfig,
     stop: Arc<AtomicBool>,
     progress: Arc<Progress>,
-    ready: std::sync::mpsc::Sender<Result<String, String>>,
+    ready: std::sync::mpsc::Sender<Result<String>>,
 ) -> Result<RecorderResult> {
-    let rt = match evsil_node::runtime() {
-        Ok(rt) => rt,
+    let (rt, bus, writer) = match open(&cfg) {
+        Ok(opened) => opened,
         Err(e) => {
-            let _ = ready.send(Err(e.to_string()));
-            anyhow::bail!("{e}");
-        }
-    };
-    let bus = {
-        let _g = rt.enter();
-        Bus::open_with(&cfg.url, &OpenOptions::default())
-    };
-    let bus = match bus {
-        Ok(b) => b,
-        Err(e) => {
-            let _ = ready.send(Err(e.to_string()));
-            anyhow::bail!("{e}");
-        }
-    };
-    let writer = match Writer::create(&cfg.log) {
-        Ok(w) => w,
-        Err(e) => {
-            let msg = format!("cannot create {}: {e}", cfg.log.display());
-            let _ = ready.send(Err(msg.clone()));
-            anyhow::bail!(msg);
+            // `start` reports it (it waits on `ready`); this thread's result
+            // is then never read.
+            let _ = ready.send(Err(e));
+            return Ok(RecorderResult::default());
         }
     };
     let description = bus.description().to_string();
@@ -344,7 +382,7 @@ fn record(
                             quiet_since = None;
                         }
                     }
-                    Err(e) => anyhow::bail!("recorder: {e}"),
+                    Err(e) => return Err(RecorderError::Receive(e)),
                 },
                 _ = poll.tick() => {
                     if stop.load(Ordering::Relaxed) {
@@ -378,7 +416,7 @@ fn record(
         );
         stats.push_str(&format!(", lockstep markers lost {lost_markers}"));
     }
-    sink.writer.finish().context("cannot finish the log")?;
+    sink.writer.finish().map_err(RecorderError::Finish)?;
     result?;
     let foreign = observer.foreign;
     if foreign > 0 {

@@ -1,0 +1,222 @@
+//! Why a run could not be set up or carried out.
+//!
+//! A run that starts and then fails (a node dies, stalls, is interrupted)
+//! is not an error: it writes its run directory and says why in its summary
+//! ([`crate::RunResult::failure`]). These are the errors before or around
+//! that: a bad scenario, a program not found, a file not written.
+//!
+//! Each variant keeps its cause as a `source`; printed as a chain (anyhow's
+//! `{:#}`) they read "what was wrong: its cause".
+
+use crate::preflight::PreflightError;
+use crate::record::RecorderError;
+use evsil_bus::BusError;
+use evsil_report::ReportError;
+use evsil_scenario::ScenarioError;
+use std::path::PathBuf;
+
+/// Why a run could not be set up or carried out.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The scenario could not be loaded or one of its sections is wrong.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The scenario's `[pass]` section is wrong.
+    #[error("scenario {path}: [pass]")]
+    Criteria {
+        /// The scenario file.
+        path: PathBuf,
+        /// What is wrong with it.
+        #[source]
+        source: ReportError,
+    },
+    /// `duration` is not a positive number of seconds.
+    #[error("scenario {path}: duration = {duration}: must be a positive number of seconds")]
+    BadDuration {
+        /// The scenario file.
+        path: PathBuf,
+        /// The duration given, s.
+        duration: f64,
+    },
+    /// `duration` is longer than [`crate::MAX_DURATION_S`].
+    #[error(
+        "scenario {path}: duration {duration_s} s is longer than the maximum, {max_s} s (10 days \
+         of simulated time); it would write about {} of bus.log and {} of trace.csv: give a shorter \
+         duration (--set duration=SECONDS) or fewer cycle repeats",
+        crate::preflight::human_bytes(*log),
+        crate::preflight::human_bytes(*trace)
+    )]
+    TooLong {
+        /// The scenario file.
+        path: PathBuf,
+        /// The duration asked for, s.
+        duration_s: f64,
+        /// The maximum, s.
+        max_s: f64,
+        /// bus.log's expected size, bytes.
+        log: u64,
+        /// trace.csv's expected size, bytes.
+        trace: u64,
+    },
+    /// `--bus mem` with `--realtime`.
+    #[error(
+        "--bus mem runs both nodes in this process in virtual time: drop --realtime, or pick a real bus"
+    )]
+    MemRealtime,
+    /// `--bus mem` with a side that is not evsil's own.
+    #[error(
+        "--bus mem runs evsil's own nodes in this process: --vcu {vcu} / --plant {plant} need a real bus              (udp, socketcan:IFACE)"
+    )]
+    MemNeedsBuiltin {
+        /// The `--vcu` choice.
+        vcu: String,
+        /// The `--plant` choice.
+        plant: String,
+    },
+    /// The bus, the run directory or the free space refused before the run.
+    #[error(transparent)]
+    Preflight(#[from] PreflightError),
+    /// `--bus` is not a bus URL.
+    #[error("--bus")]
+    BusUrl(#[source] BusError),
+    /// A directory could not be created.
+    #[error("cannot create the run directory {path}")]
+    CreateDir {
+        /// The directory.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file could not be created.
+    #[error("cannot create {path}")]
+    Create {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file could not be written.
+    #[error("cannot write {path}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file could not be flushed and closed.
+    #[error("cannot finish {path}")]
+    Finish {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A node's log could not be opened a second time (for its stdout).
+    #[error("cannot reopen {path}")]
+    Reopen {
+        /// The log.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// See [`RunError::Reopen`].
+    #[error("cannot reopen the log")]
+    ReopenLog(#[source] std::io::Error),
+    /// The resolved scenario could not be turned back into TOML.
+    #[error("cannot write the resolved scenario")]
+    ScenarioToml(#[source] toml::ser::Error),
+    /// An executable of the workspace is missing.
+    #[error(transparent)]
+    NotFound(#[from] SiblingNotFound),
+    /// `--vcu fmu:...` / `--plant fmu:...` without evsil-fmu-host.
+    #[error(
+        "--{side} {choice}: an FMU runs in evsil-fmu-host, which was not found (build the \
+         workspace with `cargo build --release`, or put it on PATH)"
+    )]
+    FmuHostNotFound {
+        /// "vcu" or "plant".
+        side: &'static str,
+        /// The choice as given.
+        choice: String,
+        /// Where it was looked for.
+        #[source]
+        source: SiblingNotFound,
+    },
+    /// `--vcu` / `--plant` with an empty command line.
+    #[error("--{side}: empty command line")]
+    EmptyCommand {
+        /// "vcu" or "plant".
+        side: &'static str,
+    },
+    /// A node's process could not be started.
+    #[error(
+        "cannot start {label} ({program}): check the path (relative to the current directory) and that it is executable"
+    )]
+    NodeNotStarted {
+        /// How messages name it.
+        label: String,
+        /// The program.
+        program: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A `--wait-start` node said something other than `ready`.
+    #[error("{label} said {line:?} instead of ready")]
+    NodeNotReadyLine {
+        /// How messages name it.
+        label: String,
+        /// What it said.
+        line: String,
+    },
+    /// A `--wait-start` node exited before it said `ready`.
+    #[error("{label} {how} before it was ready{tail}")]
+    NodeDiedBeforeReady {
+        /// How messages name it.
+        label: String,
+        /// How it ended ("exited with status 1").
+        how: String,
+        /// "; its last words (LOG):\n..." or nothing.
+        tail: String,
+    },
+    /// A `--wait-start` node did not say `ready` in time.
+    #[error("{label} was not ready after {timeout_s} s")]
+    NodeNotReady {
+        /// How messages name it.
+        label: String,
+        /// How long it was given, s.
+        timeout_s: u64,
+    },
+    /// A waiting node could not be given its start instant.
+    #[error("cannot start {label}")]
+    NodeNotReleased {
+        /// How messages name it.
+        label: String,
+        /// The OS error (on its stdin).
+        #[source]
+        source: std::io::Error,
+    },
+    /// The bus recorder failed.
+    #[error(transparent)]
+    Recorder(#[from] RecorderError),
+    /// The recorded bus could not be analysed.
+    #[error("cannot analyse the run")]
+    Analyse(#[source] ReportError),
+    /// The analysis could not be written to the run directory.
+    #[error("cannot write the results")]
+    Results(#[source] ReportError),
+}
+
+/// An executable of the workspace (`evsil-plant`, `evsil-ecu`,
+/// `evsil-fmu-host`) is neither next to this one nor on PATH.
+#[derive(Debug, thiserror::Error)]
+#[error("{name} not found next to evsil or on PATH: build it with `cargo build --release` (it is part of the workspace)")]
+pub struct SiblingNotFound {
+    /// The executable's name.
+    pub name: String,
+}
