@@ -220,3 +220,44 @@ pub struct SiblingNotFound {
     /// The executable's name.
     pub name: String,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The error and its causes joined by ": ", as the `evsil` command prints them.
+    fn chain(e: &dyn std::error::Error) -> String {
+        let mut parts = vec![e.to_string()];
+        let mut cause = e.source();
+        while let Some(c) = cause {
+            parts.push(c.to_string());
+            cause = c.source();
+        }
+        parts.join(": ")
+    }
+
+    #[test]
+    fn a_chain_names_the_file_then_the_os_error() {
+        let e = RunError::Write { path: "out/bus.log".into(), source: std::io::Error::other("disk full") };
+        assert_eq!(chain(&e), "cannot write out/bus.log: disk full");
+        let e = RunError::FmuHostNotFound {
+            side: "vcu",
+            choice: "fmu:ctl.fmu".into(),
+            source: SiblingNotFound { name: "evsil-fmu-host".into() },
+        };
+        let text = chain(&e);
+        assert!(text.starts_with("--vcu fmu:ctl.fmu: an FMU runs in evsil-fmu-host"), "{text}");
+        assert!(text.ends_with(": evsil-fmu-host not found next to evsil or on PATH: build it with `cargo build --release` (it is part of the workspace)"), "{text}");
+    }
+
+    #[test]
+    fn a_bus_error_s_cause_is_printed_once() {
+        let bus = BusError::Io {
+            bus: "udp://239.0.0.1:43113".into(),
+            what: "cannot bind",
+            source: std::io::Error::other("address in use"),
+        };
+        let e = RunError::from(RecorderError::Open(bus));
+        assert_eq!(chain(&e), "udp://239.0.0.1:43113: cannot bind: address in use");
+    }
+}
