@@ -289,7 +289,8 @@ def main_range(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="range.py",
         description="The gateway rewrites a signal of forwarded frames to a value outside its physical range, "
-                    "keeping the counter and recomputing the CRC (valid E2E, implausible value).")
+                    "keeping the counter and recomputing the CRC and, for the authenticated commands, the SecOC MAC "
+                    "with the test keys or $EVSIL_SECOC_KEYS (valid E2E and MAC, implausible value).")
     _gateway_args(ap)
     ap.add_argument("--message", default="VCU_MotorCmd")
     ap.add_argument("--signal", default="MotorTorqueReq")

@@ -61,6 +61,9 @@ from .udpbus import EvsilUdpBus, open_bus
 SIDES = ("vcu", "plant")
 DEFAULT_CONTROL = "evsil-gateway"
 KINDS = ("drop", "delay", "corrupt", "rewrite")
+#: VCU_MotorCmd and VCU_BrakeCmd: SecOC authenticated in their own bytes 4..7 (docs/secoc.md).
+SECOC_COMMANDS = (0x0A0, 0x0A1)
+SECOC_FRESHNESS_BYTE = 4
 
 
 def other(side: str) -> str:
@@ -134,6 +137,10 @@ class Gateway:
         self._seq = 0
         self._last_release = {s: 0.0 for s in SIDES}
         self._events = open(events_path, "a", buffering=1 << 16) if events_path else None
+        # The full SecOC freshness value of each authenticated command seen (docs/secoc.md), so that a
+        # rewrite can re-authenticate with the same one; the keys are loaded on the first rewrite.
+        self._fv: dict[int, int] = {}
+        self._keys: dict[int, bytes] | None = None
         self.ctl = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.ctl.bind(control_address(control))
         self.ctl.setblocking(False)
@@ -203,6 +210,16 @@ class Gateway:
         new = bytearray(msg.encode(vals, strict=False, scaling=True))
         if e2e.is_protected(msg) and rule.recompute:
             new = bytearray(e2e.protect(can_id, new, e2e.counter_of(data)))
+            if can_id in SECOC_COMMANDS and can_id in self._fv:
+                # A faulty sender that holds the key (the test keys, or $EVSIL_SECOC_KEYS): the MAC
+                # is recomputed over the new payload under the frame's own freshness value.
+                from . import secoc
+
+                if self._keys is None:
+                    self._keys = secoc.load_keys()
+                fv = self._fv[can_id]
+                new = bytearray(secoc.with_authenticator(can_id, bytes(new), fv,
+                                                         secoc.mac(self._keys[can_id], can_id, bytes(new), fv)))
         return bytes(new)
 
     def handle(self, side: str, ts: float, can_id: int, data: bytes, payload, make) -> None:
@@ -210,6 +227,10 @@ class Gateway:
         if not self.route_all and can_id in self._owned[other(side)]:
             self.not_routed[side] += 1
             return
+        if can_id in SECOC_COMMANDS and len(data) == 8:
+            fv = self._fv.get(can_id, 0)
+            low = (fv & ~0xFF) | data[SECOC_FRESHNESS_BYTE]
+            self._fv[can_id] = low + 256 if low < fv else low
         now = time.monotonic()
         delay = 0.0
         out = data
