@@ -65,7 +65,7 @@ pub enum RunError {
     MemRealtime,
     /// `--bus mem` with a side that is not evsil's own.
     #[error(
-        "--bus mem runs evsil's own nodes in this process: --vcu {vcu} / --plant {plant} need a real bus              (udp, socketcan:IFACE)"
+        "--bus mem runs evsil's own nodes in this process: --vcu {vcu} / --plant {plant} need a real bus (udp, socketcan:IFACE)"
     )]
     MemNeedsBuiltin {
         /// The `--vcu` choice.
