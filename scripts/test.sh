@@ -8,7 +8,7 @@
 # Every stage runs even if an earlier one failed (unless the build failed); the summary at the
 # end names the failed stages. EVSIL_TEST_SKIP_VM=1 leaves out stage 3 (say so when you do).
 # On a fresh machine it first runs scripts/setup.sh (system packages, .venv), once: whenever the
-# environment the stages need is missing (.venv with python-can, cantools, msgpack, pytest; ip,
+# environment the stages need is missing (.venv with scripts/requirements.txt's packages; ip,
 # unshare and candump).
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +21,8 @@ env_missing() {  # prints what the stages need and do not find
   done
   if [ ! -x .venv/bin/python ]; then
     echo ".venv"
-  elif ! .venv/bin/python -c 'import can, cantools, msgpack, pytest, fmpy' >/dev/null 2>  elif ! .venv/bin/python -c 'import can, cantools, msgpack, pytest' >/dev/null 2>&1; then1; then
+  elif ! .venv/bin/python -c 'import can, cantools, msgpack, pytest, fmpy, cryptography, udsoncan, isotp, ray' \
+      >/dev/null 2>&1; then
     echo ".venv packages (scripts/requirements.txt)"
   fi
 }

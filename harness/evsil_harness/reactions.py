@@ -202,7 +202,7 @@ def mcu_resume(log: Log, sto_t: float, resume_cycles: int = 2):
 
 
 def plant_follows_commands(log: Log, after: float, before: float | None = None, tol_nm: float = 0.5,
-                           t0: float | None = None):
+                           t0: float | None = None, recent: int = 0):
     """For every MCU_State not in SAFE_TORQUE_OFF after ``after``: MotorTorque is what the last valid
     command before that plant tick asks for (DRIVE/REGEN: its torque, clamped to the capability the MCU
     published the tick before; STANDBY/SAFE_OFF: zero). Motor torque resolution 0.5 Nm.
@@ -210,6 +210,11 @@ def plant_follows_commands(log: Log, after: float, before: float | None = None, 
     The tick drains its frames when it wakes, between the start of its slot and its first frame: a
     command that arrived from 3 ms before the slot on may or may not be in it, so either is accepted
     there (with ``t0``, the bench's tick 0 in wall-clock time, to place the slots).
+
+    ``recent``: also accept any of the last ``recent`` valid commands before the plant's frame. For a
+    machine whose ticks stall for milliseconds (software emulation in the VM), where a plant tick that
+    woke late sends its MCU_State after a command it did not drain; checking that forged commands
+    (left out of ``log``) are never applied stays as strict.
 
     Returns (checked, mismatches as (MCU_State, VCU_MotorCmd) pairs).
     """
@@ -237,6 +242,8 @@ def plant_follows_commands(log: Log, after: float, before: float | None = None, 
                 # hands when the tick drains its queue (node/src/realtime.rs), and count one tick later.
                 slot_start = grid.t0 + grid.phase + grid.slot(m.t) * 0.010
                 cmds.append(log.last("VCU_MotorCmd", valid, before=slot_start - 0.003))
+            if recent:
+                cmds += [c for c in log.of("VCU_MotorCmd", before=m.t)[-recent - 2:] if valid(c)][-recent:]
             cmds = [c for c in cmds if c is not None]
             if cmds:
                 checked += 1

@@ -140,6 +140,7 @@ def test_gateway_rules_drop_delay_corrupt_rewrite(bench_db):
     gw.not_routed = {"vcu": 0, "plant": 0}
     gw._owned = {"vcu": {0xA0, 0xA1, 0xA2}, "plant": {0x120, 0x130, 0x140}}
     gw._events, gw._pending, gw._seq = None, [], 0
+    gw._fv, gw._keys = {}, None  # SecOC freshness per command; the keys, loaded at the first rewrite
     gw._last_release = {"vcu": 0.0, "plant": 0.0}
     gw.forwarded = {"vcu": 0, "plant": 0}
     sent = []

@@ -16,9 +16,12 @@ from __future__ import annotations
 import csv
 import os
 import pathlib
+import secrets
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -43,8 +46,11 @@ def cluster(tmp_path_factory):
         pytest.skip("Ray's servers listen on every interface: run inside scripts/netns-run")
     tmp = tmp_path_factory.mktemp("ray")
     ray_bin = pathlib.Path(sys.executable).with_name("ray")
-    # A loaded CI machine can take longer than Ray's default 10 s to register the raylet.
-    env = dict(os.environ, TMPDIR=str(tmp), RAY_USAGE_STATS_ENABLED="0", RAY_raylet_start_wait_time_s="120")
+    # A loaded CI machine can take longer than Ray's default 10 s to register the raylet. Ray 2.5x
+    # and later require token authentication by default: the head and every driver (the sweeps
+    # below) share one token, as on a real cluster (docs/sweep.md).
+    env = dict(os.environ, TMPDIR=str(tmp), RAY_USAGE_STATS_ENABLED="0", RAY_raylet_start_wait_time_s="120",
+               RAY_AUTH_TOKEN=secrets.token_hex(32))
     start = [
         str(ray_bin), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(PORT),
         "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
@@ -117,6 +123,25 @@ def test_ray_table_equals_local_and_a_killed_worker_costs_a_retry(cluster, evsil
     assert any(f"driver.kp={row['driver.kp']}" == killed[0][1] for row in rows)
     assert (tmp_path / "ray" / "sweep.md").read_text() == (tmp_path / "local" / "sweep.md").read_text()
     assert (tmp_path / "ray" / "sweep.png").is_file()
+
+
+def test_ray_local_starts_its_own_ray_and_gives_the_local_table(evsil_bin, tmp_path):
+    """`--ray local`: a private Ray on loopback for the sweep (with the token Ray generates for it,
+    under a HOME of its own here), the same table as the threads."""
+    if not in_private_netns():
+        pytest.skip("Ray's servers listen on every interface: run inside scripts/netns-run")
+    local = sweep(evsil_bin, tmp_path / "local", "--quiet")
+    assert local.returncode == 0, local.stderr
+    # A short TMPDIR: Ray's socket paths under it must fit AF_UNIX's 107 bytes.
+    short = tempfile.mkdtemp(prefix="evsil-ray-", dir="/tmp")
+    env = dict(os.environ, HOME=str(tmp_path), TMPDIR=short, RAY_USAGE_STATS_ENABLED="0")
+    env.pop("RAY_AUTH_TOKEN", None)
+    try:
+        r = sweep(evsil_bin, tmp_path / "ray", "--ray", "local", "--quiet", env=env)
+    finally:
+        shutil.rmtree(short, ignore_errors=True)
+    assert r.returncode == 0, r.stderr
+    assert table(tmp_path / "ray") == table(tmp_path / "local")
 
 
 def test_a_failing_point_is_an_error_in_its_row_and_the_rest_completes(cluster, evsil_bin, tmp_path):

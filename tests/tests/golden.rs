@@ -9,7 +9,8 @@
 //!   depends on process start-up timing): their count and FNV-1a hash;
 //! * `trace.csv`, byte for byte (row count and hash);
 //! * `summary.json`, field by field, apart from the fields that describe the
-//!   run rather than its results (mode, bus, wall time, jitter, protocol frames).
+//!   run rather than its results (mode, bus, wall time, jitter, protocol frames);
+//!   real numbers within [`REAL_RTOL`] (their last bits are the platform's).
 //!
 //! The scenarios run in lockstep over the UDP bus (two processes and the
 //! recorder), except `range-cltc` (13 simulated hours), which runs with
@@ -104,9 +105,23 @@ fn scenarios() -> TestResult<Vec<String>> {
     Ok(names)
 }
 
+/// Relative tolerance for the summary's real numbers. Derived figures
+/// (consumption = energy / distance, interpolated times) end in the last bits
+/// of an f64 that depend on the platform's libm (`exp`, `powf`: glibc's, or
+/// Rust's own where a dependency's features choose it), so a fresh build on
+/// another machine may differ there by an ulp: seen in CI as
+/// `11.684034421448612` against `11.684034421448613`. The trace and the log
+/// are still compared bit for bit, and the model's tolerance is 1e-9.
+const REAL_RTOL: f64 = 1e-12;
+
 /// The first difference between two JSON values, as a path and both values.
 fn first_difference(path: &str, want: &Value, got: &Value) -> Option<String> {
     match (want, got) {
+        (Value::Number(a), Value::Number(b)) if a.is_f64() || b.is_f64() => {
+            let (x, y) = (a.as_f64().unwrap_or(f64::NAN), b.as_f64().unwrap_or(f64::NAN));
+            let close = (x - y).abs() <= REAL_RTOL * x.abs().max(y.abs());
+            (!close).then(|| format!("{path}: recorded {want}, now {got}"))
+        }
         (Value::Object(a), Value::Object(b)) => {
             for k in a.keys().chain(b.keys().filter(|k| !a.contains_key(*k))) {
                 let (x, y) = (a.get(k).unwrap_or(&Value::Null), b.get(k).unwrap_or(&Value::Null));

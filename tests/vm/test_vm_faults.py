@@ -200,7 +200,9 @@ def spoofed(harness, tmp_path_factory):
                        if not (r.name == "VCU_MotorCmd" and r.data in forged and r.t > t_first)], log.path)
         # The plant's ticks while forged frames came (and the one after): each follows the real commands.
         t_last = max(t for t, _ in summary["frames"]) + 0.02
-        checked, bad = h.reactions.plant_follows_commands(legit, t_first, before=t_last, t0=b.t0)
+        # recent=3: under emulation a plant tick can wake milliseconds late and send its MCU_State after
+        # a command it did not drain; a forged 250 Nm (not in `legit`) is still never matched.
+        checked, bad = h.reactions.plant_follows_commands(legit, t_first, before=t_last, t0=b.t0, recent=3)
         vgrid = h.measure.grid_of(b.log("vcu"), "vcu", b.t0)
         late = [f"VCU_MotorCmd {cmd.t:.6f} {vgrid.lateness(cmd.t) * 1e3:.1f} ms late" for _, cmd in bad
                 if vgrid.lateness(cmd.t) > h.measure.GRID_TOLERANCE_S]
