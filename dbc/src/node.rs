@@ -104,6 +104,23 @@ pub struct NodeStats {
     pub tx: TxCounts,
     /// The node's reactions.
     pub reactions: Reactions,
+    /// What the node's diagnostic server served (zero for a node without one).
+    pub diag: DiagCounts,
+}
+
+/// What a node's diagnostic server (UDS over ISO-TP, docs/diagnostics.md) counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct DiagCounts {
+    /// Requests served (answered or, as the standard allows, silently).
+    pub requests: u64,
+    /// Responses handed to ISO-TP (positive and negative).
+    pub responses: u64,
+    /// Of those, negative responses (0x7F).
+    pub negative_responses: u64,
+    /// Receptions or transmissions ISO-TP abandoned (timeouts, bad
+    /// sequence numbers, overflows, a tester that stopped mid-transfer).
+    pub transport_errors: u64,
 }
 
 /// Received frames no E2E receiver judged, by kind.
@@ -216,6 +233,10 @@ impl NodeStats {
             ("safe_entries_timeout", a.safe_entries_timeout),
             ("safe_entries_auth", a.safe_entries_auth),
             ("brake_timeout_releases", a.brake_timeout_releases),
+            ("diag_requests", self.diag.requests),
+            ("diag_responses", self.diag.responses),
+            ("diag_negative_responses", self.diag.negative_responses),
+            ("diag_transport_errors", self.diag.transport_errors),
         ]
     }
 }

@@ -350,6 +350,13 @@ impl Node for VcuNode {
             .map(|r| (r.def().name.to_string(), r.counts()))
             .collect();
         let reactions = Reactions { safe_state_entries: self.vcu.safe_entries(), ..Reactions::default() };
-        NodeStats { e2e, rx: self.rx_counts, tx: self.tx_counts, reactions, ..NodeStats::default() }
+        NodeStats {
+            e2e,
+            rx: self.rx_counts,
+            tx: self.tx_counts,
+            reactions,
+            diag: self.diag.counts(),
+            ..NodeStats::default()
+        }
     }
 }

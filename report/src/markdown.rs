@@ -110,6 +110,19 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
             );
         }
     }
+    for side in Side::ALL {
+        if let Some(d) = s.diag.get(side).filter(|d| d.requests + d.transport_errors > 0) {
+            let _ = writeln!(
+                md,
+                "\nDiagnostics ({}): {} requests served, {} responses ({} negative), {} ISO-TP transfers abandoned.",
+                side.name(),
+                d.requests,
+                d.responses,
+                d.negative_responses,
+                d.transport_errors
+            );
+        }
+    }
     let p = s.frames_protocol;
     let protocol = if p.hello + p.recorder_acks > 0 {
         format!(

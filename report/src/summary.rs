@@ -122,6 +122,8 @@ pub struct Summary {
     /// SecOC verdicts per node, summed over its authenticated messages (its
     /// report; docs/secoc.md): frames that passed E2E, by reason.
     pub secoc: PerSide<Option<evsil_dbc::secoc::SecocCounts>>,
+    /// What each node's diagnostic server served (its report; docs/diagnostics.md).
+    pub diag: PerSide<Option<evsil_dbc::DiagCounts>>,
     /// Late ticks per node (its report).
     pub deadline_misses: PerSide<Option<u64>>,
     /// Tick wake-up lateness per node (its report, real time), us.
@@ -270,6 +272,7 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
             plant: by.plant.map(|r| r.stats.secoc_total()),
             vcu: by.vcu.map(|r| r.stats.secoc_total()),
         },
+        diag: PerSide { plant: by.plant.map(|r| r.stats.diag), vcu: by.vcu.map(|r| r.stats.diag) },
         deadline_misses: from_report(|r| r.deadline_misses),
         tick_jitter_us: PerSide {
             plant: by.plant.and_then(|r| r.tick_lateness_us),

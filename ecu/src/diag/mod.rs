@@ -26,7 +26,7 @@ use crate::vcu::{Vcu, VcuInputs, VcuOutputs};
 use did::{Calibration, LiveValues};
 use dtc::{DtcMemory, Observation};
 use evsil_dbc::isotp::{Channel, ChannelEvent, IsoTpConfig, RxEvent, TxEvent};
-use evsil_dbc::{CanFrame, RxFrame, SignalDef};
+use evsil_dbc::{CanFrame, DiagCounts, RxFrame, SignalDef};
 use server::{Reply, Uds};
 use std::time::Duration;
 
@@ -76,17 +76,6 @@ impl DiagTarget for VcuTarget<'_> {
     fn reset(&mut self) {
         self.vcu.restart();
     }
-}
-
-/// Diagnostic counters for the node's report.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct DiagCounts {
-    /// Requests served (answered or silently).
-    pub requests: u64,
-    /// Responses handed to ISO-TP.
-    pub responses: u64,
-    /// Receptions or transmissions ISO-TP abandoned.
-    pub transport_errors: u64,
 }
 
 /// The DBC ranges of the VCU's commands, for the out-of-range monitor.
@@ -170,7 +159,12 @@ impl DiagServer {
             self.counts.transport_errors += 1;
         }
         match self.channel.send(now, &self.response) {
-            Ok(()) => self.counts.responses += 1,
+            Ok(()) => {
+                self.counts.responses += 1;
+                if self.response.first() == Some(&nrc::sid::NEGATIVE) {
+                    self.counts.negative_responses += 1;
+                }
+            }
             Err(e) => tracing::warn!(error = %e, "diagnostics: response not sent"),
         }
     }
@@ -221,21 +215,19 @@ impl DiagServer {
                         self.send_response(now);
                     }
                 }
-                Some(ChannelEvent::Rx(RxEvent::Error(e))) => {
-                    self.counts.transport_errors += 1;
-                    tracing::debug!(error = %e, "diagnostics: ISO-TP reception abandoned");
-                }
-                Some(ChannelEvent::Tx(TxEvent::Error(e))) => {
-                    self.counts.transport_errors += 1;
-                    tracing::debug!(error = %e, "diagnostics: ISO-TP transmission abandoned");
-                }
-                Some(ChannelEvent::Tx(TxEvent::Done)) | None => {}
+                other => self.count_transport(other),
             }
         }
         if self.uds.poll(now, &mut self.dtcs, &mut target, &mut self.response) == Reply::Send {
             self.send_response(now);
         }
-        match self.channel.poll(now, tx) {
+        let event = self.channel.poll(now, tx);
+        self.count_transport(event);
+    }
+
+    /// Counts (and logs) a transfer ISO-TP abandoned; other events need nothing.
+    fn count_transport(&mut self, event: Option<ChannelEvent>) {
+        match event {
             Some(ChannelEvent::Rx(RxEvent::Error(e))) => {
                 self.counts.transport_errors += 1;
                 tracing::debug!(error = %e, "diagnostics: ISO-TP reception abandoned");

@@ -165,6 +165,10 @@ fn identification_and_live_values() {
     // Functional requests: "not supported" answers are suppressed.
     assert!(b.exchange(&[0x99], true, 5).is_empty());
     assert_eq!(b.exchange(&[0x22, 0x01, 0x02], true, 5), [vec![0x62, 0x01, 0x02, 0x02]]);
+    // The exit report's counts: 8 requests, 7 answered, 3 of them negative
+    // (the suppressed functional 0x99 is served, not answered).
+    let c = b.server.counts();
+    assert_eq!((c.requests, c.responses, c.negative_responses, c.transport_errors), (8, 7, 3, 0), "{c:?}");
 }
 
 #[test]

@@ -416,6 +416,7 @@ impl Node for HostNode {
             tx: self.tx_counts,
             reactions: Reactions::default(),
             secoc: self.verifier.as_ref().map(Verifier::counts).unwrap_or_default(),
+            ..NodeStats::default()
         }
     }
 }

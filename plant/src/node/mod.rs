@@ -450,6 +450,13 @@ impl Node for PlantNode {
             .into_iter()
             .map(|r| (r.profile().authentic.name.to_string(), r.counts()))
             .collect();
-        NodeStats { e2e, secoc, rx: self.rx_counts, tx: self.tx_counts, reactions: self.reactions }
+        NodeStats {
+            e2e,
+            secoc,
+            rx: self.rx_counts,
+            tx: self.tx_counts,
+            reactions: self.reactions,
+            ..NodeStats::default()
+        }
     }
 }
