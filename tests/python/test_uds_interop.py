@@ -13,77 +13,17 @@ import struct
 import time
 
 import can
-import isotp
 import pytest
 import udsoncan
-from udsoncan.client import Client
-from udsoncan.connections import PythonIsoTpConnection
 from udsoncan.exceptions import NegativeResponseException
 
 from evsil_harness import Bench
 from evsil_harness.udpbus import parse_url
+from evsil_harness.uds import (KP_DID, PEDALS_DID, SOC_DID, SPEED_DID, STATE_DID, TARGET_DID, TORQUE_DID,
+                               VIN_DID, key_for, uds_client)
+from evsil_harness.uds import LOST_COMMUNICATION as LOST
 
-REQUEST_ID, RESPONSE_ID = 0x7E0, 0x7E8
-LOST = {0xC11087: "U0110-87 MCU", 0xC11187: "U0111-87 BMS", 0xC12187: "U0121-87 ESC"}
-KP_DID, SPEED_DID, SOC_DID, STATE_DID, TARGET_DID, PEDALS_DID, TORQUE_DID = (
-    0x0300, 0x0100, 0x0101, 0x0102, 0x0103, 0x0104, 0x0105)
 DRIVE, SAFE = 2, 4
-
-
-def key_for(seed: int) -> int:
-    """docs/diagnostics.md: key = rotl32(seed ^ 0x4556534C, 5) + 0x20171125."""
-    x = (seed ^ 0x4556534C) & 0xFFFFFFFF
-    return ((((x << 5) | (x >> 27)) & 0xFFFFFFFF) + 0x20171125) & 0xFFFFFFFF
-
-
-def security_algo(level, seed, params=None):
-    return struct.pack(">I", key_for(struct.unpack(">I", bytes(seed))[0]))
-
-
-class Scaled(udsoncan.DidCodec):
-    def __init__(self, fmt: str, resolution: float):
-        self.fmt, self.resolution = fmt, resolution
-
-    def encode(self, value):
-        return struct.pack(self.fmt, round(value / self.resolution))
-
-    def decode(self, payload):
-        v = struct.unpack(self.fmt, payload)
-        return v[0] * self.resolution if len(v) == 1 else tuple(x * self.resolution for x in v)
-
-    def __len__(self):
-        return struct.calcsize(self.fmt)
-
-
-def client_config():
-    cfg = dict(udsoncan.configs.default_client_config)
-    cfg["data_identifiers"] = {
-        0xF190: udsoncan.AsciiCodec(17),
-        0xF195: udsoncan.AsciiCodec(16),
-        0xF18C: udsoncan.AsciiCodec(10),
-        SPEED_DID: Scaled(">h", 0.01),
-        SOC_DID: Scaled(">H", 0.01),
-        STATE_DID: Scaled(">B", 1),
-        TARGET_DID: Scaled(">H", 0.01),
-        PEDALS_DID: Scaled(">HH", 0.01),
-        TORQUE_DID: Scaled(">h", 0.1),
-        KP_DID: Scaled(">H", 0.01),
-        0x1234: Scaled(">H", 1),  # not the VCU's: the negative response
-    }
-    cfg["security_algo"] = security_algo
-    cfg["request_timeout"] = 3.0
-    cfg["p2_timeout"] = 1.0
-    # P2client = P2server (50 ms) + the network: do not take the 50 ms over (ISO 14229-2).
-    cfg["use_server_timing"] = False
-    cfg["dtc_snapshot_did_size"] = 2
-    cfg["extended_data_size"] = 1
-    return cfg
-
-
-def make_tester(bus):
-    addr = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=REQUEST_ID, rxid=RESPONSE_ID)
-    stack = isotp.CanStack(bus, address=addr, params={"tx_padding": 0xCC, "blocking_send": False})
-    return Client(PythonIsoTpConnection(stack), config=client_config())
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +37,7 @@ def session(tmp_path_factory):
     with b:
         bus = can.Bus(interface="udp_multicast", channel=u.group, port=u.port)
         try:
-            with make_tester(bus) as client:
+            with uds_client(bus) as client:
                 yield b, client
         finally:
             bus.shutdown()
@@ -191,9 +131,9 @@ def test_a_tester_reaches_a_lockstep_vcu_when_asked(evsil_bin, netns, tmp_path):
     answers within its ticks; the run still completes and passes, the tester's frames are logged as
     foreign, the VCU's answers with the VCU's frames.
 
-    Single-frame requests and responses: lockstep runs far faster than real time (about 6000
-    ticks/s here), so the VCU's ISO-TP timers (N_Bs 1 s of scenario time) may expire before a
-    wall-clock tester's flow control arrives (docs/diagnostics.md)."""
+    A multi-frame response too: lockstep runs far faster than real time, but while a tester
+    talks the VCU paces its ticks to real time (docs/diagnostics.md), so a wall-clock tester's
+    flow control arrives within the VCU's N_Bs."""
     import os
     import subprocess
 
@@ -207,9 +147,9 @@ def test_a_tester_reaches_a_lockstep_vcu_when_asked(evsil_bin, netns, tmp_path):
                             str(out), "--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     bus = can.Bus(interface="udp_multicast", channel=group, port=port)
-    state = None
+    state = vin = None
     try:
-        with make_tester(bus) as client:
+        with uds_client(bus) as client:
             client.config["request_timeout"] = 0.2
             deadline = time.time() + 60
             while state is None and run.poll() is None and time.time() < deadline:
@@ -217,11 +157,22 @@ def test_a_tester_reaches_a_lockstep_vcu_when_asked(evsil_bin, netns, tmp_path):
                     state = client.read_data_by_identifier(STATE_DID).service_data.values[STATE_DID]
                 except udsoncan.exceptions.TimeoutException:
                     pass  # before the VCU's first tick
+            # A multi-frame response (the VIN, 20 bytes: first frame, the tester's flow control,
+            # consecutive frames) at the first try: while the tester talks, the lockstep VCU
+            # paces its ticks to real time, so its ISO-TP timers (N_Bs) hold as on a real ECU.
+            client.config["request_timeout"] = 2.0
+            vin = client.read_data_by_identifier(VIN_DID).service_data.values[VIN_DID]
     finally:
         bus.shutdown()
         _, err = run.communicate(timeout=120)
     assert state in (0, 1, 2), state
+    assert vin == "WEVSTB00000000017", vin
     assert run.returncode == 0, err[-3000:]
     lines = (out / "bus.log").read_text().splitlines()
     assert any(" foreign 7E0#" in l for l in lines)
     assert any(" vcan0 7E8#" in l for l in lines)
+    # The run's report says a tester was served.
+    import json
+    diag = json.loads((out / "summary.json").read_text())["diag"]["vcu"]
+    assert diag["requests"] >= 1 and diag["responses"] >= 1, diag
+    assert "Diagnostics (vcu): " in (out / "report.md").read_text()

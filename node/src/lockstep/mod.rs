@@ -1,5 +1,8 @@
 //! Lockstep: virtual time, as fast as the plant and the VCU can exchange
-//! frames (protocol in [`crate::gate`]).
+//! frames (protocol in [`crate::protocol`]); paced to real time only while a
+//! diagnostic tester talks to a node that accepts one ([`pace`]).
+
+pub mod pace;
 
 use crate::link::{RxLink, TxLink};
 use crate::protocol::marker::{
@@ -9,6 +12,7 @@ use crate::protocol::{Gate, Release, Role, Session};
 use crate::report::{peak_rss_kb, NodeReport, UsHistogram};
 use crate::{ShellError, Stop};
 use evsil_dbc::{CanFrame, Node, RxFrame, Tick, TICK};
+use pace::TesterPace;
 use std::time::{Duration, Instant};
 
 /// How long the master waits for the follower to announce itself.
@@ -71,6 +75,8 @@ struct Loop<'a, T: TxLink, R: RxLink> {
     session: Session,
     /// Protocol frames that were not the run's, seen before the gate.
     foreign: u64,
+    /// Some when the node accepts testers: real-time pacing during their exchanges.
+    pace: Option<TesterPace>,
 }
 
 enum Wait {
@@ -79,6 +85,21 @@ enum Wait {
 }
 
 impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
+    /// Waits, before tick `k`'s frames go out, as long as [`TesterPace`]
+    /// says (only in a run that accepts testers, only during an exchange).
+    /// Returns the time waited (not the tick's work).
+    async fn pace(&mut self, k: u64, rx: &[RxFrame]) -> Duration {
+        let Some(p) = self.pace.as_mut() else { return Duration::ZERO };
+        let now = Instant::now();
+        match p.after_tick(k, now, rx, &self.out) {
+            Some(due) => {
+                tokio::time::sleep_until(tokio::time::Instant::from_std(due)).await;
+                now.elapsed()
+            }
+            None => Duration::ZERO,
+        }
+    }
+
     fn send(&mut self) {
         let n = self.tx.send_batch(&self.out);
         self.report.frames_sent += n as u64;
@@ -227,6 +248,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         sent_tick: None,
         session: cfg.session,
         foreign: 0,
+        pace: cfg.accept_testers.then(TesterPace::default),
     };
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
     let result = match cfg.role {
@@ -289,6 +311,7 @@ async fn master<N: Node, T: TxLink, R: RxLink>(
         let tick = lp.tick_ctx(k);
         lp.out.clear();
         node.tick(&tick, &frames, &mut lp.out);
+        let paced = lp.pace(k, &frames).await;
         let end = node.finished() || max_ticks.is_some_and(|m| k + 1 >= m);
         let n = lp.out.len();
         if let Some(f) = tick_frame(cfg.session, k as u32, n, true, end) {
@@ -296,7 +319,7 @@ async fn master<N: Node, T: TxLink, R: RxLink>(
         }
         lp.send();
         lp.sent_tick = Some(k as u32);
-        lp.work.record_ns(t0.elapsed().as_nanos() as u64);
+        lp.work.record_ns(t0.elapsed().saturating_sub(paced).as_nanos() as u64);
         lp.report.ticks = k + 1;
         lp.report.sim_time_s = tick.now.as_secs_f64();
         lp.gate.expect(k as u32);
@@ -356,13 +379,14 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
         let tick = lp.tick_ctx(k);
         lp.out.clear();
         node.tick(&tick, &r.frames, &mut lp.out);
+        let paced = lp.pace(k, &r.frames).await;
         let n = lp.out.len();
         if let Some(f) = ack_frame(cfg.session, r.marker.index, n) {
             lp.out.push(f);
         }
         lp.gate.recycle(r.frames);
         lp.send();
-        lp.work.record_ns(t0.elapsed().as_nanos() as u64);
+        lp.work.record_ns(t0.elapsed().saturating_sub(paced).as_nanos() as u64);
         lp.report.ticks += 1;
         lp.report.sim_time_s = tick.now.as_secs_f64();
         if r.marker.end {
