@@ -1,7 +1,7 @@
-//! `evsil sweep --ray ADDRESS`: the grid's points as Ray tasks.
+//! The grid's points as Ray tasks.
 //!
-//! The grid is checked and resolved here, as for a local sweep; then the
-//! points go to the harness package's Ray driver (`python -m
+//! The grid is checked and resolved first, as for a local sweep ([`Plan`]);
+//! then the points go to the harness package's Ray driver (`python -m
 //! evsil_harness.ray_sweep JOB.json`, see its docstring), which runs each as
 //! `evsil run SCENARIO --bus mem --set ...` on a Ray worker and prints one
 //! JSON line per finished point with the run's `summary.json`. Those are
@@ -13,17 +13,19 @@
 //! the others complete. A cluster that does not answer, or a driver that
 //! cannot start (no Python, no `ray` package), puts its error on every point.
 
-use super::{one_line, Metrics, Point, PointResult};
-use anyhow::{Context, Result};
+use crate::axis::sets_of;
+use crate::plan::Plan;
+use crate::{Metrics, PointResult, Progress, SweepError};
 use evsil_run::Resolved;
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
 /// How to reach Ray and run the points there.
 #[derive(Debug, Clone)]
 pub struct RayOptions {
-    /// `local` (a private Ray on this machine), `auto`, `HOST:PORT` or `ray://HOST:PORT`.
+    /// `local` (a private Ray on this machine with the sweep's jobs as CPUs),
+    /// `auto`, `HOST:PORT` or `ray://HOST:PORT`.
     pub address: String,
     /// The evsil binary's path on the workers.
     pub evsil: PathBuf,
@@ -31,12 +33,10 @@ pub struct RayOptions {
     pub python: PathBuf,
     /// Retries of a point whose worker process died.
     pub max_retries: u32,
-    /// CPUs of a local Ray.
-    pub jobs: usize,
 }
 
 impl RayOptions {
-    /// The driver's Python: `--ray-python`, else `$EVSIL_PYTHON`, else the
+    /// The driver's Python when none is given: `$EVSIL_PYTHON`, else the
     /// checkout's `.venv/bin/python` when evsil runs from its build tree, else `python3`.
     pub fn python_default() -> PathBuf {
         if let Some(p) = std::env::var_os("EVSIL_PYTHON").filter(|v| !v.is_empty()) {
@@ -68,49 +68,45 @@ fn scenario_for_workers(resolved: &Resolved, spec: &str) -> String {
     std::fs::canonicalize(&resolved.doc.path).map_or_else(|_| spec.to_string(), |p| p.display().to_string())
 }
 
-/// Runs the points on Ray. `dirs[i]` is point i's directory under `OUT/points/`.
-pub fn run_points(
-    opts: &RayOptions,
-    specs: &[&str],
-    points: &[(Point, Resolved)],
-    dirs: &[PathBuf],
-    labels: &[String],
-    out: &Path,
-    quiet: bool,
-) -> Result<Vec<PointResult>> {
-    let job_points: Vec<serde_json::Value> = points
+/// The job file the driver reads (`OUT/ray-job.json`).
+fn job(opts: &RayOptions, plan: &Plan) -> serde_json::Value {
+    let points: Vec<serde_json::Value> = plan
+        .points
         .iter()
         .enumerate()
-        .map(|(index, (p, r))| {
+        .map(|(index, p)| {
             serde_json::json!({
                 "index": index,
-                "scenario": scenario_for_workers(r, specs.get(index).copied().unwrap_or("")),
-                "sets": super::sets_of(p),
+                "scenario": scenario_for_workers(&p.resolved, &p.spec),
+                "sets": sets_of(&p.assignments),
             })
         })
         .collect();
-    let job = serde_json::json!({
+    serde_json::json!({
         "address": opts.address,
         "evsil": opts.evsil.display().to_string(),
-        "jobs": opts.jobs,
+        "jobs": plan.jobs(),
         "max_retries": opts.max_retries,
         "timeout_s": 3600,
-        "points": job_points,
-    });
-    let job_path = out.join("ray-job.json");
-    std::fs::write(&job_path, serde_json::to_string_pretty(&job).context("cannot encode the Ray job")?)
-        .with_context(|| format!("cannot write {}", job_path.display()))?;
+        "points": points,
+    })
+}
 
-    let mut results: Vec<Option<PointResult>> = vec![None; points.len()];
-    let make = |index: usize, metrics: Option<Metrics>, failure: Option<String>, wall_s: f64| PointResult {
-        index,
-        scenario: points.get(index).map(|(_, r)| r.doc.name.clone()).unwrap_or_default(),
-        assignments: points.get(index).map(|(p, _)| p.clone()).unwrap_or_default(),
-        dir: dirs.get(index).cloned().unwrap_or_default(),
-        metrics,
-        failure,
-        wall_s,
+/// Runs the plan's points on Ray.
+pub(crate) fn run_points(
+    opts: &RayOptions,
+    plan: &Plan,
+    progress: &dyn Progress,
+) -> Result<Vec<PointResult>, SweepError> {
+    let job_path = plan.out().join("ray-job.json");
+    let text = serde_json::to_string_pretty(&job(opts, plan)).map_err(SweepError::RayJob)?;
+    std::fs::write(&job_path, text).map_err(|source| SweepError::Write { path: job_path.clone(), source })?;
+
+    let total = plan.point_count();
+    let make = |index: usize, metrics: Option<Metrics>, failure: Option<String>, wall_s: f64| {
+        PointResult::of(index, plan.points.get(index), metrics, failure, wall_s)
     };
+    let mut results: Vec<Option<PointResult>> = vec![None; total];
     let mut cmd = Command::new(&opts.python);
     cmd.arg("-m").arg("evsil_harness.ray_sweep").arg(&job_path);
     if let Some(harness) = evsil_scenario::repo_root().map(|r| r.join("harness")) {
@@ -133,7 +129,6 @@ pub fn run_points(
             ));
         }
         Ok(mut child) => {
-            let total = points.len();
             let mut done = 0usize;
             if let Some(stdout) = child.stdout.take() {
                 for line in BufReader::new(stdout).lines() {
@@ -148,24 +143,13 @@ pub fn run_points(
                     }
                     let Some(index) = l.index.filter(|i| *i < total) else { continue };
                     let metrics = l.summary.as_ref().map(Metrics::from_json);
-                    if let (Some(s), Some(dir)) = (&l.summary, dirs.get(index)) {
-                        let written = std::fs::create_dir_all(dir).and_then(|()| {
-                            std::fs::write(
-                                dir.join("summary.json"),
-                                serde_json::to_vec_pretty(s).unwrap_or_default(),
-                            )
-                        });
-                        if let Err(e) = written {
-                            tracing::warn!("cannot write {}: {e}", dir.join("summary.json").display());
-                        }
+                    if let (Some(s), Some(p)) = (&l.summary, plan.points.get(index)) {
+                        keep_summary(&p.dir, s);
                     }
                     let r = make(index, metrics, l.failure, l.wall_s);
                     done += 1;
-                    if !quiet {
-                        let label = labels.get(index).map_or("", String::as_str);
-                        let node = l.node.as_deref().map(|n| format!(" on {n}")).unwrap_or_default();
-                        eprintln!("  [{done}/{total}] {label}{node}: {}", one_line(&r));
-                    }
+                    let label = plan.points.get(index).map_or("", |p| p.label.as_str());
+                    progress.point_done(done, total, label, l.node.as_deref(), &r);
                     if let Some(slot) = results.get_mut(index) {
                         *slot = Some(r);
                     }
@@ -195,4 +179,16 @@ pub fn run_points(
             })
         })
         .collect())
+}
+
+/// The summary a worker sent back, as the point's `summary.json` (a point
+/// whose file cannot be written keeps its row: the table has its metrics).
+fn keep_summary(dir: &std::path::Path, summary: &serde_json::Value) {
+    let path = dir.join("summary.json");
+    let written = serde_json::to_vec_pretty(summary)
+        .map_err(std::io::Error::other)
+        .and_then(|bytes| std::fs::create_dir_all(dir).and_then(|()| std::fs::write(&path, bytes)));
+    if let Err(e) = written {
+        tracing::warn!("cannot write {}: {e}", path.display());
+    }
 }

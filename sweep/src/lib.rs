@@ -1,0 +1,128 @@
+//! evsil sweeps and suites: one scenario over a grid of `--set` values, or
+//! several scenarios (a suite), each point a whole in-process run
+//! (`evsil run SCENARIO --bus mem`), on threads or as Ray tasks; the table
+//! (`sweep.csv`, `sweep.md`) and, for a one-dimensional sweep over numbers,
+//! the plot (`sweep.png`).
+//!
+//! Layers, one file each:
+//! - [`axis`]: a `--set KEY=V1,V2,...` as an [`Axis`], the grid as the
+//!   axes' cartesian product;
+//! - `plan`: the sweep checked before anything runs (every value, every
+//!   point resolved; names and directories) as a [`Plan`];
+//! - `point`: one point run in process, its [`PointResult`] and the
+//!   [`Metrics`] the table takes from its summary;
+//! - `ray`: the points as Ray tasks through the harness package's driver;
+//! - `table`: the CSV and markdown tables and the plot.
+//!
+//! The `evsil sweep` command only turns its options into a
+//! [`SweepRequest`], prints progress through [`Progress`] and maps the
+//! [`Outcome`] to an exit status.
+//!
+//! Every run is deterministic, so the table does not depend on the order the
+//! points finish in, nor on where they ran (a Ray worker sends its
+//! summary.json back; it is read to the last bit).
+
+pub mod axis;
+mod error;
+mod plan;
+mod point;
+mod ray;
+mod table;
+
+pub use axis::{grid, parse_axis, sets_of, Axis, Point, MAX_POINTS};
+pub use error::SweepError;
+pub use plan::Plan;
+pub use point::{Metrics, PointResult, COLUMNS};
+pub use ray::RayOptions;
+pub use table::{csv_table, markdown_table};
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// What to sweep: the `evsil sweep` command's options, without the command line.
+#[derive(Debug, Clone, Default)]
+pub struct SweepRequest {
+    /// Scenario names (`evsil scenarios`) or paths to scenario TOMLs; several make a suite.
+    pub scenarios: Vec<String>,
+    /// `KEY=V1,V2,...` each: the axes (one value: fixed for every point).
+    pub sets: Vec<String>,
+    /// The sweep directory (None: `runs/sweep-<scenario>-<UTC time>/`).
+    pub out: Option<PathBuf>,
+    /// Points at the same time (None: one per core).
+    pub jobs: Option<usize>,
+    /// Run the points as Ray tasks (None: on threads in this process).
+    pub ray: Option<RayOptions>,
+}
+
+/// What a sweep tells while it runs (the command prints it; a test may count it).
+/// Both methods are called from the sweep's worker threads, hence `Sync`.
+pub trait Progress: Sync {
+    /// The sweep is checked and its directory made; no point has run yet.
+    fn started(&self, _plan: &Plan) {}
+    /// A point finished (`done` of `total` so far); `node` is the Ray node it ran on.
+    fn point_done(
+        &self,
+        _done: usize,
+        _total: usize,
+        _label: &str,
+        _node: Option<&str>,
+        _result: &PointResult,
+    ) {
+    }
+}
+
+/// A [`Progress`] that tells nothing.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Quiet;
+
+impl Progress for Quiet {}
+
+/// What a sweep gave.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// One per point, in grid order.
+    pub results: Vec<PointResult>,
+    /// Wall time of the points (not of checking them or writing the tables), s.
+    pub wall_s: f64,
+    /// The files written (`sweep.csv`, `sweep.png` when drawn, `sweep.md`).
+    pub written: Vec<PathBuf>,
+}
+
+impl Outcome {
+    /// Points that ran and met their scenario's pass criteria.
+    pub fn passed(&self) -> usize {
+        self.results.iter().filter(|r| r.pass()).count()
+    }
+
+    /// Every point ran and met its criteria (the command's exit 0).
+    pub fn all_passed(&self) -> bool {
+        self.passed() == self.results.len()
+    }
+
+    /// Points that did not run or did not finish.
+    pub fn failed(&self) -> impl Iterator<Item = &PointResult> {
+        self.results.iter().filter(|r| r.failure.is_some())
+    }
+
+    /// Simulated time of all points together, s.
+    pub fn sim_time_s(&self) -> f64 {
+        self.results.iter().filter_map(|r| r.metrics.as_ref()).map(Metrics::sim_time_s).sum()
+    }
+}
+
+/// Checks the request (nothing runs when a value or point is wrong), runs
+/// every point and writes the tables and the plot into the sweep directory.
+/// A point that fails is a row that says why, not an error.
+pub fn run(req: &SweepRequest, progress: &dyn Progress) -> Result<Outcome, SweepError> {
+    let plan = Plan::new(req)?;
+    progress.started(&plan);
+    let started = Instant::now();
+    let mut results = match plan.ray() {
+        Some(opts) => ray::run_points(opts, &plan, progress)?,
+        None => point::run_local(&plan, progress)?,
+    };
+    results.sort_by_key(|r| r.index);
+    let wall_s = started.elapsed().as_secs_f64();
+    let written = table::write_results(&plan, &results)?;
+    Ok(Outcome { results, wall_s, written })
+}

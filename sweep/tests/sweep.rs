@@ -1,0 +1,89 @@
+//! The sweep library end to end on the bundled `accel-50` (a few seconds of
+//! simulated time per point): the grid's rows, the files, the order, and
+//! that nothing runs when one value is wrong.
+
+use evsil_sweep::{run, PointResult, Progress, Quiet, SweepError, SweepRequest};
+use std::sync::Mutex;
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("evsil-sweep-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[derive(Default)]
+struct Count(Mutex<Vec<(usize, String)>>);
+
+impl Progress for Count {
+    fn point_done(&self, done: usize, _total: usize, label: &str, _node: Option<&str>, _r: &PointResult) {
+        if let Ok(mut v) = self.0.lock() {
+            v.push((done, label.to_string()));
+        }
+    }
+}
+
+#[test]
+fn a_grid_gives_one_row_per_point_in_grid_order_and_writes_its_files() -> Result<(), SweepError> {
+    let out = tmp("grid");
+    let req = SweepRequest {
+        scenarios: vec!["accel-50".into()],
+        sets: vec!["driver.kp=0.5,2".into(), "driver.ki=0.1".into()],
+        out: Some(out.clone()),
+        jobs: Some(2),
+        ray: None,
+    };
+    let progress = Count::default();
+    let outcome = run(&req, &progress)?;
+    assert_eq!(outcome.results.len(), 2);
+    let idx: Vec<usize> = outcome.results.iter().map(|r| r.index).collect();
+    assert_eq!(idx, [0, 1]);
+    assert_eq!(outcome.results[1].value_of("driver.kp"), "2");
+    assert_eq!(outcome.results[1].value_of("driver.ki"), "0.1");
+    assert!(outcome.results.iter().all(|r| r.failure.is_none() && r.metrics.is_some()), "{outcome:?}");
+    // A different gain gives a different trace.
+    let rms = |r: &PointResult| r.metrics.as_ref().and_then(|m| m.get("speed_rms_error_kmh"));
+    assert_ne!(rms(&outcome.results[0]), rms(&outcome.results[1]));
+    let seen = progress.0.lock().map(|v| v.len()).unwrap_or(0);
+    assert_eq!(seen, 2, "one progress call per point");
+    for f in ["sweep.csv", "sweep.md", "sweep.png"] {
+        assert!(out.join(f).is_file(), "{f} written");
+    }
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap_or_default();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(csv.starts_with("point,driver.kp,"), "only the swept key is a column: {csv}");
+    let md = std::fs::read_to_string(out.join("sweep.md")).unwrap_or_default();
+    assert!(md.contains("Fixed: `driver.ki=0.1`"), "{md}");
+    let _ = std::fs::remove_dir_all(&out);
+    Ok(())
+}
+
+#[test]
+fn one_bad_value_stops_the_sweep_before_anything_runs_and_is_named() {
+    let out = tmp("bad");
+    let req = SweepRequest {
+        scenarios: vec!["accel-50".into()],
+        sets: vec!["driver.kp=0.5,abc".into()],
+        out: Some(out.clone()),
+        jobs: Some(1),
+        ray: None,
+    };
+    let err = run(&req, &Quiet).err();
+    let text = err.as_ref().map(|e| e.to_string()).unwrap_or_default();
+    assert!(matches!(err, Some(SweepError::BadValue { .. })), "{err:?}");
+    assert_eq!(text, "--set driver.kp=abc");
+    assert!(!out.exists(), "nothing made before the check");
+}
+
+#[test]
+fn set_up_errors_say_what_to_do() {
+    let msg = |req: SweepRequest| run(&req, &Quiet).err().map(|e| e.to_string()).unwrap_or_default();
+    let one = |sets: &[&str], jobs| SweepRequest {
+        scenarios: vec!["accel-50".into()],
+        sets: sets.iter().map(|s| s.to_string()).collect(),
+        jobs,
+        ..SweepRequest::default()
+    };
+    assert!(msg(one(&[], None)).starts_with("nothing to sweep"));
+    assert!(msg(one(&["driver.kp=1,2", "driver.kp=3"], None)).contains("given twice"));
+    assert!(msg(one(&["driver.kp=1,2"], Some(0))).starts_with("--jobs 0"));
+}
