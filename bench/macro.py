@@ -265,6 +265,7 @@ SYMBOL_PARTS = (
     ("plant node (MCU/BMS/ESC: checks, policies, frames)", ("evsil_plant::node", "<evsil_plant::node")),
     ("VCU (step and node)", ("evsil_ecu", "<evsil_ecu")),
     ("E2E (CRC, counters)", ("evsil_dbc::e2e",)),
+    ("SecOC (AES-128-CMAC, freshness)", ("evsil_dbc::secoc", "<aes::", "aes::", "evsil_dbc::node::send_auth")),
     ("codecs (encode, decode, frames)", ("evsil_dbc::signal", "evsil_dbc::msg", "<evsil_dbc::msg", "evsil_dbc::frame",
                                         "<evsil_dbc::frame", "__memmove", "__memcpy", "__memset")),
     ("engine loop and tick timing", ("evsil_node", "__vdso", "clock_gettime", "hdrhistogram", "std::time")),

@@ -7,8 +7,8 @@
 //! 2 + 7 + 8 = 17 bytes for a classic CAN frame, built on the stack.
 
 use super::keys::Key;
-use aes::Aes128;
-use cmac::{Cmac, Mac};
+use aes::cipher::{BlockEncrypt, KeyInit};
+use aes::{Aes128, Block};
 
 /// Bytes of the truncated MAC carried on the bus (24 bits).
 pub const MAC_BYTES: usize = 3;
@@ -16,11 +16,22 @@ pub const MAC_BYTES: usize = 3;
 /// The largest data to authenticate: data ID, 8 payload bytes, freshness.
 const MAX_DATA: usize = 2 + 8 + 8;
 
-/// A key ready for use: the AES key schedule and the CMAC subkeys computed
-/// once, cloned per frame (no key expansion on the hot path).
+/// A key ready for use: the AES-128 key schedule (RustCrypto `aes`) and the
+/// CMAC subkeys K1, K2 computed once, so a frame's MAC costs its two AES
+/// blocks and nothing else.
+///
+/// Why not the `cmac` crate's `Cmac` on the hot path: it derives the
+/// subkeys again in every `finalize` (one more AES block) and, being
+/// stateful, has to be cloned per frame (a 752-byte copy); together 136 ns
+/// against 11 ns for the two blocks, six times per tick. The mode below is
+/// RFC 4493 section 2.4 as written; the `cmac` crate stays the reference
+/// it is tested against (`same_as_the_cmac_crate`, any key, 0-64 bytes),
+/// with the RFC's vectors and Python `cryptography` (tests/python/test_secoc.py).
 #[derive(Clone)]
 pub struct MacKey {
-    cmac: Cmac<Aes128>,
+    cipher: Aes128,
+    k1: [u8; 16],
+    k2: [u8; 16],
 }
 
 impl core::fmt::Debug for MacKey {
@@ -29,17 +40,57 @@ impl core::fmt::Debug for MacKey {
     }
 }
 
+/// Doubling in GF(2^128) (RFC 4493 2.3): shift left one bit, and xor the
+/// constant R_128 = 0x87 when the bit shifted out was set.
+fn dbl(b: [u8; 16]) -> [u8; 16] {
+    let v = u128::from_be_bytes(b);
+    let r = if v >> 127 == 1 { 0x87 } else { 0 };
+    ((v << 1) ^ r).to_be_bytes()
+}
+
+fn xor(a: &mut [u8; 16], b: &[u8]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x ^= y;
+    }
+}
+
 impl MacKey {
-    /// The CMAC state of this key.
+    /// The key schedule and subkeys of this key (RFC 4493 2.3: L = AES(K, 0),
+    /// K1 = dbl(L), K2 = dbl(K1)).
     pub fn new(key: &Key) -> Self {
-        Self { cmac: <Cmac<Aes128> as cmac::digest::KeyInit>::new(key.bytes().into()) }
+        let cipher = Aes128::new(key.bytes().into());
+        let mut l = Block::default();
+        cipher.encrypt_block(&mut l);
+        let k1 = dbl(l.into());
+        Self { cipher, k1, k2: dbl(k1) }
     }
 
-    /// The full 16-byte AES-128-CMAC of `data`.
+    /// The full 16-byte AES-128-CMAC of `data` (RFC 4493 2.4): CBC-MAC over
+    /// the blocks, the last one xored with K1 when complete, else padded
+    /// with 0x80 0x00... and xored with K2.
     pub fn cmac(&self, data: &[u8]) -> [u8; 16] {
-        let mut m = self.cmac.clone();
-        m.update(data);
-        m.finalize().into_bytes().into()
+        let blocks = data.len().div_ceil(16).max(1);
+        let (head, last) = data.split_at((blocks - 1) * 16);
+        let mut x = Block::default();
+        for chunk in head.chunks_exact(16) {
+            for (a, b) in x.iter_mut().zip(chunk) {
+                *a ^= b;
+            }
+            self.cipher.encrypt_block(&mut x);
+        }
+        let mut m = [0u8; 16];
+        m[..last.len()].copy_from_slice(last);
+        if last.len() == 16 {
+            xor(&mut m, &self.k1);
+        } else {
+            m[last.len()] = 0x80;
+            xor(&mut m, &self.k2);
+        }
+        for (a, b) in x.iter_mut().zip(m) {
+            *a ^= b;
+        }
+        self.cipher.encrypt_block(&mut x);
+        x.into()
     }
 
     /// The truncated MAC of one authentic payload under `freshness`.
@@ -100,6 +151,18 @@ mod tests {
         assert_eq!(k.cmac(&m[..16]).to_vec(), hex("070a16b46b4d4144f79bdd9dd04a287c"));
         assert_eq!(k.cmac(&m[..40]).to_vec(), hex("dfa66747de9ae63030ca32611497c827"));
         assert_eq!(k.cmac(&m[..64]).to_vec(), hex("51f0bebf7e3b9d92fc49741779363cfe"));
+    }
+
+    proptest::proptest! {
+        // The mode above against the RustCrypto `cmac` crate, the reference.
+        #[test]
+        fn same_as_the_cmac_crate(key: [u8; 16], data in proptest::collection::vec(proptest::num::u8::ANY, 0..=64)) {
+            use cmac::{Cmac, Mac};
+            let mut reference = <Cmac<Aes128> as cmac::digest::KeyInit>::new(&key.into());
+            reference.update(&data);
+            let expected: [u8; 16] = reference.finalize().into_bytes().into();
+            proptest::prop_assert_eq!(MacKey::new(&Key::from_bytes(key)).cmac(&data), expected);
+        }
     }
 
     #[test]
