@@ -241,6 +241,66 @@ impl NodeStats {
     }
 }
 
+/// Ticks between a side's two statistics frames (`SIL_PlantStats` and
+/// `SIL_PlantRejects`, or `SIL_VcuStats` and `SIL_VcuRejects`): 1 s.
+pub const STATS_PERIOD_TICKS: u64 = 100;
+
+/// True on the ticks that carry a side's statistics frames (every
+/// [`STATS_PERIOD_TICKS`], from tick 0).
+pub fn stats_due(tick: &Tick) -> bool {
+    tick.index.is_multiple_of(STATS_PERIOD_TICKS)
+}
+
+/// Appends the side's statistics frames to `tx` (call it on the ticks where
+/// [`stats_due`]): frames sent before them (the shell's
+/// count plus this tick's, which start at `tx[first]`), frames received, the
+/// E2E rejections, `reactions` (plant: commands clamped to the motor's
+/// capability; VCU: safe-state entries) and deadline misses. The counters
+/// wrap at their signals' widths. One home for what a side reports, used by
+/// both nodes and the FMU host.
+#[allow(clippy::too_many_arguments)]
+pub fn send_stats(
+    node: &str,
+    side: crate::network::Side,
+    tick: &Tick,
+    first: usize,
+    e2e: &E2eCounts,
+    reactions: u64,
+    tx: &mut Vec<CanFrame>,
+    counts: &mut TxCounts,
+) {
+    use crate::msg;
+    let sent = tick.frames_sent.wrapping_add(tx.len().saturating_sub(first) as u64) as u32;
+    let received = tick.frames_received as u32;
+    let w = |n: u64| (n & 0xFFFF) as u16;
+    match side {
+        crate::network::Side::Plant => {
+            let stats = msg::SilPlantStats { plant_frames_sent: sent, plant_frames_received: received };
+            send(node, &stats, None, tx, counts);
+            let rejects = msg::SilPlantRejects {
+                // CRC and shape: what the DBC calls the CRC rejections (undecodable content is not).
+                plant_rejected_crc: w(e2e.crc_error + e2e.malformed),
+                plant_rejected_sequence: w(e2e.sequence_errors()),
+                plant_cmd_clamped: w(reactions),
+                plant_deadline_misses: w(tick.deadline_misses),
+            };
+            send(node, &rejects, None, tx, counts);
+        }
+        crate::network::Side::Vcu => {
+            let stats = msg::SilVcuStats { vcu_frames_sent: sent, vcu_frames_received: received };
+            send(node, &stats, None, tx, counts);
+            let rejects = msg::SilVcuRejects {
+                // CRC, length and undefined content.
+                vcu_rejected_crc: w(e2e.content_errors()),
+                vcu_rejected_sequence: w(e2e.sequence_errors()),
+                vcu_safe_entries: w(reactions),
+                vcu_deadline_misses: w(tick.deadline_misses),
+            };
+            send(node, &rejects, None, tx, counts);
+        }
+    }
+}
+
 /// Encodes `m`, protects it with `e2e` when given (counter and CRC), and
 /// appends it to `tx`, counting it in `counts`. A frame that cannot be built
 /// is logged, counted in `counts.encode_errors` and not sent. `node` names the

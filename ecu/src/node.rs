@@ -24,12 +24,11 @@ use crate::vcu::{BmsValues, EscValues, McuValues, Vcu, VcuInputs, VcuOutputs};
 use evsil_dbc::e2e::{CycleResult, E2eConfig, E2eReceiver, E2eSender};
 use evsil_dbc::msg::{self, defs};
 use evsil_dbc::network::{message_by_id, Side};
-use evsil_dbc::node::{send, send_auth_pdu, send_authenticated, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::node::{
+    send, send_auth_pdu, send_authenticated, send_stats, stats_due, NodeStats, Reactions, RxCounts, TxCounts,
+};
 use evsil_dbc::secoc::{self, KeySet, SecocError, SecocSender};
 use evsil_dbc::{CanFrame, FrameKind, Message, MessageDef, Node, RxFrame, SignalDef, Tick};
-
-/// Ticks between two `SIL_VcuStats` / `SIL_VcuRejects` frames (1 s).
-pub const STATS_PERIOD_TICKS: u64 = 100;
 
 /// One received plant message: its receiver, latest value and this cycle's status.
 #[derive(Debug, Clone)]
@@ -277,25 +276,17 @@ impl VcuNode {
             let auth = msg::VcuStatusAuth::default();
             send_auth_pdu(n, &auth, &sent, &mut self.status_auth_tx, self.secoc.status.as_mut(), tx, c);
         }
-        // `%` rather than is_multiple_of: the workspace's rust-version is 1.85.
-        #[allow(clippy::manual_is_multiple_of)]
-        let stats_tick = tick.index % STATS_PERIOD_TICKS == 0;
-        if stats_tick {
-            let sent_before = tick.frames_sent.wrapping_add((tx.len() - first) as u64);
-            let stats = msg::SilVcuStats {
-                vcu_frames_sent: sent_before as u32,
-                vcu_frames_received: tick.frames_received as u32,
-            };
-            send("vcu", &stats, None, tx, &mut self.tx_counts);
-            let e2e = self.e2e_total();
-            let rejects = msg::SilVcuRejects {
-                // CRC, length and undefined content.
-                vcu_rejected_crc: e2e.content_errors() as u16,
-                vcu_rejected_sequence: e2e.sequence_errors() as u16,
-                vcu_safe_entries: self.vcu.safe_entries() as u16,
-                vcu_deadline_misses: tick.deadline_misses as u16,
-            };
-            send("vcu", &rejects, None, tx, &mut self.tx_counts);
+        if stats_due(tick) {
+            send_stats(
+                "vcu",
+                Side::Vcu,
+                tick,
+                first,
+                &self.e2e_total(),
+                self.vcu.safe_entries(),
+                tx,
+                &mut self.tx_counts,
+            );
         }
     }
 }

@@ -17,18 +17,15 @@
 use crate::import::{Fmu, FmuError, VarKind};
 use crate::mapping::{Bench, InSource, Mapping, OutSource};
 use evsil_dbc::e2e::{E2eConfig, E2eCounts, E2eReceiver, E2eSender, FrameVerdict};
-use evsil_dbc::msg::{self, MESSAGES};
+use evsil_dbc::msg::MESSAGES;
 use evsil_dbc::network::{message_by_id, Side};
-use evsil_dbc::node::{send, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::node::{send_stats, stats_due, NodeStats, Reactions, RxCounts, TxCounts};
 use evsil_dbc::secoc::{KeySet, SecocConfig};
 use evsil_dbc::{CanFrame, FrameKind, MessageDef, Node, RxFrame, Tick};
 use evsil_ecu::DriveCycle;
 use evsil_fmu::auth::{self, Signer, Verifier};
 use evsil_fmu::signals::{self, build_frame};
 use std::time::Duration;
-
-/// Ticks between two statistics frames (1 s), as the native nodes.
-const STATS_EVERY: u64 = 100;
 
 /// What the host needs besides the FMU and the mapping.
 #[derive(Debug, Clone, Default)]
@@ -321,41 +318,9 @@ impl HostNode {
                 }
             }
         }
-        if !tick.index.is_multiple_of(STATS_EVERY) {
-            return;
-        }
-        let sent = tick.frames_sent.wrapping_add((tx.len() - start) as u64);
-        let e2e = self.e2e_total();
-        let w = |n: u64| (n & 0xFFFF) as u16;
-        match self.side {
-            Side::Plant => {
-                let stats = msg::SilPlantStats {
-                    plant_frames_sent: sent as u32,
-                    plant_frames_received: tick.frames_received as u32,
-                };
-                send("fmu", &stats, None, tx, &mut self.tx_counts);
-                let rejects = msg::SilPlantRejects {
-                    plant_rejected_crc: w(e2e.crc_error + e2e.malformed),
-                    plant_rejected_sequence: w(e2e.sequence_errors()),
-                    plant_cmd_clamped: 0,
-                    plant_deadline_misses: w(tick.deadline_misses),
-                };
-                send("fmu", &rejects, None, tx, &mut self.tx_counts);
-            }
-            Side::Vcu => {
-                let stats = msg::SilVcuStats {
-                    vcu_frames_sent: sent as u32,
-                    vcu_frames_received: tick.frames_received as u32,
-                };
-                send("fmu", &stats, None, tx, &mut self.tx_counts);
-                let rejects = msg::SilVcuRejects {
-                    vcu_rejected_crc: w(e2e.content_errors()),
-                    vcu_rejected_sequence: w(e2e.sequence_errors()),
-                    vcu_safe_entries: 0,
-                    vcu_deadline_misses: w(tick.deadline_misses),
-                };
-                send("fmu", &rejects, None, tx, &mut self.tx_counts);
-            }
+        // The FMU host has no torque clamp or safe state of its own: 0 reactions.
+        if stats_due(tick) {
+            send_stats("fmu", self.side, tick, start, &self.e2e_total(), 0, tx, &mut self.tx_counts);
         }
     }
 }

@@ -32,14 +32,11 @@ use esc::Esc;
 use evsil_dbc::e2e::{E2eCounts, E2eReceiver, E2eSender};
 use evsil_dbc::msg::{self, defs, val};
 use evsil_dbc::network::{message_by_id, Side};
-use evsil_dbc::node::{send, NodeStats, Reactions, RxCounts, TxCounts};
+use evsil_dbc::node::{send, send_stats, stats_due, NodeStats, Reactions, RxCounts, TxCounts};
 use evsil_dbc::secoc::{self, SecocConfig, SecocCounts, SecocReceiver, SecocVerdict};
 use evsil_dbc::{CanFrame, FrameKind, MessageDef, Node, RxFrame, SignalDef, Tick};
 use mcu::{Capability, Mcu, MotorCycle};
 use std::time::Duration;
-
-/// Ticks between two `SIL_PlantStats` / `SIL_PlantRejects` frames (1 s).
-const STATS_EVERY: u64 = 100;
 
 /// The MCU, BMS and ESC around a [`Plant`].
 #[derive(Debug, Clone)]
@@ -353,23 +350,17 @@ impl PlantNode {
             battery_energy_in: sat(g.battery_energy_in, o.energy.battery_in_wh),
         };
         send("plant", &energy, None, tx, &mut self.tx_counts);
-        if tick.index.is_multiple_of(STATS_EVERY) {
-            let sent_so_far = tick.frames_sent.wrapping_add((tx.len() - start) as u64);
-            let stats = msg::SilPlantStats {
-                plant_frames_sent: sent_so_far as u32,
-                plant_frames_received: tick.frames_received as u32,
-            };
-            send("plant", &stats, None, tx, &mut self.tx_counts);
-            let e2e = self.e2e_counts();
-            let wrap = |n: u64| (n & 0xFFFF) as u16;
-            let rejects = msg::SilPlantRejects {
-                // CRC and shape: what the DBC calls the CRC rejections (undecodable content is not).
-                plant_rejected_crc: wrap(e2e.crc_error + e2e.malformed),
-                plant_rejected_sequence: wrap(e2e.sequence_errors()),
-                plant_cmd_clamped: wrap(self.reactions.cmd_clamped),
-                plant_deadline_misses: wrap(tick.deadline_misses),
-            };
-            send("plant", &rejects, None, tx, &mut self.tx_counts);
+        if stats_due(tick) {
+            send_stats(
+                "plant",
+                Side::Plant,
+                tick,
+                start,
+                &self.e2e_counts(),
+                self.reactions.cmd_clamped,
+                tx,
+                &mut self.tx_counts,
+            );
         }
     }
 }
