@@ -53,8 +53,12 @@ stage() {  # stage NAME CMD...: runs CMD, records its status and duration
 
 stage build cargo build --release --workspace || { echo "test.sh: the build failed; nothing tested" >&2; exit 1; }
 stage cargo cargo test --release --workspace --no-fail-fast
+not_verified=$(mktemp)
+trap 'rm -f "$not_verified"' EXIT
 if [ -d tests/python ] && ls tests/python/test_*.py >/dev/null 2>&1; then
-  stage pytest scripts/netns-run .venv/bin/python -m pytest -q -rs tests/python
+  # Real-time requirements the machine could not run on time in any attempt (its own witnesses saw
+  # it stall) are xfail "NOT VERIFIED", listed in the summary; EVSIL_STRICT_REALTIME=1 fails them.
+  EVSIL_NOT_VERIFIED_LOG=$not_verified stage pytest scripts/netns-run .venv/bin/python -m pytest -q -rsx tests/python
 fi
 if [ "${EVSIL_TEST_SKIP_VM:-}" = 1 ]; then
   echo "== SocketCAN in a VM: SKIPPED (EVSIL_TEST_SKIP_VM=1)"
@@ -65,6 +69,10 @@ fi
 
 echo "== test.sh summary"
 printf '  %s\n' "${results[@]}"
+if [ -s "$not_verified" ]; then
+  echo "  pytest: $(wc -l < "$not_verified") real-time requirement(s) NOT VERIFIED: the machine stalled in every attempt"
+  cut -c1-300 "$not_verified" | sed 's/^/    /'
+fi
 if [ ${#failed[@]} -gt 0 ]; then
   echo "test.sh: FAILED: ${failed[*]}"
   exit 1

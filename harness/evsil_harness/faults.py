@@ -34,6 +34,7 @@ from can.interfaces.udp_multicast.utils import pack_message
 from . import e2e
 from .gateway import DEFAULT_CONTROL, GatewayClient
 from . import paths
+from .machine import steal_ms
 from .udpbus import EvsilUdpBus, open_bus
 
 #: IDs the DBC does not define (evsil's network uses 0x0A0-0x140 and 0x700-0x731).
@@ -175,22 +176,6 @@ def flood(bus: can.BusABC, db, *, duration: float = 1.0, rate: float = 4000.0, u
     return {"fault": "flood", "sent": sent, "errors": errors, "rate": sent / max(1e-9, last - first),
             "first_t": first, "last_t": last, "by_id": counts,
             "steal_ms": {c: round(steal1[c] - steal0.get(c, 0.0), 1) for c in steal1}}
-
-
-def steal_ms() -> dict[str, float]:
-    """Per-CPU steal time so far (ms): time the hypervisor ran something else while this VM's CPU wanted
-    to run. {} where /proc/stat has no steal column."""
-    out = {}
-    try:
-        hz = os.sysconf("SC_CLK_TCK")
-        with open("/proc/stat") as f:
-            for ln in f:
-                parts = ln.split()
-                if parts and parts[0].startswith("cpu") and parts[0] != "cpu" and len(parts) > 8:
-                    out[parts[0]] = int(parts[8]) * 1000.0 / hz
-    except (OSError, ValueError):
-        return {}
-    return out
 
 
 def freeze(pid: int, duration: float) -> dict:

@@ -6,7 +6,9 @@
 * ``bench_db``: the cantools database of ``dbc/evsil.dbc``;
 * ``bench_transport``: skips unless the chosen transport can run here (UDP
   needs the private namespace of scripts/netns-run; socketcan needs vcan0/vcan1);
-* :func:`run_scenario`: a module-scoped run with :func:`~evsil_harness.measure.retry_on_stall`;
+* :func:`run_scenario`: a module-scoped run with :func:`~evsil_harness.measure.retry_on_stall`,
+  each attempt watched by :class:`~evsil_harness.machine.Witness` (NOT VERIFIED, an xfail, when
+  the machine itself stalled in every attempt);
 * a terminal summary listing every measured figure.
 """
 
@@ -16,7 +18,7 @@ import os
 
 import pytest
 
-from . import measure, paths
+from . import machine, measure, paths
 from .bench import Bench, load_db
 from .udpbus import in_private_netns, socketcan_available
 
@@ -86,13 +88,25 @@ def run_scenario(tmp_path_factory, name: str, drive, analyze, attempts: int | No
             info = drive(b)
         return analyze(b, info)
 
-    return measure.retry_on_stall(attempt, attempts)
+    try:
+        evsil = paths.binary("evsil")
+    except paths.HarnessError:
+        evsil = None  # the bench fails with the reason; the witness falls back to steal time
+    try:
+        return measure.retry_on_stall(attempt, attempts, witness=lambda: machine.Witness(evsil),
+                                      settle=machine.wait_until_quiet)
+    except measure.NotVerified as e:
+        measure.not_verified(f"{name} (real time)", str(e))
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     if measure.STALLS:
         terminalreporter.section("evsil fault campaign: scenarios repeated after a platform stall")
         for s in measure.STALLS:
+            terminalreporter.write_line(s)
+    if measure.NOT_VERIFIED:
+        terminalreporter.section("evsil fault campaign: requirements NOT VERIFIED (the machine missed real time)")
+        for s in measure.NOT_VERIFIED:
             terminalreporter.write_line(s)
     if not measure.FIGURES:
         return

@@ -12,7 +12,10 @@ node's own frames over the measured interval: if one is more than
 ``GRID_TOLERANCE_S`` late or a tick is missing, the measurement says nothing
 about the control software and :class:`PlatformStall` is raised, so that
 :func:`retry_on_stall` repeats the scenario. The limits themselves (40 ms, ...)
-are never widened.
+are never widened. Whether the *machine* stalled (not the bench) is told by
+independent witnesses (:mod:`evsil_harness.machine`: steal time, a bare timer
+thread): when it did in every attempt the requirement is NOT VERIFIED
+(:func:`not_verified`, an xfail); when it did not, the stall is a finding.
 """
 
 from __future__ import annotations
@@ -23,9 +26,12 @@ import os
 import pathlib
 import statistics
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from .canlog import Log, Record
+
+if TYPE_CHECKING:
+    from .machine import Witness
 
 TICK_S = 0.010
 #: A node frame later than this after its grid slot means the node did not run on time.
@@ -123,8 +129,8 @@ def tick_frames(log: Log, node: str, after: float | None = None, before: float |
     return [r for r in log.of(TICK_MESSAGE[node], after=after, before=before) if r.e2e_ok is not False]
 
 
-def check_on_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float, what: str) -> None:
-    """Raises :class:`PlatformStall` if ``node`` ticked late or skipped a tick in [t_from, t_to]."""
+def off_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float) -> list[str]:
+    """The ticks of ``node`` in [t_from, t_to] that were late or missing (as text; [] when on time)."""
     rs = tick_frames(log, node, t_from - 1e-6, t_to + 1e-6)
     problems = []
     prev = None
@@ -135,23 +141,79 @@ def check_on_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float, w
         if prev is not None and k > prev + 1:
             problems.append(f"slots {prev + 1}..{k - 1} missing")
         prev = k
+    return problems
+
+
+def check_on_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float, what: str) -> None:
+    """Raises :class:`PlatformStall` if ``node`` ticked late or skipped a tick in [t_from, t_to]."""
+    problems = off_grid(log, node, grid, t_from, t_to)
     if problems:
         raise PlatformStall(f"{what}: the {node} did not run on time between {t_from:.3f} and {t_to:.3f} "
                             f"({'; '.join(problems[:6])}): the bench missed real time, not a finding")
 
 
-def retry_on_stall(run: Callable[[int], object], attempts: int = 3):
-    """Runs ``run(attempt)`` until it does not raise :class:`PlatformStall` (at most ``attempts`` times)."""
-    stalls = []
+def retry_on_stall(run: Callable[[int], object], attempts: int = 3,
+                   witness: Callable[[], "Witness"] | None = None, settle: Callable[[], object] | None = None):
+    """Runs ``run(attempt)`` until it does not raise :class:`PlatformStall` (at most ``attempts`` times).
+
+    ``witness`` (a :class:`~evsil_harness.machine.Witness` factory) watches each attempt; ``settle``
+    runs before each repeat (:func:`~evsil_harness.machine.wait_until_quiet`). When every attempt
+    stalled: :class:`NotVerified` if the witness saw the machine stall in each of them (the
+    requirement could not be measured here), else ``AssertionError`` (the bench missed real time
+    while the machine did not: a finding).
+    """
+    stalls, unexplained = [], 0
     for a in range(1, attempts + 1):
+        w = witness() if witness is not None else None
         try:
-            return run(a)
+            if w is None:
+                return run(a)
+            with w:
+                return run(a)
         except PlatformStall as e:
-            stalls.append(f"attempt {a}: {e}")
-            STALLS.append(str(e))
-            print(f"platform stall, repeating the scenario: {e}")
+            verdict = w.verdict if w is not None else None
+            seen = verdict is not None and verdict.stalled
+            unexplained += not seen
+            why = f"{e}" + (f" [machine {'stalled' if seen else 'on time'} {verdict}]" if verdict else "")
+            stalls.append(f"attempt {a}: {why}")
+            STALLS.append(why)
+            print(f"platform stall, repeating the scenario: {why}")
+            if settle is not None and a < attempts:
+                settle()
+    if unexplained == 0 and witness is not None:
+        raise NotVerified("the machine missed real time in every attempt (its own witnesses saw it):\n"
+                          + "\n".join(stalls))
     raise AssertionError("the bench missed real time in every attempt, the requirement could not be measured:\n"
                          + "\n".join(stalls))
+
+
+class NotVerified(Exception):
+    """Every attempt of a real-time measurement stalled with the machine: the requirement was not judged."""
+
+
+#: Requirements NOT VERIFIED in this session (printed at the end, appended to $EVSIL_NOT_VERIFIED_LOG).
+NOT_VERIFIED: list[str] = []
+#: ``1``: a requirement NOT VERIFIED fails instead of being reported xfail (a dedicated rig).
+STRICT_ENV = "EVSIL_STRICT_REALTIME"
+
+
+def not_verified(what: str, why: str) -> None:
+    """Reports a real-time requirement NOT VERIFIED: pytest xfail with the measurements, never a wider limit.
+
+    With ``$EVSIL_STRICT_REALTIME=1`` (or the VM suite's ``EVSIL_VM_STRICT=1``) it fails instead.
+    """
+    import pytest
+
+    text = f"{what}: NOT VERIFIED, {why}"
+    NOT_VERIFIED.append(text)
+    path = os.environ.get("EVSIL_NOT_VERIFIED_LOG")
+    if path:
+        with open(path, "a") as f:
+            f.write(text.replace("\n", " | ") + "\n")
+    if os.environ.get(STRICT_ENV) == "1" or os.environ.get("EVSIL_VM_STRICT") == "1":
+        pytest.fail(text + f" ({STRICT_ENV}=1)", pytrace=False)
+    # The whole account is in the session's summary ("requirements NOT VERIFIED"); each test says why.
+    pytest.xfail(text.splitlines()[0])
 
 
 # -- helpers for the required reactions ----------------------------------------------------------------

@@ -16,7 +16,7 @@ import types
 from . import e2e
 from .bench import Bench
 from .canlog import Log, Record
-from .measure import Grid, PlatformStall, check_on_grid, first_valid, grid_of, last_valid, ms, valid, vcu_safe
+from .measure import Grid, PlatformStall, check_on_grid, off_grid, first_valid, grid_of, last_valid, ms, valid, vcu_safe
 
 PLANT_MESSAGES = ("MCU_State", "BMS_State", "ESC_State")
 FLAG_OF = {"MCU_State": "FaultMcuTimeout", "BMS_State": "FaultBmsTimeout", "ESC_State": "FaultEscTimeout"}
@@ -98,7 +98,11 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
             envelope = t_max * min(1.0, n * 0.010 / ramp_s)
             ramp.append(c["MotorTorqueReq"])
             excess.append(c["MotorTorqueReq"] - envelope)
-    timeouts = predicted_timeout_cycles(log, log.of("VCU_Status"))
+    statuses = log.of("VCU_Status")
+    timeouts = predicted_timeout_cycles(log, statuses)
+    # Where the VCU was off its grid the log cannot tell which tick a plant frame reached it in: each
+    # such tick makes the prediction ambiguous by up to one cycle per plant message.
+    ambiguous = len(off_grid(log, "vcu", grid, statuses[0].t, statuses[-1].t)) if statuses else 0
     # Each missing message's own flag, from that message's last valid frame: a node stopped in the
     # middle of its tick (SIGSTOP between two frame writes, as on SocketCAN) leaves one message a
     # cycle fresher than the others, so its flag rightly comes one VCU cycle later.
@@ -119,7 +123,7 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
         recovery_cycles=None if actual is None else actual + 1,
         predicted_cycles=None if predicted is None else predicted + 1,
         ramp=ramp, ramp_max_excess=max(excess) if excess else None, ramp_peak=max(ramp) if ramp else None,
-        t_max=t_max, grid=grid, log=log, predicted_timeouts=timeouts,
+        t_max=t_max, grid=grid, log=log, predicted_timeouts=timeouts, ambiguous_ticks=ambiguous,
     )
 
 

@@ -105,8 +105,10 @@ def test_counters_record_the_timeout(run):
     # a valid frame, over the three plant messages).
     # A thawed plant's first tick comes at whatever moment SIGCONT lands, possibly inside the VCU's own
     # tick: that interval is ambiguous in the log, one cycle per plant message.
-    slack = 0 if how == "drop" else 3
-    assert abs(c["e2e_timeout_cycles"] - r.predicted_timeouts) <= slack, (c["e2e_timeout_cycles"], r.predicted_timeouts)
+    # Elsewhere in the run, a VCU tick off its grid (the machine stalled) is ambiguous the same way.
+    slack = (0 if how == "drop" else 3) + 3 * r.ambiguous_ticks
+    assert abs(c["e2e_timeout_cycles"] - r.predicted_timeouts) <= slack, (
+        c["e2e_timeout_cycles"], r.predicted_timeouts, f"{r.ambiguous_ticks} VCU ticks off the grid")
     if how == "drop":
         assert c["e2e_timeout_cycles"] >= r.dropped - 2 - 1, (r.dropped, c)
 

@@ -1,5 +1,6 @@
 """The harness's own pieces, without processes: E2E byte-exactness against the Rust hand vectors and
-cantools, the checker model, log reading, expect()'s failure message, gateway rules."""
+cantools, the checker model, log reading, expect()'s failure message, gateway rules, the stall witnesses
+(one test runs `evsil tickprobe`)."""
 
 from __future__ import annotations
 
@@ -130,6 +131,55 @@ def test_grid_check_flags_late_and_missing_ticks(bench_db):
         assert retry_on_stall(flaky, 3) == "ok" and calls == [1, 2]
     finally:
         measure.STALLS[:] = kept
+
+
+class _FakeWitness:
+    """A witness that saw what the test says (steal over a 10 s attempt)."""
+
+    def __init__(self, steal_ms: float, probe_late_ms: float | None = None):
+        self.steal, self.late, self.verdict = steal_ms, probe_late_ms, None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        from evsil_harness.machine import Verdict
+
+        self.verdict = Verdict(10.0, self.steal, self.late, None if self.late is None else 0)
+
+
+@pytest.mark.parametrize("steal,late,outcome", [
+    (500.0, None, "not verified"),  # 5 % steal: the hypervisor took the CPU
+    (0.0, 9.0, "not verified"),  # the bare timer thread woke 9 ms late
+    (0.0, 0.3, "fails"),  # the machine ran on time: the bench's own stall is a finding
+    (50.0, 1.0, "fails"),  # 0.5 % steal and a punctual probe
+])
+def test_a_stall_is_not_verified_only_when_the_machine_itself_stalled(steal, late, outcome):
+    from evsil_harness import measure
+    from evsil_harness.measure import NotVerified
+
+    def always(a):
+        raise PlatformStall(f"attempt {a} off its grid")
+
+    settled = []
+    kept = list(measure.STALLS)
+    try:
+        with pytest.raises(AssertionError if outcome == "fails" else NotVerified) as e:
+            retry_on_stall(always, 3, witness=lambda: _FakeWitness(steal, late), settle=lambda: settled.append(1))
+    finally:
+        measure.STALLS[:] = kept
+    assert "attempt 3 off its grid" in str(e.value) and len(settled) == 2
+    assert ("machine stalled" if outcome != "fails" else "machine on time") in str(e.value)
+
+
+def test_the_probe_witness_reads_evsil_tickprobe():
+    from evsil_harness import machine, paths
+
+    with machine.Witness(paths.binary("evsil")) as w:
+        time.sleep(0.35)
+    v = w.verdict
+    assert v is not None and v.probe_max_late_ms is not None and v.probe_misses is not None, v
+    assert 0.3 < v.seconds < 5.0 and v.steal_ms >= 0.0
 
 
 def test_gateway_rules_drop_delay_corrupt_rewrite(bench_db):

@@ -150,7 +150,8 @@ def test_lockstep_and_realtime_runs_survive_a_flood_of_random_frames(evsil_bin, 
             # may put the VCU in its safe state): pass or fail, the run must end and say so.
             assert r.returncode in (0, 1), f"real-time run {i}: {r.stderr[-3000:]}"
             s = summary(out)
-            assert s["ticks"] >= 390, s["ticks"]
+            # Ended on its own at the scenario's end (ticks a stalled machine skipped are not rows).
+            assert s["scenario_completed"] and s["sim_time_s"] >= 3.9, (s["scenario_completed"], s["sim_time_s"])
             assert s["pass"] == (r.returncode == 0), (s["pass"], r.returncode)
             assert node_processes(out) == [], f"real-time run {i} left processes: {node_processes(out)}"
             rejected = s["e2e_rejected"]

@@ -24,8 +24,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 VCU_IFACE, PLANT_IFACE = "vcan0", "vcan1"
 #: Inside scripts/vm-test.sh (vcan0/vcan1 always exist there: their absence is a failure).
 IN_VM = os.environ.get("EVSIL_VM") == "1"
-#: Real-time requirements not verifiable because the platform stalled fail instead of xfail.
-STRICT = os.environ.get("EVSIL_VM_STRICT") == "1"
+#: Real-time requirements not verifiable because the platform stalled fail instead of xfail (the
+#: harness's ``EVSIL_STRICT_REALTIME``, evsil_harness.measure.not_verified, is honoured too: the same
+#: policy, kept here in the standard library because the harness's imports cost seconds in the VM).
+STRICT = os.environ.get("EVSIL_VM_STRICT") == "1" or os.environ.get("EVSIL_STRICT_REALTIME") == "1"
 #: Handshake frames of the lockstep start-up (SIL_TickAck with tick index 0xFFFFFFFF).
 HANDSHAKE_PREFIX = "701#FFFFFFFF"
 #: IDs no node of the DBC sends or reads (kernel-filter checks inject them).
