@@ -221,20 +221,25 @@ pub struct SiblingNotFound {
     pub name: String,
 }
 
+/// An error and its causes joined by ": ", as anyhow's `{:#}` and the `evsil`
+/// command print them: for text that outlives the error (a sweep point's cell
+/// in its table, a message a Ray worker sends back).
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// The error and its causes joined by ": ", as the `evsil` command prints them.
-    fn chain(e: &dyn std::error::Error) -> String {
-        let mut parts = vec![e.to_string()];
-        let mut cause = e.source();
-        while let Some(c) = cause {
-            parts.push(c.to_string());
-            cause = c.source();
-        }
-        parts.join(": ")
-    }
+    use crate::error_chain as chain;
 
     #[test]
     fn a_chain_names_the_file_then_the_os_error() {

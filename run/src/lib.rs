@@ -23,7 +23,7 @@ pub mod supervise;
 pub mod timefmt;
 
 pub use choice::{NodeChoice, Nodes};
-pub use error::{RunError, SiblingNotFound};
+pub use error::{error_chain, RunError, SiblingNotFound};
 pub use preflight::{check_out_dir, PreflightError};
 pub use resolve::{kind_of, resolve, Resolved, MAX_DURATION_S};
 

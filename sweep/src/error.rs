@@ -121,23 +121,10 @@ pub enum SweepError {
     },
 }
 
-/// An error and its causes joined by ": ", as anyhow's `{:#}` and the
-/// `evsil` command print them (a point's failure is kept as this text: it
-/// is a cell of the table, and Ray workers send theirs as text too).
-pub(crate) fn chain(e: &dyn std::error::Error) -> String {
-    let mut text = e.to_string();
-    let mut cause = e.source();
-    while let Some(c) = cause {
-        text.push_str(": ");
-        text.push_str(&c.to_string());
-        cause = c.source();
-    }
-    text
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use evsil_run::error_chain as chain;
 
     #[test]
     fn a_chain_names_the_file_then_the_os_error() {

@@ -1,11 +1,10 @@
 //! One point of a sweep: a whole in-process run (`evsil run SCENARIO --bus
 //! mem`) in its own directory, and what the table takes from its summary.
 
-use crate::error::chain;
 use crate::plan::{Plan, Planned};
 use crate::{Progress, SweepError};
 use evsil_report::{Mode, Summary};
-use evsil_run::{execute, RunRequest};
+use evsil_run::{error_chain, execute, RunRequest};
 use rayon::prelude::*;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -155,7 +154,7 @@ fn run_point(index: usize, p: &Planned) -> PointResult {
     };
     let (metrics, failure) = match execute(&req) {
         Ok(r) => (Some(Metrics::of(&r.analysis.summary)), r.failure),
-        Err(e) => (None, Some(chain(&e))),
+        Err(e) => (None, Some(error_chain(&e))),
     };
     PointResult::of(index, Some(p), metrics, failure, t0.elapsed().as_secs_f64())
 }
