@@ -17,10 +17,13 @@ kernel and load go into the results:
             VCU_MotorCmd answering it, the plant tick that applies it (ticks and microseconds);
 5. memory   peak RSS of every process, and RSS sampled from /proc over range-cltc in lockstep
             (the battery from full to SOC_min; --quick: one hour of driving).
+6. sweep    points per second of `evsil sweep` on 1..all cores and on a local Ray.
+7. instructions  the CLTC-P engine's instruction count (callgrind) against bench/instructions.json:
+            the gate that does not move with the machine's load (bench/instructions.py).
 
 Python standard library only. Usage (from the repository root, after `cargo build --release`):
 
-    python3 bench/macro.py [--quick] [--only engine,lockstep,realtime,latency,memory] [--out bench]
+    python3 bench/macro.py [--quick] [--only engine,lockstep,realtime,latency,memory,sweep,instructions] [--out bench]
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ EVSIL = TARGET / "evsil"
 PLANT = TARGET / "evsil-plant"
 ECU = TARGET / "evsil-ecu"
 FASTSIM = ROOT / "bench" / "fastsim"
-BENCHES = ("engine", "lockstep", "realtime", "latency", "memory", "sweep")
+BENCHES = ("engine", "lockstep", "realtime", "latency", "memory", "sweep", "instructions")
 
 # Targets from the task (and the project's README).
 # Issue 18: an evsil tick (plant, VCU, network) costs at most a tenth of a FASTSim step at the same
@@ -488,6 +491,18 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
 
 
 SWEEP_KP = ["0.2", "0.3", "0.5", "0.7", "1", "1.5", "2", "3"]
+
+
+def bench_instructions() -> dict[str, Any]:
+    """7. The engine's instruction count against its budget (bench/instructions.py)."""
+    import instructions  # bench/instructions.py, beside this file
+
+    log("7. instruction count of the CLTC-P engine under callgrind (about 80 s)")
+    try:
+        res = instructions.measure()
+    except instructions.GateError as e:
+        raise BenchError(str(e)) from e
+    return res
 
 
 def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
@@ -1359,6 +1374,18 @@ def markdown(res: dict[str, Any]) -> str:
             + (f" {sw['ray_note']}." if sw.get("ray_note") else " The Ray row includes starting and stopping a local Ray."),
             "",
         ]
+    ins = res.get("instructions")
+    if ins:
+        lines += [
+            "## 7. Instruction count",
+            "",
+            *when(ins),
+            f"`valgrind --tool=callgrind` of `{ins['command']}` (a warm-up and one timed CLTC-P through the "
+            f"in-process engine, SecOC included): {ins['text']}. {ins.get('rustc', '')}. Unlike the wall "
+            "times above this does not move with the machine's load; `python3 bench/instructions.py` is the "
+            "gate (exit 1 over budget).",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -1431,6 +1458,9 @@ def main(argv: list[str] | None = None) -> int:
     attempt("memory", lambda: bench_memory(args.quick, env, raw, logs,
                                            {k: res.get(k) for k in ("lockstep", "realtime")}))
     attempt("sweep", lambda: bench_sweep(args.quick, env, raw, logs))
+    attempt("instructions", bench_instructions)
+    if res.get("instructions", {}).get("verdict") == "over":  # a failed gate: bench.sh exits 1
+        errors["instructions"] = f"instruction budget exceeded: {res['instructions']['text']}"
     res["errors"] = errors
     res["loadavg_end"] = loadavg()
     res["bench_wall_s"] = time.time() - started

@@ -6,7 +6,8 @@
 #                                    real-time jitter (4 x 60 s), loop latency, memory over range-cltc
 #                                    (about 15 minutes on two cores)
 #   scripts/bench.sh --quick         fewer repetitions, 10 s real-time runs, one hour of range (about 3 min)
-#   scripts/bench.sh --only engine,lockstep   a subset (engine, lockstep, realtime, latency, memory, sweep)
+#   scripts/bench.sh --only engine,lockstep   a subset (engine, lockstep, realtime, latency, memory, sweep,
+#                                    instructions: the engine's instruction count against its budget)
 #
 # Not part of the test suite or CI: the figures depend on the machine and its load, which the
 # results record. Needs: cargo, python3 >= 3.10; for the FASTSim comparison bench/fastsim/setup.sh
