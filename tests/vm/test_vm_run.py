@@ -23,6 +23,8 @@ from vmlib import Candump, figure, load_json, read_lines, run
 T_0_50_S = (2.9, 3.3)
 #: Real-time attempts before the requirement is reported as not verifiable on this platform.
 ATTEMPTS = 3
+#: The recorder's flow control in lockstep (run/src/record/mod.rs: WINDOW, ACK_STRIDE).
+RECORDER_WINDOW, RECORDER_ACK_STRIDE = 16, 4
 LOCKSTEP_SCENARIO = vmlib.ROOT / "tests" / "vm" / "scenarios" / "lockstep-accel-20s.toml"
 
 
@@ -207,8 +209,12 @@ def test_vcu_kernel_filter_keeps_the_recorder_acks_out(lockstep):
     acks = sum(1 for f in vmlib.frames(read_lines(lockstep["udp"]["dir"] / "bus.log")) if f.startswith("702#"))
     assert acks >= 500, acks
     can_vcu, udp_vcu = lockstep["socketcan"]["vcu"]["bus_stats"], lockstep["udp"]["vcu"]["bus_stats"]
-    # The ack of the last tick may come after the VCU has closed its socket.
-    assert acks - 1 <= udp_vcu["filtered"] <= acks, (udp_vcu, acks)
+    # Acks sent after the VCU closed its socket (it exits on the last tick) never reach it: the
+    # recorder may be up to its window behind the plant (run/src/record: WINDOW 16 ticks, an ack
+    # every ACK_STRIDE 4), so the acks of the last 16 ticks plus the one of the last tick. The CI
+    # VM's recorder once lagged 3 of them behind.
+    late = RECORDER_WINDOW // RECORDER_ACK_STRIDE + 1
+    assert acks - late <= udp_vcu["filtered"] <= acks, (udp_vcu, acks, f"at most {late} acks after the VCU's exit")
     assert can_vcu["filtered"] == 0, can_vcu
     assert can_vcu["received"] == udp_vcu["received"], (can_vcu, udp_vcu)
     for name in ("socketcan", "udp"):
