@@ -86,7 +86,13 @@ def run_scenario(tmp_path_factory, name: str, drive, analyze, attempts: int | No
         b = Bench(tmp_path_factory.mktemp(f"{name}-{a}", numbered=False), **bench_kw)
         with b:
             info = drive(b)
-        return analyze(b, info)
+        try:
+            return analyze(b, info)
+        except measure.PlatformStall:
+            # What does not depend on timing is judged on every attempt, stalled or not: a crash
+            # or a frame lost from a log fails at once, whatever the machine did.
+            b.check_health()
+            raise
 
     try:
         evsil = paths.binary("evsil")

@@ -124,7 +124,7 @@ def _stop_probe(p: subprocess.Popen) -> tuple[float | None, int | None]:
         return None, None
 
 
-def wait_until_quiet(max_s: float = 20.0, window_s: float = 1.0) -> float:
+def wait_until_quiet(max_s: float = 10.0, window_s: float = 1.0) -> float:
     """Waits (at most ``max_s``) until a ``window_s`` passes with steal under :data:`STEAL_SHARE`.
 
     Returns the seconds waited. Where there is no steal counter it returns at once.
