@@ -497,6 +497,9 @@ def bench_instructions() -> dict[str, Any]:
     """7. The engine's instruction count against its budget (bench/instructions.py)."""
     import instructions  # bench/instructions.py, beside this file
 
+    if shutil.which("valgrind") is None:
+        log("7. instruction count: skipped, valgrind not found")
+        return {"skipped": "valgrind not found (Debian: apt-get install valgrind)"}
     log("7. instruction count of the CLTC-P engine under callgrind (about 80 s)")
     try:
         res = instructions.measure()
@@ -1136,7 +1139,11 @@ def markdown(res: dict[str, Any]) -> str:
         "# evsil benchmarks",
         "",
         f"`scripts/bench.sh{' --quick' if res['quick'] else ''}` on {res['date_utc']} UTC, git {m.get('git', '?')}"
-        f"{' (uncommitted changes)' if m.get('git_dirty') else ''}.",
+        f"{' (uncommitted changes)' if m.get('git_dirty') else ''}"
+        + (f"; sections from earlier runs kept (--merge): "
+           + ", ".join(f"{k} {v or '?'}" for k, v in res["merged_from"].items())
+           + ". Each section says when it was measured; the machine line is this run's"
+           if res.get("merged_from") else "") + ".",
         "",
         f"Machine: {m.get('cpu_model', '?')}, {m.get('cpu_count')} cores ({m.get('cpu_affinity')} usable), "
         f"{m.get('mem_total_mb', '?')} MB, Linux {m.get('kernel')}"
@@ -1375,7 +1382,9 @@ def markdown(res: dict[str, Any]) -> str:
             "",
         ]
     ins = res.get("instructions")
-    if ins:
+    if ins and ins.get("skipped"):
+        lines += ["## 7. Instruction count", "", *when(ins), f"Skipped: {ins['skipped']}.", ""]
+    elif ins:
         lines += [
             "## 7. Instruction count",
             "",

@@ -12,7 +12,8 @@
 # Not part of the test suite or CI: the figures depend on the machine and its load, which the
 # results record. Needs: cargo, python3 >= 3.10; for the FASTSim comparison bench/fastsim/setup.sh
 # (called here; it installs FASTSim into bench/fastsim/.venv once); optional: perf or valgrind
-# (profile), strace (system calls). CLTC-P is the table built into evsil (ecu/cycles/cltc_p.csv).
+# (profile; valgrind also for section 7, the instruction count, skipped without it), strace (system
+# calls). CLTC-P is the table built into evsil (ecu/cycles/cltc_p.csv).
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

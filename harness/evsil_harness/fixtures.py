@@ -20,6 +20,7 @@ import pytest
 
 from . import machine, measure, paths
 from .bench import Bench, load_db
+from .procs import rt_permitted
 from .udpbus import in_private_netns, socketcan_available
 
 
@@ -84,8 +85,17 @@ def run_scenario(tmp_path_factory, name: str, drive, analyze, attempts: int | No
 
     def attempt(a: int):
         b = Bench(tmp_path_factory.mktemp(f"{name}-{a}", numbered=False), **bench_kw)
-        with b:
-            info = drive(b)
+        try:
+            with b:
+                info = drive(b)
+        except measure.PlatformStall:
+            raise
+        except AssertionError as e:
+            # The drive waits for the bench's reactions in wall-clock time (expect's timeouts): on a
+            # machine that keeps stalling they may never come (no 10 clean cycles to recover in). A
+            # stall of the whole attempt, for the witnesses to judge; if they saw none, it fails.
+            b.check_health()
+            raise measure.PlatformStall(f"the scenario could not be driven: {str(e).splitlines()[0]}") from e
         try:
             return analyze(b, info)
         except measure.PlatformStall:
@@ -98,8 +108,10 @@ def run_scenario(tmp_path_factory, name: str, drive, analyze, attempts: int | No
         evsil = paths.binary("evsil")
     except paths.HarnessError:
         evsil = None  # the bench fails with the reason; the witness falls back to steal time
+    # The probe above every bench thread when those run SCHED_FIFO: a busy bench thread cannot make it late.
+    prio = machine.PROBE_RT_PRIORITY if rt_permitted() else None
     try:
-        return measure.retry_on_stall(attempt, attempts, witness=lambda: machine.Witness(evsil),
+        return measure.retry_on_stall(attempt, attempts, witness=lambda: machine.Witness(evsil, prio),
                                       settle=machine.wait_until_quiet)
     except measure.NotVerified as e:
         measure.not_verified(f"{name} (real time)", str(e))

@@ -2,21 +2,26 @@
 
 A real-time fault scenario says something about the control software only if
 the machine ran the nodes on time. When a node's frames leave their 10 ms grid
-(:class:`~evsil_harness.measure.PlatformStall`), two witnesses that have
-nothing to do with the bench tell whether the *machine* stalled at the time:
+(:class:`~evsil_harness.measure.PlatformStall`, with the stall's time window),
+two witnesses that have nothing to do with the bench tell whether the
+*machine* stalled at that time:
 
-* the hypervisor's **steal time** (``/proc/stat``): time a CPU of this VM
-  wanted to run and the host ran another tenant;
-* a **bare timer thread**, ``evsil tickprobe``: the nodes' own 10 ms clock
-  (``clock_nanosleep`` on CLOCK_MONOTONIC), no bus, no model. If it woke more
-  than ``LATE_MS`` late or skipped a tick, nothing on this machine could have
-  ticked on time.
+* the hypervisor's **steal time** (``/proc/stat``, sampled every 100 ms): time
+  a CPU of this VM wanted to run and the host ran another tenant;
+* a **bare timer thread**, ``evsil tickprobe``, on the nodes' clock
+  (``clock_nanosleep`` on CLOCK_MONOTONIC) with a 1 ms period, no bus, no model,
+  SCHED_FIFO above every bench thread when the bench runs SCHED_FIFO (so a busy
+  bench thread cannot delay it; only the machine can). If it woke more than
+  ``LATE_MS`` late in the window, nothing on this machine ticked on time then.
 
-A stall the witnesses saw is the platform's: the scenario is repeated, and if
-every attempt stalls that way the requirement is NOT VERIFIED
+A stall they saw is the machine's: the scenario is repeated, and if every
+attempt stalls that way the requirement is NOT VERIFIED
 (:func:`~evsil_harness.measure.not_verified`). A stall they did not see is the
-bench's own and fails the test. :func:`wait_until_quiet` waits for a calmer
-moment before a repeat.
+bench's own and fails the test. Neither witness is perfect (the probe keeps
+only its five worst wake-ups; a full list of stalls elsewhere counts as seen;
+steal is counted in 10 ms clock ticks), so the verdict leans to "the machine"
+only on positive evidence near the stall. :func:`wait_until_quiet` waits for a
+calmer moment before a repeat.
 """
 
 from __future__ import annotations
@@ -26,12 +31,28 @@ import json
 import os
 import signal
 import subprocess
+import threading
 import time
 
 #: A probe wake-up later than this (ms) is a machine stall: the harness's grid tolerance.
 LATE_MS = 4.0
-#: Steal above this share of an attempt's wall time on any CPU is a machine stall.
+#: Steal above this share of an attempt's wall time on any CPU is a machine stall (no window known).
 STEAL_SHARE = 0.01
+#: Steal in a stall's window (ms, on any CPU) that makes it the machine's: one clock tick of /proc/stat.
+STEAL_IN_WINDOW_MS = 10.0
+#: A stall's window is widened by this (s) on both sides: its evidence may start a little before.
+MARGIN_S = 0.05
+#: The probe's period (us): 1 ms, so that a stall of a few milliseconds cannot fall between wake-ups.
+PROBE_PERIOD_US = 1000
+#: The probe's SCHED_FIFO priority where real time is permitted: above every thread of the bench
+#: (tick threads 50), so that only the machine, never a busy bench thread, can make it late.
+PROBE_RT_PRIORITY = 60
+#: The probe reports its worst wake-ups; this many (cli/src/cmd/tickprobe.rs, WorstWakeups<5>).
+PROBE_WORST = 5
+#: Without a window, this many probe wake-ups over LATE_MS make the attempt the machine's.
+REPEATED = 3
+#: Steal is sampled this often (s) while an attempt runs.
+STEAL_SAMPLE_S = 0.1
 
 
 def steal_ms() -> dict[str, float]:
@@ -58,69 +79,116 @@ def steal_since(before: dict[str, float]) -> float:
 
 @dataclasses.dataclass
 class Verdict:
-    """What the witnesses saw over one attempt."""
+    """What the witnesses saw over one attempt (times in wall-clock seconds, as the logs' stamps)."""
 
     seconds: float
     steal_ms: float
-    #: The probe's latest wake-up (ms) and its skipped ticks; None: no probe ran.
-    probe_max_late_ms: float | None = None
+    #: The probe's worst wake-ups: (deadline, late ms); None: no probe result.
+    probe_late: list[tuple[float, float]] | None = None
+    #: The probe's skipped 1 ms ticks (reported, not judged: any hiccup over 1 ms is one).
     probe_misses: int | None = None
+    #: Steal samples: (start, end, ms on the CPU that lost most) every STEAL_SAMPLE_S.
+    steal_samples: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)
 
     @property
-    def stalled(self) -> bool:
-        """The machine itself missed real time during the attempt."""
-        if self.steal_ms > STEAL_SHARE * self.seconds * 1e3:
-            return True
-        return bool((self.probe_max_late_ms or 0.0) > LATE_MS or (self.probe_misses or 0) > 0)
+    def probe_max_late_ms(self) -> float | None:
+        return None if self.probe_late is None else max((late for _, late in self.probe_late), default=0.0)
+
+    def saw(self, window: tuple[float, float] | None = None) -> bool:
+        """The machine itself missed real time in ``window`` (a stall's [from, to]), or in the attempt.
+
+        In a window: a probe wake-up more than LATE_MS late overlapping it (or so many late ones
+        that the probe's list of its worst is full of them and cannot say), or STEAL_IN_WINDOW_MS
+        of steal in it. Without one: steal above STEAL_SHARE of the attempt, or REPEATED late
+        wake-ups of the probe.
+        """
+        if window is None:
+            # Anywhere in the attempt: repeated stalls, not one blip (a stall without a window, such as
+            # a reaction that never came, is the bench's unless the machine kept stalling).
+            if self.steal_ms > STEAL_SHARE * self.seconds * 1e3:
+                return True
+            return sum(1 for _, ms in self.probe_late or [] if ms > LATE_MS) >= REPEATED
+        a, b = window[0] - MARGIN_S, window[1] + MARGIN_S
+        if self.probe_late is not None:
+            late = [(t, ms) for t, ms in self.probe_late if ms > LATE_MS]
+            if any(t < b and t + ms / 1e3 > a for t, ms in late):
+                return True
+            if len(late) >= PROBE_WORST:
+                return True
+        return sum(ms for t0, t1, ms in self.steal_samples if t0 < b and t1 > a) >= STEAL_IN_WINDOW_MS
 
     def __str__(self) -> str:
-        probe = ("no probe" if self.probe_max_late_ms is None else
+        probe = ("no probe" if self.probe_late is None else
                  f"evsil tickprobe beside it: latest wake-up {self.probe_max_late_ms:.1f} ms, "
-                 f"{self.probe_misses} ticks skipped")
+                 f"{self.probe_misses} of its 1 ms ticks skipped")
         return f"over {self.seconds:.1f} s: hypervisor steal {self.steal_ms:.0f} ms on a CPU, {probe}"
 
 
 class Witness:
     """``with Witness(evsil) as w: ...`` then ``w.verdict``: the witnesses over the block.
 
-    ``evsil``: the ``evsil`` binary for the probe (None: steal time only).
+    ``evsil``: the ``evsil`` binary for the probe (None: steal time only); ``rt_priority``: run the
+    probe SCHED_FIFO at this priority (give it whenever the bench's threads run SCHED_FIFO).
     """
 
-    def __init__(self, evsil: os.PathLike | str | None):
-        self.evsil = evsil
+    def __init__(self, evsil: os.PathLike | str | None, rt_priority: int | None = None):
+        self.evsil, self.rt_priority = evsil, rt_priority
         self.verdict: Verdict | None = None
         self._proc: subprocess.Popen | None = None
+        self._samples: list[tuple[float, float, float]] = []
+        self._stop = threading.Event()
+        self._sampler: threading.Thread | None = None
 
     def __enter__(self) -> "Witness":
         self._t0 = time.monotonic()
+        self._wall_minus_mono = time.time() - time.monotonic()
         self._steal0 = steal_ms()
         if self.evsil is not None:
+            cmd = [str(self.evsil), "tickprobe", "--seconds", "900", "--period-us", str(PROBE_PERIOD_US), "--json"]
+            if self.rt_priority is not None:
+                cmd += ["--rt", "--rt-priority", str(self.rt_priority)]
             try:
-                self._proc = subprocess.Popen([str(self.evsil), "tickprobe", "--seconds", "900", "--json"],
-                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             except OSError:
                 self._proc = None
+        if self._steal0:
+            self._sampler = threading.Thread(target=self._sample, name="steal-witness", daemon=True)
+            self._sampler.start()
         return self
 
+    def _sample(self) -> None:
+        prev, t_prev = self._steal0, time.time()
+        while not self._stop.wait(STEAL_SAMPLE_S):
+            now, t = steal_ms(), time.time()
+            self._samples.append((t_prev, t, max((now[c] - prev.get(c, now[c]) for c in now), default=0.0)))
+            prev, t_prev = now, t
+
     def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._sampler is not None:
+            self._sampler.join(2)
         late = misses = None
         if self._proc is not None:
-            late, misses = _stop_probe(self._proc)
-        self.verdict = Verdict(time.monotonic() - self._t0, steal_since(self._steal0), late, misses)
+            late, misses = _stop_probe(self._proc, self._wall_minus_mono)
+        self.verdict = Verdict(time.monotonic() - self._t0, steal_since(self._steal0), late, misses,
+                               list(self._samples))
 
 
-def _stop_probe(p: subprocess.Popen) -> tuple[float | None, int | None]:
-    """SIGTERM ends the probe early; it prints its JSON result then. (None, None) if it printed none."""
+def _stop_probe(p: subprocess.Popen, wall_minus_mono: float) -> tuple[list[tuple[float, float]] | None, int | None]:
+    """SIGTERM ends the probe early; it prints its JSON result then: its worst wake-ups as (wall-clock
+    deadline, ms late) and its skipped ticks. (None, None) if it printed none."""
     try:
         p.send_signal(signal.SIGTERM)
         out, _ = p.communicate(timeout=10)
         d = json.loads(out.strip().splitlines()[-1])
-        worst = d.get("worst") or []
-        late = max((w["late_us"] for w in worst), default=0.0) / 1e3
-        return late, int(d.get("deadline_misses", 0))
-    except (subprocess.TimeoutExpired, OSError, ValueError, IndexError, KeyError, TypeError):
+        if not isinstance(d, dict):
+            return None, None
+        worst = [(float(w["deadline_ns"]) / 1e9 + wall_minus_mono, float(w["late_us"]) / 1e3)
+                 for w in d.get("worst") or []]
+        return worst, int(d.get("deadline_misses", 0))
+    except (subprocess.TimeoutExpired, OSError, ValueError, IndexError, KeyError, TypeError, AttributeError):
         p.kill()
-        p.wait()
+        p.communicate()
         return None, None
 
 

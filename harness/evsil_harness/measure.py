@@ -42,7 +42,15 @@ TICK_MESSAGE = {"plant": "MCU_State", "vcu": "VCU_Status"}
 
 
 class PlatformStall(AssertionError):
-    """The bench itself missed real time during a measurement (not a finding about the node under test)."""
+    """The bench itself missed real time during a measurement (not a finding about the node under test).
+
+    ``window``: the wall-clock interval (s, as the logs' stamps) the stall lies in, for the
+    witnesses to look at (:meth:`~evsil_harness.machine.Verdict.saw`); None: somewhere in the attempt.
+    """
+
+    def __init__(self, message: str, window: tuple[float, float] | None = None):
+        super().__init__(message)
+        self.window = window
 
 
 @dataclasses.dataclass
@@ -129,17 +137,35 @@ def tick_frames(log: Log, node: str, after: float | None = None, before: float |
     return [r for r in log.of(TICK_MESSAGE[node], after=after, before=before) if r.e2e_ok is not False]
 
 
-def off_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float) -> list[str]:
-    """The ticks of ``node`` in [t_from, t_to] that were late or missing (as text; [] when on time)."""
+@dataclasses.dataclass(frozen=True)
+class OffGrid:
+    """Slots ``first``..``last`` of a node's grid not ticked on time: late by ``late_ms``, or missing."""
+
+    first: int
+    last: int
+    late_ms: float | None = None
+
+    @property
+    def slots(self) -> int:
+        return self.last - self.first + 1
+
+    def __str__(self) -> str:
+        if self.late_ms is not None:
+            return f"slot {self.first} {self.late_ms:.1f} ms late"
+        return f"slots {self.first}..{self.last} missing"
+
+
+def off_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float) -> list[OffGrid]:
+    """The slots of ``node`` in [t_from, t_to] that were ticked late or not at all ([] when on time)."""
     rs = tick_frames(log, node, t_from - 1e-6, t_to + 1e-6)
     problems = []
     prev = None
     for r in rs:
         k, late = grid.slot(r.t), grid.lateness(r.t)
-        if late > GRID_TOLERANCE_S:
-            problems.append(f"slot {k} {late * 1e3:.1f} ms late")
         if prev is not None and k > prev + 1:
-            problems.append(f"slots {prev + 1}..{k - 1} missing")
+            problems.append(OffGrid(prev + 1, k - 1))
+        if late > GRID_TOLERANCE_S:
+            problems.append(OffGrid(k, k, late * 1e3))
         prev = k
     return problems
 
@@ -149,7 +175,8 @@ def check_on_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float, w
     problems = off_grid(log, node, grid, t_from, t_to)
     if problems:
         raise PlatformStall(f"{what}: the {node} did not run on time between {t_from:.3f} and {t_to:.3f} "
-                            f"({'; '.join(problems[:6])}): the bench missed real time, not a finding")
+                            f"({'; '.join(map(str, problems[:6]))}): the bench missed real time, not a finding",
+                            window=(t_from, t_to))
 
 
 def retry_on_stall(run: Callable[[int], object], attempts: int = 3,
@@ -162,6 +189,8 @@ def retry_on_stall(run: Callable[[int], object], attempts: int = 3,
     requirement could not be measured here), else ``AssertionError`` (the bench missed real time
     while the machine did not: a finding).
     """
+    if attempts < 1:
+        raise ValueError(f"attempts must be at least 1, got {attempts} (EVSIL_TEST_ATTEMPTS)")
     stalls, unexplained = [], 0
     for a in range(1, attempts + 1):
         w = witness() if witness is not None else None
@@ -172,9 +201,10 @@ def retry_on_stall(run: Callable[[int], object], attempts: int = 3,
                 return run(a)
         except PlatformStall as e:
             verdict = w.verdict if w is not None else None
-            seen = verdict is not None and verdict.stalled
+            seen = verdict is not None and verdict.saw(e.window)
             unexplained += not seen
-            why = f"{e}" + (f" [machine {'stalled' if seen else 'on time'} {verdict}]" if verdict else "")
+            where = "in the stall's window" if e.window else "in the attempt"
+            why = f"{e}" + (f" [machine {'stalled' if seen else 'on time'} {where}; {verdict}]" if verdict else "")
             stalls.append(f"attempt {a}: {why}")
             STALLS.append(why)
             print(f"platform stall, repeating the scenario: {why}")
@@ -214,6 +244,7 @@ def not_verified(what: str, why: str) -> None:
         pytest.fail(text + f" ({STRICT_ENV}=1)", pytrace=False)
     # The whole account is in the session's summary ("requirements NOT VERIFIED"); each test says why.
     pytest.xfail(text.splitlines()[0])
+    raise AssertionError(text)  # pytest --runxfail makes xfail() return: the requirement was not judged
 
 
 # -- helpers for the required reactions ----------------------------------------------------------------

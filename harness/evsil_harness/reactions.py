@@ -102,7 +102,7 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
     timeouts = predicted_timeout_cycles(log, statuses)
     # Where the VCU was off its grid the log cannot tell which tick a plant frame reached it in: each
     # such tick makes the prediction ambiguous by up to one cycle per plant message.
-    ambiguous = len(off_grid(log, "vcu", grid, statuses[0].t, statuses[-1].t)) if statuses else 0
+    ambiguous = sum(o.slots for o in off_grid(log, "vcu", grid, statuses[0].t, statuses[-1].t)) if statuses else 0
     # Each missing message's own flag, from that message's last valid frame: a node stopped in the
     # middle of its tick (SIGSTOP between two frame writes, as on SocketCAN) leaves one message a
     # cycle fresher than the others, so its flag rightly comes one VCU cycle later.
@@ -287,11 +287,7 @@ def valid_gaps(log: Log, message: str, after: float, before: float, min_gap: flo
 
 
 def _off_grid(log: Log, node: str, t0: float, a: float, b: float) -> str:
-    try:
-        check_on_grid(log, node, grid_of(log, node, t0), a, b, "")
-    except PlatformStall as e:
-        return str(e).split("(", 1)[-1].split(")")[0]
-    return ""
+    return "; ".join(map(str, off_grid(log, node, grid_of(log, node, t0), a, b)))
 
 
 def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = True, vcu: bool = True,
@@ -305,7 +301,7 @@ def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = 
     left are returned (as text) for the test to fail on. ``injected_gaps``:
     the fault itself removes valid frames (corruption), so a gap is expected.
     """
-    found, stalls = [], []
+    found, stalls, when = [], [], []
     if mcu:
         log = b.log("plant")
         prev = None
@@ -315,6 +311,8 @@ def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = 
             if m["McuState"] == "SAFE_TORQUE_OFF" and (prev is None or prev["McuState"] != "SAFE_TORQUE_OFF"):
                 gaps = valid_gaps(log, "VCU_MotorCmd", m.t - 0.06, m.t + 1e-6)
                 late = _off_grid(log, "plant", b.t0, m.t - 0.05, m.t)
+                if (gaps and not injected_gaps) or late:
+                    when.append(m.t)
                 if gaps and not injected_gaps:
                     stalls.append(f"safe torque off at {m.t:.6f} after {max(g[1] - g[0] for g in gaps) * 1e3:.1f} ms "
                                   f"without a valid VCU_MotorCmd on the plant's bus")
@@ -332,6 +330,8 @@ def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = 
             if s["VcuState"] == "SAFE" and (prev is None or prev["VcuState"] != "SAFE"):
                 gaps = [g for n in PLANT_MESSAGES for g in valid_gaps(log, n, s.t - 0.06, s.t + 1e-6)]
                 late = _off_grid(log, "vcu", b.t0, s.t - 0.05, s.t)
+                if (gaps and not injected_gaps) or late:
+                    when.append(s.t)
                 if gaps and not injected_gaps:
                     stalls.append(f"VCU SAFE at {s.t:.6f} after {max(g[1] - g[0] for g in gaps) * 1e3:.1f} ms "
                                   f"without a valid plant frame on the VCU's bus")
@@ -341,5 +341,6 @@ def unexpected_safe_states(b: Bench, t_from: float, t_to: float, *, mcu: bool = 
                     found.append(f"VCU SAFE: {s!r}")
             prev = s
     if stalls and not found:
-        raise PlatformStall("; ".join(stalls))
+        # The input gap or the late ticks that explain each entry lie in the 60 ms before it.
+        raise PlatformStall("; ".join(stalls), window=(min(when) - 0.06, max(when)))
     return found

@@ -62,7 +62,8 @@ def analyze(b, summary):
     over = [n for n, (flooding, _) in out["missed"].items() if len(flooding) > math.ceil(FLOOD_S)]
     if over and steal >= 10.0:
         raise PlatformStall(f"{', '.join(over)} missed {[len(out['missed'][n][0]) for n in over]} ticks during "
-                            f"the flood while the hypervisor stole {steal:.0f} ms of a CPU from the VM")
+                            f"the flood while the hypervisor stole {steal:.0f} ms of a CPU from the VM",
+                            window=(a, z))
     out["steal"] = steal
     speeds = [r["VehicleSpeed"] for r in log.of("ESC_State", after=a, before=z) if r.e2e_ok]
     out["speed"] = (min(speeds), max(speeds)) if speeds else None

@@ -134,7 +134,7 @@ def test_grid_check_flags_late_and_missing_ticks(bench_db):
 
 
 class _FakeWitness:
-    """A witness that saw what the test says (steal over a 10 s attempt)."""
+    """A witness that saw what the test says (steal over a 10 s attempt, the probe's worst wake-up)."""
 
     def __init__(self, steal_ms: float, probe_late_ms: float | None = None):
         self.steal, self.late, self.verdict = steal_ms, probe_late_ms, None
@@ -145,12 +145,13 @@ class _FakeWitness:
     def __exit__(self, *exc):
         from evsil_harness.machine import Verdict
 
-        self.verdict = Verdict(10.0, self.steal, self.late, None if self.late is None else 0)
+        late = None if self.late is None else [(1000.0 + k, self.late) for k in range(3)]
+        self.verdict = Verdict(10.0, self.steal, late, None if late is None else 0)
 
 
 @pytest.mark.parametrize("steal,late,outcome", [
     (500.0, None, "not verified"),  # 5 % steal: the hypervisor took the CPU
-    (0.0, 9.0, "not verified"),  # the bare timer thread woke 9 ms late
+    (0.0, 9.0, "not verified"),  # the bare timer thread woke 9 ms late, three times
     (0.0, 0.3, "fails"),  # the machine ran on time: the bench's own stall is a finding
     (50.0, 1.0, "fails"),  # 0.5 % steal and a punctual probe
 ])
@@ -166,20 +167,45 @@ def test_a_stall_is_not_verified_only_when_the_machine_itself_stalled(steal, lat
     try:
         with pytest.raises(AssertionError if outcome == "fails" else NotVerified) as e:
             retry_on_stall(always, 3, witness=lambda: _FakeWitness(steal, late), settle=lambda: settled.append(1))
+        with pytest.raises(ValueError, match="at least 1"):
+            retry_on_stall(always, 0, witness=lambda: _FakeWitness(steal, late))
     finally:
         measure.STALLS[:] = kept
     assert "attempt 3 off its grid" in str(e.value) and len(settled) == 2
     assert ("machine stalled" if outcome != "fails" else "machine on time") in str(e.value)
 
 
+def test_a_stall_with_a_window_counts_only_evidence_near_it():
+    from evsil_harness.machine import Verdict
+
+    # The probe woke 20 ms late at t = 100.000 s; 30 ms of steal between 200.0 and 200.1 s.
+    v = Verdict(300.0, 30.0, [(100.0, 20.0), (150.0, 0.2)], 0, [(200.0, 200.1, 30.0), (250.0, 250.1, 0.0)])
+    assert v.saw((100.010, 100.040))  # inside the late wake-up
+    assert v.saw((100.060, 100.080))  # within the 50 ms margin
+    assert not v.saw((150.0, 150.05))  # only a punctual wake-up there
+    assert v.saw((199.98, 200.02)) and not v.saw((250.0, 250.05))  # steal where it was
+    assert not v.saw((120.0, 121.0))  # the machine ran on time then: the stall is the bench's
+    # Five wake-ups over the limit fill the probe's list: it cannot tell where else it was late.
+    full = Verdict(300.0, 0.0, [(float(t), 6.0) for t in range(5)], 0)
+    assert full.saw((120.0, 121.0))
+    assert not Verdict(300.0, 0.0, [(float(t), 6.0) for t in range(4)], 0).saw((120.0, 121.0))
+    # Without a window (a reaction that never came): one blip is not enough, repeated stalls are.
+    assert not Verdict(10.0, 0.0, [(1.0, 30.0), (2.0, 1.0)], 0).saw(None)
+    assert Verdict(10.0, 0.0, [(1.0, 30.0), (2.0, 5.0), (3.0, 8.0)], 0).saw(None)
+    assert Verdict(10.0, 150.0, [], 0).saw(None)  # 1.5 % steal
+
+
 def test_the_probe_witness_reads_evsil_tickprobe():
     from evsil_harness import machine, paths
 
+    t0 = time.time()
     with machine.Witness(paths.binary("evsil")) as w:
-        time.sleep(0.35)
+        time.sleep(1.0)  # the probe must have started (and installed its SIGTERM handler)
     v = w.verdict
-    assert v is not None and v.probe_max_late_ms is not None and v.probe_misses is not None, v
-    assert 0.3 < v.seconds < 5.0 and v.steal_ms >= 0.0
+    assert v is not None and v.probe_late is not None and v.probe_misses is not None, v
+    assert 0.9 < v.seconds < 10.0 and v.steal_ms >= 0.0
+    # Its worst wake-ups are placed in wall-clock time, where the logs' stamps are.
+    assert v.probe_late and all(t0 - 1.0 < t < time.time() + 1.0 for t, _ in v.probe_late), v.probe_late
 
 
 def test_gateway_rules_drop_delay_corrupt_rewrite(bench_db):
