@@ -144,29 +144,41 @@ class OffGrid:
     first: int
     last: int
     late_ms: float | None = None
+    #: A second tick in the slot (a stalled tick thread catching up).
+    twice: bool = False
 
     @property
     def slots(self) -> int:
         return self.last - self.first + 1
 
     def __str__(self) -> str:
+        if self.twice:
+            return f"slot {self.first} ticked twice"
         if self.late_ms is not None:
             return f"slot {self.first} {self.late_ms:.1f} ms late"
         return f"slots {self.first}..{self.last} missing"
 
 
 def off_grid(log: Log, node: str, grid: Grid, t_from: float, t_to: float) -> list[OffGrid]:
-    """The slots of ``node`` in [t_from, t_to] that were ticked late or not at all ([] when on time)."""
+    """The slots of ``node`` in [t_from, t_to] that were ticked late or not at all ([] when on time).
+
+    Counted from the node's last tick before ``t_from`` (ticks skipped right at the start of the
+    window count); a second tick in one slot is a tick off its grid too (a stalled tick thread
+    catching up: its first late tick lands up to 2 ms "early" in the next slot).
+    """
     rs = tick_frames(log, node, t_from - 1e-6, t_to + 1e-6)
+    before = log.last(TICK_MESSAGE[node], lambda r: r.e2e_ok is not False, before=t_from - 1e-6)
     problems = []
-    prev = None
+    prev = grid.slot(before.t) if before is not None else None
     for r in rs:
         k, late = grid.slot(r.t), grid.lateness(r.t)
         if prev is not None and k > prev + 1:
             problems.append(OffGrid(prev + 1, k - 1))
-        if late > GRID_TOLERANCE_S:
+        if prev is not None and k <= prev:
+            problems.append(OffGrid(k, k, late * 1e3, twice=True))
+        elif late > GRID_TOLERANCE_S:
             problems.append(OffGrid(k, k, late * 1e3))
-        prev = k
+        prev = max(k, prev) if prev is not None else k
     return problems
 
 

@@ -86,6 +86,17 @@ def vcu_reaction_to_missing_plant_frames(b: Bench, t_fault: float, names=PLANT_M
             break
     actual = next((i for i, s in enumerate(sts) if s["VcuState"] != "SAFE"), None)
     degraded = sts[actual] if actual is not None else None
+    if predicted != actual and degraded is not None:
+        # The log decides which VCU tick a plant frame reached only while both ran on their grids: a
+        # late plant frame or a late VCU tick lands on the other side of the boundary (the VCU then
+        # sees a clean cycle the log does not, or the reverse). Off-grid there, the prediction says
+        # nothing; on the grid, a different count is a finding.
+        # (The first returned frame itself may be off the plant's grid: a thawed plant sends it at
+        # whatever moment SIGCONT lands; the VCU's view of it is what the log shows.)
+        end = max(degraded.t, sts[min(predicted, len(sts) - 1)].t if predicted is not None else degraded.t)
+        check_on_grid(log, "vcu", grid, back.t - 0.010, end, "VCU recovery after the plant frames came back")
+        check_on_grid(log, "plant", grid_of(log, "plant", b.t0), back.t + 0.001, end,
+                      "VCU recovery after the plant frames came back")
     # Ramp-in: the torque limit rises from 0 to 100 % over ramp_s after the transition, so no request may
     # exceed that envelope (times the drive capability the MCU publishes); a step would.
     ramp, excess, t_max = [], [], None

@@ -116,6 +116,15 @@ def test_grid_check_flags_late_and_missing_ticks(bench_db):
         check_on_grid(Log(late), "vcu", g, times[0], times[-1] + 0.01, "late")
     with pytest.raises(PlatformStall, match="missing"):
         check_on_grid(Log(recs[:4] + recs[6:]), "vcu", g, times[0], times[-1], "missing")
+    # Ticks skipped right at the start of the window: counted from the last tick before it.
+    with pytest.raises(PlatformStall, match="slots 5..6 missing"):
+        check_on_grid(Log(recs[:5] + recs[7:]), "vcu", g, times[4] + 0.001, times[-1], "skipped at the start")
+    # A stalled tick thread catching up: its late tick lands 2 ms "early" in the next slot, then the
+    # next one in the same slot (the freeze run of 2026-12-21 that reacted in 55 ms looked so).
+    catch_up = recs[:5] + [Record(times[6] - 0.0019, 0xA2, tx.payload(), bench_db),
+                           Record(times[6] + 0.0005, 0xA2, tx.payload(), bench_db)] + recs[7:]
+    with pytest.raises(PlatformStall, match="slot 6 ticked twice"):
+        check_on_grid(Log(catch_up), "vcu", g, times[4] + 0.001, times[-1], "catch-up")
     calls = []
 
     def flaky(a):
