@@ -71,9 +71,9 @@ def steal_ms() -> dict[str, float]:
     return out
 
 
-def steal_since(before: dict[str, float]) -> float:
-    """The largest per-CPU steal (ms) since ``before`` (a :func:`steal_ms` reading)."""
-    now = steal_ms()
+def steal_since(before: dict[str, float], now: dict[str, float] | None = None) -> float:
+    """The largest per-CPU steal (ms) between ``before`` and ``now`` (:func:`steal_ms` readings; now: read it)."""
+    now = steal_ms() if now is None else now
     return max((now[c] - before.get(c, now[c]) for c in now), default=0.0)
 
 
@@ -160,7 +160,7 @@ class Witness:
         prev, t_prev = self._steal0, time.time()
         while not self._stop.wait(STEAL_SAMPLE_S):
             now, t = steal_ms(), time.time()
-            self._samples.append((t_prev, t, max((now[c] - prev.get(c, now[c]) for c in now), default=0.0)))
+            self._samples.append((t_prev, t, steal_since(prev, now)))
             prev, t_prev = now, t
 
     def __exit__(self, *exc) -> None:
