@@ -35,6 +35,14 @@ use std::time::Duration;
 pub const WINDOW: u32 = 16;
 /// The recorder confirms every this many ticks.
 pub const ACK_STRIDE: u32 = 4;
+/// Lockstep: after a wake-up the recorder lets about this many ticks' frames
+/// gather in the socket before it reads them (see [`Gather`]).
+pub const GATHER_TICKS: u32 = ACK_STRIDE;
+/// The longest it lets them gather (a slow run is not slowed further).
+pub const MAX_GATHER: Duration = Duration::from_millis(1);
+// After a pause the recorder acks at most GATHER_TICKS + ACK_STRIDE ticks behind
+// the plant, which may run WINDOW ahead: the pause must not make the plant wait.
+const _: () = assert!(GATHER_TICKS + ACK_STRIDE < WINDOW);
 
 /// What the launcher watches while the run goes.
 #[derive(Debug, Default)]
@@ -183,6 +191,47 @@ impl Drop for Recorder {
     }
 }
 
+/// Lockstep: how long the recorder waits after a wake-up before it drains
+/// the socket.
+///
+/// Every tick brings two bursts of frames (the plant's, then the VCU's); a
+/// recorder that reads each as it comes wakes twice per tick and takes CPU
+/// from the two nodes on the run's critical path (on two cores the three
+/// processes share them). Sleeping [`GATHER_TICKS`] tick periods (measured
+/// from the tick markers' arrival, at most [`MAX_GATHER`]) before each drain
+/// lets the kernel queue several ticks, so one wake-up and a few `recvmmsg`
+/// take them all. The flow control stays safe: the recorder then acks at
+/// most `GATHER_TICKS + ACK_STRIDE` ticks behind the plant, within
+/// [`WINDOW`], and the socket never holds more than the window (the plant
+/// waits for the acks). Nothing else changes: the log is written in tick
+/// order from the same frames.
+#[derive(Debug, Default)]
+struct Gather {
+    /// Arrival of the last tick marker (CLOCK_MONOTONIC ns).
+    last_tick_ns: Option<u64>,
+    /// Smoothed tick period (ns).
+    period_ns: f64,
+}
+
+impl Gather {
+    /// A tick marker arrived at `now_ns`.
+    fn tick(&mut self, now_ns: u64) {
+        if let Some(last) = self.last_tick_ns {
+            let d = now_ns.saturating_sub(last) as f64;
+            // Exponential average over about 16 ticks; the first sample sets it.
+            self.period_ns =
+                if self.period_ns == 0.0 { d } else { self.period_ns + (d - self.period_ns) / 16.0 };
+        }
+        self.last_tick_ns = Some(now_ns);
+    }
+
+    /// How long to let frames gather before the next drain.
+    fn pause(&self) -> Duration {
+        let ns = self.period_ns * f64::from(GATHER_TICKS);
+        Duration::from_nanos(ns as u64).min(MAX_GATHER)
+    }
+}
+
 fn interface_name(url: &BusUrl) -> String {
     match url {
         BusUrl::SocketCan { iface } => iface.clone(),
@@ -209,6 +258,7 @@ struct Sink {
     tx: evsil_bus::BusTx,
     lockstep: bool,
     session: Session,
+    gather: Gather,
 }
 
 impl Sink {
@@ -252,6 +302,7 @@ impl Sink {
             if m.session == self.session {
                 let t = (m.index, m.end);
                 let now = monotonic_ns();
+                self.gather.tick(now);
                 let _ = self.progress.first_tick_ns.compare_exchange(
                     0,
                     now,
@@ -321,6 +372,7 @@ fn record(
         tx,
         lockstep: cfg.lockstep,
         session: cfg.session,
+        gather: Gather::default(),
     };
     let _ = ready.send(Ok(description));
     let mut batch = Vec::with_capacity(1024);
@@ -372,6 +424,13 @@ fn record(
                 f = rx.recv() => match f {
                     Ok(f) => {
                         let mut ours = put(&mut sink, f)?;
+                        if sink.lockstep {
+                            // On this thread's own runtime: nothing else waits on it.
+                            let pause = sink.gather.pause();
+                            if !pause.is_zero() {
+                                std::thread::sleep(pause);
+                            }
+                        }
                         batch.clear();
                         if rx.drain(&mut batch).is_ok() {
                             for f in batch.drain(..) {
@@ -423,4 +482,28 @@ fn record(
         stats.push_str(&format!(", foreign frames {foreign} (logged on channel {FOREIGN_CHANNEL})"));
     }
     Ok(RecorderResult { frames_logged, foreign, bus_stats: stats })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gather_waits_for_a_few_ticks_and_never_long() {
+        let mut g = Gather::default();
+        // Nothing known yet: drain at once.
+        assert_eq!(g.pause(), Duration::ZERO);
+        g.tick(1_000_000);
+        assert_eq!(g.pause(), Duration::ZERO);
+        // Ticks 100 us apart: gather GATHER_TICKS of them.
+        for k in 1..=40u64 {
+            g.tick(1_000_000 + k * 100_000);
+        }
+        assert_eq!(g.pause(), Duration::from_micros(100 * u64::from(GATHER_TICKS)));
+        // A slow run (20 ms ticks, e.g. a stepping debugger) is capped.
+        for k in 1..=100u64 {
+            g.tick(5_000_000 + k * 20_000_000);
+        }
+        assert_eq!(g.pause(), MAX_GATHER);
+    }
 }
