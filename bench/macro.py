@@ -593,8 +593,10 @@ def strace_counts(env: dict[str, str], raw: Path, logs: Path, bus: str) -> dict[
     return {"command": " ".join(cmd), "ticks": ticks, "per_tick": dict(sorted(hot.items(), key=lambda kv: -kv[1]["calls"]))}
 
 
-def udp_pingpong(env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any] | None:
-    """tests/benches/udp_pingpong.rs inside scripts/netns-run: the bare round trip under a lockstep tick."""
+def udp_pingpong(env: dict[str, str], raw: Path, logs: Path, name: str = "udp_pingpong",
+                 extra: tuple[str, ...] = ()) -> dict[str, Any] | None:
+    """tests/benches/udp_pingpong.rs inside scripts/netns-run: the bare round trip under a lockstep tick
+    (`extra`: `--shape OUT,BACK` for a tick's datagrams each way, `--listener` for a recorder's share)."""
     build = subprocess.run(["cargo", "bench", "-q", "-p", "evsil-tests", "--bench", "udp_pingpong", "--no-run",
                             "--message-format", "json"], cwd=ROOT, env=env, capture_output=True, text=True)
     exe = None
@@ -608,14 +610,23 @@ def udp_pingpong(env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any] |
     if not exe:
         log(f"udp_pingpong: not built: {build.stderr.strip()[-300:]}")
         return None
-    out = raw / "udp_pingpong.json"
-    r = subprocess.run([str(ROOT / "scripts" / "netns-run"), exe, "--rounds", "20000", "--json", str(out)],
+    out = raw / f"{name}.json"
+    r = subprocess.run([str(ROOT / "scripts" / "netns-run"), exe, "--rounds", "20000", "--json", str(out), *extra],
                        env=env, capture_output=True, text=True)
-    (logs / "udp_pingpong.log").write_text(r.stderr)
+    (logs / f"{name}.log").write_text(r.stderr)
     if r.returncode != 0 or not out.exists():
-        log(f"udp_pingpong failed: {r.stderr.strip()[-300:]}")
+        log(f"{name} failed: {r.stderr.strip()[-300:]}")
         return None
     return read_json(out)
+
+
+def tick_shape(run: dict[str, Any]) -> tuple[int, int]:
+    """Datagrams per tick each way in a lockstep run (plant's frames and tick marker, VCU's and its ack)."""
+    def per_tick(rep: dict[str, Any] | None, default: int) -> int:
+        rep = rep or {}
+        sent, ticks = rep.get("frames_sent"), rep.get("ticks")
+        return max(1, round(sent / ticks)) if sent and ticks else default
+    return per_tick(run.get("plant"), 6), per_tick(run.get("vcu"), 5)
 
 
 def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
@@ -623,9 +634,12 @@ def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
     bus = private_bus(2)
     log(f"2. lockstep CLTC-P over {bus} ({n} run(s))")
     runs = []
+    shape = (6, 5)
     for i in range(n):
         snap = cpu_snapshot()
         r = evsil_run("cltc", raw / f"lockstep-{i}", logs, ["--bus", bus], env)
+        if i == 0:
+            shape = tick_shape(r)
         others = other_load(snap, cpu_snapshot(), {"evsil", "evsil-plant", "evsil-ecu"})
         s = r["summary"]
         ticks = s["ticks"]
@@ -680,14 +694,27 @@ def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
 
     log("2. bare UDP multicast ping-pong between two processes (scripts/netns-run)")
     ping = udp_pingpong(env, raw, logs)
+    shape_arg = f"{shape[0]},{shape[1]}"
+    log(f"2. the same ping-pong in a tick's shape ({shape_arg} datagrams), alone and with a listener")
+    ping_shaped = udp_pingpong(env, raw, logs, "udp_pingpong_shaped", ("--shape", shape_arg))
+    ping_listener = udp_pingpong(env, raw, logs, "udp_pingpong_shaped_listener", ("--shape", shape_arg, "--listener"))
     med = median(walls)
     tick_us = med / runs[0]["ticks"] * 1e6 if runs and runs[0]["ticks"] else None
     pair_tick_us = (pair["wall_s"] / pair["ticks"] * 1e6) if pair and pair.get("ticks") else None
     rtt = (ping or {}).get("rtt_us", {}).get("p50")
+    rtt_shaped = (ping_shaped or {}).get("rtt_us", {}).get("p50")
+    rtt_listener = (ping_listener or {}).get("rtt_us", {}).get("p50")
     return {
         "tick_us_median": tick_us,
         "nodes_alone_tick_us": pair_tick_us,
         "udp_pingpong": ping,
+        "tick_shape": list(shape),
+        "udp_pingpong_shaped": ping_shaped,
+        "udp_pingpong_shaped_listener": ping_listener,
+        # Against the floor of the tick's own shape: the nodes alone against the two-process
+        # exchange, the run with its recorder against the exchange with a third listener.
+        "nodes_alone_tick_over_shaped_floor": pair_tick_us / rtt_shaped if pair_tick_us and rtt_shaped else None,
+        "tick_over_shaped_floor_with_listener": tick_us / rtt_listener if tick_us and rtt_listener else None,
         "tick_over_round_trip": tick_us / rtt if tick_us and rtt else None,
         "nodes_alone_tick_over_round_trip": pair_tick_us / rtt if pair_tick_us and rtt else None,
         "target_round_trips": 2,
@@ -1240,6 +1267,23 @@ def markdown(res: dict[str, Any]) -> str:
             f"{f(lk.get('round_trip_target_met'))}.",
             "",
         ]
+        shp, shl = lk.get("udp_pingpong_shaped"), lk.get("udp_pingpong_shaped_listener")
+        if shp or shl:
+            o, b = lk.get("tick_shape") or (6, 5)
+            lk_rtt_lines += [
+                f"What bounds it: a tick is not one datagram each way but {o} out (the plant's frames and its "
+                f"tick marker) and {b} back (the VCU's frames and its ack), one per CAN frame as python-can's "
+                f"`udp_multicast` carries them. The same ping-pong in that shape (`--shape {o},{b}`: "
+                f"`sendmmsg` out, `poll` and `recvmmsg` in, the nodes' system calls; no CAN, no model): median "
+                f"{f((shp or {}).get('rtt_us', {}).get('p50'), 1, ' us')}; with a third process draining both "
+                f"groups as the recorder does (`--listener`): "
+                f"{f((shl or {}).get('rtt_us', {}).get('p50'), 1, ' us')}. The two nodes alone cost "
+                f"{f(lk.get('nodes_alone_tick_over_shaped_floor'), 2)}x that floor, the run with its recorder "
+                f"{f(lk.get('tick_over_shaped_floor_with_listener'), 2)}x the floor with a listener: the rest is "
+                f"the nodes' own work per tick (model, codecs, E2E, SecOC, the runtime's wake-ups) and the "
+                f"recorder's log.",
+                "",
+            ]
     else:
         lk_rtt_lines = []
     if lk:

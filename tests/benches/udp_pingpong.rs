@@ -16,9 +16,21 @@
 //! binary with `--pong`) answers each on group B. Blocking `recv` on both
 //! sides, as a lockstep node waits for the next frame: one wake-up, one
 //! `recvfrom` and one `sendto` per side per round trip.
+//!
+//! `--shape OUT,BACK` makes each round trip a lockstep tick's shape instead:
+//! OUT datagrams of a python-can frame's size out in one `sendmmsg` (the
+//! plant's frames and its tick marker: 6 per CLTC-P tick), BACK datagrams
+//! back (the VCU's frames and its ack: 5), each side waiting with `poll` and
+//! taking what is queued with `recvmmsg`, the system calls the nodes use.
+//! `--listener` adds a third process that joins both groups and only drains
+//! them, as the recorder does: the kernel then delivers every datagram twice.
+//! A lockstep tick cannot cost less than this floor; `bench/macro.py` sets the
+//! tick beside the floor of its own shape.
 
+use evsil_bus::udp::sys::{recv_many, send_many, Received, RECV_BATCH};
 use std::net::{Ipv4Addr, SocketAddrV4, UdpSocket};
-use std::process::{Command, Stdio};
+use std::os::fd::AsRawFd;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 type BoxError = Box<dyn std::error::Error>;
@@ -27,6 +39,9 @@ const GROUP_A: Ipv4Addr = Ipv4Addr::new(239, 74, 171, 1);
 const GROUP_B: Ipv4Addr = Ipv4Addr::new(239, 74, 171, 2);
 const PORT_A: u16 = 53911;
 const PORT_B: u16 = 53912;
+/// What python-can's `udp_multicast` puts in a datagram for an 8-byte frame
+/// (msgpack of timestamp, id, flags, dlc and data), about.
+const FRAME_DATAGRAM: usize = 64;
 
 fn only_loopback() -> bool {
     match std::fs::read_dir("/sys/class/net") {
@@ -62,40 +77,172 @@ fn pong() -> Result<(), BoxError> {
     }
 }
 
+/// Waits until `sock` has a datagram (at most 5 s).
+fn wait_readable(sock: &UdpSocket) -> Result<(), BoxError> {
+    let mut fds = libc::pollfd { fd: sock.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+    // SAFETY: one valid pollfd for the duration of the call.
+    match unsafe { libc::poll(&mut fds, 1, 5000) } {
+        1.. => Ok(()),
+        0 => Err("no datagram within 5 s".into()),
+        _ => Err(std::io::Error::last_os_error().into()),
+    }
+}
+
+/// Receives until `want` datagrams of round `k` arrived (older ones are dropped);
+/// true on "stop".
+fn take_round(sock: &UdpSocket, k: u64, want: usize, bufs: &mut [u8]) -> Result<bool, BoxError> {
+    let mut got = 0;
+    let mut out = [Received { len: 0, truncated: false, source: None, kernel_time_ns: None }; RECV_BATCH];
+    while got < want {
+        wait_readable(sock)?;
+        let n = match recv_many(sock.as_raw_fd(), bufs, FRAME_DATAGRAM, &mut out) {
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
+            Err(e) => return Err(e.into()),
+        };
+        for (chunk, r) in bufs.chunks_exact(FRAME_DATAGRAM).zip(out.iter()).take(n) {
+            let d = chunk.get(..r.len.min(FRAME_DATAGRAM)).unwrap_or(&[]);
+            if d.get(..4) == Some(b"stop") {
+                return Ok(true);
+            }
+            if d.get(..8) == Some(k.to_le_bytes().as_slice()) {
+                got += 1;
+            }
+        }
+    }
+    Ok(false)
+}
+
+/// Sends `count` datagrams of round `k` in one `sendmmsg`.
+fn send_round(sock: &UdpSocket, dest: SocketAddrV4, k: u64, count: usize) -> Result<(), BoxError> {
+    let mut d = [0u8; FRAME_DATAGRAM];
+    d[..8].copy_from_slice(&k.to_le_bytes());
+    let sent = send_many(sock.as_raw_fd(), dest, std::iter::repeat_n(d.as_slice(), count))?;
+    if sent != count {
+        return Err(format!("sent {sent} of {count} datagrams").into());
+    }
+    Ok(())
+}
+
+/// The answering side of `--shape`: BACK datagrams for every OUT of a round.
+fn pong_shaped(out: usize, back: usize) -> Result<(), BoxError> {
+    let rx = socket(GROUP_A, PORT_A)?;
+    let tx = UdpSocket::bind(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0))?;
+    let mut bufs = vec![0u8; FRAME_DATAGRAM * RECV_BATCH];
+    for k in 0u64.. {
+        match take_round(&rx, k, out, &mut bufs) {
+            Ok(false) => send_round(&tx, SocketAddrV4::new(GROUP_B, PORT_B), k, back)?,
+            // Stopped, or the parent is gone.
+            Ok(true) | Err(_) => return Ok(()),
+        }
+    }
+    Ok(())
+}
+
+/// `--listen`: joins both groups and drains them, as the recorder does.
+fn listen() -> Result<(), BoxError> {
+    let a = socket(GROUP_A, PORT_A)?;
+    let b = socket(GROUP_B, PORT_B)?;
+    let mut bufs = vec![0u8; FRAME_DATAGRAM * RECV_BATCH];
+    let mut out = [Received { len: 0, truncated: false, source: None, kernel_time_ns: None }; RECV_BATCH];
+    loop {
+        let mut fds =
+            [a.as_raw_fd(), b.as_raw_fd()].map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
+        // SAFETY: two valid pollfds for the duration of the call.
+        if unsafe { libc::poll(fds.as_mut_ptr(), 2, 5000) } <= 0 {
+            return Ok(()); // quiet for 5 s: the parent is gone
+        }
+        for s in [&a, &b] {
+            while let Ok(n @ 1..) = recv_many(s.as_raw_fd(), &mut bufs, FRAME_DATAGRAM, &mut out) {
+                if bufs
+                    .chunks_exact(FRAME_DATAGRAM)
+                    .zip(out.iter())
+                    .take(n)
+                    .any(|(c, r)| r.len >= 4 && c.get(..4) == Some(b"stop"))
+                {
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
+
+/// `--shape OUT,BACK`.
+fn parse_shape(v: &str) -> Result<(usize, usize), BoxError> {
+    let (a, b) = v.split_once(',').ok_or_else(|| format!("--shape {v}: expected OUT,BACK such as 6,5"))?;
+    let (a, b): (usize, usize) = (a.trim().parse()?, b.trim().parse()?);
+    if !(1..=RECV_BATCH).contains(&a) || !(1..=RECV_BATCH).contains(&b) {
+        return Err(format!("--shape {v}: 1..={RECV_BATCH} datagrams each way").into());
+    }
+    Ok((a, b))
+}
+
 fn main() -> Result<(), BoxError> {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
-    if args.first().map(String::as_str) == Some("--pong") {
-        return pong();
+    match args.first().map(String::as_str) {
+        Some("--pong") => return pong(),
+        Some("--pong-shaped") => {
+            let (a, b) = parse_shape(args.get(1).map_or("", String::as_str))?;
+            return pong_shaped(a, b);
+        }
+        Some("--listen") => return listen(),
+        _ => {}
     }
     if !only_loopback() {
         return Err("refusing: run inside scripts/netns-run (multicast must not reach a real network)".into());
     }
     let mut rounds = 20_000usize;
     let mut json: Option<String> = None;
+    let mut shape: Option<(usize, usize)> = None;
+    let mut listener = false;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--rounds" => rounds = it.next().ok_or("--rounds N")?.parse()?,
             "--json" => json = Some(it.next().ok_or("--json OUT")?.clone()),
-            other => return Err(format!("unknown argument {other:?} (--rounds, --json)").into()),
+            "--shape" => shape = Some(parse_shape(it.next().ok_or("--shape OUT,BACK")?)?),
+            "--listener" => listener = true,
+            other => {
+                return Err(
+                    format!("unknown argument {other:?} (--rounds, --json, --shape, --listener)").into()
+                )
+            }
         }
     }
     let rx = socket(GROUP_B, PORT_B)?;
     let tx = UdpSocket::bind(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0))?;
-    let mut child = Command::new(std::env::current_exe()?).arg("--pong").stdin(Stdio::null()).spawn()?;
+    let me = std::env::current_exe()?;
+    let spawn = |args: &[String]| Command::new(&me).args(args).stdin(Stdio::null()).spawn();
+    let mut children: Vec<Child> = Vec::new();
+    if listener {
+        children.push(spawn(&["--listen".into()])?);
+    }
+    children.push(match shape {
+        None => spawn(&["--pong".into()])?,
+        Some((a, b)) => spawn(&["--pong-shaped".into(), format!("{a},{b}")])?,
+    });
     std::thread::sleep(Duration::from_millis(200));
     let mut buf = [0u8; 64];
+    let mut bufs = vec![0u8; FRAME_DATAGRAM * RECV_BATCH];
     let mut rtt_ns: Vec<u64> = Vec::with_capacity(rounds);
     let warmup = 1000;
     let t_all = Instant::now();
     for k in 0..rounds + warmup {
         let msg = (k as u64).to_le_bytes();
         let t0 = Instant::now();
-        tx.send_to(&[msg.as_slice(), &[0u8; 8]].concat(), SocketAddrV4::new(GROUP_A, PORT_A))?;
-        loop {
-            let n = rx.recv(&mut buf)?;
-            if buf.get(..8) == Some(msg.as_slice()) && n == 16 {
-                break;
+        match shape {
+            None => {
+                tx.send_to(&[msg.as_slice(), &[0u8; 8]].concat(), SocketAddrV4::new(GROUP_A, PORT_A))?;
+                loop {
+                    let n = rx.recv(&mut buf)?;
+                    if buf.get(..8) == Some(msg.as_slice()) && n == 16 {
+                        break;
+                    }
+                }
+            }
+            Some((out, back)) => {
+                send_round(&tx, SocketAddrV4::new(GROUP_A, PORT_A), k as u64, out)?;
+                take_round(&rx, k as u64, back, &mut bufs)?;
             }
         }
         if k >= warmup {
@@ -103,15 +250,20 @@ fn main() -> Result<(), BoxError> {
         }
     }
     let wall = t_all.elapsed();
-    let _ = tx.send_to(b"stop", SocketAddrV4::new(GROUP_A, PORT_A));
-    let _ = child.wait();
+    for group in [SocketAddrV4::new(GROUP_A, PORT_A), SocketAddrV4::new(GROUP_B, PORT_B)] {
+        let _ = tx.send_to(b"stop", group);
+    }
+    for mut c in children {
+        let _ = c.wait();
+    }
     rtt_ns.sort_unstable();
     let q = |p: f64| {
         rtt_ns.get(((rtt_ns.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0) as f64 / 1e3
     };
     let mean = rtt_ns.iter().sum::<u64>() as f64 / rtt_ns.len().max(1) as f64 / 1e3;
+    let (out_n, back_n) = shape.unwrap_or((1, 1));
     let out = format!(
-        "{{\"rounds\": {rounds}, \"rtt_us\": {{\"p50\": {:.2}, \"p90\": {:.2}, \"p99\": {:.2}, \"max\": {:.2}, \"mean\": {mean:.2}}}, \"wall_s\": {:.3}}}",
+        "{{\"rounds\": {rounds}, \"shape\": [{out_n}, {back_n}], \"listener\": {listener}, \"rtt_us\": {{\"p50\": {:.2}, \"p90\": {:.2}, \"p99\": {:.2}, \"max\": {:.2}, \"mean\": {mean:.2}}}, \"wall_s\": {:.3}}}",
         q(0.5),
         q(0.9),
         q(0.99),
@@ -122,6 +274,11 @@ fn main() -> Result<(), BoxError> {
     if let Some(path) = json {
         std::fs::write(path, format!("{out}\n"))?;
     }
-    eprintln!("udp ping-pong: {rounds} round trips, median {:.1} us, p99 {:.1} us", q(0.5), q(0.99));
+    eprintln!(
+        "udp ping-pong {out_n}:{back_n}{}: {rounds} round trips, median {:.1} us, p99 {:.1} us",
+        if listener { " + listener" } else { "" },
+        q(0.5),
+        q(0.99)
+    );
     Ok(())
 }
