@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The test command (what CI runs, after scripts/setup.sh):
-#   1. cargo build --release, then the Rust unit and integration tests;
+#   1. scripts/build-all.sh (cargo build --release of everything, tests included), then the Rust
+#      unit and integration tests;
 #   2. the Python interop and fault tests (python-can, cantools, can-utils) inside a private
 #      network namespace (python-can's UDP bus must never put multicast on a real interface);
 #   3. real SocketCAN (vcan0/vcan1, can-gw) in one VM boot: smoke test, the SocketCAN Rust
@@ -51,7 +52,7 @@ stage() {  # stage NAME CMD...: runs CMD, records its status and duration
   return $rc
 }
 
-stage build cargo build --release --workspace || { echo "test.sh: the build failed; nothing tested" >&2; exit 1; }
+stage build scripts/build-all.sh || { echo "test.sh: the build failed; nothing tested" >&2; exit 1; }
 stage cargo cargo test --release --workspace --no-fail-fast
 not_verified=$(mktemp)
 trap 'rm -f "$not_verified"' EXIT

@@ -62,8 +62,8 @@ if [ "${EVSIL_VM:-}" != 1 ]; then
   rm -f "$out/summary.txt" "$out/suite.json"
   if [ "$build" -eq 1 ]; then
     if [ "$workspace" -eq 1 ]; then
-      echo "ci.sh: cargo build --release --workspace (the binaries the suite runs)" >&2
-      cargo build --release --workspace
+      echo "ci.sh: scripts/build-all.sh (the binaries the suite runs, built as scripts/test.sh builds them)" >&2
+      "$repo/scripts/build-all.sh"
       cargo_args=(--release --workspace)
     else
       echo "ci.sh: cargo build --release -p evsil -p evsil-plant -p evsil-ecu" >&2
