@@ -30,6 +30,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cargo_bench import BuildError, bench_binary  # noqa: E402  (bench/cargo_bench.py, beside this file)
+
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET = ROOT / "bench" / "instructions.json"
 SCENARIO = "scenarios/cltc.toml"
@@ -43,19 +46,10 @@ class GateError(RuntimeError):
 
 def engine_binary() -> Path:
     """Builds the engine benchmark (release) and returns the executable cargo reports."""
-    cmd = ["cargo", "bench", "-q", "-p", "evsil-tests", "--bench", "engine", "--no-run", "--message-format=json"]
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise GateError(f"{' '.join(cmd)} failed:\n{r.stderr[-2000:]}")
-    for line in r.stdout.splitlines():
-        try:
-            msg = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if msg.get("reason") == "compiler-artifact" and msg.get("target", {}).get("name") == "engine" \
-                and msg.get("executable"):
-            return Path(msg["executable"])
-    raise GateError(f"{' '.join(cmd)} named no engine executable")
+    try:
+        return bench_binary("engine")
+    except BuildError as e:
+        raise GateError(str(e)) from e
 
 
 def rustc_version() -> str:

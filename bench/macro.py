@@ -43,6 +43,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cargo_bench  # bench/cargo_bench.py, beside this file (a script's directory is on sys.path)
+
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = ROOT / "target" / "release"
 EVSIL = TARGET / "evsil"
@@ -56,6 +58,9 @@ BENCHES = ("engine", "lockstep", "realtime", "latency", "memory", "sweep", "inst
 # 10 ms step (FASTSim's walk() over CLTC-P resampled to 10 ms), measured side by side in one run.
 TARGET_TICK_OVER_FASTSIM_STEP = 0.1
 TARGET_LOCKSTEP_S = 18.0  # CLTC-P (1800 s) in 18 s or less: 100x real time
+# Proposed for issue 18: a lockstep tick with the recorder <= this many round trips of the same
+# ping-pong in the tick's own shape with a listener (the floor of the exchange), same run.
+SHAPED_FLOOR_FACTOR = 2.0
 TARGET_P99_US = 200.0  # real time, idle
 TARGET_MAX_US = 2000.0
 # Issue 18: idle max lateness within 0.5 ms of what `evsil tickprobe` measures at the same time.
@@ -254,10 +259,12 @@ def cargo_engine_bench(args: list[str], env: dict[str, str], logs: Path) -> tupl
     (logs / "engine-bench.log").write_text(r.stderr)
     if r.returncode != 0:
         raise BenchError(f"{' '.join(cmd)} failed: {r.stderr[-2000:]}")
-    # The binary cargo just built (the newest engine-<hash> in target/release/deps).
-    cands = [p for p in (TARGET / "deps").glob("engine-*") if p.is_file() and os.access(p, os.X_OK)
-             and p.suffix == ""]
-    binary = str(max(cands, key=lambda p: p.stat().st_mtime)) if cands else ""
+    # The binary cargo just built (for the profile), as cargo names it.
+    try:
+        binary = str(cargo_bench.bench_binary("engine", env))
+    except cargo_bench.BuildError as e:
+        log(f"engine benchmark: {e}")
+        binary = ""
     return r.stdout, binary
 
 
@@ -597,18 +604,10 @@ def udp_pingpong(env: dict[str, str], raw: Path, logs: Path, name: str = "udp_pi
                  extra: tuple[str, ...] = ()) -> dict[str, Any] | None:
     """tests/benches/udp_pingpong.rs inside scripts/netns-run: the bare round trip under a lockstep tick
     (`extra`: `--shape OUT,BACK` for a tick's datagrams each way, `--listener` for a recorder's share)."""
-    build = subprocess.run(["cargo", "bench", "-q", "-p", "evsil-tests", "--bench", "udp_pingpong", "--no-run",
-                            "--message-format", "json"], cwd=ROOT, env=env, capture_output=True, text=True)
-    exe = None
-    for line in build.stdout.splitlines():
-        try:
-            m = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if m.get("reason") == "compiler-artifact" and m.get("target", {}).get("name") == "udp_pingpong":
-            exe = m.get("executable") or exe
-    if not exe:
-        log(f"udp_pingpong: not built: {build.stderr.strip()[-300:]}")
+    try:
+        exe = str(cargo_bench.bench_binary("udp_pingpong", env))
+    except cargo_bench.BuildError as e:
+        log(f"udp_pingpong: not built: {str(e)[-300:]}")
         return None
     out = raw / f"{name}.json"
     r = subprocess.run([str(ROOT / "scripts" / "netns-run"), exe, "--rounds", "20000", "--json", str(out), *extra],
@@ -715,6 +714,8 @@ def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
         # exchange, the run with its recorder against the exchange with a third listener.
         "nodes_alone_tick_over_shaped_floor": pair_tick_us / rtt_shaped if pair_tick_us and rtt_shaped else None,
         "tick_over_shaped_floor_with_listener": tick_us / rtt_listener if tick_us and rtt_listener else None,
+        # Proposed in issue 18 in place of "two bare round trips" (not adopted yet).
+        "shaped_floor_target_met": bool(tick_us and rtt_listener and tick_us <= SHAPED_FLOOR_FACTOR * rtt_listener),
         "tick_over_round_trip": tick_us / rtt if tick_us and rtt else None,
         "nodes_alone_tick_over_round_trip": pair_tick_us / rtt if pair_tick_us and rtt else None,
         "target_round_trips": 2,
@@ -1281,7 +1282,8 @@ def markdown(res: dict[str, Any]) -> str:
                 f"{f(lk.get('nodes_alone_tick_over_shaped_floor'), 2)}x that floor, the run with its recorder "
                 f"{f(lk.get('tick_over_shaped_floor_with_listener'), 2)}x the floor with a listener: the rest is "
                 f"the nodes' own work per tick (model, codecs, E2E, SecOC, the runtime's wake-ups) and the "
-                f"recorder's log.",
+                f"recorder's log. Proposed target (issue 18, not adopted): <= {SHAPED_FLOOR_FACTOR:g}x that floor: "
+                f"{f(lk.get('shaped_floor_target_met'))}.",
                 "",
             ]
     else:
