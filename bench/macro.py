@@ -65,6 +65,7 @@ TARGET_P99_US = 200.0  # real time, idle
 TARGET_MAX_US = 2000.0
 # Issue 18: idle max lateness within 0.5 ms of what `evsil tickprobe` measures at the same time.
 TARGET_MAX_OVER_PROBE_US = 500.0
+JUDGE_BELOW_STEAL_PCT = 1.0  # real time: proposed in issue 18, a run is judged only below this steal
 TARGET_LATENCY_TICKS = 2
 TARGET_RSS_KB = 20 * 1024
 GROWTH_LIMIT_KB = 256  # "no growth": at most 64 pages between the end of warm-up and the end
@@ -914,6 +915,10 @@ def bench_realtime(quick: bool, env: dict[str, str], raw: Path, logs: Path,
             for c in conds if c["condition"].startswith("idle")
         },
         "idle_worst_p99_us": worst(idle, "lateness_p99_us"),
+        # Proposed in issue 18: a verdict counts only when the hypervisor stole less than this
+        # share of the CPUs during the run (the bare tickprobe misses deadlines too when it steals).
+        "judged_below_steal_pct": JUDGE_BELOW_STEAL_PCT,
+        "steal_pct": {c["condition"]: (c.get("other_load") or {}).get("steal_pct") for c in conds},
     }
 
 
@@ -1360,8 +1365,17 @@ def markdown(res: dict[str, Any]) -> str:
                if c["other_load"]["others_top"] else "")
             + f", steal {c['other_load']['steal_pct']} %"
             for c in rt["conditions"]) + ".", ""]
+        steal = rt.get("steal_pct") or {}
+        limit = rt.get("judged_below_steal_pct")
+
+        def judged(cond: str) -> str:
+            pct = steal.get(cond)
+            if limit is None or pct is None:
+                return ""
+            return (f" (steal {pct} %: judged)" if pct < limit
+                    else f" (steal {pct} %: the host's, not judged under the rule proposed in issue 18)")
         lines += [f"Targets idle ({rt['targets_idle']}): " +
-                  ", ".join(f"{k} {f(v)}" for k, v in rt["targets_idle_met"].items()) + ".", ""]
+                  ", ".join(f"{k} {f(v)}{judged(k)}" for k, v in rt["targets_idle_met"].items()) + ".", ""]
         perm = rt.get("rt_permitted") or {}
         if perm:
             lines += [f"--rt on this machine: SCHED_FIFO {'granted' if perm.get('sched_fifo') else 'refused'}, "
