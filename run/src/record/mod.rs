@@ -207,14 +207,15 @@ impl Drop for Recorder {
 /// order from the same frames.
 #[derive(Debug, Default)]
 struct Gather {
-    /// Arrival of the last tick marker (CLOCK_MONOTONIC ns).
+    /// Arrival of the last tick marker (its receive time stamp, ns).
     last_tick_ns: Option<u64>,
     /// Smoothed tick period (ns).
     period_ns: f64,
 }
 
 impl Gather {
-    /// A tick marker arrived at `now_ns`.
+    /// A tick marker arrived at `now_ns` (receive time stamps go backwards
+    /// only when the wall clock is set: that sample counts as 0).
     fn tick(&mut self, now_ns: u64) {
         if let Some(last) = self.last_tick_ns {
             let d = now_ns.saturating_sub(last) as f64;
@@ -302,7 +303,8 @@ impl Sink {
             if m.session == self.session {
                 let t = (m.index, m.end);
                 let now = monotonic_ns();
-                self.gather.tick(now);
+                // When it arrived (the receive time stamp), not when a batch was read.
+                self.gather.tick(ts.0);
                 let _ = self.progress.first_tick_ns.compare_exchange(
                     0,
                     now,
