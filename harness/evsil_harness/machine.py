@@ -206,3 +206,99 @@ def wait_until_quiet(max_s: float = 10.0, window_s: float = 1.0) -> float:
         if steal_since(before) <= STEAL_SHARE * window_s * 1e3:
             break
     return time.monotonic() - t0
+
+
+#: A stalling machine's busy loop, one per CPU: SCHED_FIFO at argv[2] pinned to CPU argv[1], a burst
+#: of argv[3] ms every argv[4] s for argv[5] s. It prints "ready" (or exits 3 when SCHED_FIFO is
+#: refused), then the wall-clock start of every burst.
+_STALL_CHILD = """
+import os, sys, time
+cpu, prio, burst_ms, every_s, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
+try:
+    os.sched_setaffinity(0, {cpu})
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+except (OSError, AttributeError) as e:
+    print("refused", e, flush=True)
+    sys.exit(3)
+print("ready", flush=True)
+end = time.monotonic() + seconds
+while time.monotonic() < end:
+    time.sleep(every_s)
+    print(time.time(), flush=True)
+    t = time.monotonic()
+    while time.monotonic() - t < burst_ms / 1e3:
+        pass
+"""
+
+
+class StallingMachine:
+    """``with StallingMachine(...) as s: ...``: the machine stalls, as a noisy host does.
+
+    One SCHED_FIFO busy loop per CPU (priority 90, above the probe and every bench thread) takes the
+    whole machine for ``burst_ms`` every ``every_s`` seconds: nothing else runs then, as when the
+    hypervisor runs another tenant. To check the witnesses (and the NOT VERIFIED path) on a real stall,
+    not a described one; ``s.bursts`` are the bursts' wall-clock starts. Needs SCHED_FIFO
+    (:attr:`refused` says why not). By hand: ``python -m evsil_harness.machine --seconds 60`` beside a
+    test run.
+    """
+
+    def __init__(self, seconds: float = 60.0, burst_ms: float = 30.0, every_s: float = 0.4, priority: int = 90):
+        self.args = (priority, burst_ms, every_s, seconds)
+        self.refused: str | None = None
+        self.bursts: list[float] = []
+        self._procs: list[subprocess.Popen] = []
+        self._readers: list[threading.Thread] = []
+
+    def __enter__(self) -> "StallingMachine":
+        import sys
+
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
+        for cpu in cpus:
+            p = subprocess.Popen([sys.executable, "-c", _STALL_CHILD, str(cpu), *map(str, self.args)],
+                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            self._procs.append(p)
+            first = (p.stdout.readline() if p.stdout else "").strip()
+            if first != "ready":
+                self.refused = first or f"the busy loop on CPU {cpu} exited ({p.poll()})"
+                break
+            t = threading.Thread(target=self._read, args=(p,), daemon=True)
+            t.start()
+            self._readers.append(t)
+        if self.refused:
+            self.__exit__()
+        return self
+
+    def _read(self, p: subprocess.Popen) -> None:
+        for line in p.stdout or []:
+            try:
+                self.bursts.append(float(line))
+            except ValueError:
+                pass
+
+    def __exit__(self, *exc) -> None:
+        for p in self._procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+        for t in self._readers:
+            t.join(2)
+        self._procs = []
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Stall this machine as a noisy host does (SCHED_FIFO bursts on every "
+                                             "CPU), to watch the harness tell the machine's stalls from the bench's.")
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--burst-ms", type=float, default=30.0)
+    ap.add_argument("--every", type=float, default=0.4, help="seconds between bursts")
+    a = ap.parse_args()
+    with StallingMachine(a.seconds, a.burst_ms, a.every) as s:
+        if s.refused:
+            raise SystemExit(f"cannot stall the machine: SCHED_FIFO refused ({s.refused}); run as root")
+        print(f"stalling every CPU for {a.burst_ms:g} ms every {a.every:g} s for {a.seconds:g} s", flush=True)
+        try:
+            time.sleep(a.seconds)
+        except KeyboardInterrupt:
+            pass

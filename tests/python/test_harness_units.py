@@ -217,6 +217,27 @@ def test_the_probe_witness_reads_evsil_tickprobe():
     assert v.probe_late and all(t0 - 1.0 < t < time.time() + 1.0 for t, _ in v.probe_late), v.probe_late
 
 
+def test_the_witnesses_see_a_real_machine_stall():
+    """A real stall, not a described one: SCHED_FIFO bursts on every CPU (machine.StallingMachine) take
+    the machine as a noisy host does; the probe beside them (at the harness's priority) wakes late in
+    a burst, and a stall there is judged the machine's."""
+    from evsil_harness import machine, paths
+
+    with machine.Witness(paths.binary("evsil"), rt_priority=machine.PROBE_RT_PRIORITY) as w:
+        time.sleep(0.3)  # the probe runs
+        with machine.StallingMachine(seconds=1.0, burst_ms=30.0, every_s=0.3) as stall:
+            if stall.refused:
+                pytest.skip(f"SCHED_FIFO refused here ({stall.refused}): no real stall to make")
+            time.sleep(1.3)
+        time.sleep(0.2)
+    v = w.verdict
+    assert stall.bursts, "the busy loops reported no burst"
+    assert v is not None and v.probe_max_late_ms is not None, v
+    assert v.probe_max_late_ms > machine.LATE_MS, (v, stall.bursts)
+    b = stall.bursts[0]
+    assert v.saw((b, b + 0.030)), (v, v.probe_late, stall.bursts)
+
+
 def test_gateway_rules_drop_delay_corrupt_rewrite(bench_db):
     from evsil_harness.gateway import Gateway
 
