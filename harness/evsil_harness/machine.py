@@ -238,8 +238,8 @@ class StallingMachine:
     whole machine for ``burst_ms`` every ``every_s`` seconds: nothing else runs then, as when the
     hypervisor runs another tenant. To check the witnesses (and the NOT VERIFIED path) on a real stall,
     not a described one; ``s.bursts`` are the bursts' wall-clock starts. Needs SCHED_FIFO
-    (:attr:`refused` says why not). By hand: ``python -m evsil_harness.machine --seconds 60`` beside a
-    test run.
+    (:attr:`refused` says why not). By hand: ``python -m evsil_harness.machine --seconds 60`` (in the
+    repository: ``PYTHONPATH=harness``) beside a test run.
     """
 
     def __init__(self, seconds: float = 60.0, burst_ms: float = 30.0, every_s: float = 0.4, priority: int = 90):
