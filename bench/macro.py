@@ -716,7 +716,8 @@ def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
         "nodes_alone_tick_over_shaped_floor": pair_tick_us / rtt_shaped if pair_tick_us and rtt_shaped else None,
         "tick_over_shaped_floor_with_listener": tick_us / rtt_listener if tick_us and rtt_listener else None,
         # Proposed in issue 18 in place of "two bare round trips" (not adopted yet).
-        "shaped_floor_target_met": bool(tick_us and rtt_listener and tick_us <= SHAPED_FLOOR_FACTOR * rtt_listener),
+        "shaped_floor_target_met": (tick_us <= SHAPED_FLOOR_FACTOR * rtt_listener) if tick_us and rtt_listener
+        else None,
         "tick_over_round_trip": tick_us / rtt if tick_us and rtt else None,
         "nodes_alone_tick_over_round_trip": pair_tick_us / rtt if pair_tick_us and rtt else None,
         "target_round_trips": 2,

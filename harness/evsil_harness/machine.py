@@ -31,6 +31,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -209,10 +210,16 @@ def wait_until_quiet(max_s: float = 10.0, window_s: float = 1.0) -> float:
 
 
 #: A stalling machine's busy loop, one per CPU: SCHED_FIFO at argv[2] pinned to CPU argv[1], a burst
-#: of argv[3] ms every argv[4] s for argv[5] s. It prints "ready" (or exits 3 when SCHED_FIFO is
-#: refused), then the wall-clock start of every burst.
+#: of argv[3] ms every argv[4] s for argv[5] s. It prints "ready" (or "refused ..." and exits 3 when
+#: SCHED_FIFO is refused), reads the common start (CLOCK_MONOTONIC s) from stdin, so that the bursts
+#: of all CPUs overlap (a thread the kernel can move would escape to a CPU that is not busy), then
+#: prints the wall-clock start of every burst. It dies with its parent.
 _STALL_CHILD = """
-import os, sys, time
+import ctypes, os, signal, sys, time
+try:
+    ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: never outlive the harness
+except (OSError, AttributeError):
+    pass
 cpu, prio, burst_ms, every_s, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
 try:
     os.sched_setaffinity(0, {cpu})
@@ -221,13 +228,17 @@ except (OSError, AttributeError) as e:
     print("refused", e, flush=True)
     sys.exit(3)
 print("ready", flush=True)
-end = time.monotonic() + seconds
-while time.monotonic() < end:
-    time.sleep(every_s)
+t0 = float(sys.stdin.readline())
+k = 1
+while True:
+    start = t0 + k * every_s
+    if start + burst_ms / 1e3 > t0 + seconds:
+        break
+    time.sleep(max(0.0, start - time.monotonic()))
     print(time.time(), flush=True)
-    t = time.monotonic()
-    while time.monotonic() - t < burst_ms / 1e3:
+    while time.monotonic() < start + burst_ms / 1e3:
         pass
+    k += 1
 """
 
 
@@ -250,20 +261,31 @@ class StallingMachine:
         self._readers: list[threading.Thread] = []
 
     def __enter__(self) -> "StallingMachine":
-        import sys
-
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
-        for cpu in cpus:
-            p = subprocess.Popen([sys.executable, "-c", _STALL_CHILD, str(cpu), *map(str, self.args)],
-                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-            self._procs.append(p)
-            first = (p.stdout.readline() if p.stdout else "").strip()
-            if first != "ready":
-                self.refused = first or f"the busy loop on CPU {cpu} exited ({p.poll()})"
-                break
-            t = threading.Thread(target=self._read, args=(p,), daemon=True)
-            t.start()
-            self._readers.append(t)
+        try:
+            for cpu in cpus:
+                p = subprocess.Popen([sys.executable, "-c", _STALL_CHILD, str(cpu), *map(str, self.args)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                     text=True)
+                self._procs.append(p)
+                first = (p.stdout.readline() if p.stdout else "").strip()
+                if first != "ready":
+                    self.refused = first or f"the busy loop on CPU {cpu} exited ({p.poll()})"
+                    break
+            if not self.refused:
+                # One start for all: the first bursts begin `every_s` after it, on every CPU at once.
+                t0 = f"{time.monotonic():.6f}\n"
+                for p in self._procs:
+                    if p.stdin:
+                        p.stdin.write(t0)
+                        p.stdin.close()
+                for p in self._procs:
+                    t = threading.Thread(target=self._read, args=(p,), daemon=True)
+                    t.start()
+                    self._readers.append(t)
+        except BaseException:
+            self.__exit__()
+            raise
         if self.refused:
             self.__exit__()
         return self
@@ -294,6 +316,8 @@ if __name__ == "__main__":
     ap.add_argument("--burst-ms", type=float, default=30.0)
     ap.add_argument("--every", type=float, default=0.4, help="seconds between bursts")
     a = ap.parse_args()
+    if not 0 < a.burst_ms / 1e3 < a.every:
+        ap.error("--burst-ms must be shorter than --every (the machine must run between bursts)")
     with StallingMachine(a.seconds, a.burst_ms, a.every) as s:
         if s.refused:
             raise SystemExit(f"cannot stall the machine: SCHED_FIFO refused ({s.refused}); run as root")

@@ -23,7 +23,9 @@
 //! back (the VCU's frames and its ack: 5), each side waiting with `poll` and
 //! taking what is queued with `recvmmsg`, the system calls the nodes use.
 //! `--listener` adds a third process that joins both groups and only drains
-//! them, as the recorder does: the kernel then delivers every datagram twice.
+//! them, as the recorder does (after a wake-up it lets 0.5 ms of datagrams
+//! gather, as the recorder lets about 4 ticks): the kernel then delivers every
+//! datagram twice.
 //! A lockstep tick cannot cost less than this floor; `bench/macro.py` sets the
 //! tick beside the floor of its own shape.
 
@@ -53,17 +55,29 @@ fn only_loopback() -> bool {
     }
 }
 
+/// A receiving socket on `group`'s port, shared with the other processes of the
+/// benchmark (the listener binds both ports beside the two sides).
 fn socket(group: Ipv4Addr, port: u16) -> Result<UdpSocket, BoxError> {
-    let s = UdpSocket::bind(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, port))?;
+    use socket2::{Domain, Protocol, Socket, Type};
+    let raw = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))?;
+    raw.set_reuse_address(true)?;
+    raw.bind(&std::net::SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, port)).into())?;
+    let s: UdpSocket = raw.into();
     s.join_multicast_v4(&group, &Ipv4Addr::UNSPECIFIED)?;
     s.set_multicast_loop_v4(true)?;
     s.set_read_timeout(Some(Duration::from_secs(5)))?;
     Ok(s)
 }
 
+/// A child tells the parent it has joined (one line on stdout).
+fn ready() {
+    println!("ready");
+}
+
 fn pong() -> Result<(), BoxError> {
     let rx = socket(GROUP_A, PORT_A)?;
     let tx = UdpSocket::bind(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0))?;
+    ready();
     let mut buf = [0u8; 64];
     loop {
         let n = match rx.recv(&mut buf) {
@@ -128,6 +142,7 @@ fn send_round(sock: &UdpSocket, dest: SocketAddrV4, k: u64, count: usize) -> Res
 fn pong_shaped(out: usize, back: usize) -> Result<(), BoxError> {
     let rx = socket(GROUP_A, PORT_A)?;
     let tx = UdpSocket::bind(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0))?;
+    ready();
     let mut bufs = vec![0u8; FRAME_DATAGRAM * RECV_BATCH];
     for k in 0u64.. {
         match take_round(&rx, k, out, &mut bufs) {
@@ -139,10 +154,17 @@ fn pong_shaped(out: usize, back: usize) -> Result<(), BoxError> {
     Ok(())
 }
 
+/// How long the listener lets datagrams gather after a wake-up before it
+/// drains them: about what the lockstep recorder waits (4 ticks, at most 1 ms;
+/// run/src/record/mod.rs `Gather`), so the floor's third process costs what a
+/// recorder built that way must.
+const LISTENER_GATHER: Duration = Duration::from_micros(500);
+
 /// `--listen`: joins both groups and drains them, as the recorder does.
 fn listen() -> Result<(), BoxError> {
     let a = socket(GROUP_A, PORT_A)?;
     let b = socket(GROUP_B, PORT_B)?;
+    ready();
     let mut bufs = vec![0u8; FRAME_DATAGRAM * RECV_BATCH];
     let mut out = [Received { len: 0, truncated: false, source: None, kernel_time_ns: None }; RECV_BATCH];
     loop {
@@ -152,6 +174,7 @@ fn listen() -> Result<(), BoxError> {
         if unsafe { libc::poll(fds.as_mut_ptr(), 2, 5000) } <= 0 {
             return Ok(()); // quiet for 5 s: the parent is gone
         }
+        std::thread::sleep(LISTENER_GATHER);
         for s in [&a, &b] {
             while let Ok(n @ 1..) = recv_many(s.as_raw_fd(), &mut bufs, FRAME_DATAGRAM, &mut out) {
                 if bufs
@@ -212,7 +235,20 @@ fn main() -> Result<(), BoxError> {
     let rx = socket(GROUP_B, PORT_B)?;
     let tx = UdpSocket::bind(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0))?;
     let me = std::env::current_exe()?;
-    let spawn = |args: &[String]| Command::new(&me).args(args).stdin(Stdio::null()).spawn();
+    // Each child says when it has joined its groups; a child that cannot (a port taken) fails here.
+    let spawn = |args: &[String]| -> Result<Child, BoxError> {
+        use std::io::BufRead;
+        let mut c = Command::new(&me).args(args).stdin(Stdio::null()).stdout(Stdio::piped()).spawn()?;
+        let mut line = String::new();
+        if let Some(out) = c.stdout.take() {
+            std::io::BufReader::new(out).read_line(&mut line)?;
+        }
+        if line.trim() != "ready" {
+            let status = c.wait()?;
+            return Err(format!("{} did not start ({status})", args.join(" ")).into());
+        }
+        Ok(c)
+    };
     let mut children: Vec<Child> = Vec::new();
     if listener {
         children.push(spawn(&["--listen".into()])?);
@@ -221,7 +257,6 @@ fn main() -> Result<(), BoxError> {
         None => spawn(&["--pong".into()])?,
         Some((a, b)) => spawn(&["--pong-shaped".into(), format!("{a},{b}")])?,
     });
-    std::thread::sleep(Duration::from_millis(200));
     let mut buf = [0u8; 64];
     let mut bufs = vec![0u8; FRAME_DATAGRAM * RECV_BATCH];
     let mut rtt_ns: Vec<u64> = Vec::with_capacity(rounds);
@@ -254,7 +289,12 @@ fn main() -> Result<(), BoxError> {
         let _ = tx.send_to(b"stop", group);
     }
     for mut c in children {
-        let _ = c.wait();
+        let status = c.wait()?;
+        if !status.success() {
+            return Err(
+                format!("a child of the ping-pong failed ({status}): the figures are not valid").into()
+            );
+        }
     }
     rtt_ns.sort_unstable();
     let q = |p: f64| {

@@ -214,11 +214,16 @@ struct Gather {
 }
 
 impl Gather {
-    /// A tick marker arrived at `now_ns` (receive time stamps go backwards
-    /// only when the wall clock is set: that sample counts as 0).
+    /// A tick marker arrived at `now_ns`. Receive time stamps are wall-clock
+    /// time: a step of the clock backwards counts as 0, one forwards (NTP, a
+    /// resumed VM) at most 4 periods, so that one jump cannot hold the pause
+    /// at its cap for hundreds of ticks.
     fn tick(&mut self, now_ns: u64) {
         if let Some(last) = self.last_tick_ns {
-            let d = now_ns.saturating_sub(last) as f64;
+            let mut d = now_ns.saturating_sub(last) as f64;
+            if self.period_ns > 0.0 {
+                d = d.min(4.0 * self.period_ns);
+            }
             // Exponential average over about 16 ticks; the first sample sets it.
             self.period_ns =
                 if self.period_ns == 0.0 { d } else { self.period_ns + (d - self.period_ns) / 16.0 };
@@ -434,11 +439,12 @@ fn record(
                             }
                         }
                         batch.clear();
-                        if rx.drain(&mut batch).is_ok() {
-                            for f in batch.drain(..) {
-                                ours |= put(&mut sink, f)?;
-                            }
+                        // What was read before an error is logged first: nothing is lost from the log.
+                        let drained = rx.drain(&mut batch);
+                        for f in batch.drain(..) {
+                            ours |= put(&mut sink, f)?;
                         }
+                        drained.map_err(RecorderError::Receive)?;
                         if ours {
                             quiet_since = None;
                         }
@@ -502,9 +508,13 @@ mod tests {
             g.tick(1_000_000 + k * 100_000);
         }
         assert_eq!(g.pause(), Duration::from_micros(100 * u64::from(GATHER_TICKS)));
+        // A forward step of the wall clock moves the period by at most 4 periods / 16.
+        g.tick(1_000_000 + 40 * 100_000 + 60_000_000_000);
+        assert!(g.pause() < Duration::from_micros(100 * u64::from(GATHER_TICKS) * 5 / 4), "{:?}", g.pause());
         // A slow run (20 ms ticks, e.g. a stepping debugger) is capped.
-        for k in 1..=100u64 {
-            g.tick(5_000_000 + k * 20_000_000);
+        let t = 1_000_000 + 40 * 100_000 + 60_000_000_000;
+        for k in 1..=200u64 {
+            g.tick(t + k * 20_000_000);
         }
         assert_eq!(g.pause(), MAX_GATHER);
     }
