@@ -102,11 +102,25 @@ fn wait_readable(sock: &UdpSocket) -> Result<(), BoxError> {
     }
 }
 
+const NO_DATAGRAM: Received = Received { len: 0, truncated: false, source: None, kernel_time_ns: None };
+
+/// The `n` datagrams one `recv_many` put into `bufs` (each cut to its length).
+fn datagrams<'a>(bufs: &'a [u8], out: &'a [Received], n: usize) -> impl Iterator<Item = &'a [u8]> {
+    bufs.chunks_exact(FRAME_DATAGRAM)
+        .zip(out)
+        .take(n)
+        .map(|(c, r)| c.get(..r.len.min(FRAME_DATAGRAM)).unwrap_or(&[]))
+}
+
+fn is_stop(d: &[u8]) -> bool {
+    d.get(..4) == Some(b"stop")
+}
+
 /// Receives until `want` datagrams of round `k` arrived (older ones are dropped);
 /// true on "stop".
 fn take_round(sock: &UdpSocket, k: u64, want: usize, bufs: &mut [u8]) -> Result<bool, BoxError> {
     let mut got = 0;
-    let mut out = [Received { len: 0, truncated: false, source: None, kernel_time_ns: None }; RECV_BATCH];
+    let mut out = [NO_DATAGRAM; RECV_BATCH];
     while got < want {
         wait_readable(sock)?;
         let n = match recv_many(sock.as_raw_fd(), bufs, FRAME_DATAGRAM, &mut out) {
@@ -114,9 +128,8 @@ fn take_round(sock: &UdpSocket, k: u64, want: usize, bufs: &mut [u8]) -> Result<
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
             Err(e) => return Err(e.into()),
         };
-        for (chunk, r) in bufs.chunks_exact(FRAME_DATAGRAM).zip(out.iter()).take(n) {
-            let d = chunk.get(..r.len.min(FRAME_DATAGRAM)).unwrap_or(&[]);
-            if d.get(..4) == Some(b"stop") {
+        for d in datagrams(bufs, &out, n) {
+            if is_stop(d) {
                 return Ok(true);
             }
             if d.get(..8) == Some(k.to_le_bytes().as_slice()) {
@@ -166,7 +179,7 @@ fn listen() -> Result<(), BoxError> {
     let b = socket(GROUP_B, PORT_B)?;
     ready();
     let mut bufs = vec![0u8; FRAME_DATAGRAM * RECV_BATCH];
-    let mut out = [Received { len: 0, truncated: false, source: None, kernel_time_ns: None }; RECV_BATCH];
+    let mut out = [NO_DATAGRAM; RECV_BATCH];
     loop {
         let mut fds =
             [a.as_raw_fd(), b.as_raw_fd()].map(|fd| libc::pollfd { fd, events: libc::POLLIN, revents: 0 });
@@ -177,12 +190,7 @@ fn listen() -> Result<(), BoxError> {
         std::thread::sleep(LISTENER_GATHER);
         for s in [&a, &b] {
             while let Ok(n @ 1..) = recv_many(s.as_raw_fd(), &mut bufs, FRAME_DATAGRAM, &mut out) {
-                if bufs
-                    .chunks_exact(FRAME_DATAGRAM)
-                    .zip(out.iter())
-                    .take(n)
-                    .any(|(c, r)| r.len >= 4 && c.get(..4) == Some(b"stop"))
-                {
+                if datagrams(&bufs, &out, n).any(is_stop) {
                     return Ok(());
                 }
             }
