@@ -2,7 +2,8 @@
 
 ``open_bus(url)`` gives a python-can :class:`can.BusABC` for the URLs evsil
 takes: ``udp`` (239.74.163.2:43113), ``udp:GROUP`` / ``udp:GROUP:PORT`` (on
-loopback) and ``socketcan:IFACE``.
+loopback) and ``socketcan:IFACE``. ``udp+batch...`` (several frames per
+datagram, evsil's processes only) is refused with the URL to use instead.
 
 Why not python-can's own ``udp_multicast`` for UDP: it receives its own
 datagrams (multicast loop) and every python-can socket sends from the group
@@ -79,6 +80,11 @@ def parse_url(url: str) -> BusUrl:
         if not 0 < p < 65536:
             raise ValueError(f"{url}: port {p} is out of range")
         return BusUrl("udp", group, p)
+    if url == "udp+batch" or url.startswith("udp+batch:"):
+        raise ValueError(
+            f"{url}: python-can cannot read a batched bus (several frames per datagram); run the bench "
+            f"on {'udp' + url[len('udp+batch'):]} (one frame per datagram) for python-can scripts"
+        )
     if url.startswith("socketcan:") and len(url) > len("socketcan:"):
         return BusUrl("socketcan", iface=url[len("socketcan:") :])
     raise ValueError(f"{url}: not a bus URL the harness opens (udp, udp:GROUP:PORT, socketcan:IFACE)")

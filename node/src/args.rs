@@ -18,7 +18,8 @@ fn process_mode(s: &str) -> Result<Mode, String> {
 /// Options of the shell (bus, mode, timing, report).
 #[derive(Debug, Clone, clap::Args)]
 pub struct ShellArgs {
-    /// Bus URL: socketcan:IFACE, udp, udp:GROUP:PORT, auto (vcan0 if it exists, else udp).
+    /// Bus URL: socketcan:IFACE, udp, udp:GROUP:PORT, udp+batch:GROUP:PORT, auto (vcan0 if it
+    /// exists, else udp).
     #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
     pub bus: String,
     /// Lockstep (virtual time, as fast as possible) or real time (10 ms of wall-clock time per tick).

@@ -278,3 +278,16 @@ def test_gateway_rules_drop_delay_corrupt_rewrite(bench_db):
 def test_scenario_text_from_a_dict():
     t = scenario_text({"duration": 5.0, "cycle": {"step_kmh": 30.0, "duration_s": 10.0}, "vcu": {"regen_enabled": False}})
     assert t.startswith("duration = 5.0\n") and "[cycle]\nstep_kmh = 30.0" in t and "regen_enabled = false" in t
+
+
+def test_bus_urls_the_harness_opens_and_a_clear_no_for_batched_ones():
+    from evsil_harness.udpbus import parse_url
+
+    assert str(parse_url("udp")) == "udp:239.74.163.2:43113"
+    assert str(parse_url("udp:239.1.2.3:5000")) == "udp:239.1.2.3:5000"
+    assert str(parse_url("socketcan:vcan0")) == "socketcan:vcan0"
+    # A batched bus carries several frames per datagram, which python-can cannot read: the
+    # message names the per-frame bus to use instead.
+    for url, instead in [("udp+batch", "udp"), ("udp+batch:239.1.2.3:5000", "udp:239.1.2.3:5000")]:
+        with pytest.raises(ValueError, match=f"cannot read a batched bus.*on {instead} "):
+            parse_url(url)

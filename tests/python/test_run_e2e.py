@@ -2,7 +2,8 @@
 private namespace of scripts/netns-run), recorded, analysed.
 
 - NEDC in lockstep meets its tracking target;
-- two lockstep runs give identical logs (frame sequences, timestamps aside);
+- two lockstep runs give identical logs (frame sequences, timestamps aside), and
+  so does one with each tick's frames batched in one datagram;
 - a short real-time run records every frame the nodes sent;
 - killing one process makes `evsil run` fail with a clear message and a
   partial result.
@@ -61,20 +62,25 @@ def test_nedc_lockstep_meets_its_tracking_target(evsil_bin, netns, tmp_path):
     assert s["pass"] is True
 
 
-def test_two_lockstep_runs_give_identical_logs(evsil_bin, netns, tmp_path):
+def test_lockstep_logs_are_identical_run_to_run_and_with_batched_datagrams(evsil_bin, netns, tmp_path):
+    """Two runs give the same log; so does a third whose bus puts each tick's frames in one datagram
+    (`udp+batch`): the packing changes how fast a run goes, never what it records."""
     logs = []
-    for i in range(2):
+    buses = ["udp", "udp", "udp+batch"]
+    for i, bus in enumerate(buses):
         out = tmp_path / f"run{i}"
-        r = run(evsil_bin, "accel-250", "--set", "duration=30", "--bus", "udp", "--out", str(out), "--quiet")
+        r = run(evsil_bin, "accel-250", "--set", "duration=30", "--bus", bus, "--out", str(out), "--quiet")
         assert r.returncode in (0, 1), r.stderr  # accel-250's v_max criterion needs the full 100 s
         logs.append(frames(out / "bus.log"))
         assert summary(out)["log_complete"] is True
-    a, b = logs
+    a = logs[0]
     assert len(a) > 20_000
-    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
-    assert first is None and len(a) == len(b), f"logs differ at frame {first}: {a[first:first+3]} vs {b[first:first+3]}"
+    for bus, b in zip(buses[1:], logs[1:]):
+        first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+        assert a == b, f"{bus}: logs differ at frame {first} of {len(a)}/{len(b)}: {a[first:first+3]} vs {b[first:first+3]}"
     # And the traces are byte for byte the same.
-    assert (tmp_path / "run0" / "trace.csv").read_bytes() == (tmp_path / "run1" / "trace.csv").read_bytes()
+    traces = [(tmp_path / f"run{i}" / "trace.csv").read_bytes() for i in range(len(buses))]
+    assert traces[0] == traces[1] == traces[2]
 
 
 def test_short_realtime_run_records_every_frame(evsil_bin, netns, tmp_path):

@@ -94,6 +94,49 @@ def test_datagrams_equal_python_cans_own_bytes(evsil, netns):
         sock.close()
 
 
+def test_batched_datagrams_are_python_cans_messages_one_after_the_other(evsil, pycan_bus):
+    """`udp+batch`: one send in one datagram, made of exactly pack_message's bytes; python-can peers
+    can still send into such a bus (a datagram of one message is a batch of one)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    sock.bind(("", UDP_PORT))
+    sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(UDP_GROUP) + socket.inet_aton("127.0.0.1"))
+    sock.settimeout(5)
+    try:
+        sent = messages()
+        r = evsil.run("send", "--bus", "udp+batch", *[candump_frame(m) for m in sent])
+        assert r.returncode == 0, r.stderr
+        raw = sock.recv(4096)
+        unpacker = msgpack.Unpacker(raw=False)
+        unpacker.feed(raw)
+        maps = list(unpacker)
+        assert len(maps) == len(sent), f"one datagram holds the whole send: {len(maps)} of {len(sent)} messages"
+        offset = 0
+        for m, fields in zip(sent, maps):
+            m.timestamp = fields["timestamp"]
+            one = pack_message(m)
+            assert raw[offset:offset + len(one)] == one, candump_frame(m)
+            offset += len(one)
+        assert offset == len(raw)
+        sock.settimeout(0.2)
+        with pytest.raises(socket.timeout):
+            sock.recv(4096)
+        # python-can cannot read the batch (it is one datagram with trailing bytes) ...
+        with pytest.raises(Exception):
+            msgpack.unpackb(raw)
+    finally:
+        sock.close()
+    # ... but its own frames reach an evsil receiver of a batched bus.
+    dump = evsil.start_dump("--bus", "udp+batch", "--count", str(len(sent)), "--duration", "10")
+    for m in sent:
+        pycan_bus.send(m)
+    out, err, code = evsil.finish(dump)
+    assert code == 0, err
+    assert [LINE.match(l).group(4) for l in out.splitlines()] == [candump_frame(m) for m in sent], out
+    assert "malformed 0" in err, err
+
+
 def test_evsil_skips_malformed_and_fd_datagrams(evsil, pycan_bus):
     dump = evsil.start_dump("--bus", "udp", "--count", "1", "--duration", "10")
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -24,7 +24,7 @@ use std::time::Duration;
 /// Arguments of `evsil dump`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT[@IFACE_ADDR], mem:NAME or auto.
+    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT[@IFACE_ADDR], udp+batch..., mem:NAME or auto.
     #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
     bus: String,
     /// Stop after this many frames.

@@ -55,7 +55,7 @@ enum What {
 struct BusArgs {
     /// The candump log to play (ASC/BLF: convert with scripts/logconv.py first).
     log: PathBuf,
-    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT[@IFACE_ADDR] or auto.
+    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT[@IFACE_ADDR], udp+batch... or auto.
     #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
     bus: String,
     /// Time factor: 2 plays twice as fast, 0.5 at half speed.

@@ -26,8 +26,9 @@ pub struct Args {
     /// Tick on the wall clock (10 ms per tick) instead of lockstep virtual time.
     #[arg(long)]
     pub realtime: bool,
-    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT, mem (both nodes in this process),
-    /// auto (vcan0 if it exists, else udp).
+    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT, udp+batch[:GROUP:PORT] (each tick's frames
+    /// in one datagram: about twice as fast in lockstep, but python-can peers cannot read it),
+    /// mem (both nodes in this process), auto (vcan0 if it exists, else udp).
     #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
     pub bus: String,
     /// The run directory (default runs/<scenario>-<UTC time>/). It must not exist yet, or be empty,

@@ -16,7 +16,8 @@ use std::time::Duration;
 /// Arguments of `evsil send`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT[@IFACE_ADDR], mem:NAME or auto.
+    /// The bus: socketcan:IFACE, udp, udp:GROUP:PORT[@IFACE_ADDR], udp+batch... (all frames in one
+    /// datagram), mem:NAME or auto.
     #[arg(long, default_value = "auto", env = "EVSIL_BUS")]
     bus: String,
     /// Milliseconds between frames (0: all at once, in one batch).

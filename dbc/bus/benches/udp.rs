@@ -33,7 +33,8 @@ fn codec(c: &mut Criterion) {
 fn send(c: &mut Criterion) {
     let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
     let _g = rt.enter();
-    let url = BusUrl::Udp(UdpConfig { group: Ipv4Addr::new(239, 255, 77, 1), port: 47701, iface: None });
+    let url =
+        BusUrl::Udp(UdpConfig { group: Ipv4Addr::new(239, 255, 77, 1), port: 47701, ..UdpConfig::default() });
     let Ok(bus) = Bus::open(&url) else { return };
     let (tx, mut rx) = bus.split();
     let tick = frames(20);

@@ -1,7 +1,8 @@
 //! # evsil-bus: CAN transports
 //!
 //! A bus is named by a URL ([`BusUrl`]): `socketcan:vcan0`, `udp`,
-//! `udp:GROUP:PORT[@IFACE_ADDR]`, `mem:NAME` or `auto`. Open it, split it,
+//! `udp:GROUP:PORT[@IFACE_ADDR]` (or `udp+batch...`, a send per datagram),
+//! `mem:NAME` or `auto`. Open it, split it,
 //! send from any thread, receive in a tokio task:
 //!
 //! ```no_run
@@ -49,7 +50,7 @@ pub use error::BusError;
 pub use evsil_dbc::{CanFrame, RxFrame};
 pub use filter::{IdFilter, OpenOptions};
 pub use stats::BusStats;
-pub use url::{BusUrl, UdpConfig, AUTO_SOCKETCAN_IFACE, DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT};
+pub use url::{BusUrl, Packing, UdpConfig, AUTO_SOCKETCAN_IFACE, DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT};
 
 use stats::Counters;
 use std::os::fd::AsRawFd;

@@ -6,6 +6,7 @@
 //! | `udp` | python-can's `udp_multicast` default group, 239.74.163.2:43113, on loopback |
 //! | `udp:GROUP` / `udp:GROUP:PORT` | another IPv4 multicast group (port 43113 unless given), on loopback |
 //! | `udp:GROUP:PORT@ADDR` | the same group on the interface that has the address `ADDR` (leaves the host!) |
+//! | `udp+batch`, `udp+batch:GROUP:PORT[@ADDR]` | the same UDP buses, each send's frames in one datagram ([`Packing::Batch`]: evsil's processes only) |
 //! | `mem:NAME` | an in-process bus, for tests of the shells |
 //! | `auto` | `socketcan:vcan0` if that interface exists, else `udp` |
 
@@ -24,6 +25,26 @@ pub const AUTO_SOCKETCAN_IFACE: &str = "vcan0";
 /// Longest Linux interface name (`IFNAMSIZ` less the NUL).
 const IFNAME_MAX: usize = 15;
 
+/// How frames are put into UDP datagrams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Packing {
+    /// One frame per datagram, as python-can's `udp_multicast` sends and
+    /// reads them: every python-can peer can take part.
+    #[default]
+    Frame,
+    /// The frames of one send (a node's tick, [`crate::BusTx::send_batch`])
+    /// in one datagram: python-can messages one after the other, up to
+    /// python-can's 4096-byte datagram, so a lockstep tick is two datagrams
+    /// instead of one per frame (the kernel's work per datagram is what
+    /// bounds a lockstep tick over UDP: docs/protocol.md). python-can
+    /// peers may still send (their datagrams hold one message, a batch of
+    /// one), but cannot read the batches (python-can rejects the bytes after
+    /// the first message): for runs of evsil's own processes, such as
+    /// regression suites in CI. URL scheme `udp+batch` (the URL stays free
+    /// of shell wildcards: `?` would need quoting in every shell).
+    Batch,
+}
+
 /// Where a UDP multicast bus lives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct UdpConfig {
@@ -34,11 +55,13 @@ pub struct UdpConfig {
     /// Address of the interface to send and join on; `None` is loopback
     /// (127.0.0.1, TTL 0: nothing leaves the host).
     pub iface: Option<Ipv4Addr>,
+    /// One frame per datagram (python-can's) or one send per datagram.
+    pub packing: Packing,
 }
 
 impl Default for UdpConfig {
     fn default() -> Self {
-        Self { group: DEFAULT_UDP_GROUP, port: DEFAULT_UDP_PORT, iface: None }
+        Self { group: DEFAULT_UDP_GROUP, port: DEFAULT_UDP_PORT, iface: None, packing: Packing::Frame }
     }
 }
 
@@ -73,7 +96,7 @@ pub enum BusUrl {
         /// Interface name.
         iface: String,
     },
-    /// `udp[:GROUP[:PORT]][@ADDR]`.
+    /// `udp[:GROUP[:PORT]][@ADDR]`, or `udp+batch...` for [`Packing::Batch`].
     Udp(UdpConfig),
     /// `mem:NAME`.
     Mem {
@@ -209,17 +232,21 @@ impl FromStr for BusUrl {
             Some((a, b)) => (a, Some(b)),
             None => (s, None),
         };
+        let (scheme, packing) = match scheme {
+            "udp+batch" => ("udp", Packing::Batch),
+            other => (other, Packing::Frame),
+        };
         match (scheme, rest) {
             ("auto", None) => Ok(Self::Auto),
-            ("udp", None) => Ok(Self::udp_default()),
-            ("udp", Some(r)) => Ok(Self::Udp(parse_udp(url, r)?)),
+            ("udp", None) => Ok(Self::Udp(UdpConfig { packing, ..UdpConfig::default() })),
+            ("udp", Some(r)) => Ok(Self::Udp(UdpConfig { packing, ..parse_udp(url, r)? })),
             ("socketcan", Some(r)) => Ok(Self::SocketCan { iface: parse_iface(url, r)? }),
             ("socketcan", None) => Err(bad(url, "missing interface name: write socketcan:vcan0")),
             ("mem", Some(r)) if !r.is_empty() => Ok(Self::Mem { name: r.to_string() }),
             ("mem", _) => Err(bad(url, "missing bus name: write mem:NAME")),
             _ => Err(bad(
                 url,
-                "unknown bus; use socketcan:IFACE, udp, udp:GROUP:PORT, udp:GROUP:PORT@IFACE_ADDR, mem:NAME or auto",
+                "unknown bus; use socketcan:IFACE, udp, udp:GROUP:PORT, udp:GROUP:PORT@IFACE_ADDR (each also as udp+batch...), mem:NAME or auto",
             )),
         }
     }
@@ -230,7 +257,11 @@ impl fmt::Display for BusUrl {
         match self {
             Self::SocketCan { iface } => write!(f, "socketcan:{iface}"),
             Self::Udp(c) => {
-                write!(f, "udp:{}:{}", c.group, c.port)?;
+                let scheme = match c.packing {
+                    Packing::Frame => "udp",
+                    Packing::Batch => "udp+batch",
+                };
+                write!(f, "{scheme}:{}:{}", c.group, c.port)?;
                 if let Some(i) = c.iface {
                     write!(f, "@{i}")?;
                 }
@@ -256,18 +287,36 @@ mod tests {
         assert_eq!(parse("udp")?, BusUrl::udp_default());
         assert_eq!(
             parse("udp:239.1.2.3:5000")?,
-            BusUrl::Udp(UdpConfig { group: Ipv4Addr::new(239, 1, 2, 3), port: 5000, iface: None })
+            BusUrl::Udp(UdpConfig { group: Ipv4Addr::new(239, 1, 2, 3), port: 5000, ..UdpConfig::default() })
         );
         assert_eq!(
             parse("udp:239.1.2.3")?,
-            BusUrl::Udp(UdpConfig { group: Ipv4Addr::new(239, 1, 2, 3), port: 43113, iface: None })
+            BusUrl::Udp(UdpConfig {
+                group: Ipv4Addr::new(239, 1, 2, 3),
+                port: 43113,
+                ..UdpConfig::default()
+            })
+        );
+        assert_eq!(
+            parse("udp+batch")?,
+            BusUrl::Udp(UdpConfig { packing: Packing::Batch, ..UdpConfig::default() })
+        );
+        assert_eq!(
+            parse("udp+batch:239.1.2.3:5000@10.0.0.1")?,
+            BusUrl::Udp(UdpConfig {
+                group: Ipv4Addr::new(239, 1, 2, 3),
+                port: 5000,
+                iface: Some(Ipv4Addr::new(10, 0, 0, 1)),
+                packing: Packing::Batch,
+            })
         );
         assert_eq!(
             parse("udp:239.1.2.3:5000@192.168.7.2")?,
             BusUrl::Udp(UdpConfig {
                 group: Ipv4Addr::new(239, 1, 2, 3),
                 port: 5000,
-                iface: Some(Ipv4Addr::new(192, 168, 7, 2))
+                iface: Some(Ipv4Addr::new(192, 168, 7, 2)),
+                packing: Packing::Frame,
             })
         );
         assert_eq!(parse("mem:bench")?, BusUrl::Mem { name: "bench".into() });
@@ -277,7 +326,15 @@ mod tests {
 
     #[test]
     fn display_round_trips() -> Result<(), BusError> {
-        for s in ["socketcan:can0", "udp:239.74.163.2:43113", "udp:239.1.1.1:9@10.0.0.1", "mem:x", "auto"] {
+        for s in [
+            "socketcan:can0",
+            "udp:239.74.163.2:43113",
+            "udp:239.1.1.1:9@10.0.0.1",
+            "udp+batch:239.1.1.1:9@10.0.0.1",
+            "udp+batch:239.74.163.2:43113",
+            "mem:x",
+            "auto",
+        ] {
             assert_eq!(parse(s)?.to_string(), s);
             assert_eq!(parse(&parse(s)?.to_string())?, parse(s)?);
         }
@@ -297,6 +354,9 @@ mod tests {
             ("socketcan:averyveryverylongname", "at most 15"),
             ("mem:", "missing bus name"),
             ("tcp:1.2.3.4", "unknown bus"),
+            ("udp+batch:10.0.0.1", "not a multicast group"),
+            ("socketcan+batch:vcan0", "unknown bus"),
+            ("udp?batch", "unknown bus"),
             ("", "unknown bus"),
         ] {
             match parse(s) {

@@ -17,7 +17,7 @@ fn private_udp(test: u16) -> BusUrl {
     BusUrl::Udp(UdpConfig {
         group: Ipv4Addr::new(239, 255, (pid >> 8) as u8, (pid as u8).wrapping_add(test as u8)),
         port,
-        iface: None,
+        ..UdpConfig::default()
     })
 }
 

@@ -19,7 +19,7 @@ pub mod sys;
 pub mod wire;
 
 use crate::stats::Counters;
-use crate::{BusError, OpenOptions, UdpConfig};
+use crate::{BusError, OpenOptions, Packing, UdpConfig};
 use evsil_dbc::{CanFrame, Origin, RxFrame, Timestamp};
 use socket2::{Domain, Protocol, Socket, Type};
 use std::cell::RefCell;
@@ -32,9 +32,16 @@ use tokio::io::unix::AsyncFd;
 /// python-can reads at most this many bytes per datagram (`max_buffer`).
 const MAX_DATAGRAM: usize = 4096;
 
+/// A send's datagrams, encoded one after the other in `bytes`.
+struct Scratch {
+    bytes: Vec<u8>,
+    /// Each datagram's end in `bytes` and the frames in it.
+    datagrams: Vec<(usize, u64)>,
+}
+
 thread_local! {
     // Encoding scratch for the sending thread: no allocation per frame once warm.
-    static SCRATCH: RefCell<(Vec<u8>, Vec<usize>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+    static SCRATCH: RefCell<Scratch> = const { RefCell::new(Scratch { bytes: Vec::new(), datagrams: Vec::new() }) };
 }
 
 /// The sending half.
@@ -42,6 +49,7 @@ thread_local! {
 pub(crate) struct UdpTx {
     sock: UdpSocket,
     dest: SocketAddrV4,
+    packing: Packing,
     name: Arc<str>,
     counters: Arc<Counters>,
 }
@@ -54,6 +62,8 @@ pub(crate) struct UdpRx {
     sock: AsyncFd<UdpSocket>,
     /// The sender's own address: datagrams from it are our echoes.
     own: SocketAddrV4,
+    /// Batched datagrams may hold several messages; python-can's hold one.
+    packing: Packing,
     opts: OpenOptions,
     name: Arc<str>,
     counters: Arc<Counters>,
@@ -64,6 +74,8 @@ pub(crate) struct UdpRx {
     /// Slots received, and the next one to hand out.
     filled: usize,
     next: usize,
+    /// Where the next message starts in slot `next` (batched datagrams).
+    at: usize,
 }
 
 const NO_DATAGRAM: sys::Received =
@@ -125,10 +137,11 @@ pub(crate) fn open(
     tracing::debug!(bus = %bus, own = %own, rcvbuf, "UDP bus open");
     let dest = SocketAddrV4::new(cfg.group, cfg.port);
     Ok((
-        UdpTx { sock: tx.into(), dest, name: name.clone(), counters: counters.clone() },
+        UdpTx { sock: tx.into(), dest, packing: cfg.packing, name: name.clone(), counters: counters.clone() },
         UdpRx {
             sock: rx_async,
             own,
+            packing: cfg.packing,
             opts: opts.clone(),
             name,
             counters,
@@ -136,6 +149,7 @@ pub(crate) fn open(
             pending: Box::new([NO_DATAGRAM; sys::RECV_BATCH]),
             filled: 0,
             next: 0,
+            at: 0,
         },
         desc,
     ))
@@ -160,8 +174,7 @@ impl UdpTx {
     pub(crate) fn send(&self, frame: &CanFrame) -> Result<(), BusError> {
         let ts = Timestamp::now().as_secs_f64();
         let r = SCRATCH.with(|s| {
-            let mut s = s.borrow_mut();
-            let buf = &mut s.0;
+            let buf = &mut s.borrow_mut().bytes;
             buf.clear();
             wire::encode(frame, ts, None, buf);
             self.sock.send_to(buf, self.dest)
@@ -175,8 +188,9 @@ impl UdpTx {
         }
     }
 
-    /// Sends frames in order with `sendmmsg`; never blocks. On an error the
-    /// frames not yet sent are dropped (and counted).
+    /// Sends frames in order with `sendmmsg`; never blocks: one datagram
+    /// per frame, or as few as hold them when batched ([`Packing::Batch`]).
+    /// On an error the frames not yet sent are dropped (and counted).
     pub(crate) fn send_batch(&self, frames: &[CanFrame]) -> Result<(), BusError> {
         if frames.is_empty() {
             return Ok(());
@@ -184,31 +198,47 @@ impl UdpTx {
         let ts = Timestamp::now().as_secs_f64();
         SCRATCH.with(|s| {
             let mut s = s.borrow_mut();
-            let (buf, ends) = &mut *s;
-            buf.clear();
-            ends.clear();
+            let Scratch { bytes, datagrams } = &mut *s;
+            bytes.clear();
+            datagrams.clear();
+            // Where the last datagram starts in `bytes`.
+            let mut last_start = 0usize;
             for f in frames {
-                wire::encode(f, ts, None, buf);
-                ends.push(buf.len());
+                let before = bytes.len();
+                wire::encode(f, ts, None, bytes);
+                let joins = self.packing == Packing::Batch
+                    && before > last_start
+                    && bytes.len() - last_start <= MAX_DATAGRAM;
+                match datagrams.last_mut() {
+                    Some((end, n)) if joins => {
+                        *end = bytes.len();
+                        *n += 1;
+                    }
+                    _ => {
+                        last_start = before;
+                        datagrams.push((bytes.len(), 1));
+                    }
+                }
             }
-            let mut done = 0usize;
-            while done < ends.len() {
-                let from = done.checked_sub(1).and_then(|i| ends.get(i)).copied().unwrap_or(0);
-                let rest = ends.get(done..).unwrap_or(&[]);
-                let datagrams = rest.iter().scan(from, |start, &end| {
-                    let d = buf.get(*start..end).unwrap_or(&[]);
+            let total: u64 = datagrams.iter().map(|d| d.1).sum();
+            let (mut done, mut sent) = (0usize, 0u64);
+            while done < datagrams.len() {
+                let from = done.checked_sub(1).and_then(|i| datagrams.get(i)).map_or(0, |d| d.0);
+                let rest = datagrams.get(done..).unwrap_or(&[]);
+                let slices = rest.iter().scan(from, |start, &(end, _)| {
+                    let d = bytes.get(*start..end).unwrap_or(&[]);
                     *start = end;
                     Some(d)
                 });
-                match sys::send_many(self.sock.as_raw_fd(), self.dest, datagrams) {
-                    Ok(0) => {
-                        return Err(self.fail(io::ErrorKind::WouldBlock.into(), (ends.len() - done) as u64))
-                    }
+                match sys::send_many(self.sock.as_raw_fd(), self.dest, slices) {
+                    Ok(0) => return Err(self.fail(io::ErrorKind::WouldBlock.into(), total - sent)),
                     Ok(n) => {
+                        let frames: u64 = rest.iter().take(n).map(|d| d.1).sum();
                         done += n;
-                        Counters::add(&self.counters.sent, n as u64);
+                        sent += frames;
+                        Counters::add(&self.counters.sent, frames);
                     }
-                    Err(e) => return Err(self.fail(e, (ends.len() - done) as u64)),
+                    Err(e) => return Err(self.fail(e, total - sent)),
                 }
             }
             Ok(())
@@ -217,24 +247,34 @@ impl UdpTx {
 }
 
 impl UdpRx {
-    /// Turns the received datagram in slot `i` into a frame, or counts why not.
-    fn classify(&self, i: usize) -> Option<RxFrame> {
-        let r = *self.pending.get(i)?;
+    /// Turns the message at `at` in slot `i` into a frame, or counts why not.
+    /// Also says where the slot's next message starts, if it has one (a
+    /// batched datagram); `None` when the slot is done.
+    fn classify(&self, i: usize, at: usize) -> (Option<RxFrame>, Option<usize>) {
+        let Some(r) = self.pending.get(i).copied() else { return (None, None) };
         if r.source == Some(self.own) {
             Counters::inc(&self.counters.own_echoes);
-            return None;
+            return (None, None);
         }
         if r.truncated {
             Counters::inc(&self.counters.malformed);
-            return None;
+            return (None, None);
         }
         let start = i * MAX_DATAGRAM;
         let bytes = self.buf.get(start..start + r.len).unwrap_or(&[]);
-        match wire::decode(bytes) {
+        let (decoded, more) = match self.packing {
+            Packing::Frame => (wire::decode(bytes), None),
+            Packing::Batch => {
+                let rest = bytes.get(at..).unwrap_or(&[]);
+                let (decoded, used) = wire::decode_next(rest);
+                (decoded, Some(at + used).filter(|&next| next < bytes.len()))
+            }
+        };
+        let frame = match decoded {
             Ok(w) => {
                 if !self.opts.accepts(&w.frame) {
                     Counters::inc(&self.counters.filtered);
-                    return None;
+                    return (None, more);
                 }
                 Counters::inc(&self.counters.received);
                 let timestamp = r.kernel_time_ns.map(Timestamp).unwrap_or_else(Timestamp::now);
@@ -250,16 +290,23 @@ impl UdpRx {
                 tracing::trace!(bus = %self.name, error = %e, "datagram skipped");
                 None
             }
-        }
+        };
+        (frame, more)
     }
 
     /// The next frame of the datagrams already taken from the kernel.
     fn next_pending(&mut self) -> Option<RxFrame> {
         while self.next < self.filled {
-            let i = self.next;
-            self.next += 1;
-            if let Some(f) = self.classify(i) {
-                return Some(f);
+            let (frame, more) = self.classify(self.next, self.at);
+            match more {
+                Some(at) => self.at = at,
+                None => {
+                    self.next += 1;
+                    self.at = 0;
+                }
+            }
+            if frame.is_some() {
+                return frame;
             }
         }
         None
@@ -293,6 +340,7 @@ impl UdpRx {
                     }
                     self.filled = n;
                     self.next = 0;
+                    self.at = 0;
                 }
                 Ok(Err(e)) if e.kind() == io::ErrorKind::Interrupted => {}
                 Ok(Err(e)) => return Err(BusError::io(&self.name, "receive", e)),
@@ -311,6 +359,7 @@ impl UdpRx {
                 Ok(n) => {
                     self.filled = n;
                     self.next = 0;
+                    self.at = 0;
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
@@ -322,7 +371,7 @@ impl UdpRx {
 
 #[cfg(test)]
 mod tests {
-    use crate::{Bus, BusUrl, OpenOptions, UdpConfig};
+    use crate::{Bus, BusUrl, OpenOptions, Packing, UdpConfig};
     use evsil_dbc::{CanFrame, CanId};
     use std::net::Ipv4Addr;
     use std::time::Duration;
@@ -333,7 +382,7 @@ mod tests {
         BusUrl::Udp(UdpConfig {
             group: Ipv4Addr::new(239, 254, (pid >> 8) as u8, (pid as u8).wrapping_add(test)),
             port: 30_000 + (pid % 10_000) as u16 + u16::from(test),
-            iface: None,
+            ..UdpConfig::default()
         })
     }
 
@@ -377,6 +426,65 @@ mod tests {
             assert_eq!(back, frames[..3]);
             assert_eq!(b_rx.try_recv()?, None);
             assert_eq!(b_rx.stats().own_echoes, 3);
+            Ok(())
+        })
+    }
+
+    #[test]
+    fn batched_sends_arrive_whole_in_as_few_datagrams_as_hold_them() -> Result<(), Box<dyn std::error::Error>>
+    {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        rt.block_on(async {
+            let BusUrl::Udp(plain) = private_url(2) else { return Err("not a UDP URL".into()) };
+            let batched = BusUrl::Udp(UdpConfig { packing: Packing::Batch, ..plain });
+            let (a_tx, _a_rx) = Bus::open(&batched)?.split();
+            let (_, mut b_rx) = Bus::open(&batched)?.split();
+            // A receiver of python-can's packing on the same group (as python-can itself).
+            let (c_tx, mut c_rx) = Bus::open(&BusUrl::Udp(plain))?.split();
+            let frames: Vec<CanFrame> = (0..100u16)
+                .map(|i| CanFrame::new(CanId::Standard(0x100 + i), &[i as u8; 8]))
+                .collect::<Result<_, _>>()?;
+            // The datagrams the batch needs: messages while they fit python-can's 4096 bytes.
+            let mut datagrams = 0u64;
+            let mut room = 0usize;
+            for f in &frames {
+                let mut one = Vec::new();
+                super::wire::encode(f, 0.0, None, &mut one);
+                if one.len() > room {
+                    datagrams += 1;
+                    room = super::MAX_DATAGRAM;
+                }
+                room -= one.len();
+            }
+            assert!((2..10).contains(&datagrams), "{datagrams} datagrams");
+            a_tx.send_batch(&frames)?;
+            let mut got = Vec::new();
+            while got.len() < frames.len() {
+                match tokio::time::timeout(Duration::from_secs(5), b_rx.recv()).await {
+                    Ok(f) => got.push(f?),
+                    Err(_) => break,
+                }
+            }
+            assert_eq!(got.iter().map(|f| f.frame).collect::<Vec<_>>(), frames, "whole and in order");
+            assert_eq!((a_tx.stats().sent, b_rx.stats().received, b_rx.stats().malformed), (100, 100, 0));
+            // The frames of one datagram share its receive time: as many times as datagrams.
+            let mut times: Vec<_> = got.iter().map(|f| f.timestamp).collect();
+            times.dedup();
+            assert!(times.len() as u64 <= datagrams, "{} receive times", times.len());
+            // python-can's packing cannot read a batch: each datagram is counted once as malformed.
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            assert_eq!(c_rx.try_recv()?, None);
+            assert_eq!(c_rx.stats().malformed, datagrams);
+            // One frame per datagram (as python-can sends) reaches a batched receiver.
+            c_tx.send_batch(&frames[..3])?;
+            let mut back = Vec::new();
+            while back.len() < 3 {
+                match tokio::time::timeout(Duration::from_secs(5), b_rx.recv()).await {
+                    Ok(f) => back.push(f?.frame),
+                    Err(_) => break,
+                }
+            }
+            assert_eq!(back, frames[..3]);
             Ok(())
         })
     }

@@ -377,7 +377,29 @@ fn read_data(rd: &mut Reader<'_>, v: Value<'_>, f: &mut Fields) -> R<()> {
 
 /// Decodes one datagram. Never panics, whatever the bytes.
 pub fn decode(buf: &[u8]) -> Result<WireFrame, WireError> {
+    let (frame, used) = decode_next(buf);
+    let frame = frame?;
+    if used != buf.len() {
+        return Err(WireError::Malformed("trailing bytes after the message"));
+    }
+    Ok(frame)
+}
+
+/// Decodes the message at the start of `buf`, which may hold more after it
+/// (a batched datagram, [`crate::Packing::Batch`]: python-can messages one
+/// after the other). Returns the frame and the bytes the message took; when
+/// the message could not be read to its end (malformed), where the next one
+/// starts is unknown and the bytes taken are all of `buf`.
+pub fn decode_next(buf: &[u8]) -> (Result<WireFrame, WireError>, usize) {
     let mut rd = Reader { buf, pos: 0 };
+    match read_message(&mut rd) {
+        Ok(f) => (to_frame(f), rd.pos),
+        Err(e) => (Err(e), buf.len()),
+    }
+}
+
+/// Reads one map's fields; the reader stops right after it.
+fn read_message(rd: &mut Reader<'_>) -> Result<Fields, WireError> {
     let m = rd.byte()?;
     let n = match m {
         0x80..=0x8F => usize::from(m & 0x0F),
@@ -430,15 +452,12 @@ pub fn decode(buf: &[u8]) -> Result<WireFrame, WireError> {
             }
             b"data" => {
                 let v = rd.value(0)?;
-                read_data(&mut rd, v, &mut f)?;
+                read_data(rd, v, &mut f)?;
             }
             _ => return Err(WireError::Malformed("unknown key")),
         }
     }
-    if rd.pos != buf.len() {
-        return Err(WireError::Malformed("trailing bytes after the message"));
-    }
-    to_frame(f)
+    Ok(f)
 }
 
 fn to_frame(f: Fields) -> Result<WireFrame, WireError> {
@@ -522,6 +541,42 @@ mod tests {
 
     fn hex(b: &[u8]) -> String {
         b.iter().map(|x| format!("{x:02x}")).collect()
+    }
+
+    #[test]
+    fn decode_next_reads_a_batch_message_by_message() -> Result<(), Box<dyn std::error::Error>> {
+        let a = CanFrame::new(CanId::Standard(0x120), &[1, 2, 3])?;
+        let b = CanFrame::new(CanId::Extended(0x1ABC_DEF0), &[])?;
+        let mut batch = enc(&a, 1.5);
+        let first = batch.len();
+        batch.extend(enc(&b, 2.5));
+        let (f, used) = decode_next(&batch);
+        assert_eq!((f?.frame, used), (a, first));
+        let (f, used) = decode_next(&batch[first..]);
+        assert_eq!((f?.frame, used), (b, batch.len() - first));
+        // As one python-can datagram the batch is malformed, as python-can finds it.
+        assert_eq!(decode(&batch), Err(WireError::Malformed("trailing bytes after the message")));
+        // A message that cannot be read to its end takes the rest: where the next starts is unknown.
+        let mut broken = enc(&a, 1.0);
+        broken.truncate(broken.len() - 3);
+        broken.extend(enc(&b, 1.0));
+        let (f, used) = decode_next(&broken);
+        assert!(f.is_err());
+        assert_eq!(used, broken.len());
+        // A CAN FD message is read to its end: the next one still counts.
+        let mut fd = PYTHON_0X120
+            .as_bytes()
+            .chunks(2)
+            .map(|h| u8::from_str_radix(std::str::from_utf8(h).unwrap_or("00"), 16).unwrap_or(0))
+            .collect::<Vec<u8>>();
+        let n = fd.len();
+        // is_fd is the second-to-last key: its value c2 (false) becomes c3 (true).
+        let at = n - 1 - 1 - "error_state_indicator".len() - 1 - 1 - "bitrate_switch".len() - 1;
+        assert_eq!(fd[at], 0xC2);
+        fd[at] = 0xC3;
+        let (f, used) = decode_next(&fd);
+        assert_eq!((f, used), (Err(WireError::CanFd), n));
+        Ok(())
     }
 
     #[test]
