@@ -575,18 +575,19 @@ def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict
 # 2. Lockstep over UDP
 
 
-def strace_counts(env: dict[str, str], raw: Path, logs: Path, bus: str) -> dict[str, Any] | None:
+def strace_counts(env: dict[str, str], raw: Path, logs: Path, bus: str,
+                  name: str = "strace") -> dict[str, Any] | None:
     """System calls per tick of a 100 s NEDC lockstep run (10 001 ticks), all three processes."""
     if not shutil.which("strace"):
         return None
-    out = raw / "strace.txt"
-    run_dir = raw / "lockstep-strace"
+    out = raw / f"{name}.txt"
+    run_dir = raw / f"lockstep-{name}"
     if run_dir.exists():
         shutil.rmtree(run_dir)
     cmd = ["strace", "-c", "-f", "-o", str(out), str(EVSIL), "run", "nedc", "--set", "duration=100", "--quiet",
            "--bus", bus, "--out", str(run_dir)]
     r = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
-    (logs / "strace-run.log").write_text(r.stderr)
+    (logs / f"{name}-run.log").write_text(r.stderr)
     if not out.exists():
         return None
     ticks = 10001
@@ -629,68 +630,91 @@ def tick_shape(run: dict[str, Any]) -> tuple[int, int]:
     return per_tick(run.get("plant"), 6), per_tick(run.get("vcu"), 5)
 
 
+def batched(bus: str) -> str:
+    """The same UDP bus with each send's frames in one datagram (`udp+batch:...`)."""
+    return "udp+batch:" + bus.removeprefix("udp:")
+
+
+def lockstep_record(r: dict[str, Any], others: dict[str, Any]) -> dict[str, Any]:
+    """One `evsil run` in lockstep: wall time, and each process's CPU and context switches per tick."""
+    s = r["summary"]
+    ticks = s["ticks"]
+    procs = {}
+    for name, p in r["procs"].items():
+        procs[name] = {
+            "cpu_s": p["cpu_s"],
+            "voluntary_cs_per_tick": round(p["voluntary_cs"] / ticks, 2),
+            "involuntary_cs_per_tick": round(p["involuntary_cs"] / ticks, 2),
+            "peak_rss_kb": p["hwm_kb"],
+        }
+    return {
+        "wall_time_s": s["wall_time_s"],
+        "realtime_factor": s["sim_time_s"] / s["wall_time_s"] if s["wall_time_s"] else None,
+        "process_wall_s": r["wall_s"],
+        "pass": s["pass"],
+        "log_complete": s.get("log_complete"),
+        "ticks": ticks,
+        "processes": procs,
+        "loadavg_after": loadavg(),
+        "other_load": others,
+        "plant_tick_work_us": (r["plant"] or {}).get("tick_work_us"),
+        "vcu_tick_work_us": (r["vcu"] or {}).get("tick_work_us"),
+    }
+
+
+def nodes_alone(scenario: Path, bus: str, tag: str, env: dict[str, str], raw: Path,
+                logs: Path) -> dict[str, Any] | None:
+    """evsil-plant and evsil-ecu in lockstep on `bus`, no recorder, no log: wall time of the plant."""
+    if not scenario.exists():
+        return None
+    ecu = subprocess.Popen([str(ECU), "--scenario", str(scenario), "--bus", bus, "--mode", "lockstep",
+                            "--report", str(raw / f"{tag}-vcu.json")], env=env, stdout=subprocess.DEVNULL,
+                           stderr=(logs / f"{tag}-ecu.log").open("w"))
+    t0 = time.monotonic()
+    p = subprocess.run([str(PLANT), "--scenario", str(scenario), "--bus", bus, "--mode", "lockstep",
+                        "--report", str(raw / f"{tag}-plant.json")], env=env, stdout=subprocess.DEVNULL,
+                       stderr=(logs / f"{tag}-plant.log").open("w"))
+    wall = time.monotonic() - t0
+    try:
+        ecu.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        ecu.kill()
+    report = raw / f"{tag}-plant.json"
+    rep = read_json(report) if report.exists() else {}
+    return {"wall_s": wall, "ticks": rep.get("ticks"), "exit": p.returncode, "bus": bus,
+            "realtime_factor": (rep.get("sim_time_s") or 0) / wall if wall else None}
+
+
 def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict[str, Any]:
     n = 1 if quick else 3
     bus = private_bus(2)
-    log(f"2. lockstep CLTC-P over {bus} ({n} run(s))")
-    runs = []
+    bus_b = batched(private_bus(5))
+    log(f"2. lockstep CLTC-P over {bus} and, interleaved, over {bus_b} ({n} run(s) each)")
+    runs, runs_b = [], []
     shape = (6, 5)
     for i in range(n):
         snap = cpu_snapshot()
         r = evsil_run("cltc", raw / f"lockstep-{i}", logs, ["--bus", bus], env)
         if i == 0:
             shape = tick_shape(r)
-        others = other_load(snap, cpu_snapshot(), {"evsil", "evsil-plant", "evsil-ecu"})
-        s = r["summary"]
-        ticks = s["ticks"]
-        procs = {}
-        for name, p in r["procs"].items():
-            procs[name] = {
-                "cpu_s": p["cpu_s"],
-                "voluntary_cs_per_tick": round(p["voluntary_cs"] / ticks, 2),
-                "involuntary_cs_per_tick": round(p["involuntary_cs"] / ticks, 2),
-                "peak_rss_kb": p["hwm_kb"],
-            }
-        runs.append({
-            "wall_time_s": s["wall_time_s"],
-            "realtime_factor": s["sim_time_s"] / s["wall_time_s"] if s["wall_time_s"] else None,
-            "process_wall_s": r["wall_s"],
-            "pass": s["pass"],
-            "ticks": ticks,
-            "processes": procs,
-            "loadavg_after": loadavg(),
-            "other_load": others,
-            "plant_tick_work_us": (r["plant"] or {}).get("tick_work_us"),
-            "vcu_tick_work_us": (r["vcu"] or {}).get("tick_work_us"),
-        })
-        keep_dir = raw / f"lockstep-{i}"
-        if i > 0:
-            shutil.rmtree(keep_dir, ignore_errors=True)
+        runs.append(lockstep_record(r, other_load(snap, cpu_snapshot(), {"evsil", "evsil-plant", "evsil-ecu"})))
+        snap = cpu_snapshot()
+        rb = evsil_run("cltc", raw / f"lockstep-batch-{i}", logs, ["--bus", bus_b], env)
+        runs_b.append(lockstep_record(rb, other_load(snap, cpu_snapshot(), {"evsil", "evsil-plant", "evsil-ecu"})))
+        for keep_dir in (raw / f"lockstep-{i}", raw / f"lockstep-batch-{i}"):
+            if i > 0:
+                shutil.rmtree(keep_dir, ignore_errors=True)
     walls = [r["wall_time_s"] for r in runs]
+    walls_b = [r["wall_time_s"] for r in runs_b]
 
-    log("2. the two nodes alone (no recorder): evsil-plant and evsil-ecu in lockstep")
+    log("2. the two nodes alone (no recorder): evsil-plant and evsil-ecu in lockstep, per frame and batched")
     scenario = raw / "lockstep-0" / "scenario.toml"
-    pair_bus = private_bus(3)
-    pair = None
-    if scenario.exists():
-        ecu = subprocess.Popen([str(ECU), "--scenario", str(scenario), "--bus", pair_bus, "--mode", "lockstep",
-                                "--report", str(raw / "pair-vcu.json")], env=env, stdout=subprocess.DEVNULL,
-                               stderr=(logs / "pair-ecu.log").open("w"))
-        t0 = time.monotonic()
-        p = subprocess.run([str(PLANT), "--scenario", str(scenario), "--bus", pair_bus, "--mode", "lockstep",
-                            "--report", str(raw / "pair-plant.json")], env=env, stdout=subprocess.DEVNULL,
-                           stderr=(logs / "pair-plant.log").open("w"))
-        wall = time.monotonic() - t0
-        try:
-            ecu.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            ecu.kill()
-        rep = read_json(raw / "pair-plant.json") if (raw / "pair-plant.json").exists() else {}
-        pair = {"wall_s": wall, "ticks": rep.get("ticks"), "exit": p.returncode,
-                "realtime_factor": (rep.get("sim_time_s") or 0) / wall if wall else None}
+    pair = nodes_alone(scenario, private_bus(3), "pair", env, raw, logs)
+    pair_b = nodes_alone(scenario, batched(private_bus(6)), "pair-batch", env, raw, logs)
 
-    log("2. system calls per tick (strace -c -f, 100 s of NEDC)")
+    log("2. system calls per tick (strace -c -f, 100 s of NEDC), per frame and batched")
     sc = strace_counts(env, raw, logs, private_bus(4))
+    sc_b = strace_counts(env, raw, logs, batched(private_bus(7)), "strace-batch")
 
     log("2. bare UDP multicast ping-pong between two processes (scripts/netns-run)")
     ping = udp_pingpong(env, raw, logs)
@@ -701,6 +725,9 @@ def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
     med = median(walls)
     tick_us = med / runs[0]["ticks"] * 1e6 if runs and runs[0]["ticks"] else None
     pair_tick_us = (pair["wall_s"] / pair["ticks"] * 1e6) if pair and pair.get("ticks") else None
+    med_b = median(walls_b)
+    tick_us_b = med_b / runs_b[0]["ticks"] * 1e6 if med_b and runs_b and runs_b[0]["ticks"] else None
+    pair_tick_us_b = (pair_b["wall_s"] / pair_b["ticks"] * 1e6) if pair_b and pair_b.get("ticks") else None
     rtt = (ping or {}).get("rtt_us", {}).get("p50")
     rtt_shaped = (ping_shaped or {}).get("rtt_us", {}).get("p50")
     rtt_listener = (ping_listener or {}).get("rtt_us", {}).get("p50")
@@ -731,6 +758,23 @@ def bench_lockstep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> d
         "target_met": bool(walls) and median(walls) <= TARGET_LOCKSTEP_S,
         "nodes_without_recorder": pair,
         "syscalls": sc,
+        # The same runs with each tick's frames in one datagram each way (`udp+batch`).
+        "batched": {
+            "command": f"evsil run cltc --bus {bus_b} (lockstep, recorder included)",
+            "runs": runs_b,
+            "wall_time_s_median": med_b,
+            "wall_time_s_min": min(walls_b) if walls_b else None,
+            "realtime_factor_median": 1800.0 / med_b if med_b else None,
+            "tick_us_median": tick_us_b,
+            "nodes_alone_tick_us": pair_tick_us_b,
+            "nodes_without_recorder": pair_b,
+            "tick_over_round_trip": tick_us_b / rtt if tick_us_b and rtt else None,
+            "nodes_alone_tick_over_round_trip": pair_tick_us_b / rtt if pair_tick_us_b and rtt else None,
+            "round_trip_target_met": bool(tick_us_b and rtt and tick_us_b <= 2 * rtt),
+            "target_met": bool(med_b) and med_b <= TARGET_LOCKSTEP_S,
+            "logs_complete": all(r.get("log_complete") for r in runs_b),
+            "syscalls": sc_b,
+        },
     }
 
 
@@ -1325,6 +1369,35 @@ def markdown(res: dict[str, Any]) -> str:
             lines += [f"System calls per tick, plant + VCU + recorder (`strace -c -f`, {sc['ticks']} ticks): " +
                       ", ".join(f"{k} {v['per_tick']}" for k, v in sc["per_tick"].items()) + ".", ""]
         lines += lk_rtt_lines
+        bt = lk.get("batched")
+        if bt and bt.get("runs"):
+            sc_b = bt.get("syscalls")
+            lines += [
+                "### Batched datagrams (`udp+batch`)",
+                "",
+                f"`{bt['command']}`, interleaved with the runs above: each send's frames in one datagram "
+                f"(python-can messages one after the other; evsil's processes only, python-can cannot read "
+                f"them), so a tick is one datagram each way. CLTC-P in {f(bt['wall_time_s_median'], 2, ' s')} "
+                f"(median; min {f(bt['wall_time_s_min'], 2, ' s')}) = {f(bt['realtime_factor_median'], 0)}x real "
+                f"time, logs complete: {f(bt.get('logs_complete'))}. Runs: "
+                + "; ".join(f(r["wall_time_s"], 2, " s") for r in bt["runs"]) + ".",
+                "",
+                f"A tick {f(bt.get('tick_us_median'), 1, ' us')} = {f(bt.get('tick_over_round_trip'), 2)} bare "
+                f"round trips (the two nodes alone: {f(bt.get('nodes_alone_tick_us'), 1, ' us')} = "
+                f"{f(bt.get('nodes_alone_tick_over_round_trip'), 2)}). Target (<= 2 round trips): "
+                f"{f(bt.get('round_trip_target_met'))}; target ({lk['target']}): {f(bt.get('target_met'))}.",
+                "",
+            ]
+            if bt["runs"][0].get("processes"):
+                lines += ["| process | CPU (s) | voluntary switches per tick | involuntary per tick | peak RSS |",
+                          "|---|---|---|---|---|"]
+                for name, p in bt["runs"][0]["processes"].items():
+                    lines.append(f"| {name} | {f(p['cpu_s'], 2)} | {f(p['voluntary_cs_per_tick'], 2)} | "
+                                 f"{f(p['involuntary_cs_per_tick'], 2)} | {f(p['peak_rss_kb'], 0, ' kB')} |")
+                lines.append("")
+            if sc_b:
+                lines += [f"System calls per tick, batched (`strace -c -f`, {sc_b['ticks']} ticks): " +
+                          ", ".join(f"{k} {v['per_tick']}" for k, v in sc_b["per_tick"].items()) + ".", ""]
     rt = res.get("realtime")
     if rt:
         lines += [

@@ -131,6 +131,12 @@ int evsil_bus_open(evsil_bus *b, const char *url, char *err, size_t errlen) {
     memset(b, 0, sizeof *b);
     b->rx_fd = b->tx_fd = -1;
     if (!url || !*url || strcmp(url, "auto") == 0) url = "udp";
+    if (strncmp(url, "udp+batch", 9) == 0) {
+        /* Several frames per datagram: this library reads python-can's one frame per datagram. */
+        snprintf(err, errlen, "bus %s: batched UDP is for evsil's own processes; run the bench on udp%s",
+                 url, url + 9);
+        return -1;
+    }
     if (strcmp(url, "udp") == 0) return open_udp(b, NULL, err, errlen);
     if (strncmp(url, "udp:", 4) == 0) return open_udp(b, url + 4, err, errlen);
     if (strncmp(url, "socketcan:", 10) == 0) return open_can(b, url + 10, err, errlen);

@@ -69,6 +69,7 @@ fn one_run_counts() -> (Seen, Seen, Counts) {
         recorder_window: None,
         session: evsil_node::protocol::Session(0x77),
         accept_testers: false,
+        spin: evsil_node::lockstep::DEFAULT_SPIN,
     };
     let follower = std::thread::spawn(move || {
         let mut node = Probe { name: "vcu", master: false, ticks: 0, seen: Vec::new(), counts: Vec::new() };

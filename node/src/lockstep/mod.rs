@@ -19,6 +19,17 @@ use std::time::{Duration, Instant};
 pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long announced frames may be late before the tick runs without them.
 pub const MISSING_GRACE: Duration = Duration::from_millis(250);
+/// How long a node polls the bus for its peer's frames before it sleeps on
+/// it, by default ([`LockstepConfig::spin`]). The peer's answer usually
+/// comes within tens of microseconds, and a sleep costs each side a wake-up
+/// and a context switch, which on a virtual machine cost more than the wait
+/// itself. Measured on a 2-core virtual machine, CLTC-P over `udp+batch`
+/// with the recorder, runs interleaved: sleeping at once 9.6 / 9.9 / 11.3 s,
+/// polling up to 200 us 8.8 / 8.4 / 8.4 s (100 us and 500 us alike, 1 ms no
+/// better), for about 18 % more CPU; the two nodes alone 9.1-9.7 s against
+/// 4.8-4.9 s (docs/protocol.md). Short enough that a slow peer (an FMU, a
+/// controller of the user's) costs little CPU.
+pub const DEFAULT_SPIN: Duration = Duration::from_micros(200);
 
 /// Options of a lockstep run.
 #[derive(Debug, Clone)]
@@ -40,6 +51,10 @@ pub struct LockstepConfig {
     /// Follower: take diagnostic requests from senders outside the run
     /// (see [`Gate::accept_testers`]).
     pub accept_testers: bool,
+    /// Before sleeping on the bus, poll it this long, yielding the CPU
+    /// between polls (so a recorder or a peer on the same core runs);
+    /// zero sleeps at once. [`DEFAULT_SPIN`] by default.
+    pub spin: Duration,
 }
 
 /// Runs `node` in lockstep until the scenario ends (the master's node is
@@ -77,6 +92,10 @@ struct Loop<'a, T: TxLink, R: RxLink> {
     foreign: u64,
     /// Some when the node accepts testers: real-time pacing during their exchanges.
     pace: Option<TesterPace>,
+    /// How long [`Loop::poll_for_frames`] polls before the loop sleeps.
+    spin: Duration,
+    /// Frames taken by polling, before [`Loop::take`] sorts them.
+    polled: Vec<RxFrame>,
 }
 
 enum Wait {
@@ -137,6 +156,33 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
                 }
             }
             _ => self.gate.push(f),
+        }
+    }
+
+    /// Polls the bus (no waiting in the kernel) until a frame comes or the
+    /// spin time is over, yielding the CPU between polls. True when frames
+    /// came (they are taken).
+    fn poll_for_frames(&mut self) -> Result<bool, ShellError> {
+        if self.spin.is_zero() {
+            return Ok(false);
+        }
+        let until = Instant::now() + self.spin;
+        loop {
+            if !self.rx.drain(&mut self.polled) {
+                return Err(ShellError::BusClosed);
+            }
+            if !self.polled.is_empty() {
+                let mut polled = std::mem::take(&mut self.polled);
+                for f in polled.drain(..) {
+                    self.take(f);
+                }
+                self.polled = polled;
+                return Ok(true);
+            }
+            if Instant::now() >= until {
+                return Ok(false);
+            }
+            std::thread::yield_now();
         }
     }
 
@@ -210,6 +256,9 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
             if left.is_zero() {
                 return Err(ShellError::PeerTimeout { waited_s: timeout.as_secs_f64() });
             }
+            if self.poll_for_frames()? {
+                continue;
+            }
             let nap = if marker_since.is_some() { MISSING_GRACE.min(left) } else { left };
             tokio::select! {
                 f = self.rx.recv() => match f {
@@ -249,6 +298,8 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         session: cfg.session,
         foreign: 0,
         pace: cfg.accept_testers.then(TesterPace::default),
+        spin: cfg.spin,
+        polled: Vec::with_capacity(16),
     };
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
     let result = match cfg.role {

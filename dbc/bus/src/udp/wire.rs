@@ -391,11 +391,100 @@ pub fn decode(buf: &[u8]) -> Result<WireFrame, WireError> {
 /// the message could not be read to its end (malformed), where the next one
 /// starts is unknown and the bytes taken are all of `buf`.
 pub fn decode_next(buf: &[u8]) -> (Result<WireFrame, WireError>, usize) {
+    if let Some((f, used)) = read_packed(buf) {
+        return (to_frame(f), used);
+    }
+    decode_next_general(buf)
+}
+
+/// [`decode_next`] without the fast path (the tests hold the two equal).
+fn decode_next_general(buf: &[u8]) -> (Result<WireFrame, WireError>, usize) {
     let mut rd = Reader { buf, pos: 0 };
     match read_message(&mut rd) {
         Ok(f) => (to_frame(f), rd.pos),
         Err(e) => (Err(e), buf.len()),
     }
+}
+
+/// The exact layout `pack_message` writes (and [`encode`]): these keys in
+/// this order, nil channel, smallest unsigned integers, bool flags, bin8
+/// data. Nearly every datagram is one, and this reads it without the general
+/// parser's key matching (the recorder and both nodes decode every frame of
+/// a lockstep tick). Anything else gives `None` and goes the general way,
+/// which gives the same fields for these bytes.
+fn read_packed(buf: &[u8]) -> Option<(Fields, usize)> {
+    struct Cursor<'a>(&'a [u8], usize);
+    impl<'a> Cursor<'a> {
+        fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+            let s = self.0.get(self.1..self.1.checked_add(n)?)?;
+            self.1 += n;
+            Some(s)
+        }
+        fn key(&mut self, k: &[u8]) -> Option<()> {
+            (self.take(k.len())? == k).then_some(())
+        }
+        fn byte(&mut self) -> Option<u8> {
+            self.take(1)?.first().copied()
+        }
+        fn flag(&mut self) -> Option<bool> {
+            match self.byte()? {
+                0xC2 => Some(false),
+                0xC3 => Some(true),
+                _ => None,
+            }
+        }
+        fn uint(&mut self) -> Option<i128> {
+            let be = |s: &[u8]| s.iter().fold(0i128, |v, b| v << 8 | i128::from(*b));
+            match self.byte()? {
+                b @ 0x00..=0x7F => Some(i128::from(b)),
+                0xCC => Some(be(self.take(1)?)),
+                0xCD => Some(be(self.take(2)?)),
+                0xCE => Some(be(self.take(4)?)),
+                0xCF => Some(be(self.take(8)?)),
+                _ => None,
+            }
+        }
+    }
+    let mut c = Cursor(buf, 0);
+    c.key(b"\x8B\xA9timestamp\xCB")?;
+    let mut ts = [0u8; 8];
+    ts.copy_from_slice(c.take(8)?);
+    c.key(b"\xAEarbitration_id")?;
+    let arbitration_id = c.uint()?;
+    c.key(b"\xAEis_extended_id")?;
+    let is_extended_id = c.flag()?;
+    c.key(b"\xAFis_remote_frame")?;
+    let is_remote_frame = c.flag()?;
+    c.key(b"\xAEis_error_frame")?;
+    let is_error_frame = c.flag()?;
+    c.key(b"\xA7channel\xC0\xA3dlc")?;
+    let dlc = c.uint()?;
+    c.key(b"\xA4data\xC4")?;
+    let n = usize::from(c.byte()?);
+    let bytes = c.take(n)?;
+    c.key(b"\xA5is_fd")?;
+    let is_fd = c.flag()?;
+    c.key(b"\xAEbitrate_switch")?;
+    let bitrate_switch = c.flag()?;
+    c.key(b"\xB5error_state_indicator")?;
+    let error_state_indicator = c.flag()?;
+    let mut data = [0u8; 8];
+    let kept = n.min(8);
+    data.get_mut(..kept)?.copy_from_slice(bytes.get(..kept)?);
+    let f = Fields {
+        timestamp: Some(f64::from_bits(u64::from_be_bytes(ts))),
+        arbitration_id: Some(arbitration_id),
+        is_extended_id: Some(is_extended_id),
+        is_remote_frame,
+        is_error_frame,
+        dlc: Some(dlc),
+        data: (data, kept),
+        data_too_long: n > 8,
+        is_fd,
+        bitrate_switch,
+        error_state_indicator,
+    };
+    Some((f, c.1))
 }
 
 /// Reads one map's fields; the reader stops right after it.
@@ -541,6 +630,55 @@ mod tests {
 
     fn hex(b: &[u8]) -> String {
         b.iter().map(|x| format!("{x:02x}")).collect()
+    }
+
+    /// The fast path reads exactly what the general parser reads, on python-can's own bytes
+    /// and on every one-byte change, truncation and extension of them.
+    #[test]
+    fn the_fast_path_agrees_with_the_general_parser() -> Result<(), FrameError> {
+        type Seen = (Result<(CanFrame, Option<u64>), WireError>, usize);
+        let seen = |r: (Result<WireFrame, WireError>, usize)| -> Seen {
+            (r.0.map(|w| (w.frame, w.timestamp.map(f64::to_bits))), r.1)
+        };
+        let frames = [
+            CanFrame::new(CanId::Standard(0x120), &[1, 2, 3])?,
+            CanFrame::new(CanId::Standard(0x7F), &[0xFF; 8])?,
+            CanFrame::new(CanId::Standard(0x7FF), &[])?,
+            CanFrame::new(CanId::Extended(0x1FFF_FFFF), &[9; 5])?,
+            CanFrame::new(CanId::Extended(0x1234), &[7])?,
+            CanFrame::remote(CanId::Standard(0x123), 5),
+            CanFrame::error(0x40, [0, 4, 0, 0, 0, 0, 0, 0]),
+        ];
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut fast = 0;
+        for f in &frames {
+            let good = enc(f, 1_797_904_217.25);
+            assert!(read_packed(&good).is_some(), "{f:?} takes the fast path");
+            let mut cases = vec![good.clone()];
+            for i in 0..good.len() {
+                for _ in 0..6 {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    let mut m = good.clone();
+                    m[i] = seed as u8;
+                    cases.push(m);
+                }
+                let mut m = good.clone();
+                m[i] ^= 0x01;
+                cases.push(m);
+                cases.push(good[..i].to_vec());
+            }
+            let mut long = good.clone();
+            long.extend_from_slice(&good);
+            cases.push(long);
+            for c in &cases {
+                fast += usize::from(read_packed(c).is_some());
+                assert_eq!(seen(decode_next(c)), seen(decode_next_general(c)), "{}", hex(c));
+            }
+        }
+        assert!(fast > 500, "the fast path took only {fast} cases");
+        Ok(())
     }
 
     #[test]
