@@ -35,6 +35,25 @@ fn node_choices_that_cannot_run_are_usage_errors() {
     assert!(stderr(&o).contains("--vcu examples/vcu-c/vcu"), "{}", stderr(&o));
     assert!(stderr(&o).contains("need a real bus"), "{}", stderr(&o));
     assert!(!Path::new(&out).join("bus.log").exists());
+    // A program of the user's reads one frame per datagram: a batched bus is refused, naming the
+    // bus to use instead, before anything is opened or written.
+    let o = evsil(&[
+        "run",
+        "nedc",
+        "--bus",
+        "udp+batch:239.1.2.3:5000",
+        "--out",
+        &out,
+        "--vcu",
+        "examples/vcu-c/vcu",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = stderr(&o);
+    assert!(
+        e.contains("only evsil's own processes read") && e.contains("need --bus udp:239.1.2.3:5000"),
+        "{e}"
+    );
+    assert!(!Path::new(&out).exists());
 }
 
 #[test]

@@ -81,9 +81,10 @@ def parse_url(url: str) -> BusUrl:
             raise ValueError(f"{url}: port {p} is out of range")
         return BusUrl("udp", group, p)
     if url == "udp+batch" or url.startswith("udp+batch:"):
+        instead = "udp" + url[len("udp+batch") :].partition("@")[0]
         raise ValueError(
             f"{url}: python-can cannot read a batched bus (several frames per datagram); run the bench "
-            f"on {'udp' + url[len('udp+batch'):]} (one frame per datagram) for python-can scripts"
+            f"on {instead} (one frame per datagram) for python-can scripts"
         )
     if url.startswith("socketcan:") and len(url) > len("socketcan:"):
         return BusUrl("socketcan", iface=url[len("socketcan:") :])

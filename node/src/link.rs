@@ -18,6 +18,12 @@ pub trait RxLink: Send {
     /// Appends every frame already queued to `out` without waiting; `false`
     /// when the bus is closed or broken.
     fn drain(&mut self, out: &mut Vec<RxFrame>) -> bool;
+    /// Like [`RxLink::drain`], but appends at most `max` frames (the rest
+    /// stays queued), so that a flood cannot keep the caller here.
+    fn drain_up_to(&mut self, out: &mut Vec<RxFrame>, max: usize) -> bool {
+        let _ = max;
+        self.drain(out)
+    }
     /// Transport counters for the report.
     fn stats(&self) -> Vec<(String, u64)> {
         Vec::new()
@@ -58,6 +64,20 @@ mod bus {
                     false
                 }
             }
+        }
+
+        fn drain_up_to(&mut self, out: &mut Vec<RxFrame>, max: usize) -> bool {
+            for _ in 0..max {
+                match BusRx::try_recv(self) {
+                    Ok(Some(f)) => out.push(f),
+                    Ok(None) => break,
+                    Err(e) => {
+                        tracing::error!("receive: {e}");
+                        return false;
+                    }
+                }
+            }
+            true
         }
 
         fn stats(&self) -> Vec<(String, u64)> {

@@ -77,7 +77,7 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
                 recorder_window: if role == Role::Master { args.recorder_window } else { None },
                 session: args.session,
                 accept_testers: args.lockstep_tester,
-                // At most a second: a stop signal waits for the poll to end.
+                // At most a second (the waits cut it to their grace and timeout).
                 spin: Duration::from_micros(args.lockstep_spin_us.min(1_000_000)),
             };
             lockstep::run(node, &tx, &mut rx, &cfg, &rt)

@@ -185,6 +185,14 @@ impl Nodes {
     pub fn all_builtin(&self) -> bool {
         self.vcu.is_builtin() && self.plant.is_builtin()
     }
+
+    /// Both sides on evsil's own transport (`evsil-bus`): evsil's nodes, or
+    /// an FMU in `evsil-fmu-host`. A command or an external node may be any
+    /// program (python-can, the C client) and read one frame per datagram.
+    pub fn all_speak_evsil_bus(&self) -> bool {
+        let ours = |c: &NodeChoice| matches!(c, NodeChoice::Builtin | NodeChoice::Fmu { .. });
+        ours(&self.vcu) && ours(&self.plant)
+    }
 }
 
 #[cfg(test)]

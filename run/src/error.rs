@@ -73,6 +73,22 @@ pub enum RunError {
         /// The `--plant` choice.
         plant: String,
     },
+    /// A batched UDP bus with a program that is not evsil's (it would read
+    /// python-can's one frame per datagram, and hear nothing).
+    #[error(
+        "--bus {bus} puts several frames in each datagram, which only evsil's own processes read: \
+         --vcu {vcu} / --plant {plant} need --bus {instead}"
+    )]
+    BatchedNeedsEvsil {
+        /// The bus as given.
+        bus: String,
+        /// The same bus one frame per datagram.
+        instead: String,
+        /// The `--vcu` choice.
+        vcu: String,
+        /// The `--plant` choice.
+        plant: String,
+    },
     /// The bus, the run directory or the free space refused before the run.
     #[error(transparent)]
     Preflight(#[from] PreflightError),

@@ -27,6 +27,7 @@ pub use error::{error_chain, RunError, SiblingNotFound};
 pub use preflight::{check_out_dir, PreflightError};
 pub use resolve::{kind_of, resolve, Resolved, MAX_DURATION_S};
 
+use evsil_bus::{BusUrl, Packing, UdpConfig};
 use evsil_node::protocol::Session;
 use evsil_report::{self as report, Mode, NodeReport, RunMeta};
 use std::path::PathBuf;
@@ -102,7 +103,16 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     }
     let out = &req.out;
     // Before the run directory exists: a refused run leaves nothing behind.
-    preflight::check_bus(&req.bus, req.mode)?;
+    if let Some(BusUrl::Udp(cfg)) = preflight::check_bus(&req.bus, req.mode)? {
+        if cfg.packing == Packing::Batch && !nodes.all_speak_evsil_bus() {
+            return Err(RunError::BatchedNeedsEvsil {
+                bus: req.bus.clone(),
+                instead: BusUrl::Udp(UdpConfig { packing: Packing::Frame, ..cfg }).to_string(),
+                vcu: nodes.vcu.to_string(),
+                plant: nodes.plant.to_string(),
+            });
+        }
+    }
     preflight::check_disk_space(out, resolved.duration_s)?;
     std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
     let scenario_path = out.join("scenario.toml");

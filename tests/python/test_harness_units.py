@@ -288,6 +288,10 @@ def test_bus_urls_the_harness_opens_and_a_clear_no_for_batched_ones():
     assert str(parse_url("socketcan:vcan0")) == "socketcan:vcan0"
     # A batched bus carries several frames per datagram, which python-can cannot read: the
     # message names the per-frame bus to use instead.
-    for url, instead in [("udp+batch", "udp"), ("udp+batch:239.1.2.3:5000", "udp:239.1.2.3:5000")]:
+    for url, instead in [
+        ("udp+batch", "udp"),
+        ("udp+batch:239.1.2.3:5000", "udp:239.1.2.3:5000"),
+        ("udp+batch:239.1.2.3:5000@10.0.0.1", "udp:239.1.2.3:5000"),  # the harness stays on loopback
+    ]:
         with pytest.raises(ValueError, match=f"cannot read a batched bus.*on {instead} "):
             parse_url(url)

@@ -72,7 +72,10 @@ def test_lockstep_logs_are_identical_run_to_run_and_with_batched_datagrams(evsil
         r = run(evsil_bin, "accel-250", "--set", "duration=30", "--bus", bus, "--out", str(out), "--quiet")
         assert r.returncode in (0, 1), r.stderr  # accel-250's v_max criterion needs the full 100 s
         logs.append(frames(out / "bus.log"))
-        assert summary(out)["log_complete"] is True
+        s = summary(out)
+        assert s["log_complete"] is True
+        assert s["bus"].startswith(bus + ":"), f"ran on {s['bus']}, not {bus}"
+        assert s["bus_malformed"] == {"plant": 0, "vcu": 0}, "every datagram of the run was read whole"
     a = logs[0]
     assert len(a) > 20_000
     for bus, b in zip(buses[1:], logs[1:]):

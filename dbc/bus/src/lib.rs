@@ -1,7 +1,8 @@
 //! # evsil-bus: CAN transports
 //!
 //! A bus is named by a URL ([`BusUrl`]): `socketcan:vcan0`, `udp`,
-//! `udp:GROUP:PORT[@IFACE_ADDR]` (or `udp+batch...`, a send per datagram),
+//! `udp:GROUP:PORT[@IFACE_ADDR]` (or `udp+batch...`: a send's frames in as
+//! few datagrams as hold them),
 //! `mem:NAME` or `auto`. Open it, split it,
 //! send from any thread, receive in a tokio task:
 //!

@@ -48,9 +48,12 @@ impl Counters {
 pub struct BusStats {
     /// Frames delivered to the receiver.
     pub received: u64,
-    /// This process's own frames seen again (multicast loop) and skipped.
+    /// This process's own frames seen again (multicast loop) and skipped
+    /// (on a `udp+batch` bus: its own datagrams, each holding one send).
     pub own_echoes: u64,
-    /// Datagrams or frames that could not be parsed, skipped.
+    /// Datagrams or frames that could not be parsed, skipped (on a
+    /// `udp+batch` bus a datagram counts once, however many messages of it
+    /// are lost: where the next starts after a broken one is unknown).
     pub malformed: u64,
     /// Well-formed frames this bus does not carry (CAN FD), skipped.
     pub unsupported: u64,

@@ -30,6 +30,9 @@ pub const MISSING_GRACE: Duration = Duration::from_millis(250);
 /// 4.8-4.9 s (docs/protocol.md). Short enough that a slow peer (an FMU, a
 /// controller of the user's) costs little CPU.
 pub const DEFAULT_SPIN: Duration = Duration::from_micros(200);
+/// At most this many frames per poll, so a flood cannot keep a poll going
+/// (the gate then sorts out what the tick needs).
+const POLL_BATCH: usize = 64;
 
 /// Options of a lockstep run.
 #[derive(Debug, Clone)]
@@ -160,15 +163,17 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
     }
 
     /// Polls the bus (no waiting in the kernel) until a frame comes or the
-    /// spin time is over, yielding the CPU between polls. True when frames
-    /// came (they are taken).
-    fn poll_for_frames(&mut self) -> Result<bool, ShellError> {
-        if self.spin.is_zero() {
+    /// spin time (at most `limit`: the grace or timeout the caller keeps) is
+    /// over, yielding the CPU between polls. True when frames came (they are
+    /// taken).
+    fn poll_for_frames(&mut self, limit: Duration) -> Result<bool, ShellError> {
+        let spin = self.spin.min(limit);
+        if spin.is_zero() {
             return Ok(false);
         }
-        let until = Instant::now() + self.spin;
+        let until = Instant::now() + spin;
         loop {
-            if !self.rx.drain(&mut self.polled) {
+            if !self.rx.drain_up_to(&mut self.polled, POLL_BATCH) {
                 return Err(ShellError::BusClosed);
             }
             if !self.polled.is_empty() {
@@ -256,10 +261,15 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
             if left.is_zero() {
                 return Err(ShellError::PeerTimeout { waited_s: timeout.as_secs_f64() });
             }
-            if self.poll_for_frames()? {
+            let nap = if marker_since.is_some() { MISSING_GRACE.min(left) } else { left };
+            // While frames keep coming the loop never reaches the select
+            // below, so the stop signal is looked at here too.
+            if crate::signals::stop_requested() {
+                return Ok(Wait::Stop("signal".into()));
+            }
+            if self.poll_for_frames(nap)? {
                 continue;
             }
-            let nap = if marker_since.is_some() { MISSING_GRACE.min(left) } else { left };
             tokio::select! {
                 f = self.rx.recv() => match f {
                     Some(f) => self.take(f),

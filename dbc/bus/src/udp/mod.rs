@@ -76,6 +76,8 @@ pub(crate) struct UdpRx {
     next: usize,
     /// Where the next message starts in slot `next` (batched datagrams).
     at: usize,
+    /// Said once: datagrams that look batched reach a per-frame receiver.
+    hinted_batch: std::cell::Cell<bool>,
 }
 
 const NO_DATAGRAM: sys::Received =
@@ -150,6 +152,7 @@ pub(crate) fn open(
             filled: 0,
             next: 0,
             at: 0,
+            hinted_batch: std::cell::Cell::new(false),
         },
         desc,
     ))
@@ -288,6 +291,14 @@ impl UdpRx {
             Err(e) => {
                 Counters::inc(&self.counters.malformed);
                 tracing::trace!(bus = %self.name, error = %e, "datagram skipped");
+                if self.packing == Packing::Frame && !self.hinted_batch.get() && wire::is_batch(bytes) {
+                    self.hinted_batch.set(true);
+                    tracing::warn!(
+                        bus = %self.name,
+                        "datagrams with several python-can messages are counted as malformed: a batched \
+                         sender is on this group; read it as udp+batch:GROUP:PORT"
+                    );
+                }
                 None
             }
         };
@@ -485,6 +496,66 @@ mod tests {
                 }
             }
             assert_eq!(back, frames[..3]);
+            Ok(())
+        })
+    }
+
+    #[test]
+    fn a_batched_receiver_keeps_its_place_across_refills_and_broken_messages(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        rt.block_on(async {
+            let BusUrl::Udp(plain) = private_url(3) else { return Err("not a UDP URL".into()) };
+            let cfg = UdpConfig { packing: Packing::Batch, ..plain };
+            let batched = BusUrl::Udp(cfg);
+            let (a_tx, _a_rx) = Bus::open(&batched)?.split();
+            let (_, mut b_rx) = Bus::open(&batched)?.split();
+            // More datagrams than one recvmmsg takes (RECV_BATCH), three frames in each.
+            let sends = super::sys::RECV_BATCH + 8;
+            let mut want = Vec::new();
+            for k in 0..sends {
+                let tick: Vec<CanFrame> = (0..3u16)
+                    .map(|i| CanFrame::new(CanId::Standard(0x100 + i), &(k as u32).to_le_bytes()))
+                    .collect::<Result<_, _>>()?;
+                a_tx.send_batch(&tick)?;
+                want.extend(tick);
+            }
+            // A datagram with a broken message between two good ones: the first is read, the
+            // rest of that datagram is lost (counted once), the next datagram is read again.
+            let good = |id: u16| -> Result<Vec<u8>, Box<dyn std::error::Error>> {
+                let mut v = Vec::new();
+                super::wire::encode(&CanFrame::new(CanId::Standard(id), &[id as u8])?, 0.0, None, &mut v);
+                Ok(v)
+            };
+            let raw = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::DGRAM, None)?;
+            raw.set_multicast_if_v4(&cfg.iface_addr())?;
+            raw.set_multicast_ttl_v4(0)?;
+            raw.bind(&std::net::SocketAddr::from((cfg.iface_addr(), 0)).into())?;
+            let dest: socket2::SockAddr = std::net::SocketAddr::from((cfg.group, cfg.port)).into();
+            let mut broken = good(0x301)?;
+            broken.extend_from_slice(&[0xC1, 0xC1]);
+            broken.extend(good(0x302)?);
+            raw.send_to(&broken, &dest)?;
+            raw.send_to(&good(0x303)?, &dest)?;
+            want.push(CanFrame::new(CanId::Standard(0x301), &[0x01])?);
+            want.push(CanFrame::new(CanId::Standard(0x303), &[0x03])?);
+            // Take them alternately without waiting and waiting, in the middle of datagrams.
+            let mut got = Vec::new();
+            while got.len() < want.len() {
+                if got.len() % 2 == 0 {
+                    if let Some(f) = b_rx.try_recv()? {
+                        got.push(f.frame);
+                        continue;
+                    }
+                }
+                match tokio::time::timeout(Duration::from_secs(5), b_rx.recv()).await {
+                    Ok(f) => got.push(f?.frame),
+                    Err(_) => break,
+                }
+            }
+            assert_eq!(got, want);
+            assert_eq!(b_rx.stats().malformed, 1);
+            assert_eq!(b_rx.try_recv()?, None);
             Ok(())
         })
     }

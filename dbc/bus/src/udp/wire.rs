@@ -397,6 +397,13 @@ pub fn decode_next(buf: &[u8]) -> (Result<WireFrame, WireError>, usize) {
     decode_next_general(buf)
 }
 
+/// True when `buf` is a readable message followed by more bytes: what a
+/// batched sender ([`crate::Packing::Batch`]) sends, and python-can rejects.
+pub fn is_batch(buf: &[u8]) -> bool {
+    let (first, used) = decode_next(buf);
+    first.is_ok() && used < buf.len()
+}
+
 /// [`decode_next`] without the fast path (the tests hold the two equal).
 fn decode_next_general(buf: &[u8]) -> (Result<WireFrame, WireError>, usize) {
     let mut rd = Reader { buf, pos: 0 };
