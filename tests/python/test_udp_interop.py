@@ -71,14 +71,20 @@ def test_evsil_send_to_python_can(evsil, pycan_bus):
     assert pycan_bus.recv(timeout=0.2) is None, "evsil sent more than asked"
 
 
-def test_datagrams_equal_python_cans_own_bytes(evsil, netns):
-    """What evsil puts on the wire is what pack_message makes, timestamp apart."""
+def group_socket() -> socket.socket:
+    """A plain socket on evsil's default group (joined on loopback), to see the raw datagrams."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
     sock.bind(("", UDP_PORT))
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(UDP_GROUP) + socket.inet_aton("127.0.0.1"))
     sock.settimeout(5)
+    return sock
+
+
+def test_datagrams_equal_python_cans_own_bytes(evsil, netns):
+    """What evsil puts on the wire is what pack_message makes, timestamp apart."""
+    sock = group_socket()
     try:
         sent = messages()
         r = evsil.run("send", "--bus", "udp", *[candump_frame(m) for m in sent])
@@ -97,12 +103,7 @@ def test_datagrams_equal_python_cans_own_bytes(evsil, netns):
 def test_batched_datagrams_are_python_cans_messages_one_after_the_other(evsil, pycan_bus):
     """`udp+batch`: one send in one datagram, made of exactly pack_message's bytes; python-can peers
     can still send into such a bus (a datagram of one message is a batch of one)."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-    sock.bind(("", UDP_PORT))
-    sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(UDP_GROUP) + socket.inet_aton("127.0.0.1"))
-    sock.settimeout(5)
+    sock = group_socket()
     try:
         sent = messages()
         r = evsil.run("send", "--bus", "udp+batch", *[candump_frame(m) for m in sent])

@@ -387,6 +387,23 @@ mod tests {
     use std::net::Ipv4Addr;
     use std::time::Duration;
 
+    /// Up to `n` frames, each within 5 s (fewer if the bus falls silent).
+    async fn take(rx: &mut crate::BusRx, n: usize) -> Result<Vec<evsil_dbc::RxFrame>, crate::BusError> {
+        let mut got = Vec::new();
+        while got.len() < n {
+            match tokio::time::timeout(Duration::from_secs(5), rx.recv()).await {
+                Ok(f) => got.push(f?),
+                Err(_) => break,
+            }
+        }
+        Ok(got)
+    }
+
+    /// [`take`]'s frames without their receive data.
+    async fn frames_of(rx: &mut crate::BusRx, n: usize) -> Result<Vec<CanFrame>, crate::BusError> {
+        Ok(take(rx, n).await?.into_iter().map(|f| f.frame).collect())
+    }
+
     /// A group and port of this test process alone.
     fn private_url(test: u8) -> BusUrl {
         let pid = std::process::id();
@@ -411,13 +428,7 @@ mod tests {
                 .map(|i| CanFrame::new(CanId::Standard(0x100 + i), &i.to_le_bytes()))
                 .collect::<Result<_, _>>()?;
             a_tx.send_batch(&frames)?;
-            let mut got = Vec::new();
-            while got.len() < frames.len() {
-                match tokio::time::timeout(Duration::from_secs(5), b_rx.recv()).await {
-                    Ok(f) => got.push(f?.frame),
-                    Err(_) => break,
-                }
-            }
+            let got = frames_of(&mut b_rx, frames.len()).await?;
             assert_eq!(got, frames, "B receives A's batch complete and in order");
             // A's own datagrams never reached its receiver: nothing queued, nothing counted.
             tokio::time::sleep(Duration::from_millis(50)).await;
@@ -427,13 +438,7 @@ mod tests {
             assert_eq!(b_rx.try_recv()?, None);
             // And B's frames still reach A through the filter.
             b_tx.send_batch(&frames[..3])?;
-            let mut back = Vec::new();
-            while back.len() < 3 {
-                match tokio::time::timeout(Duration::from_secs(5), a_rx.recv()).await {
-                    Ok(f) => back.push(f?.frame),
-                    Err(_) => break,
-                }
-            }
+            let back = frames_of(&mut a_rx, 3).await?;
             assert_eq!(back, frames[..3]);
             assert_eq!(b_rx.try_recv()?, None);
             assert_eq!(b_rx.stats().own_echoes, 3);
@@ -469,13 +474,7 @@ mod tests {
             }
             assert!((2..10).contains(&datagrams), "{datagrams} datagrams");
             a_tx.send_batch(&frames)?;
-            let mut got = Vec::new();
-            while got.len() < frames.len() {
-                match tokio::time::timeout(Duration::from_secs(5), b_rx.recv()).await {
-                    Ok(f) => got.push(f?),
-                    Err(_) => break,
-                }
-            }
+            let got = take(&mut b_rx, frames.len()).await?;
             assert_eq!(got.iter().map(|f| f.frame).collect::<Vec<_>>(), frames, "whole and in order");
             assert_eq!((a_tx.stats().sent, b_rx.stats().received, b_rx.stats().malformed), (100, 100, 0));
             // The frames of one datagram share its receive time: as many times as datagrams.
@@ -488,13 +487,7 @@ mod tests {
             assert_eq!(c_rx.stats().malformed, datagrams);
             // One frame per datagram (as python-can sends) reaches a batched receiver.
             c_tx.send_batch(&frames[..3])?;
-            let mut back = Vec::new();
-            while back.len() < 3 {
-                match tokio::time::timeout(Duration::from_secs(5), b_rx.recv()).await {
-                    Ok(f) => back.push(f?.frame),
-                    Err(_) => break,
-                }
-            }
+            let back = frames_of(&mut b_rx, 3).await?;
             assert_eq!(back, frames[..3]);
             Ok(())
         })
