@@ -71,9 +71,10 @@ pub struct ShellArgs {
     pub lockstep_tester: bool,
     /// Lockstep: poll the bus this long, us, for the peer's frames before sleeping on it (the
     /// CPU is yielded between polls); 0 sleeps at once. Polling saves each tick two wake-ups
-    /// and context switches; `EVSIL_LOCKSTEP_SPIN_US` sets it through `evsil run`.
-    #[arg(long, env = "EVSIL_LOCKSTEP_SPIN_US", default_value_t = crate::lockstep::DEFAULT_SPIN.as_micros() as u64)]
-    pub lockstep_spin_us: u64,
+    /// and context switches. Default: 200 on a udp+batch bus, 0 on the others (see
+    /// `lockstep::spin_for`). `EVSIL_LOCKSTEP_SPIN_US` sets it through `evsil run`.
+    #[arg(long, env = "EVSIL_LOCKSTEP_SPIN_US")]
+    pub lockstep_spin_us: Option<u64>,
 }
 
 impl ShellArgs {

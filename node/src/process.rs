@@ -78,7 +78,10 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
                 session: args.session,
                 accept_testers: args.lockstep_tester,
                 // At most a second (the waits cut it to their grace and timeout).
-                spin: Duration::from_micros(args.lockstep_spin_us.min(1_000_000)),
+                spin: match args.lockstep_spin_us {
+                    Some(us) => Duration::from_micros(us.min(1_000_000)),
+                    None => lockstep::spin_for(&url),
+                },
             };
             lockstep::run(node, &tx, &mut rx, &cfg, &rt)
         }

@@ -20,7 +20,7 @@ pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long announced frames may be late before the tick runs without them.
 pub const MISSING_GRACE: Duration = Duration::from_millis(250);
 /// How long a node polls the bus for its peer's frames before it sleeps on
-/// it, by default ([`LockstepConfig::spin`]). The peer's answer usually
+/// it, by default on a `udp+batch` bus ([`spin_for`], [`LockstepConfig::spin`]). The peer's answer usually
 /// comes within tens of microseconds, and a sleep costs each side a wake-up
 /// and a context switch, which on a virtual machine cost more than the wait
 /// itself. Measured on a 2-core virtual machine, CLTC-P over `udp+batch`
@@ -30,6 +30,22 @@ pub const MISSING_GRACE: Duration = Duration::from_millis(250);
 /// 4.8-4.9 s (docs/protocol.md). Short enough that a slow peer (an FMU, a
 /// controller of the user's) costs little CPU.
 pub const DEFAULT_SPIN: Duration = Duration::from_micros(200);
+/// How long a node polls by default on `url` ([`LockstepConfig::spin`]):
+/// [`DEFAULT_SPIN`] where a sender's tick is one datagram (`udp+batch`), zero
+/// where each frame travels alone. A busy poller makes the kernel defer more
+/// loopback deliveries to the other CPU's backlog, and there a sender's
+/// frames of one tick overtake each other: over `udp` in the emulated CI VM
+/// the recorder logged a tick's frames out of order in 2 of 3 runs with
+/// polling, 0 of 2 without, so a lockstep log would not be the same run to
+/// run. A datagram cannot be reordered inside. `--lockstep-spin-us` decides
+/// otherwise.
+pub fn spin_for(url: &evsil_bus::BusUrl) -> Duration {
+    match url {
+        evsil_bus::BusUrl::Udp(c) if c.packing == evsil_bus::Packing::Batch => DEFAULT_SPIN,
+        _ => Duration::ZERO,
+    }
+}
+
 /// At most this many frames per poll, so a flood cannot keep a poll going
 /// (the gate then sorts out what the tick needs).
 const POLL_BATCH: usize = 64;

@@ -13,6 +13,17 @@
 //! for frame, on every run of the scenario (about one run in ten differed
 //! before, measured with tests/python/test_run_e2e.py), and on UDP as on vcan.
 //!
+//! Each sender's frames nearly always arrive in the order sent, but not
+//! always: a frame waits in the sending CPU's receive backlog when the kernel
+//! defers it to ksoftirqd, and a later frame of the same sender, sent after it
+//! moved to the other CPU, may overtake it (seen on a loaded 2-core VM over
+//! vcan: a VCU's `SIL_TickAck` logged before its last frame). So a part is
+//! closed by its marker *and* the frames the marker announces: frames of the
+//! same sender that arrive after the marker make up what is missing, in their
+//! order of arrival, as long as they can be the tick's (no message twice in
+//! a part, no later marker before them); when none can, the part is written
+//! short (a frame the sender failed to send never comes).
+//!
 //! A marker that never reaches the recorder is noticed when its side's next
 //! one comes (its tick index is past the one expected): that tick's part is
 //! then taken as empty, the frames stay with the next part, nothing is lost,
@@ -22,6 +33,7 @@
 
 use super::marker::{classify, Class, ProtocolFrame, Session};
 use super::Side;
+use evsil_dbc::CanId;
 use evsil_dbc::{Origin, RxFrame};
 use std::collections::VecDeque;
 
@@ -68,8 +80,8 @@ impl Observer {
         Self { session, plant: None, vcu: None, fixed: None, foreign: 0 }
     }
 
-    /// The part `rx` is, and the tick index its marker closes, if it is one.
-    pub fn attribute(&mut self, rx: &RxFrame) -> (Part, Option<u32>) {
+    /// The part `rx` is, and the tick its marker closes, if it is one.
+    pub fn attribute(&mut self, rx: &RxFrame) -> (Part, Option<Close>) {
         let (part, marker) = self.judge(rx);
         if part == Part::Foreign {
             self.foreign += 1;
@@ -83,17 +95,17 @@ impl Observer {
         self.fixed.take()
     }
 
-    fn judge(&mut self, rx: &RxFrame) -> (Part, Option<u32>) {
+    fn judge(&mut self, rx: &RxFrame) -> (Part, Option<Close>) {
         let o = rx.origin;
         match classify(&rx.frame) {
             Class::Foreign => (Part::Foreign, None),
             Class::Protocol(p) if p.session() != self.session => (Part::Foreign, None),
             Class::Protocol(ProtocolFrame::Tick(m)) => match self.sender(Side::Plant, o) {
-                true => (Part::Plant, Some(m.index)),
+                true => (Part::Plant, Some(Close { tick: m.index, frames: m.frames })),
                 false => (Part::Foreign, None),
             },
             Class::Protocol(ProtocolFrame::Ack(m)) => match self.sender(Side::Vcu, o) {
-                true => (Part::Vcu, Some(m.index)),
+                true => (Part::Vcu, Some(Close { tick: m.index, frames: m.frames })),
                 false => (Part::Foreign, None),
             },
             Class::Protocol(ProtocolFrame::Hello(_)) => match self.sender(Side::Vcu, o) {
@@ -154,11 +166,29 @@ fn part_of(side: Side) -> Part {
     }
 }
 
+/// A marker's part of a tick: the tick it closes and the frames its sender
+/// announced before it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Close {
+    /// The tick index.
+    pub tick: u32,
+    /// The frames sent before the marker in that tick (`TickFrames`, `AckFrames`).
+    pub frames: u32,
+}
+
+/// A frame held until its part of a tick can be written.
+#[derive(Debug)]
+struct Held<T> {
+    item: T,
+    marker: Option<Close>,
+    id: CanId,
+}
+
 /// Merges the plant's and the VCU's frames into tick order.
 #[derive(Debug)]
 pub struct LockstepOrder<T> {
-    plant: VecDeque<(T, Option<u32>)>,
-    vcu: VecDeque<(T, Option<u32>)>,
+    plant: VecDeque<Held<T>>,
+    vcu: VecDeque<Held<T>>,
     /// Markers in each queue.
     plant_markers: usize,
     vcu_markers: usize,
@@ -184,21 +214,23 @@ impl<T> Default for LockstepOrder<T> {
 }
 
 impl<T> LockstepOrder<T> {
-    /// Takes one received frame (`marker`: the tick index it closes its
-    /// sender's part of) and appends to `out` whatever can now be written.
-    pub fn push(&mut self, item: T, part: Part, marker: Option<u32>, out: &mut Vec<T>) {
+    /// Takes one received frame (`marker`: the part of a tick it closes, if
+    /// it is its sender's marker; `id`: its CAN ID) and appends to `out`
+    /// whatever can now be written.
+    pub fn push(&mut self, item: T, part: Part, marker: Option<Close>, id: CanId, out: &mut Vec<T>) {
         let n = usize::from(marker.is_some());
+        let held = Held { item, marker, id };
         match part {
             Part::Other | Part::Foreign => {
-                out.push(item);
+                out.push(held.item);
                 return;
             }
             Part::Plant => {
-                self.plant.push_back((item, marker));
+                self.plant.push_back(held);
                 self.plant_markers += n;
             }
             Part::Vcu => {
-                self.vcu.push_back((item, marker));
+                self.vcu.push_back(held);
                 self.vcu_markers += n;
             }
         }
@@ -215,11 +247,11 @@ impl<T> LockstepOrder<T> {
             Part::Other | Part::Foreign => return,
         };
         let mut kept = VecDeque::with_capacity(queue.len());
-        for (mut item, marker) in queue.drain(..) {
-            if marker.is_none() && foreign(&mut item) {
-                out.push(item);
+        for mut h in queue.drain(..) {
+            if h.marker.is_none() && foreign(&mut h.item) {
+                out.push(h.item);
             } else {
-                kept.push_back((item, marker));
+                kept.push_back(h);
             }
         }
         *queue = kept;
@@ -233,8 +265,8 @@ impl<T> LockstepOrder<T> {
             Part::Vcu => (&mut self.vcu, &mut self.plant),
             _ => (&mut self.plant, &mut self.vcu),
         };
-        out.extend(first.drain(..).map(|(t, _)| t));
-        out.extend(second.drain(..).map(|(t, _)| t));
+        out.extend(first.drain(..).map(|h| h.item));
+        out.extend(second.drain(..).map(|h| h.item));
         self.plant_markers = 0;
         self.vcu_markers = 0;
     }
@@ -248,17 +280,31 @@ impl<T> LockstepOrder<T> {
             if *markers == 0 {
                 return;
             }
-            let first = queue.iter().find_map(|(_, m)| *m).unwrap_or(self.tick);
-            if first > self.tick {
+            let Some(at) = queue.iter().position(|h| h.marker.is_some()) else { return };
+            let close = queue.get(at).and_then(|h| h.marker).unwrap_or(Close { tick: self.tick, frames: 0 });
+            if close.tick > self.tick {
                 // This side's marker of `tick` never came: its part of `tick` is empty.
                 self.lost_markers += 1;
             } else {
-                while let Some((item, marker)) = queue.pop_front() {
-                    out.push(item);
-                    if marker.is_some() {
-                        break;
+                let Some(late) = overtaken(queue, at, close.frames) else {
+                    // Frames the marker overtook may still come.
+                    return;
+                };
+                // The frames before the marker, those it overtook, then the marker.
+                let mut part: Vec<Held<T>> = queue.drain(..at).collect();
+                let mut rest: VecDeque<Held<T>> = VecDeque::with_capacity(queue.len());
+                let mut marker = None;
+                for (i, h) in queue.drain(..).enumerate() {
+                    if i == 0 {
+                        marker = Some(h);
+                    } else if late.contains(&i) {
+                        part.push(h);
+                    } else {
+                        rest.push_back(h);
                     }
                 }
+                *queue = rest;
+                out.extend(part.into_iter().chain(marker).map(|h| h.item));
                 *markers -= 1;
             }
             self.turn = match self.turn {
@@ -272,20 +318,123 @@ impl<T> LockstepOrder<T> {
     }
 }
 
+/// Which frames after the marker at `at` (positions counted from it) make
+/// up the part's `announced` frames, when fewer came before it: those of the
+/// sender that can be the tick's, in their order of arrival. `None` while
+/// such frames may still come (the queue ends before a frame that cannot be
+/// the tick's: a later marker, or a message the part already holds).
+fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32) -> Option<Vec<usize>> {
+    let missing = (announced as usize).saturating_sub(at);
+    let mut late = Vec::new();
+    if missing == 0 {
+        return Some(late);
+    }
+    let mut ids: Vec<CanId> = queue.iter().take(at).map(|h| h.id).collect();
+    for (i, h) in queue.iter().enumerate().skip(at + 1) {
+        if h.marker.is_some() || ids.contains(&h.id) {
+            // The next tick's: the frames still missing are lost.
+            return Some(late);
+        }
+        ids.push(h.id);
+        late.push(i - at);
+        if late.len() == missing {
+            return Some(late);
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use Part::{Other, Plant, Vcu};
 
-    /// Feeds `(name, part, marker)` and returns the written names.
+    /// Feeds `(name, part, marker)` and returns the written names. A marker
+    /// announces the frames of its part since the part's last marker (each
+    /// sender's frames in the order sent); every name is its own message.
     fn run(input: &[(&'static str, Part, Option<u32>)]) -> (Vec<&'static str>, u64) {
+        let mut since = [0u32; 2];
+        let seen: Vec<_> = input
+            .iter()
+            .enumerate()
+            .map(|(i, &(name, part, marker))| {
+                let n = match part {
+                    Plant => &mut since[0],
+                    _ => &mut since[1],
+                };
+                let close = marker.map(|tick| Close { tick, frames: std::mem::take(n) });
+                if marker.is_none() {
+                    *n += 1;
+                }
+                (name, part, close, CanId::Standard(i as u16))
+            })
+            .collect();
+        run_seen(&seen)
+    }
+
+    /// Feeds `(name, part, close, id)` and returns the written names.
+    fn run_seen(input: &[(&'static str, Part, Option<Close>, CanId)]) -> (Vec<&'static str>, u64) {
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
-        for &(name, part, marker) in input {
-            o.push(name, part, marker, &mut out);
+        for &(name, part, close, id) in input {
+            o.push(name, part, close, id, &mut out);
         }
         o.finish(&mut out);
         (out, o.lost_markers)
+    }
+
+    fn close(tick: u32, frames: u32) -> Option<Close> {
+        Some(Close { tick, frames })
+    }
+
+    #[test]
+    fn a_frame_overtaken_by_its_marker_is_written_before_it() {
+        let (a0, a1, a2, t) =
+            (CanId::Standard(0xA0), CanId::Standard(0xA1), CanId::Standard(0xA2), CanId::Standard(0x701));
+        let p = CanId::Standard(0x120);
+        let (out, lost) = run_seen(&[
+            ("p0", Plant, None, p),
+            ("tick0", Plant, close(0, 1), p),
+            ("v0a", Vcu, None, a0),
+            ("v0b", Vcu, None, a1),
+            ("ack0", Vcu, close(0, 3), t), // v0c was sent before it, arrives after
+            ("p1", Plant, None, p),
+            ("v0c", Vcu, None, a2),
+            ("tick1", Plant, close(1, 1), p),
+            ("v1a", Vcu, None, a0),
+            ("v1b", Vcu, None, a1),
+            ("v1c", Vcu, None, a2),
+            ("ack1", Vcu, close(1, 3), t),
+        ]);
+        assert_eq!(
+            out,
+            ["p0", "tick0", "v0a", "v0b", "v0c", "ack0", "p1", "tick1", "v1a", "v1b", "v1c", "ack1"]
+        );
+        assert_eq!(lost, 0);
+    }
+
+    #[test]
+    fn the_part_waits_for_an_overtaken_frame_and_closes_short_when_it_was_lost() {
+        let (a0, a1, t) = (CanId::Standard(0xA0), CanId::Standard(0xA1), CanId::Standard(0x701));
+        let p = CanId::Standard(0x120);
+        let mut o = LockstepOrder::default();
+        let mut out = Vec::new();
+        o.push("p0", Plant, None, p, &mut out);
+        o.push("tick0", Plant, close(0, 1), p, &mut out);
+        o.push("v0a", Vcu, None, a0, &mut out);
+        o.push("ack0", Vcu, close(0, 2), t, &mut out);
+        // v0b may still come: the VCU's part of tick 0 waits.
+        assert_eq!(out, ["p0", "tick0"]);
+        o.push("p1", Plant, None, p, &mut out);
+        o.push("tick1", Plant, close(1, 1), p, &mut out);
+        assert_eq!(out, ["p0", "tick0"]);
+        // The next tick's first frame is a message the part holds: v0b is lost (never sent).
+        o.push("v1a", Vcu, None, a0, &mut out);
+        assert_eq!(out, ["p0", "tick0", "v0a", "ack0", "p1", "tick1"]);
+        o.push("v1b", Vcu, None, a1, &mut out);
+        o.push("ack1", Vcu, close(1, 2), t, &mut out);
+        assert_eq!(out, ["p0", "tick0", "v0a", "ack0", "p1", "tick1", "v1a", "v1b", "ack1"]);
+        assert_eq!(o.lost_markers, 0);
     }
 
     #[test]
@@ -325,8 +474,8 @@ mod tests {
     fn other_senders_are_not_held() {
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
-        o.push("v0", Vcu, None, &mut out);
-        o.push("tester", Other, None, &mut out);
+        o.push("v0", Vcu, None, CanId::Standard(0xA0), &mut out);
+        o.push("tester", Other, None, CanId::Standard(0x7E0), &mut out);
         assert_eq!(out, ["tester"]);
         o.finish(&mut out);
         assert_eq!(out, ["tester", "v0"]);

@@ -411,7 +411,7 @@ fn record(
                     observer.foreign += (ready_frames.len() - before) as u64;
                 }
                 item.foreign = part == Part::Foreign;
-                o.push(item, part, marker, &mut ready_frames);
+                o.push(item, part, marker, rx.frame.id(), &mut ready_frames);
                 for it in ready_frames.drain(..) {
                     sink.take(it)?;
                 }
