@@ -421,6 +421,10 @@ mod vcan_tests {
             let (tx, _) = open(&url, &OpenOptions::default())?;
             let (_, mut rx) = open(&url, &only(&[id]))?;
             let mut stamps: Vec<Timestamp> = Vec::new();
+            // Frames stamped inside their send call. vcan delivers there unless the kernel
+            // defers the delivery to ksoftirqd (seen once in the emulated CI VM: 32 ms late),
+            // so most, not all, must be; a stamp taken on reading would make none.
+            let mut in_send = 0;
             for i in 0..5u8 {
                 let before = Timestamp::now();
                 tx.send(&CanFrame::new(id, &[i])?)?;
@@ -431,18 +435,20 @@ mod vcan_tests {
                 let read = Timestamp::now();
                 assert_eq!(got.frame.data(), [i]);
                 let t = got.timestamp;
-                // vcan delivers inside the send call; the kernel stamps it there (CLOCK_REALTIME).
-                assert!(
-                    before <= t && t <= after_send,
-                    "frame {i}: receive time {} outside the send call [{}, {}] (read at {}): not the kernel's",
-                    t.0,
-                    before.0,
-                    after_send.0,
-                    read.0
-                );
-                assert!(read.0 - t.0 >= 25_000_000, "frame {i}: stamped when read, not when received");
+                // The kernel stamps the frame where it delivers it (CLOCK_REALTIME).
+                assert!(before <= t && t <= read, "frame {i}: receive time {} outside [{}, {}]", t.0, before.0, read.0);
+                if t <= after_send && read.0 - t.0 >= 25_000_000 {
+                    in_send += 1;
+                } else {
+                    eprintln!(
+                        "frame {i}: stamped {} us after its send call, {} us before the read (a deferred delivery?)",
+                        t.0.saturating_sub(after_send.0) / 1000,
+                        read.0.saturating_sub(t.0) / 1000
+                    );
+                }
                 stamps.push(t);
             }
+            assert!(in_send >= 3, "only {in_send} of 5 frames stamped in their send call: not the kernel's receive time");
             assert!(stamps.windows(2).all(|w| w[0] < w[1]), "receive times not increasing: {stamps:?}");
             Ok(())
         })
