@@ -290,12 +290,17 @@ pub struct RxFrame {
     pub frame: CanFrame,
     /// Who sent it ([`Origin::UNKNOWN`] where the transport cannot tell).
     pub origin: Origin,
+    /// The time its sender stamped on it, where the transport carries one
+    /// (UDP: python-can's `timestamp`; evsil stamps each frame a socket sends
+    /// later than the one before, so the stamps tell the order sent even when
+    /// the kernel delivers out of order). Untrusted: a peer may stamp anything.
+    pub sent: Option<Timestamp>,
 }
 
 impl RxFrame {
     /// A frame from an unknown sender.
     pub fn new(timestamp: Timestamp, frame: CanFrame) -> Self {
-        Self { timestamp, frame, origin: Origin::UNKNOWN }
+        Self { timestamp, frame, origin: Origin::UNKNOWN, sent: None }
     }
 }
 

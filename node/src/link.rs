@@ -57,27 +57,17 @@ mod bus {
         }
 
         fn drain(&mut self, out: &mut Vec<RxFrame>) -> bool {
-            match BusRx::drain(self, out) {
+            RxLink::drain_up_to(self, out, usize::MAX)
+        }
+
+        fn drain_up_to(&mut self, out: &mut Vec<RxFrame>, max: usize) -> bool {
+            match BusRx::drain_up_to(self, out, max) {
                 Ok(_) => true,
                 Err(e) => {
                     tracing::error!("receive: {e}");
                     false
                 }
             }
-        }
-
-        fn drain_up_to(&mut self, out: &mut Vec<RxFrame>, max: usize) -> bool {
-            for _ in 0..max {
-                match BusRx::try_recv(self) {
-                    Ok(Some(f)) => out.push(f),
-                    Ok(None) => break,
-                    Err(e) => {
-                        tracing::error!("receive: {e}");
-                        return false;
-                    }
-                }
-            }
-            true
         }
 
         fn stats(&self) -> Vec<(String, u64)> {

@@ -144,7 +144,7 @@ fn take_round(sock: &UdpSocket, k: u64, want: usize, bufs: &mut [u8]) -> Result<
 fn send_round(sock: &UdpSocket, dest: SocketAddrV4, k: u64, count: usize) -> Result<(), BoxError> {
     let mut d = [0u8; FRAME_DATAGRAM];
     d[..8].copy_from_slice(&k.to_le_bytes());
-    let sent = send_many(sock.as_raw_fd(), dest, std::iter::repeat_n(d.as_slice(), count))?;
+    let sent = send_many(sock.as_raw_fd(), Some(dest), std::iter::repeat_n(d.as_slice(), count))?;
     if sent != count {
         return Err(format!("sent {sent} of {count} datagrams").into());
     }

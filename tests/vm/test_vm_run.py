@@ -184,8 +184,10 @@ def test_lockstep_over_socketcan_gives_the_frame_sequence_of_udp(lockstep):
     The recorder's sockets receive across senders in an order that is not always the causal one
     (a frame is delivered to each socket in turn on the sending CPU, and a receiver woken by an
     early delivery can answer, on another CPU, before a later socket got the question; under
-    emulation this shows). In lockstep the recorder writes tick by tick (the plant's part, then
-    the VCU's: cli/src/record/order.rs), so the logs must be identical frame for frame.
+    emulation this shows), and even one sender's frames can overtake each other (one waits in the
+    other CPU's backlog). In lockstep the recorder writes tick by tick (the plant's part, then the
+    VCU's, each completed with the frames its marker announces and, over UDP, in the order its
+    sender stamped them: node/src/protocol/order.rs), so the logs must be identical frame for frame.
     """
     senders = vmlib.dbc_senders()
     logs = {n: read_lines(lockstep[n]["dir"] / "bus.log") for n in ("socketcan", "udp")}

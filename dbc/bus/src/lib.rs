@@ -253,8 +253,16 @@ impl BusRx {
     /// Appends every frame already queued to `out`, without waiting; returns
     /// how many.
     pub fn drain(&mut self, out: &mut Vec<RxFrame>) -> Result<usize, BusError> {
+        self.drain_up_to(out, usize::MAX)
+    }
+
+    /// Like [`BusRx::drain`], but appends at most `max` frames (the rest stays
+    /// queued), so that a flood cannot keep the caller here. On an error the
+    /// frames read before it are in `out`.
+    pub fn drain_up_to(&mut self, out: &mut Vec<RxFrame>, max: usize) -> Result<usize, BusError> {
         let mut n = 0;
-        while let Some(f) = self.try_recv()? {
+        while n < max {
+            let Some(f) = self.try_recv()? else { break };
             out.push(f);
             n += 1;
         }
@@ -289,5 +297,22 @@ mod tests {
         send_sync::<BusTx>();
         send::<BusRx>();
         send::<Bus>();
+    }
+
+    #[test]
+    fn drain_up_to_leaves_the_rest_queued() -> Result<(), Box<dyn std::error::Error>> {
+        let url: BusUrl = "mem:drain-up-to".parse()?;
+        let (tx, _) = Bus::open(&url)?.split();
+        let (_, mut rx) = Bus::open(&url)?.split();
+        let frames: Vec<CanFrame> = (0..5u8)
+            .map(|i| CanFrame::new(evsil_dbc::CanId::Standard(0x100 + u16::from(i)), &[i]))
+            .collect::<Result<_, _>>()?;
+        tx.send_batch(&frames)?;
+        let mut got = Vec::new();
+        assert_eq!(rx.drain_up_to(&mut got, 3)?, 3);
+        assert_eq!(rx.drain_up_to(&mut got, 0)?, 0);
+        assert_eq!(rx.drain(&mut got)?, 2);
+        assert_eq!(got.iter().map(|f| f.frame).collect::<Vec<_>>(), frames);
+        Ok(())
     }
 }

@@ -8,6 +8,7 @@ use crate::filter::{CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_ERR_MASK, CAN_RTR_FLAG};
 use crate::stats::Counters;
 use crate::{BusError, OpenOptions};
 use evsil_dbc::{CanFrame, CanId, FrameKind, RxFrame, Timestamp};
+use socketcan::frame::AsPtr;
 use socketcan::{CanFilter, EmbeddedFrame, Frame, Socket, SocketOptions};
 use std::io;
 use std::os::fd::AsRawFd;
@@ -116,6 +117,20 @@ pub(crate) fn open(
     ))
 }
 
+thread_local! {
+    // The sending thread's frames in the kernel's layout: no allocation per send once warm.
+    static RAW: std::cell::RefCell<Vec<socketcan::CanFrame>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The error for a frame SocketCAN cannot carry.
+fn unsupported_frame(bus: &str, frame: &CanFrame) -> BusError {
+    BusError::Unsupported {
+        bus: bus.to_string(),
+        frame: frame.to_string(),
+        reason: "not representable as a SocketCAN frame",
+    }
+}
+
 /// The kernel's `can_frame` for one of ours.
 pub(crate) fn to_socketcan(frame: &CanFrame) -> Option<socketcan::CanFrame> {
     let id: socketcan::Id = match frame.id() {
@@ -164,43 +179,70 @@ impl CanTx {
     pub(crate) fn send(&self, frame: &CanFrame) -> Result<(), BusError> {
         let Some(f) = to_socketcan(frame) else {
             Counters::inc(&self.counters.send_errors);
-            return Err(BusError::Unsupported {
-                bus: self.name.to_string(),
-                frame: frame.to_string(),
-                reason: "not representable as a SocketCAN frame",
-            });
+            return Err(unsupported_frame(&self.name, frame));
         };
         match self.sock.get_ref().write_frame(&f) {
             Ok(()) => {
                 Counters::inc(&self.counters.sent);
                 Ok(())
             }
-            Err(e) => {
-                Counters::inc(&self.counters.send_errors);
-                if would_block(&e) {
-                    Counters::inc(&self.counters.tx_buffer_full);
-                    Err(BusError::TxBufferFull { bus: self.name.to_string() })
-                } else {
-                    Err(BusError::io(&self.name, "send", e))
-                }
-            }
+            Err(e) => Err(self.fail(e, 1)),
         }
     }
 
-    /// Writes frames in order (one `write` each: raw CAN sockets have no
-    /// batch call); stops at the first error and counts the rest as dropped.
+    /// Writes frames in order with `sendmmsg`, never blocking: one system
+    /// call for a tick's frames instead of one `write` each, and the frames
+    /// enter the kernel's receive path together, on one CPU, which leaves
+    /// less room for the kernel to reorder them on their way to the other
+    /// sockets (see `evsil_node::protocol::order`). Stops at the first error
+    /// and counts the rest as dropped.
     pub(crate) fn send_batch(&self, frames: &[CanFrame]) -> Result<(), BusError> {
-        for (i, f) in frames.iter().enumerate() {
-            if let Err(e) = self.send(f) {
-                let rest = frames.len().saturating_sub(i + 1) as u64;
-                Counters::add(&self.counters.send_errors, rest);
-                if matches!(e, BusError::TxBufferFull { .. }) {
-                    Counters::add(&self.counters.tx_buffer_full, rest);
+        RAW.with(|raw| {
+            let mut raw = raw.borrow_mut();
+            raw.clear();
+            // Up to the first frame SocketCAN cannot carry: those before it are sent.
+            let unsupported = frames.iter().position(|f| match to_socketcan(f) {
+                Some(r) => {
+                    raw.push(r);
+                    false
                 }
-                return Err(e);
+                None => true,
+            });
+            let mut done = 0usize;
+            while done < raw.len() {
+                let rest = raw.get(done..).unwrap_or(&[]);
+                // SAFETY: the crate builds its frames from a zeroed `can_frame` (its
+                // `as_bytes` contract): every byte of each is initialised.
+                let bytes = rest.iter().map(|f| unsafe { f.as_bytes() });
+                let dropped = (frames.len() - done) as u64;
+                match crate::udp::sys::send_many(self.sock.get_ref().as_raw_fd(), None, bytes) {
+                    Ok(0) => return Err(self.fail(io::ErrorKind::WouldBlock.into(), dropped)),
+                    Ok(n) => {
+                        done += n;
+                        Counters::add(&self.counters.sent, n as u64);
+                    }
+                    Err(e) => return Err(self.fail(e, dropped)),
+                }
             }
+            match unsupported.and_then(|i| frames.get(i).map(|f| (i, f))) {
+                Some((i, f)) => {
+                    Counters::add(&self.counters.send_errors, (frames.len() - i) as u64);
+                    Err(unsupported_frame(&self.name, f))
+                }
+                None => Ok(()),
+            }
+        })
+    }
+
+    /// Counts `frames` as not sent for `e`, and says why.
+    fn fail(&self, e: io::Error, frames: u64) -> BusError {
+        Counters::add(&self.counters.send_errors, frames);
+        if would_block(&e) {
+            Counters::add(&self.counters.tx_buffer_full, frames);
+            BusError::TxBufferFull { bus: self.name.to_string() }
+        } else {
+            BusError::io(&self.name, "send", e)
         }
-        Ok(())
     }
 }
 
@@ -408,6 +450,35 @@ mod vcan_tests {
             assert_eq!(tx.stats(), want_tx);
             let want_rx = BusStats { received: sent.len() as u64, ..BusStats::default() };
             assert_eq!(rx.stats(), want_rx);
+            Ok(())
+        })
+    }
+
+    #[test]
+    fn vcan_batches_larger_than_one_sendmmsg_arrive_whole_and_in_order() -> TestResult {
+        let Some(url) = vcan0() else { return Ok(()) };
+        let rt = rt()?;
+        rt.block_on(async {
+            let id = CanId::Standard(0x5A2);
+            // More than one sendmmsg takes (64), a data and a remote frame in turn.
+            let sent: Vec<CanFrame> = (0..150u16)
+                .map(|i| {
+                    if i % 2 == 0 {
+                        CanFrame::new(id, &i.to_le_bytes())
+                    } else {
+                        Ok(CanFrame::remote(id, 2))
+                    }
+                })
+                .collect::<Result<_, _>>()?;
+            let (tx, _) = open(&url, &only(&[id]))?;
+            let (_, mut rx) = open(&url, &only(&[id]))?;
+            tx.send_batch(&sent)?;
+            let got: Vec<CanFrame> =
+                recv_n(&mut rx, sent.len()).await?.into_iter().map(|f| f.frame).collect();
+            assert_eq!(got, sent);
+            assert_eq!(tx.stats(), BusStats { sent: 150, ..BusStats::default() });
+            tx.send_batch(&[])?;
+            assert_eq!(stragglers(&mut rx).await?, vec![]);
             Ok(())
         })
     }

@@ -26,8 +26,8 @@ pub const MISSING_GRACE: Duration = Duration::from_millis(250);
 /// itself. Measured on a 2-core virtual machine, CLTC-P over `udp+batch`
 /// with the recorder, runs interleaved: sleeping at once 9.6 / 9.9 / 11.3 s,
 /// polling up to 200 us 8.8 / 8.4 / 8.4 s (100 us and 500 us alike, 1 ms no
-/// better), for about 18 % more CPU; the two nodes alone 9.1-9.7 s against
-/// 4.8-4.9 s (docs/protocol.md). Short enough that a slow peer (an FMU, a
+/// better), for about 18 % more CPU; the two nodes alone 8.4 / 9.1 s against
+/// 4.8 / 5.2 s (docs/protocol.md). Short enough that a slow peer (an FMU, a
 /// controller of the user's) costs little CPU.
 pub const DEFAULT_SPIN: Duration = Duration::from_micros(200);
 /// How long a node polls by default on `url` ([`LockstepConfig::spin`]):
@@ -37,8 +37,9 @@ pub const DEFAULT_SPIN: Duration = Duration::from_micros(200);
 /// frames of one tick overtake each other: over `udp` in the emulated CI VM
 /// the recorder logged a tick's frames out of order in 2 of 3 runs with
 /// polling, 0 of 2 without, so a lockstep log would not be the same run to
-/// run. A datagram cannot be reordered inside. `--lockstep-spin-us` decides
-/// otherwise.
+/// run (the recorder now puts a UDP sender's frames back in the order they
+/// were stamped, `protocol::order`, but SocketCAN frames carry no stamp). A
+/// datagram cannot be reordered inside. `--lockstep-spin-us` decides otherwise.
 pub fn spin_for(url: &evsil_bus::BusUrl) -> Duration {
     match url {
         evsil_bus::BusUrl::Udp(c) if c.packing == evsil_bus::Packing::Batch => DEFAULT_SPIN,

@@ -7,7 +7,8 @@
 //! CPU before the recorder's socket got the question, so the recorder may
 //! receive the VCU's answer to tick k before the plant's marker of tick k (or
 //! the plant's tick k+1 before the VCU's ack of tick k). Each sender's own
-//! frames always arrive in the order sent, and the protocol's markers close
+//! frames nearly always arrive in the order sent (below: when they do not),
+//! and the protocol's markers close
 //! each sender's part of a tick, so the two streams can be merged back into
 //! the one order the protocol defines. A lockstep log is then the same, frame
 //! for frame, on every run of the scenario (about one run in ten differed
@@ -16,13 +17,18 @@
 //! Each sender's frames nearly always arrive in the order sent, but not
 //! always: a frame waits in the sending CPU's receive backlog when the kernel
 //! defers it to ksoftirqd, and a later frame of the same sender, sent after it
-//! moved to the other CPU, may overtake it (seen on a loaded 2-core VM over
-//! vcan: a VCU's `SIL_TickAck` logged before its last frame). So a part is
+//! moved to the other CPU, may overtake it (seen in the loaded 2-core CI VM
+//! over UDP: a VCU's `SIL_TickAck` logged before its last frame, a plant's
+//! first frame of a tick after its `SIL_Tick`). So a part is
 //! closed by its marker *and* the frames the marker announces: frames of the
 //! same sender that arrive after the marker make up what is missing, in their
 //! order of arrival, as long as they can be the tick's (no message twice in
 //! a part, no later marker before them); when none can, the part is written
-//! short (a frame the sender failed to send never comes).
+//! short (a frame the sender failed to send never comes). Where the
+//! transport carries the sender's stamps ([`RxFrame::sent`]: UDP, which evsil
+//! stamps in the order sent), a part is then written in that order, so that
+//! frames that overtook each other are put back; SocketCAN carries none, and
+//! there the order of arrival stays.
 //!
 //! A marker that never reaches the recorder is noticed when its side's next
 //! one comes (its tick index is past the one expected): that tick's part is
@@ -34,7 +40,7 @@
 use super::marker::{classify, Class, ProtocolFrame, Session};
 use super::Side;
 use evsil_dbc::CanId;
-use evsil_dbc::{Origin, RxFrame};
+use evsil_dbc::{Origin, RxFrame, Timestamp};
 use std::collections::VecDeque;
 
 /// The channel name a lockstep log gives the frames of senders outside the
@@ -176,12 +182,36 @@ pub struct Close {
     pub frames: u32,
 }
 
+/// What the order needs to know of a received frame besides its part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Heard {
+    /// Its CAN ID (a part holds each message once).
+    pub id: CanId,
+    /// Its sender's stamp ([`RxFrame::sent`]), which tells one sender's frames'
+    /// order sent where the transport carries it.
+    pub sent: Option<Timestamp>,
+}
+
+impl From<&RxFrame> for Heard {
+    fn from(rx: &RxFrame) -> Self {
+        Self { id: rx.frame.id(), sent: rx.sent }
+    }
+}
+
+impl From<CanId> for Heard {
+    /// A frame without a sender's stamp.
+    fn from(id: CanId) -> Self {
+        Self { id, sent: None }
+    }
+}
+
 /// A frame held until its part of a tick can be written.
 #[derive(Debug)]
 struct Held<T> {
     item: T,
     marker: Option<Close>,
     id: CanId,
+    sent: Option<Timestamp>,
 }
 
 /// Merges the plant's and the VCU's frames into tick order.
@@ -197,6 +227,9 @@ pub struct LockstepOrder<T> {
     tick: u32,
     /// Markers given up for lost (see the module documentation).
     pub lost_markers: u64,
+    /// Parts that arrived in another order than their sender stamped and
+    /// were written in the stamped one.
+    pub reordered: u64,
 }
 
 impl<T> Default for LockstepOrder<T> {
@@ -209,17 +242,18 @@ impl<T> Default for LockstepOrder<T> {
             turn: Part::Plant,
             tick: 0,
             lost_markers: 0,
+            reordered: 0,
         }
     }
 }
 
 impl<T> LockstepOrder<T> {
     /// Takes one received frame (`marker`: the part of a tick it closes, if
-    /// it is its sender's marker; `id`: its CAN ID) and appends to `out`
-    /// whatever can now be written.
-    pub fn push(&mut self, item: T, part: Part, marker: Option<Close>, id: CanId, out: &mut Vec<T>) {
+    /// it is its sender's marker; `heard`: its ID and sender's stamp) and
+    /// appends to `out` whatever can now be written.
+    pub fn push(&mut self, item: T, part: Part, marker: Option<Close>, heard: Heard, out: &mut Vec<T>) {
         let n = usize::from(marker.is_some());
-        let held = Held { item, marker, id };
+        let held = Held { item, marker, id: heard.id, sent: heard.sent };
         match part {
             Part::Other | Part::Foreign => {
                 out.push(held.item);
@@ -304,6 +338,7 @@ impl<T> LockstepOrder<T> {
                     }
                 }
                 *queue = rest;
+                self.reordered += u64::from(in_sent_order(&mut part));
                 out.extend(part.into_iter().chain(marker).map(|h| h.item));
                 *markers -= 1;
             }
@@ -316,6 +351,21 @@ impl<T> LockstepOrder<T> {
             };
         }
     }
+}
+
+/// Puts a part's frames (its marker aside, which its sender sends last) into
+/// the order their sender stamped them, when every frame has a stamp; a
+/// sender that stamps nothing keeps the order of arrival, and so do frames
+/// with equal stamps (one time for all: the stable sort moves none). True if
+/// that moved a frame.
+fn in_sent_order<T>(part: &mut [Held<T>]) -> bool {
+    let stamped = part.iter().all(|h| h.sent.is_some());
+    let in_order = part.windows(2).all(|w| w.first().map(|h| h.sent) <= w.last().map(|h| h.sent));
+    if !stamped || in_order {
+        return false;
+    }
+    part.sort_by_key(|h| h.sent);
+    true
 }
 
 /// Which frames after the marker at `at` (positions counted from it) make
@@ -377,7 +427,7 @@ mod tests {
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
         for &(name, part, close, id) in input {
-            o.push(name, part, close, id, &mut out);
+            o.push(name, part, close, id.into(), &mut out);
         }
         o.finish(&mut out);
         (out, o.lost_markers)
@@ -419,22 +469,59 @@ mod tests {
         let p = CanId::Standard(0x120);
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
-        o.push("p0", Plant, None, p, &mut out);
-        o.push("tick0", Plant, close(0, 1), p, &mut out);
-        o.push("v0a", Vcu, None, a0, &mut out);
-        o.push("ack0", Vcu, close(0, 2), t, &mut out);
+        o.push("p0", Plant, None, p.into(), &mut out);
+        o.push("tick0", Plant, close(0, 1), p.into(), &mut out);
+        o.push("v0a", Vcu, None, a0.into(), &mut out);
+        o.push("ack0", Vcu, close(0, 2), t.into(), &mut out);
         // v0b may still come: the VCU's part of tick 0 waits.
         assert_eq!(out, ["p0", "tick0"]);
-        o.push("p1", Plant, None, p, &mut out);
-        o.push("tick1", Plant, close(1, 1), p, &mut out);
+        o.push("p1", Plant, None, p.into(), &mut out);
+        o.push("tick1", Plant, close(1, 1), p.into(), &mut out);
         assert_eq!(out, ["p0", "tick0"]);
         // The next tick's first frame is a message the part holds: v0b is lost (never sent).
-        o.push("v1a", Vcu, None, a0, &mut out);
+        o.push("v1a", Vcu, None, a0.into(), &mut out);
         assert_eq!(out, ["p0", "tick0", "v0a", "ack0", "p1", "tick1"]);
-        o.push("v1b", Vcu, None, a1, &mut out);
-        o.push("ack1", Vcu, close(1, 2), t, &mut out);
+        o.push("v1b", Vcu, None, a1.into(), &mut out);
+        o.push("ack1", Vcu, close(1, 2), t.into(), &mut out);
         assert_eq!(out, ["p0", "tick0", "v0a", "ack0", "p1", "tick1", "v1a", "v1b", "ack1"]);
         assert_eq!(o.lost_markers, 0);
+    }
+
+    #[test]
+    fn a_part_is_written_in_the_order_its_sender_stamped_it() {
+        // The CI VM's case: the plant's first frame of a tick overtaken by the rest of the
+        // tick and by its marker (it waited in the other CPU's receive backlog).
+        let at = |id: u16, us: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(us * 1_000)) };
+        let mut o = LockstepOrder::default();
+        let mut out = Vec::new();
+        for (name, heard) in [("130", at(0x130, 2)), ("140", at(0x140, 3)), ("710", at(0x710, 4))] {
+            o.push(name, Plant, None, heard, &mut out);
+        }
+        o.push("tick0", Plant, close(0, 4), at(0x700, 5), &mut out);
+        assert!(out.is_empty(), "waits for the announced fourth frame: {out:?}");
+        o.push("120", Plant, None, at(0x120, 1), &mut out);
+        assert_eq!(out, ["120", "130", "140", "710", "tick0"]);
+        // Overtaken before the marker: put back too.
+        o.push("v1", Vcu, None, at(0xA3, 12), &mut out);
+        o.push("v0", Vcu, None, at(0xA1, 11), &mut out);
+        o.push("ack0", Vcu, close(0, 2), at(0x701, 13), &mut out);
+        assert_eq!(out[5..], ["v0", "v1", "ack0"]);
+        assert_eq!(o.reordered, 2);
+    }
+
+    #[test]
+    fn without_stamps_that_differ_a_part_keeps_its_order_of_arrival() {
+        let same = |id: u16| Heard { id: CanId::Standard(id), sent: Some(Timestamp(7)) };
+        let mut o = LockstepOrder::default();
+        let mut out = Vec::new();
+        o.push("b", Plant, None, same(0x130), &mut out);
+        o.push("a", Plant, None, same(0x120), &mut out);
+        o.push("tick0", Plant, close(0, 2), same(0x700), &mut out);
+        o.push("d", Vcu, None, CanId::Standard(0xA3).into(), &mut out);
+        o.push("c", Vcu, None, Heard { id: CanId::Standard(0xA1), sent: Some(Timestamp(1)) }, &mut out);
+        o.push("ack0", Vcu, close(0, 2), CanId::Standard(0x701).into(), &mut out);
+        assert_eq!(out, ["b", "a", "tick0", "d", "c", "ack0"]);
+        assert_eq!(o.reordered, 0);
     }
 
     #[test]
@@ -474,8 +561,8 @@ mod tests {
     fn other_senders_are_not_held() {
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
-        o.push("v0", Vcu, None, CanId::Standard(0xA0), &mut out);
-        o.push("tester", Other, None, CanId::Standard(0x7E0), &mut out);
+        o.push("v0", Vcu, None, CanId::Standard(0xA0).into(), &mut out);
+        o.push("tester", Other, None, CanId::Standard(0x7E0).into(), &mut out);
         assert_eq!(out, ["tester"]);
         o.finish(&mut out);
         assert_eq!(out, ["tester", "v0"]);

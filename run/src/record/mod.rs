@@ -411,7 +411,7 @@ fn record(
                     observer.foreign += (ready_frames.len() - before) as u64;
                 }
                 item.foreign = part == Part::Foreign;
-                o.push(item, part, marker, rx.frame.id(), &mut ready_frames);
+                o.push(item, part, marker, (&rx).into(), &mut ready_frames);
                 for it in ready_frames.drain(..) {
                     sink.take(it)?;
                 }
@@ -466,13 +466,13 @@ fn record(
             }
         }
     });
-    let mut lost_markers = 0;
+    let (mut lost_markers, mut reordered) = (0, 0);
     if let Some(o) = order.as_mut() {
         o.finish(&mut ready_frames);
         for it in ready_frames.drain(..) {
             sink.take(it)?;
         }
-        lost_markers = o.lost_markers;
+        (lost_markers, reordered) = (o.lost_markers, o.reordered);
     }
     let frames_logged = sink.writer.frames_written();
     let mut stats = rx.stats().to_string();
@@ -482,6 +482,11 @@ fn record(
             "lockstep markers that never reached the recorder; frames kept with the next tick"
         );
         stats.push_str(&format!(", lockstep markers lost {lost_markers}"));
+    }
+    if reordered > 0 {
+        // The kernel delivered a sender's frames out of order; the log has them as sent.
+        tracing::debug!(reordered, "tick parts put back into their senders' order");
+        stats.push_str(&format!(", tick parts put back in sent order {reordered}"));
     }
     sink.writer.finish().map_err(RecorderError::Finish)?;
     result?;

@@ -26,6 +26,7 @@ use std::cell::RefCell;
 use std::io;
 use std::net::{SocketAddr, SocketAddrV4, UdpSocket};
 use std::os::fd::AsRawFd;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use tokio::io::unix::AsyncFd;
 
@@ -44,12 +45,44 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = const { RefCell::new(Scratch { bytes: Vec::new(), datagrams: Vec::new() }) };
 }
 
+/// The least step between two send stamps of one socket, in nanoseconds:
+/// above the resolution of python-can's float64 seconds (about 240 ns now),
+/// so the stamps stay distinct and in order through the wire.
+const STAMP_STEP_NS: u64 = 1_000;
+
+/// The `timestamp` each sent message carries: the wall-clock time of the
+/// send, but always at least [`STAMP_STEP_NS`] after the socket's previous
+/// one (frames of one send, a clock step back). A receiver can then put one
+/// sender's frames back into the order sent when the kernel delivered them
+/// out of order (`evsil_node::protocol::order`). python-can's receivers
+/// replace it with their receive time, so they see no difference.
+#[derive(Debug, Default)]
+struct SendStamps {
+    /// The last stamp, nanoseconds since the epoch.
+    last: AtomicU64,
+}
+
+impl SendStamps {
+    /// The next stamp, in python-can's seconds, for a frame sent at `now`.
+    fn next(&self, now: Timestamp) -> f64 {
+        let mut prev = self.last.load(Ordering::Relaxed);
+        loop {
+            let t = now.0.max(prev.saturating_add(STAMP_STEP_NS));
+            match self.last.compare_exchange_weak(prev, t, Ordering::Relaxed, Ordering::Relaxed) {
+                Ok(_) => return Timestamp(t).as_secs_f64(),
+                Err(p) => prev = p,
+            }
+        }
+    }
+}
+
 /// The sending half.
 #[derive(Debug)]
 pub(crate) struct UdpTx {
     sock: UdpSocket,
     dest: SocketAddrV4,
     packing: Packing,
+    stamps: SendStamps,
     name: Arc<str>,
     counters: Arc<Counters>,
 }
@@ -139,7 +172,14 @@ pub(crate) fn open(
     tracing::debug!(bus = %bus, own = %own, rcvbuf, "UDP bus open");
     let dest = SocketAddrV4::new(cfg.group, cfg.port);
     Ok((
-        UdpTx { sock: tx.into(), dest, packing: cfg.packing, name: name.clone(), counters: counters.clone() },
+        UdpTx {
+            sock: tx.into(),
+            dest,
+            packing: cfg.packing,
+            stamps: SendStamps::default(),
+            name: name.clone(),
+            counters: counters.clone(),
+        },
         UdpRx {
             sock: rx_async,
             own,
@@ -175,7 +215,7 @@ impl UdpTx {
 
     /// Sends one frame; never blocks.
     pub(crate) fn send(&self, frame: &CanFrame) -> Result<(), BusError> {
-        let ts = Timestamp::now().as_secs_f64();
+        let ts = self.stamps.next(Timestamp::now());
         let r = SCRATCH.with(|s| {
             let buf = &mut s.borrow_mut().bytes;
             buf.clear();
@@ -198,7 +238,7 @@ impl UdpTx {
         if frames.is_empty() {
             return Ok(());
         }
-        let ts = Timestamp::now().as_secs_f64();
+        let now = Timestamp::now();
         SCRATCH.with(|s| {
             let mut s = s.borrow_mut();
             let Scratch { bytes, datagrams } = &mut *s;
@@ -208,7 +248,7 @@ impl UdpTx {
             let mut last_start = 0usize;
             for f in frames {
                 let before = bytes.len();
-                wire::encode(f, ts, None, bytes);
+                wire::encode(f, self.stamps.next(now), None, bytes);
                 let joins = self.packing == Packing::Batch
                     && before > last_start
                     && bytes.len() - last_start <= MAX_DATAGRAM;
@@ -233,7 +273,7 @@ impl UdpTx {
                     *start = end;
                     Some(d)
                 });
-                match sys::send_many(self.sock.as_raw_fd(), self.dest, slices) {
+                match sys::send_many(self.sock.as_raw_fd(), Some(self.dest), slices) {
                     Ok(0) => return Err(self.fail(io::ErrorKind::WouldBlock.into(), total - sent)),
                     Ok(n) => {
                         let frames: u64 = rest.iter().take(n).map(|d| d.1).sum();
@@ -282,7 +322,8 @@ impl UdpRx {
                 Counters::inc(&self.counters.received);
                 let timestamp = r.kernel_time_ns.map(Timestamp).unwrap_or_else(Timestamp::now);
                 let origin = r.source.map_or(Origin::UNKNOWN, Origin::udp);
-                Some(RxFrame { origin, ..RxFrame::new(timestamp, w.frame) })
+                let sent = w.timestamp.map(Timestamp::from_secs_f64);
+                Some(RxFrame { origin, sent, ..RxFrame::new(timestamp, w.frame) })
             }
             Err(wire::WireError::CanFd) => {
                 Counters::inc(&self.counters.unsupported);
@@ -476,6 +517,11 @@ mod tests {
             a_tx.send_batch(&frames)?;
             let got = take(&mut b_rx, frames.len()).await?;
             assert_eq!(got.iter().map(|f| f.frame).collect::<Vec<_>>(), frames, "whole and in order");
+            // Each frame carries its own send stamp, later than the one before, though sent in
+            // one call and received with one time per datagram.
+            let sent: Vec<_> = got.iter().map(|f| f.sent).collect();
+            assert!(sent.iter().all(Option::is_some), "{sent:?}");
+            assert!(sent.windows(2).all(|w| w[0] < w[1]), "{sent:?}");
             assert_eq!((a_tx.stats().sent, b_rx.stats().received, b_rx.stats().malformed), (100, 100, 0));
             // The frames of one datagram share its receive time: as many times as datagrams.
             let mut times: Vec<_> = got.iter().map(|f| f.timestamp).collect();
@@ -551,5 +597,27 @@ mod tests {
             assert_eq!(b_rx.try_recv()?, None);
             Ok(())
         })
+    }
+
+    #[test]
+    fn send_stamps_rise_through_the_wire_whatever_the_clock_does() -> Result<(), super::wire::WireError> {
+        use evsil_dbc::Timestamp;
+        let stamps = super::SendStamps::default();
+        let frame = CanFrame::remote(CanId::Standard(0x120), 0);
+        // A burst at one instant, a clock that steps back by a second, then forward again.
+        let now = Timestamp::from_secs_f64(1_790_000_000.0);
+        let clock = (0..500).map(|_| now).chain((0..500).map(|_| Timestamp(now.0 - 1_000_000_000)));
+        let mut last = Timestamp(0);
+        for (i, t) in clock.chain([Timestamp(now.0 + 60_000_000_000)]).enumerate() {
+            let mut bytes = Vec::new();
+            super::wire::encode(&frame, stamps.next(t), None, &mut bytes);
+            let Some(back) = super::wire::decode(&bytes)?.timestamp.map(Timestamp::from_secs_f64) else {
+                panic!("stamp {i} lost")
+            };
+            assert!(back > last, "stamp {i}: {back:?} after {last:?}");
+            assert!(back >= t || i < 1000, "the clock's time when it is ahead");
+            last = back;
+        }
+        Ok(())
     }
 }

@@ -244,16 +244,18 @@ pub fn recv_many(
 /// Datagrams [`send_many`] hands the kernel per `sendmmsg` call.
 const SEND_BATCH: usize = 64;
 
-/// Sends each of `datagrams` to `dest` with as few system calls as the kernel
-/// allows (`sendmmsg`), never blocking, without allocating (the headers live
-/// on the stack, [`SEND_BATCH`] at a time). Returns how many went out; stops
-/// at the first error, which it returns only if nothing at all was sent.
+/// Sends each of `datagrams` to `dest` (or where the socket is bound or
+/// connected: a raw CAN socket's interface) with as few system calls as the
+/// kernel allows (`sendmmsg`), never blocking, without allocating (the
+/// headers live on the stack, [`SEND_BATCH`] at a time). Returns how many went
+/// out; stops at the first error, which it returns only if nothing at all was
+/// sent.
 pub fn send_many<'a>(
     fd: RawFd,
-    dest: SocketAddrV4,
+    dest: Option<SocketAddrV4>,
     datagrams: impl Iterator<Item = &'a [u8]>,
 ) -> io::Result<usize> {
-    let mut sa = sockaddr_in(dest);
+    let mut sa = dest.map(sockaddr_in);
     let mut datagrams = datagrams.peekable();
     let mut done = 0usize;
     while datagrams.peek().is_some() {
@@ -267,15 +269,17 @@ pub fn send_many<'a>(
             n += 1;
         }
         for (h, iov) in hdrs.iter_mut().zip(iovs.iter_mut()).take(n) {
-            h.msg_hdr.msg_name = (&mut sa as *mut libc::sockaddr_in).cast();
-            h.msg_hdr.msg_namelen = size_of::<libc::sockaddr_in>() as libc::socklen_t;
+            if let Some(sa) = sa.as_mut() {
+                h.msg_hdr.msg_name = (sa as *mut libc::sockaddr_in).cast();
+                h.msg_hdr.msg_namelen = size_of::<libc::sockaddr_in>() as libc::socklen_t;
+            }
             h.msg_hdr.msg_iov = iov;
             h.msg_hdr.msg_iovlen = 1;
         }
         let mut sent = 0usize;
         while sent < n {
             let rest = hdrs.get_mut(sent..n).unwrap_or(&mut []);
-            // SAFETY: the headers point at sa, the iovecs and the datagrams, all
+            // SAFETY: the headers point at sa (or at no address), the iovecs and the datagrams, all
             // alive for the call; the kernel only reads them (and writes msg_len).
             let r = unsafe {
                 libc::sendmmsg(fd, rest.as_mut_ptr(), rest.len() as libc::c_uint, libc::MSG_DONTWAIT)
