@@ -120,6 +120,10 @@ pub static METRICS: &[Metric] = &[
     metric!("frames_logged.plant", Number, "", |s| MetricValue::count(Some(s.frames_logged.plant))),
     metric!("frames_logged.vcu", Number, "", |s| MetricValue::count(Some(s.frames_logged.vcu))),
     metric!("frames_logged.other", Number, "", |s| MetricValue::count(Some(s.frames_logged.other))),
+    metric!("recorder.lost_markers", Number, "", |s| MetricValue::count(s.recorder.map(|r| r.lost_markers))),
+    metric!("recorder.reordered_parts", Number, "", |s| MetricValue::count(
+        s.recorder.map(|r| r.reordered_parts)
+    )),
     metric!("frames_undecodable", Number, "", |s| MetricValue::count(Some(s.frames_undecodable))),
     metric!("frames_e2e_invalid", Number, "", |s| MetricValue::count(Some(s.frames_e2e_invalid))),
     metric!("e2e_rejected.plant", Number, "", |s| MetricValue::count(s.e2e_rejected.plant)),

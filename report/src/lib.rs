@@ -32,7 +32,7 @@ pub mod trace;
 // The API as `evsil run` and the tests see it.
 pub use criteria::{check, load_criteria, Criteria, Criterion, Expect, MetricValue, Verdict, METRICS};
 pub use error::ReportError;
-pub use meta::{Mode, NodeReport, PerSide, Percentiles, RunMeta, Side};
+pub use meta::{Mode, NodeReport, PerSide, Percentiles, RecorderCounts, RunMeta, Side};
 pub use summary::Summary;
 pub use trace::{Trace, TraceBuilder, TraceRow};
 

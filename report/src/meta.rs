@@ -36,6 +36,29 @@ pub struct RunMeta {
     pub failure: Option<String>,
     /// The run was stopped by SIGINT or SIGTERM before the scenario's end.
     pub interrupted: bool,
+    /// What the recorder counted (`None`: no recorder, as in process).
+    pub recorder: Option<RecorderCounts>,
+}
+
+/// What the recorder counted while it logged the run: how complete its view
+/// of the bus was, and how much it had to put back in order (lockstep).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct RecorderCounts {
+    /// Frames written to the log (its own `SIL_RecorderAck`s included).
+    pub frames_logged: u64,
+    /// Frames its transport delivered.
+    pub received: u64,
+    /// Datagrams or frames its transport could not read, skipped.
+    pub malformed: u64,
+    /// Lockstep: frames of senders outside the run, logged on the `foreign` channel.
+    pub foreign: u64,
+    /// Lockstep: markers (`SIL_Tick`, `SIL_TickAck`) that never reached it;
+    /// their frames are logged with the next tick.
+    pub lost_markers: u64,
+    /// Lockstep: parts of a tick (one sender's frames) the kernel delivered
+    /// out of the order sent, logged in the order their sender stamped them
+    /// (UDP; docs/protocol.md).
+    pub reordered_parts: u64,
 }
 
 impl RunMeta {
@@ -53,6 +76,7 @@ impl RunMeta {
             session: None,
             failure: None,
             interrupted: false,
+            recorder: None,
         }
     }
 }

@@ -43,6 +43,13 @@ pub struct FramesProtocol {
     pub recorder_acks: u64,
 }
 
+/// The fields of `summary.json` that describe how the run was made (its
+/// clocking and transport, the protocol's own frames, the recorder's view of
+/// the bus), not what the scenario did: runs of one scenario in process, in
+/// lockstep over any bus, or from a golden file agree on every other field.
+pub const RUN_DESCRIPTION: &[&str] =
+    &["mode", "bus", "wall_time_s", "engine_time_s", "tick_jitter_us", "frames_protocol", "recorder"];
+
 /// The run's metrics. See `docs/report.md` for each field.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Summary {
@@ -113,6 +120,8 @@ pub struct Summary {
     /// Datagrams or frames each node's transport could not read (malformed,
     /// truncated), from its bus counters.
     pub bus_malformed: PerSide<Option<u64>>,
+    /// What the recorder counted (null without one, as in process).
+    pub recorder: Option<crate::RecorderCounts>,
     /// Frames with a DBC ID that do not decode.
     pub frames_undecodable: u64,
     /// E2E-protected frames with a wrong CRC.
@@ -265,6 +274,7 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         frames_outside_run: f.outside_run,
         foreign_dropped: from_report(|r| r.foreign_frames),
         bus_malformed: from_report(|r| r.bus_stats.get("malformed").copied().unwrap_or(0)),
+        recorder: meta.recorder,
         frames_undecodable: f.undecodable.plant + f.undecodable.vcu,
         frames_e2e_invalid: f.e2e_invalid.plant + f.e2e_invalid.vcu,
         e2e_rejected: from_report(|r| r.e2e_rejected),

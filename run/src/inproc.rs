@@ -61,5 +61,6 @@ pub(crate) fn run(
         reports,
         failure: None,
         interrupted: false,
+        recorder: None,
     })
 }

@@ -42,6 +42,8 @@ pub(crate) struct Outcome {
     pub(crate) failure: Option<String>,
     /// Stopped by SIGINT or SIGTERM before the scenario's end.
     pub(crate) interrupted: bool,
+    /// What the recorder counted (none in process).
+    pub(crate) recorder: Option<report::RecorderCounts>,
 }
 
 /// Clocking and transport of one run.
@@ -138,6 +140,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
         session: Some(session),
         failure: outcome.failure.clone(),
         interrupted: outcome.interrupted,
+        recorder: outcome.recorder,
     };
     let mut analysis =
         report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports).map_err(RunError::Analyse)?;

@@ -99,7 +99,7 @@ pub(crate) fn run(
     let last = progress.last_tick_ns.load(Ordering::Relaxed);
     let wall_time_s = if last > first { (last - first) as f64 / 1e9 } else { 0.0 };
     let rec = recorder.finish()?;
-    tracing::info!(frames = rec.frames_logged, stats = %rec.bus_stats, "recorder done");
+    tracing::info!(frames = rec.counts.frames_logged, stats = %rec.bus_stats, "recorder done");
     let mut reports = Vec::new();
     for (side, choice) in [(Side::Plant, &nodes.plant), (Side::Vcu, &nodes.vcu)] {
         if matches!(choice, NodeChoice::External) {
@@ -112,7 +112,8 @@ pub(crate) fn run(
             Err(e) => tracing::info!("no report from the {} program ({choice}): {e}", side.name()),
         }
     }
-    Ok(Outcome { bus, wall_time_s, engine_time_s: None, reports, failure, interrupted })
+    let recorder = Some(rec.counts);
+    Ok(Outcome { bus, wall_time_s, engine_time_s: None, reports, failure, interrupted, recorder })
 }
 
 /// The launched processes of a run and what the launcher watches.

@@ -76,6 +76,10 @@ def test_lockstep_logs_are_identical_run_to_run_and_with_batched_datagrams(evsil
         assert s["log_complete"] is True
         assert s["bus"].startswith(bus + ":"), f"ran on {s['bus']}, not {bus}"
         assert s["bus_malformed"] == {"plant": 0, "vcu": 0}, "every datagram of the run was read whole"
+        rec = s["recorder"]
+        assert rec["malformed"] == rec["lost_markers"] == rec["foreign"] == 0, rec
+        assert rec["frames_logged"] == s["frames_total"] + s["frames_protocol"]["hello"] + s["frames_protocol"]["recorder_acks"], (rec, s)
+        print(f"{bus}: recorder {rec}")
     a = logs[0]
     assert len(a) > 20_000
     for bus, b in zip(buses[1:], logs[1:]):

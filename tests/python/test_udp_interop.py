@@ -113,10 +113,11 @@ def test_batched_datagrams_are_python_cans_messages_one_after_the_other(evsil, p
         unpacker.feed(raw)
         maps = list(unpacker)
         assert len(maps) == len(sent), f"one datagram holds the whole send: {len(maps)} of {len(sent)} messages"
-        # Each message stamped with the send's time, at least 1 us after the one before: the order
-        # sent, which a recorder restores when the kernel delivers frames out of order.
+        # Each message stamped with the send's time, 1 us after the one before (as float64 seconds,
+        # whose step is about 0.24 us now: 0.7 to 1.2 us): the order sent, which a recorder restores
+        # when the kernel delivers frames out of order.
         stamps = [fields["timestamp"] for fields in maps]
-        assert all(b - a >= 0.9e-6 for a, b in zip(stamps, stamps[1:])), stamps
+        assert all(0.5e-6 < b - a < 1e-3 for a, b in zip(stamps, stamps[1:])), [b - a for a, b in zip(stamps, stamps[1:])]
         assert abs(stamps[0] - time.time()) < 60, stamps
         offset = 0
         for m, fields in zip(sent, maps):

@@ -17,17 +17,9 @@ use std::time::Duration;
 
 type TestResult<T = ()> = Result<T, Box<dyn std::error::Error>>;
 
-/// Fields of summary.json that describe the run, or count the flood itself.
-const NOT_RESULTS: &[&str] = &[
-    "mode",
-    "bus",
-    "wall_time_s",
-    "engine_time_s",
-    "tick_jitter_us",
-    "frames_protocol",
-    "frames_outside_run",
-    "foreign_dropped",
-];
+/// Fields of summary.json that count the flood itself (besides those that
+/// describe the run, `evsil_report::summary::RUN_DESCRIPTION`).
+const COUNT_THE_FLOOD: &[&str] = &["frames_outside_run", "foreign_dropped"];
 
 fn run(bus: &str, out: &Path) -> TestResult {
     let res = Command::new(evsil()?)
@@ -135,7 +127,8 @@ fn flooded_run_equals_quiet_run(name: &str, ids: Vec<u16>) -> TestResult {
     }
     let (sq, sf) = (json(&q.join("summary.json"))?, json(&f.join("summary.json"))?);
     for (k, v) in sq.as_object().ok_or("summary.json is not an object")? {
-        if !NOT_RESULTS.contains(&k.as_str()) {
+        let k = k.as_str();
+        if !evsil_report::summary::RUN_DESCRIPTION.contains(&k) && !COUNT_THE_FLOOD.contains(&k) {
             assert_eq!(v, &sf[k], "{name}: summary.json field {k}: quiet {v} vs flooded {}", sf[k]);
         }
     }

@@ -29,8 +29,7 @@ use std::process::Command;
 type TestResult<T = ()> = Result<T, Box<dyn std::error::Error + Send + Sync>>;
 
 /// Summary fields that describe the run, not its results.
-const DESCRIBE_RUN: &[&str] =
-    &["mode", "bus", "wall_time_s", "tick_jitter_us", "frames_protocol", "engine_time_s"];
+const DESCRIBE_RUN: &[&str] = evsil_report::summary::RUN_DESCRIPTION;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

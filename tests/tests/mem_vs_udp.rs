@@ -89,9 +89,8 @@ fn in_process_and_lockstep_over_udp_give_the_same_results() -> TestResult {
     assert_eq!(keys(fm), keys(fu), "summary.json fields");
     // Fields that describe the run, not its results: everything else is equal, frame counts
     // included (the protocol's own frames are counted apart, in `frames_protocol`).
-    let describe_run = ["mode", "bus", "wall_time_s", "engine_time_s", "tick_jitter_us", "frames_protocol"];
     for (k, v) in fm {
-        if !describe_run.contains(&k.as_str()) {
+        if !evsil_report::summary::RUN_DESCRIPTION.contains(&k.as_str()) {
             assert_eq!(v, &fu[k], "summary.json field {k}: mem {v} vs lockstep {}", fu[k]);
         }
     }

@@ -200,6 +200,9 @@ def test_lockstep_over_socketcan_gives_the_frame_sequence_of_udp(lockstep):
     whole = {n: vmlib.frames(lines, skip_handshake=True) for n, lines in logs.items()}
     assert len(whole["socketcan"]) == len(whole["udp"]) > 20_000
     for n, lines in logs.items():
+        rec = lockstep[n]["summary"]["recorder"]
+        figure("lockstep", f"{n}: tick parts the recorder put back in sent order", rec["reordered_parts"])
+        assert rec["lost_markers"] == 0, (n, rec)
         figure("lockstep", f"{n}: VCU answers logged before their SIL_Tick", vmlib.answers_before_cause(lines))
         assert vmlib.answers_before_cause(lines) == 0, f"{n}: the log is not in tick order"
     assert whole["socketcan"] == whole["udp"], vmlib.first_difference(whole["socketcan"], whole["udp"])

@@ -204,8 +204,8 @@ impl BusTx {
         }
     }
 
-    /// Sends frames in order without blocking: one `sendmmsg` on UDP. On an
-    /// error the remaining frames are dropped and counted.
+    /// Sends frames in order without blocking: one `sendmmsg` on UDP and
+    /// SocketCAN. On an error the remaining frames are dropped and counted.
     pub fn send_batch(&self, frames: &[CanFrame]) -> Result<(), BusError> {
         match &self.inner.kind {
             TxKind::Udp(t) => t.send_batch(frames),

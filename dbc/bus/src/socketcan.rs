@@ -169,10 +169,6 @@ fn from_socketcan(f: &socketcan::CanFrame) -> Option<CanFrame> {
     from_id_word(f.id_word(), f.dlc(), f.data())
 }
 
-fn would_block(e: &io::Error) -> bool {
-    e.kind() == io::ErrorKind::WouldBlock || e.raw_os_error() == Some(libc::ENOBUFS)
-}
-
 impl CanTx {
     /// Writes one frame; never blocks. A full TX queue (`ENOBUFS`, `EAGAIN`)
     /// drops the frame.
@@ -234,15 +230,8 @@ impl CanTx {
         })
     }
 
-    /// Counts `frames` as not sent for `e`, and says why.
     fn fail(&self, e: io::Error, frames: u64) -> BusError {
-        Counters::add(&self.counters.send_errors, frames);
-        if would_block(&e) {
-            Counters::add(&self.counters.tx_buffer_full, frames);
-            BusError::TxBufferFull { bus: self.name.to_string() }
-        } else {
-            BusError::io(&self.name, "send", e)
-        }
+        self.counters.send_failed(&self.name, e, frames)
     }
 }
 
@@ -479,6 +468,27 @@ mod vcan_tests {
             assert_eq!(tx.stats(), BusStats { sent: 150, ..BusStats::default() });
             tx.send_batch(&[])?;
             assert_eq!(stragglers(&mut rx).await?, vec![]);
+            Ok(())
+        })
+    }
+
+    #[test]
+    fn vcan_batch_stops_at_a_frame_socketcan_cannot_carry() -> TestResult {
+        let Some(url) = vcan0() else { return Ok(()) };
+        let rt = rt()?;
+        rt.block_on(async {
+            let id = CanId::Standard(0x5A3);
+            let good = [CanFrame::new(id, &[1])?, CanFrame::new(id, &[2])?];
+            // An 11-bit ID above 0x7FF: no `can_frame` holds it.
+            let bad = CanFrame::new(CanId::Standard(0x800), &[3])?;
+            let (tx, _) = open(&url, &only(&[id]))?;
+            let (_, mut rx) = open(&url, &only(&[id]))?;
+            let r = tx.send_batch(&[good[0], good[1], bad, good[0]]);
+            assert!(matches!(r, Err(crate::BusError::Unsupported { .. })), "{r:?}");
+            let got: Vec<CanFrame> = recv_n(&mut rx, 2).await?.into_iter().map(|f| f.frame).collect();
+            assert_eq!(got, good, "the frames before it are sent");
+            assert_eq!(stragglers(&mut rx).await?, vec![], "none after it");
+            assert_eq!((tx.stats().sent, tx.stats().send_errors), (2, 2));
             Ok(())
         })
     }

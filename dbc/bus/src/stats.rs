@@ -1,6 +1,8 @@
 //! Transport statistics: what a bus received, skipped and sent.
 
+use crate::BusError;
 use core::fmt;
+use std::io;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Counters shared by the two halves of a bus (relaxed atomics: they are
@@ -25,6 +27,19 @@ impl Counters {
 
     pub fn inc(counter: &AtomicU64) {
         Self::add(counter, 1);
+    }
+
+    /// Counts `frames` as not sent on `bus` because of `e`, and says why: a
+    /// full socket buffer or CAN TX queue (`EAGAIN`, `ENOBUFS`) is
+    /// [`BusError::TxBufferFull`], the frames dropped rather than queued.
+    pub fn send_failed(&self, bus: &str, e: io::Error, frames: u64) -> BusError {
+        Self::add(&self.send_errors, frames);
+        if e.kind() == io::ErrorKind::WouldBlock || e.raw_os_error() == Some(libc::ENOBUFS) {
+            Self::add(&self.tx_buffer_full, frames);
+            BusError::TxBufferFull { bus: bus.to_string() }
+        } else {
+            BusError::io(bus, "send", e)
+        }
     }
 
     pub fn snapshot(&self) -> BusStats {

@@ -338,7 +338,8 @@ impl<T> LockstepOrder<T> {
                     }
                 }
                 *queue = rest;
-                self.reordered += u64::from(in_sent_order(&mut part));
+                let marker_sent = marker.as_ref().and_then(|m| m.sent);
+                self.reordered += u64::from(in_sent_order(&mut part, marker_sent));
                 out.extend(part.into_iter().chain(marker).map(|h| h.item));
                 *markers -= 1;
             }
@@ -354,12 +355,14 @@ impl<T> LockstepOrder<T> {
 }
 
 /// Puts a part's frames (its marker aside, which its sender sends last) into
-/// the order their sender stamped them, when every frame has a stamp; a
-/// sender that stamps nothing keeps the order of arrival, and so do frames
-/// with equal stamps (one time for all: the stable sort moves none). True if
-/// that moved a frame.
-fn in_sent_order<T>(part: &mut [Held<T>]) -> bool {
-    let stamped = part.iter().all(|h| h.sent.is_some());
+/// the order their sender stamped them, when the stamps can say it: every
+/// frame and the marker (`marker_sent`) stamped, and every frame before the
+/// marker. Otherwise (a sender that stamps nothing, or not in the order it
+/// sends) the order of arrival stays, and so does the order of frames with
+/// equal stamps (the sort is stable). True if that moved a frame.
+fn in_sent_order<T>(part: &mut [Held<T>], marker_sent: Option<Timestamp>) -> bool {
+    let Some(last) = marker_sent else { return false };
+    let stamped = part.iter().all(|h| h.sent.is_some_and(|t| t < last));
     let in_order = part.windows(2).all(|w| w.first().map(|h| h.sent) <= w.last().map(|h| h.sent));
     if !stamped || in_order {
         return false;
@@ -370,7 +373,8 @@ fn in_sent_order<T>(part: &mut [Held<T>]) -> bool {
 
 /// Which frames after the marker at `at` (positions counted from it) make
 /// up the part's `announced` frames, when fewer came before it: those of the
-/// sender that can be the tick's, in their order of arrival. `None` while
+/// sender that can be the tick's (not stamped after the marker, where both
+/// are stamped), in their order of arrival. `None` while
 /// such frames may still come (the queue ends before a frame that cannot be
 /// the tick's: a later marker, or a message the part already holds).
 fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32) -> Option<Vec<usize>> {
@@ -380,7 +384,12 @@ fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32) -> Option<
         return Some(late);
     }
     let mut ids: Vec<CanId> = queue.iter().take(at).map(|h| h.id).collect();
+    let marker_sent = queue.get(at).and_then(|m| m.sent);
     for (i, h) in queue.iter().enumerate().skip(at + 1) {
+        if h.sent.zip(marker_sent).is_some_and(|(t, m)| t > m) && h.marker.is_none() {
+            // Stamped after the marker: the next tick's, whatever its ID.
+            continue;
+        }
         if h.marker.is_some() || ids.contains(&h.id) {
             // The next tick's: the frames still missing are lost.
             return Some(late);
@@ -507,6 +516,43 @@ mod tests {
         o.push("ack0", Vcu, close(0, 2), at(0x701, 13), &mut out);
         assert_eq!(out[5..], ["v0", "v1", "ack0"]);
         assert_eq!(o.reordered, 2);
+    }
+
+    #[test]
+    fn stamps_that_cannot_be_the_order_sent_are_not_followed() {
+        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
+        let mut o = LockstepOrder::default();
+        let mut out = Vec::new();
+        // A frame stamped after its marker (a sender that stamps otherwise than it sends).
+        o.push("b", Plant, None, at(0x130, 9), &mut out);
+        o.push("a", Plant, None, at(0x120, 1), &mut out);
+        o.push("tick0", Plant, close(0, 2), at(0x700, 5), &mut out);
+        // An unstamped marker.
+        o.push("d", Vcu, None, at(0xA3, 2), &mut out);
+        o.push("c", Vcu, None, at(0xA1, 1), &mut out);
+        o.push("ack0", Vcu, close(0, 2), CanId::Standard(0x701).into(), &mut out);
+        assert_eq!(out, ["b", "a", "tick0", "d", "c", "ack0"]);
+        assert_eq!(o.reordered, 0);
+    }
+
+    #[test]
+    fn a_next_ticks_frame_stamped_after_the_marker_does_not_fill_the_part() {
+        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
+        let mut o = LockstepOrder::default();
+        let mut out = Vec::new();
+        o.push("p0", Plant, None, at(0x120, 1), &mut out);
+        o.push("tick0", Plant, close(0, 1), at(0x700, 2), &mut out);
+        o.push("v0b", Vcu, None, at(0xA3, 12), &mut out);
+        o.push("ack0", Vcu, close(0, 2), at(0x701, 13), &mut out);
+        // The VCU's next tick's 0A1 before its late 0A1 of tick 0: by ID alone it would fill tick 0.
+        o.push("p1", Plant, None, at(0x120, 21), &mut out);
+        o.push("tick1", Plant, close(1, 1), at(0x700, 22), &mut out);
+        o.push("v1a", Vcu, None, at(0xA1, 31), &mut out);
+        assert_eq!(out, ["p0", "tick0"], "tick 0's VCU part still waits");
+        o.push("v0a", Vcu, None, at(0xA1, 11), &mut out);
+        o.push("v1b", Vcu, None, at(0xA3, 32), &mut out);
+        o.push("ack1", Vcu, close(1, 2), at(0x701, 33), &mut out);
+        assert_eq!(out, ["p0", "tick0", "v0a", "v0b", "ack0", "p1", "tick1", "v1a", "v1b", "ack1"]);
     }
 
     #[test]

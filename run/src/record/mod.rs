@@ -85,11 +85,9 @@ pub struct RecorderConfig {
 /// What the recorder saw.
 #[derive(Debug, Clone, Default)]
 pub struct RecorderResult {
-    /// Frames written to the log (its own acks included).
-    pub frames_logged: u64,
-    /// Lockstep: frames of senders outside the run, logged on the `foreign` channel.
-    pub foreign: u64,
-    /// Transport counters.
+    /// What it counted, for the summary.
+    pub counts: evsil_report::RecorderCounts,
+    /// Transport counters and the counts, as one line for the log.
     pub bus_stats: String,
 }
 
@@ -494,7 +492,16 @@ fn record(
     if foreign > 0 {
         stats.push_str(&format!(", foreign frames {foreign} (logged on channel {FOREIGN_CHANNEL})"));
     }
-    Ok(RecorderResult { frames_logged, foreign, bus_stats: stats })
+    let bus = rx.stats();
+    let counts = evsil_report::RecorderCounts {
+        frames_logged,
+        received: bus.received,
+        malformed: bus.malformed,
+        foreign,
+        lost_markers,
+        reordered_parts: reordered,
+    };
+    Ok(RecorderResult { counts, bus_stats: stats })
 }
 
 #[cfg(test)]

@@ -55,7 +55,10 @@ const STAMP_STEP_NS: u64 = 1_000;
 /// one (frames of one send, a clock step back). A receiver can then put one
 /// sender's frames back into the order sent when the kernel delivered them
 /// out of order (`evsil_node::protocol::order`). python-can's receivers
-/// replace it with their receive time, so they see no difference.
+/// replace it with their receive time, so they see no difference. A frame is
+/// stamped when it is encoded, just before its `sendmmsg`: threads sending on
+/// clones of one sender at the same time may put stamps and wire in
+/// different orders (a node sends each tick from one thread).
 #[derive(Debug, Default)]
 struct SendStamps {
     /// The last stamp, nanoseconds since the epoch.
@@ -198,19 +201,9 @@ pub(crate) fn open(
     ))
 }
 
-fn would_block(e: &io::Error) -> bool {
-    matches!(e.kind(), io::ErrorKind::WouldBlock) || e.raw_os_error() == Some(libc::ENOBUFS)
-}
-
 impl UdpTx {
     fn fail(&self, e: io::Error, frames: u64) -> BusError {
-        Counters::add(&self.counters.send_errors, frames);
-        if would_block(&e) {
-            Counters::add(&self.counters.tx_buffer_full, frames);
-            BusError::TxBufferFull { bus: self.name.to_string() }
-        } else {
-            BusError::io(&self.name, "send", e)
-        }
+        self.counters.send_failed(&self.name, e, frames)
     }
 
     /// Sends one frame; never blocks.
@@ -322,7 +315,8 @@ impl UdpRx {
                 Counters::inc(&self.counters.received);
                 let timestamp = r.kernel_time_ns.map(Timestamp).unwrap_or_else(Timestamp::now);
                 let origin = r.source.map_or(Origin::UNKNOWN, Origin::udp);
-                let sent = w.timestamp.map(Timestamp::from_secs_f64);
+                // python-can's default 0.0 (and junk) is no stamp at all.
+                let sent = w.timestamp.filter(|t| t.is_finite() && *t > 0.0).map(Timestamp::from_secs_f64);
                 Some(RxFrame { origin, sent, ..RxFrame::new(timestamp, w.frame) })
             }
             Err(wire::WireError::CanFd) => {
