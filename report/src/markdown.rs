@@ -154,6 +154,15 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
             opt_count(s.bus_malformed.vcu),
         );
     }
+    if let Some(r) = s.recorder.filter(|r| r.lost_markers + r.reordered_parts + r.malformed > 0) {
+        let _ = writeln!(
+            md,
+            "\nThe recorder: {} tick markers never reached it (their frames are logged with the next tick); \
+             {} parts of a tick arrived out of the order sent and are logged as their senders stamped them; \
+             {} unreadable datagrams.",
+            r.lost_markers, r.reordered_parts, r.malformed
+        );
+    }
 
     if !plots.is_empty() {
         let _ = writeln!(md, "\n## Plots\n");

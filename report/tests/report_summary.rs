@@ -357,6 +357,36 @@ fn large_run_figures() -> Result<(), Box<dyn std::error::Error>> {
 }
 
 #[test]
+fn the_recorders_counts_are_in_the_summary_and_in_the_report_when_they_matter(
+) -> Result<(), Box<dyn std::error::Error>> {
+    let (frames, _, _) = clean_run(ramp(), 100, true);
+    let mut m = meta(Some(120.0));
+    // In process: no recorder.
+    let a = analyze(frames.clone(), &m, &[]);
+    let json: serde_json::Value = serde_json::from_str(&a.summary_json()?)?;
+    assert_eq!(json["recorder"], serde_json::Value::Null);
+    let md = |a: &report::Analysis| report::markdown::render(&a.summary, &[], &a.notes);
+    assert!(!md(&a).contains("The recorder:"));
+    // A recorder that saw everything in order: counted, not mentioned.
+    let clean = report::RecorderCounts { frames_logged: 1100, received: 1000, ..Default::default() };
+    m.recorder = Some(clean);
+    let a = analyze(frames.clone(), &m, &[]);
+    let json: serde_json::Value = serde_json::from_str(&a.summary_json()?)?;
+    assert_eq!(json["recorder"]["frames_logged"], 1100);
+    assert_eq!(json["recorder"]["reordered_parts"], 0);
+    assert!(!md(&a).contains("The recorder:"));
+    // One that put parts back in order and lost a marker: said in the report, and a metric.
+    m.recorder = Some(report::RecorderCounts { lost_markers: 1, reordered_parts: 7, ..clean });
+    m.criteria = criteria("\"recorder.reordered_parts\" = { max = 0 }")?;
+    let a = analyze(frames, &m, &[]);
+    let text = md(&a);
+    assert!(text.contains("The recorder: 1 tick markers never reached it"), "{text}");
+    assert!(text.contains("7 parts of a tick arrived out of the order sent"), "{text}");
+    assert!(!a.summary.pass, "a criterion on recorder.reordered_parts gates the run");
+    Ok(())
+}
+
+#[test]
 fn a_run_that_did_not_complete_never_passes_and_says_why() -> Result<(), Box<dyn std::error::Error>> {
     let summary_json = |a: &report::Analysis| -> Result<serde_json::Value, Box<dyn std::error::Error>> {
         Ok(serde_json::from_str(&a.summary_json()?)?)
