@@ -154,14 +154,22 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
             opt_count(s.bus_malformed.vcu),
         );
     }
-    if let Some(r) = s.recorder.filter(|r| r.lost_markers + r.reordered_parts + r.malformed > 0) {
-        let _ = writeln!(
-            md,
-            "\nThe recorder: {} tick markers never reached it (their frames are logged with the next tick); \
-             {} parts of a tick arrived out of the order sent and are logged as their senders stamped them; \
-             {} unreadable datagrams.",
-            r.lost_markers, r.reordered_parts, r.malformed
-        );
+    if let Some(r) = s.recorder {
+        let said: Vec<String> = [
+            (r.lost_markers, "tick markers never reached it (their frames are logged with the next tick)"),
+            (
+                r.reordered_parts,
+                "parts of a tick arrived out of the order sent (logged as their senders stamped them)",
+            ),
+            (r.malformed, "datagrams it could not read"),
+        ]
+        .into_iter()
+        .filter(|&(n, _)| n > 0)
+        .map(|(n, what)| format!("{n} {what}"))
+        .collect();
+        if !said.is_empty() {
+            let _ = writeln!(md, "\nThe recorder: {}.", said.join("; "));
+        }
     }
 
     if !plots.is_empty() {

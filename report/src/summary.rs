@@ -47,6 +47,7 @@ pub struct FramesProtocol {
 /// clocking and transport, the protocol's own frames, the recorder's view of
 /// the bus), not what the scenario did: runs of one scenario in process, in
 /// lockstep over any bus, or from a golden file agree on every other field.
+/// tests/python/test_soak_flood.py keeps a copy (`NOT_RESULTS`): change both.
 pub const RUN_DESCRIPTION: &[&str] =
     &["mode", "bus", "wall_time_s", "engine_time_s", "tick_jitter_us", "frames_protocol", "recorder"];
 

@@ -381,7 +381,8 @@ fn the_recorders_counts_are_in_the_summary_and_in_the_report_when_they_matter(
     let a = analyze(frames, &m, &[]);
     let text = md(&a);
     assert!(text.contains("The recorder: 1 tick markers never reached it"), "{text}");
-    assert!(text.contains("7 parts of a tick arrived out of the order sent"), "{text}");
+    assert!(text.contains("; 7 parts of a tick arrived out of the order sent"), "{text}");
+    assert!(!text.contains("datagrams it could not read"), "only what happened: {text}");
     assert!(!a.summary.pass, "a criterion on recorder.reordered_parts gates the run");
     Ok(())
 }

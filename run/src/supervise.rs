@@ -417,6 +417,17 @@ fn watch(
                 break;
             }
         }
+        // An external plant has no process to exit: it is done when the recorder has logged its
+        // last tick. If the VCU is gone and that tick never comes (its marker lost on the way),
+        // say so instead of waiting for ever.
+        if run.plant.is_none() && ee && !pe && last_change.elapsed() > stall_limit {
+            failure = Some(format!(
+                "the VCU has exited, but the plant's last tick never reached the recorder (tick {ticks}, \
+                 nothing for {} s): was its final SIL_Tick (TickEnd = 1) lost or never sent?",
+                stall_limit.as_secs()
+            ));
+            break;
+        }
         if last_change.elapsed() > stall_limit && !(pe || ee) {
             failure = Some(format!(
                 "no progress for {} s (tick {ticks}): the nodes are alive but stalled",

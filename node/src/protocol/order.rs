@@ -294,7 +294,9 @@ impl<T> LockstepOrder<T> {
     /// Appends everything still held (the end of the run), in tick order as
     /// far as the markers go.
     pub fn finish(&mut self, out: &mut Vec<T>) {
-        self.pump(out);
+        // Nothing more comes: parts still waiting for overtaken frames close
+        // with what they have, in their senders' order.
+        self.pump_until(out, true);
         let (first, second) = match self.turn {
             Part::Vcu => (&mut self.vcu, &mut self.plant),
             _ => (&mut self.plant, &mut self.vcu),
@@ -306,6 +308,11 @@ impl<T> LockstepOrder<T> {
     }
 
     fn pump(&mut self, out: &mut Vec<T>) {
+        self.pump_until(out, false);
+    }
+
+    /// Writes the parts that are complete (`ending`: every part with a marker).
+    fn pump_until(&mut self, out: &mut Vec<T>, ending: bool) {
         loop {
             let (queue, markers) = match self.turn {
                 Part::Vcu => (&mut self.vcu, &mut self.vcu_markers),
@@ -320,7 +327,7 @@ impl<T> LockstepOrder<T> {
                 // This side's marker of `tick` never came: its part of `tick` is empty.
                 self.lost_markers += 1;
             } else {
-                let Some(late) = overtaken(queue, at, close.frames) else {
+                let Some(late) = overtaken(queue, at, close.frames, ending) else {
                     // Frames the marker overtook may still come.
                     return;
                 };
@@ -373,20 +380,26 @@ fn in_sent_order<T>(part: &mut [Held<T>], marker_sent: Option<Timestamp>) -> boo
 
 /// Which frames after the marker at `at` (positions counted from it) make
 /// up the part's `announced` frames, when fewer came before it: those of the
-/// sender that can be the tick's (not stamped after the marker, where both
-/// are stamped), in their order of arrival. `None` while
+/// sender that can be the tick's (not stamped after the marker, where the
+/// stamps can be the order sent), in their order of arrival. At the end of
+/// the input (`ending`) what came is all there is. `None` while
 /// such frames may still come (the queue ends before a frame that cannot be
 /// the tick's: a later marker, or a message the part already holds).
-fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32) -> Option<Vec<usize>> {
+fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32, ending: bool) -> Option<Vec<usize>> {
     let missing = (announced as usize).saturating_sub(at);
     let mut late = Vec::new();
     if missing == 0 {
         return Some(late);
     }
     let mut ids: Vec<CanId> = queue.iter().take(at).map(|h| h.id).collect();
+    // The stamps tell the next tick's frames only where they can be the order
+    // sent (as in `in_sent_order`): the marker and every frame before it stamped, earlier.
     let marker_sent = queue.get(at).and_then(|m| m.sent);
+    let believable =
+        marker_sent.is_some_and(|m| queue.iter().take(at).all(|h| h.sent.is_some_and(|t| t < m)));
     for (i, h) in queue.iter().enumerate().skip(at + 1) {
-        if h.sent.zip(marker_sent).is_some_and(|(t, m)| t > m) && h.marker.is_none() {
+        let after_marker = h.sent.zip(marker_sent).is_some_and(|(t, m)| t > m);
+        if believable && after_marker && h.marker.is_none() {
             // Stamped after the marker: the next tick's, whatever its ID.
             continue;
         }
@@ -400,7 +413,7 @@ fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32) -> Option<
             return Some(late);
         }
     }
-    None
+    ending.then_some(late)
 }
 
 #[cfg(test)]
@@ -553,6 +566,35 @@ mod tests {
         o.push("v1b", Vcu, None, at(0xA3, 32), &mut out);
         o.push("ack1", Vcu, close(1, 2), at(0x701, 33), &mut out);
         assert_eq!(out, ["p0", "tick0", "v0a", "v0b", "ack0", "p1", "tick1", "v1a", "v1b", "ack1"]);
+    }
+
+    #[test]
+    fn unbelievable_stamps_do_not_keep_a_late_frame_out_of_its_part() {
+        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
+        let mut o = LockstepOrder::default();
+        let mut out = Vec::new();
+        // The sender stamps otherwise than it sends ("a" after its marker): the late "b", stamped
+        // after the marker too, is not taken for the next tick's but fills the part by ID.
+        o.push("a", Plant, None, at(0x120, 9), &mut out);
+        o.push("tick0", Plant, close(0, 2), at(0x700, 5), &mut out);
+        o.push("b", Plant, None, at(0x130, 12), &mut out);
+        assert_eq!(out, ["a", "b", "tick0"], "filled by ID, as without stamps");
+        assert_eq!(o.reordered, 0);
+    }
+
+    #[test]
+    fn at_the_end_a_waiting_part_closes_in_its_senders_order() {
+        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
+        let mut o = LockstepOrder::default();
+        let mut out = Vec::new();
+        o.push("b", Plant, None, at(0x130, 2), &mut out);
+        o.push("tick0", Plant, close(0, 3), at(0x700, 5), &mut out);
+        o.push("a", Plant, None, at(0x120, 1), &mut out);
+        // The third announced frame never comes, and neither does another marker: the part waits.
+        assert!(out.is_empty());
+        o.finish(&mut out);
+        assert_eq!(out, ["a", "b", "tick0"]);
+        assert_eq!(o.reordered, 1);
     }
 
     #[test]
