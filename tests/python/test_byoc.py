@@ -129,9 +129,11 @@ def test_c_vcu_drives_nedc_in_lockstep_deterministically(c_lib, netns, tmp_path)
     # evsil compare: identical runs pass a tight gate; a gate on a worse baseline fails.
     cmp_out = tmp_path / "cmp"
     r = run("compare", str(tmp_path / "c0"), str(tmp_path / "c1"), "--fail-on", "energy_kwh=+0.1%",
-            "--fail-on", "speed_rms_error_kmh=+0.01", "--out", str(cmp_out))
+            "--fail-on", "speed_rms_error_kmh=+0.01", "--fail-on", "frames_sent.plant=~0",
+            "--fail-on", "recorder.lost_markers=+0", "--out", str(cmp_out))
     assert r.returncode == 0, r.stderr
     assert "| speed_kmh | 0.5 | none |" in r.stdout
+    assert "recorder.reordered_parts" in r.stdout, "nested metrics are compared under their criteria names"
     assert (cmp_out / "compare.md").is_file() and (cmp_out / "compare-speed.png").is_file()
 
 

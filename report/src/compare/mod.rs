@@ -220,18 +220,28 @@ fn read(path: &Path) -> Result<String, CompareError> {
     std::fs::read_to_string(path).map_err(|source| CompareError::Read { path: path.to_path_buf(), source })
 }
 
+/// The summary's numbers and flags (1 / 0) by metric name: nested objects
+/// (per side, percentiles, the recorder's counts) under dotted names, as the
+/// criteria name them (`frames_sent.plant`, `recorder.reordered_parts`);
+/// arrays (the criteria), strings and nulls are left out.
 fn numbers(v: &serde_json::Value) -> BTreeMap<String, f64> {
     let mut out = BTreeMap::new();
-    if let Some(o) = v.as_object() {
-        for (k, x) in o {
-            if let Some(n) = x.as_f64().filter(|_| !x.is_boolean()) {
-                out.insert(k.clone(), n);
-            } else if let Some(b) = x.as_bool() {
-                out.insert(k.clone(), if b { 1.0 } else { 0.0 });
-            }
+    flatten("", v, &mut out);
+    out
+}
+
+fn flatten(prefix: &str, v: &serde_json::Value, out: &mut BTreeMap<String, f64>) {
+    let Some(o) = v.as_object() else { return };
+    for (k, x) in o {
+        let name = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        if x.is_object() {
+            flatten(&name, x, out);
+        } else if let Some(b) = x.as_bool() {
+            out.insert(name, if b { 1.0 } else { 0.0 });
+        } else if let Some(n) = x.as_f64() {
+            out.insert(name, n);
         }
     }
-    out
 }
 
 /// Reads trace.csv (empty values are NaN); a missing file is an empty trace.
@@ -500,6 +510,29 @@ fn reduce(t: &[f64], v: &[f64]) -> Vec<(f64, f64)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nested_metrics_have_the_criteria_names() {
+        let v = serde_json::json!({
+            "energy_kwh": 1.5, "pass": true, "bus": "udp", "failure": null, "criteria": [{"metric": "x"}],
+            "frames_sent": {"plant": 10, "vcu": null},
+            "tick_jitter_us": {"plant": {"p50": 3.0}},
+            "recorder": {"reordered_parts": 2},
+        });
+        let n = numbers(&v);
+        let keys: Vec<&str> = n.keys().map(String::as_str).collect();
+        assert_eq!(
+            keys,
+            [
+                "energy_kwh",
+                "frames_sent.plant",
+                "pass",
+                "recorder.reordered_parts",
+                "tick_jitter_us.plant.p50"
+            ]
+        );
+        assert_eq!((n["pass"], n["recorder.reordered_parts"]), (1.0, 2.0));
+    }
 
     #[test]
     fn gates_parse() {
