@@ -368,14 +368,23 @@ impl<T> LockstepOrder<T> {
 /// sends) the order of arrival stays, and so does the order of frames with
 /// equal stamps (the sort is stable). True if that moved a frame.
 fn in_sent_order<T>(part: &mut [Held<T>], marker_sent: Option<Timestamp>) -> bool {
-    let Some(last) = marker_sent else { return false };
-    let stamped = part.iter().all(|h| h.sent.is_some_and(|t| t < last));
+    let stamped = stamped_before(part.iter(), marker_sent);
     let in_order = part.windows(2).all(|w| w.first().map(|h| h.sent) <= w.last().map(|h| h.sent));
     if !stamped || in_order {
         return false;
     }
     part.sort_by_key(|h| h.sent);
     true
+}
+
+/// True if the stamps of `frames` can be their sender's order up to its
+/// marker stamped `marker`: the marker and every frame stamped, each frame
+/// before the marker.
+fn stamped_before<'a, T: 'a>(
+    mut frames: impl Iterator<Item = &'a Held<T>>,
+    marker: Option<Timestamp>,
+) -> bool {
+    marker.is_some_and(|m| frames.all(|h| h.sent.is_some_and(|t| t < m)))
 }
 
 /// Which frames after the marker at `at` (positions counted from it) make
@@ -395,8 +404,7 @@ fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32, ending: bo
     // The stamps tell the next tick's frames only where they can be the order
     // sent (as in `in_sent_order`): the marker and every frame before it stamped, earlier.
     let marker_sent = queue.get(at).and_then(|m| m.sent);
-    let believable =
-        marker_sent.is_some_and(|m| queue.iter().take(at).all(|h| h.sent.is_some_and(|t| t < m)));
+    let believable = stamped_before(queue.iter().take(at), marker_sent);
     for (i, h) in queue.iter().enumerate().skip(at + 1) {
         let after_marker = h.sent.zip(marker_sent).is_some_and(|(t, m)| t > m);
         if believable && after_marker && h.marker.is_none() {
@@ -453,6 +461,11 @@ mod tests {
         }
         o.finish(&mut out);
         (out, o.lost_markers)
+    }
+
+    /// A frame of ID `id` its sender stamped `us` microseconds after the epoch.
+    fn at(id: u16, us: u64) -> Heard {
+        Heard { id: CanId::Standard(id), sent: Some(Timestamp(us * 1_000)) }
     }
 
     fn close(tick: u32, frames: u32) -> Option<Close> {
@@ -513,7 +526,6 @@ mod tests {
     fn a_part_is_written_in_the_order_its_sender_stamped_it() {
         // The CI VM's case: the plant's first frame of a tick overtaken by the rest of the
         // tick and by its marker (it waited in the other CPU's receive backlog).
-        let at = |id: u16, us: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(us * 1_000)) };
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
         for (name, heard) in [("130", at(0x130, 2)), ("140", at(0x140, 3)), ("710", at(0x710, 4))] {
@@ -533,7 +545,6 @@ mod tests {
 
     #[test]
     fn stamps_that_cannot_be_the_order_sent_are_not_followed() {
-        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
         // A frame stamped after its marker (a sender that stamps otherwise than it sends).
@@ -550,7 +561,6 @@ mod tests {
 
     #[test]
     fn a_next_ticks_frame_stamped_after_the_marker_does_not_fill_the_part() {
-        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
         o.push("p0", Plant, None, at(0x120, 1), &mut out);
@@ -570,7 +580,6 @@ mod tests {
 
     #[test]
     fn unbelievable_stamps_do_not_keep_a_late_frame_out_of_its_part() {
-        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
         // The sender stamps otherwise than it sends ("a" after its marker): the late "b", stamped
@@ -584,7 +593,6 @@ mod tests {
 
     #[test]
     fn at_the_end_a_waiting_part_closes_in_its_senders_order() {
-        let at = |id: u16, t: u64| Heard { id: CanId::Standard(id), sent: Some(Timestamp(t)) };
         let mut o = LockstepOrder::default();
         let mut out = Vec::new();
         o.push("b", Plant, None, at(0x130, 2), &mut out);
