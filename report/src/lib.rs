@@ -37,7 +37,7 @@ pub use summary::Summary;
 pub use trace::{Trace, TraceBuilder, TraceRow};
 
 use evsil_dbc::{CanFrame, Timestamp};
-use evsil_node::protocol::order::FOREIGN_CHANNEL;
+use evsil_node::protocol::Session;
 use std::path::{Path, PathBuf};
 
 /// A run, analysed: the trace, its summary and the notes for the report.
@@ -66,22 +66,42 @@ pub fn analyze(
     analyze_trace(builder.finish(), meta, reports)
 }
 
-/// Analyses a recorded candump log (`bus.log`). Lines that are not classic CAN
+/// Analyses a recorded candump log (`bus.log`): [`read_log`], then
+/// [`analyze_trace`], with what reading the log noticed among the notes.
+/// Fails only if the file cannot be opened.
+pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Result<Analysis, ReportError> {
+    let read = read_log(path, meta.session)?;
+    let mut a = analyze_trace(read.trace, meta, reports);
+    a.notes.extend(read.notes);
+    Ok(a)
+}
+
+/// A candump log read back into its trace.
+#[derive(Debug, Clone)]
+pub struct LogTrace {
+    /// The trace of the frames read.
+    pub trace: Trace,
+    /// What was wrong with the log, for the report's notes (none for a
+    /// complete log as evsil writes it).
+    pub notes: Vec<String>,
+}
+
+/// Reads a candump log into its trace, frame by frame as
+/// [`TraceBuilder::push_logged`] takes them. Lines that are not classic CAN
 /// frames are skipped and noted; an incomplete last line (a node or the
 /// recorder crashed mid-line) is dropped and noted with its number; a read
 /// error or a line too long to be a candump line ends the log early (noted
-/// too), so whatever was recorded is still analysed. Fails only if the file
+/// too), so whatever was recorded is still read. Fails only if the file
 /// cannot be opened.
-pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Result<Analysis, ReportError> {
+pub fn read_log(path: &Path, session: Option<Session>) -> Result<LogTrace, ReportError> {
     use evsil_dbc::log::LogError;
     let reader = evsil_dbc::log::candump::Reader::open(path)
         .map_err(|source| ReportError::Read { path: path.to_path_buf(), source })?;
-    let mut builder = TraceBuilder::new().session(meta.session);
+    let mut builder = TraceBuilder::new().session(session);
     let (mut skipped, mut first_bad, mut stopped, mut truncated) = (0u64, None, None, None);
     for record in reader {
         match record {
-            Ok(r) if r.interface == FOREIGN_CHANNEL => builder.outside_run(),
-            Ok(r) => builder.push(&r.frame),
+            Ok(r) => builder.push_logged(&r.interface, &r.frame),
             Err(e) if e.is_truncated() => truncated = Some(e.to_string()),
             Err(e @ (LogError::Io(_) | LogError::TooLong { .. })) => stopped = Some(e.to_string()),
             Err(e) => {
@@ -90,18 +110,17 @@ pub fn analyze_log(path: &Path, meta: &RunMeta, reports: &[NodeReport]) -> Resul
             }
         }
     }
-    let mut a = analyze_trace(builder.finish(), meta, reports);
+    let mut notes = Vec::new();
     if let Some(first) = first_bad {
-        a.notes.push(format!("{}: {skipped} lines skipped (first: {first})", path.display()));
+        notes.push(format!("{}: {skipped} lines skipped (first: {first})", path.display()));
     }
     if let Some(t) = truncated {
-        a.notes
-            .push(format!("{}: {t}; that line was dropped, the frames before it analysed", path.display()));
+        notes.push(format!("{}: {t}; that line was dropped, the frames before it analysed", path.display()));
     }
     if let Some(e) = stopped {
-        a.notes.push(format!("{}: reading stopped early: {e}", path.display()));
+        notes.push(format!("{}: reading stopped early: {e}", path.display()));
     }
-    Ok(a)
+    Ok(LogTrace { trace: builder.finish(), notes })
 }
 
 /// Completes the analysis of a trace built frame by frame (e.g. while recording).

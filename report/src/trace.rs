@@ -24,6 +24,7 @@ use super::fixed::Fixed;
 use super::frames::{classify, Classified, Decoded, FrameCounts};
 use evsil_dbc::msg::{val, SilPlantRejects, SilPlantStats, SilVcuRejects, SilVcuStats};
 use evsil_dbc::CanFrame;
+use evsil_node::protocol::order::FOREIGN_CHANNEL;
 
 /// LSB of each traced signal, as in `dbc/evsil.dbc` (a test checks them against the DBC).
 pub mod scale {
@@ -405,6 +406,19 @@ impl TraceBuilder {
     /// `foreign` channel), which is not analysed.
     pub fn outside_run(&mut self) {
         self.out.frames.outside_run += 1;
+    }
+
+    /// Takes the next frame of a log as it was logged: on the lockstep log's
+    /// `foreign` channel ([`FOREIGN_CHANNEL`]) it is counted as outside the
+    /// run, on any other it is the run's ([`TraceBuilder::push`]). The one
+    /// rule for a log read back ([`crate::read_log`]) and one being written
+    /// (`evsil run`'s log, which builds the trace as it writes).
+    pub fn push_logged(&mut self, interface: &str, frame: &CanFrame) {
+        if interface == FOREIGN_CHANNEL {
+            self.outside_run();
+        } else {
+            self.push(frame);
+        }
     }
 
     /// Takes the next recorded frame.

@@ -220,9 +220,6 @@ pub enum RunError {
     /// The bus recorder failed.
     #[error(transparent)]
     Recorder(#[from] RecorderError),
-    /// The recorded bus could not be analysed.
-    #[error("cannot analyse the run")]
-    Analyse(#[source] ReportError),
     /// The analysis could not be written to the run directory.
     #[error("cannot write the results")]
     Results(#[source] ReportError),

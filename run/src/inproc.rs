@@ -1,8 +1,8 @@
 //! Both nodes in this process (`--bus mem`): the same frames as lockstep,
 //! without processes or sockets.
 
+use crate::runlog::RunLog;
 use crate::{progress_bar, Outcome, Resolved, RunError};
-use evsil_dbc::log::candump::Writer;
 use evsil_node::protocol::Session;
 use evsil_scenario::NodeSource;
 use std::path::Path;
@@ -19,8 +19,8 @@ pub(crate) fn run(
     let mut vcu = nodes.vcu()?;
     let mut plant = nodes.plant(Some(r.duration_s))?;
     let log_path = out.join("bus.log");
-    let mut writer =
-        Writer::create(&log_path).map_err(|source| RunError::Create { path: log_path.clone(), source })?;
+    let mut log = RunLog::create(&log_path, session)
+        .map_err(|source| RunError::Create { path: log_path.clone(), source })?;
     let mut stamp = evsil_node::protocol::stamp::VirtualStamp::new(evsil_dbc::Timestamp::now());
     let mut write_err: Option<std::io::Error> = None;
     let bar = progress_bar(interactive, r.duration_s);
@@ -36,7 +36,7 @@ pub(crate) fn run(
             }
         }
         if write_err.is_none() {
-            if let Err(e) = writer.write(stamp.stamp(f), "vcan0", f) {
+            if let Err(e) = log.write(stamp.stamp(f), "vcan0", f) {
                 write_err = Some(e);
             }
         }
@@ -45,7 +45,7 @@ pub(crate) fn run(
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    writer.finish().map_err(|source| RunError::Finish { path: log_path.clone(), source })?;
+    let trace = log.finish().map_err(|source| RunError::Finish { path: log_path.clone(), source })?;
     if let Some(source) = write_err {
         return Err(RunError::Write { path: log_path, source });
     }
@@ -62,5 +62,6 @@ pub(crate) fn run(
         failure: None,
         interrupted: false,
         recorder: None,
+        trace,
     })
 }

@@ -19,6 +19,7 @@ pub mod launch;
 pub mod preflight;
 pub mod record;
 pub mod resolve;
+pub mod runlog;
 pub mod supervise;
 pub mod timefmt;
 
@@ -44,6 +45,9 @@ pub(crate) struct Outcome {
     pub(crate) interrupted: bool,
     /// What the recorder counted (none in process).
     pub(crate) recorder: Option<report::RecorderCounts>,
+    /// The trace of the frames in `bus.log`, built as they were written
+    /// ([`runlog::RunLog`]).
+    pub(crate) trace: report::Trace,
 }
 
 /// Clocking and transport of one run.
@@ -142,8 +146,8 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
         interrupted: outcome.interrupted,
         recorder: outcome.recorder,
     };
-    let mut analysis =
-        report::analyze_log(&out.join("bus.log"), &meta, &outcome.reports).map_err(RunError::Analyse)?;
+    // The trace of bus.log as it was written: the same as reading it back, without reading it.
+    let mut analysis = report::analyze_trace(outcome.trace, &meta, &outcome.reports);
     byoc_notes(&mut analysis, nodes, &outcome.reports);
     let written = analysis.write(out).map_err(RunError::Results)?;
     Ok(RunResult { analysis, failure: outcome.failure, written })

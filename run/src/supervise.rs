@@ -113,7 +113,8 @@ pub(crate) fn run(
         }
     }
     let recorder = Some(rec.counts);
-    Ok(Outcome { bus, wall_time_s, engine_time_s: None, reports, failure, interrupted, recorder })
+    let trace = rec.trace;
+    Ok(Outcome { bus, wall_time_s, engine_time_s: None, reports, failure, interrupted, recorder, trace })
 }
 
 /// The launched processes of a run and what the launcher watches.

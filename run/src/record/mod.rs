@@ -16,8 +16,8 @@
 //! [`evsil_node::protocol::stamp::VirtualStamp`]) so they replay at real-time pace;
 //! real-time logs carry receive timestamps.
 
+use crate::runlog::RunLog;
 use evsil_bus::{Bus, BusError, BusUrl, OpenOptions};
-use evsil_dbc::log::candump::Writer;
 use evsil_dbc::msg::{defs, EscState};
 use evsil_dbc::{CanFrame, Message, Origin, RxFrame, Timestamp};
 use evsil_node::clock::monotonic_ns;
@@ -89,6 +89,8 @@ pub struct RecorderResult {
     pub counts: evsil_report::RecorderCounts,
     /// Transport counters and the counts, as one line for the log.
     pub bus_stats: String,
+    /// The trace of the frames logged, in the order logged.
+    pub trace: evsil_report::Trace,
 }
 
 /// Why the recorder could not record.
@@ -255,7 +257,7 @@ struct Item {
 }
 
 struct Sink {
-    writer: Writer<std::fs::File>,
+    log: RunLog,
     iface: String,
     stamp: Option<VirtualStamp>,
     progress: Arc<Progress>,
@@ -271,7 +273,7 @@ impl Sink {
             Some(v) => v.stamp(f),
             None => ts,
         };
-        self.writer.write(ts, &self.iface, f).map_err(RecorderError::Write)?;
+        self.log.write(ts, &self.iface, f).map_err(RecorderError::Write)?;
         self.progress.frames.fetch_add(1, Ordering::Relaxed);
         Ok(())
     }
@@ -281,7 +283,7 @@ impl Sink {
         if item.foreign {
             // Where it arrived, on its own channel; the virtual clock does not move for it.
             let ts = self.stamp.as_ref().map_or(ts, VirtualStamp::now);
-            self.writer.write(ts, FOREIGN_CHANNEL, f).map_err(RecorderError::Write)?;
+            self.log.write(ts, FOREIGN_CHANNEL, f).map_err(RecorderError::Write)?;
             self.progress.frames.fetch_add(1, Ordering::Relaxed);
             return Ok(());
         }
@@ -340,16 +342,16 @@ impl Sink {
 }
 
 /// The recorder's runtime, its bus and its log, before it says it listens.
-fn open(cfg: &RecorderConfig) -> Result<(tokio::runtime::Runtime, Bus, Writer<std::fs::File>)> {
+fn open(cfg: &RecorderConfig) -> Result<(tokio::runtime::Runtime, Bus, RunLog)> {
     let rt = evsil_node::runtime().map_err(RecorderError::Runtime)?;
     let bus = {
         let _g = rt.enter();
         Bus::open_with(&cfg.url, &OpenOptions::default())
     }
     .map_err(RecorderError::Open)?;
-    let writer =
-        Writer::create(&cfg.log).map_err(|source| RecorderError::Create { path: cfg.log.clone(), source })?;
-    Ok((rt, bus, writer))
+    let log = RunLog::create(&cfg.log, cfg.session)
+        .map_err(|source| RecorderError::Create { path: cfg.log.clone(), source })?;
+    Ok((rt, bus, log))
 }
 
 fn record(
@@ -358,7 +360,7 @@ fn record(
     progress: Arc<Progress>,
     ready: std::sync::mpsc::Sender<Result<String>>,
 ) -> Result<RecorderResult> {
-    let (rt, bus, writer) = match open(&cfg) {
+    let (rt, bus, log) = match open(&cfg) {
         Ok(opened) => opened,
         Err(e) => {
             // `start` reports it (it waits on `ready`); this thread's result
@@ -370,7 +372,7 @@ fn record(
     let description = bus.description().to_string();
     let (tx, mut rx) = bus.split();
     let mut sink = Sink {
-        writer,
+        log,
         iface: interface_name(&cfg.url),
         stamp: cfg.lockstep.then(|| VirtualStamp::new(cfg.t0)),
         progress,
@@ -472,7 +474,7 @@ fn record(
         }
         (lost_markers, reordered) = (o.lost_markers, o.reordered);
     }
-    let frames_logged = sink.writer.frames_written();
+    let frames_logged = sink.log.frames_written();
     let mut stats = rx.stats().to_string();
     if lost_markers > 0 {
         tracing::warn!(
@@ -486,7 +488,7 @@ fn record(
         tracing::debug!(reordered, "tick parts put back into their senders' order");
         stats.push_str(&format!(", tick parts put back in sent order {reordered}"));
     }
-    sink.writer.finish().map_err(RecorderError::Finish)?;
+    let trace = sink.log.finish().map_err(RecorderError::Finish)?;
     result?;
     let foreign = observer.foreign;
     if foreign > 0 {
@@ -501,7 +503,7 @@ fn record(
         lost_markers,
         reordered_parts: reordered,
     };
-    Ok(RecorderResult { counts, bus_stats: stats })
+    Ok(RecorderResult { counts, bus_stats: stats, trace })
 }
 
 #[cfg(test)]
