@@ -444,67 +444,109 @@ impl<R: BufRead> Iterator for Reader<R> {
 
 const HEX: &[u8; 16] = b"0123456789ABCDEF";
 
-/// `v` in upper-case hex, at least `min` digits (zero-padded), as `{v:0minX}`.
-fn push_hex(out: &mut Vec<u8>, v: u32, min: usize) {
-    let digits = (8 - (v.leading_zeros() as usize) / 4).max(min).clamp(1, 8);
-    for i in (0..digits).rev() {
-        out.push(HEX[((v >> (4 * i)) & 0xF) as usize]);
+/// "00" to "99": two decimal digits per lookup.
+static DIGIT_PAIRS: [[u8; 2]; 100] = {
+    let mut t = [[0u8; 2]; 100];
+    let mut i = 0;
+    while i < 100 {
+        t[i] = [b'0' + (i / 10) as u8, b'0' + (i % 10) as u8];
+        i += 1;
     }
+    t
+};
+
+/// Writes `v` in decimal into `buf`, right-aligned to end at `end`, with at
+/// least `min` digits (zero-padded, as `{v:0min}`); returns where it starts.
+/// `buf[..end]` must have room for 20 digits (u64's most) and `min`.
+fn dec_into(buf: &mut [u8], end: usize, mut v: u64, min: usize) -> usize {
+    let mut i = end;
+    while v >= 100 {
+        let [a, b] = DIGIT_PAIRS[(v % 100) as usize];
+        i -= 2;
+        buf[i] = a;
+        buf[i + 1] = b;
+        v /= 100;
+    }
+    if v >= 10 {
+        let [a, b] = DIGIT_PAIRS[v as usize];
+        i -= 2;
+        buf[i] = a;
+        buf[i + 1] = b;
+    } else {
+        i -= 1;
+        buf[i] = b'0' + v as u8;
+    }
+    while end - i < min {
+        i -= 1;
+        buf[i] = b'0';
+    }
+    i
 }
 
-/// `v` in decimal, at least `min` digits (zero-padded), as `{v:0min}`.
-fn push_dec(out: &mut Vec<u8>, v: u64, min: usize) {
-    let mut buf = [b'0'; 20];
-    let mut i = buf.len();
-    let mut v = v;
-    loop {
-        i -= 1;
-        buf[i] = b'0' + (v % 10) as u8;
-        v /= 10;
-        if v == 0 {
-            break;
-        }
+/// `v` in hexadecimal (upper case) at `buf[at..]`, at least `min` digits
+/// (1 to 8); returns the end.
+fn hex_into(buf: &mut [u8], at: usize, v: u32, min: usize) -> usize {
+    let digits = (8 - (v.leading_zeros() as usize) / 4).max(min).clamp(1, 8);
+    for i in 0..digits {
+        buf[at + i] = HEX[((v >> (4 * (digits - 1 - i))) & 0xF) as usize];
     }
-    let start = i.min(buf.len().saturating_sub(min));
-    out.extend_from_slice(&buf[start..]);
+    at + digits
 }
 
 /// One line as `candump -l` writes it (`(SSSSSSSSSS.UUUUUU) IFACE ID#DATA`,
 /// newline included): the bytes of `LogRecord`'s `Display` plus `\n`, without
 /// the formatting machinery (the recorder and `--bus mem` write a million
-/// frames per simulated half hour).
+/// frames per simulated half hour). Both halves around the interface name are
+/// put together on the stack and appended at once: a `Vec::push` per byte
+/// and a `memcpy` call per number cost the run a tenth of its time.
 fn format_line(out: &mut Vec<u8>, timestamp: Timestamp, interface: &str, frame: &CanFrame) {
     let (s, us) = timestamp.secs_micros();
-    out.push(b'(');
-    push_dec(out, s, 10);
-    out.push(b'.');
-    push_dec(out, u64::from(us), 6);
-    out.extend_from_slice(b") ");
-    out.extend_from_slice(interface.as_bytes());
-    out.push(b' ');
-    let id_digits = |id: CanId| if id.is_extended() { 8 } else { 3 };
-    match frame.kind() {
+    // "(" + up to 20 digits of seconds + "." + 6 digits + ") ".
+    let mut head = [0u8; 32];
+    let end = head.len();
+    head[end - 2] = b')';
+    head[end - 1] = b' ';
+    dec_into(&mut head, end - 2, u64::from(us), 6);
+    head[end - 9] = b'.';
+    let start = dec_into(&mut head, end - 9, s, 10) - 1;
+    head[start] = b'(';
+    // " " + 8 hex digits of ID + "#R" + a length digit, or 16 hex digits of data, + "\n".
+    let mut tail = [0u8; 32];
+    tail[0] = b' ';
+    let digits = if frame.id().is_extended() { 8 } else { 3 };
+    let mut n = match frame.kind() {
         crate::FrameKind::Data => {
-            push_hex(out, frame.id().raw(), id_digits(frame.id()));
-            out.push(b'#');
+            let n = hex_into(&mut tail, 1, frame.id().raw(), digits);
+            tail[n] = b'#';
+            n + 1
         }
         crate::FrameKind::Remote => {
-            push_hex(out, frame.id().raw(), id_digits(frame.id()));
-            out.extend_from_slice(b"#R");
-            if !frame.is_empty() {
-                push_dec(out, frame.len() as u64, 1);
+            let n = hex_into(&mut tail, 1, frame.id().raw(), digits);
+            tail[n] = b'#';
+            tail[n + 1] = b'R';
+            if frame.is_empty() {
+                n + 2
+            } else {
+                // A remote frame's length is at most 8: one digit.
+                tail[n + 2] = b'0' + frame.len().min(9) as u8;
+                n + 3
             }
         }
         crate::FrameKind::Error => {
-            push_hex(out, frame.id().raw() | CAN_ERR_FLAG, 8);
-            out.push(b'#');
+            let n = hex_into(&mut tail, 1, frame.id().raw() | CAN_ERR_FLAG, 8);
+            tail[n] = b'#';
+            n + 1
         }
-    }
+    };
     for b in frame.data() {
-        out.push(HEX[usize::from(b >> 4)]);
-        out.push(HEX[usize::from(b & 0xF)]);
+        tail[n] = HEX[usize::from(b >> 4)];
+        tail[n + 1] = HEX[usize::from(b & 0xF)];
+        n += 2;
     }
-    out.push(b'\n');
+    tail[n] = b'\n';
+    out.extend_from_slice(&head[start..]);
+    out.extend_from_slice(interface.as_bytes());
+    out.extend_from_slice(&tail[..n + 1]);
 }
 
 /// Writes a log. Buffered; [`Writer::finish`] flushes and reports the last
