@@ -56,6 +56,51 @@ fn a_run_writes_its_results_and_meets_its_criteria() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// The summary without what varies between two identical runs (the wall times).
+fn results_of(summary: &str) -> serde_json::Value {
+    let mut v: serde_json::Value = serde_json::from_str(summary).unwrap_or_default();
+    if let Some(o) = v.as_object_mut() {
+        o.remove("wall_time_s");
+        o.remove("engine_time_s");
+    }
+    v
+}
+
+#[test]
+fn keep_summary_gives_the_same_results_without_the_big_files() {
+    let (all, summary) = (scratch("keep-all"), scratch("keep-summary"));
+    for (out, keep) in [(&all, "all"), (&summary, "summary")] {
+        let o = evsil(&[
+            "run",
+            "accel-50",
+            "--bus",
+            "mem",
+            "--keep",
+            keep,
+            "--out",
+            &out.to_string_lossy(),
+            "--quiet",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "--keep {keep}: {}", stderr(&o));
+    }
+    let mut names: Vec<String> = std::fs::read_dir(&summary)
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+        .unwrap_or_default();
+    names.sort();
+    assert_eq!(names, ["plant.json", "report.md", "scenario.toml", "summary.json", "vcu.json"]);
+    let read = |dir: &Path| std::fs::read_to_string(dir.join("summary.json")).unwrap_or_default();
+    let (a, b) = (results_of(&read(&all)), results_of(&read(&summary)));
+    assert!(a.get("frames_logged").is_some(), "{a}");
+    assert_eq!(a, b, "the summaries differ in more than the wall times");
+    let report = std::fs::read_to_string(summary.join("report.md")).unwrap_or_default();
+    assert!(report.contains("accel") && !report.contains(".png"), "{report}");
+    let o = evsil(&["run", "accel-50", "--bus", "mem", "--keep", "logs"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--keep"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&all);
+    let _ = std::fs::remove_dir_all(&summary);
+}
+
 #[test]
 fn failed_criteria_exit_1() {
     let out = scratch("strict");

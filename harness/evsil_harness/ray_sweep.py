@@ -5,10 +5,11 @@
 the points. Each point becomes one Ray task that runs the in-process engine
 on whichever worker Ray picks::
 
-    evsil run SCENARIO --bus mem --out TMP --quiet --set K=V ...
+    evsil run SCENARIO --bus mem --out TMP --quiet --keep summary --set K=V ...
 
 and returns the run's ``summary.json``; the worker's run directory is
-removed. The driver writes one JSON line per finished point to stdout (in the
+removed (so the run keeps only its summary: no bus.log, trace.csv or plots to
+write and throw away). The driver writes one JSON line per finished point to stdout (in the
 order they finish; ``evsil sweep`` sorts them and draws the same table and
 plot as a local sweep) and its messages to stderr.
 
@@ -88,7 +89,7 @@ def run_point(evsil: str, scenario: str, sets: list[str], index: int, timeout_s:
         return result
     with tempfile.TemporaryDirectory(prefix="evsil-ray-") as tmp:
         out = os.path.join(tmp, "run")
-        cmd = [exe, "run", scenario, "--bus", "mem", "--out", out, "--quiet"]
+        cmd = [exe, "run", scenario, "--bus", "mem", "--out", out, "--quiet", "--keep", "summary"]
         for s in sets:
             cmd += ["--set", s]
         try:

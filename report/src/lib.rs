@@ -243,13 +243,15 @@ fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
 pub struct WriteOptions {
     /// Draw the PNG plots.
     pub plots: bool,
+    /// Write trace.csv.
+    pub trace_csv: bool,
     /// `None`: text in plots if a font is found; `Some(false)`: never.
     pub plot_text: Option<bool>,
 }
 
 impl Default for WriteOptions {
     fn default() -> Self {
-        Self { plots: true, plot_text: None }
+        Self { plots: true, trace_csv: true, plot_text: None }
     }
 }
 
@@ -298,9 +300,11 @@ impl Analysis {
     pub fn write_with(&self, dir: &Path, opts: WriteOptions) -> Result<Vec<PathBuf>, ReportError> {
         let mut written = Vec::new();
 
-        let trace_path = dir.join("trace.csv");
-        write_file(&trace_path, |f| self.write_trace_csv(f))?;
-        written.push(trace_path);
+        if opts.trace_csv {
+            let trace_path = dir.join("trace.csv");
+            write_file(&trace_path, |f| self.write_trace_csv(f))?;
+            written.push(trace_path);
+        }
 
         let summary_path = dir.join("summary.json");
         let json = self.summary_json()?;

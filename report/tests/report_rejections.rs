@@ -121,7 +121,7 @@ fn plant_crc_rejections_reach_summary_and_report() -> TestResult {
     assert!(verdicts.iter().all(|v| v.pass), "{verdicts:?}");
     let dir = std::env::temp_dir().join(format!("evsil-report-rejections-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    a.write_with(&dir, report::WriteOptions { plots: false, plot_text: Some(false) })?;
+    a.write_with(&dir, report::WriteOptions { plots: false, trace_csv: true, plot_text: Some(false) })?;
     let md = std::fs::read_to_string(dir.join("report.md"))?;
     std::fs::remove_dir_all(&dir)?;
     let row = md.lines().find(|l| l.starts_with("| plant |")).ok_or("no plant row in report.md")?;

@@ -285,7 +285,7 @@ fn write_produces_every_file_report_md_references() -> Result<(), Box<dyn std::e
     let mut m = meta(None);
     m.criteria = criteria("t_0_50_s = { max = 1.4 }")?;
     let a = analyze(frames, &m, &[]);
-    a.write_with(&dir2.0, report::WriteOptions { plots: true, plot_text: Some(false) })?;
+    a.write_with(&dir2.0, report::WriteOptions { plots: true, trace_csv: true, plot_text: Some(false) })?;
     check_run_dir(&dir2.0, &["speed", "pedals", "torque", "battery"])?;
     assert!(!dir2.0.join("accel.png").exists());
     Ok(())

@@ -2,7 +2,7 @@
 //! without processes or sockets.
 
 use crate::runlog::RunLog;
-use crate::{progress_bar, Outcome, Resolved, RunError};
+use crate::{progress_bar, Keep, Outcome, Resolved, RunError};
 use evsil_node::protocol::Session;
 use evsil_scenario::NodeSource;
 use std::path::Path;
@@ -13,13 +13,14 @@ pub(crate) fn run(
     r: &Resolved,
     out: &Path,
     session: Session,
+    keep: Keep,
     interactive: bool,
 ) -> Result<Outcome, RunError> {
     let nodes = NodeSource::from_doc(&r.doc)?;
     let mut vcu = nodes.vcu()?;
     let mut plant = nodes.plant(Some(r.duration_s))?;
     let log_path = out.join("bus.log");
-    let mut log = RunLog::create(&log_path, session)
+    let mut log = RunLog::create(keep.bus_log().then_some(log_path.as_path()), session)
         .map_err(|source| RunError::Create { path: log_path.clone(), source })?;
     let mut stamp = evsil_node::protocol::stamp::VirtualStamp::new(evsil_dbc::Timestamp::now());
     let mut write_err: Option<std::io::Error> = None;

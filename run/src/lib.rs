@@ -15,6 +15,7 @@
 pub mod choice;
 pub mod error;
 pub mod inproc;
+pub mod keep;
 pub mod launch;
 pub mod preflight;
 pub mod record;
@@ -25,6 +26,7 @@ pub mod timefmt;
 
 pub use choice::{NodeChoice, Nodes};
 pub use error::{error_chain, RunError, SiblingNotFound};
+pub use keep::{Keep, UnknownKeep};
 pub use preflight::{check_out_dir, PreflightError};
 pub use resolve::{kind_of, resolve, Resolved, MAX_DURATION_S};
 
@@ -64,6 +66,8 @@ pub struct RunRequest<'a> {
     pub rt: bool,
     /// Show a progress bar.
     pub interactive: bool,
+    /// What the run directory keeps besides the summary.
+    pub keep: Keep,
 }
 
 /// What one run produced.
@@ -119,7 +123,9 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
             });
         }
     }
-    preflight::check_disk_space(out, resolved.duration_s)?;
+    if req.keep.bus_log() {
+        preflight::check_disk_space(out, resolved.duration_s)?;
+    }
     std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
     let scenario_path = out.join("scenario.toml");
     let text = toml::to_string_pretty(&resolved.doc.doc).map_err(RunError::ScenarioToml)?;
@@ -129,7 +135,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     // lockstep run stays a pure function of it.
     let session = Session::of_scenario(&text);
     let outcome = match req.mode {
-        Mode::Mem => inproc::run(resolved, out, session, req.interactive)?,
+        Mode::Mem => inproc::run(resolved, out, session, req.keep, req.interactive)?,
         _ => supervise::run(req, nodes, &scenario_path, session)?,
     };
     let meta = RunMeta {
@@ -149,7 +155,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     // The trace of bus.log as it was written: the same as reading it back, without reading it.
     let mut analysis = report::analyze_trace(outcome.trace, &meta, &outcome.reports);
     byoc_notes(&mut analysis, nodes, &outcome.reports);
-    let written = analysis.write(out).map_err(RunError::Results)?;
+    let written = analysis.write_with(out, req.keep.write_options()).map_err(RunError::Results)?;
     Ok(RunResult { analysis, failure: outcome.failure, written })
 }
 

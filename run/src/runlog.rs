@@ -20,32 +20,40 @@ use std::path::Path;
 
 /// `bus.log` being written, and the trace of what has been written to it.
 pub struct RunLog {
-    writer: Writer<File>,
+    /// None: the run keeps no bus.log ([`crate::Keep::Summary`]); the trace is built all the same.
+    writer: Option<Writer<File>>,
     trace: TraceBuilder,
+    written: u64,
 }
 
 impl RunLog {
-    /// Creates (or truncates) the log; `session` is the run's (its
-    /// `SIL_Tick`s cut the trace into ticks).
-    pub fn create(path: &Path, session: Session) -> io::Result<Self> {
-        Ok(Self { writer: Writer::create(path)?, trace: TraceBuilder::new().session(Some(session)) })
+    /// Creates (or truncates) the log at `path`, or writes none (`None`);
+    /// `session` is the run's (its `SIL_Tick`s cut the trace into ticks).
+    pub fn create(path: Option<&Path>, session: Session) -> io::Result<Self> {
+        let writer = path.map(Writer::create).transpose()?;
+        Ok(Self { writer, trace: TraceBuilder::new().session(Some(session)), written: 0 })
     }
 
     /// Appends one frame to the log and, once written, to the trace.
     pub fn write(&mut self, timestamp: Timestamp, interface: &str, frame: &CanFrame) -> io::Result<()> {
-        self.writer.write(timestamp, interface, frame)?;
+        if let Some(w) = self.writer.as_mut() {
+            w.write(timestamp, interface, frame)?;
+        }
         self.trace.push_logged(interface, frame);
+        self.written += 1;
         Ok(())
     }
 
-    /// Frames written so far.
+    /// Frames logged so far (into the trace, and into bus.log if there is one).
     pub fn frames_written(&self) -> u64 {
-        self.writer.frames_written()
+        self.written
     }
 
     /// Flushes and closes the log; the trace of everything written.
     pub fn finish(self) -> io::Result<Trace> {
-        self.writer.finish()?;
+        if let Some(w) = self.writer {
+            w.finish()?;
+        }
         Ok(self.trace.finish())
     }
 }
@@ -100,7 +108,7 @@ mod tests {
         let path = dir.join("bus.log");
         let session = Session(0x1234);
         let frames = frames(session)?;
-        let mut log = RunLog::create(&path, session)?;
+        let mut log = RunLog::create(Some(&path), session)?;
         for (i, (iface, f)) in frames.iter().enumerate() {
             log.write(Timestamp(1_000_000_000 + i as u64 * 1000), iface, f)?;
         }
@@ -119,6 +127,13 @@ mod tests {
         assert!(written.frames.foreign > 0, "{:?}", written.frames);
         // Debug text: NaN columns compare equal as text, and every field is in it.
         assert_eq!(format!("{written:?}"), format!("{:?}", read.trace));
+        // Without a file (--keep summary): the same trace, the same count.
+        let mut bare = RunLog::create(None, session)?;
+        for (i, (iface, f)) in frames.iter().enumerate() {
+            bare.write(Timestamp(i as u64), iface, f)?;
+        }
+        assert_eq!(bare.frames_written(), frames.len() as u64);
+        assert_eq!(format!("{:?}", bare.finish()?), format!("{written:?}"));
         Ok(())
     }
 }

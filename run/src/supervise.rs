@@ -52,7 +52,7 @@ pub(crate) fn run(
     let plant_spec = launch_spec(Side::Plant, &nodes.plant, &common, &env, out, lockstep, req.rt)?;
     let recorder = Recorder::start(RecorderConfig {
         url: url.clone(),
-        log: out.join("bus.log"),
+        log: req.keep.bus_log().then(|| out.join("bus.log")),
         lockstep,
         t0: evsil_dbc::Timestamp::now(),
         session,

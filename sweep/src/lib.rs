@@ -52,6 +52,9 @@ pub struct SweepRequest {
     pub jobs: Option<usize>,
     /// Run the points as Ray tasks (None: on threads in this process).
     pub ray: Option<RayOptions>,
+    /// What each point's directory keeps (`--keep`; on Ray only the summary
+    /// comes back whatever this says).
+    pub keep: evsil_run::Keep,
 }
 
 /// What a sweep tells while it runs (the command prints it; a test may count it).

@@ -32,6 +32,7 @@ pub struct Plan {
     pub(crate) axes: Vec<Axis>,
     pub(crate) points: Vec<Planned>,
     pub(crate) ray: Option<RayOptions>,
+    pub(crate) keep: evsil_run::Keep,
 }
 
 impl Plan {
@@ -85,7 +86,7 @@ impl Plan {
                 Planned { spec: spec.to_string(), assignments, resolved, label, dir }
             })
             .collect();
-        Ok(Self { name, suite, out, jobs, axes, points, ray: req.ray.clone() })
+        Ok(Self { name, suite, out, jobs, axes, points, ray: req.ray.clone(), keep: req.keep })
     }
 
     /// The scenario's name; in a suite, the scenarios' names, comma separated.

@@ -2,6 +2,7 @@
 //! simulated time per point): the grid's rows, the files, the order, and
 //! that nothing runs when one value is wrong.
 
+use evsil_run::Keep;
 use evsil_sweep::{run, PointResult, Progress, Quiet, SweepError, SweepRequest};
 use std::sync::Mutex;
 
@@ -30,7 +31,7 @@ fn a_grid_gives_one_row_per_point_in_grid_order_and_writes_its_files() -> Result
         sets: vec!["driver.kp=0.5,2".into(), "driver.ki=0.1".into()],
         out: Some(out.clone()),
         jobs: Some(2),
-        ray: None,
+        ..SweepRequest::default()
     };
     let progress = Count::default();
     let outcome = run(&req, &progress)?;
@@ -57,6 +58,49 @@ fn a_grid_gives_one_row_per_point_in_grid_order_and_writes_its_files() -> Result
     Ok(())
 }
 
+/// sweep.csv without the columns that differ between two sweeps of the same
+/// grid (wall time, directory).
+fn results_table(csv: &str) -> Vec<String> {
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let keep: Vec<usize> = (0..head.len()).filter(|i| !matches!(head[*i], "wall_time_s" | "dir")).collect();
+    std::iter::once(head.join(","))
+        .chain(lines.map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|i| cells.get(*i).copied().unwrap_or("")).collect::<Vec<_>>().join(",")
+        }))
+        .collect()
+}
+
+#[test]
+fn keep_summary_gives_the_same_table_without_the_points_logs() -> Result<(), Box<dyn std::error::Error>> {
+    let base = std::env::temp_dir().join(format!("evsil-sweep-keep-{}", std::process::id()));
+    let mut tables = Vec::new();
+    for keep in [Keep::All, Keep::Summary] {
+        let out = base.join(keep.name());
+        let req = SweepRequest {
+            scenarios: vec!["accel-50".into()],
+            sets: vec!["driver.kp=0.5,2".into()],
+            out: Some(out.clone()),
+            jobs: Some(2),
+            keep,
+            ..SweepRequest::default()
+        };
+        let outcome = run(&req, &Quiet)?;
+        assert!(outcome.results.iter().all(|r| r.failure.is_none()), "{outcome:?}");
+        for r in &outcome.results {
+            assert_eq!(r.dir.join("bus.log").is_file(), keep == Keep::All, "{}", r.dir.display());
+            assert_eq!(r.dir.join("trace.csv").is_file(), keep == Keep::All, "{}", r.dir.display());
+            assert!(r.dir.join("summary.json").is_file(), "{}", r.dir.display());
+        }
+        tables.push(results_table(&std::fs::read_to_string(out.join("sweep.csv"))?));
+    }
+    assert_eq!(tables[0].len(), 3, "{:?}", tables[0]);
+    assert_eq!(tables[0], tables[1]);
+    let _ = std::fs::remove_dir_all(&base);
+    Ok(())
+}
+
 #[test]
 fn one_bad_value_stops_the_sweep_before_anything_runs_and_is_named() {
     let out = tmp("bad");
@@ -65,7 +109,7 @@ fn one_bad_value_stops_the_sweep_before_anything_runs_and_is_named() {
         sets: vec!["driver.kp=0.5,abc".into()],
         out: Some(out.clone()),
         jobs: Some(1),
-        ray: None,
+        ..SweepRequest::default()
     };
     let err = run(&req, &Quiet).err();
     let text = err.as_ref().map(|e| e.to_string()).unwrap_or_default();

@@ -48,6 +48,8 @@ pub struct Args {
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub keep: super::KeepArg,
     /// The VCU: builtin (evsil-ecu), a command line (split like a shell would; it gets the run in
     /// EVSIL_* variables and the node arguments, appended or in place of a `{}` word), external
     /// (a VCU already on the bus), or fmu:PATH[,map=FILE]. See docs/byoc.md.
@@ -112,6 +114,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         bus: args.bus.clone(),
         rt: args.rt,
         interactive,
+        keep: args.keep.keep,
     };
     let result = execute_with(&req, &nodes)?;
     print_summary(&result.analysis, &out, &result.written);

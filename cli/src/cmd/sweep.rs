@@ -31,6 +31,8 @@ pub struct Args {
     /// No per-point progress lines.
     #[arg(long, short)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub keep: super::KeepArg,
     /// Run the points as Ray tasks: `local` (a private Ray on this machine, --jobs CPUs) or a
     /// cluster's address (HOST:PORT of its head, ray://HOST:PORT, auto). Needs Python with `ray`
     /// (--ray-python) and the evsil binary and the scenario files on every worker (docs/sweep.md).
@@ -130,7 +132,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
             max_retries: args.ray_retries,
         }),
     };
-    let req = SweepRequest { scenarios: args.scenario, sets: args.set, out: args.out, jobs: args.jobs, ray };
+    let req = SweepRequest {
+        scenarios: args.scenario,
+        sets: args.set,
+        out: args.out,
+        jobs: args.jobs,
+        ray,
+        keep: args.keep.keep,
+    };
     let outcome = evsil_sweep::run(&req, &Lines { quiet: args.quiet })?;
     report(&outcome);
     Ok(if outcome.all_passed() { ExitCode::SUCCESS } else { ExitCode::from(1) })

@@ -59,6 +59,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             bus: args.bus.clone(),
             rt: false,
             interactive,
+            keep: evsil_run::Keep::All,
         };
         let r = execute(&req)?;
         results.push((name, r.analysis.summary, r.failure));

@@ -72,8 +72,8 @@ pub struct Progress {
 pub struct RecorderConfig {
     /// The bus.
     pub url: BusUrl,
-    /// Where the log goes.
-    pub log: PathBuf,
+    /// Where the log goes (None: no bus.log, the trace only; `--keep summary`).
+    pub log: Option<PathBuf>,
     /// Lockstep: virtual timestamps and flow control.
     pub lockstep: bool,
     /// Wall-clock start of the run (origin of virtual timestamps).
@@ -349,8 +349,8 @@ fn open(cfg: &RecorderConfig) -> Result<(tokio::runtime::Runtime, Bus, RunLog)> 
         Bus::open_with(&cfg.url, &OpenOptions::default())
     }
     .map_err(RecorderError::Open)?;
-    let log = RunLog::create(&cfg.log, cfg.session)
-        .map_err(|source| RecorderError::Create { path: cfg.log.clone(), source })?;
+    let log = RunLog::create(cfg.log.as_deref(), cfg.session)
+        .map_err(|source| RecorderError::Create { path: cfg.log.clone().unwrap_or_default(), source })?;
     Ok((rt, bus, log))
 }
 
