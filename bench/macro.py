@@ -524,17 +524,21 @@ def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict
     jobs_list = sorted({1, cores} | ({2} if cores >= 2 else set()))
     for jobs in jobs_list:
         for rep in range(1 if quick else 2):
-            out = raw / f"sweep-j{jobs}-{rep}"
-            shutil.rmtree(out, ignore_errors=True)
-            log(f"6. evsil sweep nedc ({len(kp)} points) --jobs {jobs}")
-            t0 = time.perf_counter()
-            r = subprocess.run([*base, "--jobs", str(jobs), "--out", str(out)], env=env,
-                               capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            (logs / f"sweep-j{jobs}-{rep}.log").write_text(r.stderr)
-            if r.returncode != 0:
-                raise BenchError(f"evsil sweep --jobs {jobs} failed: {r.stderr.strip()[-400:]}")
-            rows.append({"runner": "threads", "jobs": jobs, "wall_s": wall, "points": len(kp)})
+            # Interleaved: every point's whole run directory, then only its summary (--keep summary).
+            for keep in ("all", "summary"):
+                out = raw / f"sweep-j{jobs}-{keep}-{rep}"
+                shutil.rmtree(out, ignore_errors=True)
+                log(f"6. evsil sweep nedc ({len(kp)} points) --jobs {jobs} --keep {keep}")
+                t0 = time.perf_counter()
+                r = subprocess.run([*base, "--jobs", str(jobs), "--keep", keep, "--out", str(out)], env=env,
+                                   capture_output=True, text=True)
+                wall = time.perf_counter() - t0
+                (logs / f"sweep-j{jobs}-{keep}-{rep}.log").write_text(r.stderr)
+                if r.returncode != 0:
+                    raise BenchError(f"evsil sweep --jobs {jobs} --keep {keep} failed: {r.stderr.strip()[-400:]}")
+                rows.append({"runner": "threads", "jobs": jobs, "keep": keep, "wall_s": wall, "points": len(kp),
+                             "disk_bytes": dir_bytes(out)})
+                shutil.rmtree(out, ignore_errors=True)
     ray_py = ROOT / ".venv" / "bin" / "python"
     ray_note = None
     if ray_py.exists() and subprocess.run([str(ray_py), "-c", "import ray"], capture_output=True).returncode == 0:
@@ -547,28 +551,38 @@ def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict
         wall = time.perf_counter() - t0
         (logs / "sweep-ray-local.log").write_text(r.stderr)
         if r.returncode == 0:
-            rows.append({"runner": "ray local", "jobs": cores, "wall_s": wall, "points": len(kp)})
+            rows.append({"runner": "ray local", "jobs": cores, "keep": "summary (workers)", "wall_s": wall,
+                         "points": len(kp), "disk_bytes": dir_bytes(out)})
         else:
             ray_note = f"--ray local failed: {r.stderr.strip()[-400:]}"
     else:
         ray_note = "no .venv with ray (scripts/setup.sh): Ray not measured"
-    by_jobs = {}
+    by_jobs: dict[str, dict[int, list[float]]] = {}
     for row in rows:
         row["points_per_s"] = row["points"] / row["wall_s"]
         if row["runner"] == "threads":
-            by_jobs.setdefault(row["jobs"], []).append(row["wall_s"])
-    best = {j: min(w) for j, w in by_jobs.items()}
+            by_jobs.setdefault(row["keep"], {}).setdefault(row["jobs"], []).append(row["wall_s"])
+    best = {j: min(w) for j, w in by_jobs.get("all", {}).items()}
+    best_summary = {j: min(w) for j, w in by_jobs.get("summary", {}).items()}
     one = best.get(1)
     return {
-        "command": " ".join(base[1:]).replace(",".join(kp), f"<{len(kp)} values>") + " --jobs N",
-        "what": "each point a whole evsil run nedc --bus mem (1180 s simulated): engine, bus.log, trace, summary, plots",
+        "command": " ".join(base[1:]).replace(",".join(kp), f"<{len(kp)} values>") + " --jobs N --keep all|summary",
+        "what": "each point a whole evsil run nedc --bus mem (1180 s simulated): engine, summary and report.md, "
+                "with --keep all also bus.log, trace.csv and plots",
         "cores": cores,
         "runs": rows,
         "best_wall_s_by_jobs": best,
+        "best_wall_s_by_jobs_keep_summary": best_summary,
         "points_per_s_all_cores": len(kp) / best[cores] if cores in best else None,
+        "points_per_s_all_cores_keep_summary": len(kp) / best_summary[cores] if cores in best_summary else None,
         "scaling_1_to_all": one / best[cores] if one and cores in best else None,
         "ray_note": ray_note,
     }
+
+
+def dir_bytes(path: Path) -> int:
+    """Bytes of the files under ``path`` (what a sweep left on disk)."""
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) if path.exists() else 0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1503,15 +1517,18 @@ def markdown(res: dict[str, Any]) -> str:
             *when(sw),
             f"`{sw['command']}`: {sw['what']}. {sw['cores']} core(s).",
             "",
-            "| runner | jobs | wall | points per s |",
-            "|---|---|---|---|",
+            "| runner | jobs | --keep | wall | points per s | on disk |",
+            "|---|---|---|---|---|---|",
         ]
         for r in sw["runs"]:
-            lines.append(f"| {r['runner']} | {r['jobs']} | {f(r['wall_s'], 2, ' s')} | {f(r['points_per_s'], 2)} |")
+            disk = f"{r['disk_bytes'] / 1e6:,.1f} MB" if isinstance(r.get("disk_bytes"), int) else "-"
+            lines.append(f"| {r['runner']} | {r['jobs']} | {r.get('keep', 'all')} | {f(r['wall_s'], 2, ' s')} | "
+                         f"{f(r['points_per_s'], 2)} | {disk} |")
         lines += [
             "",
-            f"All cores: {f(sw.get('points_per_s_all_cores'), 2)} points per s; scaling from 1 to {sw['cores']} "
-            f"core(s): {f(sw.get('scaling_1_to_all'), 2)}x (best run of each)."
+            f"All cores: {f(sw.get('points_per_s_all_cores'), 2)} points per s with every file, "
+            f"{f(sw.get('points_per_s_all_cores_keep_summary'), 2)} with `--keep summary`; scaling from 1 to "
+            f"{sw['cores']} core(s): {f(sw.get('scaling_1_to_all'), 2)}x (best run of each, every file)."
             + (f" {sw['ray_note']}." if sw.get("ray_note") else " The Ray row includes starting and stopping a local Ray."),
             "",
         ]

@@ -244,6 +244,15 @@ fn an_existing_run_directory_is_not_overwritten_without_force() -> std::io::Resu
     assert!(matches!(o.status.code(), Some(0 | 1)), "{}", stderr(&o));
     let after = std::fs::read(out.join("summary.json"))?;
     assert!(after != b"{\"marker\": 1}" && after != before, "rewritten with --force");
+    // --force --keep summary: none of the previous run's log, trace or plots stays beside the new
+    // summary (evsil compare and replay would take them for this run's).
+    std::fs::write(out.join("notes.txt"), b"mine")?;
+    let o = evsil(&[&args[..], &[&s(&out), "--force", "--keep", "summary"]].concat());
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", stderr(&o));
+    for gone in ["bus.log", "trace.csv", "speed.png", "accel.png"] {
+        assert!(!out.join(gone).exists(), "{gone} of the previous run is still there");
+    }
+    assert!(out.join("summary.json").is_file() && out.join("notes.txt").is_file(), "the user's file stays");
     std::fs::remove_dir_all(&out)?;
     // An existing empty directory is fine.
     std::fs::create_dir_all(&out)?;

@@ -1,9 +1,10 @@
 //! # evsil-report: from the recorded CAN frames of a run to its results
 //!
-//! `evsil run` records every frame of the bus and, at the end, hands them to
-//! [`analyze`] with the run's metadata ([`RunMeta`]) and the nodes' exit
-//! reports ([`NodeReport`]). [`Analysis::write`] then writes, into the run
-//! directory:
+//! `evsil run` feeds every frame it logs to a [`TraceBuilder`] and, at the
+//! end, hands the trace to [`analyze_trace`] with the run's metadata
+//! ([`RunMeta`]) and the nodes' exit reports ([`NodeReport`]); [`analyze`]
+//! and [`analyze_log`] do the same from frames in memory or a recorded log.
+//! [`Analysis::write`] then writes, into the run directory:
 //!
 //! * `trace.csv`: one row per plant tick (the plant state of tick k and the
 //!   VCU's answer to it), see [`trace`] and [`csv`];
@@ -236,6 +237,16 @@ fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
         n.push(format!("criterion failed: {} = {} (limit {})", v.metric, v.value, v.limit));
     }
     n
+}
+
+/// The names of every file [`Analysis::write_with`] may write into a run
+/// directory (trace.csv, summary.json, report.md, the plots): what a new run
+/// into the same directory removes first, so that none of a previous run's
+/// stays beside its results.
+pub fn result_file_names() -> Vec<String> {
+    let mut v: Vec<String> = ["trace.csv", "summary.json", "report.md"].map(String::from).to_vec();
+    v.extend(plot::file_names());
+    v
 }
 
 /// What [`Analysis::write_with`] writes.

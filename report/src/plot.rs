@@ -335,14 +335,24 @@ fn accel_png(path: &Path, rows: &[TraceRow], s: &Summary, text: bool) -> DrawRes
 
 type Plotter = fn(&Path, &[TraceRow], &Summary, bool) -> DrawResult;
 
+/// Every plot a run can have: name (file stem) and drawing function.
+const PLOTS: [(&str, Plotter); 5] = [
+    ("speed", speed_png),
+    ("pedals", pedals_png),
+    ("torque", torque_png),
+    ("battery", battery_png),
+    // Only for scenarios with a target speed.
+    ("accel", accel_png),
+];
+
+/// The file names of every plot a run can have (`speed.png`, ...).
+pub fn file_names() -> impl Iterator<Item = String> {
+    PLOTS.iter().map(|(name, _)| format!("{name}.png"))
+}
+
 /// The plots for a summary: name (file stem) and drawing function.
 fn plan(summary: &Summary) -> Vec<(&'static str, Plotter)> {
-    let mut v: Vec<(&'static str, Plotter)> =
-        vec![("speed", speed_png), ("pedals", pedals_png), ("torque", torque_png), ("battery", battery_png)];
-    if summary.target_kmh.is_some() {
-        v.push(("accel", accel_png));
-    }
-    v
+    PLOTS.iter().filter(|(name, _)| *name != "accel" || summary.target_kmh.is_some()).copied().collect()
 }
 
 /// Result of drawing the plots.

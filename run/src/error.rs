@@ -104,6 +104,15 @@ pub enum RunError {
         #[source]
         source: std::io::Error,
     },
+    /// A previous run's file in the run directory could not be removed.
+    #[error("cannot remove {path}, a previous run's file (remove it, or give another --out)")]
+    RemovePrevious {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
     /// A file could not be created.
     #[error("cannot create {path}")]
     Create {

@@ -14,7 +14,7 @@ pub enum Keep {
     #[default]
     All,
     /// Only the verdicts and metrics: no `bus.log` (about 50 kB per simulated
-    /// second), no `trace.csv`, no plots. For calibration grids and
+    /// second), no `trace.csv` (15 kB), no plots. For calibration grids and
     /// regression suites, where they would fill the disk and take most of
     /// the time of an in-process run.
     Summary,

@@ -2,7 +2,8 @@
 //!
 //! Resolves a scenario ([`resolve`]), runs it ([`execute`]) in one of three
 //! ways, and writes its run directory (`bus.log`, `trace.csv`,
-//! `summary.json`, plots, `report.md`):
+//! `summary.json`, plots, `report.md`; with [`Keep::Summary`] only the
+//! last two):
 //!
 //! * **in process** ([`inproc`], `--bus mem`): both nodes in this process on
 //!   the in-memory bus, virtual time;
@@ -47,8 +48,8 @@ pub(crate) struct Outcome {
     pub(crate) interrupted: bool,
     /// What the recorder counted (none in process).
     pub(crate) recorder: Option<report::RecorderCounts>,
-    /// The trace of the frames in `bus.log`, built as they were written
-    /// ([`runlog::RunLog`]).
+    /// The trace of the frames logged (into `bus.log`, unless `--keep
+    /// summary`), built as they were logged ([`runlog::RunLog`]).
     pub(crate) trace: report::Trace,
 }
 
@@ -127,6 +128,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
         preflight::check_disk_space(out, resolved.duration_s)?;
     }
     std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
+    remove_previous_results(out)?;
     let scenario_path = out.join("scenario.toml");
     let text = toml::to_string_pretty(&resolved.doc.doc).map_err(RunError::ScenarioToml)?;
     std::fs::write(&scenario_path, &text)
@@ -157,6 +159,22 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     byoc_notes(&mut analysis, nodes, &outcome.reports);
     let written = analysis.write_with(out, req.keep.write_options()).map_err(RunError::Results)?;
     Ok(RunResult { analysis, failure: outcome.failure, written })
+}
+
+/// Removes what a previous run left in `out` (`--force`, a sweep into an old
+/// sweep directory): its bus.log and results. This run rewrites them, or,
+/// with `--keep summary`, would leave them beside its own summary, where
+/// `evsil compare` and `evsil replay` would take them for this run's.
+fn remove_previous_results(out: &std::path::Path) -> Result<(), RunError> {
+    let names = std::iter::once("bus.log".to_string()).chain(report::result_file_names());
+    for path in names.map(|n| out.join(n)) {
+        match std::fs::remove_file(&path) {
+            Ok(()) => tracing::debug!(path = %path.display(), "removed a previous run's file"),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => return Err(RunError::RemovePrevious { path, source }),
+        }
+    }
+    Ok(())
 }
 
 /// A progress bar over the scenario's simulated seconds, when interactive.

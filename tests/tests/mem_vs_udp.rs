@@ -23,8 +23,12 @@ use evsil_tests::evsil;
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
 fn run(bus: &str, out: &Path) -> TestResult {
+    run_keeping(bus, "all", out)
+}
+
+fn run_keeping(bus: &str, keep: &str, out: &Path) -> TestResult {
     let res = Command::new(evsil()?)
-        .args(["run", "nedc", "--set", "duration=30", "--quiet", "--bus", bus, "--out"])
+        .args(["run", "nedc", "--set", "duration=30", "--quiet", "--keep", keep, "--bus", bus, "--out"])
         .arg(out)
         .env_remove("EVSIL_BUS")
         .output()?;
@@ -110,6 +114,20 @@ fn in_process_and_lockstep_over_udp_give_the_same_results() -> TestResult {
         assert_eq!(rm["counters"], ru["counters"], "{node} counters");
         assert_eq!(rm["ticks"], ru["ticks"], "{node} ticks");
     }
+
+    // The same lockstep run keeping only its summary: no bus.log, the recorder's trace all the
+    // same.
+    let brief = dir.join("udp-summary");
+    run_keeping(&bus, "summary", &brief)?;
+    assert!(!brief.join("bus.log").exists() && !brief.join("trace.csv").exists());
+    let sb = json(&brief.join("summary.json"))?;
+    for (k, v) in fu {
+        if !evsil_report::summary::RUN_DESCRIPTION.contains(&k.as_str()) {
+            assert_eq!(v, &sb[k], "summary.json field {k}: --keep all {v} vs --keep summary {}", sb[k]);
+        }
+    }
+    // The recorder counts what it logged into the trace (the protocol's frames included).
+    assert!(u64_at(&sb, &["recorder", "frames_logged"]) > 3001 * 9, "{}", sb["recorder"]);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }

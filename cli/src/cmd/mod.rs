@@ -18,8 +18,9 @@ pub mod validate;
 #[derive(clap::Args, Debug)]
 pub struct KeepArg {
     /// What the run directory keeps: all (bus.log, trace.csv, plots, summary.json, report.md) or
-    /// summary (summary.json and report.md: the same results, without the files that take most
-    /// of an in-process run's time and about 50 kB of disk per simulated second).
+    /// summary (summary.json and report.md, besides scenario.toml and the nodes' reports and
+    /// logs: the same results, without the files that take most of an in-process run's time and
+    /// about 65 kB of disk per simulated second).
     #[arg(long, default_value = "all", value_name = "all|summary")]
     pub keep: evsil_run::Keep,
 }

@@ -4,7 +4,8 @@
 //! processes on the bus (or both in this process with `--bus mem`), records
 //! the bus, waits for the scenario's end (or the plant's SOC_min stop), stops
 //! both, and writes the run directory: `bus.log`, `trace.csv`,
-//! `summary.json`, plots and `report.md`.
+//! `summary.json`, plots and `report.md` (`--keep summary`: only the last
+//! two; `run/src/keep.rs`).
 //!
 //! Exit status: 0 the run completed and met the scenario's pass criteria;
 //! 1 the criteria failed or a process died (the run directory still holds
@@ -177,5 +178,7 @@ fn print_summary(a: &report::Analysis, out: &Path, written: &[PathBuf]) {
     for n in &a.notes {
         eprintln!("  note: {n}");
     }
-    eprintln!("  wrote {} files to {}", written.len() + 2, out.display());
+    // And scenario.toml, and bus.log when kept.
+    let more = 1 + usize::from(out.join("bus.log").is_file());
+    eprintln!("  wrote {} files to {}", written.len() + more, out.display());
 }

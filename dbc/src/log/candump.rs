@@ -729,6 +729,9 @@ mod tests {
             let ts = match k % 5 {
                 0 => Timestamp(r % 10_000_000_000),
                 1 => Timestamp(u64::MAX / 4 + r % 1000),
+                // 20-digit nanoseconds: 11 digits of seconds, up to the largest stamp.
+                2 if k % 3 == 0 => Timestamp(u64::MAX - r % 1_000_000_000_000),
+                2 => Timestamp(10_000_000_000_000_000_000 + r % 1_000_000_000_000),
                 _ => Timestamp(1_797_062_696_000_000_000 + r % 1_000_000_000_000),
             };
             let iface = if k % 3 == 0 { "vcan0" } else { "can_long_name-7" };

@@ -428,7 +428,9 @@ impl Comparison {
         }
         s.push_str("\n## Traces\n\n");
         if self.divergence.is_empty() {
-            s.push_str("No trace.csv in one of the runs: traces not compared.\n");
+            s.push_str(
+                "No trace.csv in one of the runs (a run with `--keep summary` has none): traces not compared.\n",
+            );
         } else {
             s.push_str(&format!(
                 "{} rows matched by time.\n\n| signal | tolerance | first divergence |\n|---|---|---|\n",
