@@ -48,12 +48,6 @@ fn dbl(b: [u8; 16]) -> [u8; 16] {
     ((v << 1) ^ r).to_be_bytes()
 }
 
-fn xor(a: &mut [u8; 16], b: &[u8]) {
-    for (x, y) in a.iter_mut().zip(b) {
-        *x ^= y;
-    }
-}
-
 impl MacKey {
     /// The key schedule and subkeys of this key (RFC 4493 2.3: L = AES(K, 0),
     /// K1 = dbl(L), K2 = dbl(K1)).
@@ -71,26 +65,31 @@ impl MacKey {
     pub fn cmac(&self, data: &[u8]) -> [u8; 16] {
         let blocks = data.len().div_ceil(16).max(1);
         let (head, last) = data.split_at((blocks - 1) * 16);
-        let mut x = Block::default();
+        // The chaining value as one 128-bit word: a block's xor is one
+        // instruction pair, not sixteen byte operations (a frame's MAC is
+        // two blocks, and the xors cost more than the AES-NI rounds).
+        let mut x = 0u128;
         for chunk in head.chunks_exact(16) {
-            for (a, b) in x.iter_mut().zip(chunk) {
-                *a ^= b;
-            }
-            self.cipher.encrypt_block(&mut x);
+            let mut b = [0u8; 16];
+            b.copy_from_slice(chunk);
+            x = self.encrypt(x ^ u128::from_ne_bytes(b));
         }
         let mut m = [0u8; 16];
         m[..last.len()].copy_from_slice(last);
-        if last.len() == 16 {
-            xor(&mut m, &self.k1);
+        let sub = if last.len() == 16 {
+            self.k1
         } else {
             m[last.len()] = 0x80;
-            xor(&mut m, &self.k2);
-        }
-        for (a, b) in x.iter_mut().zip(m) {
-            *a ^= b;
-        }
-        self.cipher.encrypt_block(&mut x);
-        x.into()
+            self.k2
+        };
+        self.encrypt(x ^ u128::from_ne_bytes(m) ^ u128::from_ne_bytes(sub)).to_ne_bytes()
+    }
+
+    /// One AES block of the bytes `block` holds (native order in, native order out).
+    fn encrypt(&self, block: u128) -> u128 {
+        let mut b = Block::from(block.to_ne_bytes());
+        self.cipher.encrypt_block(&mut b);
+        u128::from_ne_bytes(b.into())
     }
 
     /// The truncated MAC of one authentic payload under `freshness`.
