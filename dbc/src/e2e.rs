@@ -53,13 +53,12 @@ fn j1850_byte(reg: u8, byte: u8) -> u8 {
 pub fn crc(data_id: u16, data: &[u8], crc_byte: usize) -> u8 {
     let alg = &crc::CRC_8_SAE_J1850;
     let [hi, lo] = data_id.to_be_bytes();
-    let mut reg = j1850_byte(j1850_byte(alg.init, hi), lo);
-    for (i, b) in data.iter().enumerate() {
-        if i != crc_byte {
-            reg = j1850_byte(reg, *b);
-        }
-    }
-    reg ^ alg.xorout
+    let reg = j1850_byte(j1850_byte(alg.init, hi), lo);
+    // The bytes before the CRC byte, then those after it: no test per byte.
+    let (before, after) = data.split_at(crc_byte.min(data.len()));
+    let after = after.get(1..).unwrap_or(&[]);
+    let reg = before.iter().fold(reg, |r, b| j1850_byte(r, *b));
+    after.iter().fold(reg, |r, b| j1850_byte(r, *b)) ^ alg.xorout
 }
 
 /// Why a frame could not be protected.

@@ -39,6 +39,7 @@ impl CanId {
     }
 
     /// The identifier's numeric value (without any flag bits).
+    #[inline]
     pub const fn raw(self) -> u32 {
         match self {
             Self::Standard(id) => id as u32,
@@ -47,11 +48,13 @@ impl CanId {
     }
 
     /// True for 29-bit identifiers.
+    #[inline]
     pub const fn is_extended(self) -> bool {
         matches!(self, Self::Extended(_))
     }
 
     /// The 16-bit E2E data ID: the CAN ID, truncated to 16 bits.
+    #[inline]
     pub const fn data_id(self) -> u16 {
         (self.raw() & 0xFFFF) as u16
     }
@@ -102,12 +105,22 @@ pub enum FrameError {
 
 impl CanFrame {
     /// A data frame; fails above 8 bytes.
+    #[inline]
     pub fn new(id: CanId, data: &[u8]) -> Result<Self, FrameError> {
         if data.len() > 8 {
             return Err(FrameError::TooLong(data.len()));
         }
-        let mut buf = [0u8; 8];
-        buf[..data.len()].copy_from_slice(data);
+        // Most frames are 8 bytes: one 8-byte move, not a memcpy call of a variable length.
+        let buf = match <[u8; 8]>::try_from(data) {
+            Ok(all) => all,
+            Err(_) => {
+                let mut buf = [0u8; 8];
+                for (d, s) in buf.iter_mut().zip(data) {
+                    *d = *s;
+                }
+                buf
+            }
+        };
         Ok(Self { id, kind: FrameKind::Data, len: data.len() as u8, data: buf })
     }
 
@@ -123,31 +136,37 @@ impl CanFrame {
     }
 
     /// The identifier.
+    #[inline]
     pub fn id(&self) -> CanId {
         self.id
     }
 
     /// Data, remote or error.
+    #[inline]
     pub fn kind(&self) -> FrameKind {
         self.kind
     }
 
     /// True for a data frame.
+    #[inline]
     pub fn is_data(&self) -> bool {
         self.kind == FrameKind::Data
     }
 
     /// The data length code (the payload length for data frames).
+    #[inline]
     pub fn len(&self) -> usize {
         usize::from(self.len)
     }
 
     /// True when the frame carries no data bytes.
+    #[inline]
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
     /// The payload (empty for remote frames).
+    #[inline]
     pub fn data(&self) -> &[u8] {
         match self.kind {
             FrameKind::Remote => &[],
@@ -156,6 +175,7 @@ impl CanFrame {
     }
 
     /// Mutable payload, for the E2E layer.
+    #[inline]
     pub fn data_mut(&mut self) -> &mut [u8] {
         let n = usize::from(self.len);
         &mut self.data[..n]
@@ -299,6 +319,7 @@ pub struct RxFrame {
 
 impl RxFrame {
     /// A frame from an unknown sender.
+    #[inline]
     pub fn new(timestamp: Timestamp, frame: CanFrame) -> Self {
         Self { timestamp, frame, origin: Origin::UNKNOWN, sent: None }
     }
