@@ -524,8 +524,9 @@ def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict
     jobs_list = sorted({1, cores} | ({2} if cores >= 2 else set()))
     for jobs in jobs_list:
         for rep in range(1 if quick else 2):
-            # Interleaved: every point's whole run directory, then only its summary (--keep summary).
-            for keep in ("all", "summary"):
+            # Interleaved, in turns: every point's whole run directory, and only its summary
+            # (--keep summary), the order swapped each repetition.
+            for keep in ("all", "summary") if rep % 2 == 0 else ("summary", "all"):
                 out = raw / f"sweep-j{jobs}-{keep}-{rep}"
                 shutil.rmtree(out, ignore_errors=True)
                 log(f"6. evsil sweep nedc ({len(kp)} points) --jobs {jobs} --keep {keep}")
@@ -553,6 +554,7 @@ def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict
         if r.returncode == 0:
             rows.append({"runner": "ray local", "jobs": cores, "keep": "summary (workers)", "wall_s": wall,
                          "points": len(kp), "disk_bytes": dir_bytes(out)})
+        shutil.rmtree(out, ignore_errors=True)
         else:
             ray_note = f"--ray local failed: {r.stderr.strip()[-400:]}"
     else:

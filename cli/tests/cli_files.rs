@@ -247,6 +247,18 @@ fn an_existing_run_directory_is_not_overwritten_without_force() -> std::io::Resu
     // --force --keep summary: none of the previous run's log, trace or plots stays beside the new
     // summary (evsil compare and replay would take them for this run's).
     std::fs::write(out.join("notes.txt"), b"mine")?;
+    for there in ["bus.log", "trace.csv", "speed.png", "accel.png"] {
+        assert!(out.join(there).is_file(), "{there} of the previous run missing: nothing to remove");
+    }
+    // A run refused at set-up (a VCU program that does not exist, on a two-process bus: UDP on
+    // loopback) removes nothing.
+    let bus =
+        format!("udp:239.74.175.{}:{}", 1 + std::process::id() % 250, 46_000 + std::process::id() % 9_000);
+    let refused = ["run", "accel-50", "--bus", &bus, "--quiet", "--force", "--keep", "summary", "--vcu"];
+    let o = evsil(&[&refused[..], &["/nonexistent/vcu", "--out", &s(&out)]].concat());
+    assert_ne!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(stderr(&o).contains("/nonexistent/vcu not found"), "{}", stderr(&o));
+    assert!(out.join("bus.log").is_file() && out.join("trace.csv").is_file(), "{}", stderr(&o));
     let o = evsil(&[&args[..], &[&s(&out), "--force", "--keep", "summary"]].concat());
     assert!(matches!(o.status.code(), Some(0 | 1)), "{}", stderr(&o));
     for gone in ["bus.log", "trace.csv", "speed.png", "accel.png"] {

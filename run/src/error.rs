@@ -178,6 +178,17 @@ pub enum RunError {
         /// "vcu" or "plant".
         side: &'static str,
     },
+    /// `--vcu` / `--plant` names a program that is neither a file nor on PATH.
+    #[error(
+        "--{side}: program {program} not found (not a file, relative to the current directory, and not on PATH): \
+         check the command line"
+    )]
+    ProgramNotFound {
+        /// "vcu" or "plant".
+        side: &'static str,
+        /// The program as given.
+        program: String,
+    },
     /// A node's process could not be started.
     #[error(
         "cannot start {label} ({program}): check the path (relative to the current directory) and that it is executable"

@@ -19,6 +19,7 @@ pub(crate) fn run(
     let nodes = NodeSource::from_doc(&r.doc)?;
     let mut vcu = nodes.vcu()?;
     let mut plant = nodes.plant(Some(r.duration_s))?;
+    crate::remove_previous_results(out)?;
     let log_path = out.join("bus.log");
     let mut log = RunLog::create(keep.bus_log().then_some(log_path.as_path()), session)
         .map_err(|source| RunError::Create { path: log_path.clone(), source })?;

@@ -128,7 +128,6 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
         preflight::check_disk_space(out, resolved.duration_s)?;
     }
     std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
-    remove_previous_results(out)?;
     let scenario_path = out.join("scenario.toml");
     let text = toml::to_string_pretty(&resolved.doc.doc).map_err(RunError::ScenarioToml)?;
     std::fs::write(&scenario_path, &text)
@@ -161,11 +160,14 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     Ok(RunResult { analysis, failure: outcome.failure, written })
 }
 
-/// Removes what a previous run left in `out` (`--force`, a sweep into an old
-/// sweep directory): its bus.log and results. This run rewrites them, or,
-/// with `--keep summary`, would leave them beside its own summary, where
-/// `evsil compare` and `evsil replay` would take them for this run's.
-fn remove_previous_results(out: &std::path::Path) -> Result<(), RunError> {
+/// Removes what a previous run left in `out` (`--force`, a sweep point into
+/// an old sweep's directory of the same point): its bus.log and results.
+/// This run rewrites them, or, with `--keep summary`, would leave them beside
+/// its own summary, where `evsil compare` and `evsil replay` would take them
+/// for this run's. Called by both ways of running once their set-up has
+/// worked (nodes built, programs found), just before the log is created: a
+/// run refused at set-up leaves the previous results alone.
+pub(crate) fn remove_previous_results(out: &std::path::Path) -> Result<(), RunError> {
     let names = std::iter::once("bus.log".to_string()).chain(report::result_file_names());
     for path in names.map(|n| out.join(n)) {
         match std::fs::remove_file(&path) {

@@ -50,6 +50,7 @@ pub(crate) fn run(
     let _ = std::fs::remove_file(out.join("plant.json"));
     let vcu_spec = launch_spec(Side::Vcu, &nodes.vcu, &common, &env, out, lockstep, req.rt)?;
     let plant_spec = launch_spec(Side::Plant, &nodes.plant, &common, &env, out, lockstep, req.rt)?;
+    crate::remove_previous_results(out)?;
     let recorder = Recorder::start(RecorderConfig {
         url: url.clone(),
         log: req.keep.bus_log().then(|| out.join("bus.log")),
@@ -539,6 +540,10 @@ fn launch_spec(
             let Some((program, rest)) = line.split_first() else {
                 return Err(RunError::EmptyCommand { side: name });
             };
+            // Before anything is started or removed: a typo is a clear error, not a dead node.
+            if !program_exists(program) {
+                return Err(RunError::ProgramNotFound { side: name, program: program.clone() });
+            }
             (
                 format!("the {} program `{}`", side_title(side), shell_words::join(words)),
                 PathBuf::from(program),
@@ -556,6 +561,16 @@ fn launch_spec(
         report,
         handshake: choice.speaks_shell_args() && !lockstep,
     }))
+}
+
+/// Whether `program` names a file (a path with a `/`, as `exec` takes it) or
+/// a file on PATH (a bare name).
+fn program_exists(program: &str) -> bool {
+    if program.contains('/') {
+        return Path::new(program).is_file();
+    }
+    std::env::var_os("PATH")
+        .is_some_and(|path| std::env::split_paths(&path).any(|dir| dir.join(program).is_file()))
 }
 
 #[cfg(test)]
@@ -584,19 +599,32 @@ mod tests {
 
     #[test]
     fn a_command_gets_the_node_arguments_and_the_environment() -> Result<(), Box<dyn std::error::Error>> {
-        let choice: NodeChoice = "./vcu --kp 2 {} --tail".parse()?;
+        // `sh` stands for the user's program: it must exist (on PATH here) to be launched.
+        let choice: NodeChoice = "sh --kp 2 {} --tail".parse()?;
         let dir = std::env::temp_dir();
         let common = vec!["--bus".to_string(), "udp".to_string()];
         let env = vec![("EVSIL_BUS".to_string(), "udp".to_string())];
         let spec = launch_spec(Side::Vcu, &choice, &common, &env, &dir, false, true)?.expect("a program");
-        assert_eq!(spec.program, PathBuf::from("./vcu"));
+        assert_eq!(spec.program, PathBuf::from("sh"));
         let report = dir.join("vcu.json").to_string_lossy().into_owned();
         assert_eq!(spec.args, ["--kp", "2", "--bus", "udp", "--report", &report, "--tail"]);
         // A program does not get the built-in nodes' start handshake.
         assert!(!spec.handshake && !spec.args.iter().any(|a| a == "--wait-start" || a == "--rt"));
         assert!(spec.env.iter().any(|(k, v)| k == "EVSIL_SIDE" && v == "vcu"));
-        assert!(spec.label.contains("`./vcu --kp 2 {} --tail`"));
+        assert!(spec.label.contains("`sh --kp 2 {} --tail`"));
         assert!(launch_spec(Side::Plant, &NodeChoice::External, &common, &env, &dir, true, false)?.is_none());
+        // A program that is not there is refused before anything starts, with its name.
+        for missing in ["./no-such-vcu --kp 2", "no-such-vcu-on-path"] {
+            let choice: NodeChoice = missing.parse()?;
+            let e = launch_spec(Side::Vcu, &choice, &common, &env, &dir, false, false)
+                .err()
+                .map(|e| e.to_string());
+            let program = missing.split(' ').next().unwrap_or_default();
+            assert!(
+                e.as_deref().is_some_and(|e| e.contains(&format!("program {program} not found"))),
+                "{e:?}"
+            );
+        }
         Ok(())
     }
 }

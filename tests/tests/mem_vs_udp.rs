@@ -127,7 +127,8 @@ fn in_process_and_lockstep_over_udp_give_the_same_results() -> TestResult {
         }
     }
     // The recorder counts what it logged into the trace (the protocol's frames included).
-    assert!(u64_at(&sb, &["recorder", "frames_logged"]) > 3001 * 9, "{}", sb["recorder"]);
+    let logged = sb["recorder"]["frames_logged"].as_u64();
+    assert!(logged.is_some_and(|n| n > 3001 * 9), "{}", sb["recorder"]);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }

@@ -36,7 +36,9 @@ pub struct Args {
     /// unless --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Write over the files of an existing run directory given with --out.
+    /// Write over the files of an existing run directory given with --out. Once the run has
+    /// started, the previous run's bus.log, trace.csv, summary.json, report.md and plots are
+    /// removed first (also those a `--keep summary` run does not write again); other files stay.
     #[arg(long)]
     pub force: bool,
     /// Override a scenario or parameter value, e.g. --set duration=20 --set driver.kp=0.01

@@ -67,7 +67,8 @@ impl MacKey {
         let (head, last) = data.split_at((blocks - 1) * 16);
         // The chaining value as one 128-bit word: a block's xor is one
         // instruction pair, not sixteen byte operations (a frame's MAC is
-        // two blocks, and the xors cost more than the AES-NI rounds).
+        // two blocks; counted by callgrind, the byte loops took more
+        // instructions than the AES-NI rounds).
         let mut x = 0u128;
         for chunk in head.chunks_exact(16) {
             let mut b = [0u8; 16];
