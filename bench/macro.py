@@ -554,9 +554,9 @@ def bench_sweep(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dict
         if r.returncode == 0:
             rows.append({"runner": "ray local", "jobs": cores, "keep": "summary (workers)", "wall_s": wall,
                          "points": len(kp), "disk_bytes": dir_bytes(out)})
-        shutil.rmtree(out, ignore_errors=True)
         else:
             ray_note = f"--ray local failed: {r.stderr.strip()[-400:]}"
+        shutil.rmtree(out, ignore_errors=True)
     else:
         ray_note = "no .venv with ray (scripts/setup.sh): Ray not measured"
     by_jobs: dict[str, dict[int, list[float]]] = {}

@@ -255,10 +255,12 @@ fn an_existing_run_directory_is_not_overwritten_without_force() -> std::io::Resu
     let bus =
         format!("udp:239.74.175.{}:{}", 1 + std::process::id() % 250, 46_000 + std::process::id() % 9_000);
     let refused = ["run", "accel-50", "--bus", &bus, "--quiet", "--force", "--keep", "summary", "--vcu"];
+    let scenario = std::fs::read(out.join("scenario.toml"))?;
     let o = evsil(&[&refused[..], &["/nonexistent/vcu", "--out", &s(&out)]].concat());
-    assert_ne!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("/nonexistent/vcu not found"), "{}", stderr(&o));
     assert!(out.join("bus.log").is_file() && out.join("trace.csv").is_file(), "{}", stderr(&o));
+    assert_eq!(std::fs::read(out.join("scenario.toml"))?, scenario, "the previous run's scenario.toml");
     let o = evsil(&[&args[..], &[&s(&out), "--force", "--keep", "summary"]].concat());
     assert!(matches!(o.status.code(), Some(0 | 1)), "{}", stderr(&o));
     for gone in ["bus.log", "trace.csv", "speed.png", "accel.png"] {

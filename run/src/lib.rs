@@ -32,7 +32,7 @@ pub use preflight::{check_out_dir, PreflightError};
 pub use resolve::{kind_of, resolve, Resolved, MAX_DURATION_S};
 
 use evsil_bus::{BusUrl, Packing, UdpConfig};
-use evsil_node::protocol::Session;
+use evsil_node::protocol::{Session, Side};
 use evsil_report::{self as report, Mode, NodeReport, RunMeta};
 use std::path::PathBuf;
 
@@ -127,6 +127,9 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     if req.keep.bus_log() {
         preflight::check_disk_space(out, resolved.duration_s)?;
     }
+    for (side, choice) in [(Side::Vcu, &nodes.vcu), (Side::Plant, &nodes.plant)] {
+        supervise::check_program(side, choice)?;
+    }
     std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
     let scenario_path = out.join("scenario.toml");
     let text = toml::to_string_pretty(&resolved.doc.doc).map_err(RunError::ScenarioToml)?;
@@ -198,7 +201,6 @@ pub(crate) fn progress_bar(interactive: bool, duration_s: f64) -> Option<indicat
 /// commands, safe reactions), instead of "did it crash?" for a program that
 /// writes no node report.
 fn byoc_notes(a: &mut report::Analysis, nodes: &Nodes, reports: &[NodeReport]) {
-    use evsil_node::protocol::Side;
     for (side, choice) in [(Side::Vcu, &nodes.vcu), (Side::Plant, &nodes.plant)] {
         if choice.is_builtin() {
             continue;

@@ -540,10 +540,6 @@ fn launch_spec(
             let Some((program, rest)) = line.split_first() else {
                 return Err(RunError::EmptyCommand { side: name });
             };
-            // Before anything is started or removed: a typo is a clear error, not a dead node.
-            if !program_exists(program) {
-                return Err(RunError::ProgramNotFound { side: name, program: program.clone() });
-            }
             (
                 format!("the {} program `{}`", side_title(side), shell_words::join(words)),
                 PathBuf::from(program),
@@ -563,14 +559,32 @@ fn launch_spec(
     }))
 }
 
-/// Whether `program` names a file (a path with a `/`, as `exec` takes it) or
-/// a file on PATH (a bare name).
-fn program_exists(program: &str) -> bool {
-    if program.contains('/') {
-        return Path::new(program).is_file();
+/// Refuses a `--vcu`/`--plant` command whose program is not there, before
+/// the run writes or removes anything in its directory: a typo is then a
+/// clear error, not a node that never starts. Other choices pass.
+pub(crate) fn check_program(side: Side, choice: &NodeChoice) -> Result<(), RunError> {
+    let NodeChoice::Command(words) = choice else { return Ok(()) };
+    // A leading `{}` puts the node arguments first: nothing to check here.
+    match words.first() {
+        Some(program) if program != "{}" && !program_exists(program) => {
+            Err(RunError::ProgramNotFound { side: side.name(), program: program.clone() })
+        }
+        _ => Ok(()),
     }
-    std::env::var_os("PATH")
-        .is_some_and(|path| std::env::split_paths(&path).any(|dir| dir.join(program).is_file()))
+}
+
+/// Whether `program` names an executable file: a path with a `/` (as `exec`
+/// takes it, relative to the current directory), or a bare name on PATH
+/// (`/bin:/usr/bin` without one, as glibc's `execvp` searches).
+fn program_exists(program: &str) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    let executable =
+        |p: &Path| std::fs::metadata(p).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0);
+    if program.contains('/') {
+        return executable(Path::new(program));
+    }
+    let path = std::env::var_os("PATH").unwrap_or_else(|| "/bin:/usr/bin".into());
+    std::env::split_paths(&path).any(|dir| executable(&dir.join(program)))
 }
 
 #[cfg(test)]
@@ -613,17 +627,27 @@ mod tests {
         assert!(spec.env.iter().any(|(k, v)| k == "EVSIL_SIDE" && v == "vcu"));
         assert!(spec.label.contains("`sh --kp 2 {} --tail`"));
         assert!(launch_spec(Side::Plant, &NodeChoice::External, &common, &env, &dir, true, false)?.is_none());
-        // A program that is not there is refused before anything starts, with its name.
-        for missing in ["./no-such-vcu --kp 2", "no-such-vcu-on-path"] {
+        Ok(())
+    }
+
+    #[test]
+    fn a_program_that_is_not_there_is_refused_with_its_name() -> Result<(), Box<dyn std::error::Error>> {
+        // Missing, missing on PATH, and a file that is not executable.
+        let plain = std::env::temp_dir().join(format!("evsil-not-a-program-{}", std::process::id()));
+        std::fs::write(&plain, "not a program")?;
+        let plain_text = plain.to_string_lossy().into_owned();
+        for missing in ["./no-such-vcu --kp 2", "no-such-vcu-on-path", plain_text.as_str()] {
             let choice: NodeChoice = missing.parse()?;
-            let e = launch_spec(Side::Vcu, &choice, &common, &env, &dir, false, false)
-                .err()
-                .map(|e| e.to_string());
+            let e = check_program(Side::Vcu, &choice).err().map(|e| e.to_string());
             let program = missing.split(' ').next().unwrap_or_default();
             assert!(
                 e.as_deref().is_some_and(|e| e.contains(&format!("program {program} not found"))),
                 "{e:?}"
             );
+        }
+        std::fs::remove_file(&plain)?;
+        for there in ["sh -c true", "/bin/sh", "{} --kp 2", "builtin", "external"] {
+            check_program(Side::Plant, &there.parse()?)?;
         }
         Ok(())
     }
