@@ -239,12 +239,17 @@ fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
     n
 }
 
+/// The files of a run directory that [`Analysis::write_with`] writes besides the plots.
+const TRACE_CSV: &str = "trace.csv";
+const SUMMARY_JSON: &str = "summary.json";
+const REPORT_MD: &str = "report.md";
+
 /// The names of every file [`Analysis::write_with`] may write into a run
 /// directory (trace.csv, summary.json, report.md, the plots): what a new run
 /// into the same directory removes first, so that none of a previous run's
 /// stays beside its results.
 pub fn result_file_names() -> Vec<String> {
-    let mut v: Vec<String> = ["trace.csv", "summary.json", "report.md"].map(String::from).to_vec();
+    let mut v: Vec<String> = [TRACE_CSV, SUMMARY_JSON, REPORT_MD].map(String::from).to_vec();
     v.extend(plot::file_names());
     v
 }
@@ -312,12 +317,12 @@ impl Analysis {
         let mut written = Vec::new();
 
         if opts.trace_csv {
-            let trace_path = dir.join("trace.csv");
+            let trace_path = dir.join(TRACE_CSV);
             write_file(&trace_path, |f| self.write_trace_csv(f))?;
             written.push(trace_path);
         }
 
-        let summary_path = dir.join("summary.json");
+        let summary_path = dir.join(SUMMARY_JSON);
         let json = self.summary_json()?;
         write_file(&summary_path, |f| std::io::Write::write_all(f, json.as_bytes()))?;
         written.push(summary_path);
@@ -340,7 +345,7 @@ impl Analysis {
             }
         }
 
-        let md_path = dir.join("report.md");
+        let md_path = dir.join(REPORT_MD);
         let md = markdown::render(&self.summary, &plot_files, &notes);
         write_file(&md_path, |f| std::io::Write::write_all(f, md.as_bytes()))?;
         written.push(md_path);
