@@ -71,7 +71,7 @@ pub struct ShellArgs {
     pub lockstep_tester: bool,
     /// Lockstep: poll the bus this long, us, for the peer's frames before sleeping on it (the
     /// CPU is yielded between polls); 0 sleeps at once. Polling saves each tick two wake-ups
-    /// and context switches. Default: 200 on a udp+batch bus, 0 on the others (see
+    /// and context switches. Default: 200 on a UDP bus, 0 on SocketCAN (see
     /// `lockstep::spin_for`). `EVSIL_LOCKSTEP_SPIN_US` sets it through `evsil run`.
     #[arg(long, env = "EVSIL_LOCKSTEP_SPIN_US")]
     pub lockstep_spin_us: Option<u64>,

@@ -175,6 +175,10 @@ pub struct NodeReport {
     /// sequence (repeats, jumps), ignored.
     #[serde(default)]
     pub stray_markers: u64,
+    /// Lockstep: ticks whose peer frames arrived out of the order the peer
+    /// stamped them (UDP) and were put back into it before the tick ran.
+    #[serde(default)]
+    pub peer_reordered: u64,
     /// Frames the node's E2E receivers rejected, for any reason
     /// ([`evsil_dbc::NodeStats::rejected`]).
     pub e2e_rejected: u64,
@@ -222,6 +226,7 @@ impl Default for NodeReport {
             lockstep_missing_frames: 0,
             foreign_frames: 0,
             stray_markers: 0,
+            peer_reordered: 0,
             e2e_rejected: 0,
             tick_lateness_us: None,
             tick_lateness_worst: Vec::new(),

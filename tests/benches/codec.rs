@@ -21,6 +21,7 @@ fn codecs(c: &mut Criterion) {
     encode_decode(c, msg::VcuMotorCmd { motor_torque_req: 123.4, ..Default::default() });
     encode_decode(c, msg::VcuBrakeCmd { hyd_brake_torque_req: 1500.5, ..Default::default() });
     encode_decode(c, msg::VcuStatus { target_speed: 50.0, throttle_pedal: 12.3, ..Default::default() });
+    encode_decode(c, msg::VcuStatusAuth { freshness: 0x5A, mac: 0x00AB_CDEF, ..Default::default() });
     encode_decode(
         c,
         msg::McuState {
@@ -67,6 +68,7 @@ const BENCHED: &[&str] = &[
     "VCU_MotorCmd",
     "VCU_BrakeCmd",
     "VCU_Status",
+    "VCU_StatusAuth",
     "MCU_State",
     "BMS_State",
     "ESC_State",
@@ -114,22 +116,32 @@ fn e2e_of<M: Message + Copy>(c: &mut Criterion, value: M) {
     });
 }
 
+/// The E2E-protected messages benchmarked below, by name: every one of the DBC must be there.
+const E2E_BENCHED: &[&str] =
+    &["MCU_State", "BMS_State", "ESC_State", "VCU_MotorCmd", "VCU_BrakeCmd", "VCU_Status", "VCU_StatusAuth"];
+
 fn e2e(c: &mut Criterion) {
-    // Every E2E-protected message: the plant's three states and the VCU's three commands.
+    // Every E2E-protected message: the plant's three states, the VCU's three commands and
+    // the SecOC PDU of VCU_Status.
     e2e_of(c, msg::McuState { motor_speed: 4636.0, ..Default::default() });
     e2e_of(c, msg::BmsState { pack_voltage: 790.25, pack_soc: 95.5, ..Default::default() });
     e2e_of(c, msg::EscState { vehicle_speed: 49.87, ..Default::default() });
     e2e_of(c, msg::VcuMotorCmd { motor_torque_req: 123.4, ..Default::default() });
     e2e_of(c, msg::VcuBrakeCmd { hyd_brake_torque_req: 1500.5, ..Default::default() });
     e2e_of(c, msg::VcuStatus { target_speed: 50.0, ..Default::default() });
+    e2e_of(c, msg::VcuStatusAuth { freshness: 0x5A, mac: 0x00AB_CDEF, ..Default::default() });
 }
 
 /// Fails the bench run (before anything is measured) when a message is missing.
 fn coverage(_: &mut Criterion) {
     let missing: Vec<&str> = msg::MESSAGES.iter().map(|d| d.name).filter(|n| !BENCHED.contains(n)).collect();
     assert!(missing.is_empty(), "messages without a codec benchmark: {missing:?}");
-    let protected = msg::MESSAGES.iter().filter(|d| d.e2e.is_some()).count();
-    assert_eq!(protected, 6, "the E2E benchmark covers six protected messages");
+    let unprotected: Vec<&str> = msg::MESSAGES
+        .iter()
+        .filter(|d| d.e2e.is_some() && !E2E_BENCHED.contains(&d.name))
+        .map(|d| d.name)
+        .collect();
+    assert!(unprotected.is_empty(), "E2E-protected messages without an E2E benchmark: {unprotected:?}");
 }
 
 criterion_group!(benches, coverage, codecs, e2e);

@@ -20,29 +20,30 @@ pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long announced frames may be late before the tick runs without them.
 pub const MISSING_GRACE: Duration = Duration::from_millis(250);
 /// How long a node polls the bus for its peer's frames before it sleeps on
-/// it, by default on a `udp+batch` bus ([`spin_for`], [`LockstepConfig::spin`]). The peer's answer usually
+/// it, by default on a UDP bus ([`spin_for`], [`LockstepConfig::spin`]). The peer's answer usually
 /// comes within tens of microseconds, and a sleep costs each side a wake-up
 /// and a context switch, which on a virtual machine cost more than the wait
 /// itself. Measured on a 2-core virtual machine, CLTC-P over `udp+batch`
 /// with the recorder, runs interleaved: sleeping at once 9.6 / 9.9 / 11.3 s,
 /// polling up to 200 us 8.8 / 8.4 / 8.4 s (100 us and 500 us alike, 1 ms no
 /// better), for about 18 % more CPU; the two nodes alone 8.4 / 9.1 s against
-/// 4.8 / 5.2 s (docs/protocol.md). Short enough that a slow peer (an FMU, a
-/// controller of the user's) costs little CPU.
+/// 4.8 / 5.2 s; over `udp` 19.6 / 19.3 s against 16.5 / 15.1 s, the same log
+/// (docs/protocol.md). Short enough that a slow peer (an FMU, a controller of
+/// the user's) costs little CPU.
 pub const DEFAULT_SPIN: Duration = Duration::from_micros(200);
 /// How long a node polls by default on `url` ([`LockstepConfig::spin`]):
-/// [`DEFAULT_SPIN`] where a sender's tick is one datagram (`udp+batch`), zero
-/// where each frame travels alone. A busy poller makes the kernel defer more
-/// loopback deliveries to the other CPU's backlog, and there a sender's
-/// frames of one tick overtake each other: over `udp` in the emulated CI VM
-/// the recorder logged a tick's frames out of order in 2 of 3 runs with
-/// polling, 0 of 2 without, so a lockstep log would not be the same run to
-/// run (the recorder now puts a UDP sender's frames back in the order they
-/// were stamped, `protocol::order`, but SocketCAN frames carry no stamp). A
-/// datagram cannot be reordered inside. `--lockstep-spin-us` decides otherwise.
+/// [`DEFAULT_SPIN`] on UDP, zero on SocketCAN. A busy poller makes the kernel
+/// defer more loopback deliveries to the other CPU's backlog, and there a
+/// sender's frames of one tick overtake each other (over `udp` in the
+/// emulated CI VM the recorder saw a tick's frames out of order in 2 of 3
+/// runs with polling, 0 of 2 without). UDP frames carry their sender's
+/// stamps, and both the recorder and each node's gate put a tick's frames
+/// back into the order sent ([`crate::protocol::sent`]), so the run and its
+/// log stay the same; SocketCAN frames carry no stamp, so there a node does
+/// not poll. `--lockstep-spin-us` decides otherwise.
 pub fn spin_for(url: &evsil_bus::BusUrl) -> Duration {
     match url {
-        evsil_bus::BusUrl::Udp(c) if c.packing == evsil_bus::Packing::Batch => DEFAULT_SPIN,
+        evsil_bus::BusUrl::Udp(_) => DEFAULT_SPIN,
         _ => Duration::ZERO,
     }
 }
@@ -336,6 +337,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
     lp.report.tick_work_us = lp.work.percentiles();
     lp.report.foreign_frames = lp.foreign();
     lp.report.stray_markers = lp.gate.stray_markers();
+    lp.report.peer_reordered = lp.gate.reordered();
     lp.report.set_stats(node.stats());
     lp.report.diagnostics = node.diagnostics().into_iter().map(Into::into).collect();
     lp.report.bus_stats = lp.rx.stats().into_iter().collect();

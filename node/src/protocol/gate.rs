@@ -19,9 +19,9 @@
 //! tick may run and with which frames.
 
 use super::marker::{self, Marker, Session, HELLO};
-use super::Role;
+use super::{sent, Role};
 use evsil_dbc::msg::defs;
-use evsil_dbc::{isotp, CanFrame, CanId, Origin, RxFrame};
+use evsil_dbc::{isotp, CanFrame, CanId, Origin, RxFrame, Timestamp};
 
 /// A tick's worth of frames, released by the gate.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -30,7 +30,10 @@ pub struct Release {
     pub marker: Marker,
     /// Every frame of the run received since the previous release, in
     /// arrival order (including the marker itself; foreign frames are not
-    /// passed on, see [`Gate::push`]).
+    /// passed on, see [`Gate::push`]), except that the peer's frames are in
+    /// the order the peer stamped them where its stamps can say it
+    /// ([`super::sent`]): the tick then sees what was sent, in the order
+    /// sent, however the kernel delivered it.
     pub frames: Vec<RxFrame>,
     /// Peer frames the marker announced that never arrived (only when
     /// released by [`Gate::force`]).
@@ -50,6 +53,10 @@ pub struct Gate {
     spare: Vec<RxFrame>,
     peer_count: u32,
     marker: Option<Marker>,
+    /// The peer's stamp on that marker, where the transport carries one.
+    marker_sent: Option<Timestamp>,
+    /// Releases whose peer frames had to be put back into the order sent.
+    reordered: u64,
     hello_seen: bool,
     session: Session,
     /// The peer's sender address, once its first marker (or announcement)
@@ -86,6 +93,8 @@ impl Gate {
             spare: Vec::with_capacity(32),
             peer_count: 0,
             marker: None,
+            marker_sent: None,
+            reordered: 0,
             hello_seen: false,
             session,
             peer_origin: None,
@@ -171,6 +180,7 @@ impl Gate {
                 self.lock_peer(rx.origin);
             } else if self.marker.is_none() && self.expect.is_none_or(|e| e == m.index) {
                 self.marker = Some(m);
+                self.marker_sent = rx.sent;
                 self.lock_peer(rx.origin);
             } else {
                 self.stray_markers += 1;
@@ -238,7 +248,22 @@ impl Gate {
         self.peer_count = 0;
         self.expect = m.index.checked_add(1);
         let next = std::mem::take(&mut self.spare);
-        Release { marker: m, frames: std::mem::replace(&mut self.pending, next), missing }
+        let mut frames = std::mem::replace(&mut self.pending, next);
+        let ids = &self.peer_ids;
+        let moved = sent::picked_into_sent_order(
+            &mut frames,
+            |r| ids.contains(&r.frame.id()),
+            |r| r.sent,
+            self.marker_sent.take(),
+        );
+        self.reordered += u64::from(moved);
+        Release { marker: m, frames, missing }
+    }
+
+    /// Releases whose peer frames arrived out of the order the peer stamped
+    /// them and were put back into it.
+    pub fn reordered(&self) -> u64 {
+        self.reordered
     }
 
     /// Gives a released tick's frame buffer back for reuse (its contents are
@@ -289,6 +314,49 @@ mod tests {
     fn from(f: CanFrame, port: u16) -> RxFrame {
         let addr = std::net::SocketAddrV4::new(std::net::Ipv4Addr::LOCALHOST, port);
         RxFrame { origin: Origin::udp(addr), ..rx(f) }
+    }
+
+    fn stamped(f: CanFrame, sent: u64) -> RxFrame {
+        RxFrame { sent: Some(Timestamp(sent)), ..from(f, 4000) }
+    }
+
+    #[test]
+    fn the_tick_sees_the_peers_frames_in_the_order_stamped() {
+        use evsil_dbc::msg::{VcuStatus, VcuStatusAuth};
+        let mut g = Gate::new(Role::Master, S);
+        g.expect(0);
+        // The SecOC PDU overtook the frame it authenticates, the ack came last.
+        g.push(stamped(frame(VcuMotorCmd::default()), 10));
+        g.push(stamped(frame(VcuStatusAuth::default()), 30));
+        g.push(stamped(frame(VcuStatus::default()), 20));
+        g.push(stamped(some(ack_frame(S, 0, 3)), 40));
+        let ids: Vec<CanId> = some(g.poll()).frames.iter().map(|r| r.frame.id()).collect();
+        let want = [VcuMotorCmd::DEF.id, VcuStatus::DEF.id, VcuStatusAuth::DEF.id, defs::SIL_TICK_ACK.id];
+        assert_eq!(ids, want);
+        assert_eq!(g.reordered(), 1);
+
+        // Without stamps (SocketCAN) the order of arrival stays.
+        g.push(rx(frame(VcuStatusAuth::default())));
+        g.push(rx(frame(VcuStatus::default())));
+        g.push(rx(some(ack_frame(S, 1, 2))));
+        let ids: Vec<CanId> = some(g.poll()).frames.iter().map(|r| r.frame.id()).collect();
+        assert_eq!(ids, [VcuStatusAuth::DEF.id, VcuStatus::DEF.id, defs::SIL_TICK_ACK.id]);
+        assert_eq!(g.reordered(), 1);
+    }
+
+    #[test]
+    fn a_tester_request_keeps_its_place_among_reordered_frames() {
+        let mut g = Gate::new(Role::Follower, S).accept_testers(true);
+        let request = match CanFrame::new(isotp::REQUEST_ID, &[0x02, 0x3E, 0x00]) {
+            Ok(f) => f,
+            Err(e) => panic!("{e}"),
+        };
+        g.push(stamped(frame(EscState::default()), 20));
+        g.push(from(request, 5000));
+        g.push(stamped(frame(McuState::default()), 10));
+        g.push(stamped(some(tick_frame(S, 0, 2, true, false)), 30));
+        let ids: Vec<CanId> = some(g.poll()).frames.iter().map(|r| r.frame.id()).collect();
+        assert_eq!(ids, [McuState::DEF.id, isotp::REQUEST_ID, EscState::DEF.id, defs::SIL_TICK.id]);
     }
 
     #[test]

@@ -8,6 +8,8 @@
 //!   frames;
 //! * [`gate`]: when a node's tick may run, and with which frames;
 //! * [`order`]: the order a lockstep log is written in;
+//! * [`sent`]: a sender's order, from the stamps on its frames (both of the
+//!   above put overtaken frames back with it);
 //! * [`stamp`]: the virtual timestamps of a lockstep log.
 //!
 //! The specification for implementers of other nodes is `docs/protocol.md`.
@@ -15,6 +17,7 @@
 pub mod gate;
 pub mod marker;
 pub mod order;
+pub mod sent;
 pub mod stamp;
 
 pub use evsil_dbc::network::Side;

@@ -27,8 +27,9 @@
 //! short (a frame the sender failed to send never comes). Where the
 //! transport carries the sender's stamps ([`RxFrame::sent`]: UDP, which evsil
 //! stamps in the order sent), a part is then written in that order, so that
-//! frames that overtook each other are put back; SocketCAN carries none, and
-//! there the order of arrival stays.
+//! frames that overtook each other are put back (the rule of [`super::sent`],
+//! which each node's gate applies to its tick as well); SocketCAN carries
+//! none, and there the order of arrival stays.
 //!
 //! A marker that never reaches the recorder is noticed when its side's next
 //! one comes (its tick index is past the one expected): that tick's part is
@@ -38,6 +39,7 @@
 //! tick and are written as they come.
 
 use super::marker::{classify, Class, ProtocolFrame, Session};
+use super::sent;
 use super::Side;
 use evsil_dbc::CanId;
 use evsil_dbc::{Origin, RxFrame, Timestamp};
@@ -346,7 +348,7 @@ impl<T> LockstepOrder<T> {
                 }
                 *queue = rest;
                 let marker_sent = marker.as_ref().and_then(|m| m.sent);
-                self.reordered += u64::from(in_sent_order(&mut part, marker_sent));
+                self.reordered += u64::from(sent::into_sent_order(&mut part, |h| h.sent, marker_sent));
                 out.extend(part.into_iter().chain(marker).map(|h| h.item));
                 *markers -= 1;
             }
@@ -359,32 +361,6 @@ impl<T> LockstepOrder<T> {
             };
         }
     }
-}
-
-/// Puts a part's frames (its marker aside, which its sender sends last) into
-/// the order their sender stamped them, when the stamps can say it: every
-/// frame and the marker (`marker_sent`) stamped, and every frame before the
-/// marker. Otherwise (a sender that stamps nothing, or not in the order it
-/// sends) the order of arrival stays, and so does the order of frames with
-/// equal stamps (the sort is stable). True if that moved a frame.
-fn in_sent_order<T>(part: &mut [Held<T>], marker_sent: Option<Timestamp>) -> bool {
-    let stamped = stamped_before(part.iter(), marker_sent);
-    let in_order = part.windows(2).all(|w| w.first().map(|h| h.sent) <= w.last().map(|h| h.sent));
-    if !stamped || in_order {
-        return false;
-    }
-    part.sort_by_key(|h| h.sent);
-    true
-}
-
-/// True if the stamps of `frames` can be their sender's order up to its
-/// marker stamped `marker`: the marker and every frame stamped, each frame
-/// before the marker.
-fn stamped_before<'a, T: 'a>(
-    mut frames: impl Iterator<Item = &'a Held<T>>,
-    marker: Option<Timestamp>,
-) -> bool {
-    marker.is_some_and(|m| frames.all(|h| h.sent.is_some_and(|t| t < m)))
 }
 
 /// Which frames after the marker at `at` (positions counted from it) make
@@ -402,9 +378,9 @@ fn overtaken<T>(queue: &VecDeque<Held<T>>, at: usize, announced: u32, ending: bo
     }
     let mut ids: Vec<CanId> = queue.iter().take(at).map(|h| h.id).collect();
     // The stamps tell the next tick's frames only where they can be the order
-    // sent (as in `in_sent_order`): the marker and every frame before it stamped, earlier.
+    // sent (as in `sent::into_sent_order`): the marker and every frame before it stamped, earlier.
     let marker_sent = queue.get(at).and_then(|m| m.sent);
-    let believable = stamped_before(queue.iter().take(at), marker_sent);
+    let believable = sent::stamped_before(queue.iter().take(at).map(|h| h.sent), marker_sent);
     for (i, h) in queue.iter().enumerate().skip(at + 1) {
         let after_marker = h.sent.zip(marker_sent).is_some_and(|(t, m)| t > m);
         if believable && after_marker && h.marker.is_none() {
