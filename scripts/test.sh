@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The test command (what CI runs, after scripts/setup.sh):
 #   1. scripts/build-all.sh (cargo build --release of everything, tests included), then the Rust
-#      unit and integration tests;
+#      unit and integration tests, and every benchmark run once on a small input
+#      (scripts/bench-smoke.sh: they still build and run; nothing is timed);
 #   2. the Python interop and fault tests (python-can, cantools, can-utils) inside a private
 #      network namespace (python-can's UDP bus must never put multicast on a real interface);
 #   3. real SocketCAN (vcan0/vcan1, can-gw) in one VM boot: smoke test, the SocketCAN Rust
@@ -54,6 +55,7 @@ stage() {  # stage NAME CMD...: runs CMD, records its status and duration
 
 stage build scripts/build-all.sh || { echo "test.sh: the build failed; nothing tested" >&2; exit 1; }
 stage cargo cargo test --release --workspace --no-fail-fast
+stage benches scripts/bench-smoke.sh
 not_verified=$(mktemp)
 trap 'rm -f "$not_verified"' EXIT
 if [ -d tests/python ] && ls tests/python/test_*.py >/dev/null 2>&1; then

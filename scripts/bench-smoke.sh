@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Every benchmark still builds and runs: each once, on a small input, nothing timed or
+# compared (timed results belong to scripts/bench.sh, side by side in one run). Without this
+# stage the benchmarks are compiled by nobody but the person running scripts/bench.sh, and a
+# change elsewhere breaks them unseen (codec.rs once refused to run for a new DBC message).
+#   * bench/*.py and bench/fastsim/*.py parse (python3, no bytecode written);
+#   * the criterion benches (dbc: candump, secoc; tests: codec) in criterion's test mode (each
+#     benchmark run once);
+#   * tests/benches/engine.rs on CLTC-P with --repeat 1;
+#   * tests/benches/udp_pingpong.rs, 200 round trips, inside scripts/netns-run (it joins
+#     multicast groups on the default interface: never on a real one).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+py=python3
+[ -x .venv/bin/python ] && py=.venv/bin/python
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
+quietly() {  # quietly WHAT CMD...: runs CMD, shows its output only when it fails
+  local what=$1
+  shift
+  if "$@" >"$log" 2>&1; then
+    echo "bench-smoke: $what: ok"
+  else
+    tail -40 "$log" >&2
+    echo "bench-smoke: $what: FAILED ($*)" >&2
+    return 1
+  fi
+}
+"$py" - bench/*.py bench/fastsim/*.py <<'PY'
+import sys
+for path in sys.argv[1:]:
+    with open(path, encoding="utf-8") as f:
+        compile(f.read(), path, "exec")
+print(f"bench-smoke: {len(sys.argv) - 1} bench scripts parse")
+PY
+quietly "candump, secoc benches" cargo test --release -q -p evsil-dbc --bench candump --bench secoc
+quietly "codec bench" cargo test --release -q -p evsil-tests --bench codec
+quietly "engine bench (CLTC-P)" cargo test --release -q -p evsil-tests --bench engine -- --repeat 1
+quietly "udp_pingpong build" cargo test --release -q -p evsil-tests --bench udp_pingpong --no-run
+pingpong=$(cargo test --release -q -p evsil-tests --bench udp_pingpong --no-run --message-format=json 2>/dev/null |
+  "$py" -c 'import json,sys
+for l in sys.stdin:
+    m = json.loads(l)
+    if m.get("reason") == "compiler-artifact" and m.get("target", {}).get("name") == "udp_pingpong" and m.get("executable"):
+        print(m["executable"])')
+[ -n "$pingpong" ] || { echo "bench-smoke: udp_pingpong was not built" >&2; exit 1; }
+quietly "udp_pingpong (200 round trips)" scripts/netns-run "$pingpong" --rounds 200
