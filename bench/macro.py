@@ -415,7 +415,7 @@ def bench_engine(quick: bool, env: dict[str, str], raw: Path, logs: Path) -> dic
             "ns_per_tick_median": evsil["engine_ns_per_tick_median"],
             "realtime_factor_median": evsil["engine_realtime_factor_median"],
             "frames_per_tick": evsil["frames"] / max(1, evsil["ticks"]),
-            "frames_fnv1a": evsil["frames_fnv1a"],
+            "frames_hash": evsil["frames_hash"],
             "ns_per_tick_median_after_fastsim":
                 evsil_after["engine_ns_per_tick_median"] if evsil_after else None,
         },

@@ -112,18 +112,37 @@ fn nodes(s: &Setup) -> Result<(PlantNode, VcuNode), BoxError> {
     Ok((PlantNode::new(s.plant.clone())?, VcuNode::new(s.cycle.clone(), &s.driver, &s.vcu)?))
 }
 
-/// FNV-1a, to tell whether an optimisation changed anything, bit for bit.
+/// A hash to tell whether an optimisation changed anything, bit for bit:
+/// FNV-1a's multiply, taken a 64-bit word at a time with a rotation so the
+/// high bits reach the low ones. Not FNV-1a byte by byte: the engine's frames
+/// are hashed inside the timed run (the sink of `run_pair`), and thirteen
+/// dependent multiplies per frame were 7 % of it (perf); a frame is now three
+/// steps.
 #[derive(Clone, Copy)]
-struct Fnv(u64);
+struct FrameHash(u64);
 
-impl Fnv {
+impl FrameHash {
     fn new() -> Self {
         Self(0xcbf2_9ce4_8422_2325)
     }
 
+    fn word(&mut self, w: u64) {
+        self.0 = (self.0 ^ w).wrapping_mul(0x0100_0000_01b3).rotate_left(29);
+    }
+
+    /// One frame: its ID, length and payload (zero-padded to 8 bytes).
+    fn frame(&mut self, f: &evsil_dbc::CanFrame) {
+        let mut data = [0u8; 8];
+        let n = f.data().len().min(8);
+        data[..n].copy_from_slice(&f.data()[..n]);
+        self.word(u64::from(f.id().raw()));
+        self.word(n as u64);
+        self.word(u64::from_le_bytes(data));
+    }
+
     fn bytes(&mut self, b: &[u8]) {
         for x in b {
-            self.0 = (self.0 ^ u64::from(*x)).wrapping_mul(0x0100_0000_01b3);
+            self.word(u64::from(*x));
         }
     }
 }
@@ -133,7 +152,7 @@ impl Fnv {
 fn engine_run(s: &Setup) -> Result<(u64, u64, f64, u64), BoxError> {
     let (mut plant, mut vcu) = nodes(s)?;
     let mut frames = 0u64;
-    let mut hash = Fnv::new();
+    let mut hash = FrameHash::new();
     let rep = evsil_node::inproc::run_pair(
         &mut plant,
         &mut vcu,
@@ -141,8 +160,7 @@ fn engine_run(s: &Setup) -> Result<(u64, u64, f64, u64), BoxError> {
         evsil_node::protocol::Session::DEFAULT,
         |f| {
             frames += 1;
-            hash.bytes(&f.id().raw().to_le_bytes());
-            hash.bytes(f.data());
+            hash.frame(f);
         },
     );
     Ok((rep.master.ticks, frames, rep.master.sim_time_s, hash.0))
@@ -187,7 +205,7 @@ fn plant_run(s: &Setup, inputs: &[PlantInputs], outputs: &mut Vec<PlantOutputs>)
 }
 
 fn outputs_hash(outputs: &[PlantOutputs]) -> u64 {
-    let mut h = Fnv::new();
+    let mut h = FrameHash::new();
     for o in outputs {
         h.bytes(format!("{o:?}").as_bytes());
     }
@@ -280,7 +298,7 @@ fn main() -> Result<(), BoxError> {
         "tick_s": TICK.as_secs_f64(),
         "ticks": ticks,
         "frames": frames,
-        "frames_fnv1a": format!("{frames_hash:016x}"),
+        "frames_hash": format!("{frames_hash:016x}"),
         "repeat": args.repeat,
         "sub_step_s": setup.plant.params.sub_step_s,
         "rust_backtrace_env": {
@@ -297,7 +315,7 @@ fn main() -> Result<(), BoxError> {
         "plant_only_cpu_ms": plant_cpu,
         "plant_only_steps": steps,
         "plant_only_distance_m": distance_m,
-        "plant_only_outputs_fnv1a": format!("{:016x}", outputs_hash(&outputs)),
+        "plant_only_outputs_hash": format!("{:016x}", outputs_hash(&outputs)),
         "plant_only_us_per_sim_second_median": per_sim_s(plant.median),
         "plant_only_ns_per_step_median": plant.median * 1e6 / steps.max(1) as f64,
     });
