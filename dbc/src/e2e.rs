@@ -81,6 +81,16 @@ pub enum E2eError {
 
 /// Writes `counter` and the matching CRC into an encoded frame.
 pub fn protect_with_counter(def: &MessageDef, frame: &mut CanFrame, counter: u8) -> Result<(), E2eError> {
+    let crc_byte = write_counter(def, frame, counter)?;
+    let data_id = frame.id().data_id();
+    let data = frame.data_mut();
+    data[crc_byte] = crc(data_id, data, crc_byte);
+    Ok(())
+}
+
+/// Writes `counter` into an encoded frame of `def` after checking that the
+/// message is protected and the frame has its DLC; the CRC's byte.
+fn write_counter(def: &MessageDef, frame: &mut CanFrame, counter: u8) -> Result<usize, E2eError> {
     let (crc_sig, ctr_sig) = match (def.crc_signal(), def.counter_signal()) {
         (Some(c), Some(k)) => (c, k),
         _ => return Err(E2eError::NotProtected(def.name)),
@@ -89,12 +99,12 @@ pub fn protect_with_counter(def: &MessageDef, frame: &mut CanFrame, counter: u8)
         return Err(E2eError::Length { message: def.name, expected: usize::from(def.dlc), got: frame.len() });
     }
     let crc_byte = usize::from(crc_sig.start_bit / 8);
-    let data_id = frame.id().data_id();
-    let data = frame.data_mut();
-    ctr_sig.insert_raw(u64::from(counter & 0x0F), data);
-    let c = crc(data_id, data, crc_byte);
-    data[crc_byte] = c;
-    Ok(())
+    if crc_byte >= frame.len() {
+        // The DBC puts the CRC outside the frame: generated code never does.
+        return Err(E2eError::Length { message: def.name, expected: crc_byte + 1, got: frame.len() });
+    }
+    ctr_sig.insert_raw(u64::from(counter & 0x0F), frame.data_mut());
+    Ok(crc_byte)
 }
 
 /// Fills counter and CRC of one message stream.
@@ -122,6 +132,17 @@ impl E2eSender {
     /// Protects a frame and advances the counter.
     pub fn protect(&mut self, def: &MessageDef, frame: &mut CanFrame) -> Result<(), E2eError> {
         protect_with_counter(def, frame, self.next)?;
+        self.next = (self.next + 1) % COUNTER_MODULO;
+        Ok(())
+    }
+
+    /// Writes the counter only and advances it, for a frame that gets more
+    /// bytes before it is sent: SecOC writes its authenticator (which covers
+    /// the counter) and then seals the CRC ([`crate::secoc::reseal_crc`]), so
+    /// a CRC computed here would be thrown away. The frame is not valid
+    /// until sealed.
+    pub fn count(&mut self, def: &MessageDef, frame: &mut CanFrame) -> Result<(), E2eError> {
+        write_counter(def, frame, self.next)?;
         self.next = (self.next + 1) % COUNTER_MODULO;
         Ok(())
     }

@@ -343,7 +343,7 @@ pub fn send_authenticated<M: Message>(
     tx: &mut Vec<CanFrame>,
     counts: &mut TxCounts,
 ) -> Option<CanFrame> {
-    let frame = build(node, m, e2e, counts)?;
+    let frame = counted(node, m, e2e, counts)?;
     let Some(sec) = secoc else {
         counts.encode_errors += 1;
         tracing::error!("{node}: no SecOC sender for {}: frame not sent", M::DEF.name);
@@ -371,7 +371,7 @@ pub fn send_auth_pdu<M: Message>(
     tx: &mut Vec<CanFrame>,
     counts: &mut TxCounts,
 ) {
-    let Some(mut frame) = build(node, pdu, e2e, counts) else { return };
+    let Some(mut frame) = counted(node, pdu, e2e, counts) else { return };
     let Some(sec) = secoc else {
         counts.encode_errors += 1;
         tracing::error!("{node}: no SecOC sender for {}: frame not sent", M::DEF.name);
@@ -386,7 +386,10 @@ pub fn send_auth_pdu<M: Message>(
     counts.sent += 1;
 }
 
-fn build<M: Message>(node: &str, m: &M, e2e: &mut E2eSender, counts: &mut TxCounts) -> Option<CanFrame> {
+/// An authenticated message encoded with its E2E counter; its CRC is sealed
+/// once the authenticator is in (by the SecOC sender, which covers the
+/// counter but not the CRC).
+fn counted<M: Message>(node: &str, m: &M, e2e: &mut E2eSender, counts: &mut TxCounts) -> Option<CanFrame> {
     let mut frame = match m.encode() {
         Ok(f) => f,
         Err(e) => {
@@ -395,7 +398,7 @@ fn build<M: Message>(node: &str, m: &M, e2e: &mut E2eSender, counts: &mut TxCoun
             return None;
         }
     };
-    if let Err(e) = e2e.protect(M::DEF, &mut frame) {
+    if let Err(e) = e2e.count(M::DEF, &mut frame) {
         counts.encode_errors += 1;
         tracing::error!(error = %e, "{node}: cannot protect {}", M::DEF.name);
         return None;
