@@ -26,22 +26,28 @@ quietly() {  # quietly WHAT CMD...: runs CMD, shows its output only when it fail
     return 1
   fi
 }
-"$py" - bench/*.py bench/fastsim/*.py <<'PY'
+# --workspace everywhere: the one feature resolution of scripts/build-all.sh, so nothing the
+# build stage compiled is compiled again (-p alone resolves some crates' features differently).
+quietly "bench scripts parse" "$py" - bench/*.py bench/fastsim/*.py <<'PY'
 import sys
 for path in sys.argv[1:]:
     with open(path, encoding="utf-8") as f:
         compile(f.read(), path, "exec")
-print(f"bench-smoke: {len(sys.argv) - 1} bench scripts parse")
 PY
-quietly "candump, secoc benches" cargo test --release -q -p evsil-dbc --bench candump --bench secoc
-quietly "codec bench" cargo test --release -q -p evsil-tests --bench codec
-quietly "engine bench (CLTC-P)" cargo test --release -q -p evsil-tests --bench engine -- --repeat 1
-quietly "udp_pingpong build" cargo test --release -q -p evsil-tests --bench udp_pingpong --no-run
-pingpong=$(cargo test --release -q -p evsil-tests --bench udp_pingpong --no-run --message-format=json 2>/dev/null |
-  "$py" -c 'import json,sys
-for l in sys.stdin:
-    m = json.loads(l)
+quietly "criterion benches (candump, secoc, codec)" \
+  cargo test --release -q --workspace --bench candump --bench secoc --bench codec
+quietly "engine bench (CLTC-P)" cargo test --release -q --workspace --bench engine -- --repeat 1
+json=$(mktemp)
+trap 'rm -f "$log" "$json"' EXIT
+quietly "udp_pingpong build" \
+  sh -c 'cargo test --release -q --workspace --bench udp_pingpong --no-run --message-format=json > "$0"' "$json"
+pingpong=$("$py" -c 'import json, sys
+for line in open(sys.argv[1], encoding="utf-8"):
+    try:
+        m = json.loads(line)
+    except ValueError:
+        continue
     if m.get("reason") == "compiler-artifact" and m.get("target", {}).get("name") == "udp_pingpong" and m.get("executable"):
-        print(m["executable"])')
-[ -n "$pingpong" ] || { echo "bench-smoke: udp_pingpong was not built" >&2; exit 1; }
+        print(m["executable"])' "$json")
+[ -n "$pingpong" ] || { echo "bench-smoke: udp_pingpong: FAILED (no executable in cargo's output)" >&2; exit 1; }
 quietly "udp_pingpong (200 round trips)" scripts/netns-run "$pingpong" --rounds 200

@@ -167,11 +167,21 @@ static size_t mp_uint(uint8_t *o, uint32_t v) {
     return 5;
 }
 
-static size_t encode(const evsil_frame *f, uint8_t *o) {
-    size_t p = 0;
+/* The sender's stamp (python-can's `timestamp`): wall-clock time, but always at least 1 us after
+ * the previous frame's, so the stamps tell the order sent even if the clock steps back. evsil's
+ * nodes and recorder put a tick's frames back into that order when the kernel delivers them out
+ * of it (docs/protocol.md): a stamp out of order would move a frame. */
+static double send_stamp(evsil_bus *b) {
     struct timespec ts;
     clock_gettime(CLOCK_REALTIME, &ts);
     double t = (double)ts.tv_sec + ts.tv_nsec / 1e9;
+    if (t < b->last_stamp + 1e-6) t = b->last_stamp + 1e-6;
+    b->last_stamp = t;
+    return t;
+}
+
+static size_t encode(const evsil_frame *f, double t, uint8_t *o) {
+    size_t p = 0;
     uint64_t bits;
     memcpy(&bits, &t, 8);
     o[p++] = 0x8B;
@@ -295,7 +305,7 @@ static int decode(const uint8_t *buf, size_t n, evsil_frame *f) {
 int evsil_bus_send(evsil_bus *b, const evsil_frame *f) {
     if (b->kind == KIND_UDP) {
         uint8_t buf[160];
-        size_t n = encode(f, buf);
+        size_t n = encode(f, send_stamp(b), buf);
         struct sockaddr_in a;
         memset(&a, 0, sizeof a);
         a.sin_family = AF_INET;

@@ -40,6 +40,7 @@ typedef struct {
     uint16_t port;    /* UDP: port, host order */
     uint32_t own_addr;/* UDP: the send socket's address and port (its echoes are dropped) */
     uint16_t own_port;
+    double last_stamp;/* UDP: the stamp of the last frame sent, s (each later than the one before) */
     char desc[96];
 } evsil_bus;
 

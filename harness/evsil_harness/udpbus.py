@@ -162,6 +162,8 @@ class EvsilUdpBus(can.BusABC):
         #: Datagrams dropped as our own echoes / as not decodable.
         self.own_echoes = 0
         self.malformed = 0
+        # The stamp on the last message sent, s since the epoch (see send).
+        self._last_stamp = 0.0
         super().__init__(channel=f"{self.group}:{self.port}", can_filters=can_filters, **kwargs)
 
     # -- receive ---------------------------------------------------------------------------------
@@ -204,9 +206,15 @@ class EvsilUdpBus(can.BusABC):
 
     # -- send ------------------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if not msg.timestamp:
+        # The stamp tells receivers the order sent: evsil's nodes and recorder put a tick's frames
+        # back into it when the kernel delivers them out of order (docs/protocol.md). A message's
+        # own timestamp is kept only when it is later than the last one sent (a log replayed with
+        # its times); an unstamped one, or one that would go back (a received message sent on,
+        # which carries its receive time), gets the wall-clock time, at least 1 us after the last.
+        if msg.timestamp <= self._last_stamp:
+            stamp = max(time.time(), self._last_stamp + 1e-6)
             msg = can.Message(
-                timestamp=time.time(),
+                timestamp=stamp,
                 arbitration_id=msg.arbitration_id,
                 is_extended_id=msg.is_extended_id,
                 is_remote_frame=msg.is_remote_frame,
@@ -214,6 +222,7 @@ class EvsilUdpBus(can.BusABC):
                 dlc=msg.dlc,
                 data=msg.data,
             )
+        self._last_stamp = msg.timestamp
         self.send_raw(pack_message(msg))
 
     def send_raw(self, datagram: bytes) -> None:

@@ -51,7 +51,9 @@ pub fn run_process<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Resul
 
 fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<NodeReport, ShellError> {
     die_with_launcher()?;
-    let url: BusUrl = args.bus.parse().map_err(ShellError::Bus)?;
+    // Resolved here (`auto`: vcan0 if there, else UDP), so that what depends
+    // on the transport (the lockstep poll, `lockstep::spin_for`) sees the real one.
+    let url: BusUrl = args.bus.parse::<BusUrl>().map_err(ShellError::Bus)?.resolve();
     let rt = crate::runtime()?;
     // A node's own frames looped back by UDP multicast are dropped in the
     // kernel: fewer wake-ups and copies per tick (see OpenOptions).

@@ -295,3 +295,28 @@ def test_bus_urls_the_harness_opens_and_a_clear_no_for_batched_ones():
     ]:
         with pytest.raises(ValueError, match=f"cannot read a batched bus.*on {instead} "):
             parse_url(url)
+
+
+def test_the_harness_bus_stamps_messages_in_the_order_sent():
+    # evsil's nodes put a tick's frames back into the order their sender stamped them, so a
+    # stamp must never go back: not for a message sent on with its receive time, nor when the
+    # clock steps. A later stamp of the caller's own (a replayed log) is kept.
+    from can.interfaces.udp_multicast.utils import unpack_message
+
+    from evsil_harness.udpbus import EvsilUdpBus
+
+    bus = EvsilUdpBus.__new__(EvsilUdpBus)  # no sockets: only send's stamping is under test
+    bus._last_stamp = 0.0
+    sent: list[bytes] = []
+    bus.send_raw = sent.append
+    fresh = can.Message(arbitration_id=0x0A2, data=bytes(8), is_extended_id=False)
+    received = can.Message(timestamp=time.time() - 5.0, arbitration_id=0x0A3, data=bytes(8),
+                           is_extended_id=False)
+    future = can.Message(timestamp=time.time() + 100.0, arbitration_id=0x0A0, data=bytes(8),
+                         is_extended_id=False)
+    for m in (fresh, received, fresh, future, fresh, fresh):
+        EvsilUdpBus.send(bus, m)
+    stamps = [unpack_message(d).timestamp for d in sent]
+    assert all(b - a >= 0.9e-6 for a, b in zip(stamps, stamps[1:])), stamps
+    assert stamps[3] == future.timestamp
+    assert [unpack_message(d).arbitration_id for d in sent] == [0x0A2, 0x0A3, 0x0A2, 0x0A0, 0x0A2, 0x0A2]

@@ -477,3 +477,23 @@ async fn follower<N: Node, T: TxLink, R: RxLink>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn url(s: &str) -> evsil_bus::BusUrl {
+        match s.parse() {
+            Ok(u) => u,
+            Err(e) => panic!("{s}: {e}"),
+        }
+    }
+
+    #[test]
+    fn nodes_poll_on_udp_and_sleep_at_once_on_socketcan() {
+        assert_eq!(spin_for(&url("udp")), DEFAULT_SPIN);
+        assert_eq!(spin_for(&url("udp+batch")), DEFAULT_SPIN);
+        assert_eq!(spin_for(&url("udp:239.74.170.9:45000")), DEFAULT_SPIN);
+        assert_eq!(spin_for(&url("socketcan:vcan0")), Duration::ZERO);
+    }
+}

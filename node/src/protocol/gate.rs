@@ -33,7 +33,9 @@ pub struct Release {
     /// passed on, see [`Gate::push`]), except that the peer's frames are in
     /// the order the peer stamped them where its stamps can say it
     /// ([`super::sent`]): the tick then sees what was sent, in the order
-    /// sent, however the kernel delivered it.
+    /// sent, however the kernel delivered it. The marker and a tester's
+    /// requests stay where they arrived (nodes take no input from `SIL_`
+    /// frames, so the marker's place among the peer's frames changes nothing).
     pub frames: Vec<RxFrame>,
     /// Peer frames the marker announced that never arrived (only when
     /// released by [`Gate::force`]).
@@ -278,6 +280,10 @@ impl Gate {
     /// Frames held since the last release (the master's tick 0 takes these).
     pub fn take_pending(&mut self) -> Vec<RxFrame> {
         self.peer_count = 0;
+        // Nothing before the start is a tick's marker (the master expects
+        // none yet): the first release must come after this.
+        self.marker = None;
+        self.marker_sent = None;
         let next = std::mem::take(&mut self.spare);
         std::mem::replace(&mut self.pending, next)
     }
@@ -341,6 +347,32 @@ mod tests {
         g.push(rx(some(ack_frame(S, 1, 2))));
         let ids: Vec<CanId> = some(g.poll()).frames.iter().map(|r| r.frame.id()).collect();
         assert_eq!(ids, [VcuStatusAuth::DEF.id, VcuStatus::DEF.id, defs::SIL_TICK_ACK.id]);
+        assert_eq!(g.reordered(), 1);
+    }
+
+    #[test]
+    fn a_marker_stamp_belongs_to_its_tick_only() {
+        use evsil_dbc::msg::{VcuStatus, VcuStatusAuth};
+        let mut g = Gate::new(Role::Master, S);
+        g.expect(0);
+        // Tick 0 forced out with a frame missing; its marker's stamp must not
+        // make tick 1's unstamped frames look stamped, nor a stray marker's
+        // stamp replace the real one.
+        g.push(stamped(frame(VcuMotorCmd::default()), 10));
+        g.push(stamped(some(ack_frame(S, 0, 2)), 40));
+        assert_eq!(some(g.force()).missing, 1);
+        g.push(stamped(frame(VcuStatusAuth::default()), 130));
+        g.push(stamped(frame(VcuStatus::default()), 120));
+        g.push(stamped(some(ack_frame(S, 1, 2)), 140));
+        g.push(stamped(some(ack_frame(S, 7, 0)), 100));
+        assert_eq!(g.stray_markers(), 1);
+        let ids: Vec<CanId> = some(g.poll()).frames.iter().map(|r| r.frame.id()).collect();
+        assert_eq!(ids[..2], [VcuStatus::DEF.id, VcuStatusAuth::DEF.id]);
+        g.push(from(frame(VcuStatusAuth::default()), 4000));
+        g.push(stamped(frame(VcuStatus::default()), 220));
+        g.push(stamped(some(ack_frame(S, 2, 2)), 240));
+        let ids: Vec<CanId> = some(g.poll()).frames.iter().map(|r| r.frame.id()).collect();
+        assert_eq!(ids[..2], [VcuStatusAuth::DEF.id, VcuStatus::DEF.id], "one frame unstamped: as it came");
         assert_eq!(g.reordered(), 1);
     }
 

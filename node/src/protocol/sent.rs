@@ -57,14 +57,16 @@ pub fn into_sent_order<T>(
 /// node's tick also holds a tester's requests), in the places those items
 /// hold: the other items stay where they are. True if an item moved.
 ///
-/// Allocates only when something is out of order (rarely).
+/// Allocates only when the stamps can be believed and something is out of
+/// order (rarely).
 pub fn picked_into_sent_order<T: Copy>(
     items: &mut [T],
     of_sender: impl Fn(&T) -> bool,
     sent: impl Fn(&T) -> Option<Timestamp>,
     marker: Option<Timestamp>,
 ) -> bool {
-    if ascending(items.iter().filter(|i| of_sender(i)).map(&sent)) {
+    let stamps = || items.iter().filter(|i| of_sender(i)).map(&sent);
+    if ascending(stamps()) || !stamped_before(stamps(), marker) {
         return false;
     }
     let places: Vec<usize> = (0..items.len()).filter(|&i| items.get(i).is_some_and(&of_sender)).collect();
