@@ -170,6 +170,20 @@ mod tests {
     }
 
     #[test]
+    fn a_counted_frame_sealed_later_is_the_protected_frame() -> Result<(), String> {
+        let def = VcuMotorCmd::DEF;
+        let f = VcuMotorCmd { motor_torque_req: 123.4, ..Default::default() }.encode().map_err(|e| e.to_string())?;
+        let (mut protected, mut counted) = (f, f);
+        let (mut a, mut b) = (E2eSender::starting_at(7), E2eSender::starting_at(7));
+        a.protect(def, &mut protected).map_err(|e| e.to_string())?;
+        b.count(def, &mut counted).map_err(|e| e.to_string())?;
+        assert_eq!(b.next_counter(), 8);
+        crate::secoc::reseal_crc(def, &mut counted);
+        assert_eq!(protected, counted);
+        Ok(())
+    }
+
+    #[test]
     fn table_crc_matches_the_crate_on_random_payloads() {
         let mut seed = 0x2545_F491_4F6C_DD1Du64;
         for _ in 0..20_000 {
