@@ -172,7 +172,9 @@ mod tests {
     #[test]
     fn a_counted_frame_sealed_later_is_the_protected_frame() -> Result<(), String> {
         let def = VcuMotorCmd::DEF;
-        let f = VcuMotorCmd { motor_torque_req: 123.4, ..Default::default() }.encode().map_err(|e| e.to_string())?;
+        let f = VcuMotorCmd { motor_torque_req: 123.4, ..Default::default() }
+            .encode()
+            .map_err(|e| e.to_string())?;
         let (mut protected, mut counted) = (f, f);
         let (mut a, mut b) = (E2eSender::starting_at(7), E2eSender::starting_at(7));
         a.protect(def, &mut protected).map_err(|e| e.to_string())?;

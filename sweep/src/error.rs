@@ -104,6 +104,15 @@ pub enum SweepError {
         #[source]
         source: std::io::Error,
     },
+    /// What an earlier sweep left in the sweep directory could not be removed.
+    #[error("cannot remove {} (left by an earlier sweep in this directory): remove it or choose another --out", path.display())]
+    RemoveEarlier {
+        /// The file or directory.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
     /// The thread pool of an in-process sweep could not be started.
     #[error("cannot start the sweep's threads")]
     Threads(#[source] rayon::ThreadPoolBuildError),

@@ -23,6 +23,7 @@
 //! summary.json back; it is read to the last bit).
 
 pub mod axis;
+mod earlier;
 mod error;
 mod plan;
 mod point;

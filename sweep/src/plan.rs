@@ -4,7 +4,7 @@
 //! A [`Plan`] is a sweep that passed all of it.
 
 use crate::axis::{grid, parse_axis, sets_of, Axis, Point, MAX_POINTS};
-use crate::{RayOptions, SweepError, SweepRequest};
+use crate::{earlier, RayOptions, SweepError, SweepRequest};
 use evsil_run::{resolve, timefmt, Resolved};
 use std::path::{Path, PathBuf};
 
@@ -73,7 +73,7 @@ impl Plan {
             Some(j) => j,
             None => std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
         };
-        std::fs::create_dir_all(out.join("points"))
+        std::fs::create_dir_all(out.join(earlier::POINTS))
             .map_err(|source| SweepError::CreateDir { path: out.clone(), source })?;
         let fixed: Vec<&Axis> = axes.iter().filter(|a| !a.is_swept()).collect();
         let points = checked
@@ -82,10 +82,15 @@ impl Plan {
             .map(|(index, (spec, assignments, resolved))| {
                 let l = label_of(&assignments, &fixed);
                 let label = if suite { format!("{} {l}", resolved.doc.name) } else { l };
-                let dir = out.join("points").join(dir_name(index, &label));
+                let dir = out.join(earlier::POINTS).join(dir_name(index, &label));
                 Planned { spec: spec.to_string(), assignments, resolved, label, dir }
             })
-            .collect();
+            .collect::<Vec<Planned>>();
+        let dirs: Vec<PathBuf> = points.iter().map(|p| p.dir.clone()).collect();
+        let removed = earlier::remove(&out, &dirs)?;
+        if removed > 0 {
+            tracing::info!(removed, out = %out.display(), "removed the point directories of an earlier sweep");
+        }
         Ok(Self { name, suite, out, jobs, axes, points, ray: req.ray.clone(), keep: req.keep })
     }
 

@@ -98,7 +98,7 @@ pub(crate) fn run_points(
     plan: &Plan,
     progress: &dyn Progress,
 ) -> Result<Vec<PointResult>, SweepError> {
-    let job_path = plan.out().join("ray-job.json");
+    let job_path = plan.out().join(crate::earlier::RAY_JOB);
     let text = serde_json::to_string_pretty(&job(opts, plan)).map_err(SweepError::RayJob)?;
     std::fs::write(&job_path, text).map_err(|source| SweepError::Write { path: job_path.clone(), source })?;
 

@@ -4,7 +4,7 @@
 //! drawn by [`evsil_report::plot::sweep_1d`]).
 
 use crate::plan::Plan;
-use crate::{Axis, PointResult, SweepError, COLUMNS};
+use crate::{earlier, Axis, PointResult, SweepError, COLUMNS};
 use evsil_report::plot::{sweep_1d, SweepPoint};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -145,23 +145,27 @@ pub(crate) fn write_results(plan: &Plan, results: &[PointResult]) -> Result<Vec<
         std::fs::write(&path, text).map_err(|source| SweepError::Write { path: path.clone(), source })?;
         Ok::<_, SweepError>(path)
     };
-    let mut written = vec![write(out.join("sweep.csv"), csv_table(plan.suite(), &swept, results))?];
+    let mut written = vec![write(out.join(earlier::CSV), csv_table(plan.suite(), &swept, results))?];
     let mut text = markdown_table(plan.name(), plan.suite(), &swept, &fixed, results);
     if let ([axis], false) = (swept.as_slice(), plan.suite()) {
-        let png = out.join("sweep.png");
+        let png = out.join(earlier::PLOT);
         match plot_1d(&png, plan.name(), axis, results) {
             Ok(true) => {
-                text.push_str("\n![speed RMS error and consumption against the swept value](sweep.png)\n");
+                let _ = writeln!(
+                    text,
+                    "\n![speed RMS error and consumption against the swept value]({})",
+                    earlier::PLOT
+                );
                 written.push(png);
             }
             Ok(false) => {}
             Err(e) => {
-                tracing::warn!("sweep.png not drawn: {e}");
-                let _ = writeln!(text, "\nsweep.png could not be drawn: {e}");
+                tracing::warn!("{} not drawn: {e}", earlier::PLOT);
+                let _ = writeln!(text, "\n{} could not be drawn: {e}", earlier::PLOT);
             }
         }
     }
-    written.push(write(out.join("sweep.md"), text)?);
+    written.push(write(out.join(earlier::MARKDOWN), text)?);
     Ok(written)
 }
 

@@ -131,3 +131,37 @@ fn set_up_errors_say_what_to_do() {
     assert!(msg(one(&["driver.kp=1,2", "driver.kp=3"], None)).contains("given twice"));
     assert!(msg(one(&["driver.kp=1,2"], Some(0))).starts_with("--jobs 0"));
 }
+
+#[test]
+fn a_sweep_into_an_earlier_sweeps_directory_leaves_only_its_own_points_and_files() -> Result<(), SweepError> {
+    let out = tmp("again");
+    let req = |scenarios: &[&str], sets: &[&str]| SweepRequest {
+        scenarios: scenarios.iter().map(|s| s.to_string()).collect(),
+        sets: sets.iter().map(|s| s.to_string()).collect(),
+        out: Some(out.clone()),
+        jobs: Some(2),
+        keep: Keep::Summary,
+        ..SweepRequest::default()
+    };
+    let points = || -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(out.join("points"))
+            .map(|d| d.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect())
+            .unwrap_or_default();
+        v.sort();
+        v
+    };
+    run(&req(&["accel-50"], &["duration=3", "driver.kp=0.5,1,2"]), &Quiet)?;
+    assert_eq!(points(), ["000-driver.kp=0.5", "001-driver.kp=1", "002-driver.kp=2"]);
+    assert!(out.join("sweep.png").is_file());
+    // A smaller grid: the third point of the earlier one is gone.
+    run(&req(&["accel-50"], &["duration=3", "driver.kp=3,4"]), &Quiet)?;
+    assert_eq!(points(), ["000-driver.kp=3", "001-driver.kp=4"]);
+    // A suite draws no plot: the earlier sweep's is not left as if it were this one's.
+    run(&req(&["accel-50", "nedc"], &["duration=3"]), &Quiet)?;
+    assert_eq!(points(), ["000-accel-50_base", "001-nedc_base"]);
+    assert!(!out.join("sweep.png").exists(), "the earlier sweep's plot was left");
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap_or_default();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    let _ = std::fs::remove_dir_all(&out);
+    Ok(())
+}
