@@ -64,6 +64,16 @@ pub fn crc(data_id: u16, data: &[u8], crc_byte: usize) -> u8 {
 /// Why a frame could not be protected.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum E2eError {
+    /// The DBC puts the message's CRC signal beyond its DLC.
+    #[error("{message}: the DBC puts the E2E CRC in byte {byte}, outside its {dlc} bytes: fix the DBC")]
+    CrcOutside {
+        /// Message name.
+        message: &'static str,
+        /// The CRC's byte.
+        byte: usize,
+        /// DLC from the DBC.
+        dlc: u8,
+    },
     /// The message has no E2E signals in the DBC.
     #[error("{0} is not E2E protected in the DBC")]
     NotProtected(&'static str),
@@ -101,7 +111,7 @@ fn write_counter(def: &MessageDef, frame: &mut CanFrame, counter: u8) -> Result<
     let crc_byte = usize::from(crc_sig.start_bit / 8);
     if crc_byte >= frame.len() {
         // The DBC puts the CRC outside the frame: generated code never does.
-        return Err(E2eError::Length { message: def.name, expected: crc_byte + 1, got: frame.len() });
+        return Err(E2eError::CrcOutside { message: def.name, byte: crc_byte, dlc: def.dlc });
     }
     ctr_sig.insert_raw(u64::from(counter & 0x0F), frame.data_mut());
     Ok(crc_byte)

@@ -22,12 +22,15 @@ Loopback only, TTL 0: nothing can leave the host. Run it inside
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import ipaddress
+import math
 import os
 import select
 import socket
 import struct
+import threading
 import time
 
 import can
@@ -162,8 +165,9 @@ class EvsilUdpBus(can.BusABC):
         #: Datagrams dropped as our own echoes / as not decodable.
         self.own_echoes = 0
         self.malformed = 0
-        # The stamp on the last message sent, s since the epoch (see send).
+        # The stamp on the last message sent, s since the epoch, and who may send (see send).
         self._last_stamp = 0.0
+        self._send_lock = threading.Lock()
         super().__init__(channel=f"{self.group}:{self.port}", can_filters=can_filters, **kwargs)
 
     # -- receive ---------------------------------------------------------------------------------
@@ -209,21 +213,17 @@ class EvsilUdpBus(can.BusABC):
         # The stamp tells receivers the order sent: evsil's nodes and recorder put a tick's frames
         # back into it when the kernel delivers them out of order (docs/protocol.md). A message's
         # own timestamp is kept only when it is later than the last one sent (a log replayed with
-        # its times); an unstamped one, or one that would go back (a received message sent on,
-        # which carries its receive time), gets the wall-clock time, at least 1 us after the last.
-        if msg.timestamp <= self._last_stamp:
-            stamp = max(time.time(), self._last_stamp + 1e-6)
-            msg = can.Message(
-                timestamp=stamp,
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                dlc=msg.dlc,
-                data=msg.data,
-            )
-        self._last_stamp = msg.timestamp
-        self.send_raw(pack_message(msg))
+        # its times); an unstamped one, or one that would go back (a received message sent on
+        # with its receive time), gets the wall-clock time, at least 1 us after the last. The
+        # caller's message is never changed (a copy is stamped). The lock keeps stamps and sends
+        # in one order when several threads send (periodic senders).
+        with self._send_lock:
+            own = msg.timestamp
+            if not (isinstance(own, (int, float)) and math.isfinite(own) and own > self._last_stamp):
+                msg = copy.copy(msg)
+                msg.timestamp = max(time.time(), self._last_stamp + 1e-6)
+            self._last_stamp = msg.timestamp
+            self.send_raw(pack_message(msg))
 
     def send_raw(self, datagram: bytes) -> None:
         """Sends an already packed datagram (a gateway forwards them unchanged)."""

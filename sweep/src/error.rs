@@ -104,6 +104,27 @@ pub enum SweepError {
         #[source]
         source: std::io::Error,
     },
+    /// The sweep directory holds an earlier sweep's tables or points.
+    #[error(
+        "{} holds an earlier sweep ({what}): add --force to replace it (its tables and point \
+         directories are removed first), or choose another --out",
+        path.display()
+    )]
+    OutHoldsEarlier {
+        /// The sweep directory.
+        path: PathBuf,
+        /// A few of the names found.
+        what: String,
+    },
+    /// The sweep directory could not be read to look for an earlier sweep.
+    #[error("cannot read {} to look for an earlier sweep's files", path.display())]
+    ReadEarlier {
+        /// The directory or entry.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
     /// What an earlier sweep left in the sweep directory could not be removed.
     #[error("cannot remove {} (left by an earlier sweep in this directory): remove it or choose another --out", path.display())]
     RemoveEarlier {

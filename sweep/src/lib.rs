@@ -56,6 +56,9 @@ pub struct SweepRequest {
     /// What each point's directory keeps (`--keep`; on Ray only the summary
     /// comes back whatever this says).
     pub keep: evsil_run::Keep,
+    /// Replace an earlier sweep in `out` (`--force`): without it a sweep
+    /// refuses a directory that holds one.
+    pub force: bool,
 }
 
 /// What a sweep tells while it runs (the command prints it; a test may count it).

@@ -73,6 +73,15 @@ impl Plan {
             Some(j) => j,
             None => std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
         };
+        let earlier = earlier::found(&out)?;
+        if !earlier.is_empty() {
+            if !req.force {
+                let what = earlier::describe(&out, &earlier);
+                return Err(SweepError::OutHoldsEarlier { path: out, what });
+            }
+            earlier::remove(&earlier)?;
+            tracing::info!(removed = earlier.len(), out = %out.display(), "--force: removed an earlier sweep's files");
+        }
         std::fs::create_dir_all(out.join(earlier::POINTS))
             .map_err(|source| SweepError::CreateDir { path: out.clone(), source })?;
         let fixed: Vec<&Axis> = axes.iter().filter(|a| !a.is_swept()).collect();
@@ -85,12 +94,7 @@ impl Plan {
                 let dir = out.join(earlier::POINTS).join(dir_name(index, &label));
                 Planned { spec: spec.to_string(), assignments, resolved, label, dir }
             })
-            .collect::<Vec<Planned>>();
-        let dirs: Vec<PathBuf> = points.iter().map(|p| p.dir.clone()).collect();
-        let removed = earlier::remove(&out, &dirs)?;
-        if removed > 0 {
-            tracing::info!(removed, out = %out.display(), "removed the point directories of an earlier sweep");
-        }
+            .collect();
         Ok(Self { name, suite, out, jobs, axes, points, ray: req.ray.clone(), keep: req.keep })
     }
 

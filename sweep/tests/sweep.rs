@@ -133,14 +133,16 @@ fn set_up_errors_say_what_to_do() {
 }
 
 #[test]
-fn a_sweep_into_an_earlier_sweeps_directory_leaves_only_its_own_points_and_files() -> Result<(), SweepError> {
+fn a_sweep_into_an_earlier_sweeps_directory_needs_force_and_then_leaves_only_its_own(
+) -> Result<(), Box<dyn std::error::Error>> {
     let out = tmp("again");
-    let req = |scenarios: &[&str], sets: &[&str]| SweepRequest {
+    let req = |scenarios: &[&str], sets: &[&str], force: bool| SweepRequest {
         scenarios: scenarios.iter().map(|s| s.to_string()).collect(),
         sets: sets.iter().map(|s| s.to_string()).collect(),
         out: Some(out.clone()),
         jobs: Some(2),
         keep: Keep::Summary,
+        force,
         ..SweepRequest::default()
     };
     let points = || -> Vec<String> {
@@ -150,18 +152,29 @@ fn a_sweep_into_an_earlier_sweeps_directory_leaves_only_its_own_points_and_files
         v.sort();
         v
     };
-    run(&req(&["accel-50"], &["duration=3", "driver.kp=0.5,1,2"]), &Quiet)?;
+    run(&req(&["accel-50"], &["duration=3", "driver.kp=0.5,1,2"], false), &Quiet)?;
     assert_eq!(points(), ["000-driver.kp=0.5", "001-driver.kp=1", "002-driver.kp=2"]);
     assert!(out.join("sweep.png").is_file());
-    // A smaller grid: the third point of the earlier one is gone.
-    run(&req(&["accel-50"], &["duration=3", "driver.kp=3,4"]), &Quiet)?;
+    std::fs::write(out.join("notes.txt"), "mine")?;
+    // Without --force: refused, named, nothing touched.
+    match run(&req(&["accel-50"], &["duration=3", "driver.kp=3,4"], false), &Quiet) {
+        Err(e @ SweepError::OutHoldsEarlier { .. }) => {
+            let msg = e.to_string();
+            assert!(msg.contains("points/000-driver.kp=0.5") && msg.contains("--force"), "{msg}");
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+    assert_eq!(points().len(), 3);
+    // With it: a smaller grid leaves only its own points.
+    run(&req(&["accel-50"], &["duration=3", "driver.kp=3,4"], true), &Quiet)?;
     assert_eq!(points(), ["000-driver.kp=3", "001-driver.kp=4"]);
     // A suite draws no plot: the earlier sweep's is not left as if it were this one's.
-    run(&req(&["accel-50", "nedc"], &["duration=3"]), &Quiet)?;
+    run(&req(&["accel-50", "nedc"], &["duration=3"], true), &Quiet)?;
     assert_eq!(points(), ["000-accel-50_base", "001-nedc_base"]);
     assert!(!out.join("sweep.png").exists(), "the earlier sweep's plot was left");
     let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap_or_default();
     assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(out.join("notes.txt").is_file(), "a file that is not the sweep's stays");
     let _ = std::fs::remove_dir_all(&out);
     Ok(())
 }

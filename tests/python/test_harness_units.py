@@ -305,8 +305,11 @@ def test_the_harness_bus_stamps_messages_in_the_order_sent():
 
     from evsil_harness.udpbus import EvsilUdpBus
 
+    import threading
+
     bus = EvsilUdpBus.__new__(EvsilUdpBus)  # no sockets: only send's stamping is under test
     bus._last_stamp = 0.0
+    bus._send_lock = threading.Lock()
     sent: list[bytes] = []
     bus.send_raw = sent.append
     fresh = can.Message(arbitration_id=0x0A2, data=bytes(8), is_extended_id=False)
@@ -314,9 +317,15 @@ def test_the_harness_bus_stamps_messages_in_the_order_sent():
                            is_extended_id=False)
     future = can.Message(timestamp=time.time() + 100.0, arbitration_id=0x0A0, data=bytes(8),
                          is_extended_id=False)
-    for m in (fresh, received, fresh, future, fresh, fresh):
+    fd = can.Message(arbitration_id=0x123, data=bytes(12), is_fd=True, bitrate_switch=True,
+                     is_extended_id=False)
+    nan = can.Message(timestamp=float("nan"), arbitration_id=0x0A1, data=bytes(4), is_extended_id=False)
+    for m in (fresh, received, fresh, future, fresh, fresh, fd, nan, fresh):
         EvsilUdpBus.send(bus, m)
-    stamps = [unpack_message(d).timestamp for d in sent]
+    got = [unpack_message(d) for d in sent]
+    stamps = [m.timestamp for m in got]
     assert all(b - a >= 0.9e-6 for a, b in zip(stamps, stamps[1:])), stamps
     assert stamps[3] == future.timestamp
-    assert [unpack_message(d).arbitration_id for d in sent] == [0x0A2, 0x0A3, 0x0A2, 0x0A0, 0x0A2, 0x0A2]
+    assert [m.arbitration_id for m in got] == [0x0A2, 0x0A3, 0x0A2, 0x0A0, 0x0A2, 0x0A2, 0x123, 0x0A1, 0x0A2]
+    assert got[6].is_fd and got[6].bitrate_switch and len(got[6].data) == 12, "a restamped FD frame stays FD"
+    assert fresh.timestamp == 0.0 and received.timestamp < stamps[0], "the caller's messages are not changed"

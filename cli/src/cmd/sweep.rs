@@ -22,9 +22,15 @@ pub struct Args {
     /// cartesian product). One value applies to every point, as in `evsil run --set`.
     #[arg(long = "set", short = 's', value_name = "KEY=V1,V2,...")]
     pub set: Vec<String>,
-    /// The sweep directory (default runs/sweep-<scenario>-<UTC time>/).
+    /// The sweep directory (default runs/sweep-<scenario>-<UTC time>/). One that holds an
+    /// earlier sweep (its sweep.csv, sweep.md, sweep.png or points/NNN-*) is refused unless
+    /// --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace the earlier sweep in --out: its tables, plot, Ray job and point directories are
+    /// removed before the points run; other files stay.
+    #[arg(long)]
+    pub force: bool,
     /// Points run at the same time (default: the number of cores).
     #[arg(long, short = 'j')]
     pub jobs: Option<usize>,
@@ -139,6 +145,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         jobs: args.jobs,
         ray,
         keep: args.keep.keep,
+        force: args.force,
     };
     let outcome = evsil_sweep::run(&req, &Lines { quiet: args.quiet })?;
     report(&outcome);
