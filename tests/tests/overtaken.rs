@@ -83,20 +83,21 @@ fn run(
         p_rx = release.frames.into_iter().filter(|r| r.frame.id() != defs::SIL_TICK_ACK.id).collect();
     }
     let sec = plant.secoc_counts();
-    Ok((plant_frames, (sec.ok, sec.rejected()), gate.reordered()))
+    Ok(Seen { frames: plant_frames, secoc: (sec.ok, sec.rejected()), reordered: gate.reordered() })
 }
 
 #[test]
 fn frames_that_overtook_each_other_are_put_back_before_the_plant_sees_them() -> TestResult {
     const TICKS: u64 = 1_500; // 15 s of the NEDC: standstill, pull-away, cruise
-    let (frames, (ok, rejected), reordered) = run(Delivery::InOrder, TICKS)?;
+    let a = run(Delivery::InOrder, TICKS)?;
+    let (ok, rejected) = a.secoc;
     assert!(ok > 3 * (TICKS - 2), "SecOC checked every command and status: {ok}");
-    assert_eq!((rejected, reordered), (0, 0));
+    assert_eq!((rejected, a.reordered), (0, 0));
 
-    let (frames_b, sec_b, reordered_b) = run(Delivery::OvertakenStamped, TICKS)?;
-    assert_eq!(sec_b, (ok, 0), "the plant's SecOC counts change when frames overtake each other");
-    assert_eq!(reordered_b, TICKS, "every tick's frames were put back");
-    assert!(frames_b == frames, "the plant sent other frames when the VCU's arrived out of order");
+    let b = run(Delivery::OvertakenStamped, TICKS)?;
+    assert_eq!(b.secoc, (ok, 0), "the plant's SecOC counts change when frames overtake each other");
+    assert_eq!(b.reordered, TICKS, "every tick's frames were put back");
+    assert!(b.frames == a.frames, "the plant sent other frames when the VCU's arrived out of order");
 
     // Without stamps nothing can be put back: the plant rejects the status
     // authenticators (its summary's `secoc_rejected.plant` would differ run
