@@ -32,12 +32,18 @@ enum Delivery {
     OvertakenUnstamped,
 }
 
-/// What the plant did over `ticks` ticks of the NEDC: every frame it sent,
-/// its SecOC counts (ok, rejected) and how many ticks its gate put back.
-fn run(
-    delivery: Delivery,
-    ticks: u64,
-) -> Result<(Vec<CanFrame>, (u64, u64), u64), Box<dyn std::error::Error>> {
+/// What the plant did over a run.
+struct Seen {
+    /// Every frame it sent.
+    frames: Vec<CanFrame>,
+    /// Its SecOC counts: authenticated, rejected.
+    secoc: (u64, u64),
+    /// Ticks its gate put back into the order sent.
+    reordered: u64,
+}
+
+/// What the plant did over `ticks` ticks of the NEDC.
+fn run(delivery: Delivery, ticks: u64) -> Result<Seen, Box<dyn std::error::Error>> {
     let mut plant = PlantNode::new(PlantNodeConfig::new(PlantParams::seed_default(), Road::flat()))?;
     let mut vcu =
         VcuNode::new(evsil_ecu::cycle::nedc::nedc(), &DriverConfig::default(), &VcuConfig::default())?;
