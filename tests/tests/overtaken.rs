@@ -108,11 +108,9 @@ fn frames_that_overtook_each_other_are_put_back_before_the_plant_sees_them() -> 
     // Without stamps nothing can be put back: the plant rejects the status
     // authenticators (its summary's `secoc_rejected.plant` would differ run
     // to run; the plant's own frames do not depend on VCU_Status).
-    let (_, (_, rejected_c), reordered_c) = run(Delivery::OvertakenUnstamped, TICKS)?;
-    assert_eq!(reordered_c, 0);
-    assert!(
-        rejected_c > TICKS / 2,
-        "expected the plant to reject the overtaken status: {rejected_c} rejected"
-    );
+    let c = run(Delivery::OvertakenUnstamped, TICKS)?;
+    assert_eq!(c.reordered, 0);
+    let rejected = c.secoc.1;
+    assert!(rejected > TICKS / 2, "expected the plant to reject the overtaken status: {rejected} rejected");
     Ok(())
 }
