@@ -37,17 +37,6 @@ PY
 quietly "criterion benches (candump, secoc, codec)" \
   cargo test --release -q --workspace --bench candump --bench secoc --bench codec
 quietly "engine bench (CLTC-P)" cargo test --release -q --workspace --bench engine -- --repeat 1
-json=$(mktemp)
-trap 'rm -f "$log" "$json"' EXIT
-quietly "udp_pingpong build" \
-  sh -c 'cargo test --release -q --workspace --bench udp_pingpong --no-run --message-format=json > "$0"' "$json"
-pingpong=$("$py" -c 'import json, sys
-for line in open(sys.argv[1], encoding="utf-8"):
-    try:
-        m = json.loads(line)
-    except ValueError:
-        continue
-    if m.get("reason") == "compiler-artifact" and m.get("target", {}).get("name") == "udp_pingpong" and m.get("executable"):
-        print(m["executable"])' "$json")
-[ -n "$pingpong" ] || { echo "bench-smoke: udp_pingpong: FAILED (no executable in cargo's output)" >&2; exit 1; }
-quietly "udp_pingpong (200 round trips)" scripts/netns-run "$pingpong" --rounds 200
+# cargo itself runs inside the namespace here: the bench binary joins its groups there.
+quietly "udp_pingpong (200 round trips)" \
+  scripts/netns-run cargo test --release -q --workspace --bench udp_pingpong -- --rounds 200

@@ -20,7 +20,7 @@ pub(crate) fn run(
     let mut vcu = nodes.vcu()?;
     let mut plant = nodes.plant(Some(r.duration_s))?;
     crate::remove_previous_results(out)?;
-    let log_path = out.join("bus.log");
+    let log_path = out.join(crate::runlog::BUS_LOG);
     let mut log = RunLog::create(keep.bus_log().then_some(log_path.as_path()), session)
         .map_err(|source| RunError::Create { path: log_path.clone(), source })?;
     let mut stamp = evsil_node::protocol::stamp::VirtualStamp::new(evsil_dbc::Timestamp::now());

@@ -171,7 +171,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
 /// worked (nodes built, programs found), just before the log is created: a
 /// run refused at set-up leaves the previous results alone.
 pub(crate) fn remove_previous_results(out: &std::path::Path) -> Result<(), RunError> {
-    let names = std::iter::once("bus.log".to_string()).chain(report::result_file_names());
+    let names = std::iter::once(runlog::BUS_LOG.to_string()).chain(report::result_file_names());
     for path in names.map(|n| out.join(n)) {
         match std::fs::remove_file(&path) {
             Ok(()) => tracing::debug!(path = %path.display(), "removed a previous run's file"),

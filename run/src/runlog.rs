@@ -18,6 +18,9 @@ use std::fs::File;
 use std::io;
 use std::path::Path;
 
+/// The name of a run directory's log.
+pub const BUS_LOG: &str = "bus.log";
+
 /// `bus.log` being written, and the trace of what has been written to it.
 pub struct RunLog {
     /// None: the run keeps no bus.log ([`crate::Keep::Summary`]); the trace is built all the same.

@@ -53,7 +53,7 @@ pub(crate) fn run(
     crate::remove_previous_results(out)?;
     let recorder = Recorder::start(RecorderConfig {
         url: url.clone(),
-        log: req.keep.bus_log().then(|| out.join("bus.log")),
+        log: req.keep.bus_log().then(|| out.join(crate::runlog::BUS_LOG)),
         lockstep,
         t0: evsil_dbc::Timestamp::now(),
         session,

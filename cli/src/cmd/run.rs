@@ -181,6 +181,6 @@ fn print_summary(a: &report::Analysis, out: &Path, written: &[PathBuf]) {
         eprintln!("  note: {n}");
     }
     // And scenario.toml, and bus.log when kept.
-    let more = 1 + usize::from(out.join("bus.log").is_file());
+    let more = 1 + usize::from(out.join(evsil_run::runlog::BUS_LOG).is_file());
     eprintln!("  wrote {} files to {}", written.len() + more, out.display());
 }

@@ -69,11 +69,9 @@ pub fn picked_into_sent_order<T: Copy>(
     if ascending(stamps()) || !stamped_before(stamps(), marker) {
         return false;
     }
-    let places: Vec<usize> = (0..items.len()).filter(|&i| items.get(i).is_some_and(&of_sender)).collect();
-    let mut picked: Vec<T> = places.iter().filter_map(|&i| items.get(i).copied()).collect();
-    if !into_sent_order(&mut picked, sent, marker) {
-        return false;
-    }
+    let places: Vec<usize> = items.iter().enumerate().filter(|(_, i)| of_sender(i)).map(|(p, _)| p).collect();
+    let mut picked: Vec<T> = items.iter().filter(|i| of_sender(i)).copied().collect();
+    picked.sort_by_key(|i| sent(i));
     for (place, item) in places.into_iter().zip(picked) {
         if let Some(slot) = items.get_mut(place) {
             *slot = item;
