@@ -124,6 +124,8 @@ pub static METRICS: &[Metric] = &[
     metric!("recorder.reordered_parts", Number, "", |s| MetricValue::count(
         s.recorder.map(|r| r.reordered_parts)
     )),
+    metric!("peer_reordered.plant", Number, "", |s| MetricValue::count(s.peer_reordered.plant)),
+    metric!("peer_reordered.vcu", Number, "", |s| MetricValue::count(s.peer_reordered.vcu)),
     metric!("frames_undecodable", Number, "", |s| MetricValue::count(Some(s.frames_undecodable))),
     metric!("frames_e2e_invalid", Number, "", |s| MetricValue::count(Some(s.frames_e2e_invalid))),
     metric!("e2e_rejected.plant", Number, "", |s| MetricValue::count(s.e2e_rejected.plant)),

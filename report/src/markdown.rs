@@ -171,6 +171,16 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
             let _ = writeln!(md, "\nThe recorder: {}.", said.join("; "));
         }
     }
+    let reordered = dropped(s.peer_reordered);
+    if reordered > 0 {
+        let _ = writeln!(
+            md,
+            "\nTicks whose peer frames arrived out of the order sent, put back in it before the tick ran: \
+             plant {}, VCU {}.",
+            opt_count(s.peer_reordered.plant),
+            opt_count(s.peer_reordered.vcu),
+        );
+    }
 
     if !plots.is_empty() {
         let _ = writeln!(md, "\n## Plots\n");

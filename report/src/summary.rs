@@ -48,8 +48,16 @@ pub struct FramesProtocol {
 /// the bus), not what the scenario did: runs of one scenario in process, in
 /// lockstep over any bus, or from a golden file agree on every other field.
 /// tests/python/test_soak_flood.py keeps a copy (`NOT_RESULTS`): change both.
-pub const RUN_DESCRIPTION: &[&str] =
-    &["mode", "bus", "wall_time_s", "engine_time_s", "tick_jitter_us", "frames_protocol", "recorder"];
+pub const RUN_DESCRIPTION: &[&str] = &[
+    "mode",
+    "bus",
+    "wall_time_s",
+    "engine_time_s",
+    "tick_jitter_us",
+    "frames_protocol",
+    "recorder",
+    "peer_reordered",
+];
 
 /// The run's metrics. See `docs/report.md` for each field.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -118,6 +126,10 @@ pub struct Summary {
     /// Frames each node dropped as not the run's (lockstep: protocol frames
     /// of another session or that do not decode, frames from other senders).
     pub foreign_dropped: PerSide<Option<u64>>,
+    /// Ticks each node put its peer's frames back into the order the peer
+    /// stamped them before running the tick (lockstep over UDP, where the
+    /// kernel may deliver one sender's frames out of order; its report).
+    pub peer_reordered: PerSide<Option<u64>>,
     /// Datagrams or frames each node's transport could not read (malformed,
     /// truncated), from its bus counters.
     pub bus_malformed: PerSide<Option<u64>>,
@@ -274,6 +286,7 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         frames_protocol: FramesProtocol { hello: f.hello, recorder_acks: f.tester },
         frames_outside_run: f.outside_run,
         foreign_dropped: from_report(|r| r.foreign_frames),
+        peer_reordered: from_report(|r| r.peer_reordered),
         bus_malformed: from_report(|r| r.bus_stats.get("malformed").copied().unwrap_or(0)),
         recorder: meta.recorder,
         frames_undecodable: f.undecodable.plant + f.undecodable.vcu,

@@ -388,6 +388,46 @@ fn the_recorders_counts_are_in_the_summary_and_in_the_report_when_they_matter(
 }
 
 #[test]
+fn each_nodes_reordered_ticks_are_in_the_summary_and_in_the_report_when_they_happened(
+) -> Result<(), Box<dyn std::error::Error>> {
+    let (frames, plant, vcu) = clean_run(ramp(), 100, true);
+    let reports = |plant_reordered, vcu_reordered| {
+        vec![
+            NodeReport {
+                node: "plant".into(),
+                frames_sent: plant,
+                peer_reordered: plant_reordered,
+                ..Default::default()
+            },
+            NodeReport {
+                node: "vcu".into(),
+                frames_sent: vcu,
+                peer_reordered: vcu_reordered,
+                ..Default::default()
+            },
+        ]
+    };
+    let md = |a: &report::Analysis| report::markdown::render(&a.summary, &[], &a.notes);
+    let mut m = meta(Some(120.0));
+    // Nothing put back: counted as 0, not mentioned.
+    let a = analyze(frames.clone(), &m, &reports(0, 0));
+    let json: serde_json::Value = serde_json::from_str(&a.summary_json()?)?;
+    assert_eq!(json["peer_reordered"], serde_json::json!({"plant": 0, "vcu": 0}));
+    assert!(!md(&a).contains("out of the order sent"));
+    // Without reports: null, not 0.
+    let a = analyze(frames.clone(), &m, &[]);
+    let json: serde_json::Value = serde_json::from_str(&a.summary_json()?)?;
+    assert_eq!(json["peer_reordered"], serde_json::json!({"plant": null, "vcu": null}));
+    // The plant put 3 ticks back: said, and a criterion can gate on it.
+    m.criteria = criteria("\"peer_reordered.plant\" = { max = 0 }")?;
+    let a = analyze(frames, &m, &reports(3, 0));
+    let text = md(&a);
+    assert!(text.contains("put back in it before the tick ran: plant 3, VCU 0."), "{text}");
+    assert!(!a.summary.pass, "a criterion on peer_reordered.plant gates the run");
+    Ok(())
+}
+
+#[test]
 fn a_run_that_did_not_complete_never_passes_and_says_why() -> Result<(), Box<dyn std::error::Error>> {
     let summary_json = |a: &report::Analysis| -> Result<serde_json::Value, Box<dyn std::error::Error>> {
         Ok(serde_json::from_str(&a.summary_json()?)?)
