@@ -8,9 +8,13 @@ mod cmd;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// The version and the commit built from (cli/build.rs): what `evsil
+/// --version` prints after "evsil ", and what a Ray sweep's workers must print.
+const VERSION: &str = env!("EVSIL_BUILD");
+
 /// Software-in-the-loop bench for battery-EV control software.
 #[derive(Parser, Debug)]
-#[command(name = "evsil", version, about, long_about = None)]
+#[command(name = "evsil", version = VERSION, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

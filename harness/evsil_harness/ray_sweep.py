@@ -13,7 +13,9 @@ write and throw away). The driver writes one JSON line per finished point to std
 order they finish; ``evsil sweep`` sorts them and draws the same table and
 plot as a local sweep) and its messages to stderr.
 
-Failures stay per point: a worker without the evsil binary, a run that
+Failures stay per point: a worker without the evsil binary, or with
+another build of it than the sweep's (``evsil --version`` differs: its
+results would not compare with the others'), a run that
 exits without a summary, a task that Ray gave up on: the point's line
 carries ``failure`` and the rest of the sweep goes on. A worker process
 that dies mid-point (killed, out of memory) costs a retry (``max_retries``
@@ -25,6 +27,7 @@ Job file (written by ``evsil sweep``)::
 
     {"address": "local" | "HOST:PORT" | "ray://HOST:PORT" | "auto",
      "evsil": "/path/to/evsil on the workers",
+     "version": "0.1.0 (git 0123abcd4567)",  # what `evsil --version` prints after "evsil "
      "jobs": 2,                  # CPUs of a local Ray (ignored for a cluster)
      "max_retries": 3,           # retries of a point whose worker died
      "timeout_s": 3600,          # one point's run, on the worker
@@ -65,8 +68,35 @@ def _say(msg: str) -> None:
     sys.stderr.flush()
 
 
-def run_point(evsil: str, scenario: str, sets: list[str], index: int, timeout_s: float) -> dict:
-    """One point on a worker: ``evsil run ... --bus mem``; its summary or why not."""
+#: How long ``evsil --version`` may take on a worker, s.
+VERSION_TIMEOUT_S = 60.0
+
+
+def _other_build(exe: str, version: str, node: str) -> str | None:
+    """None when ``exe --version`` prints ``evsil VERSION``, else why the point cannot run there."""
+    import subprocess
+
+    try:
+        p = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=VERSION_TIMEOUT_S,
+                           stdin=subprocess.DEVNULL)
+        got = (p.stdout or "").strip().splitlines()
+        got = got[0] if got else f"nothing (exit status {p.returncode})"
+    except (subprocess.TimeoutExpired, OSError) as e:
+        got = f"no version ({type(e).__name__}: {e})"
+    if got == f"evsil {version}":
+        return None
+    return (
+        f"the evsil binary {exe} on worker {node} is another build: its --version says {got}, this sweep "
+        f"runs evsil {version}; install the same evsil on every worker (results of different builds do "
+        "not compare)"
+    )
+
+
+def run_point(evsil: str, scenario: str, sets: list[str], index: int, timeout_s: float,
+              version: str | None = None) -> dict:
+    """One point on a worker: ``evsil run ... --bus mem``; its summary or why not.
+
+    With ``version``, the worker's evsil must print ``evsil VERSION`` for ``--version`` first."""
     import shutil
     import subprocess
     import tempfile
@@ -87,6 +117,11 @@ def run_point(evsil: str, scenario: str, sets: list[str], index: int, timeout_s:
         )
         result["wall_s"] = time.monotonic() - t0
         return result
+    if version:
+        result["failure"] = _other_build(exe, version, node)
+        if result["failure"]:
+            result["wall_s"] = time.monotonic() - t0
+            return result
     with tempfile.TemporaryDirectory(prefix="evsil-ray-") as tmp:
         out = os.path.join(tmp, "run")
         cmd = [exe, "run", scenario, "--bus", "mem", "--out", out, "--quiet", "--keep", "summary"]
@@ -180,8 +215,9 @@ def main(argv: list[str]) -> int:
     try:
         task = ray.remote(num_cpus=1, max_retries=int(job.get("max_retries", 3)))(run_point)
         timeout_s = float(job.get("timeout_s", 3600))
+        version = job.get("version")
         pending = {
-            task.remote(job["evsil"], p["scenario"], p["sets"], p["index"], timeout_s): p["index"]
+            task.remote(job["evsil"], p["scenario"], p["sets"], p["index"], timeout_s, version): p["index"]
             for p in points
         }
         t0 = time.monotonic()

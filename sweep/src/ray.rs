@@ -29,6 +29,10 @@ pub struct RayOptions {
     pub address: String,
     /// The evsil binary's path on the workers.
     pub evsil: PathBuf,
+    /// What that binary's `--version` must print after "evsil " (the
+    /// sweep's own build): a worker with another build fails its points
+    /// instead of mixing results that do not compare.
+    pub version: String,
     /// The Python that runs the driver (with `ray` installed).
     pub python: PathBuf,
     /// Retries of a point whose worker process died.
@@ -85,6 +89,7 @@ fn job(opts: &RayOptions, plan: &Plan) -> serde_json::Value {
     serde_json::json!({
         "address": opts.address,
         "evsil": opts.evsil.display().to_string(),
+        "version": opts.version,
         "jobs": plan.jobs(),
         "max_retries": opts.max_retries,
         "timeout_s": 3600,

@@ -8,7 +8,8 @@ outside scripts/netns-run, where loopback is the only one). Properties:
 * a Ray worker killed while it runs a point costs a retry, not the point;
 * a point whose run fails carries its error in the table and the others complete;
 * a cluster that does not answer is a clear error on every point, quickly;
-* a worker without the evsil binary says so (the task function itself, without Ray).
+* a worker without the evsil binary says so (the task function itself, without Ray);
+* a worker with another build of evsil (its --version differs) fails its points, saying both builds.
 """
 
 from __future__ import annotations
@@ -176,6 +177,40 @@ def test_a_worker_without_the_evsil_binary_says_so(tmp_path):
     r = ray_sweep.run_point(str(missing), "nedc", ["duration=1"], 4, 60.0)
     assert r["index"] == 4 and r["summary"] is None
     assert f"the evsil binary {missing} is not on worker" in r["failure"]
+
+
+def other_build(tmp_path, evsil_bin, says="evsil 0.0.9"):
+    """An evsil that prints another version and otherwise is the real one."""
+    fake = tmp_path / "evsil-other"
+    fake.write_text(f'#!/bin/sh\n[ "$1" = --version ] && {{ echo "{says}"; exit 0; }}\nexec "{evsil_bin}" "$@"\n')
+    fake.chmod(0o755)
+    return fake
+
+
+def test_a_worker_with_another_build_says_both_and_does_not_run(evsil_bin, tmp_path):
+    ours = subprocess.run([str(evsil_bin), "--version"], capture_output=True, text=True, check=True).stdout.strip()
+    assert ours.startswith("evsil "), ours
+    if (ROOT / ".git").exists():
+        assert "(git " in ours, f"built from a checkout, the version names the commit: {ours}"
+    version = ours.removeprefix("evsil ")
+    fake = other_build(tmp_path, evsil_bin)
+    r = ray_sweep.run_point(str(fake), "nedc", ["duration=1"], 2, 60.0, version)
+    assert r["index"] == 2 and r["summary"] is None
+    assert "is another build" in r["failure"] and "evsil 0.0.9" in r["failure"] and version in r["failure"], r
+    # The same build runs.
+    r = ray_sweep.run_point(str(evsil_bin), "nedc", ["duration=1"], 3, 60.0, version)
+    assert r["failure"] is None and r["summary"]["ticks"] > 0, r
+
+
+def test_a_cluster_worker_with_another_build_fails_every_point(cluster, evsil_bin, tmp_path):
+    fake = other_build(tmp_path, evsil_bin, says="evsil 0.1.0 (git 000000000000)")
+    r = sweep(evsil_bin, tmp_path / "out", "--ray", ADDRESS, "--ray-evsil", str(fake), env=cluster)
+    assert r.returncode == 1, r.stderr
+    rows = table(tmp_path / "out")
+    assert len(rows) == 2
+    for row in rows:
+        assert "is another build" in row["failure"] and "git 000000000000" in row["failure"], row
+        assert row["pass"] == "false" and row["speed_rms_error_kmh"] == ""
 
 
 def test_a_suite_of_scenarios_fans_out_the_same_way(cluster, evsil_bin, tmp_path):
