@@ -50,6 +50,14 @@ fn a_run_writes_its_results_and_meets_its_criteria() {
     }
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     assert!(summary.contains("\"pass\": true"), "{summary}");
+    // The summary and the report name the build that made the run, as --version does.
+    let version = String::from_utf8_lossy(&evsil(&["--version"]).stdout).trim().to_string();
+    let build = version.strip_prefix("evsil ").unwrap_or_default().to_string();
+    assert!(!build.is_empty(), "--version: {version}");
+    let json: serde_json::Value = serde_json::from_str(&summary).unwrap_or_default();
+    assert_eq!(json["evsil"], serde_json::Value::String(build.clone()), "{summary}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap_or_default();
+    assert!(md.contains(&format!(", evsil {build}.")), "{md}");
     // The plots have text from the embedded font, whatever fonts the machine has.
     let report = std::fs::read_to_string(out.join("report.md")).unwrap_or_default();
     assert!(!report.contains("the plots have no text"), "{report}");

@@ -31,7 +31,8 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
     let s = summary;
     let _ = writeln!(md, "# Run report: {}\n", s.scenario);
     let kind = if s.kind.is_empty() { String::new() } else { format!(" ({})", s.kind) };
-    let _ = writeln!(md, "Scenario **{}**{kind}, mode **{}**, bus `{}`.\n", s.scenario, s.mode, s.bus);
+    let by = s.evsil.as_ref().map_or_else(String::new, |b| format!(", evsil {b}"));
+    let _ = writeln!(md, "Scenario **{}**{kind}, mode **{}**, bus `{}`{by}.\n", s.scenario, s.mode, s.bus);
     let passed = s.criteria.iter().filter(|v| v.pass).count();
     if let Some(why) = &s.failure {
         // A run that did not complete never passes, whatever its criteria say.

@@ -38,6 +38,9 @@ pub struct RunMeta {
     pub interrupted: bool,
     /// What the recorder counted (`None`: no recorder, as in process).
     pub recorder: Option<RecorderCounts>,
+    /// The evsil build that made the run, as `evsil --version` names it
+    /// after "evsil " (version and commit); `None` when the caller does not say.
+    pub evsil: Option<String>,
 }
 
 /// What the recorder counted while it logged the run: how complete its view
@@ -77,6 +80,7 @@ impl RunMeta {
             failure: None,
             interrupted: false,
             recorder: None,
+            evsil: None,
         }
     }
 }

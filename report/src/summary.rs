@@ -45,10 +45,12 @@ pub struct FramesProtocol {
 
 /// The fields of `summary.json` that describe how the run was made (its
 /// clocking and transport, the protocol's own frames, the recorder's view of
-/// the bus), not what the scenario did: runs of one scenario in process, in
-/// lockstep over any bus, or from a golden file agree on every other field.
-/// tests/python/test_soak_flood.py keeps a copy (`NOT_RESULTS`): change both.
+/// the bus, the build of evsil), not what the scenario did: runs of one
+/// scenario in process, in lockstep over any bus, or from a golden file agree
+/// on every other field. tests/python/test_soak_flood.py keeps a copy
+/// (`NOT_RESULTS`): change both.
 pub const RUN_DESCRIPTION: &[&str] = &[
+    "evsil",
     "mode",
     "bus",
     "wall_time_s",
@@ -62,6 +64,9 @@ pub const RUN_DESCRIPTION: &[&str] = &[
 /// The run's metrics. See `docs/report.md` for each field.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Summary {
+    /// The evsil build that made the run (version and commit, as `evsil
+    /// --version` prints them); null when not known.
+    pub evsil: Option<String>,
     /// Scenario name.
     pub scenario: String,
     /// Scenario kind.
@@ -255,6 +260,7 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
     let logged = PerSide { plant: logged_raw.plant, vcu: logged_raw.vcu.saturating_sub(f.hello) };
 
     Summary {
+        evsil: meta.evsil.clone(),
         scenario: meta.scenario.clone(),
         kind: meta.kind.clone(),
         mode: meta.mode,

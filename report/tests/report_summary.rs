@@ -409,6 +409,12 @@ fn each_nodes_reordered_ticks_are_in_the_summary_and_in_the_report_when_they_hap
     };
     let md = |a: &report::Analysis| report::markdown::render(&a.summary, &[], &a.notes);
     let mut m = meta(Some(120.0));
+    // The build that made the run, when the caller says it.
+    m.evsil = Some("9.9.9 (git 0123abcd4567)".into());
+    let a = analyze(frames.clone(), &m, &reports(0, 0));
+    assert_eq!(a.summary.evsil.as_deref(), Some("9.9.9 (git 0123abcd4567)"));
+    assert!(md(&a).contains("bus `udp://239.0.0.1:51234`, evsil 9.9.9 (git 0123abcd4567)."), "{}", md(&a));
+    m.evsil = None;
     // Nothing put back: counted as 0, not mentioned.
     let a = analyze(frames.clone(), &m, &reports(0, 0));
     let json: serde_json::Value = serde_json::from_str(&a.summary_json()?)?;

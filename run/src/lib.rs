@@ -69,6 +69,9 @@ pub struct RunRequest<'a> {
     pub interactive: bool,
     /// What the run directory keeps besides the summary.
     pub keep: Keep,
+    /// The evsil build making the run (`evsil --version` after "evsil "),
+    /// written into summary.json and report.md; `None` leaves it out.
+    pub build: Option<&'a str>,
 }
 
 /// What one run produced.
@@ -155,6 +158,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
         failure: outcome.failure.clone(),
         interrupted: outcome.interrupted,
         recorder: outcome.recorder,
+        evsil: req.build.map(str::to_string),
     };
     // The trace of bus.log as it was written: the same as reading it back, without reading it.
     let mut analysis = report::analyze_trace(outcome.trace, &meta, &outcome.reports);

@@ -59,6 +59,11 @@ pub struct SweepRequest {
     /// Replace an earlier sweep in `out` (`--force`): without it a sweep
     /// refuses a directory that holds one.
     pub force: bool,
+    /// The evsil build running the sweep (`evsil --version` after "evsil "):
+    /// written into each point's summary; on Ray, what every worker's evsil
+    /// must print, so that points of two builds never mix in one table.
+    /// `None`: neither.
+    pub build: Option<String>,
 }
 
 /// What a sweep tells while it runs (the command prints it; a test may count it).

@@ -33,6 +33,7 @@ pub struct Plan {
     pub(crate) points: Vec<Planned>,
     pub(crate) ray: Option<RayOptions>,
     pub(crate) keep: evsil_run::Keep,
+    pub(crate) build: Option<String>,
 }
 
 impl Plan {
@@ -95,7 +96,17 @@ impl Plan {
                 Planned { spec: spec.to_string(), assignments, resolved, label, dir }
             })
             .collect();
-        Ok(Self { name, suite, out, jobs, axes, points, ray: req.ray.clone(), keep: req.keep })
+        Ok(Self {
+            name,
+            suite,
+            out,
+            jobs,
+            axes,
+            points,
+            ray: req.ray.clone(),
+            keep: req.keep,
+            build: req.build.clone(),
+        })
     }
 
     /// The scenario's name; in a suite, the scenarios' names, comma separated.

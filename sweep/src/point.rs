@@ -132,7 +132,7 @@ pub(crate) fn run_local(plan: &Plan, progress: &dyn Progress) -> Result<Vec<Poin
             .par_iter()
             .enumerate()
             .map(|(index, p)| {
-                let r = run_point(index, p, plan.keep);
+                let r = run_point(index, p, plan.keep, plan.build.as_deref());
                 let n = done.fetch_add(1, Ordering::Relaxed) + 1;
                 progress.point_done(n, total, &p.label, None, &r);
                 r
@@ -142,7 +142,7 @@ pub(crate) fn run_local(plan: &Plan, progress: &dyn Progress) -> Result<Vec<Poin
 }
 
 /// One point: `evsil run SCENARIO --bus mem --set ...` into its directory.
-fn run_point(index: usize, p: &Planned, keep: evsil_run::Keep) -> PointResult {
+fn run_point(index: usize, p: &Planned, keep: evsil_run::Keep, build: Option<&str>) -> PointResult {
     let t0 = Instant::now();
     let req = RunRequest {
         resolved: &p.resolved,
@@ -152,6 +152,7 @@ fn run_point(index: usize, p: &Planned, keep: evsil_run::Keep) -> PointResult {
         rt: false,
         interactive: false,
         keep,
+        build,
     };
     let (metrics, failure) = match execute(&req) {
         Ok(r) => (Some(Metrics::of(&r.analysis.summary)), r.failure),

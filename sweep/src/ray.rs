@@ -27,12 +27,9 @@ pub struct RayOptions {
     /// `local` (a private Ray on this machine with the sweep's jobs as CPUs),
     /// `auto`, `HOST:PORT` or `ray://HOST:PORT`.
     pub address: String,
-    /// The evsil binary's path on the workers.
+    /// The evsil binary's path on the workers (whose `--version` must name
+    /// the sweep's build, [`crate::SweepRequest::build`]).
     pub evsil: PathBuf,
-    /// What that binary's `--version` must print after "evsil " (the
-    /// sweep's own build): a worker with another build fails its points
-    /// instead of mixing results that do not compare.
-    pub version: String,
     /// The Python that runs the driver (with `ray` installed).
     pub python: PathBuf,
     /// Retries of a point whose worker process died.
@@ -89,7 +86,7 @@ fn job(opts: &RayOptions, plan: &Plan) -> serde_json::Value {
     serde_json::json!({
         "address": opts.address,
         "evsil": opts.evsil.display().to_string(),
-        "version": opts.version,
+        "version": plan.build,
         "jobs": plan.jobs(),
         "max_retries": opts.max_retries,
         "timeout_s": 3600,

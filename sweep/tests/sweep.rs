@@ -84,10 +84,16 @@ fn keep_summary_gives_the_same_table_without_the_points_logs() -> Result<(), Box
             out: Some(out.clone()),
             jobs: Some(2),
             keep,
+            build: Some("9.9.9 (git sweep)".into()),
             ..SweepRequest::default()
         };
         let outcome = run(&req, &Quiet)?;
         assert!(outcome.results.iter().all(|r| r.failure.is_none()), "{outcome:?}");
+        for r in &outcome.results {
+            // Each point's summary names the build that ran the sweep.
+            let summary = std::fs::read_to_string(r.dir.join("summary.json")).unwrap_or_default();
+            assert!(summary.contains("\"evsil\": \"9.9.9 (git sweep)\""), "{summary}");
+        }
         for r in &outcome.results {
             assert_eq!(r.dir.join("bus.log").is_file(), keep == Keep::All, "{}", r.dir.display());
             assert_eq!(r.dir.join("trace.csv").is_file(), keep == Keep::All, "{}", r.dir.display());

@@ -29,7 +29,7 @@ import pytest
 from conftest import ROOT, UDP_GROUP, UDP_PORT
 
 #: Fields of summary.json that describe the run (evsil_report::summary::RUN_DESCRIPTION), or count the flood.
-NOT_RESULTS = {"mode", "bus", "wall_time_s", "engine_time_s", "tick_jitter_us", "frames_protocol", "recorder",
+NOT_RESULTS = {"evsil", "mode", "bus", "wall_time_s", "engine_time_s", "tick_jitter_us", "frames_protocol", "recorder",
                "peer_reordered", "frames_outside_run", "foreign_dropped"}
 TIMING = ("701#FFFFFFFF", "702#")  # start-up announcements and recorder acks: their number depends on timing
 

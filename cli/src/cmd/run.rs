@@ -118,6 +118,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         rt: args.rt,
         interactive,
         keep: args.keep.keep,
+        build: Some(crate::VERSION),
     };
     let result = execute_with(&req, &nodes)?;
     print_summary(&result.analysis, &out, &result.written);

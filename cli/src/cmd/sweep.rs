@@ -134,7 +134,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 None => std::env::current_exe()
                     .context("cannot find this evsil binary's path; give --ray-evsil")?,
             },
-            version: crate::VERSION.to_string(),
             python: args.ray_python.unwrap_or_else(RayOptions::python_default),
             max_retries: args.ray_retries,
         }),
@@ -147,6 +146,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         ray,
         keep: args.keep.keep,
         force: args.force,
+        build: Some(crate::VERSION.to_string()),
     };
     let outcome = evsil_sweep::run(&req, &Lines { quiet: args.quiet })?;
     report(&outcome);

@@ -60,6 +60,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             rt: false,
             interactive,
             keep: evsil_run::Keep::All,
+            build: Some(crate::VERSION),
         };
         let r = execute(&req)?;
         results.push((name, r.analysis.summary, r.failure));

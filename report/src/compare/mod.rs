@@ -193,6 +193,9 @@ pub struct Comparison {
     pub a: PathBuf,
     /// See `a`.
     pub b: PathBuf,
+    /// The evsil builds that made A and B (their summaries' `evsil`; None
+    /// for a summary that does not say, as an older one).
+    pub builds: [Option<String>; 2],
     /// Every numeric metric of either summary.
     pub metrics: Vec<MetricRow>,
     /// The gates' verdicts.
@@ -327,7 +330,8 @@ pub fn compare(
     tolerances: &BTreeMap<String, f64>,
 ) -> Result<Comparison, CompareError> {
     let mut sums = Vec::new();
-    for dir in [a, b] {
+    let mut builds: [Option<String>; 2] = [None, None];
+    for (dir, build) in [a, b].into_iter().zip(&mut builds) {
         let p = dir.join("summary.json");
         if !dir.is_dir() {
             return Err(CompareError::Read {
@@ -337,6 +341,7 @@ pub fn compare(
         }
         let v: serde_json::Value = serde_json::from_str(&read(&p)?)
             .map_err(|source| CompareError::Summary { path: p.clone(), source })?;
+        *build = v.get("evsil").and_then(|b| b.as_str()).map(str::to_string);
         sums.push(numbers(&v));
     }
     let keys: std::collections::BTreeSet<&String> = sums[0].keys().chain(sums[1].keys()).collect();
@@ -374,6 +379,7 @@ pub fn compare(
     Ok(Comparison {
         a: a.to_path_buf(),
         b: b.to_path_buf(),
+        builds,
         metrics,
         gates: verdicts,
         divergence,
@@ -395,8 +401,14 @@ impl Comparison {
                 format!("{x:.6}").trim_end_matches('0').trim_end_matches('.').to_string()
             })
         };
-        let mut s =
-            format!("# evsil compare\n\n* A: `{}`\n* B: `{}`\n\n", self.a.display(), self.b.display());
+        let by = |b: &Option<String>| b.as_ref().map_or_else(String::new, |b| format!(", made by evsil {b}"));
+        let mut s = format!(
+            "# evsil compare\n\n* A: `{}`{}\n* B: `{}`{}\n\n",
+            self.a.display(),
+            by(&self.builds[0]),
+            self.b.display(),
+            by(&self.builds[1])
+        );
         if !self.gates.is_empty() {
             s.push_str(&format!(
                 "## Gates: {}\n\n| gate | A | B | verdict |\n|---|---|---|---|\n",
@@ -534,6 +546,27 @@ mod tests {
             ]
         );
         assert_eq!((n["pass"], n["recorder.reordered_parts"]), (1.0, 2.0));
+    }
+
+    #[test]
+    fn the_report_names_the_builds_that_made_each_run() -> Result<(), Box<dyn std::error::Error>> {
+        let base = std::env::temp_dir().join(format!("evsil-compare-builds-{}", std::process::id()));
+        let (a, b) = (base.join("a"), base.join("b"));
+        for (dir, summary) in [
+            (&a, r#"{"evsil": "0.1.0 (git 0123abcd4567)", "energy_kwh": 1.0}"#),
+            (&b, r#"{"energy_kwh": 1.1}"#),
+        ] {
+            std::fs::create_dir_all(dir)?;
+            std::fs::write(dir.join("summary.json"), summary)?;
+        }
+        let c = compare(&a, &b, &[], &BTreeMap::new());
+        let _ = std::fs::remove_dir_all(&base);
+        let c = c?;
+        assert_eq!(c.builds, [Some("0.1.0 (git 0123abcd4567)".to_string()), None]);
+        let md = c.markdown();
+        assert!(md.contains("`, made by evsil 0.1.0 (git 0123abcd4567)\n* B: `"), "{md}");
+        assert!(md.contains("/b`\n"), "a summary that does not say, says nothing: {md}");
+        Ok(())
     }
 
     #[test]
