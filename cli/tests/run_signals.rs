@@ -2,8 +2,8 @@
 //! over evsil's own UDP bus (loopback only, a group and port per test):
 //!
 //! * SIGTERM, and Ctrl-C (SIGINT to the whole process group), stop both nodes,
-//!   write the run directory marked interrupted and exit 1, in lockstep and in
-//!   real time;
+//!   write the run directory marked interrupted and exit 1, in lockstep, in
+//!   real time and in process (`--bus mem`, no bus at all);
 //! * SIGKILL of the launcher takes its nodes with it within a few seconds
 //!   (PR_SET_PDEATHSIG), in both modes; a node started by hand is not tied to
 //!   its parent, and one whose launcher is already gone stops at once;
@@ -114,11 +114,20 @@ impl Run {
     fn start(name: &str, scenario: &str, realtime: bool, n: u32) -> Result<Self, Box<dyn std::error::Error>> {
         node_exe("evsil-plant")?;
         node_exe("evsil-ecu")?;
+        Self::start_on(name, scenario, &bus(n), realtime)
+    }
+
+    fn start_on(
+        name: &str,
+        scenario: &str,
+        bus: &str,
+        realtime: bool,
+    ) -> Result<Self, Box<dyn std::error::Error>> {
         let dir = scratch(name)?;
         let out = dir.join("run");
         let stderr = dir.join("stderr.txt");
         let mut cmd = Command::new(evsil());
-        cmd.args(["run", scenario, "--quiet", "--bus", &bus(n), "--out"]).arg(&out);
+        cmd.args(["run", scenario, "--quiet", "--bus", bus, "--out"]).arg(&out);
         if realtime {
             cmd.arg("--realtime");
         }
@@ -220,10 +229,15 @@ fn interrupt(name: &str, scenario: &str, realtime: bool, sig: i32, group: bool, 
     let nodes = run.wait_running(Duration::from_millis(1500))?;
     send(if group { -(run.pid() as i32) } else { run.pid() as i32 }, sig);
     let st = run.wait_exit(Duration::from_secs(20))?;
-    let err = run.stderr_text();
-    assert_eq!(st.code(), Some(1), "{err}");
     assert!(left_after(&nodes, Duration::from_secs(1)).is_empty(), "nodes left after the launcher exited");
     assert!(nodes_of_run(&run.out).is_empty());
+    written_as_interrupted(&run, st, sig)
+}
+
+/// The run exited 1 and its directory holds what was run, marked interrupted by `sig`.
+fn written_as_interrupted(run: &Run, st: ExitStatus, sig: i32) -> TestResult {
+    let err = run.stderr_text();
+    assert_eq!(st.code(), Some(1), "{err}");
     let signame = if sig == libc::SIGTERM { "SIGTERM" } else { "SIGINT" };
     assert!(err.contains(&format!("INTERRUPTED: interrupted by {signame}")), "{err}");
     for f in ["bus.log", "trace.csv", "summary.json", "report.md", "plant.json", "vcu.json"] {
@@ -241,6 +255,95 @@ fn interrupt(name: &str, scenario: &str, realtime: bool, sig: i32, group: bool, 
     assert!(md.contains(&format!("Why: interrupted by {signame}")), "{md}");
     assert!(!md.contains("PASS"), "{md}");
     Ok(())
+}
+
+/// In process (`--bus mem`, as sweeps and CI suites run): no nodes to stop,
+/// the tick loop ends after the tick in hand. range-cltc runs 13 simulated
+/// hours, far longer than the signal takes to come.
+#[test]
+fn ctrl_c_and_sigterm_stop_an_in_process_run_and_write_it_as_interrupted() -> TestResult {
+    for (name, sig, group) in [("int-mem", libc::SIGINT, true), ("term-mem", libc::SIGTERM, false)] {
+        let mut run = Run::start_on(name, "range-cltc", "mem", false)?;
+        let t = Instant::now();
+        while std::fs::metadata(run.out.join("bus.log")).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
+            if let Some(st) = run.child.try_wait()? {
+                return Err(format!("evsil run ended early ({st}): {}", run.stderr_text()).into());
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                return Err(format!("the run did not get going: {}", run.stderr_text()).into());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        send(if group { -(run.pid() as i32) } else { run.pid() as i32 }, sig);
+        let st = run.wait_exit(Duration::from_secs(60))?;
+        written_as_interrupted(&run, st, sig)?;
+        let plant: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.out.join("plant.json"))?)?;
+        let signame = if sig == libc::SIGTERM { "SIGTERM" } else { "SIGINT" };
+        assert_eq!(plant["exit_reason"], signame, "{plant}");
+    }
+    Ok(())
+}
+
+/// Ctrl-C during a sweep: the point in hand is written as interrupted, the
+/// rest do not start, and the table is still written (exit 1).
+#[test]
+fn ctrl_c_ends_a_sweep_and_its_table_says_which_points_did_not_run() -> TestResult {
+    let dir = scratch("int-sweep")?;
+    let out = dir.join("sweep");
+    let mut cmd = Command::new(evsil());
+    cmd.args([
+        "sweep",
+        "range-cltc",
+        "--set",
+        "driver.kp=0.5,1,2",
+        "--jobs",
+        "1",
+        "--keep",
+        "summary",
+        "--quiet",
+    ])
+    .arg("--out")
+    .arg(&out);
+    let mut child = std::os::unix::process::CommandExt::process_group(&mut cmd, 0)
+        .current_dir(repo())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    // The first point is running once its directory has its scenario.
+    let t = Instant::now();
+    let started = || {
+        std::fs::read_dir(out.join("points"))
+            .map(|d| d.filter_map(Result::ok).any(|e| e.path().join("scenario.toml").is_file()))
+            .unwrap_or(false)
+    };
+    while !started() && t.elapsed() < Duration::from_secs(60) && child.try_wait()?.is_none() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    send(-(child.id() as i32), libc::SIGINT);
+    let o = child.wait_with_output()?;
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let _cleanup = Cleanup(dir.clone());
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let table = std::fs::read_to_string(out.join("sweep.csv"))?;
+    let rows: Vec<&str> = table.lines().skip(1).collect();
+    assert_eq!(rows.len(), 3, "{table}");
+    assert!(rows[0].contains("interrupted by SIGINT at tick"), "the point in hand: {table}");
+    for row in &rows[1..] {
+        assert!(row.contains("not run: the sweep was interrupted by SIGINT"), "{table}");
+    }
+    Ok(())
+}
+
+/// Removes a test's directory when dropped.
+struct Cleanup(PathBuf);
+
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 #[test]

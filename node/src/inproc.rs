@@ -19,6 +19,9 @@ pub struct PairReport {
     /// Time spent in the tick loop: both nodes' ticks and the exchange of
     /// their frames, without the `record` callback (the caller's log writing).
     pub engine_time: Duration,
+    /// The run ended because `stop` said so ([`run_pair_until`]), before
+    /// the scenario's end.
+    pub stopped: bool,
 }
 
 /// Runs both nodes until the master is finished (or `max_time`). Every frame
@@ -28,6 +31,21 @@ pub fn run_pair<M: Node, F: Node>(
     follower: &mut F,
     max_time: Option<Duration>,
     session: crate::protocol::Session,
+    record: impl FnMut(&CanFrame),
+) -> PairReport {
+    run_pair_until(master, follower, max_time, session, || false, record)
+}
+
+/// [`run_pair`] that asks `stop` after every tick whether to end the run
+/// there (a stop signal, say): the run then ends before the scenario's,
+/// its last marker does not say `TickEnd`, and both reports' exit reason is
+/// "stopped". No clock or signal is read here: the caller decides.
+pub fn run_pair_until<M: Node, F: Node>(
+    master: &mut M,
+    follower: &mut F,
+    max_time: Option<Duration>,
+    session: crate::protocol::Session,
+    mut stop: impl FnMut() -> bool,
     mut record: impl FnMut(&CanFrame),
 ) -> PairReport {
     let mut mrep = NodeReport {
@@ -51,6 +69,7 @@ pub fn run_pair<M: Node, F: Node>(
     let mut work_f = UsHistogram::new();
     let mut engine_time = Duration::ZERO;
     let mut k: u64 = 0;
+    let mut stopped = false;
     loop {
         let now = TICK * k as u32;
         let dt = if k == 0 { Duration::ZERO } else { TICK };
@@ -110,6 +129,10 @@ pub fn run_pair<M: Node, F: Node>(
         if end {
             break;
         }
+        if stop() {
+            stopped = true;
+            break;
+        }
         k += 1;
     }
     mrep.tick_work_us = work_m.percentiles();
@@ -121,7 +144,8 @@ pub fn run_pair<M: Node, F: Node>(
     let rss = peak_rss_kb();
     mrep.peak_rss_kb = rss;
     frep.peak_rss_kb = rss;
-    mrep.exit_reason = "scenario end".into();
-    frep.exit_reason = "scenario end".into();
-    PairReport { master: mrep, follower: frep, engine_time }
+    let reason = if stopped { "stopped" } else { "scenario end" };
+    mrep.exit_reason = reason.into();
+    frep.exit_reason = reason.into();
+    PairReport { master: mrep, follower: frep, engine_time, stopped }
 }

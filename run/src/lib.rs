@@ -85,6 +85,14 @@ pub struct RunResult {
     pub written: Vec<PathBuf>,
 }
 
+/// The stop signal ("SIGINT", "SIGTERM") that has ended a run of this
+/// process, if one came: once it has, a caller running many (a sweep, a
+/// suite) starts no more. Runs install the handler; before the first,
+/// signals keep their default action.
+pub fn stop_signal() -> Option<&'static str> {
+    evsil_node::signals::requested().map(evsil_node::signals::name)
+}
+
 /// The mode a `--bus` and `--realtime` pair asks for.
 pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode, RunError> {
     if bus == "mem" {

@@ -49,7 +49,7 @@ pub struct SweepRequest {
     pub sets: Vec<String>,
     /// The sweep directory (None: `runs/sweep-<scenario>-<UTC time>/`).
     pub out: Option<PathBuf>,
-    /// Points at the same time (None: one per core).
+    /// Points at the same time (None: one per core; never more than the points).
     pub jobs: Option<usize>,
     /// Run the points as Ray tasks (None: on threads in this process).
     pub ray: Option<RayOptions>,

@@ -74,6 +74,9 @@ impl Plan {
             Some(j) => j,
             None => std::thread::available_parallelism().map_or(1, std::num::NonZero::get),
         };
+        // No more threads (or local Ray CPUs) than points: `--jobs 100000` for
+        // two points must not start a hundred thousand threads.
+        let jobs = jobs.min(checked.len()).max(1);
         let earlier = earlier::found(&out)?;
         if !earlier.is_empty() {
             if !req.force {

@@ -144,6 +144,11 @@ pub(crate) fn run_local(plan: &Plan, progress: &dyn Progress) -> Result<Vec<Poin
 /// One point: `evsil run SCENARIO --bus mem --set ...` into its directory.
 fn run_point(index: usize, p: &Planned, keep: evsil_run::Keep, build: Option<&str>) -> PointResult {
     let t0 = Instant::now();
+    if let Some(sig) = evsil_run::stop_signal() {
+        // Ctrl-C ends the point in hand (written as interrupted); the rest do not start.
+        let why = format!("not run: the sweep was interrupted by {sig}");
+        return PointResult::of(index, Some(p), None, Some(why), 0.0);
+    }
     let req = RunRequest {
         resolved: &p.resolved,
         out: p.dir.clone(),

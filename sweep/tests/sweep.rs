@@ -107,6 +107,37 @@ fn keep_summary_gives_the_same_table_without_the_points_logs() -> Result<(), Box
     Ok(())
 }
 
+/// Remembers the plan's thread count.
+#[derive(Default)]
+struct Jobs(Mutex<Option<usize>>);
+
+impl Progress for Jobs {
+    fn started(&self, plan: &evsil_sweep::Plan) {
+        if let Ok(mut j) = self.0.lock() {
+            *j = Some(plan.jobs());
+        }
+    }
+}
+
+#[test]
+fn a_sweep_starts_no_more_threads_than_points() -> Result<(), SweepError> {
+    let out = tmp("jobs");
+    let req = SweepRequest {
+        scenarios: vec!["accel-50".into()],
+        sets: vec!["driver.kp=0.5,2".into(), "duration=1".into()],
+        out: Some(out.clone()),
+        jobs: Some(100_000),
+        keep: Keep::Summary,
+        ..SweepRequest::default()
+    };
+    let jobs = Jobs::default();
+    let outcome = run(&req, &jobs)?;
+    let _ = std::fs::remove_dir_all(&out);
+    assert_eq!(outcome.results.len(), 2);
+    assert_eq!(jobs.0.lock().ok().and_then(|j| *j), Some(2));
+    Ok(())
+}
+
 #[test]
 fn one_bad_value_stops_the_sweep_before_anything_runs_and_is_named() {
     let out = tmp("bad");
