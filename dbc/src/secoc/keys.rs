@@ -216,10 +216,15 @@ impl KeySet {
             let (name, hex) = (name.trim(), hex.trim());
             let Some(&(_, id)) = messages.iter().find(|(m, _)| *m == name) else {
                 let known: Vec<&str> = messages.iter().map(|(m, _)| *m).collect();
-                return Err(syntax(
-                    n,
-                    format!("`{name}` is not a protected message (known: {})", known.join(", ")),
-                ));
+                // A line written the wrong way round has the key on the left:
+                // never echo what may be one.
+                let what = if looks_like_a_key(name) {
+                    "the name before `=` looks like a key, not a message (is the line the wrong way round?)"
+                        .to_string()
+                } else {
+                    format!("`{}` is not a protected message", name.chars().take(64).collect::<String>())
+                };
+                return Err(syntax(n, format!("{what} (known: {})", known.join(", "))));
             };
             if keys.iter().any(|(k, _)| *k == id) {
                 return Err(syntax(n, format!("a second key for {name}")));
@@ -251,6 +256,12 @@ impl KeySet {
         }
         Ok(Self { keys, source: KeySource::File(path.to_path_buf()) })
     }
+}
+
+/// True for text that may be key material: eight or more hex digits and
+/// nothing else (no message name is).
+fn looks_like_a_key(s: &str) -> bool {
+    s.len() >= 8 && s.chars().all(|c| c.is_ascii_hexdigit())
 }
 
 #[cfg(test)]
@@ -301,6 +312,8 @@ mod tests {
             ("VCU_MotorCmd = 0011223344556677889900aabbccddzz\n".to_string(), "not hex"),
             ("VCU_MotorCmd 00112233\n".to_string(), "no `=`"),
             (format!("VCU_Foo = {SECRET}\n"), "not a protected message"),
+            // The wrong way round: the key is on the left, where a name is echoed.
+            (format!("{SECRET} = VCU_MotorCmd\n"), "looks like a key, not a message"),
             (format!("VCU_MotorCmd = {SECRET}\nVCU_MotorCmd = {SECRET}\n"), "a second key"),
             (format!("VCU_MotorCmd = {SECRET}\n"), "no key for VCU_BrakeCmd"),
         ];
