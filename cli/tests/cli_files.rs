@@ -277,6 +277,22 @@ fn an_existing_run_directory_is_not_overwritten_without_force() -> std::io::Resu
 }
 
 #[test]
+fn a_run_into_the_folder_of_its_own_scenario_file_does_not_replace_it() -> std::io::Result<()> {
+    let dir = scratch("own-scenario");
+    std::fs::create_dir_all(&dir)?;
+    let mine = format!("# my notes\n{}", std::fs::read_to_string(repo().join("scenarios/accel-50.toml"))?);
+    let file = dir.join("scenario.toml");
+    std::fs::write(&file, &mine)?;
+    let o = evsil(&["run", &s(&file), "--bus", "mem", "--out", &s(&dir), "--force", "--set", "duration=2"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("is the scenario this run runs") && e.contains("another --out"), "{e}");
+    assert_eq!(std::fs::read_to_string(&file)?, mine, "the user's file is untouched");
+    assert_eq!(std::fs::read_dir(&dir)?.count(), 1, "nothing else written");
+    std::fs::remove_dir_all(&dir)
+}
+
+#[test]
 fn a_bad_bus_leaves_no_run_directory() {
     for (bus, says) in [
         ("bogus:x", "unknown bus"),

@@ -152,6 +152,16 @@ pub enum RunError {
     /// See [`RunError::Reopen`].
     #[error("cannot reopen the log")]
     ReopenLog(#[source] std::io::Error),
+    /// The run directory's scenario.toml is the scenario file being run:
+    /// writing the resolved scenario there would replace the user's file.
+    #[error(
+        "{path} is the scenario this run runs: the run would replace it with its resolved copy \
+         (comments lost, --set values written in); give another --out"
+    )]
+    ScenarioInOut {
+        /// The scenario file.
+        path: PathBuf,
+    },
     /// The resolved scenario could not be turned back into TOML.
     #[error("cannot write the resolved scenario")]
     ScenarioToml(#[source] toml::ser::Error),

@@ -141,8 +141,14 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     for (side, choice) in [(Side::Vcu, &nodes.vcu), (Side::Plant, &nodes.plant)] {
         supervise::check_program(side, choice)?;
     }
-    std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
     let scenario_path = out.join("scenario.toml");
+    let same_file = |a: &std::path::Path, b: &std::path::Path| {
+        matches!((std::fs::canonicalize(a), std::fs::canonicalize(b)), (Ok(x), Ok(y)) if x == y)
+    };
+    if same_file(&scenario_path, &resolved.doc.path) {
+        return Err(RunError::ScenarioInOut { path: resolved.doc.path.clone() });
+    }
+    std::fs::create_dir_all(out).map_err(|source| RunError::CreateDir { path: out.clone(), source })?;
     let text = toml::to_string_pretty(&resolved.doc.doc).map_err(RunError::ScenarioToml)?;
     std::fs::write(&scenario_path, &text)
         .map_err(|source| RunError::Write { path: scenario_path.clone(), source })?;
