@@ -85,6 +85,27 @@ pub struct RunResult {
     pub written: Vec<PathBuf>,
 }
 
+/// `s` as one safe file name: letters, digits and `.-_=` kept, anything
+/// else `_`, at most `max` characters. A scenario's name (any string its
+/// file gives) becomes a directory name this way, so it can never point
+/// elsewhere (`../x`, `/abs/path`).
+pub fn safe_file_name(s: &str, max: usize) -> String {
+    s.chars()
+        .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_' | '=') { c } else { '_' })
+        .take(max)
+        .collect()
+}
+
+/// The run directory when none is given: `runs/WHAT-<UTC time>` (WHAT: a
+/// scenario's name, `sweep-NAME`, `validate`; made safe by [`safe_file_name`]).
+pub fn default_dir(what: &str) -> PathBuf {
+    PathBuf::from("runs").join(format!(
+        "{}-{}",
+        safe_file_name(what, 80),
+        timefmt::compact_utc(timefmt::now_secs())
+    ))
+}
+
 /// The stop signal ("SIGINT", "SIGTERM") that has ended a run of this
 /// process, if one came: once it has, a caller running many (a sweep, a
 /// suite) starts no more. Runs install the handler; before the first,
@@ -142,9 +163,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
         supervise::check_program(side, choice)?;
     }
     let scenario_path = out.join("scenario.toml");
-    let same_file = |a: &std::path::Path, b: &std::path::Path| {
-        matches!((std::fs::canonicalize(a), std::fs::canonicalize(b)), (Ok(x), Ok(y)) if x == y)
-    };
+    let same_file = |a: &std::path::Path, b: &std::path::Path| matches!((std::fs::canonicalize(a), std::fs::canonicalize(b)), (Ok(x), Ok(y)) if x == y);
     if same_file(&scenario_path, &resolved.doc.path) {
         return Err(RunError::ScenarioInOut { path: resolved.doc.path.clone() });
     }
@@ -250,5 +269,24 @@ fn byoc_notes(a: &mut report::Analysis, nodes: &Nodes, reports: &[NodeReport]) {
                 re.safe_entries_timeout
             ));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_scenario_name_cannot_put_its_run_directory_elsewhere() {
+        for name in ["../../escape", "/tmp/abs", "a/b", "..", "C:\\x", "nedc\n"] {
+            let dir = default_dir(name);
+            let parts: Vec<_> = dir.components().collect();
+            assert_eq!(parts.len(), 2, "{name:?} -> {}", dir.display());
+            assert_eq!(parts[0], std::path::Component::Normal("runs".as_ref()), "{name:?}");
+            assert!(matches!(parts[1], std::path::Component::Normal(_)), "{name:?} -> {}", dir.display());
+        }
+        assert_eq!(safe_file_name("driver.kp=0.5 ki=1", 80), "driver.kp=0.5_ki=1");
+        assert_eq!(safe_file_name("../x", 80), ".._x");
+        assert_eq!(safe_file_name(&"a".repeat(100), 80).len(), 80);
     }
 }

@@ -5,7 +5,7 @@
 
 use crate::axis::{grid, parse_axis, sets_of, Axis, Point, MAX_POINTS};
 use crate::{earlier, RayOptions, SweepError, SweepRequest};
-use evsil_run::{resolve, timefmt, Resolved};
+use evsil_run::{resolve, Resolved};
 use std::path::{Path, PathBuf};
 
 /// One point of a checked sweep.
@@ -66,8 +66,7 @@ impl Plan {
         let dir_stem = if suite { "suite".to_string() } else { name.clone() };
         let out = match &req.out {
             Some(o) => o.clone(),
-            None => PathBuf::from("runs")
-                .join(format!("sweep-{dir_stem}-{}", timefmt::compact_utc(timefmt::now_secs()))),
+            None => evsil_run::default_dir(&format!("sweep-{dir_stem}")),
         };
         let jobs = match req.jobs {
             Some(0) => return Err(SweepError::ZeroJobs),
@@ -203,12 +202,7 @@ fn label_of(point: &[(String, String)], fixed: &[&Axis]) -> String {
 
 /// A directory-name-safe form of a point's label.
 fn dir_name(index: usize, label: &str) -> String {
-    let safe: String = label
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_' | '=') { c } else { '_' })
-        .take(80)
-        .collect();
-    format!("{index:03}-{safe}")
+    format!("{index:03}-{}", evsil_run::safe_file_name(label, 80))
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@
 
 use anyhow::Result;
 use evsil_report::{self as report, Mode};
-use evsil_run::{check_out_dir, execute_with, mode_for, resolve, timefmt, NodeChoice, Nodes, RunRequest};
+use evsil_run::{check_out_dir, execute_with, mode_for, resolve, NodeChoice, Nodes, RunRequest};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -82,7 +82,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let name = resolved.doc.name.clone();
     let out = match &args.out {
         Some(o) => o.clone(),
-        None => PathBuf::from("runs").join(format!("{name}-{}", timefmt::compact_utc(timefmt::now_secs()))),
+        None => evsil_run::default_dir(&name),
     };
     let mode = mode_for(&args.bus, args.realtime)?;
     if !(args.wait_external.is_finite() && args.wait_external > 0.0 && args.wait_external <= 3600.0) {

@@ -43,9 +43,7 @@ fn num(v: Option<f64>, digits: usize) -> String {
 /// Runs the experiments and prints the table; exit 0 only when every target holds.
 pub fn run(args: Args) -> Result<ExitCode> {
     let mode = mode_for(&args.bus, false)?;
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("runs").join(format!("validate-{}", timefmt::compact_utc(timefmt::now_secs())))
-    });
+    let out = args.out.clone().unwrap_or_else(|| evsil_run::default_dir("validate"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let interactive = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut results: Vec<(&str, Summary, Option<String>)> = Vec::new();
