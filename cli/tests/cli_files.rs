@@ -293,6 +293,24 @@ fn a_run_into_the_folder_of_its_own_scenario_file_does_not_replace_it() -> std::
 }
 
 #[test]
+fn an_fmu_is_not_exported_with_a_scenario_that_would_not_run() -> std::io::Result<()> {
+    let dir = scratch("fmu-bad-scenario");
+    std::fs::create_dir_all(&dir)?;
+    let fmu = dir.join("plant.fmu");
+    for (set, why) in [
+        ("plant.SOCIni=150", "must be in [0, 100] %"),
+        ("duration=nan", "must be a positive number of seconds"),
+        ("driver.kp=abc", "driver.kp"),
+    ] {
+        let o = evsil(&["fmu", "export", "plant", "--scenario", "nedc", "--set", set, "--out", &s(&fmu)]);
+        assert_eq!(o.status.code(), Some(2), "--set {set}: {}", stderr(&o));
+        assert!(stderr(&o).contains(why), "--set {set}: {}", stderr(&o));
+        assert!(!fmu.exists(), "--set {set}: nothing written");
+    }
+    std::fs::remove_dir_all(&dir)
+}
+
+#[test]
 fn a_bad_bus_leaves_no_run_directory() {
     for (bus, says) in [
         ("bogus:x", "unknown bus"),

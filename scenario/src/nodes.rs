@@ -87,8 +87,7 @@ impl NodeSource {
     /// keys` (relative to the scenario), else the insecure default (one
     /// warning per process) unless `[secoc] require_keys = true`.
     pub fn secoc(&self) -> Result<(KeySet, SecocConfig), ScenarioError> {
-        let view: SecocView =
-            toml::from_str(&self.text).map_err(|e| self.bad(format!("[secoc]: {}", e.message())))?;
+        let view: SecocView = toml::from_str(&self.text).map_err(|e| self.bad(located(&self.text, &e)))?;
         let keys =
             view.secoc.key_set(&self.dir, self.secoc_keys.as_deref()).map_err(|e| self.bad(e.to_string()))?;
         keys.warn_if_insecure();
@@ -98,7 +97,7 @@ impl NodeSource {
     /// The VCU this scenario calibrates (cycles looked up on
     /// `EVSIL_CYCLE_PATH` and the bundled ones).
     pub fn vcu(&self) -> Result<VcuNode, ScenarioError> {
-        let view = VcuScenario::parse(&self.text).map_err(|e| self.bad(e.message().to_string()))?;
+        let view = VcuScenario::parse(&self.text).map_err(|e| self.bad(located(&self.text, &e)))?;
         let node = view
             .build(&self.dir, &evsil_ecu::cycle::search::path_from_env())
             .map_err(|e| self.bad(e.to_string()))?;
@@ -108,7 +107,7 @@ impl NodeSource {
 
     /// The plant's configuration; `duration` (s), if given, replaces the scenario's.
     pub fn plant_config(&self, duration: Option<f64>) -> Result<PlantNodeConfig, ScenarioError> {
-        let view = PlantScenario::parse(&self.text).map_err(|e| self.bad(e.message().to_string()))?;
+        let view = PlantScenario::parse(&self.text).map_err(|e| self.bad(located(&self.text, &e)))?;
         let mut cfg = view.config(&self.dir, duration).map_err(|e| self.bad(e.to_string()))?;
         let (keys, secoc) = self.secoc()?;
         cfg.secoc_keys = keys;
@@ -128,5 +127,45 @@ impl NodeSource {
 
     fn bad(&self, why: String) -> ScenarioError {
         ScenarioError::Invalid { origin: self.origin.clone(), why }
+    }
+}
+
+/// A typed view's error with the key it is about (`driver.kp: invalid type:
+/// string "five", expected f64`). `text` is the scenario as this module
+/// holds it, re-serialised from the loaded document, so its line numbers
+/// are not the user's file's: the section and key are what say where.
+fn located(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message();
+    let Some(before) = e.span().and_then(|s| text.get(..s.start)) else { return msg.to_string() };
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let line = text.get(line_start..).and_then(|t| t.lines().next()).unwrap_or_default();
+    let key = line.split_once('=').map(|(k, _)| k.trim()).filter(|k| !k.is_empty());
+    let section = before
+        .lines()
+        .rev()
+        .find_map(|l| l.trim().strip_prefix('[').and_then(|l| l.strip_suffix(']')))
+        .map(|s| s.trim_matches(|c| c == '[' || c == ']'));
+    match (section, key) {
+        (Some(s), Some(k)) => format!("{s}.{k}: {msg}"),
+        (None, Some(k)) => format!("{k}: {msg}"),
+        _ => msg.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vcu_error(text: &str) -> String {
+        let src = NodeSource::from_text(text.into(), PathBuf::new(), "t.toml".into());
+        src.vcu().err().map(|e| e.to_string()).unwrap_or_default()
+    }
+
+    #[test]
+    fn a_value_of_the_wrong_type_names_its_key() {
+        let e = vcu_error("name = \"t\"\n[driver]\nkp = \"five\"\n");
+        assert!(e.contains("driver.kp: invalid type: string \"five\""), "{e}");
+        let e = vcu_error("duration = 5\n[vcu]\nregen_enabled = \"yes\"\n");
+        assert!(e.contains("t.toml") && e.contains("vcu.regen_enabled: invalid type"), "{e}");
     }
 }

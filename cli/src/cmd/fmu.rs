@@ -77,9 +77,11 @@ fn scenario_text(spec: Option<&str>, sets: &[String]) -> anyhow::Result<(String,
         None if sets.is_empty() => Ok(("defaults".into(), String::new())),
         None => anyhow::bail!("--set needs --scenario"),
         Some(s) => {
-            let mut doc = evsil_scenario::load(s, sets)?;
-            // The FMU reads the key file (and a cycle file) from where the scenario names it.
-            evsil_run::resolve::absolutize_paths(&mut doc);
+            // Checked as `evsil run` checks it (both nodes built, values in
+            // range, key and cycle files read), so an FMU never carries a
+            // scenario that would not run; its paths made absolute, so the
+            // FMU reads the key file (and a cycle file) from where it names them.
+            let doc = evsil_run::resolve(s, sets)?.doc;
             let text = toml::to_string(&doc.doc).context("cannot write the scenario back as TOML")?;
             Ok((doc.name, text))
         }
