@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum CompareError {
     /// A run directory or one of its files cannot be read.
-    #[error("cannot read {path}: {source} (is it a run directory of `evsil run`?)")]
+    #[error("cannot read {path} (is it a run directory of `evsil run`?)")]
     Read {
         /// The file.
         path: PathBuf,
@@ -25,12 +25,20 @@ pub enum CompareError {
         source: std::io::Error,
     },
     /// summary.json is not JSON.
-    #[error("{path} is not a summary.json of evsil run: {source}")]
+    #[error("{path} is not a summary.json of evsil run")]
     Summary {
         /// The file.
         path: PathBuf,
         /// The parser's error.
         source: serde_json::Error,
+    },
+    /// summary.json is JSON but not a run's summary (not an object with a scenario).
+    #[error("{path} is not a summary.json of evsil run: {what} (run `evsil run` again to write it)")]
+    NotASummary {
+        /// The file.
+        path: PathBuf,
+        /// What it is instead.
+        what: String,
     },
     /// A gate that does not parse.
     #[error("--fail-on {0:?}: expected METRIC=+5% (relative) or METRIC=+0.2 (absolute); + fails on an increase, - on a decrease, ~ on either")]
@@ -46,7 +54,7 @@ pub enum CompareError {
         known: String,
     },
     /// The comparison could not be written.
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Write {
         /// The file.
         path: PathBuf,
@@ -204,13 +212,47 @@ pub struct Comparison {
     pub divergence: Vec<(Signal, Option<Divergence>)>,
     /// Rows matched by time.
     pub rows_compared: usize,
+    /// The scenarios A and B ran (their summaries' `scenario`).
+    pub scenarios: [String; 2],
     traces: Option<(Trace, Trace)>,
+    names: Names,
 }
 
-/// trace.csv as columns.
+/// trace.csv as columns of numbers. A text cell (the states: `DRIVE`,
+/// `REGEN`) is the code of its name in [`Names`], which both traces share,
+/// so the same name is the same number in A and B; an empty cell is NaN.
 #[derive(Debug, Clone, Default)]
 struct Trace {
     cols: BTreeMap<String, Vec<f64>>,
+}
+
+/// The names of the text cells per column, in the order first read (A's,
+/// then B's new ones): a name's code is its index.
+type Names = BTreeMap<String, Vec<String>>;
+
+/// A cell as a number: its value, the code of its name, or NaN when empty.
+fn cell(v: &str, column: &str, names: &mut Names) -> f64 {
+    let v = v.trim();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    if let Ok(x) = v.parse() {
+        return x;
+    }
+    let seen = names.entry(column.to_string()).or_default();
+    let code = seen.iter().position(|n| n == v).unwrap_or_else(|| {
+        seen.push(v.to_string());
+        seen.len() - 1
+    });
+    code as f64
+}
+
+/// A value of `column` as people read it: the name for a code of a text column.
+fn shown(names: &Names, column: &str, v: f64) -> String {
+    match names.get(column).and_then(|n| n.get(v as usize)).filter(|_| v >= 0.0 && v.fract() == 0.0) {
+        Some(name) => name.clone(),
+        None => format!("{v}"),
+    }
 }
 
 impl Trace {
@@ -248,7 +290,7 @@ fn flatten(prefix: &str, v: &serde_json::Value, out: &mut BTreeMap<String, f64>)
 }
 
 /// Reads trace.csv (empty values are NaN); a missing file is an empty trace.
-fn read_trace(dir: &Path) -> Result<Option<Trace>, CompareError> {
+fn read_trace(dir: &Path, names: &mut Names) -> Result<Option<Trace>, CompareError> {
     let path = dir.join("trace.csv");
     if !path.is_file() {
         return Ok(None);
@@ -258,8 +300,8 @@ fn read_trace(dir: &Path) -> Result<Option<Trace>, CompareError> {
     let header: Vec<String> = lines.next().unwrap_or_default().split(',').map(str::to_string).collect();
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
     for line in lines {
-        for (i, v) in line.split(',').enumerate().take(header.len()) {
-            cols[i].push(v.trim().parse().unwrap_or(f64::NAN));
+        for ((v, col), name) in line.split(',').zip(cols.iter_mut()).zip(&header) {
+            col.push(cell(v, name, names));
         }
     }
     Ok(Some(Trace { cols: header.into_iter().zip(cols).collect() }))
@@ -300,6 +342,18 @@ fn first_divergence(a: &Trace, b: &Trace, sig: Signal) -> (Option<Divergence>, u
     (None, n)
 }
 
+/// "an array", "a string", ... for messages.
+fn json_kind(v: &serde_json::Value) -> &'static str {
+    match v {
+        serde_json::Value::Null => "null",
+        serde_json::Value::Bool(_) => "boolean",
+        serde_json::Value::Number(_) => "number",
+        serde_json::Value::String(_) => "string",
+        serde_json::Value::Array(_) => "array",
+        serde_json::Value::Object(_) => "object",
+    }
+}
+
 fn judge(gate: &Gate, row: &MetricRow) -> (bool, String) {
     let (Some(a), Some(b)) = (row.a, row.b) else {
         return (false, "missing in one run".into());
@@ -331,16 +385,29 @@ pub fn compare(
 ) -> Result<Comparison, CompareError> {
     let mut sums = Vec::new();
     let mut builds: [Option<String>; 2] = [None, None];
-    for (dir, build) in [a, b].into_iter().zip(&mut builds) {
+    let mut scenarios: [String; 2] = Default::default();
+    for ((dir, build), scenario) in [a, b].into_iter().zip(&mut builds).zip(&mut scenarios) {
         let p = dir.join("summary.json");
         if !dir.is_dir() {
             return Err(CompareError::Read {
                 path: dir.to_path_buf(),
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such directory"),
+                source: if dir.exists() {
+                    std::io::Error::new(std::io::ErrorKind::NotADirectory, "not a directory")
+                } else {
+                    std::io::Error::new(std::io::ErrorKind::NotFound, "no such directory")
+                },
             });
         }
         let v: serde_json::Value = serde_json::from_str(&read(&p)?)
             .map_err(|source| CompareError::Summary { path: p.clone(), source })?;
+        let not = |what: &str| CompareError::NotASummary { path: p.clone(), what: what.to_string() };
+        let Some(fields) = v.as_object() else {
+            return Err(not(&format!("a JSON {}, not an object", json_kind(&v))));
+        };
+        *scenario = match fields.get("scenario") {
+            Some(serde_json::Value::String(s)) => s.clone(),
+            _ => return Err(not("no `scenario` field")),
+        };
         *build = v.get("evsil").and_then(|b| b.as_str()).map(str::to_string);
         sums.push(numbers(&v));
     }
@@ -362,7 +429,8 @@ pub fn compare(
         let (pass, why) = judge(g, row);
         verdicts.push(GateVerdict { gate: g.clone(), row: row.clone(), pass, why });
     }
-    let traces = match (read_trace(a)?, read_trace(b)?) {
+    let mut names = Names::new();
+    let traces = match (read_trace(a, &mut names)?, read_trace(b, &mut names)?) {
         (Some(x), Some(y)) => Some((x, y)),
         _ => None,
     };
@@ -384,7 +452,9 @@ pub fn compare(
         gates: verdicts,
         divergence,
         rows_compared,
+        scenarios,
         traces,
+        names,
     })
 }
 
@@ -409,6 +479,12 @@ impl Comparison {
             self.b.display(),
             by(&self.builds[1])
         );
+        if self.scenarios[0] != self.scenarios[1] {
+            s.push_str(&format!(
+                "Note: A ran `{}` and B `{}`: the metrics and traces are of different scenarios.\n\n",
+                self.scenarios[0], self.scenarios[1]
+            ));
+        }
         if !self.gates.is_empty() {
             s.push_str(&format!(
                 "## Gates: {}\n\n| gate | A | B | verdict |\n|---|---|---|---|\n",
@@ -443,6 +519,8 @@ impl Comparison {
             s.push_str(
                 "No trace.csv in one of the runs (a run with `--keep summary` has none): traces not compared.\n",
             );
+        } else if self.rows_compared == 0 {
+            s.push_str("No rows of A and B matched by time (is a trace.csv empty?): traces not compared.\n");
         } else {
             s.push_str(&format!(
                 "{} rows matched by time.\n\n| signal | tolerance | first divergence |\n|---|---|---|\n",
@@ -451,7 +529,12 @@ impl Comparison {
             for (sig, d) in &self.divergence {
                 let what = match d {
                     None => "none".to_string(),
-                    Some(d) => format!("t = {:.2} s: A {} B {}", d.time_s, d.a, d.b),
+                    Some(d) => format!(
+                        "t = {:.2} s: A {} B {}",
+                        d.time_s,
+                        shown(&self.names, &d.column, d.a),
+                        shown(&self.names, &d.column, d.b)
+                    ),
                 };
                 s.push_str(&format!("| {} | {} | {} |\n", sig.column, sig.tolerance, what));
             }
@@ -470,11 +553,18 @@ impl Comparison {
             .map_err(|source| CompareError::Write { path: md.clone(), source })?;
         written.push(md);
         if let (true, Some((a, b))) = (plots, &self.traces) {
+            // The states are codes (see Names): the axis says which is which.
+            let states = self.names.get("vcu_state").map_or_else(String::new, |n| {
+                let legend: Vec<String> =
+                    n.iter().enumerate().map(|(i, name)| format!("{i} {name}")).collect();
+                format!(" ({})", legend.join(", "))
+            });
+            let states = format!("VCU state{states}");
             for (name, col, unit) in [
                 ("speed", "speed_kmh", "km/h"),
                 ("torque", "torque_req_nm", "Nm"),
                 ("soc", "soc_pct", "%"),
-                ("states", "vcu_state", "VCU state"),
+                ("states", "vcu_state", states.as_str()),
             ] {
                 let path = dir.join(format!("compare-{name}.png"));
                 let series = |t: &Trace| reduce(t.col("time_s"), t.col(col));
@@ -553,8 +643,8 @@ mod tests {
         let base = std::env::temp_dir().join(format!("evsil-compare-builds-{}", std::process::id()));
         let (a, b) = (base.join("a"), base.join("b"));
         for (dir, summary) in [
-            (&a, r#"{"evsil": "0.1.0 (git 0123abcd4567)", "energy_kwh": 1.0}"#),
-            (&b, r#"{"energy_kwh": 1.1}"#),
+            (&a, r#"{"scenario": "nedc", "evsil": "0.1.0 (git 0123abcd4567)", "energy_kwh": 1.0}"#),
+            (&b, r#"{"scenario": "nedc", "energy_kwh": 1.1}"#),
         ] {
             std::fs::create_dir_all(dir)?;
             std::fs::write(dir.join("summary.json"), summary)?;
@@ -566,6 +656,70 @@ mod tests {
         let md = c.markdown();
         assert!(md.contains("`, made by evsil 0.1.0 (git 0123abcd4567)\n* B: `"), "{md}");
         assert!(md.contains("/b`\n"), "a summary that does not say, says nothing: {md}");
+        Ok(())
+    }
+
+    /// Two run directories with these summaries and trace.csv texts (None: no trace).
+    fn runs(name: &str, runs: [(&str, Option<&str>); 2]) -> std::io::Result<(PathBuf, [PathBuf; 2])> {
+        let base = std::env::temp_dir().join(format!("evsil-compare-{name}-{}", std::process::id()));
+        let dirs = [base.join("a"), base.join("b")];
+        for (dir, (summary, trace)) in dirs.iter().zip(runs) {
+            std::fs::create_dir_all(dir)?;
+            std::fs::write(dir.join("summary.json"), summary)?;
+            if let Some(t) = trace {
+                std::fs::write(dir.join("trace.csv"), t)?;
+            }
+        }
+        Ok((base, dirs))
+    }
+
+    #[test]
+    fn a_state_that_differs_is_a_divergence_named_as_in_the_trace() -> Result<(), Box<dyn std::error::Error>>
+    {
+        let s = r#"{"scenario": "nedc"}"#;
+        let a = "time_s,speed_kmh,vcu_state\n0.00,0.0,READY\n0.01,1.0,DRIVE\n0.02,2.0,DRIVE\n";
+        let b = "time_s,speed_kmh,vcu_state\n0.00,0.0,READY\n0.01,1.0,DRIVE\n0.02,2.0,SAFE_STOP\n";
+        let (base, [x, y]) = runs("states", [(s, Some(a)), (s, Some(b))])?;
+        let same = compare(&x, &x, &[], &BTreeMap::new());
+        let c = compare(&x, &y, &[], &BTreeMap::new());
+        let _ = std::fs::remove_dir_all(&base);
+        let (same, c) = (same?, c?);
+        let state = |c: &Comparison| c.divergence.iter().find(|(s, _)| s.column == "vcu_state").cloned();
+        assert!(matches!(state(&same), Some((_, None))), "a run against itself: {:?}", same.divergence);
+        let Some((_, Some(d))) = state(&c) else { panic!("no state divergence: {:?}", c.divergence) };
+        assert!((d.time_s - 0.02).abs() < 1e-9, "{d:?}");
+        let md = c.markdown();
+        assert!(md.contains("| vcu_state | 0 | t = 0.02 s: A DRIVE B SAFE_STOP |"), "{md}");
+        assert_eq!(c.rows_compared, 3);
+        Ok(())
+    }
+
+    #[test]
+    fn traces_without_rows_are_not_compared_and_the_report_says_so() -> Result<(), Box<dyn std::error::Error>>
+    {
+        let header = "time_s,speed_kmh,vcu_state\n";
+        let rows = "time_s,speed_kmh,vcu_state\n0.00,0.0,READY\n";
+        let (base, [x, y]) = runs(
+            "empty",
+            [(r#"{"scenario": "nedc"}"#, Some(rows)), (r#"{"scenario": "accel-50"}"#, Some(header))],
+        )?;
+        let c = compare(&x, &y, &[], &BTreeMap::new());
+        let _ = std::fs::remove_dir_all(&base);
+        let md = c?.markdown();
+        assert!(md.contains("No rows of A and B matched by time"), "{md}");
+        assert!(!md.contains("| none |"), "no claim that nothing diverged: {md}");
+        assert!(md.contains("A ran `nedc` and B `accel-50`"), "{md}");
+        Ok(())
+    }
+
+    #[test]
+    fn a_summary_that_is_not_one_is_refused() -> Result<(), Box<dyn std::error::Error>> {
+        for (text, why) in [("[]", "a JSON array"), ("null", "a JSON null"), ("{}", "no `scenario` field")] {
+            let (base, [x, y]) = runs("not-summary", [(r#"{"scenario": "nedc"}"#, None), (text, None)])?;
+            let e = compare(&x, &y, &[], &BTreeMap::new()).err().map(|e| e.to_string()).unwrap_or_default();
+            let _ = std::fs::remove_dir_all(&base);
+            assert!(e.contains("is not a summary.json of evsil run") && e.contains(why), "{text}: {e}");
+        }
         Ok(())
     }
 
