@@ -148,6 +148,13 @@ fn bad_overrides_are_usage_errors_that_name_the_key() {
 }
 
 #[test]
+fn a_zero_bit_rate_is_a_usage_error() {
+    let o = evsil(&["network", "--bitrate", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--bitrate"), "{}", stderr(&o));
+}
+
+#[test]
 fn unknown_scenarios_and_buses_are_usage_errors() {
     let o = evsil(&["run", "nosuch", "--bus", "mem"]);
     assert_eq!(o.status.code(), Some(2));

@@ -38,7 +38,7 @@ pub struct Rec {
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
     /// The file could not be opened.
-    #[error("cannot open the log {path}: {source}")]
+    #[error("cannot open the log {path}")]
     Open {
         /// The log.
         path: PathBuf,
@@ -72,7 +72,7 @@ pub enum SourceError {
         reason: String,
     },
     /// Reading failed part-way.
-    #[error("{path}: reading failed after line {line}: {source}")]
+    #[error("{path}: reading failed after line {line}")]
     Io {
         /// The log.
         path: PathBuf,

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 /// Arguments of `evsil network`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Bit rate for the bus-load figures, bit/s.
-    #[arg(long, default_value_t = 500_000)]
+    /// Bit rate for the bus-load figures, bit/s (at least 1).
+    #[arg(long, default_value_t = 500_000, value_parser = clap::value_parser!(u32).range(1..))]
     bitrate: u32,
     /// Also list every signal.
     #[arg(long, short)]
