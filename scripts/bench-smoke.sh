@@ -4,8 +4,9 @@
 # stage the benchmarks are compiled by nobody but the person running scripts/bench.sh, and a
 # change elsewhere breaks them unseen (codec.rs once refused to run for a new DBC message).
 #   * bench/*.py and bench/fastsim/*.py parse (python3, no bytecode written);
-#   * the criterion benches (dbc: candump, secoc; tests: codec) in criterion's test mode (each
-#     benchmark run once);
+#   * the criterion benches (dbc: candump, secoc; tests: codec; plant: plant_step; ecu:
+#     vcu_step) in criterion's test mode (each benchmark run once); the bus's udp one the same
+#     way inside scripts/netns-run (it sends on loopback multicast);
 #   * tests/benches/engine.rs on CLTC-P with --repeat 1;
 #   * tests/benches/udp_pingpong.rs, 200 round trips, inside scripts/netns-run (it joins
 #     multicast groups on the default interface: never on a real one).
@@ -34,8 +35,10 @@ for path in sys.argv[1:]:
     with open(path, encoding="utf-8") as f:
         compile(f.read(), path, "exec")
 PY
-quietly "criterion benches (candump, secoc, codec)" \
-  cargo test --release -q --workspace --bench candump --bench secoc --bench codec
+quietly "criterion benches (candump, secoc, codec, plant_step, vcu_step)" \
+  cargo test --release -q --workspace --bench candump --bench secoc --bench codec --bench plant_step --bench vcu_step
+quietly "criterion bench udp (in the namespace)" \
+  scripts/netns-run cargo test --release -q --workspace --bench udp
 quietly "engine bench (CLTC-P)" cargo test --release -q --workspace --bench engine -- --repeat 1
 # cargo itself runs inside the namespace here: the bench binary joins its groups there.
 quietly "udp_pingpong (200 round trips)" \
