@@ -304,6 +304,20 @@ fn docs_define_every_column_and_field() -> Result<(), Box<dyn std::error::Error>
     for key in json.as_object().map(|o| o.keys().cloned().collect::<Vec<_>>()).unwrap_or_default() {
         assert!(documented(&key), "summary field {key} is not in docs/report.md");
     }
+    // The table lists the fields in the order summary.json has them (the docs say so).
+    let (frames, _, _) = clean_run(ramp(), 10, true);
+    let text = analyze(frames, &meta(Some(50.0)), &[]).summary_json()?;
+    let order: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("  \"").and_then(|l| l.split_once("\":")).map(|(k, _)| k))
+        .collect();
+    let table = docs.split("## `summary.json`").nth(1).unwrap_or_default();
+    let rows: Vec<&str> = table
+        .lines()
+        .filter_map(|l| l.strip_prefix("| `").and_then(|l| l.split_once('`')).map(|(k, _)| k))
+        .filter(|k| order.contains(k))
+        .collect();
+    assert_eq!(rows, order, "docs/report.md's summary.json table is not in summary.json's order");
     for m in report::METRICS {
         assert!(documented(m.name), "metric {} is not in docs/report.md", m.name);
     }
