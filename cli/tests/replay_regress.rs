@@ -298,7 +298,13 @@ fn bad_logs_fail_clearly() -> TestResult {
     assert!(r.stderr.contains("did you mean ESC_State.VehicleSpeed"), "{}", r.stderr);
     let r = replay(&["ecu", "--scenario", "/nonexistent.toml"], &log)?;
     assert_eq!(r.code, Some(2));
-    assert!(r.stderr.contains("cannot read the scenario"), "{}", r.stderr);
+    assert!(r.stderr.contains("/nonexistent.toml: does not exist"), "{}", r.stderr);
+    // Checked as `evsil run` checks a scenario: a misspelt key is refused, not ignored.
+    let typo = dir.join("typo.toml");
+    std::fs::write(&typo, "dration = 5\n")?;
+    let r = replay(&["ecu", "--scenario", &typo.to_string_lossy()], &log)?;
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("unknown key 'dration'"), "{}", r.stderr);
     std::fs::remove_dir_all(&dir)?;
     Ok(())
 }

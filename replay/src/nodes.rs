@@ -59,7 +59,13 @@ impl ScenarioSource {
 
 /// The scenario's nodes source; `secoc_keys` (`--secoc-keys`) replaces its `[secoc] keys`.
 pub fn source(source: &ScenarioSource, secoc_keys: Option<&Path>) -> Result<NodeSource, ScenarioError> {
-    Ok(NodeSource::read_or_defaults(source.path())?.with_secoc_keys(secoc_keys))
+    let src = match source.path() {
+        // Loaded as `evsil run` loads it: a name of `evsil scenarios` works,
+        // and a file with unknown keys or nothing in it is refused.
+        Some(p) => NodeSource::from_doc(&evsil_scenario::load(&p.to_string_lossy(), &[])?)?,
+        None => NodeSource::defaults(),
+    };
+    Ok(src.with_secoc_keys(secoc_keys))
 }
 
 /// The VCU as `evsil-ecu` would build it from this scenario.

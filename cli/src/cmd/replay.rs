@@ -89,7 +89,7 @@ struct BusArgs {
 struct RegressArgs {
     /// The candump log (a run's bus.log, `candump -L`, python-can, or converted by scripts/logconv.py).
     log: PathBuf,
-    /// Scenario with the calibration (default: scenario.toml next to LOG, else the defaults).
+    /// Scenario file or name with the calibration (default: scenario.toml next to LOG, else the defaults).
     #[arg(long)]
     scenario: Option<PathBuf>,
     /// Tolerance of a signal: NAME=VALUE (signal or Message.Signal; a number in its unit or "3lsb"). Repeatable.
