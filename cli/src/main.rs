@@ -51,7 +51,19 @@ enum Command {
     Codec(cmd::codec::Args),
 }
 
+/// A closed pipe ends the command quietly, as it ends `cat` or `grep`
+/// (`evsil dump --from big.log | head`): Rust ignores SIGPIPE, so the next
+/// `println!` would panic on the broken pipe instead.
+fn quiet_on_closed_pipes() {
+    // SAFETY: signal(2) with SIG_DFL installs no handler; called first in
+    // main, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    quiet_on_closed_pipes();
     init_tracing();
     let cli = match Cli::try_parse() {
         Ok(c) => c,

@@ -102,13 +102,14 @@ fn dev_zero_is_refused_at_once_by_replay_and_dump() {
     // The same with a scenario or a tolerance file that is /dev/zero.
     let run = recorded_run("zero-scenario");
     let log = s(&run.join("bus.log"));
-    for args in [
-        &["replay", "ecu", &log, "--scenario", "/dev/zero"][..],
-        &["replay", "ecu", &log, "--tol-file", "/dev/zero"],
+    for (args, why) in [
+        // Scenarios are loaded as `evsil run` loads them: regular files only.
+        (&["replay", "ecu", &log, "--scenario", "/dev/zero"][..], "/dev/zero: is not a regular file"),
+        (&["replay", "ecu", &log, "--tol-file", "/dev/zero"], "larger than 1048576 bytes"),
     ] {
         let o = evsil_within(args, Duration::from_secs(60));
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
-        assert!(stderr(&o).contains("larger than 1048576 bytes"), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(why), "{args:?}: {}", stderr(&o));
     }
     let _ = std::fs::remove_dir_all(&run);
 }
@@ -299,7 +300,7 @@ fn an_fmu_is_not_exported_with_a_scenario_that_would_not_run() -> std::io::Resul
     let fmu = dir.join("plant.fmu");
     for (set, why) in [
         ("plant.SOCIni=150", "must be in [0, 100] %"),
-        ("duration=nan", "must be a positive number of seconds"),
+        ("duration=nan", "duration = NaN: must be"),
         ("driver.kp=abc", "driver.kp"),
     ] {
         let o = evsil(&["fmu", "export", "plant", "--scenario", "nedc", "--set", set, "--out", &s(&fmu)]);
@@ -308,6 +309,33 @@ fn an_fmu_is_not_exported_with_a_scenario_that_would_not_run() -> std::io::Resul
         assert!(!fmu.exists(), "--set {set}: nothing written");
     }
     std::fs::remove_dir_all(&dir)
+}
+
+#[test]
+fn output_into_a_closed_pipe_ends_quietly() -> std::io::Result<()> {
+    use std::io::BufRead;
+    let dir = scratch("closed-pipe");
+    std::fs::create_dir_all(&dir)?;
+    let log = dir.join("big.log");
+    let lines: String = (0..200_000).map(|i| format!("({}.000000) vcan0 123#{:016X}\n", i, i)).collect();
+    std::fs::write(&log, lines)?;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_evsil"))
+        .args(["dump", "--from", &s(&log)])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let err = drain(child.stderr.take());
+    let mut first = String::new();
+    if let Some(out) = child.stdout.take() {
+        std::io::BufReader::new(out).read_line(&mut first)?;
+    } // the reader is dropped here, as `head -1` exits
+    let st = child.wait()?;
+    let err = String::from_utf8_lossy(&err.join().unwrap_or_default()).into_owned();
+    std::fs::remove_dir_all(&dir)?;
+    assert!(first.contains("123#"), "{first}");
+    assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{err}");
+    assert!(st.success() || std::os::unix::process::ExitStatusExt::signal(&st) == Some(13), "{st}");
+    Ok(())
 }
 
 #[test]

@@ -31,7 +31,9 @@ pub enum RunError {
         source: ReportError,
     },
     /// `duration` is not a positive number of seconds.
-    #[error("scenario {path}: duration = {duration}: must be a positive number of seconds")]
+    #[error(
+        "scenario {path}: duration = {duration}: must be a number of seconds of at least one tick (0.01 s)"
+    )]
     BadDuration {
         /// The scenario file.
         path: PathBuf,

@@ -65,7 +65,8 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved, RunError> {
     nodes.plant(None)?;
     let cycle = vcu.vcu().cycle();
     let duration_s = match scenario::number(&doc.doc, "duration") {
-        Some(d) if d.is_finite() && d > 0.0 => d,
+        // At least one 10 ms tick: a shorter run would run one anyway and pass unseen.
+        Some(d) if d.is_finite() && d >= evsil_dbc::TICK.as_secs_f64() => d,
         Some(duration) => return Err(RunError::BadDuration { path: doc.path.clone(), duration }),
         None => cycle.end_time_s(),
     };

@@ -89,6 +89,18 @@ pub enum ScenarioError {
         /// The keys a scenario may have.
         valid: String,
     },
+    /// A top-level key of the wrong type (`name = 5`, `tags = 1`).
+    #[error("{path}: {key} = {value}: must be {want}")]
+    WrongType {
+        /// The file.
+        path: PathBuf,
+        /// The key.
+        key: &'static str,
+        /// The value as written.
+        value: String,
+        /// What it must be.
+        want: &'static str,
+    },
     /// A bad `--set`.
     #[error("--set {set}: {why}")]
     Set {
@@ -243,6 +255,19 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
     for s in sets {
         apply_set(&mut doc, s)?;
     }
+    // The descriptive keys no node reads: a wrong type would be ignored unseen.
+    for (key, want) in [("name", "a string"), ("description", "a string"), ("tags", "an array of strings")] {
+        let ok = match doc.get(key) {
+            None | Some(Value::String(_)) if key != "tags" => true,
+            None => true,
+            Some(Value::Array(a)) if key == "tags" => a.iter().all(Value::is_str),
+            _ => false,
+        };
+        if !ok {
+            let value = doc.get(key).map(ToString::to_string).unwrap_or_default();
+            return Err(ScenarioError::WrongType { path, key, value, want });
+        }
+    }
     let name = match doc.get("name") {
         Some(Value::String(n)) => n.clone(),
         _ => path.file_stem().and_then(|s| s.to_str()).unwrap_or("scenario").to_string(),
@@ -376,6 +401,22 @@ mod tests {
         assert_eq!(section(&doc, "cycle").get("name"), Some(&Value::String("nedc".into())));
         assert_eq!(number(&section(&doc, "plant"), "SOCIni"), Some(80.5));
         Ok(())
+    }
+
+    #[test]
+    fn descriptive_keys_of_the_wrong_type_are_refused() {
+        for (text, want) in [
+            ("name = 5\nduration = 1\n", "name = 5: must be a string"),
+            ("description = true\nduration = 1\n", "description = true: must be a string"),
+            ("tags = 1\nduration = 1\n", "tags = 1: must be an array of strings"),
+            ("tags = [\"a\", 2]\nduration = 1\n", "must be an array of strings"),
+        ] {
+            let p = scratch("wrong-type.toml", text.as_bytes());
+            let e = load(&p.to_string_lossy(), &[]).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(e.contains(want), "{text}: {e}");
+        }
+        let p = scratch("right-type.toml", b"name = \"x\"\ntags = [\"a\"]\nduration = 1\n");
+        assert!(load(&p.to_string_lossy(), &[]).is_ok());
     }
 
     #[test]
