@@ -113,7 +113,7 @@ mod tests {
         let given = ScenarioSource::pick(Some(Path::new("/x/y.toml")), &log);
         assert_eq!(given.path(), Some(Path::new("/x/y.toml")));
         let e = vcu(&given, None).err().map(|e| e.to_string()).unwrap_or_default();
-        assert!(e.contains("cannot read the scenario /x/y.toml"), "{e}");
+        assert!(e.contains("/x/y.toml: does not exist"), "{e}");
         std::fs::write(dir.join("bad.toml"), "[driver]\nkpp = 1\n")?;
         let e = vcu(&ScenarioSource::Given(dir.join("bad.toml")), None)
             .err()

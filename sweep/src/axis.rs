@@ -64,6 +64,10 @@ pub fn parse_axis(set: &str) -> Result<Axis, SweepError> {
     if let Some(i) = values.iter().position(String::is_empty) {
         return Err(SweepError::EmptyValue { set: set.to_string(), position: i + 1 });
     }
+    let earlier = |i: usize, v: &String| values.get(..i).is_some_and(|before| before.contains(v));
+    if let Some((_, v)) = values.iter().enumerate().find(|(i, v)| earlier(*i, v)) {
+        return Err(SweepError::ValueTwice { set: set.to_string(), value: v.clone() });
+    }
     Ok(Axis { key: key.to_string(), values })
 }
 
@@ -117,6 +121,7 @@ mod tests {
         assert!(msg("=1,2").contains("empty key"));
         assert!(msg("driver.kp=1,,2").contains("value 2 is empty"));
         assert!(msg("driver.kp=[1,2").contains("unbalanced"));
+        assert!(msg("driver.kp=1,2,1").contains("the value 1 is listed twice"));
     }
 
     #[test]

@@ -44,6 +44,14 @@ pub enum SweepError {
         /// Which value, counted from 1.
         position: usize,
     },
+    /// A value listed twice in one `--set` (`1,2,1`): the same point twice.
+    #[error("--set {set}: the value {value} is listed twice (a sweep in process is deterministic: the same point gives the same row)")]
+    ValueTwice {
+        /// The `--set` as given.
+        set: String,
+        /// The value.
+        value: String,
+    },
     /// The same key in two `--set`s.
     #[error("--set {key}: the key is given twice; list all its values in one --set")]
     KeyTwice {
