@@ -319,6 +319,15 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
             t.missing_authenticator,
             if authentic { "" } else { ": not the keys of this log? give --secoc-keys FILE, or --no-secoc" }
         );
+        if !authentic {
+            // The signals may match while the authenticators do not: the exit
+            // status is 1 then, and the last line says why.
+            println!(
+                "evsil replay {command}: FAIL: {} of the log's {} authenticated VCU frames do not verify with these keys",
+                t.rejected(),
+                t.ok + t.rejected()
+            );
+        }
     }
     if let Some(report) = &a.report {
         let plots = draw_plots(&outcome, report, run_pass, &side, &opts)?;
