@@ -193,7 +193,9 @@ fn existing_ancestor(out: &Path) -> PathBuf {
     }
 }
 
-/// Bytes available to an unprivileged user in the filesystem of `dir`.
+/// Bytes available to an unprivileged user in the filesystem of `dir`;
+/// `u64::MAX` for one without blocks (`/proc`, `/sys`), which has no size to
+/// check: creating the run directory there then says what is wrong.
 pub fn free_bytes(dir: &Path) -> std::io::Result<u64> {
     use std::os::unix::ffi::OsStrExt;
     let c = std::ffi::CString::new(dir.as_os_str().as_bytes())
@@ -208,6 +210,9 @@ pub fn free_bytes(dir: &Path) -> std::io::Result<u64> {
     // SAFETY: statvfs returned 0, so it initialised the whole struct (and it
     // was zeroed before, so no byte is uninitialised either way).
     let st = unsafe { st.assume_init() };
+    if st.f_blocks == 0 {
+        return Ok(u64::MAX);
+    }
     // Both are u64 on 64-bit Linux, narrower elsewhere.
     #[allow(clippy::useless_conversion)]
     let (avail, frsize) = (u64::from(st.f_bavail), u64::from(st.f_frsize));
@@ -270,6 +275,10 @@ mod tests {
         assert!(check_space(1e300, dir, u64::MAX).is_err());
         assert_eq!(expected_bytes(f64::NAN), (0, 0));
         assert!(free_bytes(&std::env::temp_dir()).is_ok_and(|b| b > 0));
+        // A pseudo filesystem has no free space to speak of, and is not said to be full.
+        if Path::new("/proc/self").is_dir() {
+            assert!(free_bytes(Path::new("/proc")).is_ok_and(|b| b == u64::MAX));
+        }
         assert_eq!(existing_ancestor(&std::env::temp_dir().join("no/such/dir")), std::env::temp_dir());
     }
 }
