@@ -51,9 +51,11 @@ enum Command {
     Codec(cmd::codec::Args),
 }
 
-/// A closed pipe ends the command quietly, as it ends `cat` or `grep`
-/// (`evsil dump --from big.log | head`): Rust ignores SIGPIPE, so the next
-/// `println!` would panic on the broken pipe instead.
+/// A closed pipe ends a listing command quietly, as it ends `cat` or `grep`
+/// (`evsil scenarios | head`): Rust ignores SIGPIPE, so the next `println!`
+/// would panic on the broken pipe instead. Only for the commands that just
+/// print: `evsil run` writes to its nodes' stdin and must see a dead node's
+/// pipe as an error, and `evsil dump` finishes its `--log` when stdout closes.
 fn quiet_on_closed_pipes() {
     // SAFETY: signal(2) with SIG_DFL installs no handler; called first in
     // main, before any thread exists.
@@ -63,7 +65,6 @@ fn quiet_on_closed_pipes() {
 }
 
 fn main() -> ExitCode {
-    quiet_on_closed_pipes();
     init_tracing();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
@@ -72,6 +73,12 @@ fn main() -> ExitCode {
             return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
         }
     };
+    if matches!(
+        cli.command,
+        Command::Scenarios(_) | Command::Cycles(_) | Command::Network(_) | Command::Compare(_) | Command::Replay(_)
+    ) {
+        quiet_on_closed_pipes();
+    }
     let result = match cli.command {
         Command::Run(a) => cmd::run::run(a),
         Command::Sweep(a) => cmd::sweep::run(a),

@@ -311,30 +311,44 @@ fn an_fmu_is_not_exported_with_a_scenario_that_would_not_run() -> std::io::Resul
     std::fs::remove_dir_all(&dir)
 }
 
+/// Runs `evsil ARGS` with a stdout whose reading end is already closed
+/// (`| head` that has exited): every write to it fails.
+fn into_a_closed_pipe(args: &[&str]) -> std::io::Result<Output> {
+    let (reader, writer) = std::io::pipe()?;
+    drop(reader);
+    Command::new(env!("CARGO_BIN_EXE_evsil")).args(args).current_dir(repo()).stdout(writer).output()
+}
+
 #[test]
-fn output_into_a_closed_pipe_ends_quietly() -> std::io::Result<()> {
-    use std::io::BufRead;
+fn a_listing_into_a_closed_pipe_ends_quietly() -> std::io::Result<()> {
+    for args in [&["scenarios"][..], &["cycles"], &["network", "--signals"]] {
+        let o = into_a_closed_pipe(args)?;
+        let err = stderr(&o);
+        assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{args:?}: {err}");
+        let sig = std::os::unix::process::ExitStatusExt::signal(&o.status);
+        assert!(o.status.success() || sig == Some(libc_sigpipe()), "{args:?}: {}", o.status);
+    }
+    Ok(())
+}
+
+/// SIGPIPE's number on Linux.
+fn libc_sigpipe() -> i32 {
+    13
+}
+
+#[test]
+fn dump_into_a_closed_pipe_stops_and_says_so() -> std::io::Result<()> {
     let dir = scratch("closed-pipe");
     std::fs::create_dir_all(&dir)?;
     let log = dir.join("big.log");
-    let lines: String = (0..200_000).map(|i| format!("({}.000000) vcan0 123#{:016X}\n", i, i)).collect();
-    std::fs::write(&log, lines)?;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_evsil"))
-        .args(["dump", "--from", &s(&log)])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()?;
-    let err = drain(child.stderr.take());
-    let mut first = String::new();
-    if let Some(out) = child.stdout.take() {
-        std::io::BufReader::new(out).read_line(&mut first)?;
-    } // the reader is dropped here, as `head -1` exits
-    let st = child.wait()?;
-    let err = String::from_utf8_lossy(&err.join().unwrap_or_default()).into_owned();
+    let lines: String = (0..50_000).map(|i| format!("({i}.000000) vcan0 123#{i:016X}\n")).collect();
+    std::fs::write(&log, &lines)?;
+    // dump handles a closed stdout itself (it finishes a --log first, when it records one).
+    let o = into_a_closed_pipe(&["dump", "--from", &s(&log)])?;
     std::fs::remove_dir_all(&dir)?;
-    assert!(first.contains("123#"), "{first}");
-    assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{err}");
-    assert!(st.success() || std::os::unix::process::ExitStatusExt::signal(&st) == Some(13), "{st}");
+    let err = stderr(&o);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(o.status.code().is_some(), "ends by itself, not by SIGPIPE: {}", o.status);
     Ok(())
 }
 

@@ -218,11 +218,12 @@ impl KeySet {
                 let known: Vec<&str> = messages.iter().map(|(m, _)| *m).collect();
                 // A line written the wrong way round has the key on the left:
                 // never echo what may be one.
-                let what = if looks_like_a_key(name) {
-                    "the name before `=` looks like a key, not a message (is the line the wrong way round?)"
-                        .to_string()
+                let what = if shows_as_a_name(name) {
+                    format!("`{name}` is not a protected message")
                 } else {
-                    format!("`{}` is not a protected message", name.chars().take(64).collect::<String>())
+                    "the text before `=` is not a message name (not shown: it may hold key material; is \
+                     the line the wrong way round?)"
+                        .to_string()
                 };
                 return Err(syntax(n, format!("{what} (known: {})", known.join(", "))));
             };
@@ -258,10 +259,19 @@ impl KeySet {
     }
 }
 
-/// True for text that may be key material: eight or more hex digits and
-/// nothing else (no message name is).
-fn looks_like_a_key(s: &str) -> bool {
-    s.len() >= 8 && s.chars().all(|c| c.is_ascii_hexdigit())
+/// True for text that can be shown in a message: shaped like a DBC message
+/// name (a letter or `_`, then letters, digits, `_`; at most 64) with no
+/// run of eight hex digits, which could be part of a key.
+fn shows_as_a_name(s: &str) -> bool {
+    let shaped = s.len() <= 64
+        && s.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+    let mut hex_run = 0;
+    let keyish = s.chars().any(|c| {
+        hex_run = if c.is_ascii_hexdigit() { hex_run + 1 } else { 0 };
+        hex_run >= 8
+    });
+    shaped && !keyish
 }
 
 #[cfg(test)]
@@ -312,8 +322,12 @@ mod tests {
             ("VCU_MotorCmd = 0011223344556677889900aabbccddzz\n".to_string(), "not hex"),
             ("VCU_MotorCmd 00112233\n".to_string(), "no `=`"),
             (format!("VCU_Foo = {SECRET}\n"), "not a protected message"),
-            // The wrong way round: the key is on the left, where a name is echoed.
-            (format!("{SECRET} = VCU_MotorCmd\n"), "looks like a key, not a message"),
+            // The wrong way round, or a key written otherwise: never echoed.
+            (format!("{SECRET} = VCU_MotorCmd\n"), "not shown: it may hold key material"),
+            (format!("0x{SECRET} = VCU_MotorCmd\n"), "not shown"),
+            ("00112233 44556677 8899aabb ccddeeff = VCU_MotorCmd\n".to_string(), "not shown"),
+            (format!("VCU_MotorCmd: {SECRET} =\n"), "not shown"),
+            (format!("Msg_00112233aa = {SECRET}\n"), "not shown"),
             (format!("VCU_MotorCmd = {SECRET}\nVCU_MotorCmd = {SECRET}\n"), "a second key"),
             (format!("VCU_MotorCmd = {SECRET}\n"), "no key for VCU_BrakeCmd"),
         ];
