@@ -66,6 +66,9 @@ fn quiet_on_closed_pipes() {
 
 fn main() -> ExitCode {
     init_tracing();
+    // Ctrl-C asks a run to stop cleanly (where it handles signals); Ctrl-C
+    // again ends evsil at once.
+    evsil_node::signals::second_signal_forces();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {

@@ -285,6 +285,32 @@ fn ctrl_c_and_sigterm_stop_an_in_process_run_and_write_it_as_interrupted() -> Te
     Ok(())
 }
 
+/// Ctrl-C twice: the second ends evsil at once (by SIGINT's default action),
+/// however much of the first's clean stop is left to do.
+#[test]
+fn a_second_ctrl_c_ends_an_in_process_run_at_once() -> TestResult {
+    let mut run = Run::start_on("int-twice", "range-cltc", "mem", false)?;
+    let t = Instant::now();
+    // 30 MB of log: writing the partial run's trace and plots takes a while.
+    while std::fs::metadata(run.out.join("bus.log")).map(|m| m.len()).unwrap_or(0) < 30_000_000 {
+        if run.child.try_wait()?.is_some() || t.elapsed() > Duration::from_secs(60) {
+            return Err(format!("the run did not get going: {}", run.stderr_text()).into());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    send(-(run.pid() as i32), libc::SIGINT);
+    // The tick loop has stopped (the first signal was taken) once the node
+    // reports are written; the trace and plots of 30 MB of log follow.
+    let t = Instant::now();
+    while !run.out.join("plant.json").is_file() && t.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    send(-(run.pid() as i32), libc::SIGINT);
+    let st = run.wait_exit(Duration::from_secs(60))?;
+    assert_eq!(std::os::unix::process::ExitStatusExt::signal(&st), Some(libc::SIGINT), "{st}");
+    Ok(())
+}
+
 /// Ctrl-C during a sweep: the point in hand is written as interrupted, the
 /// rest do not start, and the table is still written (exit 1).
 #[test]

@@ -18,7 +18,7 @@
 //! signal that arrives before a loop starts waiting is not lost.
 
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
-use std::sync::atomic::{AtomicI32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::Once;
 
 /// The first stop signal that arrived (0: none).
@@ -28,9 +28,19 @@ static PIPE_W: AtomicI32 = AtomicI32::new(-1);
 /// The self-pipe's read end (-1: none); never read, only waited on.
 static PIPE_R: AtomicI32 = AtomicI32::new(-1);
 static INSTALL: Once = Once::new();
+/// A second stop signal ends the process at once ([`second_signal_forces`]).
+static FORCE: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(sig: libc::c_int) {
-    let _ = FIRST.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
+    let first = FIRST.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst).is_ok();
+    if !first && FORCE.load(Ordering::SeqCst) {
+        // SAFETY: signal(2) and raise(2) are async-signal-safe: the default
+        // action of the signal (termination) now happens, as without a handler.
+        unsafe {
+            libc::signal(sig, libc::SIG_DFL);
+            libc::raise(sig);
+        }
+    }
     let fd = PIPE_W.load(Ordering::SeqCst);
     if fd >= 0 {
         // SAFETY: errno is thread-local and __errno_location is async-signal-safe;
@@ -81,6 +91,16 @@ pub fn install() {
             }
         }
     });
+}
+
+/// From now on a second stop signal ends the process at once, by the
+/// signal's default action: the first asks for a clean stop, the second is
+/// the user's "now" (Ctrl-C again while a long run's results are written).
+/// For a command a person waits on (`evsil`), not for the node processes,
+/// which the launcher stops with SIGTERM after the terminal's SIGINT and
+/// which must still write their reports then.
+pub fn second_signal_forces() {
+    FORCE.store(true, Ordering::SeqCst);
 }
 
 /// True once SIGTERM or SIGINT arrived (after [`install`]).

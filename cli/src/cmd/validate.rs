@@ -48,6 +48,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let interactive = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut results: Vec<(&str, Summary, Option<String>)> = Vec::new();
     for name in RUNS {
+        if let Some(sig) = evsil_run::stop_signal() {
+            // The experiment in hand was written as interrupted; no more start.
+            eprintln!(
+                "evsil validate: INTERRUPTED by {sig} before {name}: {} of {} experiments ran, in {}",
+                results.len(),
+                RUNS.len(),
+                out.display()
+            );
+            return Ok(ExitCode::from(1));
+        }
         let resolved = resolve(name, &[])?;
         eprintln!("evsil validate: {name} ({} s, {})", resolved.duration_s, mode.name());
         let req = RunRequest {
