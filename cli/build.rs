@@ -1,35 +1,67 @@
 //! Puts the commit evsil was built from into its version (`EVSIL_BUILD`,
 //! printed by `evsil --version`), so that a Ray sweep can tell a worker
-//! running another build from its own (sweep/src/ray.rs). Outside a git
-//! checkout (a source archive) the version is the crate's alone.
+//! running another build from its own (sweep/src/ray.rs) and a run's
+//! summary says what made it: `0.1.0 (git 0123abcd4567)`, with `-dirty` when
+//! tracked files differ from that commit. Outside a git checkout (a source
+//! archive) the version is the crate's alone.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
+
+/// What the evsil binary is built from, relative to the workspace root: a
+/// change there may change the binary, so the dirty mark is computed again.
+const SOURCES: &[&str] = &[
+    "Cargo.toml",
+    "Cargo.lock",
+    "dbc",
+    "plant",
+    "ecu",
+    "node",
+    "scenario",
+    "report",
+    "replay",
+    "run",
+    "sweep",
+    "fmu",
+    "cli/src",
+    "cli/Cargo.toml",
+];
+
+fn git(root: &Path, args: &[&str]) -> Option<String> {
+    let out = Command::new("git").args(args).current_dir(root).output().ok()?;
+    out.status.success().then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
 
 fn main() {
     let version = std::env::var("CARGO_PKG_VERSION").unwrap_or_default();
-    let root = std::env::var_os("CARGO_MANIFEST_DIR").map(|d| Path::new(&d).join(".."));
     println!("cargo:rerun-if-changed=build.rs");
-    let commit = root.as_deref().and_then(|root| {
-        watch_head(&root.join(".git"));
-        let out =
-            Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).current_dir(root).output().ok()?;
-        let commit = String::from_utf8(out.stdout).ok()?.trim().to_string();
-        (out.status.success() && !commit.is_empty()).then_some(commit)
+    let root = std::env::var_os("CARGO_MANIFEST_DIR").map(|d| Path::new(&d).join(".."));
+    let build = root.as_deref().and_then(|root| {
+        let commit = git(root, &["rev-parse", "--short=12", "HEAD"]).filter(|c| !c.is_empty())?;
+        // The git directory as git resolves it (a worktree's `.git` is a file).
+        if let Some(dir) = git(root, &["rev-parse", "--absolute-git-dir"]) {
+            watch_head(Path::new(&dir));
+        }
+        for s in SOURCES {
+            let p = root.join(s);
+            if p.exists() {
+                println!("cargo:rerun-if-changed={}", p.display());
+            }
+        }
+        let dirty =
+            git(root, &["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+        Some(format!("{version} (git {commit}{})", if dirty { "-dirty" } else { "" }))
     });
-    let build = match commit {
-        Some(c) => format!("{version} (git {c})"),
-        None => version,
-    };
-    println!("cargo:rustc-env=EVSIL_BUILD={build}");
+    println!("cargo:rustc-env=EVSIL_BUILD={}", build.unwrap_or(version));
 }
 
-/// Reruns this script when HEAD moves: HEAD itself, the branch it names,
-/// packed refs. Only files that exist (Cargo reruns on every build for a
-/// missing one).
+/// Reruns this script when HEAD moves: HEAD itself, its reflog (written on
+/// every commit and checkout, also when the branch lives in packed-refs),
+/// the branch it names, packed refs. Only files that exist (Cargo reruns on
+/// every build for a missing one).
 fn watch_head(git_dir: &Path) {
     let head = git_dir.join("HEAD");
-    let mut watch = vec![head.clone(), git_dir.join("packed-refs")];
+    let mut watch: Vec<PathBuf> = vec![head.clone(), git_dir.join("logs/HEAD"), git_dir.join("packed-refs")];
     if let Ok(text) = std::fs::read_to_string(&head) {
         if let Some(branch) = text.strip_prefix("ref: ") {
             watch.push(git_dir.join(branch.trim()));

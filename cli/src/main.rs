@@ -78,7 +78,11 @@ fn main() -> ExitCode {
     };
     if matches!(
         cli.command,
-        Command::Scenarios(_) | Command::Cycles(_) | Command::Network(_) | Command::Compare(_) | Command::Replay(_)
+        Command::Scenarios(_)
+            | Command::Cycles(_)
+            | Command::Network(_)
+            | Command::Compare(_)
+            | Command::Replay(_)
     ) {
         quiet_on_closed_pipes();
     }

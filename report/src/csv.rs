@@ -12,6 +12,8 @@ type Cell = fn(&TraceRow, &mut Vec<u8>);
 pub struct Column {
     /// Header name.
     pub name: &'static str,
+    /// Its cells are names (states, lists of names), not numbers.
+    pub text: bool,
     cell: Cell,
 }
 
@@ -38,8 +40,16 @@ fn joined<'a>(names: impl Iterator<Item = &'a str>, out: &mut Vec<u8>) {
 
 macro_rules! col {
     ($name:literal, |$r:ident, $o:ident| $body:expr) => {
-        Column { name: $name, cell: |$r: &TraceRow, $o: &mut Vec<u8>| $body }
+        Column { name: $name, text: false, cell: |$r: &TraceRow, $o: &mut Vec<u8>| $body }
     };
+    (text $name:literal, |$r:ident, $o:ident| $body:expr) => {
+        Column { name: $name, text: true, cell: |$r: &TraceRow, $o: &mut Vec<u8>| $body }
+    };
+}
+
+/// True for a column whose cells are names ([`Column::text`]).
+pub fn is_text_column(name: &str) -> bool {
+    COLUMNS.iter().any(|c| c.text && c.name == name)
 }
 
 /// Every column, in file order.
@@ -145,12 +155,12 @@ pub static COLUMNS: &[Column] = &[
     col!("accel_mps2", |r, o| num(r, msg_bit::TRUTH, scale::ACCEL_MPS2, i64::from(r.plant.accel), o)),
     col!("energy_out_wh", |r, o| num(r, msg_bit::ENERGY, scale::ENERGY_WH, i64::from(r.plant.energy_out), o)),
     col!("energy_in_wh", |r, o| num(r, msg_bit::ENERGY, scale::ENERGY_WH, i64::from(r.plant.energy_in), o)),
-    col!("vcu_state", |r, o| text(r.vcu_state(), o)),
-    col!("mcu_state", |r, o| text(r.mcu_state(), o)),
-    col!("bms_state", |r, o| text(r.bms_state(), o)),
-    col!("motor_mode", |r, o| text(r.motor_mode(), o)),
-    col!("faults", |r, o| joined(r.faults(), o)),
-    col!("missing", |r, o| joined(r.missing(), o)),
+    col!(text "vcu_state", |r, o| text(r.vcu_state(), o)),
+    col!(text "mcu_state", |r, o| text(r.mcu_state(), o)),
+    col!(text "bms_state", |r, o| text(r.bms_state(), o)),
+    col!(text "motor_mode", |r, o| text(r.motor_mode(), o)),
+    col!(text "faults", |r, o| joined(r.faults(), o)),
+    col!(text "missing", |r, o| joined(r.missing(), o)),
 ];
 
 /// The header line (without the newline).

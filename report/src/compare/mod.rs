@@ -40,6 +40,14 @@ pub enum CompareError {
         /// What it is instead.
         what: String,
     },
+    /// A tolerance on a column of names: they are equal or not.
+    #[error("--tolerance {column}={value}: {column} holds names (states), which are equal or not; give no tolerance for it")]
+    TextTolerance {
+        /// The column.
+        column: String,
+        /// The tolerance given.
+        value: f64,
+    },
     /// A gate that does not parse.
     #[error("--fail-on {0:?}: expected METRIC=+5% (relative) or METRIC=+0.2 (absolute); + fails on an increase, - on a decrease, ~ on either")]
     Gate(String),
@@ -230,14 +238,15 @@ struct Trace {
 /// then B's new ones): a name's code is its index.
 type Names = BTreeMap<String, Vec<String>>;
 
-/// A cell as a number: its value, the code of its name, or NaN when empty.
-fn cell(v: &str, column: &str, names: &mut Names) -> f64 {
+/// A cell as a number: in a text column ([`crate::csv::is_text_column`])
+/// the code of its name, elsewhere its value (NaN when empty or not a number).
+fn cell(v: &str, text: bool, column: &str, names: &mut Names) -> f64 {
     let v = v.trim();
     if v.is_empty() {
         return f64::NAN;
     }
-    if let Ok(x) = v.parse() {
-        return x;
+    if !text {
+        return v.parse().unwrap_or(f64::NAN);
     }
     let seen = names.entry(column.to_string()).or_default();
     let code = seen.iter().position(|n| n == v).unwrap_or_else(|| {
@@ -249,7 +258,8 @@ fn cell(v: &str, column: &str, names: &mut Names) -> f64 {
 
 /// A value of `column` as people read it: the name for a code of a text column.
 fn shown(names: &Names, column: &str, v: f64) -> String {
-    match names.get(column).and_then(|n| n.get(v as usize)).filter(|_| v >= 0.0 && v.fract() == 0.0) {
+    let code = (crate::csv::is_text_column(column) && v >= 0.0 && v.fract() == 0.0).then_some(v as usize);
+    match code.and_then(|c| names.get(column).and_then(|n| n.get(c))) {
         Some(name) => name.clone(),
         None => format!("{v}"),
     }
@@ -299,9 +309,10 @@ fn read_trace(dir: &Path, names: &mut Names) -> Result<Option<Trace>, CompareErr
     let mut lines = text.lines();
     let header: Vec<String> = lines.next().unwrap_or_default().split(',').map(str::to_string).collect();
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
+    let text: Vec<bool> = header.iter().map(|h| crate::csv::is_text_column(h)).collect();
     for line in lines {
-        for ((v, col), name) in line.split(',').zip(cols.iter_mut()).zip(&header) {
-            col.push(cell(v, name, names));
+        for (((v, col), name), text) in line.split(',').zip(cols.iter_mut()).zip(&header).zip(&text) {
+            col.push(cell(v, *text, name, names));
         }
     }
     Ok(Some(Trace { cols: header.into_iter().zip(cols).collect() }))
@@ -428,6 +439,11 @@ pub fn compare(
         };
         let (pass, why) = judge(g, row);
         verdicts.push(GateVerdict { gate: g.clone(), row: row.clone(), pass, why });
+    }
+    if let Some((column, &value)) =
+        tolerances.iter().find(|(c, v)| crate::csv::is_text_column(c) && **v != 0.0)
+    {
+        return Err(CompareError::TextTolerance { column: column.clone(), value });
     }
     let mut names = Names::new();
     let traces = match (read_trace(a, &mut names)?, read_trace(b, &mut names)?) {
@@ -691,6 +707,24 @@ mod tests {
         let md = c.markdown();
         assert!(md.contains("| vcu_state | 0 | t = 0.02 s: A DRIVE B SAFE_STOP |"), "{md}");
         assert_eq!(c.rows_compared, 3);
+        Ok(())
+    }
+
+    #[test]
+    fn states_take_no_tolerance_and_junk_in_a_number_column_is_no_zero(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let s = r#"{"scenario": "nedc"}"#;
+        let a = "time_s,speed_kmh,vcu_state\n0.00,0,READY\n0.01,0,DRIVE\n";
+        let b = "time_s,speed_kmh,vcu_state\n0.00,0,READY\n0.01,abc,DRIVE\n";
+        let (base, [x, y]) = runs("junk", [(s, Some(a)), (s, Some(b))])?;
+        let tol: BTreeMap<String, f64> = [("vcu_state".to_string(), 1.0)].into();
+        let refused = compare(&x, &y, &[], &tol).err().map(|e| e.to_string()).unwrap_or_default();
+        let c = compare(&x, &y, &[], &BTreeMap::new());
+        let _ = std::fs::remove_dir_all(&base);
+        assert!(refused.contains("--tolerance vcu_state=1: vcu_state holds names"), "{refused}");
+        let c = c?;
+        let speed = c.divergence.iter().find(|(s, _)| s.column == "speed_kmh").and_then(|(_, d)| d.clone());
+        assert!(speed.is_some_and(|d| (d.time_s - 0.01).abs() < 1e-9), "`abc` is not 0: {:?}", c.divergence);
         Ok(())
     }
 
