@@ -64,15 +64,8 @@ pub(crate) fn run(
     }
     let mut rep = rep;
     let signal = signals::requested().filter(|_| rep.stopped);
-    let failure = signal.map(|sig| {
-        format!(
-            "interrupted by {} at tick {} ({:.2} s of {} s): stopped before the scenario's end",
-            signals::name(sig),
-            rep.master.ticks,
-            rep.master.sim_time_s,
-            r.duration_s
-        )
-    });
+    let failure =
+        signal.map(|sig| crate::interrupted_by(sig, rep.master.ticks, rep.master.sim_time_s, r.duration_s));
     if let Some(sig) = signal {
         // As a node process says it (its exit report's reason).
         for node in [&mut rep.master, &mut rep.follower] {

@@ -114,6 +114,15 @@ pub fn stop_signal() -> Option<&'static str> {
     evsil_node::signals::requested().map(evsil_node::signals::name)
 }
 
+/// Why a run stopped on a signal, as summary.json's `failure` says it (both
+/// ways of running): `interrupted by SIGINT at tick 812 (8.12 s of 1180 s): ...`.
+pub(crate) fn interrupted_by(sig: i32, ticks: u64, sim_time_s: f64, duration_s: f64) -> String {
+    format!(
+        "interrupted by {} at tick {ticks} ({sim_time_s:.2} s of {duration_s} s): stopped before the scenario's end",
+        evsil_node::signals::name(sig)
+    )
+}
+
 /// The mode a `--bus` and `--realtime` pair asks for.
 pub fn mode_for(bus: &str, realtime: bool) -> Result<Mode, RunError> {
     if bus == "mem" {

@@ -341,11 +341,11 @@ fn watch(
         // First: a Ctrl-C reaches the nodes too, and they may exit before we look.
         if let Some(sig) = signals::requested() {
             interrupted = true;
-            failure = Some(format!(
-                "interrupted by {} at tick {ticks} ({:.2} s of {} s): stopped before the scenario's end",
-                signals::name(sig),
+            failure = Some(crate::interrupted_by(
+                sig,
+                ticks,
                 ticks as f64 * evsil_dbc::TICK.as_secs_f64(),
-                r.duration_s
+                r.duration_s,
             ));
             break;
         }

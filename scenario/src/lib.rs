@@ -252,20 +252,16 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
             });
         }
     }
+    if let Some((key, value, want)) = wrong_type(&doc) {
+        return Err(ScenarioError::WrongType { path, key, value, want });
+    }
     for s in sets {
         apply_set(&mut doc, s)?;
-    }
-    // The descriptive keys no node reads: a wrong type would be ignored unseen.
-    for (key, want) in [("name", "a string"), ("description", "a string"), ("tags", "an array of strings")] {
-        let ok = match doc.get(key) {
-            None | Some(Value::String(_)) if key != "tags" => true,
-            None => true,
-            Some(Value::Array(a)) if key == "tags" => a.iter().all(Value::is_str),
-            _ => false,
-        };
-        if !ok {
-            let value = doc.get(key).map(ToString::to_string).unwrap_or_default();
-            return Err(ScenarioError::WrongType { path, key, value, want });
+        if let Some((key, value, want)) = wrong_type(&doc) {
+            let quote =
+                if want == "a string" { "--set 'KEY=\"TEXT\"'" } else { "--set 'tags=[\"a\", \"b\"]'" };
+            let why = format!("{key} = {value}: must be {want} (quote it: {quote})");
+            return Err(ScenarioError::Set { set: s.clone(), why });
         }
     }
     let name = match doc.get("name") {
@@ -273,6 +269,22 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
         _ => path.file_stem().and_then(|s| s.to_str()).unwrap_or("scenario").to_string(),
     };
     Ok(ScenarioDoc { name, path, doc })
+}
+
+/// The first descriptive key (no node reads them, so a wrong type would be
+/// ignored unseen) of the wrong type: (key, value as written, what it must be).
+fn wrong_type(doc: &Table) -> Option<(&'static str, String, &'static str)> {
+    [("name", "a string"), ("description", "a string"), ("tags", "an array of strings")].into_iter().find_map(
+        |(key, want)| {
+            let ok = match doc.get(key) {
+                None => true,
+                Some(Value::String(_)) => key != "tags",
+                Some(Value::Array(a)) => key == "tags" && a.iter().all(Value::is_str),
+                Some(_) => false,
+            };
+            (!ok).then(|| (key, doc.get(key).map(ToString::to_string).unwrap_or_default(), want))
+        },
+    )
 }
 
 /// Applies one `KEY=VALUE` override. KEY is a dotted path (`driver.kp`,
@@ -417,6 +429,11 @@ mod tests {
         }
         let p = scratch("right-type.toml", b"name = \"x\"\ntags = [\"a\"]\nduration = 1\n");
         assert!(load(&p.to_string_lossy(), &[]).is_ok());
+        // A --set of the wrong type is the --set's fault, not the file's.
+        let e =
+            load(&p.to_string_lossy(), &["name=42".into()]).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.starts_with("--set name=42: name = 42: must be a string (quote it"), "{e}");
+        assert!(load(&p.to_string_lossy(), &["name=\"42\"".into()]).is_ok());
     }
 
     #[test]

@@ -194,8 +194,9 @@ def test_replay_verifies_the_logs_authenticators(evsil_bin, tmp_path):
     r = replay(evsil_bin, "plant", str(spoofed), "-q")
     assert r.returncode == 1 and "1 rejected (1 MAC" in r.stdout, r.stdout
     # The last line says why the replay failed, whatever the signal verdict above it said.
-    last = r.stdout.strip().splitlines()[-1]
-    assert last.startswith("evsil replay plant: FAIL: 1 of the log's 3003 authenticated"), r.stdout
+    for out in (r, replay(evsil_bin, "plant", str(spoofed), "--report", str(tmp_path / "spoofed.md"))):
+        last = out.stdout.strip().splitlines()[-1]
+        assert last.startswith("evsil replay plant: FAIL: 1 of the log's 3003 authenticated"), out.stdout
     # The same forgery authenticated with the key (test only, Python's CMAC): accepted by evsil's
     # verifier, so the MAC is what is checked; the plant then diverges (it applied 400 Nm).
     forged = tmp_path / "forged.log"

@@ -305,6 +305,9 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
         print!("{}", summary::text(&outcome, &ctx));
     }
     let mut authentic = true;
+    // The signals may match while the authenticators do not: the exit status
+    // is 1 then, and the last line says why.
+    let mut fail_line: Option<String> = None;
     if let Some(au) = &authenticity {
         let t = au.total();
         authentic = t.rejected() == 0;
@@ -320,13 +323,11 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
             if authentic { "" } else { ": not the keys of this log? give --secoc-keys FILE, or --no-secoc" }
         );
         if !authentic {
-            // The signals may match while the authenticators do not: the exit
-            // status is 1 then, and the last line says why.
-            println!(
+            fail_line = Some(format!(
                 "evsil replay {command}: FAIL: {} of the log's {} authenticated VCU frames do not verify with these keys",
                 t.rejected(),
                 t.ok + t.rejected()
-            );
+            ));
         }
     }
     if let Some(report) = &a.report {
@@ -337,6 +338,9 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
         if !a.quiet {
             println!("  report    {} ({} plots)", report.display(), plots.len());
         }
+    }
+    if let Some(line) = fail_line {
+        println!("{line}");
     }
     Ok(if outcome.matches() && authentic { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
