@@ -305,17 +305,29 @@ fn read_trace(dir: &Path, names: &mut Names) -> Result<Option<Trace>, CompareErr
     if !path.is_file() {
         return Ok(None);
     }
-    let text = read(&path)?;
-    let mut lines = text.lines();
-    let header: Vec<String> = lines.next().unwrap_or_default().split(',').map(str::to_string).collect();
-    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
-    let text: Vec<bool> = header.iter().map(|h| crate::csv::is_text_column(h)).collect();
+    use std::io::BufRead;
+    let err = |source| CompareError::Read { path: path.clone(), source };
+    let file = std::fs::File::open(&path).map_err(err)?;
+    // Streamed, and only the columns compared and plotted: a 13-hour trace
+    // has 4.7 million rows of 29 columns.
+    let mut lines = std::io::BufReader::with_capacity(1 << 20, file).lines();
+    let header = lines.next().transpose().map_err(err)?.unwrap_or_default();
+    let kept = std::iter::once("time_s").chain(SIGNALS.iter().map(|s| s.column));
+    let wanted: Vec<(usize, &'static str, bool)> = kept
+        .filter_map(|k| {
+            header.split(',').position(|h| h.trim() == k).map(|i| (i, k, crate::csv::is_text_column(k)))
+        })
+        .collect();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); wanted.len()];
     for line in lines {
-        for (((v, col), name), text) in line.split(',').zip(cols.iter_mut()).zip(&header).zip(&text) {
-            col.push(cell(v, *text, name, names));
+        let line = line.map_err(err)?;
+        let cells: Vec<&str> = line.split(',').collect();
+        // A row cut short is NaN in its missing cells: the columns stay aligned with time_s.
+        for (&(i, name, text), col) in wanted.iter().zip(cols.iter_mut()) {
+            col.push(cells.get(i).map_or(f64::NAN, |v| cell(v, text, name, names)));
         }
     }
-    Ok(Some(Trace { cols: header.into_iter().zip(cols).collect() }))
+    Ok(Some(Trace { cols: wanted.iter().map(|&(_, name, _)| name.to_string()).zip(cols).collect() }))
 }
 
 /// Time in ms as an integer key (rows are 10 ms apart).
@@ -725,6 +737,23 @@ mod tests {
         let c = c?;
         let speed = c.divergence.iter().find(|(s, _)| s.column == "speed_kmh").and_then(|(_, d)| d.clone());
         assert!(speed.is_some_and(|d| (d.time_s - 0.01).abs() < 1e-9), "`abc` is not 0: {:?}", c.divergence);
+        Ok(())
+    }
+
+    #[test]
+    fn a_row_cut_short_keeps_the_columns_aligned() -> Result<(), Box<dyn std::error::Error>> {
+        let s = r#"{"scenario": "nedc"}"#;
+        let a = "time_s,speed_kmh\n0.00,0\n0.01,1\n0.02,2\n0.03,3\n";
+        let b = "time_s,speed_kmh\n0.00,0\n0.01\n0.02,2\n0.03,3\n";
+        let (base, [x, y]) = runs("short-row", [(s, Some(a)), (s, Some(b))])?;
+        // A tolerance that B's values shifted by a row would stay within.
+        let tol: BTreeMap<String, f64> = [("speed_kmh".to_string(), 1.5)].into();
+        let c = compare(&x, &y, &[], &tol);
+        let _ = std::fs::remove_dir_all(&base);
+        let c = c?;
+        let first = c.divergence.iter().find(|(s, _)| s.column == "speed_kmh").and_then(|(_, d)| d.clone());
+        // The short row is missing its speed at 0.01 s, against A's value there.
+        assert!(first.is_some_and(|d| (d.time_s - 0.01).abs() < 1e-9), "{:?}", c.divergence);
         Ok(())
     }
 
