@@ -326,14 +326,9 @@ fn a_listing_into_a_closed_pipe_ends_quietly() -> std::io::Result<()> {
         let err = stderr(&o);
         assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{args:?}: {err}");
         let sig = std::os::unix::process::ExitStatusExt::signal(&o.status);
-        assert!(o.status.success() || sig == Some(libc_sigpipe()), "{args:?}: {}", o.status);
+        assert!(o.status.success() || sig == Some(libc::SIGPIPE), "{args:?}: {}", o.status);
     }
     Ok(())
-}
-
-/// SIGPIPE's number on Linux.
-fn libc_sigpipe() -> i32 {
-    13
 }
 
 #[test]

@@ -169,6 +169,21 @@ impl Run {
         }
     }
 
+    /// Waits until the run's bus.log holds `bytes` (an in-process run, which has no nodes to wait for).
+    fn wait_logged(&mut self, bytes: u64) -> TestResult {
+        let t = Instant::now();
+        while std::fs::metadata(self.out.join("bus.log")).map(|m| m.len()).unwrap_or(0) < bytes {
+            if let Some(st) = self.child.try_wait()? {
+                return Err(format!("evsil run ended early ({st}): {}", self.stderr_text()).into());
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                return Err(format!("the run did not get going: {}", self.stderr_text()).into());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(())
+    }
+
     fn wait_exit(&mut self, limit: Duration) -> Result<ExitStatus, Box<dyn std::error::Error>> {
         let t = Instant::now();
         loop {
@@ -264,16 +279,7 @@ fn written_as_interrupted(run: &Run, st: ExitStatus, sig: i32) -> TestResult {
 fn ctrl_c_and_sigterm_stop_an_in_process_run_and_write_it_as_interrupted() -> TestResult {
     for (name, sig, group) in [("int-mem", libc::SIGINT, true), ("term-mem", libc::SIGTERM, false)] {
         let mut run = Run::start_on(name, "range-cltc", "mem", false)?;
-        let t = Instant::now();
-        while std::fs::metadata(run.out.join("bus.log")).map(|m| m.len()).unwrap_or(0) < 1_000_000 {
-            if let Some(st) = run.child.try_wait()? {
-                return Err(format!("evsil run ended early ({st}): {}", run.stderr_text()).into());
-            }
-            if t.elapsed() > Duration::from_secs(60) {
-                return Err(format!("the run did not get going: {}", run.stderr_text()).into());
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        run.wait_logged(1_000_000)?;
         send(if group { -(run.pid() as i32) } else { run.pid() as i32 }, sig);
         let st = run.wait_exit(Duration::from_secs(60))?;
         written_as_interrupted(&run, st, sig)?;
@@ -290,14 +296,8 @@ fn ctrl_c_and_sigterm_stop_an_in_process_run_and_write_it_as_interrupted() -> Te
 #[test]
 fn a_second_ctrl_c_ends_an_in_process_run_at_once() -> TestResult {
     let mut run = Run::start_on("int-twice", "range-cltc", "mem", false)?;
-    let t = Instant::now();
     // 30 MB of log: writing the partial run's trace and plots takes a while.
-    while std::fs::metadata(run.out.join("bus.log")).map(|m| m.len()).unwrap_or(0) < 30_000_000 {
-        if run.child.try_wait()?.is_some() || t.elapsed() > Duration::from_secs(60) {
-            return Err(format!("the run did not get going: {}", run.stderr_text()).into());
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    run.wait_logged(30_000_000)?;
     send(-(run.pid() as i32), libc::SIGINT);
     // The tick loop has stopped (the first signal was taken) once the node
     // reports are written; the trace and plots of 30 MB of log follow.

@@ -32,7 +32,7 @@ pub(crate) fn run(
     signals::install();
     let started = Instant::now();
     let mut n: u64 = 0;
-    let rep = evsil_node::inproc::run_pair_until(
+    let mut rep = evsil_node::inproc::run_pair_until(
         &mut plant,
         &mut vcu,
         None,
@@ -62,7 +62,6 @@ pub(crate) fn run(
     if let Some(source) = write_err {
         return Err(RunError::Write { path: log_path, source });
     }
-    let mut rep = rep;
     let signal = signals::requested().filter(|_| rep.stopped);
     let failure =
         signal.map(|sig| crate::interrupted_by(sig, rep.master.ticks, rep.master.sim_time_s, r.duration_s));

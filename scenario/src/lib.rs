@@ -252,15 +252,13 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
             });
         }
     }
-    if let Some((key, value, want)) = wrong_type(&doc) {
-        return Err(ScenarioError::WrongType { path, key, value, want });
+    if let Some((d, value)) = wrong_type(&doc) {
+        return Err(ScenarioError::WrongType { path, key: d.key, value, want: d.want });
     }
     for s in sets {
         apply_set(&mut doc, s)?;
-        if let Some((key, value, want)) = wrong_type(&doc) {
-            let quote =
-                if want == "a string" { "--set 'KEY=\"TEXT\"'" } else { "--set 'tags=[\"a\", \"b\"]'" };
-            let why = format!("{key} = {value}: must be {want} (quote it: {quote})");
+        if let Some((d, value)) = wrong_type(&doc) {
+            let why = format!("{} = {value}: must be {} (quote it: {})", d.key, d.want, d.quoted);
             return Err(ScenarioError::Set { set: s.clone(), why });
         }
     }
@@ -271,20 +269,36 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
     Ok(ScenarioDoc { name, path, doc })
 }
 
-/// The first descriptive key (no node reads them, so a wrong type would be
-/// ignored unseen) of the wrong type: (key, value as written, what it must be).
-fn wrong_type(doc: &Table) -> Option<(&'static str, String, &'static str)> {
-    [("name", "a string"), ("description", "a string"), ("tags", "an array of strings")].into_iter().find_map(
-        |(key, want)| {
-            let ok = match doc.get(key) {
-                None => true,
-                Some(Value::String(_)) => key != "tags",
-                Some(Value::Array(a)) => key == "tags" && a.iter().all(Value::is_str),
-                Some(_) => false,
-            };
-            (!ok).then(|| (key, doc.get(key).map(ToString::to_string).unwrap_or_default(), want))
-        },
-    )
+/// A descriptive top-level key: no node reads it, so a wrong type would be
+/// ignored unseen.
+struct Descriptive {
+    key: &'static str,
+    /// What it must be, for messages.
+    want: &'static str,
+    /// How to give it with `--set`.
+    quoted: &'static str,
+    ok: fn(&Value) -> bool,
+}
+
+const DESCRIPTIVE: &[Descriptive] = &[
+    Descriptive { key: "name", want: "a string", quoted: "--set 'name=\"TEXT\"'", ok: Value::is_str },
+    Descriptive {
+        key: "description",
+        want: "a string",
+        quoted: "--set 'description=\"TEXT\"'",
+        ok: Value::is_str,
+    },
+    Descriptive {
+        key: "tags",
+        want: "an array of strings",
+        quoted: "--set 'tags=[\"a\", \"b\"]'",
+        ok: |v| v.as_array().is_some_and(|a| a.iter().all(Value::is_str)),
+    },
+];
+
+/// The first descriptive key of the wrong type, with its value as written.
+fn wrong_type(doc: &Table) -> Option<(&'static Descriptive, String)> {
+    DESCRIPTIVE.iter().find_map(|d| doc.get(d.key).filter(|v| !(d.ok)(v)).map(|v| (d, v.to_string())))
 }
 
 /// Applies one `KEY=VALUE` override. KEY is a dotted path (`driver.kp`,

@@ -248,7 +248,8 @@ fn cell(v: &str, text: bool, column: &str, names: &mut Names) -> f64 {
     if !text {
         return v.parse().unwrap_or(f64::NAN);
     }
-    let seen = names.entry(column.to_string()).or_default();
+    // read_trace made the column's entry: no allocation per cell.
+    let Some(seen) = names.get_mut(column) else { return f64::NAN };
     let code = seen.iter().position(|n| n == v).unwrap_or_else(|| {
         seen.push(v.to_string());
         seen.len() - 1
@@ -318,6 +319,9 @@ fn read_trace(dir: &Path, names: &mut Names) -> Result<Option<Trace>, CompareErr
             header.split(',').position(|h| h.trim() == k).map(|i| (i, k, crate::csv::is_text_column(k)))
         })
         .collect();
+    for &(_, name, _) in wanted.iter().filter(|w| w.2) {
+        names.entry(name.to_string()).or_default();
+    }
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); wanted.len()];
     for line in lines {
         let line = line.map_err(err)?;
@@ -666,27 +670,6 @@ mod tests {
         assert_eq!((n["pass"], n["recorder.reordered_parts"]), (1.0, 2.0));
     }
 
-    #[test]
-    fn the_report_names_the_builds_that_made_each_run() -> Result<(), Box<dyn std::error::Error>> {
-        let base = std::env::temp_dir().join(format!("evsil-compare-builds-{}", std::process::id()));
-        let (a, b) = (base.join("a"), base.join("b"));
-        for (dir, summary) in [
-            (&a, r#"{"scenario": "nedc", "evsil": "0.1.0 (git 0123abcd4567)", "energy_kwh": 1.0}"#),
-            (&b, r#"{"scenario": "nedc", "energy_kwh": 1.1}"#),
-        ] {
-            std::fs::create_dir_all(dir)?;
-            std::fs::write(dir.join("summary.json"), summary)?;
-        }
-        let c = compare(&a, &b, &[], &BTreeMap::new());
-        let _ = std::fs::remove_dir_all(&base);
-        let c = c?;
-        assert_eq!(c.builds, [Some("0.1.0 (git 0123abcd4567)".to_string()), None]);
-        let md = c.markdown();
-        assert!(md.contains("`, made by evsil 0.1.0 (git 0123abcd4567)\n* B: `"), "{md}");
-        assert!(md.contains("/b`\n"), "a summary that does not say, says nothing: {md}");
-        Ok(())
-    }
-
     /// Two run directories with these summaries and trace.csv texts (None: no trace).
     fn runs(name: &str, runs: [(&str, Option<&str>); 2]) -> std::io::Result<(PathBuf, [PathBuf; 2])> {
         let base = std::env::temp_dir().join(format!("evsil-compare-{name}-{}", std::process::id()));
@@ -699,6 +682,25 @@ mod tests {
             }
         }
         Ok((base, dirs))
+    }
+
+    #[test]
+    fn the_report_names_the_builds_that_made_each_run() -> Result<(), Box<dyn std::error::Error>> {
+        let (base, [a, b]) = runs(
+            "builds",
+            [
+                (r#"{"scenario": "nedc", "evsil": "0.1.0 (git 0123abcd4567)", "energy_kwh": 1.0}"#, None),
+                (r#"{"scenario": "nedc", "energy_kwh": 1.1}"#, None),
+            ],
+        )?;
+        let c = compare(&a, &b, &[], &BTreeMap::new());
+        let _ = std::fs::remove_dir_all(&base);
+        let c = c?;
+        assert_eq!(c.builds, [Some("0.1.0 (git 0123abcd4567)".to_string()), None]);
+        let md = c.markdown();
+        assert!(md.contains("`, made by evsil 0.1.0 (git 0123abcd4567)\n* B: `"), "{md}");
+        assert!(md.contains("/b`\n"), "a summary that does not say, says nothing: {md}");
+        Ok(())
     }
 
     #[test]
