@@ -132,6 +132,17 @@ fn missing_columns_name_the_header_line() {
 }
 
 #[test]
+fn a_row_longer_than_the_header_is_refused_as_a_likely_decimal_comma() {
+    // `12,5` meant 12.5 km/h: read as two cells it would silently give 12.
+    let e = err("time_s,speed_kmh\n0,0\n1,12,5\n");
+    assert!(matches!(e, CycleError::ExtraCells { line: 3, got: 3, header: 2, .. }), "{e:?}");
+    assert!(e.to_string().contains("decimal"), "{e}");
+    // Empty cells past the header, as spreadsheets write them, are nothing.
+    let c = csv::parse("t.csv", "time_s,speed_kmh\n0,0,\n1,5,,\n").expect("trailing empty cells");
+    assert_eq!(c.samples().len(), 2);
+}
+
+#[test]
 fn non_numeric_cells_name_the_line_and_the_cell() {
     let e = err("time_s,speed_kmh\n0,0\n1,fast\n");
     assert!(matches!(&e, CycleError::NotNumeric { line: 3, cell, .. } if cell == "fast"), "{e:?}");

@@ -7,7 +7,9 @@
 //!   (`cycGrade`, `cycRoadType`, ...) ignored.
 //!
 //! Columns may come in any order; blank lines and lines starting with `#`
-//! are skipped; cells are trimmed. Every error names the file and the line.
+//! are skipped; cells are trimmed. A row may not hold more (non-empty) cells
+//! than the header has columns: that is most often a decimal comma. Every
+//! error names the file and the line.
 
 use super::{check_sample, CycleError, DriveCycle, Sample};
 use std::path::Path;
@@ -87,13 +89,18 @@ pub fn parse(source_name: &str, text: &str) -> Result<DriveCycle, CycleError> {
         return Err(CycleError::Empty { source_name: source_name.to_string(), line: last_line });
     };
     let lay = layout(source_name, header_line, header)?;
+    let columns = cells(header).count();
     let mut samples: Vec<Sample> = Vec::new();
     for (line, row) in rows {
         let mut time_cell = None;
         let mut speed_cell = None;
         let mut n = 0;
+        // Cells past the header's last column that hold something (empty
+        // ones, as spreadsheets write them, are nothing).
+        let mut extra = false;
         for (i, c) in cells(row).enumerate() {
             n = i + 1;
+            extra |= i >= columns && !c.is_empty();
             if i == lay.time_col {
                 time_cell = Some(c);
             }
@@ -108,6 +115,14 @@ pub fn parse(source_name: &str, text: &str) -> Result<DriveCycle, CycleError> {
             got: n,
             needed: idx + 1,
         };
+        if extra {
+            return Err(CycleError::ExtraCells {
+                source_name: source_name.to_string(),
+                line,
+                got: n,
+                header: columns,
+            });
+        }
         let t_cell = time_cell.ok_or_else(|| missing(lay.time_name, lay.time_col))?;
         let v_cell = speed_cell.ok_or_else(|| missing(lay.speed_name, lay.speed_col))?;
         let time_s = number(source_name, line, lay.time_name, t_cell)?;

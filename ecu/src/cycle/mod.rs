@@ -73,6 +73,19 @@ pub enum CycleError {
         /// 1-based cell index the column needs.
         needed: usize,
     },
+    /// A data row with more cells than the header has columns: most often a
+    /// decimal comma (`12,5`) read as two cells, which would shift the columns.
+    #[error("{source_name}:{line}: row has {got} cells, the header has {header} column(s); write decimals with a point (`12.5`), not a comma, and give every extra column a header name")]
+    ExtraCells {
+        /// File name.
+        source_name: String,
+        /// Line of the row.
+        line: usize,
+        /// Cells in the row.
+        got: usize,
+        /// Columns in the header.
+        header: usize,
+    },
     /// A cell with nothing in it (`1,` or `,5`).
     #[error("{source_name}:{line}: the {column} cell is empty; every row needs a number in it")]
     EmptyCell {
