@@ -150,7 +150,8 @@ fn a_log_cut_off_mid_line_is_replayed_and_dumped_with_a_warning() -> std::io::Re
     let want = format!("{}: line {} dropped", cut.display(), lines + 1);
     let o = evsil(&["replay", "ecu", &s(&cut), "--scenario", &scenario]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    assert!(stderr(&o).contains(&want), "{want}: {}", stderr(&o));
+    // Said once, though the log is read twice (authenticators, then replay).
+    assert_eq!(stderr(&o).matches(&want).count(), 1, "{want}: {}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("line {} dropped", lines + 1)));
     let o = evsil(&["dump", "--from", &s(&cut), "--quiet"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));

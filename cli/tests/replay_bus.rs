@@ -162,6 +162,11 @@ fn selection_and_loops() -> TestResult {
     let url = bus(1);
     let input = dir.join("in.log");
     write_log(&input, 20, 100, 0)?;
+    // A last frame (not selected) stamped before the first: warned about once,
+    // though the log is read three times (the check, then two passes).
+    let mut text = std::fs::read_to_string(&input)?;
+    text.push_str("(1699999999.000000) vcan0 150#01\n");
+    std::fs::write(&input, text)?;
     let out = dir.join("out.log");
     let dump = start_dump(&url, &out, 40)?;
     let play = evsil()
@@ -174,9 +179,11 @@ fn selection_and_loops() -> TestResult {
     assert!(
         stdout.contains("40 frames sent")
             && stdout.contains("2 pass(es)")
-            && stdout.contains("80 frames not selected"),
+            && stdout.contains("82 frames not selected"),
         "{stdout}"
     );
+    let stderr = String::from_utf8_lossy(&play.stderr);
+    assert_eq!(stderr.matches("line 61: timestamp").count(), 1, "{stderr}");
     let _ = dump.wait_with_output()?;
     let got = recorded(&out)?;
     assert_eq!(got.len(), 40);

@@ -264,7 +264,8 @@ fn bad_logs_fail_clearly() -> TestResult {
     let p = write("backwards.log", join(&v))?;
     let r = replay(&["ecu"], &p)?;
     assert_eq!(r.code, Some(0), "{}{}", r.stdout, r.stderr);
-    assert!(r.stderr.contains("line 301: timestamp"), "{}", r.stderr);
+    // Once, though the log is read twice (the authenticators, then the replay).
+    assert_eq!(r.stderr.matches("line 301: timestamp").count(), 1, "{}", r.stderr);
     assert!(r.stdout.contains("1 timestamp goes backwards in the log (lines 301)"), "{}", r.stdout);
 
     // Unknown IDs and error frames: ignored and counted.

@@ -61,7 +61,8 @@ pub fn verify_log(path: &Path, keys: &KeySet) -> Result<Authenticity, Authentici
     ];
     let mut auth_e2e = E2eReceiver::new(&defs::VCU_STATUS_AUTH, E2eConfig::default());
     let mut pending: Option<CanFrame> = None;
-    for rec in LogSource::open(path)? {
+    // Quiet: the replay itself reads the log and warns about its oddities.
+    for rec in LogSource::open(path)?.quiet() {
         let f = rec?.frame;
         let id = f.id();
         if id == defs::SIL_TICK.id {

@@ -281,7 +281,8 @@ pub fn play(path: &Path, tx: &BusTx, opts: &PlaybackOptions) -> Result<PlaybackR
     };
     'passes: for _ in 0..opts.loops.max(1) {
         line.next_pass();
-        for rec in LogSource::open(path)? {
+        // `check` has warned about the log's oddities once already.
+        for rec in LogSource::open(path)?.quiet() {
             let rec = rec?;
             let deadline = start.saturating_add(line.due_ns(rec.ts));
             if !opts.select.accepts(&rec.frame) {

@@ -121,6 +121,8 @@ pub struct LogSource<R> {
     path: PathBuf,
     stats: LogStats,
     failed: bool,
+    /// Whether oddities are logged as warnings (they are always counted).
+    warn: bool,
 }
 
 /// Formats python-can (scripts/logconv.py) converts, by extension.
@@ -151,7 +153,15 @@ impl LogSource<std::io::BufReader<std::fs::File>> {
 impl<R: BufRead> LogSource<R> {
     /// Reads from any reader; `path` names it in messages.
     pub fn new(reader: Reader<R>, path: &Path) -> Self {
-        Self { reader, path: path.to_path_buf(), stats: LogStats::default(), failed: false }
+        Self { reader, path: path.to_path_buf(), stats: LogStats::default(), failed: false, warn: true }
+    }
+
+    /// The same source without warnings, for a second pass over a log
+    /// whose first pass has already warned (the stats still count
+    /// everything): a user should read each backwards timestamp once.
+    pub fn quiet(mut self) -> Self {
+        self.warn = false;
+        self
     }
 
     /// What has been read so far.
@@ -168,13 +178,15 @@ impl<R: BufRead> LogSource<R> {
                 let back_us = (last.0 - ts.0) / 1000;
                 if s.backwards_lines.len() < WARN_LINES {
                     s.backwards_lines.push((line, back_us));
-                    tracing::warn!(
-                        "{}: line {line}: timestamp {:.6} is {back_us} us before an earlier line's; \
-                         the frame is used in file order",
-                        self.path.display(),
-                        ts.as_secs_f64()
-                    );
-                } else if s.backwards as usize == WARN_LINES + 1 {
+                    if self.warn {
+                        tracing::warn!(
+                            "{}: line {line}: timestamp {:.6} is {back_us} us before an earlier line's; \
+                             the frame is used in file order",
+                            self.path.display(),
+                            ts.as_secs_f64()
+                        );
+                    }
+                } else if s.backwards as usize == WARN_LINES + 1 && self.warn {
                     tracing::warn!(
                         "{}: more timestamps go backwards (counted, not shown)",
                         self.path.display()
@@ -205,11 +217,13 @@ impl<R: BufRead> Iterator for LogSource<R> {
                 }
                 Err(LogError::Unsupported { .. }) => self.stats.fd_skipped += 1,
                 Err(LogError::Truncated { line, reason }) => {
-                    tracing::warn!(
-                        "{}: line {line} dropped: the last line is incomplete (no newline; {reason}), \
+                    if self.warn {
+                        tracing::warn!(
+                            "{}: line {line} dropped: the last line is incomplete (no newline; {reason}), \
                          as a crash leaves it; the frames before it are replayed",
-                        self.path.display()
-                    );
+                            self.path.display()
+                        );
+                    }
                     self.stats.truncated = Some((line, reason));
                     self.failed = true;
                     return None;

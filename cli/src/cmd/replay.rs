@@ -235,6 +235,14 @@ fn compare_options(a: &RegressArgs) -> Result<CompareOptions> {
     Ok(CompareOptions { tolerances, ignore, e2e: !a.no_e2e, bookkeeping: a.bookkeeping })
 }
 
+/// Whether a pass over the log warns about its oddities: only the first
+/// does, so that each is read once.
+#[derive(Clone, Copy)]
+enum Pass {
+    First,
+    Again,
+}
+
 /// One replay pass of a fresh node.
 fn pass<N: Node + Clone>(
     side: Side,
@@ -242,8 +250,13 @@ fn pass<N: Node + Clone>(
     mut node: N,
     a: &RegressArgs,
     comparator: Comparator,
+    which: Pass,
 ) -> Result<Outcome> {
-    let mut source = LogSource::open(log)?;
+    let source = LogSource::open(log)?;
+    let mut source = match which {
+        Pass::First => source,
+        Pass::Again => source.quiet(),
+    };
     Ok(engine::run(side, &mut source, &mut node, a.ticks, a.bookkeeping, comparator)?)
 }
 
@@ -267,15 +280,15 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
         Some(evsil_replay::authenticity::verify_log(&a.log, &key_set)?)
     };
     // Build the node before reading the log: a bad scenario is a usage error.
-    let run_pass = |comparator: Comparator| -> Result<Outcome> {
+    let run_pass = |comparator: Comparator, which: Pass| -> Result<Outcome> {
         match kind {
-            SideKind::Vcu => pass(side, &a.log, nodes::vcu(&scenario, keys)?, &a, comparator),
+            SideKind::Vcu => pass(side, &a.log, nodes::vcu(&scenario, keys)?, &a, comparator, which),
             SideKind::Plant => {
-                pass(side, &a.log, nodes::plant(&scenario, keys, !a.no_secoc)?, &a, comparator)
+                pass(side, &a.log, nodes::plant(&scenario, keys, !a.no_secoc)?, &a, comparator, which)
             }
         }
     };
-    let outcome = run_pass(Comparator::new(&side, &opts))?;
+    let outcome = run_pass(Comparator::new(&side, &opts), Pass::First)?;
     if outcome.ticks == 0 {
         let log = a.log.display();
         if outcome.cut.orphan_own > 0 {
@@ -351,7 +364,7 @@ fn regress(kind: SideKind, a: RegressArgs) -> Result<ExitCode> {
 fn draw_plots(
     outcome: &Outcome,
     report: &Path,
-    run_pass: impl Fn(Comparator) -> Result<Outcome>,
+    run_pass: impl Fn(Comparator, Pass) -> Result<Outcome>,
     side: &Side,
     opts: &CompareOptions,
 ) -> Result<Vec<(usize, String)>> {
@@ -378,7 +391,7 @@ fn draw_plots(
         .collect();
     let mut comparator = Comparator::new(side, opts);
     comparator.collect(specs, outcome.ticks.div_ceil(PLOT_POINTS).max(1));
-    let mut again = run_pass(comparator)?;
+    let mut again = run_pass(comparator, Pass::Again)?;
     let series = again.comparison.take_series();
     let stem = report.file_stem().and_then(|s| s.to_str()).unwrap_or("replay");
     let dir_name = format!("{stem}-plots");
