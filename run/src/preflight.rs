@@ -56,6 +56,15 @@ pub enum PreflightError {
         /// What is wrong (in the message, so not a `source`).
         cause: BusError,
     },
+    /// The bus names no transport.
+    #[error(
+        "--bus {bus}: unknown bus; use auto (the default), mem (both nodes in this process), udp, \
+         udp:GROUP:PORT[@IFACE_ADDR], udp+batch[:GROUP:PORT] or socketcan:IFACE"
+    )]
+    UnknownBus {
+        /// The URL as given.
+        bus: String,
+    },
     /// An in-process bus was asked for where processes need a real one.
     #[error("--bus {bus}: an in-process bus cannot reach other processes; use --bus mem")]
     MemBus {
@@ -132,7 +141,11 @@ pub fn check_bus(bus: &str, mode: Mode) -> Result<Option<BusUrl>, PreflightError
         return Ok(None);
     }
     let err = |cause| PreflightError::Bus { bus: bus.to_string(), cause };
-    let url: BusUrl = bus.parse().map_err(err)?;
+    let url: BusUrl = bus.parse().map_err(|e| match e {
+        // The transports' list names mem:NAME, which a run refuses.
+        BusError::UnknownScheme { .. } => PreflightError::UnknownBus { bus: bus.to_string() },
+        e => err(e),
+    })?;
     let url = url.resolve();
     if matches!(url, BusUrl::Mem { .. }) {
         return Err(PreflightError::MemBus { bus: bus.to_string() });
@@ -247,7 +260,9 @@ mod tests {
 
     #[test]
     fn buses_are_checked_without_opening_them() {
-        assert!(check_bus("bogus:x", Mode::Lockstep).is_err_and(|e| e.to_string().contains("unknown bus")));
+        let e = check_bus("bogus:x", Mode::Lockstep).err().map(|e| e.to_string()).unwrap_or_default();
+        // A run's own list: mem, not the transports' mem:NAME, which a run refuses.
+        assert!(e.contains("unknown bus") && e.contains("mem (both") && !e.contains("mem:NAME"), "{e}");
         let e =
             check_bus("socketcan:nosuch7", Mode::Realtime).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("--bus socketcan:nosuch7: nosuch7 does not exist"), "{e}");

@@ -14,6 +14,16 @@ pub enum BusError {
         /// What is wrong with it.
         reason: String,
     },
+    /// The URL's scheme names no transport (a command that accepts fewer
+    /// or other buses can say its own list instead).
+    #[error(
+        "bad bus URL {url:?}: unknown bus; use socketcan:IFACE, udp, udp:GROUP:PORT, \
+         udp:GROUP:PORT@IFACE_ADDR (each also as udp+batch...), mem:NAME or auto"
+    )]
+    UnknownScheme {
+        /// The URL as given.
+        url: String,
+    },
     /// `socket(AF_CAN)` was refused: the kernel was built without CAN.
     #[error(
         "this kernel has no CAN support (AF_CAN refused): use --bus udp, or run inside scripts/vm-test.sh"

@@ -244,10 +244,7 @@ impl FromStr for BusUrl {
             ("socketcan", None) => Err(bad(url, "missing interface name: write socketcan:vcan0")),
             ("mem", Some(r)) if !r.is_empty() => Ok(Self::Mem { name: r.to_string() }),
             ("mem", _) => Err(bad(url, "missing bus name: write mem:NAME")),
-            _ => Err(bad(
-                url,
-                "unknown bus; use socketcan:IFACE, udp, udp:GROUP:PORT, udp:GROUP:PORT@IFACE_ADDR (each also as udp+batch...), mem:NAME or auto",
-            )),
+            _ => Err(BusError::UnknownScheme { url: url.to_string() }),
         }
     }
 }
