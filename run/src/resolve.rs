@@ -45,7 +45,7 @@ pub fn absolutize_paths(doc: &mut ScenarioDoc) {
     // A scenario in the working directory has the empty parent "".
     let base = doc.path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
-    for (section, key) in [("cycle", "path"), ("plant", "params"), ("secoc", "keys")] {
+    for (section, key) in scenario::PATH_KEYS.iter().copied() {
         if let Some(Value::Table(t)) = doc.doc.get_mut(section) {
             absolutize(t, key, &base);
         }

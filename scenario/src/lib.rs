@@ -255,7 +255,17 @@ pub fn load(spec: &str, sets: &[String]) -> Result<ScenarioDoc, ScenarioError> {
     if let Some((d, value)) = wrong_type(&doc) {
         return Err(ScenarioError::WrongType { path, key: d.key, value, want: d.want });
     }
+    // The --set that chose the cycle, if one did.
+    let mut chose_cycle: Option<&String> = None;
     for s in sets {
+        if let Some(choice) = cycle_choice(s) {
+            if let Some(earlier) = chose_cycle.filter(|e| cycle_choice(e) != Some(choice)) {
+                let why = format!("--set {earlier} chose the cycle already; give one of cycle.name, cycle.path and cycle.step_kmh");
+                return Err(ScenarioError::Set { set: s.clone(), why });
+            }
+            chose_cycle = Some(s);
+            replace_cycle_choice(&mut doc, choice);
+        }
         apply_set(&mut doc, s)?;
         if let Some((d, value)) = wrong_type(&doc) {
             let why = format!("{} = {value}: must be {} (quote it: {})", d.key, d.want, d.quoted);
@@ -301,6 +311,34 @@ fn wrong_type(doc: &Table) -> Option<(&'static Descriptive, String)> {
     DESCRIPTIVE.iter().find_map(|d| doc.get(d.key).filter(|v| !(d.ok)(v)).map(|v| (d, v.to_string())))
 }
 
+/// The keys whose value is a file, as (section, key). In a scenario file a
+/// relative path starts at the file's folder; in a `--set`, at the working
+/// directory, where the user typed it.
+pub const PATH_KEYS: &[(&str, &str)] = &[("cycle", "path"), ("plant", "params"), ("secoc", "keys")];
+
+/// The `[cycle]` keys that choose the cycle, each with the keys that belong
+/// to it. A scenario gives one, so a `--set` of one replaces the file's
+/// choice: `evsil run nedc --set cycle.path=my.csv` drives my.csv.
+const CYCLE_CHOICES: &[(&str, &[&str])] = &[("name", &[]), ("path", &[]), ("step_kmh", &["duration_s"])];
+
+/// The cycle choice a `--set` makes (`name`, `path`, `step_kmh`), if any.
+fn cycle_choice(set: &str) -> Option<&'static str> {
+    let (key, _) = set.split_once('=')?;
+    let key = key.trim().strip_prefix("cycle.")?;
+    CYCLE_CHOICES.iter().map(|(k, _)| *k).find(|k| *k == key)
+}
+
+/// Removes the file's other cycle choices (and what belongs to them) for `choice`.
+fn replace_cycle_choice(doc: &mut Table, choice: &str) {
+    let Some(Value::Table(cycle)) = doc.get_mut("cycle") else { return };
+    for (key, belonging) in CYCLE_CHOICES.iter().filter(|(k, _)| *k != choice) {
+        cycle.remove(*key);
+        for b in *belonging {
+            cycle.remove(*b);
+        }
+    }
+}
+
 /// Applies one `KEY=VALUE` override. KEY is a dotted path (`driver.kp`,
 /// `plant.SOCIni`, `duration`); VALUE is read as TOML (`0.01`, `true`,
 /// `"nedc"`, `[1, 2]`), or taken as a plain string when it is not TOML.
@@ -314,8 +352,14 @@ pub fn apply_set(doc: &mut Table, set: &str) -> Result<(), ScenarioError> {
     if key.is_empty() {
         return Err(bad("empty key".into()));
     }
-    let value = parse_value(raw);
+    let mut value = parse_value(raw);
     let parts: Vec<&str> = key.split('.').collect();
+    if let (Value::String(p), [section, name]) = (&value, parts.as_slice()) {
+        if PATH_KEYS.contains(&(*section, *name)) && Path::new(p).is_relative() {
+            let abs = std::path::absolute(p).map_err(|e| bad(format!("cannot make {p} absolute: {e}")))?;
+            value = Value::String(abs.to_string_lossy().into_owned());
+        }
+    }
     if let Some(first) = parts.first() {
         if !TOP_KEYS.contains(first) {
             return Err(bad(format!("unknown key '{first}' (valid: {})", TOP_KEYS.join(", "))));
@@ -448,6 +492,47 @@ mod tests {
             load(&p.to_string_lossy(), &["name=42".into()]).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.starts_with("--set name=42: name = 42: must be a string (quote it"), "{e}");
         assert!(load(&p.to_string_lossy(), &["name=\"42\"".into()]).is_ok());
+    }
+
+    #[test]
+    fn a_set_of_a_cycle_replaces_the_files_cycle_and_paths_are_from_the_working_directory(
+    ) -> Result<(), ScenarioError> {
+        let p = scratch("cycle-choice.toml", b"[cycle]\nstep_kmh = 50.0\nduration_s = 10.0\nrepeat = 2\n");
+        let spec = p.to_string_lossy();
+        let doc = load(&spec, &["cycle.path=my.csv".into()])?;
+        let cycle = section(&doc.doc, "cycle");
+        let want =
+            std::env::current_dir().map_err(|e| ScenarioError::Serialize(e.to_string()))?.join("my.csv");
+        assert_eq!(cycle.get("path"), Some(&Value::String(want.to_string_lossy().into_owned())));
+        // The file's step and what belongs to it are gone; the rest stays.
+        assert!(cycle.get("step_kmh").is_none() && cycle.get("duration_s").is_none(), "{cycle:?}");
+        assert_eq!(cycle.get("repeat"), Some(&Value::Integer(2)));
+        let doc = load(&spec, &["cycle.name=wltc".into()])?;
+        assert_eq!(section(&doc.doc, "cycle").keys().collect::<Vec<_>>(), ["name", "repeat"]);
+        // A set that refines the file's choice keeps it.
+        let doc = load(&spec, &["cycle.duration_s=20".into()])?;
+        assert_eq!(number(&section(&doc.doc, "cycle"), "step_kmh"), Some(50.0));
+        // Two sets that each choose a cycle: which one was meant?
+        let e = load(&spec, &["cycle.name=wltc".into(), "cycle.path=/x.csv".into()])
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            e.starts_with("--set cycle.path=/x.csv: --set cycle.name=wltc chose the cycle already"),
+            "{e}"
+        );
+        // The same choice twice: the last wins, as for any key.
+        let doc = load(&spec, &["cycle.name=wltc".into(), "cycle.name=cltc".into()])?;
+        assert_eq!(section(&doc.doc, "cycle").get("name"), Some(&Value::String("cltc".into())));
+        // Absolute paths and other keys are left as given.
+        let doc = load(&spec, &["plant.params=/abs/p.toml".into(), "secoc.keys=k.txt".into()])?;
+        assert_eq!(section(&doc.doc, "plant").get("params"), Some(&Value::String("/abs/p.toml".into())));
+        let keys = section(&doc.doc, "secoc");
+        assert!(
+            keys.get("keys").and_then(Value::as_str).is_some_and(|k| Path::new(k).is_absolute()),
+            "{keys:?}"
+        );
+        Ok(())
     }
 
     #[test]

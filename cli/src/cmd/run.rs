@@ -42,7 +42,9 @@ pub struct Args {
     #[arg(long)]
     pub force: bool,
     /// Override a scenario or parameter value, e.g. --set duration=20 --set driver.kp=0.01
-    /// --set plant.SOCIni=80 (repeatable).
+    /// --set plant.SOCIni=80 (repeatable). A relative path (cycle.path, plant.params,
+    /// secoc.keys) is from the working directory; --set cycle.path=my.csv (or cycle.name,
+    /// cycle.step_kmh) replaces the scenario's cycle.
     #[arg(long = "set", short = 's', value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Real time: ask for SCHED_FIFO and mlockall in both nodes.
@@ -74,9 +76,9 @@ pub struct Args {
 pub fn run(args: Args) -> Result<ExitCode> {
     let mut sets = args.set.clone();
     if let Some(k) = &args.secoc_keys {
-        // Into the resolved scenario, absolute: both node processes read it from there.
-        let abs = std::path::absolute(k).unwrap_or_else(|_| k.clone());
-        sets.push(format!("secoc.keys={}", toml_string(&abs.to_string_lossy())));
+        // Into the resolved scenario (made absolute there, as any --set path):
+        // both node processes read it from there.
+        sets.push(format!("secoc.keys={}", toml_string(&k.to_string_lossy())));
     }
     let resolved = resolve(&args.scenario, &sets)?;
     let name = resolved.doc.name.clone();
