@@ -8,24 +8,21 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// What the evsil binary is built from, relative to the workspace root: a
-/// change there may change the binary, so the dirty mark is computed again.
-const SOURCES: &[&str] = &[
-    "Cargo.toml",
-    "Cargo.lock",
-    "dbc",
-    "plant",
-    "ecu",
-    "node",
-    "scenario",
-    "report",
-    "replay",
-    "run",
-    "sweep",
-    "fmu",
-    "cli/src",
-    "cli/Cargo.toml",
-];
+/// What the evsil binary is built from besides the workspace's crates,
+/// relative to the workspace root: a change there may change the binary, so
+/// the dirty mark is computed again.
+const SOURCES: &[&str] = &["Cargo.toml", "Cargo.lock", "cli/src", "cli/Cargo.toml"];
+
+/// The folders of the workspace's own crates, as `[workspace.dependencies]`
+/// names them (`evsil-dbc = { path = "dbc" }`): a crate added there is
+/// watched without a change here.
+fn crate_dirs(manifest: &str) -> Vec<String> {
+    manifest
+        .lines()
+        .filter_map(|l| l.split_once("path = \"").and_then(|(_, rest)| rest.split_once('"')))
+        .map(|(path, _)| path.to_string())
+        .collect()
+}
 
 fn git(root: &Path, args: &[&str]) -> Option<String> {
     let out = Command::new("git").args(args).current_dir(root).output().ok()?;
@@ -42,7 +39,9 @@ fn main() {
         if let Some(dir) = git(root, &["rev-parse", "--absolute-git-dir"]) {
             watch_head(Path::new(&dir));
         }
-        for s in SOURCES {
+        let manifest = std::fs::read_to_string(root.join("Cargo.toml")).unwrap_or_default();
+        let dirs = crate_dirs(&manifest);
+        for s in SOURCES.iter().copied().chain(dirs.iter().map(String::as_str)) {
             let p = root.join(s);
             if p.exists() {
                 println!("cargo:rerun-if-changed={}", p.display());
