@@ -233,6 +233,40 @@ pub struct Verdict {
     pub pass: bool,
 }
 
+impl std::fmt::Display for Verdict {
+    /// `speed_rms_error_kmh = 1.3 (wanted <= 1)`, as `evsil run` prints it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} = {} (wanted {})", self.metric, self.value, self.limit)
+    }
+}
+
+impl Verdict {
+    /// A verdict as `summary.json` holds it (`{"metric", "value", "limit",
+    /// "pass"}`), from this run or from a Ray worker's; None for a metric or
+    /// a limit this build does not know.
+    pub fn from_json(v: &serde_json::Value) -> Option<Self> {
+        let metric = metric(v.get("metric")?.as_str()?)?.name;
+        let value = metric_value(v.get("value")?)?;
+        let limit = v.get("limit")?;
+        let limit = match limit.get("equals") {
+            Some(e) => Expect::Equals { equals: metric_value(e)? },
+            None => Expect::Range {
+                min: limit.get("min").and_then(serde_json::Value::as_f64),
+                max: limit.get("max").and_then(serde_json::Value::as_f64),
+            },
+        };
+        Some(Self { metric, value, limit, pass: v.get("pass")?.as_bool()? })
+    }
+}
+
+fn metric_value(v: &serde_json::Value) -> Option<MetricValue> {
+    match v {
+        serde_json::Value::Null => Some(MetricValue::Null),
+        serde_json::Value::Bool(b) => Some(MetricValue::Bool(*b)),
+        n => n.as_f64().map(MetricValue::Number),
+    }
+}
+
 fn valid_names() -> String {
     METRICS.iter().map(|m| m.name).collect::<Vec<_>>().join(", ")
 }

@@ -24,6 +24,7 @@ pub mod csv;
 pub mod error;
 pub mod fixed;
 pub mod frames;
+pub mod junit;
 pub mod markdown;
 pub mod meta;
 pub mod plot;

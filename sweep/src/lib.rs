@@ -37,6 +37,7 @@ pub use point::{Metrics, PointResult, COLUMNS};
 pub use ray::RayOptions;
 pub use table::{csv_table, markdown_table};
 
+use evsil_report::junit;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -114,6 +115,36 @@ impl Outcome {
     /// Points that did not run or did not finish.
     pub fn failed(&self) -> impl Iterator<Item = &PointResult> {
         self.results.iter().filter(|r| r.failure.is_some())
+    }
+
+    /// The sweep as a JUnit XML report named `suite` (`--junit`): one test
+    /// case per point, named by its number and label, filed under its
+    /// scenario (`evsil.nedc`); a point that did not run or did not finish
+    /// is an error, one that failed its criteria a failure naming them.
+    pub fn junit(&self, suite: &str) -> String {
+        let cases: Vec<junit::Case> = self
+            .results
+            .iter()
+            .map(|r| {
+                let run = match (&r.failure, &r.metrics) {
+                    (Some(why), _) => Err(why.as_str()),
+                    (None, Some(m)) => match &m.failure {
+                        Some(why) => Err(why.as_str()),
+                        None => Ok((m.criteria.as_slice(), m.pass)),
+                    },
+                    (None, None) => Err("the point gave no summary"),
+                };
+                let name = format!("{:03} {}", r.index, r.label);
+                junit::Case::of_run(
+                    format!("evsil.{}", r.scenario),
+                    name.trim_end().to_string(),
+                    r.wall_s,
+                    run,
+                )
+                .with_out(format!("run directory: {}", r.dir.display()))
+            })
+            .collect();
+        junit::to_xml(suite, &cases)
     }
 
     /// Simulated time of all points together, s.

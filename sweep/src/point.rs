@@ -3,7 +3,7 @@
 
 use crate::plan::{Plan, Planned};
 use crate::{Progress, SweepError};
-use evsil_report::{Mode, Summary};
+use evsil_report::{Mode, Summary, Verdict};
 use evsil_run::{error_chain, execute, RunRequest};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -17,6 +17,8 @@ pub struct PointResult {
     pub index: usize,
     /// The point's scenario (its name), shown when the sweep runs a suite.
     pub scenario: String,
+    /// The point's label (its swept values; in a suite, the scenario first).
+    pub label: String,
     /// The point's `KEY=VALUE` overrides (swept and fixed).
     pub assignments: Vec<(String, String)>,
     /// Its run directory.
@@ -51,6 +53,7 @@ impl PointResult {
         Self {
             index,
             scenario: planned.map(|p| p.resolved.doc.name.clone()).unwrap_or_default(),
+            label: planned.map(|p| p.label.clone()).unwrap_or_default(),
             assignments: planned.map(|p| p.assignments.clone()).unwrap_or_default(),
             dir: planned.map(|p| p.dir.clone()).unwrap_or_default(),
             metrics,
@@ -85,6 +88,10 @@ pub struct Metrics {
     pub values: Vec<Option<f64>>,
     /// The summary's `pass`.
     pub pass: bool,
+    /// The summary's criteria verdicts (those this build knows).
+    pub criteria: Vec<Verdict>,
+    /// The summary's `failure`: why the run did not complete, if it did not.
+    pub failure: Option<String>,
 }
 
 impl Metrics {
@@ -96,6 +103,12 @@ impl Metrics {
                 .map(|(name, _)| summary.get(name).and_then(serde_json::Value::as_f64))
                 .collect(),
             pass: summary.get("pass").and_then(serde_json::Value::as_bool).unwrap_or(false),
+            criteria: summary
+                .get("criteria")
+                .and_then(serde_json::Value::as_array)
+                .map(|a| a.iter().filter_map(Verdict::from_json).collect())
+                .unwrap_or_default(),
+            failure: summary.get("failure").and_then(serde_json::Value::as_str).map(str::to_string),
         }
     }
 
@@ -103,7 +116,9 @@ impl Metrics {
     pub fn of(summary: &Summary) -> Self {
         match serde_json::to_value(summary) {
             Ok(v) => Self::from_json(&v),
-            Err(_) => Self { values: vec![None; COLUMNS.len()], pass: false },
+            Err(_) => {
+                Self { values: vec![None; COLUMNS.len()], pass: false, criteria: Vec::new(), failure: None }
+            }
         }
     }
 

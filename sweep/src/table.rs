@@ -199,6 +199,7 @@ mod tests {
             PointResult {
                 index: 0,
                 scenario: "nedc".into(),
+                label: "driver.kp=0.5".into(),
                 assignments: vec![("driver.kp".into(), "0.5".into())],
                 dir: PathBuf::from("p/000"),
                 metrics: None,
@@ -208,6 +209,7 @@ mod tests {
             PointResult {
                 index: 1,
                 scenario: "accel-50".into(),
+                label: "driver.kp=1".into(),
                 assignments: vec![("driver.kp".into(), "1".into())],
                 dir: PathBuf::from("p/001"),
                 metrics: None,

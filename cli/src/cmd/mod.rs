@@ -24,3 +24,48 @@ pub struct KeepArg {
     #[arg(long, default_value = "all", value_name = "all|summary")]
     pub keep: evsil_run::Keep,
 }
+
+/// `--junit FILE`, as `evsil run` and `evsil sweep` take it: the result as a
+/// JUnit XML report for a CI server (`evsil_report::junit`).
+#[derive(clap::Args, Debug)]
+pub struct JunitArg {
+    /// Also write the result as a JUnit XML report to FILE (one test case per run or point; a
+    /// failed criterion is a failure, a run that did not finish an error), for a CI server's
+    /// test view: GitLab `artifacts:reports:junit`, Jenkins `junit`.
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<std::path::PathBuf>,
+}
+
+impl JunitArg {
+    /// Refuses, before anything runs, a FILE that could not be written at
+    /// the end: a folder that does not exist, or a directory as FILE.
+    pub fn check(&self) -> anyhow::Result<()> {
+        let Some(f) = &self.junit else { return Ok(()) };
+        if f.is_dir() {
+            anyhow::bail!(
+                "--junit {}: is a directory; give a file name, e.g. {}/junit.xml",
+                f.display(),
+                f.display()
+            );
+        }
+        let parent = f.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+        if !parent.is_dir() {
+            anyhow::bail!(
+                "--junit {}: the folder {} does not exist; create it first",
+                f.display(),
+                parent.display()
+            );
+        }
+        Ok(())
+    }
+
+    /// Writes `xml` to FILE, if one was given.
+    pub fn write(&self, xml: &str) -> anyhow::Result<()> {
+        use anyhow::Context;
+        match &self.junit {
+            Some(f) => std::fs::write(f, xml)
+                .with_context(|| format!("cannot write the JUnit report {}", f.display())),
+            None => Ok(()),
+        }
+    }
+}

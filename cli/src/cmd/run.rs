@@ -55,6 +55,8 @@ pub struct Args {
     pub quiet: bool,
     #[command(flatten)]
     pub keep: super::KeepArg,
+    #[command(flatten)]
+    pub junit: super::JunitArg,
     /// The VCU: builtin (evsil-ecu), a command line (split like a shell would; it gets the run in
     /// EVSIL_* variables and the node arguments, appended or in place of a `{}` word), external
     /// (a VCU already on the bus), or fmu:PATH[,map=FILE]. See docs/byoc.md.
@@ -74,6 +76,7 @@ pub struct Args {
 
 /// Runs `evsil run`.
 pub fn run(args: Args) -> Result<ExitCode> {
+    args.junit.check()?;
     let mut sets = args.set.clone();
     if let Some(k) = &args.secoc_keys {
         // Into the resolved scenario (made absolute there, as any --set path):
@@ -122,11 +125,27 @@ pub fn run(args: Args) -> Result<ExitCode> {
         keep: args.keep.keep,
         build: Some(crate::VERSION),
     };
+    let started = std::time::Instant::now();
     let result = execute_with(&req, &nodes)?;
     print_summary(&result.analysis, &out, &result.written);
     // The launcher's account first (a process died, the run was interrupted), else
     // the analysis's (the scenario did not finish).
-    if let Some(why) = result.failure.as_ref().or(result.analysis.summary.failure.as_ref()) {
+    let failure = result.failure.as_ref().or(result.analysis.summary.failure.as_ref());
+    if args.junit.junit.is_some() {
+        let s = &result.analysis.summary;
+        let case = report::junit::Case::of_run(
+            format!("evsil.{name}"),
+            std::iter::once(name.clone())
+                .chain(args.set.iter().map(|s| format!("--set {s}")))
+                .collect::<Vec<_>>()
+                .join(" "),
+            started.elapsed().as_secs_f64(),
+            failure.map_or(Ok((s.criteria.as_slice(), s.pass)), |why| Err(why.as_str())),
+        )
+        .with_out(format!("run directory: {}", out.display()));
+        args.junit.write(&report::junit::to_xml(&format!("evsil run {name}"), &[case]))?;
+    }
+    if let Some(why) = failure {
         let what = if result.analysis.summary.interrupted { "INTERRUPTED" } else { "FAILED" };
         eprintln!("evsil run {name}: {what}: {why}");
         eprintln!("  partial results in {}", out.display());
@@ -172,13 +191,7 @@ fn print_summary(a: &report::Analysis, out: &Path, written: &[PathBuf]) {
         f(s.soc_end, "%"),
     );
     for v in &s.criteria {
-        eprintln!(
-            "  [{}] {} = {} (wanted {})",
-            if v.pass { "pass" } else { "FAIL" },
-            v.metric,
-            v.value,
-            v.limit
-        );
+        eprintln!("  [{}] {v}", if v.pass { "pass" } else { "FAIL" });
     }
     for n in &a.notes {
         eprintln!("  note: {n}");

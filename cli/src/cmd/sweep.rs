@@ -39,6 +39,8 @@ pub struct Args {
     pub quiet: bool,
     #[command(flatten)]
     pub keep: super::KeepArg,
+    #[command(flatten)]
+    pub junit: super::JunitArg,
     /// Run the points as Ray tasks: `local` (a private Ray on this machine, --jobs CPUs) or a
     /// cluster's address (HOST:PORT of its head, ray://HOST:PORT, auto). Needs Python with `ray`
     /// (--ray-python) and the evsil binary and the scenario files on every worker (docs/sweep.md).
@@ -125,6 +127,8 @@ fn report(outcome: &Outcome) {
 
 /// Runs `evsil sweep`.
 pub fn run(args: Args) -> Result<ExitCode> {
+    args.junit.check()?;
+    let suite = format!("evsil sweep {}", args.scenario.join(" "));
     let ray = match args.ray {
         None => None,
         Some(address) => Some(RayOptions {
@@ -149,6 +153,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
         build: Some(crate::VERSION.to_string()),
     };
     let outcome = evsil_sweep::run(&req, &Lines { quiet: args.quiet })?;
+    args.junit.write(&outcome.junit(&suite))?;
     report(&outcome);
+    if let Some(f) = &args.junit.junit {
+        eprintln!("  wrote {}", f.display());
+    }
     Ok(if outcome.all_passed() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
