@@ -56,9 +56,14 @@ def spoof(bus: can.BusABC, db, *, message: str = "VCU_MotorCmd", signals: dict |
     use next), correct CRC. Invalid E2E: the same, with a CRC that is certainly
     wrong. ``signals`` default: ``MotorMode=DRIVE, MotorTorqueReq=250``.
     """
-    msg = db.get_message_by_name(message)
+    msg = _message(db, message)
     tx = e2e.E2eSender(db, message, strict=False)
-    values = dict(signals or ({"MotorMode": "DRIVE", "MotorTorqueReq": 250.0} if message == "VCU_MotorCmd" else {}))
+    # The given signals over the defaults: `--set MotorTorqueReq=250` keeps MotorMode=DRIVE.
+    defaults = {"MotorMode": "DRIVE", "MotorTorqueReq": 250.0} if message == "VCU_MotorCmd" else {}
+    values = {**defaults, **(signals or {})}
+    _check_values(msg, values)
+    if not duration > 0 or (count is not None and count < 1):
+        raise ValueError(f"duration {duration} s and count {count}: give a duration > 0 and a count >= 1")
     sent, frames = 0, []
     first = None
     end = None
@@ -91,6 +96,8 @@ def replay(bus: can.BusABC, log_path: str, *, ids: set[int] | None = None, speed
            start: float | None = None, end: float | None = None) -> dict:
     """Sends the frames of a recorded log again (``ids`` only; ``start``/``end`` in s from its first frame),
     with the original spacing divided by ``speed``."""
+    if not 0 < speed < float("inf"):
+        raise ValueError(f"speed {speed}: give a factor > 0 (1 = the recorded pace, 2 = twice as fast)")
     frames = []
     t_first = None
     for m in can.LogReader(str(log_path)):
@@ -117,6 +124,35 @@ def replay(bus: can.BusABC, log_path: str, *, ids: set[int] | None = None, speed
         sent += 1
         first = first or time.time()
     return {"fault": "replay", "log": str(log_path), "sent": sent, "first_t": first, "last_t": time.time()}
+
+
+def _message(db, name: str):
+    """The DBC's message ``name``, or a ValueError listing them."""
+    try:
+        return db.get_message_by_name(name)
+    except KeyError:
+        names = ", ".join(m.name for m in db.messages)
+        raise ValueError(f"no message {name!r} in the DBC (its messages: {names})") from None
+
+
+def _check_values(msg, values: dict) -> None:
+    """Refuses, before anything is sent, signals ``msg`` does not have, choice names it does not know and
+    values its raw bits cannot hold (outside the DBC's range is allowed: that is the point of a spoof)."""
+    sigs = {s.name: s for s in msg.signals}
+    for name, v in values.items():
+        sig = sigs.get(name)
+        if sig is None:
+            raise ValueError(f"{msg.name} has no signal {name!r} (its signals: {', '.join(sigs)})")
+        if isinstance(v, str):
+            choices = [str(c) for c in (sig.choices or {}).values()]
+            if v not in choices:
+                raise ValueError(f"{name}={v}: not a number nor one of its values ({', '.join(choices) or 'none'})")
+    try:
+        tx = {s.name: 0 for s in msg.signals}
+        tx.update(values)
+        msg.encode(tx, strict=False, scaling=True)
+    except Exception as e:  # noqa: BLE001 - cantools' encode errors have no common base but Exception
+        raise ValueError(f"{msg.name} cannot carry {values}: {e}") from None
 
 
 def _junk(db, rng: random.Random, can_id: int) -> bytes:
@@ -229,20 +265,33 @@ def _gateway_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--id", action="append", default=[],
                     help="a message name or hex ID (repeat or comma-separate; default: every frame)")
     ap.add_argument("--duration", type=float, default=0.3, help="seconds (default %(default)s)")
+    ap.add_argument("--after", type=float, default=0.0,
+                    help="start this many seconds from now (default %(default)s: at once)")
     ap.add_argument("--every", type=int, default=1, help="act on every N-th matching frame (default 1)")
-    ap.add_argument("--wait", action="store_true", help="wait for the fault to end and print what it did")
+    ap.add_argument("--wait", action="store_true",
+                    help="wait for the fault to end and print what it did; exit 1 when it acted on no frame")
 
 
 def _gateway_run(args, kind: str, **extra) -> int:
     db = _db()
     gw = GatewayClient(args.control)
     rule = gw.fault(kind, source=args.source, ids=_ids(db, args.id), duration=args.duration, every=args.every,
-                    **extra)
+                    after=args.after, **extra)
     out = {"fault": kind, "rule": rule}
-    if args.wait:
-        time.sleep(args.duration + 0.05)
-        out.update(gw.rule(rule))
-    return _print(out)
+    if not args.wait:
+        return _print(out)
+    time.sleep(args.after + args.duration + 0.05)
+    out.update(gw.rule(rule))
+    _print(out)
+    # A fault that touched nothing did not happen: a test must not take it for one that did.
+    if not out.get("acted"):
+        why = ("no frame matched: is a run going through this gateway, and do --from/--id name its frames?"
+               if not out.get("matched") else
+               f"{out.get('matched')} frame(s) matched, none could be changed ({out.get('failed', 0)} failed; "
+               "the gateway's stderr says why)")
+        print(f"{kind}: the fault acted on no frame: {why}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def main_drop(argv=None) -> int:
@@ -388,6 +437,6 @@ def cli(name: str) -> int:
              "kill": main_kill}
     try:
         return mains[name]()
-    except (ConnectionError, ValueError, TimeoutError, OSError, can.CanError) as e:
+    except (ConnectionError, ValueError, TimeoutError, OSError, can.CanError, KeyError, OverflowError) as e:
         print(f"{name}: {e}", file=sys.stderr)
         return 1

@@ -42,6 +42,7 @@ import dataclasses
 import gc
 import heapq
 import json
+import math
 import os
 import select
 import signal
@@ -96,6 +97,9 @@ class Rule:
     recompute: bool = True
     matched: int = 0
     acted: int = 0
+    #: Matching frames the rule could not act on (a rewrite that would not encode, bits past a short
+    #: frame's end): counted, said once on stderr.
+    failed: int = 0
 
     def matches(self, side: str, can_id: int, now: float) -> bool:
         return (self.start <= now < self.until and (self.source == "both" or self.source == side)
@@ -170,16 +174,25 @@ class Gateway:
             raise ValueError(f"from {source!r}: vcu, plant or both")
         now = time.monotonic()
         duration = float(req.get("duration", 1.0))
-        if not duration > 0:
-            raise ValueError("duration must be > 0 s")
-        r = Rule(self._next_rule, kind, source, self._ids(req.get("ids")), now + float(req.get("after", 0.0)),
-                 now + float(req.get("after", 0.0)) + duration, every=max(1, int(req.get("every", 1))))
+        if not 0 < duration < math.inf:
+            raise ValueError(f"duration {duration}: must be > 0 s")
+        after = float(req.get("after", 0.0))
+        if not 0 <= after < math.inf:
+            raise ValueError(f"after {after}: must be >= 0 s")
+        every = req.get("every", 1)
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"every {every!r}: must be a whole number >= 1 (1 = every matching frame)")
+        r = Rule(self._next_rule, kind, source, self._ids(req.get("ids")), now + after, now + after + duration,
+                 every=every)
         if kind == "delay":
             r.delay = float(req.get("delay", 0.05))
-            if r.delay < 0:
-                raise ValueError("delay must be >= 0 s")
+            if not 0 <= r.delay < math.inf:
+                raise ValueError(f"delay {r.delay}: must be >= 0 s")
         if kind == "corrupt":
             r.bits = tuple(int(b) for b in req.get("bits", (30,)))
+            bad = [b for b in r.bits if not 0 <= b < 64]
+            if bad or not r.bits:
+                raise ValueError(f"bits {list(r.bits)}: each a payload bit 0..63 (byte*8 + bit of a classic CAN frame)")
             r.mode = req.get("mode", "flip")
             if r.mode not in ("flip", "truncate"):
                 raise ValueError("mode: flip or truncate")
@@ -191,6 +204,7 @@ class Gateway:
             r.recompute = req.get("e2e", "recompute") == "recompute"
             if r.ids is None or len(r.ids) != 1:
                 raise ValueError("rewrite needs exactly one message in ids")
+            _check_rewrite(self.db.get_message_by_frame_id(next(iter(r.ids))), r.signal, r.value)
         self._next_rule += 1
         self.rules.append(r)
         return r
@@ -221,6 +235,13 @@ class Gateway:
                 new = bytearray(secoc.with_authenticator(can_id, bytes(new), fv,
                                                          secoc.mac(self._keys[can_id], can_id, bytes(new), fv)))
         return bytes(new)
+
+    def _failed(self, rule: Rule, can_id: int, why: str) -> None:
+        """A matching frame the rule could not act on: counted (``failed``), said once."""
+        rule.failed += 1
+        if rule.failed == 1:
+            print(f"gateway: rule {rule.id} ({rule.kind}) on {can_id:#x}: {why}; the frame is forwarded as it "
+                  "came (further ones counted in the rule's 'failed')", file=sys.stderr)
 
     def handle(self, side: str, ts: float, can_id: int, data: bytes, payload, make) -> None:
         """One frame from ``side``: apply the rules, forward (now or later)."""
@@ -253,10 +274,14 @@ class Gateway:
                 b = bytearray(out)
                 if r.mode == "truncate" and b:
                     del b[-1]
-                elif b:
-                    for bit in r.bits:
-                        i = min(bit // 8, len(b) - 1)
-                        b[i] ^= 1 << (bit % 8)
+                else:
+                    # Only the bits the frame has: a bit past a short frame's end is not another bit.
+                    inside = [bit for bit in r.bits if bit < 8 * len(b)]
+                    if not inside:
+                        self._failed(r, can_id, f"no bit {list(r.bits)} in its {len(b)} bytes")
+                        continue
+                    for bit in inside:
+                        b[bit // 8] ^= 1 << (bit % 8)
                 out = bytes(b)
                 changed = True
                 r.acted += 1
@@ -265,7 +290,7 @@ class Gateway:
                 try:
                     out = self._rewrite(r, can_id, out)
                 except Exception as e:  # noqa: BLE001 - a frame that cannot be rewritten is forwarded as is
-                    print(f"gateway: cannot rewrite {can_id:#x}: {e}", file=sys.stderr)
+                    self._failed(r, can_id, f"cannot rewrite: {e}")
                     continue
                 changed = True
                 r.acted += 1
@@ -408,6 +433,26 @@ class Gateway:
         for b in self.buses.values():
             b.shutdown()
         self.ctl.close()
+
+
+def _check_rewrite(msg, signal: str, value: float) -> None:
+    """Refuses a rewrite that could never act: a signal the message does not have, or a value its raw bits
+    cannot hold (outside the DBC's range is the point of the fault; outside the bits is no fault at all)."""
+    try:
+        sig = msg.get_signal_by_name(signal)
+    except KeyError:
+        names = ", ".join(s.name for s in msg.signals)
+        raise ValueError(f"{msg.name} has no signal {signal!r} (its signals: {names})") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{signal} = {value}: give a finite number")
+    lo_raw, hi_raw = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else \
+        (0, (1 << sig.length) - 1)
+    ends = sorted((lo_raw * sig.scale + sig.offset, hi_raw * sig.scale + sig.offset))
+    raw = round((value - sig.offset) / sig.scale)
+    if not lo_raw <= raw <= hi_raw:
+        raise ValueError(f"{signal} = {value:g}: its {sig.length} raw bits hold {ends[0]:g} .. {ends[1]:g} "
+                         f"{sig.unit or ''}".rstrip() + "; give a value in that span (the DBC's own range is "
+                         f"{sig.minimum} .. {sig.maximum})")
 
 
 def _is_hex(s: str) -> bool:

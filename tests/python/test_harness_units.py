@@ -275,6 +275,95 @@ def test_gateway_rules_drop_delay_corrupt_rewrite(bench_db):
         gw.add_rule({"kind": "explode"})
 
 
+def _rule_engine(db):
+    from evsil_harness.gateway import Gateway
+
+    gw = Gateway.__new__(Gateway)  # the rule engine alone, no sockets
+    gw.db, gw.rules, gw._next_rule, gw.route_all = db, [], 1, True
+    gw._events, gw._pending, gw._seq, gw._fv, gw._keys = None, [], 0, {}, None
+    gw._last_release = {"vcu": 0.0, "plant": 0.0}
+    gw.forwarded = {"vcu": 0, "plant": 0}
+    sent = []
+    gw._send = lambda dest, item: sent.append((dest, item))
+    return gw, sent
+
+
+@pytest.mark.parametrize("rule, refused", [
+    # A fault that could never act must be refused when it is asked for, not pass as done.
+    ({"kind": "rewrite", "ids": ["VCU_MotorCmd"], "signal": "MotorTorqueReqq", "value": 3000}, "has no signal"),
+    ({"kind": "rewrite", "ids": ["VCU_MotorCmd"], "signal": "MotorTorqueReq", "value": 4000}, "raw bits hold"),
+    ({"kind": "rewrite", "ids": ["VCU_MotorCmd"], "signal": "MotorTorqueReq", "value": float("nan")}, "finite"),
+    ({"kind": "corrupt", "bits": [100]}, "bit 0..63"),
+    ({"kind": "corrupt", "bits": [-1]}, "bit 0..63"),
+    ({"kind": "drop", "every": 0}, "every 0"),
+    ({"kind": "drop", "every": -2}, "every -2"),
+    ({"kind": "drop", "after": -1}, "after -1"),
+    ({"kind": "drop", "duration": float("inf")}, "duration inf"),
+    ({"kind": "delay", "delay": -0.1}, "delay -0.1"),
+])
+def test_gateway_rules_that_could_not_act_are_refused(bench_db, rule, refused):
+    gw, _ = _rule_engine(bench_db)
+    with pytest.raises(ValueError, match=refused):
+        gw.add_rule({"duration": 1, **rule})
+    assert gw.rules == []
+
+
+def test_a_rewrite_at_the_edge_of_the_raw_bits_acts_and_a_short_frame_is_counted_not_misflipped(bench_db, capsys):
+    gw, sent = _rule_engine(bench_db)
+    frame = E2eSender(bench_db, "VCU_MotorCmd", counter=3).payload(MotorMode="DRIVE", MotorTorqueReq=15.0)
+    gw.add_rule({"kind": "rewrite", "ids": ["VCU_MotorCmd"], "signal": "MotorTorqueReq", "value": 3276.7,
+                 "duration": 5})
+    gw.handle("vcu", 0.0, 0xA0, frame, frame, lambda b: b)
+    assert bench_db.decode_message(0xA0, sent[-1][1], decode_choices=False)["MotorTorqueReq"] == pytest.approx(3276.7)
+    gw.rules.clear()
+    # Bit 60 exists in 8 bytes, not in 4: the short frame goes on as it came, counted, said once.
+    r = gw.add_rule({"kind": "corrupt", "ids": [0x120], "bits": [60], "duration": 5})
+    for _ in range(3):
+        gw.handle("plant", 0.0, 0x120, b"\1\2\3\4", b"\1\2\3\4", lambda b: b)
+    assert [item for _, item in sent[-3:]] == [b"\1\2\3\4"] * 3
+    assert (r.matched, r.acted, r.failed) == (3, 0, 3)
+    assert capsys.readouterr().err.count("rule 2 (corrupt)") == 1
+
+
+def test_spoof_values_are_checked_before_anything_is_sent_and_merge_with_the_defaults(bench_db):
+    from evsil_harness import faults
+
+    class NoBus:
+        def recv(self, timeout=None):
+            raise AssertionError("nothing may be read (or sent) for a refused spoof")
+
+    for kw, refused in [
+        ({"message": "NoSuch"}, "no message 'NoSuch'"),
+        ({"signals": {"MotorTorq": 250}}, "has no signal 'MotorTorq'"),
+        ({"signals": {"MotorMode": "DRIV"}}, "DRIV: not a number nor one of its values"),
+        ({"signals": {"MotorTorqueReq": 99999}}, "cannot carry"),
+        ({"duration": 0}, "duration 0"),
+        ({"count": 0}, "count >= 1"),
+    ]:
+        with pytest.raises(ValueError, match=refused):
+            faults.spoof(NoBus(), bench_db, **kw)
+    with pytest.raises(ValueError, match="speed 0"):
+        faults.replay(NoBus(), "/nonexistent.log", speed=0)
+
+    # One --set keeps the other default (MotorMode=DRIVE): the docs' example forges DRIVE frames.
+    class OneFrame:
+        def __init__(self):
+            self.sent, self.real = [], [can.Message(arbitration_id=0xA0, is_extended_id=False,
+                                                    data=E2eSender(bench_db, "VCU_MotorCmd").payload())]
+
+        def recv(self, timeout=None):
+            return self.real.pop() if self.real else None
+
+        def send(self, m):
+            self.sent.append(m)
+
+    bus = OneFrame()
+    out = faults.spoof(bus, bench_db, signals={"MotorTorqueReq": 100.0}, count=1)
+    assert out["sent"] == 1
+    decoded = bench_db.decode_message(0xA0, bus.sent[0].data)
+    assert str(decoded["MotorMode"]) == "DRIVE" and decoded["MotorTorqueReq"] == pytest.approx(100.0)
+
+
 def test_scenario_text_from_a_dict():
     t = scenario_text({"duration": 5.0, "cycle": {"step_kmh": 30.0, "duration_s": 10.0}, "vcu": {"regen_enabled": False}})
     assert t.startswith("duration = 5.0\n") and "[cycle]\nstep_kmh = 30.0" in t and "regen_enabled = false" in t

@@ -1,0 +1,81 @@
+"""The fault scripts as a user types them, against a gateway with no run behind it: a fault that could
+never act is refused with a message (exit 1, no traceback), and one that acted on no frame says so under
+``--wait`` instead of passing for a fault that happened."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import uuid
+
+import pytest
+
+from conftest import ROOT, in_private_netns
+
+FAULTS = ROOT / "scripts" / "faults"
+
+pytestmark = pytest.mark.skipif(not in_private_netns(), reason="the gateway joins UDP groups: run in scripts/netns-run")
+
+
+@pytest.fixture(scope="module")
+def gateway():
+    control = f"evsil-gw-cli-{uuid.uuid4().hex[:8]}"
+    port = 30_000 + os.getpid() % 10_000
+    p = subprocess.Popen([sys.executable, str(FAULTS / "gateway.py"), "--control", control,
+                          "--vcu-bus", f"udp:239.74.163.61:{port}", "--plant-bus", f"udp:239.74.163.62:{port + 1}"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = p.stdout.readline()
+        assert "gateway: ready" in line, line
+        yield control
+    finally:
+        p.terminate()
+        p.wait(timeout=10)
+
+
+def script(name, *args):
+    return subprocess.run([sys.executable, str(FAULTS / f"{name}.py"), *map(str, args)], capture_output=True,
+                          text=True, timeout=60, stdin=subprocess.DEVNULL)
+
+
+@pytest.mark.parametrize("name, args, said", [
+    ("range", ["--signal", "MotorTorqueReqq"], "VCU_MotorCmd has no signal 'MotorTorqueReqq'"),
+    ("range", ["--value", "4000"], "raw bits hold -3276.8 .. 3276.7"),
+    ("corrupt", ["--bit", "100"], "each a payload bit 0..63"),
+    ("drop", ["--every", "0"], "every 0"),
+    ("drop", ["--id", "NoSuchMsg"], "neither a message of the DBC nor a hex CAN ID"),
+])
+def test_a_fault_that_could_never_act_is_refused(gateway, name, args, said):
+    r = script(name, "--control", gateway, *args)
+    assert r.returncode == 1 and said in r.stderr, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_fault_that_touched_no_frame_fails_under_wait(gateway):
+    r = script("drop", "--control", gateway, "--from", "plant", "--id", "MCU_State", "--duration", "0.2", "--wait")
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert "acted on no frame: no frame matched: is a run going through this gateway" in r.stderr, r.stderr
+    assert '"matched": 0' in r.stdout.splitlines()[-1], r.stdout  # the JSON line is still printed
+    # --after delays the rule; without --wait the rule is just added.
+    r = script("delay", "--control", gateway, "--delay", "0.01", "--after", "5", "--duration", "1")
+    assert r.returncode == 0 and '"rule":' in r.stdout, (r.stdout, r.stderr)
+
+
+@pytest.mark.parametrize("args, said", [
+    (["--message", "NoSuch"], "no message 'NoSuch' in the DBC"),
+    (["--set", "MotorTorq=250"], "has no signal 'MotorTorq'"),
+    (["--set", "MotorMode=DRIV"], "MotorMode=DRIV: not a number nor one of its values (STANDBY, DRIVE"),
+    (["--set", "MotorTorqueReq=99999"], "cannot carry"),
+])
+def test_spoof_refuses_what_it_could_not_send_before_listening(args, said):
+    r = script("spoof", "--bus", "udp:239.74.163.63:31999", *args)
+    assert r.returncode == 1 and said in r.stderr, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and "no VCU_MotorCmd seen" not in r.stderr, r.stderr
+
+
+def test_replay_refuses_a_speed_of_zero(tmp_path):
+    log = tmp_path / "x.log"
+    log.write_text("(1.000000) vcan0 0A0#0011223344556677\n")
+    r = script("replay", "--bus", "udp:239.74.163.63:31999", str(log), "--speed", "0")
+    assert r.returncode == 1 and "speed 0" in r.stderr and "Traceback" not in r.stderr, r.stderr
