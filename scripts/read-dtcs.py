@@ -5,11 +5,15 @@
     .venv/bin/python scripts/read-dtcs.py --bus socketcan:vcan0              # SocketCAN (the VM)
     scripts/netns-run .venv/bin/python scripts/read-dtcs.py --mask 0x08 --details --clear
 
-Lists every DTC whose status matches the mask (default 0xFF: any bit set) with its status
-bits; with --details also the snapshot (values at first detection) and the occurrence
-counter; with --clear clears the memory afterwards. Exit status 0, 1 when a confirmed DTC
-is present (for scripts), 2 when the VCU does not answer. The UDP bus is multicast: run it
-inside scripts/netns-run (python-can's udp_multicast joins on every interface).
+Lists every DTC whose status matches the mask (default 0xAF: failed now, this cycle or since
+the last clear, pending, confirmed or warning; 0xFF also lists those whose only bits say a
+test has not completed yet, as after a reset or a clear) with its status bits; with --details
+also the snapshot (values at first detection) and the occurrence counter; with --clear clears
+the memory afterwards. Exit status 0, 1 when a confirmed DTC is present (for scripts), 2 when
+the VCU does not answer or refuses, 3 for a usage error. The UDP bus is multicast: run it
+inside scripts/netns-run (python-can's udp_multicast joins on every interface). In a lockstep
+run (`evsil run --bus udp`) the VCU serves a tester only when the run was started with
+EVSIL_LOCKSTEP_TESTER=1 (docs/diagnostics.md, "In lockstep").
 See docs/diagnostics.md for the DTCs, DIDs and services.
 """
 
@@ -30,20 +34,42 @@ from evsil_harness.uds import (DTC_NAMES, SOC_DID, SPEED_DID, STATE, STATE_DID, 
                                TORQUE_DID, j2012, uds_client)
 
 
+#: Exit status of a usage error (1 means a confirmed DTC, 2 a VCU that does not answer).
+USAGE = 3
+
+
+def usage(message: str) -> SystemExit:
+    print(f"read-dtcs: {message}", file=sys.stderr)
+    return SystemExit(USAGE)
+
+
 def open_bus(url: str) -> can.BusABC:
     kind, _, rest = url.partition(":")
     if kind == "socketcan":
         return can.Bus(interface="socketcan", channel=rest or "vcan0")
     if kind == "udp":
         group, _, port = rest.partition(":")
-        return can.Bus(interface="udp_multicast", channel=group or "239.74.163.2", port=int(port or 43113))
-    raise SystemExit(f"--bus {url!r}: udp[:GROUP[:PORT]] or socketcan:IFACE")
+        try:
+            port_number = int(port or 43113)
+        except ValueError:
+            raise usage(f"--bus {url!r}: the port {port!r} is not a number (udp[:GROUP[:PORT]])") from None
+        return can.Bus(interface="udp_multicast", channel=group or "239.74.163.2", port=port_number)
+    raise usage(f"--bus {url!r}: udp[:GROUP[:PORT]] or socketcan:IFACE (python-can cannot read udp+batch)")
+
+
+class Parser(argparse.ArgumentParser):
+    """Usage errors exit 3, not argparse's 2 (2 is a VCU that does not answer)."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        raise usage(message)
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bus", default="udp", help="udp[:GROUP[:PORT]] or socketcan:IFACE (default: udp)")
-    ap.add_argument("--mask", type=lambda s: int(s, 0), default=0xFF, help="status mask (default 0xFF)")
+    ap.add_argument("--mask", type=lambda s: int(s, 0), default=0xAF,
+                    help="status mask (default 0xAF: every bit but the two test-not-completed ones)")
     ap.add_argument("--details", action="store_true", help="snapshot and occurrence counter of each DTC")
     ap.add_argument("--clear", action="store_true", help="clear the DTC memory afterwards")
     ap.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for each response")
@@ -76,7 +102,8 @@ def main() -> int:
                 client.clear_dtc(0xFFFFFF)
                 print("DTC memory cleared")
     except TimeoutException as e:
-        print(f"read-dtcs: the VCU does not answer on {args.bus} ({e}); is a run going?", file=sys.stderr)
+        print(f"read-dtcs: the VCU does not answer on {args.bus} ({e}); is a run going? (a lockstep run serves "
+              "a tester only when started with EVSIL_LOCKSTEP_TESTER=1)", file=sys.stderr)
         return 2
     except NegativeResponseException as e:
         print(f"read-dtcs: the VCU refused: {e}", file=sys.stderr)

@@ -114,9 +114,10 @@ pub struct NodeStats {
 pub struct DiagCounts {
     /// Requests served (answered or, as the standard allows, silently).
     pub requests: u64,
-    /// Responses handed to ISO-TP (positive and negative).
+    /// Responses handed to ISO-TP (positive and negative; not the 0x78
+    /// "response pending" replies that come before a slow one).
     pub responses: u64,
-    /// Of those, negative responses (0x7F).
+    /// Of those, negative responses (0x7F, 0x78 not included).
     pub negative_responses: u64,
     /// Receptions or transmissions ISO-TP abandoned (timeouts, bad
     /// sequence numbers, overflows, a tester that stopped mid-transfer).

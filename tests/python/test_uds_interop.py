@@ -176,3 +176,18 @@ def test_a_tester_reaches_a_lockstep_vcu_when_asked(evsil_bin, netns, tmp_path):
     diag = json.loads((out / "summary.json").read_text())["diag"]["vcu"]
     assert diag["requests"] >= 1 and diag["responses"] >= 1, diag
     assert "Diagnostics (vcu): " in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("args, said", [
+    (["--bus", "udp+batch"], "python-can cannot read udp+batch"),
+    (["--bus", "udp:239.74.163.2:notaport"], "the port 'notaport' is not a number"),
+    (["--mask", "zz"], "--mask"),
+])
+def test_read_dtcs_usage_errors_exit_3_not_the_confirmed_dtc_status(args, said):
+    import subprocess
+    import sys
+    from conftest import ROOT
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "read-dtcs.py"), *args], capture_output=True,
+                       text=True, timeout=30)
+    assert r.returncode == 3 and said in r.stderr, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr

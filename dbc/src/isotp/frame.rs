@@ -111,6 +111,10 @@ pub enum ParseError {
         /// Bytes in the frame.
         have: usize,
     },
+    /// A first frame with the 32-bit length escape for a length the 12-bit
+    /// form holds (at most 4095).
+    #[error("first frame with the 32-bit length escape for {0} bytes, which the 12-bit length holds (escape only above 4095)")]
+    EscapeLength(u32),
     /// A first frame whose length fits a single frame.
     #[error("first frame length {0} fits a single frame (first frames carry 8 bytes or more)")]
     FirstLength(u32),
@@ -139,6 +143,10 @@ impl<'a> Repr<'a> {
                 let len12 = (u32::from(pci & 0x0F) << 8) | u32::from(bytes[1]);
                 let (len, data) = if len12 == 0 {
                     let len = u32::from_be_bytes([bytes[2], bytes[3], bytes[4], bytes[5]]);
+                    // ISO 15765-2 9.6.3: an escape whose length the 12-bit form holds is ignored.
+                    if len as usize <= MAX_MESSAGE_LEN {
+                        return Err(ParseError::EscapeLength(len));
+                    }
                     (len, &bytes[6..8])
                 } else {
                     (len12, &bytes[2..8])
@@ -262,6 +270,11 @@ mod tests {
     fn the_32_bit_escape_is_read() {
         let bytes = [0x10, 0x00, 0x00, 0x01, 0x00, 0x00, 0xAA, 0xBB];
         assert_eq!(Repr::parse(&bytes), Ok(Repr::First { len: 0x10000, data: &[0xAA, 0xBB] }));
+        // Only for lengths the 12-bit form cannot hold (ISO 15765-2 9.6.3).
+        let bytes = [0x10, 0x00, 0x00, 0x00, 0x0F, 0xFF, 0xAA, 0xBB];
+        assert_eq!(Repr::parse(&bytes), Err(ParseError::EscapeLength(4095)));
+        let bytes = [0x10, 0x00, 0x00, 0x00, 0x00, 0x09, 0x22, 0xF1];
+        assert_eq!(Repr::parse(&bytes), Err(ParseError::EscapeLength(9)));
     }
 
     #[test]

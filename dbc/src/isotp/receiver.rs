@@ -6,7 +6,8 @@
 //!
 //! | received | while idle | while receiving |
 //! |---|---|---|
-//! | single frame | a message | the reception is abandoned (N_UNEXP_PDU), the single frame is a message |
+//! | single frame (physical ID) | a message | the reception is abandoned (N_UNEXP_PDU), the single frame is a message |
+//! | single frame (functional ID) | a message | a message; the physical reception goes on (another address: a tester's functional TesterPresent must not cut its own segmented request) |
 //! | first frame | a reception starts, flow control CTS (or overflow when too long) | the reception is abandoned, a new one starts |
 //! | consecutive frame | ignored | appended; a wrong sequence number abandons the reception (N_WRONG_SN) |
 //! | flow control | for the sender ([`super::Sender`]) | for the sender |
@@ -19,6 +20,9 @@ use super::config::IsoTpConfig;
 use super::frame::{FlowStatus, Repr, CF_MAX, MAX_MESSAGE_LEN};
 use crate::CanFrame;
 use std::time::Duration;
+
+/// The largest single frame's data (CAN FD: 62 bytes; classic CAN: 7).
+const SF_CAPACITY: usize = 62;
 
 /// Why a reception was abandoned (the N_USData.indication results).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -52,6 +56,10 @@ pub enum RxEvent {
     Message {
         /// It came on the functional (broadcast) ID.
         functional: bool,
+        /// A segmented reception in progress was abandoned for it (a
+        /// physical single frame during one: N_UNEXP_PDU, counted in
+        /// [`RxCounters::aborted`]).
+        abandoned: bool,
     },
     /// A reception was abandoned.
     Error(RxError),
@@ -81,7 +89,13 @@ enum State {
 #[derive(Debug, Clone)]
 pub struct Receiver {
     cfg: IsoTpConfig,
+    /// The physical message (or the one being reassembled).
     buf: Vec<u8>,
+    /// The latest functional single frame's data, apart: it must not
+    /// overwrite a physical reception in progress.
+    functional: Vec<u8>,
+    /// Whether the latest message came on the functional ID.
+    latest_functional: bool,
     state: State,
     counters: RxCounters,
 }
@@ -93,6 +107,8 @@ impl Receiver {
         Self {
             cfg: IsoTpConfig { max_len: cap, ..cfg },
             buf: Vec::with_capacity(cap),
+            functional: Vec::with_capacity(SF_CAPACITY),
+            latest_functional: false,
             state: State::Idle,
             counters: RxCounters::default(),
         }
@@ -110,7 +126,11 @@ impl Receiver {
 
     /// The message of the latest [`RxEvent::Message`].
     pub fn message(&self) -> &[u8] {
-        &self.buf
+        if self.latest_functional {
+            &self.functional
+        } else {
+            &self.buf
+        }
     }
 
     fn flow_control(&self, status: FlowStatus, out: &mut Vec<CanFrame>) {
@@ -140,17 +160,27 @@ impl Receiver {
         out: &mut Vec<CanFrame>,
     ) -> Option<RxEvent> {
         match repr {
+            Repr::Single { data } if functional => {
+                // Another address than the physical reception's: that one goes on.
+                self.functional.clear();
+                self.functional.extend_from_slice(data);
+                self.latest_functional = true;
+                self.counters.messages += 1;
+                Some(RxEvent::Message { functional: true, abandoned: false })
+            }
             Repr::Single { data } => {
                 // An open reception is abandoned; the new message counts
-                // (ISO 15765-2 table 18), so the abandonment is only counted.
-                if self.receiving() {
+                // (ISO 15765-2 table 18), and the event says it was.
+                let abandoned = self.receiving();
+                if abandoned {
                     self.counters.aborted += 1;
                 }
                 self.state = State::Idle;
                 self.buf.clear();
                 self.buf.extend_from_slice(data);
+                self.latest_functional = false;
                 self.counters.messages += 1;
-                Some(RxEvent::Message { functional })
+                Some(RxEvent::Message { functional: false, abandoned })
             }
             Repr::First { len, data } => {
                 if functional {
@@ -195,8 +225,9 @@ impl Receiver {
                 self.buf.extend_from_slice(&data[..missing.min(data.len())]);
                 if self.buf.len() >= len {
                     self.state = State::Idle;
+                    self.latest_functional = false;
                     self.counters.messages += 1;
-                    return Some(RxEvent::Message { functional: false });
+                    return Some(RxEvent::Message { functional: false, abandoned: false });
                 }
                 let mut block = block.saturating_add(1);
                 if self.cfg.block_size > 0 && block >= self.cfg.block_size {

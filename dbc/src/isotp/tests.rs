@@ -125,9 +125,25 @@ fn a_single_frame_during_a_reception_replaces_it() {
     let mut out = Vec::new();
     s.on_frame(T0, &frame(REQUEST_ID, &[0x10, 20, 1, 2, 3, 4, 5, 6]), &mut out);
     let ev = s.on_frame(T0, &frame(REQUEST_ID, &[0x02, 0x3E, 0x00]), &mut out);
-    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: false })));
+    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: false, abandoned: true })));
     assert_eq!(s.message(), &[0x3E, 0x00]);
     assert_eq!(s.counters().aborted, 1);
+}
+
+#[test]
+fn a_functional_single_frame_leaves_a_physical_reception_going() {
+    // A tester's functional TesterPresent (3E 80 on 0x7DF, every 2 s) in the
+    // middle of its own segmented request on 0x7E0: another address.
+    let mut s = Channel::new(IsoTpConfig::default());
+    let mut out = Vec::new();
+    s.on_frame(T0, &frame(REQUEST_ID, &[0x10, 9, 0x22, 0xF1, 0x86, 0xF1, 0x8C, 0xF1]), &mut out);
+    let ev = s.on_frame(T0, &frame(FUNCTIONAL_ID, &[0x02, 0x3E, 0x80, 0, 0, 0, 0, 0]), &mut out);
+    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: true, abandoned: false })));
+    assert_eq!(s.message(), &[0x3E, 0x80]);
+    let ev = s.on_frame(T0, &frame(REQUEST_ID, &[0x21, 0x86, 0xF1, 0x86, 0, 0, 0, 0]), &mut out);
+    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: false, abandoned: false })));
+    assert_eq!(s.message(), &[0x22, 0xF1, 0x86, 0xF1, 0x8C, 0xF1, 0x86, 0xF1, 0x86]);
+    assert_eq!((s.counters().messages, s.counters().aborted), (2, 0));
 }
 
 #[test]
@@ -138,7 +154,7 @@ fn a_first_frame_during_a_reception_starts_over() {
     let ev = s.on_frame(T0, &frame(REQUEST_ID, &[0x10, 9, 9, 9, 9, 9, 9, 9]), &mut out);
     assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Error(RxError::Unexpected))));
     let ev = s.on_frame(T0, &frame(REQUEST_ID, &[0x21, 8, 7, 0xCC, 0xCC, 0xCC, 0xCC, 0xCC]), &mut out);
-    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: false })));
+    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: false, abandoned: false })));
     assert_eq!(s.message(), &[9, 9, 9, 9, 9, 9, 8, 7, 0xCC]);
 }
 
@@ -246,7 +262,7 @@ fn functional_requests_are_single_frames_only() {
     assert_eq!(s.on_frame(T0, &frame(FUNCTIONAL_ID, &[0x10, 20, 1, 2, 3, 4, 5, 6]), &mut out), None);
     assert!(out.is_empty(), "no flow control for a functional first frame");
     let ev = s.on_frame(T0, &frame(FUNCTIONAL_ID, &[0x02, 0x3E, 0x80, 0, 0, 0, 0, 0]), &mut out);
-    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: true })));
+    assert_eq!(ev, Some(ChannelEvent::Rx(RxEvent::Message { functional: true, abandoned: false })));
     // Frames on other IDs, remote frames: not ours.
     assert_eq!(s.on_frame(T0, &frame(RESPONSE_ID, &[0x02, 0x3E, 0x00]), &mut out), None);
     assert_eq!(s.on_frame(T0, &CanFrame::remote(REQUEST_ID, 8), &mut out), None);

@@ -177,6 +177,11 @@ pub enum WriteError {
     Range,
 }
 
+/// The largest driver Kp a write accepts, pedal fraction per km/h.
+pub const KP_MAX: f64 = 100.0;
+/// The largest driver Ki a write accepts, pedal fraction per km/h·s.
+pub const KI_MAX: f64 = 20.0;
+
 /// True for the calibration DIDs.
 pub fn writable(did: u16) -> bool {
     matches!(did, KP_DID | KI_DID | SPEED_LIMIT_DID)
@@ -192,9 +197,13 @@ pub fn write(did: u16, data: &[u8], cal: &Calibration) -> Result<Calibration, Wr
         _ => return Err(WriteError::Length),
     };
     let mut c = *cal;
+    // Plausible calibrations only: a 2-byte typo must not become a gain a
+    // hundred times the seed's (Kp 5, Ki 0) in the "NVM". Kp 100 is already a
+    // full pedal for 0.01 km/h of error; Ki 20 winds the pedal up in 0.05 s per km/h.
+    let within = |v: f64, max: f64| if (0.0..=max).contains(&v) { Ok(v) } else { Err(WriteError::Range) };
     match did {
-        KP_DID => c.kp = raw * 0.01,
-        KI_DID => c.ki = raw * 0.001,
+        KP_DID => c.kp = within(raw * 0.01, KP_MAX)?,
+        KI_DID => c.ki = within(raw * 0.001, KI_MAX)?,
         _ => {
             let kmh = raw * 0.1;
             if !(1.0..=300.0).contains(&kmh) {

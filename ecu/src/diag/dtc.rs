@@ -210,7 +210,9 @@ fn verdict(e: &Entry, o: &Observation) -> Verdict {
         Monitor::Lost(m) => v(o.links[m].timed_out && o.seen[m], o.seen[m]),
         Monitor::Sequence(m) => v(o.links[m].sequence_errors > 0, o.links[m].valid_frames > 0),
         Monitor::Content(m) => v(o.links[m].crc_errors > 0, o.links[m].valid_frames > 0),
-        Monitor::SecOc(m) => v(o.secoc_failures[m] > 0, o.links[m].valid_frames > 0),
+        // Reserved (docs/diagnostics.md): no SecOC check runs on these messages, so
+        // the test never completes; a test that does not run is never "passed".
+        Monitor::SecOc(m) => v(o.secoc_failures[m] > 0, false),
         Monitor::Fault(c) => v(o.detected.contains(c), judging),
         Monitor::CommandRange => v(o.command_out_of_range, true),
     }

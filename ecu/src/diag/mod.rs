@@ -159,6 +159,11 @@ impl DiagServer {
             self.counts.transport_errors += 1;
         }
         match self.channel.send(now, &self.response) {
+            // A 0x78 "response pending" is neither an answer nor a refusal: the
+            // answer follows (and is counted then).
+            Ok(())
+                if self.response.as_slice().get(2) == Some(&(nrc::Nrc::ResponsePending as u8))
+                    && self.response.first() == Some(&nrc::sid::NEGATIVE) => {}
             Ok(()) => {
                 self.counts.responses += 1;
                 if self.response.first() == Some(&nrc::sid::NEGATIVE) {
@@ -198,7 +203,11 @@ impl DiagServer {
         for f in rx.iter().filter(|f| Self::is_request(&f.frame)) {
             let event = self.channel.on_frame(now, &f.frame, tx);
             match event {
-                Some(ChannelEvent::Rx(RxEvent::Message { functional })) => {
+                Some(ChannelEvent::Rx(RxEvent::Message { functional, abandoned })) => {
+                    if abandoned {
+                        self.counts.transport_errors += 1;
+                        tracing::debug!("diagnostics: ISO-TP reception abandoned for a new single frame");
+                    }
                     self.request.clear();
                     self.request.extend_from_slice(self.channel.message());
                     self.counts.requests += 1;

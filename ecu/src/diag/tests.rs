@@ -205,6 +205,16 @@ fn security_access_and_a_calibration_write_change_the_driver() {
     assert_eq!(b.request(&[0x2E, 0x03, 0x02, 0x00, 0x00]), nrc(0x2E, 0x31), "speed limit 0");
     assert_eq!(b.request(&[0x2E, 0x03, 0x02, 0x01]), nrc(0x2E, 0x13));
     assert_eq!(b.request(&[0x2E, 0xF1, 0x90, 0x00]), nrc(0x2E, 0x31), "the VIN is not writable");
+    // Gains past the plausible (a 2-byte typo: Kp 655.35, Ki 65.535) are refused, the old ones kept.
+    assert_eq!(b.request(&[0x2E, 0x03, 0x00, 0xFF, 0xFF]), nrc(0x2E, 0x31), "Kp 655.35");
+    assert_eq!(b.request(&[0x2E, 0x03, 0x01, 0x4E, 0x21]), nrc(0x2E, 0x31), "Ki 20.001");
+    assert_eq!(b.vcu.driver_gains(), (0.0, 0.0));
+    assert_eq!(
+        b.exchange(&[0x2E, 0x03, 0x00, 0x27, 0x10], false, 30)[1],
+        [0x6E, 0x03, 0x00],
+        "Kp 100: the most"
+    );
+    assert_eq!(b.vcu.driver_gains(), (100.0, 0.0));
     assert_eq!(b.request(&[0x2E, 0x03, 0x02, 0x01, 0xF4]), [0x6E, 0x03, 0x02]);
     assert_eq!(b.vcu.calibration().speed_limit_kmh, 50.0);
     assert_eq!(b.request(&[0x22, 0x03, 0x02]), [0x62, 0x03, 0x02, 0x01, 0xF4]);
@@ -305,6 +315,9 @@ fn a_request_during_a_pending_one_is_busy() {
     b.tick(&f);
     let r = b.exchange(&[0x22, 0xF1, 0x90], false, 30);
     assert_eq!(r, [nrc(0x22, 0x21), vec![0x6E, 0x03, 0x00]], "busy, then the pending write's response");
+    // The 0x78 before the write's answer is neither a response nor a refusal.
+    let c = b.server.counts();
+    assert_eq!((c.requests, c.responses, c.negative_responses), (5, 5, 1), "{c:?}");
 }
 
 #[test]
@@ -316,6 +329,9 @@ fn dtc_status_bits_through_clear_and_cycles() {
     let healthy = Observation { links: [LinkStatus::OK; 3], seen: [true; 3], live, ..Observation::default() };
     m.update(&healthy);
     assert_eq!(m.status(U0110_87), Some(0));
+    // The reserved SecOC DTCs have no test on these messages: never "passed".
+    let secoc = Dtc([0xC1, 0x10, 0x81]);
+    assert_eq!(m.status(secoc), Some(TNCSLC | TNCTOC), "{secoc}");
     // 40 cycles without failure age a confirmed DTC out.
     let mut lost = healthy;
     lost.links[0] = LinkStatus { timed_out: true, ..LinkStatus::SILENT };
