@@ -96,9 +96,16 @@ pub enum LogError {
         /// What kind of frame.
         what: &'static str,
     },
-    /// Reading failed.
+    /// Reading failed. The cause is in the message, not a `source`: every
+    /// reader prints this error alone, and a chain would say it twice.
     #[error("reading the log: {0}")]
-    Io(#[from] io::Error),
+    Io(io::Error),
+}
+
+impl From<io::Error> for LogError {
+    fn from(e: io::Error) -> Self {
+        Self::Io(e)
+    }
 }
 
 impl LogError {
