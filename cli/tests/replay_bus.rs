@@ -246,3 +246,15 @@ fn ctrl_c_stops_cleanly_and_bad_input_is_refused() -> TestResult {
     std::fs::remove_dir_all(&dir)?;
     Ok(())
 }
+
+#[test]
+fn send_says_when_an_id_makes_an_error_frame() -> TestResult {
+    // As cansend: the error flag in an 8-digit ID makes an error frame. Most often a mistyped
+    // 29-bit ID, so it is said.
+    let r = evsil().args(["send", "--bus", &bus(3), "3FFFFFFF#11", "120#01"]).output()?;
+    let err = String::from_utf8_lossy(&r.stderr).into_owned();
+    assert_eq!(r.status.code(), Some(0), "{err}");
+    assert!(err.contains("frame 1 (\"3FFFFFFF#11\") has the error flag 0x20000000"), "{err}");
+    assert!(!err.contains("frame 2"), "a data frame is not an error frame: {err}");
+    Ok(())
+}

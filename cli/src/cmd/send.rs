@@ -23,7 +23,9 @@ pub struct Args {
     /// Milliseconds between frames (0: all at once, in one batch).
     #[arg(long, default_value_t = 0.0)]
     gap_ms: f64,
-    /// Frames as cansend takes them: 123#DEADBEEF, 12345678#11.22, 123#R, 123#R5.
+    /// Frames as cansend takes them: 123#DEADBEEF, 12345678#11.22, 123#R, 123#R5. As in
+    /// cansend, an 8-digit ID with the error flag 0x20000000 (20000004#..., 3FFFFFFF#...) is an
+    /// error frame of that class with 8 data bytes, not a data frame (29-bit IDs end at 1FFFFFFF).
     #[arg(required = true, value_name = "ID#DATA")]
     frames: Vec<String>,
 }
@@ -52,6 +54,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         args.gap_ms
     );
     let frames = parse_frames(&args.frames)?;
+    for (i, f) in frames.iter().enumerate().filter(|(_, f)| f.kind() == evsil_dbc::FrameKind::Error) {
+        // Most often a mistyped 29-bit ID: say what goes out.
+        eprintln!(
+            "evsil send: frame {} ({:?}) has the error flag 0x20000000 in its ID: sent as an error frame {f}, \
+             as cansend does (29-bit data frame IDs end at 1FFFFFFF)",
+            i + 1,
+            args.frames.get(i).map_or("", |s| s.as_str())
+        );
+    }
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let _guard = rt.enter();
     let bus = Bus::open(&url)?;
