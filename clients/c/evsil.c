@@ -180,6 +180,10 @@ static double send_stamp(evsil_bus *b) {
     return t;
 }
 
+/* The longest datagram encode() writes: the 11-key map with a 5-byte ID and 8 data bytes is 165
+ * bytes (the keys alone are 137). A send buffer of this size cannot overflow. */
+#define DATAGRAM_MAX 192
+
 static size_t encode(const evsil_frame *f, double t, uint8_t *o) {
     size_t p = 0;
     uint64_t bits;
@@ -304,7 +308,8 @@ static int decode(const uint8_t *buf, size_t n, evsil_frame *f) {
 
 int evsil_bus_send(evsil_bus *b, const evsil_frame *f) {
     if (b->kind == KIND_UDP) {
-        uint8_t buf[160];
+        uint8_t buf[DATAGRAM_MAX];
+        if (f->len > 8) return -1;
         size_t n = encode(f, send_stamp(b), buf);
         struct sockaddr_in a;
         memset(&a, 0, sizeof a);

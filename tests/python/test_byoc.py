@@ -152,6 +152,23 @@ def test_python_vcu_drives_nedc_in_lockstep(netns, tmp_path):
     assert r.returncode == 1 and "gate FAILED: distance_km=~0%" in r.stderr, r.stderr
 
 
+def test_the_c_client_under_address_and_undefined_behaviour_sanitizers(netns, tmp_path):
+    """Every send, receive and the SecOC path of the C library, instrumented: a buffer overrun (the
+    send buffer once held 160 of the 161 to 165 bytes of a datagram) fails the run."""
+    exe = tmp_path / "vcu-asan"
+    lib = ROOT / "clients" / "c"
+    r = subprocess.run(["cc", "-std=c99", "-g", "-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+                        "-DEVSIL_SECOC_DEFAULT=1", f"-I{lib}", "-o", str(exe), str(ROOT / "examples/vcu-c/vcu.c"),
+                        str(lib / "evsil.c"), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "asan"
+    r = run("run", "nedc", "--set", "duration=20", "--bus", "udp", "--out", str(out), "--quiet", "--vcu", str(exe))
+    log = (out / "vcu.log").read_text(errors="replace")
+    assert "Sanitizer" not in log and "runtime error" not in log, log[-3000:]
+    assert r.returncode == 0, r.stderr + log[-2000:]
+    assert summary(out)["pass"]
+
+
 def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
     out = tmp_path / "rt"
     r = run("run", "nedc", "--set", "duration=15", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
