@@ -230,6 +230,14 @@ fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
             "the log ends before the scenario's last tick (no TickEnd): the run was cut short".to_string(),
         );
     }
+    if let summary::SpeedReference::Cycle { first: (t, reported), cycle_kmh, rows } = s.speed_reference {
+        let said = reported.map_or("no target".to_string(), |v| format!("{} km/h", MetricValue::Number(v)));
+        n.push(format!(
+            "the VCU's reported target speed (VCU_Status.TargetSpeed) does not follow the scenario's cycle in {rows} ticks (first at {} s: {said}, the cycle {} km/h): the speed error is measured against the cycle",
+            MetricValue::Number(t),
+            MetricValue::Number(cycle_kmh)
+        ));
+    }
     if let (Some(target), Some(false)) = (s.target_kmh, s.target_reached) {
         let v = s.v_max_kmh.map_or("no speed".to_string(), |v| format!("{} km/h", MetricValue::Number(v)));
         n.push(format!("target speed {target} km/h not reached (highest: {v})"));

@@ -26,6 +26,10 @@ pub struct RunMeta {
     pub engine_time_s: Option<f64>,
     /// Target speed of acceleration and hill scenarios, km/h (`None` for drive cycles).
     pub target_kmh: Option<f64>,
+    /// The scenario's drive cycle as the bench knows it: the speed error is
+    /// measured against it when the VCU's reported target does not follow it
+    /// (`None`: against the reported target).
+    pub cycle: Option<evsil_ecu::cycle::DriveCycle>,
     /// The scenario's `[pass]` table, already validated by [`super::load_criteria`].
     pub criteria: Criteria,
     /// The run's protocol session, when known: `SIL_Tick`s of another
@@ -75,6 +79,7 @@ impl RunMeta {
             wall_time_s: 0.0,
             engine_time_s: None,
             target_kmh: None,
+            cycle: None,
             criteria: Criteria::default(),
             session: None,
             failure: None,

@@ -9,6 +9,7 @@
 use super::criteria::Verdict;
 use super::meta::{Mode, NodeReport, PerSide, Percentiles, RunMeta, Side};
 use super::trace::{Trace, TraceRow};
+use evsil_ecu::cycle::DriveCycle;
 
 /// Speed a target counts as reached at: this far below it, km/h.
 pub const TARGET_TOLERANCE_KMH: f64 = 0.5;
@@ -64,6 +65,10 @@ pub const RUN_DESCRIPTION: &[&str] = &[
 /// The run's metrics. See `docs/report.md` for each field.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Summary {
+    /// What `speed_rms_error_kmh` was measured against (a note says when it
+    /// was the cycle; not in summary.json).
+    #[serde(skip)]
+    pub speed_reference: SpeedReference,
     /// The evsil build that made the run (version and commit, as `evsil
     /// --version` prints them); null when not known.
     pub evsil: Option<String>,
@@ -220,16 +225,80 @@ fn cruise_throttle(rows: &[TraceRow], t_target: f64) -> Option<f64> {
     (n > 0).then(|| sum / n as f64)
 }
 
+/// How far a VCU's reported target (`VCU_Status.TargetSpeed`, 0.01 km/h)
+/// may be from the scenario's cycle before the cycle becomes the reference,
+/// km/h, beyond two ticks of timing either way (a VCU that computes its
+/// target a tick early or late is still following the cycle).
+pub const TARGET_SLACK_KMH: f64 = 0.05;
+
+/// What the speed error was measured against.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum SpeedReference {
+    /// The target the VCU reported, which follows the scenario's cycle (or
+    /// no cycle was given to compare with).
+    #[default]
+    Reported,
+    /// The scenario's cycle, because the reported target is not it: a VCU
+    /// under test must not grade itself.
+    Cycle {
+        /// The first row where it is not: time, s, and the reported target
+        /// (None: missing), km/h.
+        first: (f64, Option<f64>),
+        /// The cycle's target there, km/h.
+        cycle_kmh: f64,
+        /// Rows whose reported target is missing or off the cycle.
+        rows: u64,
+    },
+}
+
+/// The reference for the speed error: the reported target while it follows
+/// `cycle`, else the cycle.
+fn speed_reference(rows: &[TraceRow], cycle: Option<&DriveCycle>) -> SpeedReference {
+    let Some(cycle) = cycle else { return SpeedReference::Reported };
+    let mut off = SpeedReference::Reported;
+    for r in rows.iter().filter(|r| r.speed_kmh().is_some()) {
+        let t = r.time_s();
+        let reported = r.target_speed_kmh();
+        let follows = reported.is_some_and(|v| {
+            let (lo, hi) = SLACK_TICKS
+                .iter()
+                .map(|k| cycle.speed_at(t + k * TICK_S))
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| (lo.min(c), hi.max(c)));
+            v >= lo - TARGET_SLACK_KMH && v <= hi + TARGET_SLACK_KMH
+        });
+        if follows {
+            continue;
+        }
+        match &mut off {
+            SpeedReference::Reported => {
+                off = SpeedReference::Cycle { first: (t, reported), cycle_kmh: cycle.speed_at(t), rows: 1 };
+            }
+            SpeedReference::Cycle { rows, .. } => *rows += 1,
+        }
+    }
+    off
+}
+
+/// The ticks either side of a row over which the cycle's target is taken.
+const SLACK_TICKS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
+/// One tick, s.
+const TICK_S: f64 = 0.01;
+
 /// Computes the summary (criteria verdicts empty, `failure` null, `pass` true:
 /// see [`super::analyze`]).
 pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summary {
     let rows = &trace.rows;
+    let speed_reference = speed_reference(rows, meta.cycle.as_ref());
+    let target_at = |r: &TraceRow| match (speed_reference, meta.cycle.as_ref()) {
+        (SpeedReference::Cycle { .. }, Some(cycle)) => Some(cycle.speed_at(r.time_s())),
+        _ => r.target_speed_kmh(),
+    };
     let mut v_max: Option<f64> = None;
     let (mut sq, mut n_err) = (0.0f64, 0u64);
     for r in rows {
         if let Some(v) = r.speed_kmh() {
             v_max = Some(v_max.map_or(v, |m| m.max(v)));
-            if let Some(target) = r.target_speed_kmh() {
+            if let Some(target) = target_at(r) {
                 sq += (target - v) * (target - v);
                 n_err += 1;
             }
@@ -313,5 +382,6 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         failure: None,
         pass: true,
         criteria: Vec::new(),
+        speed_reference,
     }
 }

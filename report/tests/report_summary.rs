@@ -64,6 +64,38 @@ fn t_0_50_and_t_0_100_are_interpolated_between_ticks() {
 }
 
 #[test]
+fn a_vcu_that_reports_its_own_speed_as_target_is_graded_against_the_cycle() {
+    use evsil_ecu::cycle::{DriveCycle, Sample};
+    // The cycle asks for 30 km/h; the VCU stands still and claims its target is its speed.
+    let cycle = DriveCycle::new(
+        "flat30",
+        vec![Sample { time_s: 0.0, speed_kmh: 30.0 }, Sample { time_s: 100.0, speed_kmh: 30.0 }],
+    )
+    .map_err(|e| e.to_string());
+    let Ok(cycle) = cycle else { panic!("{cycle:?}") };
+    let liar = Profile { speed_kmh: |_| 0.0, target_kmh: |_| 0.0, ..Profile::default() };
+    let (frames, _, _) = clean_run(liar, 500, true);
+    let mut m = meta(None);
+    m.cycle = Some(cycle.clone());
+    let a = analyze(frames, &m, &[]);
+    let rms = a.summary.speed_rms_error_kmh.unwrap_or(f64::NAN);
+    assert!((rms - 30.0).abs() < 1e-9, "rms = {rms}: against the cycle, not the claim");
+    assert!(
+        a.notes
+            .iter()
+            .any(|n| n.contains("does not follow the scenario's cycle in 500 ticks (first at 0 s: 0 km/h")),
+        "{:?}",
+        a.notes
+    );
+    // A VCU that follows the cycle (within its 0.01 km/h and a tick) keeps its own target: no note.
+    let honest = Profile { speed_kmh: |_| 29.0, target_kmh: |_| 30.004, ..Profile::default() };
+    let (frames, _, _) = clean_run(honest, 500, true);
+    let a = analyze(frames, &m, &[]);
+    assert!(!a.notes.iter().any(|n| n.contains("does not follow")), "{:?}", a.notes);
+    assert!((a.summary.speed_rms_error_kmh.unwrap_or(f64::NAN) - 1.0).abs() < 0.01);
+}
+
+#[test]
 fn rms_speed_error_of_a_known_signal() {
     // target - speed = 3 sin(2 pi k / 100) over 20 whole periods: RMS = 3 / sqrt(2).
     let p = Profile {

@@ -195,6 +195,7 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
         wall_time_s: outcome.wall_time_s,
         engine_time_s: outcome.engine_time_s,
         target_kmh: resolved.target_kmh,
+        cycle: Some(resolved.cycle.clone()),
         criteria: resolved.criteria.clone(),
         session: Some(session),
         failure: outcome.failure.clone(),

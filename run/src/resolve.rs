@@ -26,6 +26,8 @@ pub struct Resolved {
     pub criteria: Criteria,
     /// The cycle's description for messages.
     pub cycle_name: String,
+    /// The drive cycle the scenario gives the VCU (the reference of the speed error).
+    pub cycle: evsil_ecu::cycle::DriveCycle,
 }
 
 fn absolutize(table: &mut toml::Table, key: &str, base: &Path) {
@@ -87,8 +89,9 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved, RunError> {
         _ => None,
     };
     let cycle_name = cycle.name().to_string();
+    let cycle = cycle.clone();
     doc.doc.insert("duration".into(), Value::Float(duration_s));
-    Ok(Resolved { doc, duration_s, target_kmh, criteria, cycle_name })
+    Ok(Resolved { doc, duration_s, target_kmh, criteria, cycle_name, cycle })
 }
 
 /// The scenario's kind, for the report: "hill", "acceleration" or "cycle".
