@@ -31,6 +31,7 @@ pub const ENV_VARS: &[(&str, &str)] = &[
     ("EVSIL_DURATION_S", "the scenario's length, s"),
     ("EVSIL_RUN_DIR", "the run directory"),
     ("EVSIL_REPORT", "where the program may write its exit report (JSON, optional)"),
+    ("EVSIL_SECOC_KEYS", "the run's SecOC key file, when it has one (unset: the insecure default keys)"),
 ];
 
 /// The program playing one side.

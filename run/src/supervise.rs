@@ -466,6 +466,13 @@ fn run_env(
             .map_err(|source| RunError::Write { path: cycle_path.clone(), source })?;
     }
     let s = |p: &Path| p.to_string_lossy().into_owned();
+    // The run's key file (`--secoc-keys` or `[secoc] keys`, absolute in the
+    // resolved scenario): a program of the user's must authenticate with the
+    // keys the nodes verify with.
+    let keys = match r.doc.doc.get("secoc") {
+        Some(toml::Value::Table(t)) => t.get("keys").and_then(toml::Value::as_str).map(str::to_string),
+        _ => None,
+    };
     let vals = [
         ("EVSIL_BUS", bus.to_string()),
         ("EVSIL_MODE", if lockstep { "lockstep" } else { "realtime" }.to_string()),
@@ -476,6 +483,8 @@ fn run_env(
         ("EVSIL_DURATION_S", format!("{}", r.duration_s)),
         ("EVSIL_RUN_DIR", s(out)),
     ];
+    let keys = keys.map(|k| ("EVSIL_SECOC_KEYS", k));
+    let vals: Vec<(&str, String)> = vals.into_iter().chain(keys).collect();
     debug_assert!(vals.iter().all(|(k, _)| ENV_VARS.iter().any(|(n, _)| n == k)));
     Ok(vals.into_iter().map(|(k, v)| (k.to_string(), v)).collect())
 }

@@ -169,6 +169,21 @@ def test_the_c_client_under_address_and_undefined_behaviour_sanitizers(netns, tm
     assert summary(out)["pass"]
 
 
+def test_a_key_file_given_to_evsil_run_reaches_the_users_program(c_lib, netns, tmp_path):
+    """`--secoc-keys FILE` (and `[secoc] keys`) is passed on as EVSIL_SECOC_KEYS: the C VCU then signs with
+    the keys the plant verifies with. Before, the plant rejected every command (MAC)."""
+    keys = tmp_path / "keys.txt"
+    secoc.write_keys(keys, {m: bytes(range(i, i + 16)) for i, m in enumerate(secoc.default_keys())})
+    env = {k: v for k, v in os.environ.items() if k != secoc.KEYS_ENV}
+    out = tmp_path / "keyed"
+    r = subprocess.run([str(ROOT / "target/release/evsil"), "run", "nedc", "--set", "duration=10", "--bus", "udp",
+                        "--out", str(out), "--quiet", "--secoc-keys", str(keys), "--vcu", "examples/vcu-c/vcu"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    plant = json.loads((out / "plant.json").read_text())
+    assert plant["counters"]["secoc_rejected"] == 0 and plant["counters"]["secoc_ok"] > 2000, plant["counters"]
+
+
 def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
     out = tmp_path / "rt"
     r = run("run", "nedc", "--set", "duration=15", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
