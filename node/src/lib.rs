@@ -39,6 +39,22 @@ pub enum ShellError {
         /// How long we waited.
         waited_s: f64,
     },
+    /// The peer announced frames that never came, tick after tick.
+    #[error(
+        "the lockstep peer announced frames that never arrived in each of the last {ticks} ticks ({missing} \
+         frames in all; each such tick waits {grace_ms} ms): it sends them with IDs the DBC does not give \
+         it (a wrong or extended ID, another node's message), or on another bus. Its frames must be the \
+         DBC's messages of its node, and its count in the marker (SIL_TickAck.AckFrames) only those \
+         (docs/protocol.md)"
+    )]
+    PeerFramesMissing {
+        /// Consecutive ticks run without announced frames.
+        ticks: u32,
+        /// Announced frames that never arrived in those ticks.
+        missing: u64,
+        /// The grace each tick waited, ms.
+        grace_ms: u64,
+    },
     /// No lockstep peer appeared.
     #[error("no lockstep peer announced itself within {waited_s} s: start the other node on the same bus")]
     NoPeer {

@@ -182,6 +182,18 @@ fn notes(trace: &Trace, s: &Summary, reports: &[NodeReport]) -> Vec<String> {
             _ => {}
         }
     }
+    for (r, side) in reports.iter().filter_map(|r| r.side().map(|s| (r, s))) {
+        if r.lockstep_missing_frames > 0 {
+            let peer = Side::ALL.iter().find(|s| **s != side).map_or("its peer", |s| s.name());
+            n.push(format!(
+                "{}: {} frames {peer} announced never arrived (lockstep: each such tick waited {} ms for them): \
+                 frames on IDs the DBC does not give the {peer}, or lost",
+                side.name(),
+                r.lockstep_missing_frames,
+                evsil_node::lockstep::MISSING_GRACE.as_millis()
+            ));
+        }
+    }
     for r in reports {
         if r.side().is_none() {
             n.push(format!("ignored a node report from unknown node {:?}", r.node));
