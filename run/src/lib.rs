@@ -264,7 +264,21 @@ fn byoc_notes(a: &mut report::Analysis, nodes: &Nodes, reports: &[NodeReport]) {
     if !nodes.vcu.is_builtin() {
         if let Some(plant) = reports.iter().find(|r| r.side() == Some(Side::Plant)) {
             let e = plant.stats.e2e_total();
+            let sec = plant.stats.secoc_total();
             let re = &plant.stats.reactions;
+            // Authentication first: a stack without SecOC otherwise reads only
+            // "wrong length" and never learns that the network authenticates.
+            if sec.rejected() > 0 {
+                a.notes.push(format!(
+                    "the plant rejected {} of the VCU's authenticated frames by SecOC ({} wrong MAC: other keys \
+                     than the run's, see EVSIL_SECOC_KEYS; {} replayed or out-of-window freshness; {} without \
+                     an authenticator: VCU_MotorCmd, VCU_BrakeCmd and VCU_Status carry one, docs/secoc.md)",
+                    sec.rejected(),
+                    sec.mac_error,
+                    sec.freshness_replay + sec.freshness_out_of_window,
+                    sec.missing_authenticator
+                ));
+            }
             a.notes.push(format!(
                 "the plant judged the VCU's frames: {} rejected by E2E ({} CRC, {} repeated or out of sequence, \
                  {} malformed or out of range), {} torque commands clamped to the motor's capability, {} \

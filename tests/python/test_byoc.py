@@ -206,6 +206,17 @@ def test_a_vcu_that_counts_frames_the_plant_never_gets_stops_the_run_with_the_re
     assert "frames vcu announced never arrived" in report, report
 
 
+def test_a_vcu_without_secoc_is_told_the_network_authenticates(c_lib, netns, tmp_path):
+    """The console said only "wrong length" and "malformed" for a VCU stack without SecOC."""
+    out = tmp_path / "nosecoc"
+    r = subprocess.run([str(ROOT / "target/release/evsil"), "run", "nedc", "--set", "duration=5", "--bus", "udp",
+                        "--out", str(out), "--vcu", "examples/vcu-c/vcu"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "EVSIL_SECOC": "0"})
+    # (5 s of NEDC stand still: the criteria may pass; the notes are what tells.)
+    assert "the plant rejected" in r.stderr and "by SecOC" in r.stderr, r.stderr
+    assert "without an authenticator: VCU_MotorCmd, VCU_BrakeCmd and VCU_Status carry one" in r.stderr, r.stderr
+
+
 def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
     out = tmp_path / "rt"
     r = run("run", "nedc", "--set", "duration=15", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
