@@ -176,8 +176,17 @@ fn wait_for_start() -> Result<u64, ShellError> {
 pub fn init_logging() -> Option<tracing_appender::non_blocking::WorkerGuard> {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    // Colours only for a terminal: a node launched by `evsil run` writes to
+    // its log file, whose last words go into summary.json and report.md.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let (writer, guard) = tracing_appender::non_blocking(std::io::stderr());
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(writer).try_init().ok().map(|_| guard)
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(writer)
+        .with_ansi(ansi)
+        .try_init()
+        .ok()
+        .map(|_| guard)
 }
 
 /// Parses a node process's command line; on `--help`/`--version` or a usage

@@ -215,6 +215,9 @@ def test_a_vcu_without_secoc_is_told_the_network_authenticates(c_lib, netns, tmp
     # (5 s of NEDC stand still: the criteria may pass; the notes are what tells.)
     assert "the plant rejected" in r.stderr and "by SecOC" in r.stderr, r.stderr
     assert "without an authenticator: VCU_MotorCmd, VCU_BrakeCmd and VCU_Status carry one" in r.stderr, r.stderr
+    # Plain text where no terminal reads it: the console captured here, the node logs, their last words.
+    for text in (r.stderr, (out / "plant.log").read_text(), (out / "report.md").read_text()):
+        assert "\x1b[" not in text, text[:500]
 
 
 def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
