@@ -57,6 +57,40 @@ fn node_choices_that_cannot_run_are_usage_errors() {
 }
 
 #[test]
+fn a_program_without_execute_permission_and_a_missing_fmu_are_named_before_anything_starts() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::env::temp_dir().join(format!("evsil-byoc-perm-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    let prog = dir.join("vcu.sh");
+    let made = std::fs::write(&prog, "#!/bin/sh\nexit 0\n")
+        .and_then(|_| std::fs::set_permissions(&prog, std::fs::Permissions::from_mode(0o644)));
+    assert!(made.is_ok(), "{made:?}");
+    let out = dir.join("run").to_string_lossy().into_owned();
+    let p = prog.to_string_lossy().into_owned();
+    let o = evsil(&["run", "nedc", "--bus", "udp:239.74.163.95:31001", "--out", &out, "--vcu", &p]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains(&format!("--vcu: {p} is not executable: make it so (chmod +x {p})")),
+        "{}",
+        stderr(&o)
+    );
+    let o = evsil(&[
+        "run",
+        "nedc",
+        "--bus",
+        "udp:239.74.163.95:31001",
+        "--out",
+        &out,
+        "--vcu",
+        "fmu:/no/such.fmu",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("the FMU /no/such.fmu is not a file"), "{}", stderr(&o));
+    assert!(!Path::new(&out).exists(), "nothing written");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn compare_refuses_bad_input_with_status_2() {
     let o = evsil(&["compare", "no/such/run-a", "no/such/run-b"]);
     assert_eq!(o.status.code(), Some(2));

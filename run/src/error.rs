@@ -201,6 +201,28 @@ pub enum RunError {
         /// The program as given.
         program: String,
     },
+    /// `--vcu` / `--plant` names a file that may not be executed.
+    #[error(
+        "--{side}: {path} is not executable: make it so (chmod +x {path}) or name its interpreter first"
+    )]
+    ProgramNotExecutable {
+        /// "vcu" or "plant".
+        side: &'static str,
+        /// The file found.
+        path: PathBuf,
+    },
+    /// `--vcu fmu:PATH[,map=FILE]` names a file that is not there.
+    #[error(
+        "--{side} fmu:...: {what} {path} is not a file: check the path (relative to the current directory)"
+    )]
+    FmuFileMissing {
+        /// "vcu" or "plant".
+        side: &'static str,
+        /// "the FMU" or "the map file".
+        what: &'static str,
+        /// The path as given.
+        path: PathBuf,
+    },
     /// A node's process could not be started.
     #[error(
         "cannot start {label} ({program}): check the path (relative to the current directory) and that it is executable"

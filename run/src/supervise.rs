@@ -572,28 +572,58 @@ fn launch_spec(
 /// the run writes or removes anything in its directory: a typo is then a
 /// clear error, not a node that never starts. Other choices pass.
 pub(crate) fn check_program(side: Side, choice: &NodeChoice) -> Result<(), RunError> {
-    let NodeChoice::Command(words) = choice else { return Ok(()) };
-    // A leading `{}` puts the node arguments first: nothing to check here.
-    match words.first() {
-        Some(program) if program != "{}" && !program_exists(program) => {
-            Err(RunError::ProgramNotFound { side: side.name(), program: program.clone() })
+    let name = side.name();
+    match choice {
+        NodeChoice::Command(words) => match words.first() {
+            // A leading `{}` puts the node arguments first: nothing to check here.
+            Some(program) if program != "{}" => match find_program(program) {
+                Found::Executable => Ok(()),
+                Found::NotExecutable(path) => Err(RunError::ProgramNotExecutable { side: name, path }),
+                Found::Missing => Err(RunError::ProgramNotFound { side: name, program: program.clone() }),
+            },
+            _ => Ok(()),
+        },
+        NodeChoice::Fmu { path, map } => {
+            let files = std::iter::once(("the FMU", path)).chain(map.iter().map(|m| ("the map file", m)));
+            for (what, p) in files {
+                if !p.is_file() {
+                    return Err(RunError::FmuFileMissing { side: name, what, path: p.clone() });
+                }
+            }
+            Ok(())
         }
         _ => Ok(()),
     }
 }
 
-/// Whether `program` names an executable file: a path with a `/` (as `exec`
-/// takes it, relative to the current directory), or a bare name on PATH
-/// (`/bin:/usr/bin` without one, as glibc's `execvp` searches).
-fn program_exists(program: &str) -> bool {
+/// What a program name finds.
+enum Found {
+    Executable,
+    /// A file that is there, without execute permission.
+    NotExecutable(PathBuf),
+    Missing,
+}
+
+/// Where `program` is: a path with a `/` (as `exec` takes it, relative to
+/// the current directory), or a bare name on PATH (`/bin:/usr/bin` without
+/// one, as glibc's `execvp` searches).
+fn find_program(program: &str) -> Found {
     use std::os::unix::fs::PermissionsExt;
-    let executable =
-        |p: &Path| std::fs::metadata(p).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0);
-    if program.contains('/') {
-        return executable(Path::new(program));
+    let candidates: Vec<PathBuf> = if program.contains('/') {
+        vec![PathBuf::from(program)]
+    } else {
+        let path = std::env::var_os("PATH").unwrap_or_else(|| "/bin:/usr/bin".into());
+        std::env::split_paths(&path).map(|dir| dir.join(program)).collect()
+    };
+    let mut found = Found::Missing;
+    for p in candidates {
+        match std::fs::metadata(&p) {
+            Ok(m) if m.is_file() && m.permissions().mode() & 0o111 != 0 => return Found::Executable,
+            Ok(m) if m.is_file() && matches!(found, Found::Missing) => found = Found::NotExecutable(p),
+            _ => {}
+        }
     }
-    let path = std::env::var_os("PATH").unwrap_or_else(|| "/bin:/usr/bin".into());
-    std::env::split_paths(&path).any(|dir| executable(&dir.join(program)))
+    found
 }
 
 #[cfg(test)]
