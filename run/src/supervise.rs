@@ -368,6 +368,24 @@ fn watch(
             None => ended,
         };
         let ee = run.vcu.as_mut().is_none_or(Proc::exited);
+        // A VCU that exits, whatever its status, while the plant is still more
+        // than a second from the scenario's end: in lockstep the plant would wait
+        // 10 s for it and then be blamed; in real time it would run on without one.
+        let sim_s = ticks as f64 * evsil_dbc::TICK.as_secs_f64();
+        if !pe && !vcu_told && failure.is_none() && sim_s < r.duration_s - 1.0 {
+            let gone = run.vcu.as_mut().is_some_and(Proc::exited);
+            if let Some(v) = run.vcu.as_mut().filter(|_| gone) {
+                let how = v.describe_exit();
+                failure = Some(format!(
+                    "{} {how} at tick {ticks} ({sim_s:.2} s of {} s), before the scenario's end: the VCU must \
+                     answer every tick until the plant's last{}",
+                    v.label,
+                    r.duration_s,
+                    v.tail_note()
+                ));
+                break;
+            }
+        }
         if pe && ee {
             break;
         }

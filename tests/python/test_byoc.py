@@ -220,6 +220,29 @@ def test_a_vcu_without_secoc_is_told_the_network_authenticates(c_lib, netns, tmp
         assert "\x1b[" not in text, text[:500]
 
 
+def test_a_vcu_that_exits_0_mid_run_is_named_at_once(netns, tmp_path):
+    """A VCU exiting with status 0 at 5 s cost the plant's 10 s peer timeout, and the plant was blamed."""
+    import time
+    prog = tmp_path / "quits.py"
+    prog.write_text(
+        "import sys\n"
+        f"sys.path[:0] = [{str(ROOT / 'examples' / 'vcu-python')!r}, {str(ROOT / 'harness')!r}]\n"
+        "from vcu import PiVcu\n"
+        "class Quits(PiVcu):\n"
+        "    def tick(self, now, frames):\n"
+        "        if now >= 5.0:\n"
+        "            sys.exit(0)\n"
+        "        return super().tick(now, frames)\n"
+        "sys.exit(Quits.from_args().run())\n")
+    t0 = time.monotonic()
+    r = run("run", "nedc", "--set", "duration=60", "--bus", "udp", "--out", str(tmp_path / "q"), "--quiet",
+            "--vcu", f"{sys.executable} {prog}", timeout=120)
+    assert r.returncode == 1, r.stderr
+    assert "exited with status 0 at tick" in r.stderr and "before the scenario's end" in r.stderr, r.stderr
+    assert "lockstep peer did not answer for 10 s" not in r.stderr, r.stderr
+    assert time.monotonic() - t0 < 9.0, "no 10 s peer timeout first"
+
+
 def test_c_vcu_in_real_time(c_lib, netns, tmp_path):
     out = tmp_path / "rt"
     r = run("run", "nedc", "--set", "duration=15", "--realtime", "--bus", "udp", "--out", str(out), "--quiet",
@@ -252,9 +275,12 @@ def test_external_vcu_started_by_hand_runs(c_lib, netns, tmp_path):
     """--vcu external: the C example started by hand with the run's session (printed, and EVSIL_SESSION)."""
     from evsil_harness.bench import load_db  # noqa: F401 - the harness is importable here
     out = tmp_path / "byhand"
-    scen = ROOT / "scenarios" / "nedc.toml"
     cycle = tmp_path / "cycle.csv"
     cycle.write_text("time_s,speed_kmh\n0,0\n5,0\n10,10\n20,10\n")
+    # The scenario drives the cycle the VCU is given: the speed error is measured against the scenario's.
+    scen = tmp_path / "byhand.toml"
+    scen.write_text(f'name = "byhand"\n[cycle]\npath = "{cycle}"\n[pass]\nspeed_rms_error_kmh = {{ max = 1.0 }}\n'
+                    'log_complete = true\n')
     evsil = subprocess.Popen([str(ROOT / "target/release/evsil"), "run", str(scen), "--set", "duration=20",
                               "--bus", "udp", "--out", str(out), "--quiet", "--vcu", "external"],
                              cwd=ROOT, stderr=subprocess.PIPE, text=True)
