@@ -5,9 +5,9 @@
     class Vcu(LockstepNode):
         def tick(self, now, frames):            # now: scenario time, s; frames: the plant's can.Messages
             esc = self.latest("ESC_State")       # decoded signals of the last valid one, or None
-            return [self.message("VCU_MotorCmd", {"MotorMode": "DRIVE", "MotorTorqueReq": 20.0}), ...]
+            return [*self.message("VCU_MotorCmd", {"MotorMode": "DRIVE", "MotorTorqueReq": 20.0}), ...]
 
-    Vcu.from_args().run()                        # lockstep or real time, as evsil run says
+    sys.exit(Vcu.from_args().run())              # lockstep or real time, as evsil run says; its status
 
 ``evsil run SCENARIO --vcu ".venv/bin/python my_vcu.py"`` starts it with the run in ``EVSIL_*``
 variables and the node arguments (``--bus --mode --session --scenario --report``), which
@@ -25,6 +25,7 @@ there starts it there too).
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import signal
 import sys
@@ -146,10 +147,27 @@ class LockstepNode:
 
     def message(self, name: str, signals: dict) -> list[can.Message]:
         """The frame(s) of ``name``: E2E counter and CRC, SecOC authenticator where the network has one.
-        A list, because VCU_Status is followed by its VCU_StatusAuth."""
+        A list, because VCU_Status is followed by its VCU_StatusAuth.
+
+        Signals not given are 0. A number outside the DBC's range is saturated to it, as the C client does
+        (the plant still judges the value); a signal the message does not have, or a choice name it does
+        not know, is a ValueError naming it: a misspelt signal must not go out as 0."""
         m = self.db.get_message_by_name(name)
         values = {s.name: 0 for s in m.signals}
-        values.update(signals)
+        by_name = {s.name: s for s in m.signals}
+        for k, v in signals.items():
+            sig = by_name.get(k)
+            if sig is None:
+                near = difflib.get_close_matches(k, list(by_name), n=1)
+                hint = f" (did you mean {near[0]}?)" if near else f" (its signals: {', '.join(by_name)})"
+                raise ValueError(f"{name} has no signal {k!r}{hint}")
+            if isinstance(v, str):
+                if v not in [str(c) for c in (sig.choices or {}).values()]:
+                    raise ValueError(f"{name}.{k} = {v!r}: not one of its values "
+                                     f"({', '.join(str(c) for c in (sig.choices or {}).values()) or 'none'})")
+            elif sig.minimum is not None and sig.maximum is not None:
+                v = min(max(float(v), sig.minimum), sig.maximum) if v == v else 0.0
+            values[k] = v
         data = bytearray(m.encode(values, strict=False))
         cid = m.frame_id
         has_e2e = len(data) >= 2 and any(s.name.endswith("_Counter") for s in m.signals)

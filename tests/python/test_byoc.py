@@ -84,6 +84,19 @@ def test_cmac_of_both_libraries_meets_rfc4493_and_cryptography(c_lib):
     assert c_cmac(c_lib, pairs) == [secoc.cmac(k, m).hex() for k, m in pairs]
 
 
+def test_the_python_client_saturates_like_the_c_one_and_names_a_misspelt_signal():
+    from evsil_harness.bench import load_db
+    node = client.LockstepNode.__new__(client.LockstepNode)  # message() alone: no bus
+    node.db, node._counters, node.secoc = load_db(), {}, None
+    db = node.db
+    (f,) = node.message("VCU_MotorCmd", {"MotorMode": "DRIVE", "MotorTorqueReq": 5000.0})
+    assert db.decode_message("VCU_MotorCmd", f.data)["MotorTorqueReq"] == 500.0, "the DBC's maximum"
+    with pytest.raises(ValueError, match="VCU_MotorCmd has no signal 'MotorTorque' \\(did you mean MotorTorqueReq\\?\\)"):
+        node.message("VCU_MotorCmd", {"MotorMode": "DRIVE", "MotorTorque": 20.0})
+    with pytest.raises(ValueError, match="MotorMode = 'DRIV': not one of its values"):
+        node.message("VCU_MotorCmd", {"MotorMode": "DRIV"})
+
+
 def test_secoc_authenticator_layout():
     s = client.SecocSender()
     assert s.keys[0x0A0] == b"EVSIL-TEST-KEY\x00\xa0"
