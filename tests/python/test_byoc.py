@@ -165,6 +165,16 @@ def test_python_vcu_drives_nedc_in_lockstep(netns, tmp_path):
     assert r.returncode == 1 and "gate FAILED: distance_km=~0%" in r.stderr, r.stderr
 
 
+def test_the_c_snippet_of_the_docs_compiles_cleanly(tmp_path):
+    text = (ROOT / "docs" / "byoc" / "c.md").read_text()
+    src = tmp_path / "snippet.c"
+    src.write_text(text.split("```c\n", 1)[1].split("```", 1)[0])
+    lib = ROOT / "clients" / "c"
+    r = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-c", f"-I{lib}", "-o",
+                        str(tmp_path / "snippet.o"), str(src)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
 def test_the_c_client_under_address_and_undefined_behaviour_sanitizers(netns, tmp_path):
     """Every send, receive and the SecOC path of the C library, instrumented: a buffer overrun (the
     send buffer once held 160 of the 161 to 165 bytes of a datagram) fails the run."""
