@@ -206,6 +206,14 @@ pub fn execute_with(req: &RunRequest<'_>, nodes: &Nodes) -> Result<RunResult, Ru
     // The trace of bus.log as it was written: the same as reading it back, without reading it.
     let mut analysis = report::analyze_trace(outcome.trace, &meta, &outcome.reports);
     byoc_notes(&mut analysis, nodes, &outcome.reports);
+    if analysis.summary.ticks == 0 && outcome.failure.is_some() {
+        // Nothing ran (a node that never started, a program that left before its
+        // announcement): "did it crash?" would send the user after the wrong node.
+        analysis.notes.retain(|n| !n.contains("wrote no node report (did it crash?)"));
+        analysis
+            .notes
+            .push("no tick ran: the failure above stopped the run before its first tick".to_string());
+    }
     let written = analysis.write_with(out, req.keep.write_options()).map_err(RunError::Results)?;
     Ok(RunResult { analysis, failure: outcome.failure, written })
 }

@@ -109,7 +109,13 @@ pub(crate) fn run(
         let path = out.join(format!("{}.json", side.name()));
         match NodeReport::load(&path) {
             Ok(rep) => reports.push(rep),
-            Err(e) if choice.is_builtin() => tracing::warn!("no report from {}: {e}", side.name()),
+            // Before the first tick, no report is expected: the failure says why.
+            Err(e) if choice.is_builtin() && run.progress.ticks.load(Ordering::Relaxed) > 0 => {
+                tracing::warn!("no report from {}: {e}", side.name())
+            }
+            Err(e) if choice.is_builtin() => {
+                tracing::info!("no report from {} (no tick ran): {e}", side.name())
+            }
             Err(e) => tracing::info!("no report from the {} program ({choice}): {e}", side.name()),
         }
     }

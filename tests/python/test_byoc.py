@@ -282,6 +282,9 @@ def test_a_program_that_exits_is_named_with_its_last_words(netns, tmp_path):
     assert r.returncode == 1
     assert "the VCU program `sh -c 'echo my vcu gives up >&2; exit 3' sh` exited with status 3" in r.stderr, r.stderr
     assert "my vcu gives up" in r.stderr and "SIL_TickAck" in r.stderr
+    # The plant never ran a tick: it is not suspected of a crash.
+    assert "did it crash?" not in r.stderr and "no report from plant" not in r.stderr, r.stderr
+    assert "no tick ran: the failure above stopped the run before its first tick" in r.stderr, r.stderr
     assert (out / "bus.log").is_file() and (out / "summary.json").is_file()
 
 
