@@ -177,6 +177,12 @@ fn scenarios_lists_every_required_scenario() {
     }
     // No EVSIL_CYCLE_PATH: the standard cycles are built in, so everything can run.
     assert!(!text.contains("unavailable"), "{text}");
+    // Listing runs nothing: no SecOC key warning in the middle of the table.
+    assert!(
+        !String::from_utf8_lossy(&o.stderr).contains("INSECURE"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     for (name, km) in [("cltc ", "14.48 km"), ("wltc ", "23.27 km"), ("range-cltc ", "1608.86 km")] {
         assert!(text.lines().any(|l| l.starts_with(name) && l.contains(km)), "{name}without {km}:\n{text}");
     }

@@ -18,6 +18,8 @@ pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(2));
     }
     println!("{:<12} {:>10} {:>10} {:>10}  description", "scenario", "duration", "distance", "max speed");
+    // Listing resolves each scenario (its nodes too) but runs nothing: no key warning.
+    evsil_dbc::secoc::KeySet::mute_insecure_warning();
     let dirs = evsil_ecu::cycle::search::path_from_env();
     for (name, path) in list {
         let p = path.to_string_lossy().into_owned();

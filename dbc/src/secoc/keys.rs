@@ -152,6 +152,13 @@ impl KeySet {
         }
     }
 
+    /// No [`KeySet::warn_if_insecure`] in this process: for commands that
+    /// check scenarios without running them (`evsil scenarios`), where the
+    /// warning would sit in the middle of a table about nothing it does.
+    pub fn mute_insecure_warning() {
+        DEFAULT_WARNED.store(true, Ordering::Relaxed);
+    }
+
     /// Logs, once per process, that the default insecure keys are in use.
     pub fn warn_if_insecure(&self) {
         if self.source == KeySource::InsecureDefault && !DEFAULT_WARNED.swap(true, Ordering::Relaxed) {
