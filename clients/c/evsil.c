@@ -767,14 +767,14 @@ int evsil_run_lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn ti
             fprintf(stderr, "evsil: bus %s: %s\n", bus->desc, strerror(errno));
             return 1;
         }
-        if (r == 0) {
-            if (started && mono_s() - last_heard > o->peer_timeout_s) {
-                fprintf(stderr, "evsil: the plant was silent for %.0f s (last tick %llu)\n", o->peer_timeout_s,
-                        (unsigned long long)expect);
-                return 1;
-            }
-            continue;
+        /* Checked whatever arrived: other traffic (another session, foreign frames) must not keep a
+         * follower waiting for a plant that is gone. */
+        if (started && mono_s() - last_heard > o->peer_timeout_s) {
+            fprintf(stderr, "evsil: the plant was silent for %.0f s (last tick %llu)\n", o->peer_timeout_s,
+                    (unsigned long long)expect);
+            return 1;
         }
+        if (r == 0) continue;
         if (f.id == EVSIL_ID_SIL_TICK) {
             tick_marker m = decode_tick(&f);
             if (!m.ok || m.session != o->session) continue; /* foreign */
@@ -806,6 +806,14 @@ int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn ti
     while (!stop_signal) {
         next.tv_nsec += 10000000L;
         if (next.tv_nsec >= 1000000000L) { next.tv_nsec -= 1000000000L; next.tv_sec += 1; }
+        {
+            /* Fell behind by more than a tick (a stall): start again from now, as the Python client
+             * does, rather than running the missed ticks back to back. */
+            struct timespec now;
+            clock_gettime(CLOCK_MONOTONIC, &now);
+            long behind_ms = (long)((now.tv_sec - next.tv_sec) * 1000 + (now.tv_nsec - next.tv_nsec) / 1000000);
+            if (behind_ms > 10) next = now;
+        }
         /* Take what arrives until the next tick instant. */
         for (;;) {
             struct timespec now;
