@@ -65,6 +65,7 @@ pub(crate) fn run(
         bus: bus.clone(),
         session,
         timeout: nodes.appear_timeout,
+        cycle_csv: out.join("cycle.csv"),
     };
     let started = start_nodes(&mut run, nodes, vcu_spec, plant_spec, lockstep);
     let (mut failure, interrupted) = match started {
@@ -132,6 +133,8 @@ struct Running {
     bus: String,
     session: Session,
     timeout: Duration,
+    /// The drive cycle written for a VCU of the user's (`EVSIL_CYCLE`).
+    cycle_csv: PathBuf,
 }
 
 impl Running {
@@ -208,9 +211,16 @@ fn await_presence(
     let t = Instant::now();
     let (progress, bus, session, timeout) = (run.progress.clone(), run.bus.clone(), run.session, run.timeout);
     if matches!(choice, NodeChoice::External) {
+        // A VCU started by hand needs the cycle too: the file the run wrote for it.
+        let cycle = match side {
+            Side::Vcu if run.cycle_csv.is_file() => {
+                format!(", its drive cycle {} (--cycle or EVSIL_CYCLE)", run.cycle_csv.display())
+            }
+            _ => String::new(),
+        };
         eprintln!(
             "evsil run: waiting up to {} s for an external {} on {bus} (session {session}: give it \
-             --session {session} or EVSIL_SESSION={session})",
+             --session {session} or EVSIL_SESSION={session}){cycle}",
             timeout.as_secs_f64(),
             side_title(side)
         );

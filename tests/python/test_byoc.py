@@ -316,6 +316,7 @@ def test_external_vcu_started_by_hand_runs(c_lib, netns, tmp_path):
             line = evsil.stderr.readline()
             assert line, "evsil run ended before naming the session"
         session = line.split("EVSIL_SESSION=")[1].split(")")[0]
+        assert f"its drive cycle {out / 'cycle.csv'} (--cycle or EVSIL_CYCLE)" in line, line
         vcu = subprocess.run([str(ROOT / "examples/vcu-c/vcu"), "--bus", "udp", "--session", session,
                               "--cycle", str(cycle)], capture_output=True, text=True, timeout=60)
         assert vcu.returncode == 0, vcu.stderr
