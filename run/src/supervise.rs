@@ -709,7 +709,7 @@ mod tests {
         let plain = std::env::temp_dir().join(format!("evsil-not-a-program-{}", std::process::id()));
         std::fs::write(&plain, "not a program")?;
         let plain_text = plain.to_string_lossy().into_owned();
-        for missing in ["./no-such-vcu --kp 2", "no-such-vcu-on-path", plain_text.as_str()] {
+        for missing in ["./no-such-vcu --kp 2", "no-such-vcu-on-path"] {
             let choice: NodeChoice = missing.parse()?;
             let e = check_program(Side::Vcu, &choice).err().map(|e| e.to_string());
             let program = missing.split(' ').next().unwrap_or_default();
@@ -718,6 +718,12 @@ mod tests {
                 "{e:?}"
             );
         }
+        // A file that is there but may not be executed is said so, not "not found".
+        let e = check_program(Side::Vcu, &plain_text.parse()?).err().map(|e| e.to_string());
+        assert!(
+            e.as_deref().is_some_and(|e| e.contains(&format!("{plain_text} is not executable: make it so (chmod +x"))),
+            "{e:?}"
+        );
         std::fs::remove_file(&plain)?;
         for there in ["sh -c true", "/bin/sh", "{} --kp 2", "builtin", "external"] {
             check_program(Side::Plant, &there.parse()?)?;
