@@ -53,8 +53,19 @@ def open_bus(url: str) -> can.BusABC:
             port_number = int(port or 43113)
         except ValueError:
             raise usage(f"--bus {url!r}: the port {port!r} is not a number (udp[:GROUP[:PORT]])") from None
-        return can.Bus(interface="udp_multicast", channel=group or "239.74.163.2", port=port_number)
+        try:
+            return can.Bus(interface="udp_multicast", channel=group or "239.74.163.2", port=port_number)
+        except (OSError, ValueError, can.CanError) as e:
+            raise usage(f"--bus {url!r}: cannot open it ({e}); udp[:GROUP[:PORT]] with a multicast GROUP") from None
     raise usage(f"--bus {url!r}: udp[:GROUP[:PORT]] or socketcan:IFACE (python-can cannot read udp+batch)")
+
+
+def mask(text: str) -> int:
+    """A DTC status mask: one byte."""
+    value = int(text, 0)
+    if not 0 <= value <= 0xFF:
+        raise ValueError(f"{text} is not one byte (0x00..0xFF)")
+    return value
 
 
 class Parser(argparse.ArgumentParser):
@@ -68,7 +79,7 @@ class Parser(argparse.ArgumentParser):
 def main() -> int:
     ap = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bus", default="udp", help="udp[:GROUP[:PORT]] or socketcan:IFACE (default: udp)")
-    ap.add_argument("--mask", type=lambda s: int(s, 0), default=0xAF,
+    ap.add_argument("--mask", type=mask, default=0xAF,
                     help="status mask (default 0xAF: every bit but the two test-not-completed ones)")
     ap.add_argument("--details", action="store_true", help="snapshot and occurrence counter of each DTC")
     ap.add_argument("--clear", action="store_true", help="clear the DTC memory afterwards")

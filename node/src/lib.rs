@@ -41,16 +41,18 @@ pub enum ShellError {
     },
     /// The peer announced frames that never came, tick after tick.
     #[error(
-        "the lockstep peer announced frames that never arrived in each of the last {ticks} ticks ({missing} \
+        "the lockstep peer announced frames that never arrived in {ticks} of the last {window} ticks ({missing} \
          frames in all; each such tick waits {grace_ms} ms): it sends them with IDs the DBC does not give \
          it (a wrong or extended ID, another node's message), or on another bus. Its frames must be the \
          DBC's messages of its node, and its count in the marker (SIL_TickAck.AckFrames) only those \
          (docs/protocol.md)"
     )]
     PeerFramesMissing {
-        /// Consecutive ticks run without announced frames.
+        /// Ticks run without announced frames, of the last `window`.
         ticks: u32,
-        /// Announced frames that never arrived in those ticks.
+        /// The ticks counted over.
+        window: u32,
+        /// Announced frames that never arrived in the run so far.
         missing: u64,
         /// The grace each tick waited, ms.
         grace_ms: u64,

@@ -267,6 +267,7 @@ impl Sender<'_> {
 }
 
 /// Plays the log onto `tx`. Blocks until done or stopped (SIGINT, SIGTERM).
+/// Reads the log quietly: [`check`] first, which warns about its oddities once.
 pub fn play(path: &Path, tx: &BusTx, opts: &PlaybackOptions) -> Result<PlaybackReport, SourceError> {
     signals::install();
     let mut line = Timeline::new(opts.speed, opts.skip_gaps, opts.loop_gap);

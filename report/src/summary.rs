@@ -255,6 +255,13 @@ pub enum SpeedReference {
 /// `cycle`, else the cycle.
 fn speed_reference(rows: &[TraceRow], cycle: Option<&DriveCycle>) -> SpeedReference {
     let Some(cycle) = cycle else { return SpeedReference::Reported };
+    // The signal carries the cycle only within its range (0..300 km/h): a VCU
+    // reporting 300 for a 320 km/h target follows the cycle as far as it can say.
+    let (lo_kmh, hi_kmh) = evsil_dbc::msg::defs::VCU_STATUS
+        .signal("TargetSpeed")
+        .filter(|s| s.max > s.min)
+        .map_or((f64::NEG_INFINITY, f64::INFINITY), |s| (s.min, s.max));
+    let tick_s = evsil_dbc::TICK.as_secs_f64();
     let mut off = SpeedReference::Reported;
     for r in rows.iter().filter(|r| r.speed_kmh().is_some()) {
         let t = r.time_s();
@@ -262,7 +269,7 @@ fn speed_reference(rows: &[TraceRow], cycle: Option<&DriveCycle>) -> SpeedRefere
         let follows = reported.is_some_and(|v| {
             let (lo, hi) = SLACK_TICKS
                 .iter()
-                .map(|k| cycle.speed_at(t + k * TICK_S))
+                .map(|k| cycle.speed_at(t + k * tick_s).clamp(lo_kmh, hi_kmh))
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| (lo.min(c), hi.max(c)));
             v >= lo - TARGET_SLACK_KMH && v <= hi + TARGET_SLACK_KMH
         });
@@ -281,8 +288,6 @@ fn speed_reference(rows: &[TraceRow], cycle: Option<&DriveCycle>) -> SpeedRefere
 
 /// The ticks either side of a row over which the cycle's target is taken.
 const SLACK_TICKS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
-/// One tick, s.
-const TICK_S: f64 = 0.01;
 
 /// Computes the summary (criteria verdicts empty, `failure` null, `pass` true:
 /// see [`super::analyze`]).

@@ -93,6 +93,18 @@ fn a_vcu_that_reports_its_own_speed_as_target_is_graded_against_the_cycle() {
     let a = analyze(frames, &m, &[]);
     assert!(!a.notes.iter().any(|n| n.contains("does not follow")), "{:?}", a.notes);
     assert!((a.summary.speed_rms_error_kmh.unwrap_or(f64::NAN) - 1.0).abs() < 0.01);
+    // A target above what TargetSpeed carries (0..300 km/h): 300 follows a 320 km/h cycle.
+    let fast = DriveCycle::new(
+        "flat320",
+        vec![Sample { time_s: 0.0, speed_kmh: 320.0 }, Sample { time_s: 100.0, speed_kmh: 320.0 }],
+    )
+    .map_err(|e| e.to_string());
+    let Ok(fast) = fast else { panic!("{fast:?}") };
+    m.cycle = Some(fast);
+    let capped = Profile { speed_kmh: |_| 200.0, target_kmh: |_| 300.0, ..Profile::default() };
+    let (frames, _, _) = clean_run(capped, 500, true);
+    let a = analyze(frames, &m, &[]);
+    assert!(!a.notes.iter().any(|n| n.contains("does not follow")), "{:?}", a.notes);
 }
 
 #[test]

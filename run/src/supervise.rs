@@ -388,7 +388,8 @@ fn watch(
         // than a second from the scenario's end: in lockstep the plant would wait
         // 10 s for it and then be blamed; in real time it would run on without one.
         let sim_s = ticks as f64 * evsil_dbc::TICK.as_secs_f64();
-        if !pe && !vcu_told && failure.is_none() && sim_s < r.duration_s - 1.0 {
+        // (`ended`: the plant's last tick is logged, as when a scenario stops early at SOC_min.)
+        if !pe && !ended && !vcu_told && failure.is_none() && sim_s < r.duration_s - 1.0 {
             let gone = run.vcu.as_mut().is_some_and(Proc::exited);
             if let Some(v) = run.vcu.as_mut().filter(|_| gone) {
                 let how = v.describe_exit();
@@ -491,9 +492,8 @@ fn run_env(
 ) -> Result<Vec<(String, String)>, RunError> {
     let cycle_path = out.join("cycle.csv");
     if !nodes.all_builtin() {
-        let cycle = evsil_scenario::NodeSource::from_doc(&r.doc)?.vcu()?.vcu().cycle().clone();
         let mut text = String::from("time_s,speed_kmh\n");
-        for s in cycle.samples() {
+        for s in r.cycle.samples() {
             text.push_str(&format!("{},{}\n", s.time_s, s.speed_kmh));
         }
         std::fs::write(&cycle_path, text)

@@ -207,9 +207,11 @@ def test_a_key_file_given_to_evsil_run_reaches_the_users_program(c_lib, netns, t
     assert plant["counters"]["secoc_rejected"] == 0 and plant["counters"]["secoc_ok"] > 2000, plant["counters"]
 
 
-def test_a_vcu_that_counts_frames_the_plant_never_gets_stops_the_run_with_the_reason(netns, tmp_path):
-    """A VCU whose marker counts a frame on an ID the DBC does not give it (0x555) made every tick wait 250 ms
-    for it: a NEDC of about 8 hours, silently. The plant now stops after 20 such ticks and says why."""
+@pytest.mark.parametrize("every", [1, 2])
+def test_a_vcu_that_counts_frames_the_plant_never_gets_stops_the_run_with_the_reason(netns, tmp_path, every):
+    """A VCU whose marker counts a frame on an ID the DBC does not give it (0x555), on every tick or every other
+    one, made those ticks wait 250 ms for it: a NEDC of 4 to 8 hours, silently. The plant now stops after 20 such
+    ticks among the last 64 and says why."""
     prog = tmp_path / "wrong_id.py"
     prog.write_text(
         "import pathlib, sys\n"
@@ -217,14 +219,14 @@ def test_a_vcu_that_counts_frames_the_plant_never_gets_stops_the_run_with_the_re
         "import can\nfrom vcu import PiVcu\n"
         "class WrongId(PiVcu):\n"
         "    def tick(self, now, frames):\n"
-        "        return super().tick(now, frames) + [can.Message(arbitration_id=0x555, is_extended_id=False,"
-        " data=bytes(8))]\n"
+        "        extra = [can.Message(arbitration_id=0x555, is_extended_id=False, data=bytes(8))]\n"
+        f"        return super().tick(now, frames) + (extra if round(now * 100) % {every} == 0 else [])\n"
         "sys.exit(WrongId.from_args().run())\n")
     out = tmp_path / "wrong"
     r = run("run", "nedc", "--set", "duration=60", "--bus", "udp", "--out", str(out), "--quiet",
             "--vcu", f"{sys.executable} {prog}", timeout=120)
     assert r.returncode == 1, r.stderr
-    assert "announced frames that never arrived in each of the last 20 ticks" in r.stderr, r.stderr
+    assert "announced frames that never arrived in 20 of the last 64 ticks" in r.stderr, r.stderr
     report = (out / "report.md").read_text()
     assert "frames vcu announced never arrived" in report, report
 

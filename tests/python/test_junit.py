@@ -77,3 +77,21 @@ def test_a_junit_file_that_cannot_be_written_is_refused_before_anything_runs(evs
     r = evsil(evsil_bin, "run", "nedc", "--bus", "mem", "--out", str(out), "--junit", str(tmp_path / where))
     assert r.returncode == 2 and "--junit" in r.stderr, r.stderr
     assert not out.exists(), "nothing ran"
+
+
+def test_an_earlier_report_is_never_left_for_a_run_that_then_errs(evsil_bin, tmp_path):
+    report = tmp_path / "run.xml"
+    r = evsil(evsil_bin, "run", "accel-50", "--bus", "mem", "--keep", "summary", "--out", str(tmp_path / "ok"),
+              "--quiet", "--junit", str(report))
+    assert r.returncode == 0 and cases(report)[0].tests == 1, r.stderr
+    # The same report file, a run that cannot start: its error, not the last run's "passed".
+    r = evsil(evsil_bin, "run", "accel-50", "--bus", "udp:239.74.163.92:31002", "--vcu", "./no-such-vcu",
+              "--out", str(tmp_path / "bad"), "--quiet", "--junit", str(report))
+    assert r.returncode == 2, r.stderr
+    suite, by_name = cases(report)
+    assert (suite.tests, suite.errors) == (1, 1), suite
+    (error,) = by_name["accel-50"].result
+    assert "no-such-vcu not found" in error.message, error.message
+    # A usage error found before anything starts (an unknown scenario) leaves no report at all.
+    r = evsil(evsil_bin, "run", "no-such-scenario", "--bus", "mem", "--junit", str(report))
+    assert r.returncode == 2 and not report.exists(), r.stderr

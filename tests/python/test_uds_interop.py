@@ -182,6 +182,8 @@ def test_a_tester_reaches_a_lockstep_vcu_when_asked(evsil_bin, netns, tmp_path):
     (["--bus", "udp+batch"], "python-can cannot read udp+batch"),
     (["--bus", "udp:239.74.163.2:notaport"], "the port 'notaport' is not a number"),
     (["--mask", "zz"], "--mask"),
+    (["--mask", "0x1FF"], "--mask"),
+    (["--bus", "udp:nonsense"], "cannot open it"),
 ])
 def test_read_dtcs_usage_errors_exit_3_not_the_confirmed_dtc_status(args, said):
     import subprocess

@@ -38,9 +38,16 @@ pub struct JunitArg {
 
 impl JunitArg {
     /// Refuses, before anything runs, a FILE that could not be written at
-    /// the end: a folder that does not exist, or a directory as FILE.
+    /// the end: a folder that does not exist, or a directory as FILE. An
+    /// earlier report there is removed: a run that then fails to start must
+    /// not leave the CI server reading the last run's "passed".
     pub fn check(&self) -> anyhow::Result<()> {
         let Some(f) = &self.junit else { return Ok(()) };
+        if f.is_file() {
+            use anyhow::Context;
+            std::fs::remove_file(f)
+                .with_context(|| format!("--junit {}: cannot replace the earlier report", f.display()))?;
+        }
         if f.is_dir() {
             anyhow::bail!(
                 "--junit {}: is a directory; give a file name, e.g. {}/junit.xml",
@@ -57,6 +64,16 @@ impl JunitArg {
             );
         }
         Ok(())
+    }
+
+    /// A report of one case that could not run (`evsil run` or `evsil sweep`
+    /// stopped by an error after the check): the error is the case's.
+    pub fn write_error(&self, suite: &str, class: String, name: String, error: &str) -> anyhow::Result<()> {
+        if self.junit.is_none() {
+            return Ok(());
+        }
+        let case = evsil_report::junit::Case::of_run(class, name, 0.0, Err(error));
+        self.write(&evsil_report::junit::to_xml(suite, &[case]))
     }
 
     /// Writes `xml` to FILE, if one was given.

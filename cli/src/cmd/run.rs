@@ -126,7 +126,18 @@ pub fn run(args: Args) -> Result<ExitCode> {
         build: Some(crate::VERSION),
     };
     let started = std::time::Instant::now();
-    let result = execute_with(&req, &nodes)?;
+    let case_name = std::iter::once(name.clone())
+        .chain(args.set.iter().map(|s| format!("--set {s}")))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let result = match execute_with(&req, &nodes) {
+        Ok(r) => r,
+        Err(e) => {
+            let why = evsil_run::error_chain(&e);
+            args.junit.write_error(&format!("evsil run {name}"), format!("evsil.{name}"), case_name, &why)?;
+            return Err(e.into());
+        }
+    };
     print_summary(&result.analysis, &out, &result.written);
     // The launcher's account first (a process died, the run was interrupted), else
     // the analysis's (the scenario did not finish).
@@ -135,15 +146,15 @@ pub fn run(args: Args) -> Result<ExitCode> {
         let s = &result.analysis.summary;
         let case = report::junit::Case::of_run(
             format!("evsil.{name}"),
-            std::iter::once(name.clone())
-                .chain(args.set.iter().map(|s| format!("--set {s}")))
-                .collect::<Vec<_>>()
-                .join(" "),
+            case_name,
             started.elapsed().as_secs_f64(),
             failure.map_or(Ok((s.criteria.as_slice(), s.pass)), |why| Err(why.as_str())),
         )
         .with_out(format!("run directory: {}", out.display()));
         args.junit.write(&report::junit::to_xml(&format!("evsil run {name}"), &[case]))?;
+        if let Some(f) = &args.junit.junit {
+            eprintln!("  wrote the JUnit report {}", f.display());
+        }
     }
     if let Some(why) = failure {
         let what = if result.analysis.summary.interrupted { "INTERRUPTED" } else { "FAILED" };

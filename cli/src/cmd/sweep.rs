@@ -152,7 +152,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
         force: args.force,
         build: Some(crate::VERSION.to_string()),
     };
-    let outcome = evsil_sweep::run(&req, &Lines { quiet: args.quiet })?;
+    let outcome = match evsil_sweep::run(&req, &Lines { quiet: args.quiet }) {
+        Ok(o) => o,
+        Err(e) => {
+            let why = evsil_run::error_chain(&e);
+            args.junit.write_error(&suite, "evsil.sweep".into(), "the sweep".into(), &why)?;
+            return Err(e.into());
+        }
+    };
     args.junit.write(&outcome.junit(&suite))?;
     report(&outcome);
     if let Some(f) = &args.junit.junit {

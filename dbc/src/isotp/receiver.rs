@@ -17,12 +17,9 @@
 //! consecutive frame on the functional ID is ignored.
 
 use super::config::IsoTpConfig;
-use super::frame::{FlowStatus, Repr, CF_MAX, MAX_MESSAGE_LEN};
+use super::frame::{FlowStatus, Repr, CF_MAX, MAX_MESSAGE_LEN, SF_MAX};
 use crate::CanFrame;
 use std::time::Duration;
-
-/// The largest single frame's data (CAN FD: 62 bytes; classic CAN: 7).
-const SF_CAPACITY: usize = 62;
 
 /// Why a reception was abandoned (the N_USData.indication results).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -107,7 +104,7 @@ impl Receiver {
         Self {
             cfg: IsoTpConfig { max_len: cap, ..cfg },
             buf: Vec::with_capacity(cap),
-            functional: Vec::with_capacity(SF_CAPACITY),
+            functional: Vec::with_capacity(SF_MAX),
             latest_functional: false,
             state: State::Idle,
             counters: RxCounters::default(),

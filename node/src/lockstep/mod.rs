@@ -19,12 +19,15 @@ use std::time::{Duration, Instant};
 pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long announced frames may be late before the tick runs without them.
 pub const MISSING_GRACE: Duration = Duration::from_millis(250);
-/// Ticks in a row run without announced frames after which the run stops
-/// ([`ShellError::PeerFramesMissing`]): a peer that counts frames the gate
-/// never takes for its own (wrong IDs) would otherwise make every tick wait
-/// [`MISSING_GRACE`], a NEDC about 8 hours, with nothing said. A lost frame
+/// Ticks among the last [`MISSING_WINDOW`] run without announced frames
+/// after which the run stops ([`ShellError::PeerFramesMissing`]): a peer that
+/// counts frames the gate never takes for its own (wrong IDs), on every tick
+/// or every other one, would otherwise make those ticks wait
+/// [`MISSING_GRACE`], a NEDC 4 to 8 hours, with nothing said. A lost frame
 /// now and then costs one tick's grace and is counted.
 pub const MISSING_TICKS_MAX: u32 = 20;
+/// The ticks [`MISSING_TICKS_MAX`] counts over (the bits of a `u64`).
+pub const MISSING_WINDOW: u32 = 64;
 /// How long a node polls the bus for its peer's frames before it sleeps on
 /// it, by default on a UDP bus ([`spin_for`], [`LockstepConfig::spin`]). The peer's answer usually
 /// comes within tens of microseconds, and a sleep costs each side a wake-up
@@ -123,9 +126,9 @@ struct Loop<'a, T: TxLink, R: RxLink> {
     spin: Duration,
     /// Frames taken by polling, before [`Loop::take`] sorts them.
     polled: Vec<RxFrame>,
-    /// Ticks in a row released without all their announced frames, and
-    /// the frames missing in them.
-    missing_streak: (u32, u64),
+    /// The last [`MISSING_WINDOW`] ticks, one bit each (bit 0 the latest):
+    /// released without all their announced frames.
+    missing_recent: u64,
 }
 
 enum Wait {
@@ -268,7 +271,7 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
         let mut marker_since: Option<Instant> = None;
         loop {
             if let Some(r) = self.gate.poll() {
-                self.missing_streak = (0, 0);
+                self.missing_recent <<= 1;
                 return Ok(Wait::Released(r));
             }
             if self.gate.marker().is_some() {
@@ -281,13 +284,13 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
                             "lockstep: announced frames never arrived; running the tick without them"
                         );
                         self.report.lockstep_missing_frames += u64::from(r.missing);
-                        let (ticks, missing) = &mut self.missing_streak;
-                        *ticks += 1;
-                        *missing += u64::from(r.missing);
-                        if *ticks >= MISSING_TICKS_MAX {
+                        self.missing_recent = (self.missing_recent << 1) | 1;
+                        let ticks = self.missing_recent.count_ones();
+                        if ticks >= MISSING_TICKS_MAX {
                             return Err(ShellError::PeerFramesMissing {
-                                ticks: *ticks,
-                                missing: *missing,
+                                ticks,
+                                window: MISSING_WINDOW,
+                                missing: self.report.lockstep_missing_frames,
                                 grace_ms: MISSING_GRACE.as_millis() as u64,
                             });
                         }
@@ -348,7 +351,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
         pace: cfg.accept_testers.then(TesterPace::default),
         spin: cfg.spin,
         polled: Vec::with_capacity(16),
-        missing_streak: (0, 0),
+        missing_recent: 0,
     };
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() / TICK.as_nanos()) as u64);
     let result = match cfg.role {
