@@ -85,11 +85,17 @@ fn failed(all: &[Verdict]) -> CaseOutcome {
     CaseOutcome::Failed { message, detail }
 }
 
-/// The report of `cases` as one suite named `suite`.
+/// The report of `cases` as one suite named `suite`, whose time is the sum
+/// of the cases' (see [`to_xml_timed`] for cases that ran side by side).
 pub fn to_xml(suite: &str, cases: &[Case]) -> String {
+    to_xml_timed(suite, cases, cases.iter().map(|c| c.time_s).sum())
+}
+
+/// As [`to_xml`], with the suite's own wall time `time_s` (a sweep's points
+/// run on several cores at once: their sum is not how long it took).
+pub fn to_xml_timed(suite: &str, cases: &[Case], time: f64) -> String {
     let failures = cases.iter().filter(|c| matches!(c.outcome, CaseOutcome::Failed { .. })).count();
     let errors = cases.iter().filter(|c| matches!(c.outcome, CaseOutcome::Error { .. })).count();
-    let time: f64 = cases.iter().map(|c| c.time_s).sum();
     let counts = format!(
         "tests=\"{}\" failures=\"{failures}\" errors=\"{errors}\" time=\"{}\"",
         cases.len(),

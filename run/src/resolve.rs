@@ -63,8 +63,9 @@ pub fn resolve(spec: &str, sets: &[String]) -> Result<Resolved, RunError> {
     let criteria = evsil_report::load_criteria(&pass)
         .map_err(|source| RunError::Criteria { path: doc.path.clone(), source })?;
     let nodes = NodeSource::from_doc(&doc)?;
-    let vcu = nodes.vcu()?;
-    nodes.plant(None)?;
+    let blame = |e| scenario::blame_set(e, sets);
+    let vcu = nodes.vcu().map_err(blame)?;
+    nodes.plant(None).map_err(blame)?;
     let cycle = vcu.vcu().cycle();
     let duration_s = match scenario::number(&doc.doc, "duration") {
         // At least one 10 ms tick: a shorter run would run one anyway and pass unseen.

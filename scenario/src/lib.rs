@@ -316,6 +316,28 @@ fn wrong_type(doc: &Table) -> Option<(&'static Descriptive, String)> {
 /// directory, where the user typed it.
 pub const PATH_KEYS: &[(&str, &str)] = &[("cycle", "path"), ("plant", "params"), ("secoc", "keys")];
 
+/// An owner's rejection of a value that a `--set` gave, as the `--set`'s
+/// error: `--set driver.kp=-1: [driver] kp = -1: ...` instead of blaming the
+/// scenario file, which may say something else. Other errors pass unchanged.
+pub fn blame_set(e: ScenarioError, sets: &[String]) -> ScenarioError {
+    let ScenarioError::Invalid { why, .. } = &e else { return e };
+    let culprit = sets.iter().rev().find(|s| {
+        let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k).trim();
+        match key.split_once('.') {
+            Some((section, rest)) => {
+                let in_section = why.starts_with(&format!("[{section}]"))
+                    && (why.contains(&format!(" {rest} =")) || why.contains(&format!(" {rest}:")));
+                in_section || why.starts_with(&format!("{key}:"))
+            }
+            None => why.starts_with(&format!("{key}:")) || why.starts_with(&format!("{key} ")),
+        }
+    });
+    match culprit {
+        Some(set) => ScenarioError::Set { set: set.clone(), why: why.clone() },
+        None => e,
+    }
+}
+
 /// The `[cycle]` keys that choose the cycle, each with the keys that belong
 /// to it. A scenario gives one, so a `--set` of one replaces the file's
 /// choice: `evsil run nedc --set cycle.path=my.csv` drives my.csv.
@@ -533,6 +555,26 @@ mod tests {
             "{keys:?}"
         );
         Ok(())
+    }
+
+    #[test]
+    fn an_owners_rejection_of_a_set_value_names_the_set() {
+        let sets = vec!["duration=20".to_string(), "driver.kp=-1".to_string()];
+        let e =
+            ScenarioError::Invalid { origin: "s.toml".into(), why: "[driver] kp = -1: must be >= 0".into() };
+        assert_eq!(blame_set(e, &sets).to_string(), "--set driver.kp=-1: [driver] kp = -1: must be >= 0");
+        let e = ScenarioError::Invalid { origin: "s.toml".into(), why: "driver.kpp: unknown field".into() };
+        let sets = vec!["driver.kpp=1".to_string()];
+        assert_eq!(blame_set(e, &sets).to_string(), "--set driver.kpp=1: driver.kpp: unknown field");
+        let e = ScenarioError::Invalid {
+            origin: "s.toml".into(),
+            why: "[plant]: plant parameters: 1 problem(s): SOCIni = 150: must be in [0, 100] %".into(),
+        };
+        let sets = vec!["plant.SOCIni=150".to_string()];
+        assert!(blame_set(e, &sets).to_string().starts_with("--set plant.SOCIni=150: [plant]"));
+        // The file's own mistake stays the file's.
+        let e = ScenarioError::Invalid { origin: "s.toml".into(), why: "[plant] CVW = 0: ...".into() };
+        assert!(blame_set(e, &sets).to_string().starts_with("scenario s.toml:"));
     }
 
     #[test]

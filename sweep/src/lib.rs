@@ -120,7 +120,8 @@ impl Outcome {
     /// The sweep as a JUnit XML report named `suite` (`--junit`): one test
     /// case per point, named by its number and label, filed under its
     /// scenario (`evsil.nedc`); a point that did not run or did not finish
-    /// is an error, one that failed its criteria a failure naming them.
+    /// is an error, one that failed its criteria a failure naming them. The
+    /// suite's time is the sweep's wall time (points run side by side).
     pub fn junit(&self, suite: &str) -> String {
         let cases: Vec<junit::Case> = self
             .results
@@ -144,7 +145,7 @@ impl Outcome {
                 .with_out(format!("run directory: {}", r.dir.display()))
             })
             .collect();
-        junit::to_xml(suite, &cases)
+        junit::to_xml_timed(suite, &cases, self.wall_s)
     }
 
     /// Simulated time of all points together, s.
@@ -168,4 +169,38 @@ pub fn run(req: &SweepRequest, progress: &dyn Progress) -> Result<Outcome, Sweep
     let wall_s = started.elapsed().as_secs_f64();
     let written = table::write_results(&plan, &results)?;
     Ok(Outcome { results, wall_s, written })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_junit_suite_takes_the_sweeps_wall_time_and_a_case_per_point() {
+        let point = |index: usize, failure: Option<&str>| PointResult {
+            index,
+            scenario: "nedc".into(),
+            label: format!("driver.kp={index}"),
+            assignments: Vec::new(),
+            dir: PathBuf::from(format!("points/{index:03}")),
+            metrics: None,
+            failure: failure.map(str::to_string),
+            wall_s: 0.75,
+        };
+        // Two points of 0.75 s each, side by side in 0.8 s.
+        let outcome = Outcome {
+            results: vec![point(0, Some("not run")), point(1, None)],
+            wall_s: 0.8,
+            written: Vec::new(),
+        };
+        let x = outcome.junit("evsil sweep nedc");
+        assert!(
+            x.contains(
+                "<testsuite name=\"evsil sweep nedc\" tests=\"2\" failures=\"0\" errors=\"2\" time=\"0.800\""
+            ),
+            "{x}"
+        );
+        assert!(x.contains("name=\"000 driver.kp=0\" time=\"0.750\""), "{x}");
+        assert!(x.contains("message=\"the point gave no summary\""), "{x}");
+    }
 }
