@@ -25,7 +25,6 @@ there starts it there too).
 from __future__ import annotations
 
 import argparse
-import difflib
 import os
 import signal
 import sys
@@ -34,6 +33,7 @@ import time
 import can
 
 from . import e2e
+from .signals import choice_names, signal_of
 
 #: The messages SecOC protects (sender VCU): VCU_MotorCmd, VCU_BrakeCmd, VCU_Status.
 SECURED = (0x0A0, 0x0A1, 0x0A2)
@@ -154,17 +154,12 @@ class LockstepNode:
         not know, is a ValueError naming it: a misspelt signal must not go out as 0."""
         m = self.db.get_message_by_name(name)
         values = {s.name: 0 for s in m.signals}
-        by_name = {s.name: s for s in m.signals}
         for k, v in signals.items():
-            sig = by_name.get(k)
-            if sig is None:
-                near = difflib.get_close_matches(k, list(by_name), n=1)
-                hint = f" (did you mean {near[0]}?)" if near else f" (its signals: {', '.join(by_name)})"
-                raise ValueError(f"{name} has no signal {k!r}{hint}")
+            sig = signal_of(m, k)
             if isinstance(v, str):
-                if v not in [str(c) for c in (sig.choices or {}).values()]:
+                if v not in choice_names(sig):
                     raise ValueError(f"{name}.{k} = {v!r}: not one of its values "
-                                     f"({', '.join(str(c) for c in (sig.choices or {}).values()) or 'none'})")
+                                     f"({', '.join(choice_names(sig)) or 'none'})")
             elif sig.minimum is not None and sig.maximum is not None:
                 v = min(max(float(v), sig.minimum), sig.maximum) if v == v else 0.0
             values[k] = v

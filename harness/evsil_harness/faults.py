@@ -34,6 +34,7 @@ from can.interfaces.udp_multicast.utils import pack_message
 from . import e2e
 from .gateway import DEFAULT_CONTROL, GatewayClient
 from . import paths
+from .signals import choice_names, signal_of
 from .machine import steal_ms
 from .udpbus import EvsilUdpBus, open_bus
 
@@ -138,13 +139,10 @@ def _message(db, name: str):
 def _check_values(msg, values: dict) -> None:
     """Refuses, before anything is sent, signals ``msg`` does not have, choice names it does not know and
     values its raw bits cannot hold (outside the DBC's range is allowed: that is the point of a spoof)."""
-    sigs = {s.name: s for s in msg.signals}
     for name, v in values.items():
-        sig = sigs.get(name)
-        if sig is None:
-            raise ValueError(f"{msg.name} has no signal {name!r} (its signals: {', '.join(sigs)})")
+        sig = signal_of(msg, name)
         if isinstance(v, str):
-            choices = [str(c) for c in (sig.choices or {}).values()]
+            choices = choice_names(sig)
             if v not in choices:
                 raise ValueError(f"{name}={v}: not a number nor one of its values ({', '.join(choices) or 'none'})")
     try:

@@ -57,6 +57,7 @@ from can.interfaces.udp_multicast.utils import pack_message
 
 from . import e2e
 from . import paths
+from .signals import signal_of
 from .udpbus import EvsilUdpBus, open_bus
 
 SIDES = ("vcu", "plant")
@@ -438,11 +439,7 @@ class Gateway:
 def _check_rewrite(msg, signal: str, value: float) -> None:
     """Refuses a rewrite that could never act: a signal the message does not have, or a value its raw bits
     cannot hold (outside the DBC's range is the point of the fault; outside the bits is no fault at all)."""
-    try:
-        sig = msg.get_signal_by_name(signal)
-    except KeyError:
-        names = ", ".join(s.name for s in msg.signals)
-        raise ValueError(f"{msg.name} has no signal {signal!r} (its signals: {names})") from None
+    sig = signal_of(msg, signal)
     if not math.isfinite(value):
         raise ValueError(f"{signal} = {value}: give a finite number")
     lo_raw, hi_raw = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else \

@@ -9,7 +9,7 @@
 use super::criteria::Verdict;
 use super::meta::{Mode, NodeReport, PerSide, Percentiles, RunMeta, Side};
 use super::trace::{Trace, TraceRow};
-use evsil_ecu::cycle::DriveCycle;
+use evsil_ecu::cycle::{CycleCursor, DriveCycle};
 
 /// Speed a target counts as reached at: this far below it, km/h.
 pub const TARGET_TOLERANCE_KMH: f64 = 0.5;
@@ -262,6 +262,10 @@ fn speed_reference(rows: &[TraceRow], cycle: Option<&DriveCycle>) -> SpeedRefere
         .filter(|s| s.max > s.min)
         .map_or((f64::NEG_INFINITY, f64::INFINITY), |s| (s.min, s.max));
     let tick_s = evsil_dbc::TICK.as_secs_f64();
+    // One cursor for every lookup: the times move forward by a tick per row
+    // (and a few ticks back and forth within one), so each is O(1), not a
+    // binary search over the cycle (range-cltc: 4.7 million rows).
+    let mut cursor = CycleCursor::new();
     let mut off = SpeedReference::Reported;
     for r in rows.iter().filter(|r| r.speed_kmh().is_some()) {
         let t = r.time_s();
@@ -269,7 +273,7 @@ fn speed_reference(rows: &[TraceRow], cycle: Option<&DriveCycle>) -> SpeedRefere
         let follows = reported.is_some_and(|v| {
             let (lo, hi) = SLACK_TICKS
                 .iter()
-                .map(|k| cycle.speed_at(t + k * tick_s).clamp(lo_kmh, hi_kmh))
+                .map(|k| cycle.target_kmh(t + k * tick_s, &mut cursor).clamp(lo_kmh, hi_kmh))
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| (lo.min(c), hi.max(c)));
             v >= lo - TARGET_SLACK_KMH && v <= hi + TARGET_SLACK_KMH
         });
@@ -278,7 +282,8 @@ fn speed_reference(rows: &[TraceRow], cycle: Option<&DriveCycle>) -> SpeedRefere
         }
         match &mut off {
             SpeedReference::Reported => {
-                off = SpeedReference::Cycle { first: (t, reported), cycle_kmh: cycle.speed_at(t), rows: 1 };
+                let cycle_kmh = cycle.target_kmh(t, &mut cursor);
+                off = SpeedReference::Cycle { first: (t, reported), cycle_kmh, rows: 1 };
             }
             SpeedReference::Cycle { rows, .. } => *rows += 1,
         }
@@ -294,8 +299,9 @@ const SLACK_TICKS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summary {
     let rows = &trace.rows;
     let speed_reference = speed_reference(rows, meta.cycle.as_ref());
-    let target_at = |r: &TraceRow| match (speed_reference, meta.cycle.as_ref()) {
-        (SpeedReference::Cycle { .. }, Some(cycle)) => Some(cycle.speed_at(r.time_s())),
+    let mut cursor = CycleCursor::new();
+    let mut target_at = |r: &TraceRow| match (speed_reference, meta.cycle.as_ref()) {
+        (SpeedReference::Cycle { .. }, Some(cycle)) => Some(cycle.target_kmh(r.time_s(), &mut cursor)),
         _ => r.target_speed_kmh(),
     };
     let mut v_max: Option<f64> = None;

@@ -389,9 +389,8 @@ fn watch(
         // 10 s for it and then be blamed; in real time it would run on without one.
         let sim_s = ticks as f64 * evsil_dbc::TICK.as_secs_f64();
         // (`ended`: the plant's last tick is logged, as when a scenario stops early at SOC_min.)
-        if !pe && !ended && !vcu_told && failure.is_none() && sim_s < r.duration_s - 1.0 {
-            let gone = run.vcu.as_mut().is_some_and(Proc::exited);
-            if let Some(v) = run.vcu.as_mut().filter(|_| gone) {
+        if ee && !pe && !ended && !vcu_told && failure.is_none() && sim_s < r.duration_s - 1.0 {
+            if let Some(v) = run.vcu.as_mut() {
                 let how = v.describe_exit();
                 failure = Some(format!(
                     "{} {how} at tick {ticks} ({sim_s:.2} s of {} s), before the scenario's end: the VCU must \
@@ -503,10 +502,10 @@ fn run_env(
     // The run's key file (`--secoc-keys` or `[secoc] keys`, absolute in the
     // resolved scenario): a program of the user's must authenticate with the
     // keys the nodes verify with.
-    let keys = match r.doc.doc.get("secoc") {
-        Some(toml::Value::Table(t)) => t.get("keys").and_then(toml::Value::as_str).map(str::to_string),
-        _ => None,
-    };
+    let keys = evsil_scenario::section(&r.doc.doc, "secoc")
+        .get("keys")
+        .and_then(toml::Value::as_str)
+        .map(str::to_string);
     let vals = [
         ("EVSIL_BUS", bus.to_string()),
         ("EVSIL_MODE", if lockstep { "lockstep" } else { "realtime" }.to_string()),

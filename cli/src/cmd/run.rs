@@ -142,7 +142,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     // The launcher's account first (a process died, the run was interrupted), else
     // the analysis's (the scenario did not finish).
     let failure = result.failure.as_ref().or(result.analysis.summary.failure.as_ref());
-    if args.junit.junit.is_some() {
+    if let Some(f) = &args.junit.junit {
         let s = &result.analysis.summary;
         let case = report::junit::Case::of_run(
             format!("evsil.{name}"),
@@ -152,9 +152,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         )
         .with_out(format!("run directory: {}", out.display()));
         args.junit.write(&report::junit::to_xml(&format!("evsil run {name}"), &[case]))?;
-        if let Some(f) = &args.junit.junit {
-            eprintln!("  wrote the JUnit report {}", f.display());
-        }
+        eprintln!("  wrote the JUnit report {}", f.display());
     }
     if let Some(why) = failure {
         let what = if result.analysis.summary.interrupted { "INTERRUPTED" } else { "FAILED" };

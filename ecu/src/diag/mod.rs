@@ -162,7 +162,7 @@ impl DiagServer {
             // A 0x78 "response pending" is neither an answer nor a refusal: the
             // answer follows (and is counted then).
             Ok(())
-                if self.response.as_slice().get(2) == Some(&(nrc::Nrc::ResponsePending as u8))
+                if self.response.as_slice().get(2) == Some(&nrc::Nrc::ResponsePending.code())
                     && self.response.first() == Some(&nrc::sid::NEGATIVE) => {}
             Ok(()) => {
                 self.counts.responses += 1;
