@@ -16,6 +16,7 @@
 #![forbid(unsafe_code)]
 
 mod chain;
+pub mod dtc;
 pub mod e2e;
 pub mod frame;
 pub mod isotp;
@@ -32,6 +33,7 @@ pub mod msg {
 }
 
 pub use chain::error_chain;
+pub use dtc::{Dtc, DtcRecord};
 pub use frame::{CanFrame, CanId, FrameError, FrameKind, Origin, RxFrame, Timestamp};
 pub use node::{DiagCounts, Diagnostic, Node, NodeStats, Tick, TICK};
 pub use signal::{DecodeError, EncodeError, Message, MessageDef, SignalDef};

@@ -84,6 +84,13 @@ pub trait Node {
     fn diagnostics(&self) -> Vec<Diagnostic> {
         Vec::new()
     }
+
+    /// The DTCs a tester would read from the node at this moment, those whose
+    /// status records a failure ([`crate::dtc::FAILURE_BITS`]), for the exit
+    /// report; `None` for a node without a UDS DTC memory.
+    fn dtcs(&self) -> Option<Vec<crate::DtcRecord>> {
+        None
+    }
 }
 
 /// What a node counted since it started: the exit report's typed statistics.

@@ -335,6 +335,10 @@ impl Node for VcuNode {
             .collect()
     }
 
+    fn dtcs(&self) -> Option<Vec<evsil_dbc::DtcRecord>> {
+        Some(self.diag.dtcs().recorded().collect())
+    }
+
     fn stats(&self) -> NodeStats {
         let e2e = [&self.mcu.receiver, &self.bms.receiver, &self.esc.receiver]
             .into_iter()

@@ -137,10 +137,8 @@ pub fn run_pair_until<M: Node, F: Node>(
     }
     mrep.tick_work_us = work_m.percentiles();
     frep.tick_work_us = work_f.percentiles();
-    mrep.set_stats(master.stats());
-    frep.set_stats(follower.stats());
-    mrep.diagnostics = Some(master.diagnostics().into_iter().map(Into::into).collect());
-    frep.diagnostics = Some(follower.diagnostics().into_iter().map(Into::into).collect());
+    mrep.set_node_state(&*master);
+    frep.set_node_state(&*follower);
     let rss = peak_rss_kb();
     mrep.peak_rss_kb = rss;
     frep.peak_rss_kb = rss;

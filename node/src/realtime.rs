@@ -173,8 +173,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     report.tick_lateness_us = lateness.percentiles();
     report.tick_lateness_worst = worst.to_vec();
     report.tick_work_us = work.percentiles();
-    report.set_stats(node.stats());
-    report.diagnostics = Some(node.diagnostics().into_iter().map(Into::into).collect());
+    report.set_node_state(&*node);
     report.bus_stats = rx.stats().into_iter().collect();
     report.peak_rss_kb = peak_rss_kb();
     report.exit_reason = reason;

@@ -141,6 +141,43 @@ impl From<evsil_dbc::Diagnostic> for DiagnosticEntry {
     }
 }
 
+/// One DTC of a node's memory at exit, as a tester would read it.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DtcEntry {
+    /// The DTC, J2012 code and failure type byte ("P0A7D-00").
+    pub dtc: String,
+    /// The ISO 14229-1 status byte.
+    pub status: u8,
+    /// Status bit 0, testFailed: failing at exit.
+    pub test_failed: bool,
+    /// Status bit 2, pendingDTC.
+    pub pending: bool,
+    /// Status bit 3, confirmedDTC.
+    pub confirmed: bool,
+    /// Status bit 7, warningIndicatorRequested.
+    pub warning_indicator: bool,
+    /// Occurrence counter: times the test went from passed to failed.
+    pub occurrences: u8,
+    /// What it means.
+    pub description: String,
+}
+
+impl From<evsil_dbc::DtcRecord> for DtcEntry {
+    fn from(d: evsil_dbc::DtcRecord) -> Self {
+        use evsil_dbc::dtc::{CDTC, PDTC, TF, WIR};
+        Self {
+            dtc: d.dtc.to_string(),
+            status: d.status,
+            test_failed: d.status & TF != 0,
+            pending: d.status & PDTC != 0,
+            confirmed: d.status & CDTC != 0,
+            warning_indicator: d.status & WIR != 0,
+            occurrences: d.occurrences,
+            description: d.description.to_string(),
+        }
+    }
+}
+
 /// The exit report of one node: what a node process writes (`--report
 /// FILE`, JSON) and what the run's analysis reads. Fields added later carry
 /// `#[serde(default)]`, so older reports still load.
@@ -206,6 +243,11 @@ pub struct NodeReport {
     /// of a node that keeps none or does not say (a client of the user's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub diagnostics: Option<Vec<DiagnosticEntry>>,
+    /// The DTCs a tester would read from the node at exit, those whose status
+    /// records a failure (docs/diagnostics.md); absent for a node without a
+    /// UDS DTC memory (the plant) or whose report does not say.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dtcs: Option<Vec<DtcEntry>>,
     /// Peak resident set size, kB (VmHWM).
     pub peak_rss_kb: u64,
     /// Why the node stopped ("scenario end", "SIGTERM", an error message).
@@ -237,6 +279,7 @@ impl Default for NodeReport {
             stats: NodeStats::default(),
             bus_stats: BTreeMap::new(),
             diagnostics: None,
+            dtcs: None,
             peak_rss_kb: 0,
             exit_reason: String::new(),
         }
@@ -291,6 +334,14 @@ impl NodeReport {
         self.e2e_rejected = stats.rejected();
         self.counters = stats.counters().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
         self.stats = stats;
+    }
+
+    /// Takes what the node says of itself at exit: its statistics, its fault
+    /// memory and its DTCs (one place for every shell).
+    pub fn set_node_state<N: evsil_dbc::Node + ?Sized>(&mut self, node: &N) {
+        self.set_stats(node.stats());
+        self.diagnostics = Some(node.diagnostics().into_iter().map(Into::into).collect());
+        self.dtcs = node.dtcs().map(|d| d.into_iter().map(Into::into).collect());
     }
 
     /// Writes the report as pretty JSON.

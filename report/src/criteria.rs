@@ -151,6 +151,8 @@ pub static METRICS: &[Metric] = &[
     metric!("fault_memory.vcu", Number, "", |s| MetricValue::count(
         s.fault_memory.vcu.as_ref().map(|d| d.len() as u64)
     )),
+    metric!("dtcs.plant", Number, "", |s| MetricValue::count(s.dtcs.plant.as_ref().map(|d| d.len() as u64))),
+    metric!("dtcs.vcu", Number, "", |s| MetricValue::count(s.dtcs.vcu.as_ref().map(|d| d.len() as u64))),
     metric!("calibration_writes.vcu", Number, "", |s| MetricValue::count(
         s.diag.vcu.map(|d| d.calibration_writes)
     )),

@@ -155,6 +155,29 @@ pub fn render(summary: &Summary, plots: &[(&str, String)], notes: &[String]) -> 
             }
         }
     }
+    for side in Side::ALL {
+        if let Some(dtcs) = s.dtcs.get(side).as_ref().filter(|d| !d.is_empty()) {
+            let _ = writeln!(md, "\nDTCs ({}) a tester would read at the end of the run:\n", side.name());
+            let _ = writeln!(
+                md,
+                "| DTC | meaning | status | failing | confirmed | warning lamp | occurrences |\n|---|---|---|---|---|---|---|"
+            );
+            let yes = |b: bool| if b { "yes" } else { "no" };
+            for d in dtcs {
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | 0x{:02X} | {} | {} | {} | {} |",
+                    d.dtc,
+                    d.description,
+                    d.status,
+                    yes(d.test_failed),
+                    yes(d.confirmed),
+                    yes(d.warning_indicator),
+                    d.occurrences
+                );
+            }
+        }
+    }
     let p = s.frames_protocol;
     let protocol = if p.hello + p.recorder_acks > 0 {
         format!(

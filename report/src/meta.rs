@@ -4,7 +4,7 @@
 use super::criteria::Criteria;
 
 pub use evsil_node::protocol::Session;
-pub use evsil_node::report::{DiagnosticEntry, NodeReport, Percentiles};
+pub use evsil_node::report::{DiagnosticEntry, DtcEntry, NodeReport, Percentiles};
 pub use evsil_node::{Mode, Side};
 
 /// The run as the caller (`evsil run`) describes it.

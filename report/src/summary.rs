@@ -169,6 +169,11 @@ pub struct Summary {
     /// fault codes and records, docs/vcu.md; not the UDS DTC memory a tester
     /// reads, docs/diagnostics.md); null for a node whose report does not say.
     pub fault_memory: PerSide<Option<Vec<crate::meta::DiagnosticEntry>>>,
+    /// The DTCs a tester would read from each node at its exit, those whose
+    /// status records a failure, with their ISO 14229-1 status
+    /// (docs/diagnostics.md); null for a node without a UDS DTC memory (the
+    /// plant) or whose report does not say.
+    pub dtcs: PerSide<Option<Vec<crate::meta::DtcEntry>>>,
     /// Times each node entered its safe state (its report's
     /// `stats.reactions.safe_state_entries`: the plant's MCU safe torque off,
     /// the VCU's SAFE).
@@ -412,6 +417,10 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
         fault_memory: PerSide {
             plant: by.plant.and_then(|r| r.diagnostics.clone()),
             vcu: by.vcu.and_then(|r| r.diagnostics.clone()),
+        },
+        dtcs: PerSide {
+            plant: by.plant.and_then(|r| r.dtcs.clone()),
+            vcu: by.vcu.and_then(|r| r.dtcs.clone()),
         },
         // From the flat counters: a report without them (a client of the user's
         // that does not count reactions) gives null, not a 0 that passes a gate.

@@ -727,6 +727,50 @@ fn the_fault_memory_and_a_testers_writes_reach_summary_report_and_criteria(
 }
 
 #[test]
+fn the_dtcs_a_tester_would_read_reach_summary_report_and_criteria() -> Result<(), Box<dyn std::error::Error>>
+{
+    use report::meta::DtcEntry;
+    let (frames, plant, vcu) = clean_run(ramp(), 100, true);
+    let soc_low: DtcEntry = evsil_dbc::DtcRecord {
+        dtc: evsil_dbc::Dtc([0x0A, 0x7D, 0x00]),
+        status: 0x2F,
+        occurrences: 2,
+        description: "SOC low",
+    }
+    .into();
+    assert!(soc_low.test_failed && soc_low.pending && soc_low.confirmed && !soc_low.warning_indicator);
+    let v =
+        NodeReport { node: "vcu".into(), frames_sent: vcu, dtcs: Some(vec![soc_low]), ..Default::default() };
+    let p = NodeReport { node: "plant".into(), frames_sent: plant, ..Default::default() };
+    let mut m = meta(Some(120.0));
+    m.criteria = criteria("dtcs.vcu = 0\ndtcs.plant = { max = 0 }")?;
+    let a = analyze(frames.clone(), &m, &[p.clone(), v]);
+    let s = &a.summary;
+    let got: Vec<(&str, MetricValue, bool)> =
+        s.criteria.iter().map(|c| (c.metric, c.value, c.pass)).collect();
+    // The plant keeps no DTC memory: null, and a gate on it fails rather than passing on a 0
+    // nobody measured.
+    assert_eq!(
+        got,
+        [("dtcs.plant", MetricValue::Null, false), ("dtcs.vcu", MetricValue::Number(1.0), false)]
+    );
+    let json = serde_json::to_value(s)?;
+    assert_eq!(json["dtcs"]["vcu"][0]["dtc"], "P0A7D-00");
+    assert_eq!(json["dtcs"]["vcu"][0]["status"], 0x2F);
+    assert_eq!(json["dtcs"]["vcu"][0]["confirmed"], true);
+    assert_eq!(json["dtcs"]["plant"], serde_json::Value::Null);
+    let md = report::markdown::render(s, &[], &a.notes);
+    assert!(md.contains("| P0A7D-00 | SOC low | 0x2F | yes | yes | no | 2 |"), "{md}");
+    // An empty memory passes the gate, and report.md says nothing of it.
+    let clean = NodeReport { node: "vcu".into(), frames_sent: vcu, dtcs: Some(vec![]), ..Default::default() };
+    m.criteria = criteria("dtcs.vcu = 0")?;
+    let a = analyze(frames, &m, &[p, clean]);
+    assert!(a.summary.pass, "{:?}", a.summary.criteria);
+    assert!(!report::markdown::render(&a.summary, &[], &a.notes).contains("DTCs (vcu)"));
+    Ok(())
+}
+
+#[test]
 fn a_rollback_faster_than_the_speed_signal_is_measured_by_the_odometer() {
     // Down a steep hill at 216 km/h backwards for 10 s: VehicleSpeed says -100 km/h (its DBC
     // minimum), the odometer 600 m.

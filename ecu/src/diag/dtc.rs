@@ -47,22 +47,8 @@ use super::did::{self, LiveValues};
 use crate::monitor::{FaultCode, FaultSet, LinkStatus};
 use crate::state::VcuState;
 
-/// testFailed.
-pub const TF: u8 = 0x01;
-/// testFailedThisOperationCycle.
-pub const TFTOC: u8 = 0x02;
-/// pendingDTC.
-pub const PDTC: u8 = 0x04;
-/// confirmedDTC.
-pub const CDTC: u8 = 0x08;
-/// testNotCompletedSinceLastClear.
-pub const TNCSLC: u8 = 0x10;
-/// testFailedSinceLastClear.
-pub const TFSLC: u8 = 0x20;
-/// testNotCompletedThisOperationCycle.
-pub const TNCTOC: u8 = 0x40;
-/// warningIndicatorRequested.
-pub const WIR: u8 = 0x80;
+pub use evsil_dbc::dtc::{Dtc, CDTC, PDTC, TF, TFSLC, TFTOC, TNCSLC, TNCTOC, WIR};
+
 /// The status bits this memory supports (all eight).
 pub const AVAILABILITY_MASK: u8 = 0xFF;
 /// Status after a clear.
@@ -80,26 +66,6 @@ pub const SNAPSHOT_DIDS: [u16; 4] =
     [did::VEHICLE_SPEED_DID, did::SOC_DID, did::VCU_STATE_DID, did::TORQUE_REQUEST_DID];
 /// Bytes of the snapshot data (2 + 2 + 1 + 2).
 const SNAPSHOT_LEN: usize = 7;
-
-/// A 3-byte DTC.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct Dtc(pub [u8; 3]);
-
-impl Dtc {
-    /// As one number (0xC11087).
-    pub fn number(self) -> u32 {
-        u32::from_be_bytes([0, self.0[0], self.0[1], self.0[2]])
-    }
-}
-
-impl core::fmt::Display for Dtc {
-    /// `U0110-87`: the letter, the digit in bits 5-4, the low nibble, byte 1, the FTB.
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        let [a, b, ftb] = self.0;
-        let letter = ['P', 'C', 'B', 'U'][usize::from(a >> 6)];
-        write!(f, "{letter}{:X}{:X}{b:02X}-{ftb:02X}", (a >> 4) & 0x3, a & 0x0F)
-    }
-}
 
 /// The monitors, one per DTC.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -256,6 +222,20 @@ impl DtcMemory {
     /// Every supported DTC with its status, in table order.
     pub fn iter(&self) -> impl Iterator<Item = DtcStatus> + '_ {
         TABLE.iter().zip(&self.records).map(|(e, r)| DtcStatus { dtc: e.dtc, status: r.status, name: e.name })
+    }
+
+    /// The DTCs whose status records a failure ([`evsil_dbc::dtc::FAILURE_BITS`]),
+    /// in table order: what `ReadDTCInformation` reports for a mask of those
+    /// bits, and what the exit report lists.
+    pub fn recorded(&self) -> impl Iterator<Item = evsil_dbc::DtcRecord> + '_ {
+        TABLE.iter().zip(&self.records).filter(|(_, r)| r.status & evsil_dbc::dtc::FAILURE_BITS != 0).map(
+            |(e, r)| evsil_dbc::DtcRecord {
+                dtc: e.dtc,
+                status: r.status,
+                occurrences: r.occurrences,
+                description: e.name,
+            },
+        )
     }
 
     fn index(dtc: Dtc) -> Option<usize> {

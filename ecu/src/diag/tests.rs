@@ -257,9 +257,13 @@ fn a_lost_mcu_sets_u0110_with_snapshot_and_the_status_follows_cycles() {
     b.speed = 25.0;
     b.run(200);
     assert_eq!(b.request(&[0x19, 0x02, 0x09]), [0x59, 0x02, 0xFF], "no DTC failed or confirmed");
+    assert_eq!(b.server.dtcs().recorded().count(), 0, "the exit report lists none");
     b.mcu_silent = true;
     b.run(3);
     let status = TF | TFTOC | PDTC | CDTC | TFSLC | dtc::WIR;
+    // The exit report lists what a tester reads, with the same status byte.
+    let listed: Vec<_> = b.server.dtcs().recorded().map(|d| (d.dtc, d.status, d.occurrences)).collect();
+    assert_eq!(listed, [(U0110_87, status, 1)]);
     assert_eq!(b.request(&[0x19, 0x02, 0x01]), [0x59, 0x02, 0xFF, 0xC1, 0x10, 0x87, status]);
     assert_eq!(b.request(&[0x19, 0x01, 0x08]), [0x59, 0x01, 0xFF, 0x01, 0x00, 0x01]);
     // Snapshot at first detection: 25 km/h, SOC 80 %, state, torque.
@@ -298,6 +302,7 @@ fn a_lost_mcu_sets_u0110_with_snapshot_and_the_status_follows_cycles() {
     assert_eq!(b.request(&[0x19, 0x0A]).len(), 3 + 4 * dtc::COUNT);
     // Clear (0x78 first, NVM), all DTCs back to 0x50.
     assert_eq!(b.exchange(&[0x14, 0xFF, 0xFF, 0xFF], false, 30), [nrc(0x14, 0x78), vec![0x54]]);
+    assert_eq!(b.server.dtcs().recorded().count(), 0, "cleared: the exit report lists none");
     // Cleared (0x50), then tested and passed in the ticks since: 0.
     assert_eq!(b.server.dtcs().status(U0110_87), Some(0));
     assert_eq!(b.server.dtcs().occurrences(U0110_87), Some(0));

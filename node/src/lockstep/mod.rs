@@ -366,8 +366,7 @@ async fn run_async<N: Node, T: TxLink, R: RxLink>(
     lp.report.foreign_frames = lp.foreign();
     lp.report.stray_markers = lp.gate.stray_markers();
     lp.report.peer_reordered = lp.gate.reordered();
-    lp.report.set_stats(node.stats());
-    lp.report.diagnostics = Some(node.diagnostics().into_iter().map(Into::into).collect());
+    lp.report.set_node_state(&*node);
     lp.report.bus_stats = lp.rx.stats().into_iter().collect();
     lp.report.peak_rss_kb = peak_rss_kb();
     match result {
