@@ -250,6 +250,16 @@ fn validate_meets_every_seed_target_in_process() {
 }
 
 #[test]
+fn validate_refuses_a_bad_bus_before_creating_its_directory() {
+    let out = scratch("validate-bad-bus");
+    let _ = std::fs::remove_dir_all(&out);
+    let o = evsil(&["validate", "--bus", "bogus:x", "--out", &out.to_string_lossy(), "--quiet"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("bogus:x"), "{}", stderr(&o));
+    assert!(!out.exists(), "nothing created for a run that cannot start");
+}
+
+#[test]
 fn rt_without_realtime_is_refused_not_ignored() {
     let o = evsil(&["run", "accel-50", "--bus", "mem", "--rt", "--out", &scratch("rt").to_string_lossy()]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));

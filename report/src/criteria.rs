@@ -168,6 +168,14 @@ pub static METRICS: &[Metric] = &[
     metric!("log_complete", Bool, "", |s| MetricValue::flag(Some(s.log_complete))),
 ];
 
+/// The failed verdicts of `all` in one line (`1 of 3 criteria failed:
+/// speed_rms_error_kmh = 2.073 (wanted <= 1)`), `None` when none failed.
+pub fn failed_line(all: &[Verdict]) -> Option<String> {
+    let failed: Vec<String> = all.iter().filter(|v| !v.pass).map(ToString::to_string).collect();
+    (!failed.is_empty())
+        .then(|| format!("{} of {} criteria failed: {}", failed.len(), all.len(), failed.join("; ")))
+}
+
 /// A metric by name.
 pub fn metric(name: &str) -> Option<&'static Metric> {
     METRICS.iter().find(|m| m.name == name)

@@ -75,12 +75,8 @@ impl Case {
 
 /// A run that did not pass: the failed verdicts are the message.
 fn failed(all: &[Verdict]) -> CaseOutcome {
-    let failed: Vec<String> = all.iter().filter(|v| !v.pass).map(ToString::to_string).collect();
-    let message = if failed.is_empty() {
-        "the run did not pass (summary.json: \"pass\": false)".to_string()
-    } else {
-        format!("{} of {} criteria failed: {}", failed.len(), all.len(), failed.join("; "))
-    };
+    let message = crate::criteria::failed_line(all)
+        .unwrap_or_else(|| "the run did not pass (summary.json: \"pass\": false)".to_string());
     let detail = all.iter().map(|v| format!("[{}] {v}\n", if v.pass { "pass" } else { "FAIL" })).collect();
     CaseOutcome::Failed { message, detail }
 }

@@ -196,6 +196,24 @@ pub struct Summary {
     pub criteria: Vec<Verdict>,
 }
 
+impl Summary {
+    /// Why the run did not pass, in one line: its `failure`, else the criteria
+    /// that failed (`speed_rms_error_kmh = 1.25 (wanted <= 1)`); `None` for a
+    /// run that passed.
+    pub fn why_not_passed(&self) -> Option<String> {
+        if let Some(f) = &self.failure {
+            return Some(f.clone());
+        }
+        if self.pass {
+            return None;
+        }
+        Some(
+            super::criteria::failed_line(&self.criteria)
+                .unwrap_or_else(|| "the run did not pass".to_string()),
+        )
+    }
+}
+
 /// The first report of each side (later duplicates are ignored).
 pub fn reports_by_side(reports: &[NodeReport]) -> PerSide<Option<&NodeReport>> {
     let mut by: PerSide<Option<&NodeReport>> = PerSide::default();
