@@ -7,6 +7,7 @@
 //! (`plant/params/default.toml`) is embedded in the binary.
 
 use crate::lookup::{check_axis, check_finite, TableError};
+use evsil_dbc::SignalDef;
 use serde::Deserialize;
 use std::fmt;
 
@@ -438,10 +439,127 @@ impl PlantParams {
         if let Some(p) = self.discharge_power_max_kw {
             v.range("DischgPwrMax", p, 0.0, 1e5, false, "(0, 100000] kW (leave it out for no cap)");
         }
+        if self.soc_max_charge_pct <= self.soc_min_pct {
+            v.push(
+                "SOCMaxChg",
+                Problem::Inconsistent(format!(
+                    "SOCMaxChg ({}) must be above SOCMin ({}): the pack would accept no charge (no \
+                     regeneration) anywhere it is allowed to run (a fraction given for a percentage?)",
+                    self.soc_max_charge_pct, self.soc_min_pct
+                )),
+            );
+        }
         v.range("BrkTau", self.brake_tau_s, 0.0, 10.0, true, "[0, 10] s");
         v.range("SubStep", self.sub_step_s, 0.0, 0.1, false, "(0, 0.1] s");
         self.validate_efficiency(&mut v);
+        self.validate_network_fit(&mut v);
         v.finish()
+    }
+
+    /// The values the plant's nodes publish must fit the DBC signals that
+    /// carry them: beyond a signal's range the VCU would read a clipped value,
+    /// below its resolution a zero (a 0.5 kW discharge limit reads as 0 kW,
+    /// and the VCU never drives), with nothing in the run to say so. The
+    /// limits come from `dbc/evsil.dbc`, so widening a signal there widens
+    /// what is accepted here.
+    fn validate_network_fit(&self, v: &mut Validator) {
+        use evsil_dbc::msg::defs::{BMS_STATE, ESC_STATE, MCU_STATE, VCU_MOTOR_CMD};
+        let most = |xs: &[f64]| xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let least = |xs: &[f64]| xs.iter().copied().fold(f64::INFINITY, f64::min);
+        // km/h at MSpdMax: rpm / gear ratio -> wheel rad/s -> m/s -> km/h.
+        let top_kmh = self.motor_speed_max_rpm / self.gear_ratio * std::f64::consts::TAU / 60.0
+            * self.wheel_radius_m
+            * 3.6;
+        let pack_v = f64::from(self.cells_series) * most(&self.ocv_v);
+        let (drive, regen) = (most(&self.drive_torque_nm), -least(&self.gen_torque_nm));
+        let cmd = |n| VCU_MOTOR_CMD.signal(n);
+        let mcu = |n| MCU_STATE.signal(n);
+        let bms = |n| BMS_STATE.signal(n);
+        // Key, value, what it is, the signals that carry it (the first too small one is named).
+        type Carried<'a> = (&'static str, Option<f64>, &'a str, [Option<&'static SignalDef>; 2]);
+        let carried: [Carried; 7] = [
+            (
+                "MDrv_1Y_Trq",
+                Some(drive),
+                "the peak drive torque",
+                [cmd("MotorTorqueReq"), mcu("MotorTorqueMaxDrive")],
+            ),
+            (
+                "MGen_1Y_Trq",
+                Some(regen),
+                "the peak generating torque (magnitude)",
+                [cmd("MotorTorqueReq"), mcu("MotorTorqueMaxRegen")],
+            ),
+            ("MSpdMax", Some(self.motor_speed_max_rpm), "the motor's top speed", [mcu("MotorSpeed"), None]),
+            (
+                "MSpdMax",
+                Some((top_kmh * 10.0).round() / 10.0),
+                "the vehicle speed at MSpdMax",
+                [ESC_STATE.signal("VehicleSpeed"), None],
+            ),
+            ("BatNum_S", Some(pack_v), "the full pack's open-circuit voltage", [bms("PackVoltage"), None]),
+            (
+                "ChgPwrMax",
+                Some(self.charge_power_max_kw),
+                "the charge limit",
+                [bms("ChargePowerLimit"), None],
+            ),
+            (
+                "DischgPwrMax",
+                self.discharge_power_max_kw,
+                "the discharge limit",
+                [bms("DischargePowerLimit"), None],
+            ),
+        ];
+        for (key, value, what, sigs) in carried {
+            let Some(value) = value else { continue };
+            let too_small =
+                sigs.into_iter().flatten().map(|s| (s, s.phys_range().1)).find(|(_, m)| value > *m);
+            if let Some((sig, max)) = too_small {
+                v.push(
+                    key,
+                    Problem::Inconsistent(format!(
+                        "{what} {value} {unit} does not fit the CAN signal {name}, which carries at most \
+                         {max} {unit} (the VCU would read {max}); give at most {max}, or widen the signal \
+                         in dbc/evsil.dbc",
+                        unit = sig.unit,
+                        name = sig.name
+                    )),
+                );
+            }
+        }
+        // Below one step of the signal: published as 0 (the BMS and MCU round
+        // their limits down, docs/plant.md), which the VCU reads as "not allowed".
+        let floored: [(&'static str, Option<f64>, &str, Option<&'static SignalDef>); 3] = [
+            (
+                "DischgPwrMax",
+                self.discharge_power_max_kw,
+                "the VCU would never drive",
+                bms("DischargePowerLimit"),
+            ),
+            (
+                "ChgPwrMax",
+                Some(self.charge_power_max_kw),
+                "no regeneration (give 0 to mean that)",
+                bms("ChargePowerLimit"),
+            ),
+            ("MDrv_1Y_Trq", Some(drive), "the VCU would never drive", mcu("MotorTorqueMaxDrive")),
+        ];
+        for (key, value, means, sig) in floored {
+            let (Some(value), Some(sig)) = (value, sig) else { continue };
+            if value > 0.0 && value < sig.factor {
+                v.push(
+                    key,
+                    Problem::Inconsistent(format!(
+                        "{value} {unit} is below one step of the CAN signal {name} ({step} {unit}) and is \
+                         published as 0: {means}; give at least {step} {unit} (a value in the wrong unit?)",
+                        unit = sig.unit,
+                        name = sig.name,
+                        step = sig.factor
+                    )),
+                );
+            }
+        }
     }
 
     fn validate_efficiency(&self, v: &mut Validator) {

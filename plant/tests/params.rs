@@ -125,6 +125,55 @@ fn soc_min_at_or_above_soc_ini_is_inconsistent() {
 }
 
 #[test]
+fn soc_max_charge_at_or_below_soc_min_is_inconsistent() {
+    // A fraction given for a percentage: no regeneration in the whole run.
+    let Err(e) = with("SOCMaxChg = 0.95") else { panic!("accepted SOCMaxChg below SOCMin") };
+    assert!(matches!(problem_of(&e, "SOCMaxChg"), Some(Problem::Inconsistent(_))), "{e}");
+    assert!(e.to_string().contains("a fraction given for a percentage?"), "{e}");
+    // Starting above it is physical (a full pack takes no charge until it has given some).
+    assert!(with("SOCIni = 100.0\nSOCMaxChg = 90.0").is_ok());
+}
+
+#[test]
+fn values_the_can_signals_cannot_carry_are_refused_naming_the_signal() {
+    // Below one step: published as 0, and the VCU would never drive.
+    let Err(e) = with("DischgPwrMax = 0.5") else { panic!("accepted a discharge limit that reads as 0 kW") };
+    assert!(matches!(problem_of(&e, "DischgPwrMax"), Some(Problem::Inconsistent(_))), "{e}");
+    let text = e.to_string();
+    assert!(text.contains("DischargePowerLimit") && text.contains("the VCU would never drive"), "{text}");
+    assert!(text.contains("give at least 1 kW"), "{text}");
+    let Err(e) = with("ChgPwrMax = 0.4") else { panic!("accepted a charge limit that reads as 0 kW") };
+    assert!(e.to_string().contains("give 0 to mean that"), "{e}");
+    // No regeneration on purpose, and the smallest step, are fine.
+    assert!(with("ChgPwrMax = 0.0\nDischgPwrMax = 1.0").is_ok());
+    // Beyond the range: the VCU would read a clipped value.
+    let cases = [
+        ("DischgPwrMax = 300.0", "DischgPwrMax", "DischargePowerLimit, which carries at most 255 kW"),
+        ("ChgPwrMax = 400.0", "ChgPwrMax", "ChargePowerLimit, which carries at most 255 kW"),
+        (
+            "MDrv_1X_rpm = [0.0, 20000.0]\nMDrv_1Y_Trq = [600.0, 100.0]",
+            "MDrv_1Y_Trq",
+            "MotorTorqueReq, which carries at most 500 Nm",
+        ),
+        (
+            "MGen_1X_rpm = [0.0, 20000.0]\nMGen_1Y_Trq = [-520.0, -100.0]",
+            "MGen_1Y_Trq",
+            "MotorTorqueReq, which carries at most 500 Nm",
+        ),
+        ("MSpdMax = 30000.0\nGeatR = 20.0", "MSpdMax", "MotorSpeed, which carries at most 24764 rpm"),
+        ("GeatR = 6.0", "MSpdMax", "VehicleSpeed, which carries at most 300 km/h"),
+        ("BatNum_S = 400", "BatNum_S", "PackVoltage, which carries at most 1023.75 V"),
+    ];
+    for (text, key, said) in cases {
+        let Err(e) = with(text) else { panic!("accepted {text}") };
+        assert!(matches!(problem_of(&e, key), Some(Problem::Inconsistent(_))), "{text}: {e}");
+        assert!(e.to_string().contains(said), "{text}: {e}");
+        assert!(e.to_string().contains("widen the signal in dbc/evsil.dbc"), "{text}: {e}");
+        assert_eq!(e.problems().len(), 1, "one problem, named once: {e}");
+    }
+}
+
+#[test]
 fn a_falling_open_circuit_voltage_is_inconsistent() {
     let Err(e) = with("OCV_1X_Pot = [0.0, 50.0, 100.0]\nOCV_1Y_V = [3.2, 3.6, 2.5]") else {
         panic!("accepted an OCV that falls with SOC")
