@@ -69,6 +69,15 @@ fn standard_cycles_are_built_in_without_any_folder() -> Result<(), Box<dyn std::
     assert_eq!(search::hidden_by_built_in("wltc", std::slice::from_ref(&d)), None);
     assert_eq!(search::list(std::slice::from_ref(&d)).hidden, [d.join("cltc.csv")]);
     std::fs::remove_dir_all(&d)?;
+    // In another letter case too: `name = "CLTC"` runs the built-in table, so a
+    // `WLTC.csv` is hidden just the same, and not listed as a cycle of its own.
+    let d = scratch("builtin-first-case")?;
+    std::fs::write(d.join("WLTC.csv"), "time_s,speed_kmh\n0,0\n10,36\n")?;
+    assert_eq!(search::hidden_by_built_in("wltc", std::slice::from_ref(&d)), Some(d.join("WLTC.csv")));
+    let listing = search::list(std::slice::from_ref(&d));
+    assert_eq!(listing.hidden, [d.join("WLTC.csv")]);
+    assert!(listing.cycles.iter().all(|c| c.source.is_none()), "{listing:?}");
+    std::fs::remove_dir_all(&d)?;
     Ok(())
 }
 

@@ -10,7 +10,7 @@
 //!   any working directory and from an installed binary;
 //! * any other name `X`: the first `X.csv` on the path.
 //!
-//! Built-in names come first: a `cltc.csv` on the path does not replace the
+//! Built-in names come first: a `cltc.csv` (in any letter case) on the path does not replace the
 //! standard table (give it another name, or `path = ...` in `[cycle]`).
 //!
 //! The functions take the path as an argument; only [`path_from_env`] reads
@@ -100,11 +100,27 @@ pub fn resolve(name: &str, dirs: &[PathBuf]) -> Result<CycleSource, CycleError> 
 }
 
 /// The file on `dirs` that a built-in cycle hides: the first `NAME.csv`
-/// for a built-in `name` (`None`: not built in, or no such file).
+/// for a built-in `name`, in any letter case, as built-in names are matched
+/// (`CLTC.csv` too: `name = "CLTC"` runs the built-in table) (`None`: not
+/// built in, or no such file).
 pub fn hidden_by_built_in(name: &str, dirs: &[PathBuf]) -> Option<PathBuf> {
     let key = name.trim().to_ascii_lowercase();
     let b = BUILT_IN.iter().find(|b| **b == key)?;
-    dirs.iter().map(|d| d.join(format!("{b}.csv"))).find(|p| p.is_file())
+    dirs.iter().find_map(|d| {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(d)
+            .ok()?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| p.is_file() && name_for(p).is_some_and(|n| n.eq_ignore_ascii_case(b)))
+            .collect();
+        files.sort();
+        files.into_iter().next()
+    })
+}
+
+/// True for a name a built-in cycle answers to (in any letter case).
+fn is_built_in_name(name: &str) -> bool {
+    BUILT_IN.iter().any(|b| b.eq_ignore_ascii_case(name.trim()))
 }
 
 /// True the first time a process warns about the hidden file `p` (a sweep
@@ -181,7 +197,9 @@ pub fn list(dirs: &[PathBuf]) -> CycleListing {
         files.sort();
         for p in files {
             let Some(name) = name_for(&p) else { continue };
-            if out.cycles.iter().any(|c| c.name == name) {
+            // Built-in names match in any case (`CLTC.csv` is never loaded by
+            // name); file names exactly, as `resolve` looks them up.
+            if is_built_in_name(&name) || out.cycles.iter().any(|c| c.name == name) {
                 out.hidden.push(p);
                 continue;
             }
