@@ -183,9 +183,32 @@ fn scenarios_lists_every_required_scenario() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    for (name, km) in [("cltc ", "14.48 km"), ("wltc ", "23.27 km"), ("range-cltc ", "1608.86 km")] {
+    // range-cltc stops inside its last lap at 200 000 s: the distance up to there.
+    for (name, km) in [("cltc ", "14.48 km"), ("wltc ", "23.27 km"), ("range-cltc ", "1608.11 km")] {
         assert!(text.lines().any(|l| l.starts_with(name) && l.contains(km)), "{name}without {km}:\n{text}");
     }
+}
+
+#[test]
+fn scenarios_lists_what_a_shortened_scenario_drives() {
+    // NEDC cut at 780 s is its urban part: 4.06 km at up to 50 km/h (not 780/1180 of
+    // the whole cycle's 11 km, at its 120 km/h).
+    let dir = scratch("scenarios-short");
+    let _ = std::fs::create_dir_all(&dir);
+    let file = "name = \"nedc-urban\"\nduration = 780\n[cycle]\nname = \"nedc\"\n";
+    assert!(std::fs::write(dir.join("nedc-urban.toml"), file).is_ok());
+    let o = match Command::new(env!("CARGO_BIN_EXE_evsil"))
+        .arg("scenarios")
+        .env("EVSIL_SCENARIO_PATH", &dir)
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) => panic!("cannot run evsil: {e}"),
+    };
+    let text = String::from_utf8_lossy(&o.stdout);
+    let line = text.lines().find(|l| l.starts_with("nedc-urban ")).unwrap_or_default();
+    assert!(line.contains("780 s") && line.contains("4.06 km") && line.contains("50.0 km/h"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -340,3 +340,22 @@ fn cycle_config_picks_one_source() -> Result<(), Box<dyn std::error::Error>> {
     assert!(parse("nmae = \"nedc\"").is_err(), "unknown fields are refused");
     Ok(())
 }
+
+#[test]
+fn a_window_of_a_cycle_is_what_a_run_that_long_drives() -> Result<(), CycleError> {
+    // NEDC's first 780 s are its four ECE-15 (urban) parts: 4 km at up to 50 km/h,
+    // not 780/1180 of the whole cycle's 11 km at 120 km/h.
+    let nedc = evsil_ecu::cycle::nedc::nedc();
+    let (d, v) = nedc.window(780.0);
+    let ece = evsil_ecu::cycle::nedc::ece15().distance_m();
+    assert!((d - 4.0 * ece).abs() < 1e-6, "{d} m against 4 x {ece} m");
+    assert_eq!(v, 50.0);
+    let (d, v) = nedc.window(nedc.end_time_s());
+    assert!((d - nedc.distance_m()).abs() < 1e-9 && v == nedc.max_speed_kmh());
+    // Cut inside a segment at the interpolated speed; past the end, the last speed held.
+    let c = csv::parse("ramp.csv", "time_s,speed_kmh\n0,0\n10,36\n")?;
+    assert_eq!(c.window(5.0), (12.5, 18.0));
+    assert_eq!(c.window(20.0), (150.0, 36.0));
+    assert_eq!(c.window(0.0), (0.0, 0.0));
+    Ok(())
+}

@@ -20,7 +20,6 @@ pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
     println!("{:<12} {:>10} {:>10} {:>10}  description", "scenario", "duration", "distance", "max speed");
     // Listing resolves each scenario (its nodes too) but runs nothing: no key warning.
     evsil_dbc::secoc::KeySet::mute_insecure_warning();
-    let dirs = evsil_ecu::cycle::search::path_from_env();
     for (name, path) in list {
         let p = path.to_string_lossy().into_owned();
         match resolve(&p, &[]) {
@@ -29,20 +28,15 @@ pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
                     Some(toml::Value::String(d)) => d.clone(),
                     _ => String::new(),
                 };
-                let cycle: evsil_ecu::config::CycleConfig =
-                    r.doc.doc.get("cycle").and_then(|v| v.clone().try_into().ok()).unwrap_or_default();
-                let (dist, vmax) = match cycle.load(&dirs) {
-                    Ok(c) => {
-                        // Distance of the part of the cycle the scenario drives.
-                        let frac = (r.duration_s / c.end_time_s().max(1e-9)).min(1.0);
-                        (
-                            format!("{:.2} km", c.distance_m() * frac / 1000.0),
-                            format!("{:.1} km/h", c.max_speed_kmh()),
-                        )
-                    }
-                    Err(_) => ("-".into(), "-".into()),
+                // What the scenario drives: its cycle up to its duration (a
+                // shortened NEDC is its urban part, not a fraction of the whole).
+                let (dist_m, vmax) = r.cycle.window(r.duration_s);
+                let vmax = format!("{vmax:.1} km/h");
+                let dist = if r.target_kmh.is_some() {
+                    "-".to_string()
+                } else {
+                    format!("{:.2} km", dist_m / 1000.0)
                 };
-                let dist = if cycle.step_kmh.is_some() { "-".to_string() } else { dist };
                 println!("{name:<12} {:>8.0} s {dist:>10} {vmax:>10}  {desc}", r.duration_s);
             }
             Err(e) => {

@@ -319,6 +319,34 @@ impl DriveCycle {
         self.samples.iter().map(|s| s.speed_kmh).fold(0.0, f64::max)
     }
 
+    /// Distance (m) and highest target speed (km/h) of the first `until_s`
+    /// seconds, as a run that long drives them: cut inside a segment at the
+    /// interpolated speed, and past the end at the last speed held (what
+    /// [`Self::target_kmh`] gives there).
+    pub fn window(&self, until_s: f64) -> (f64, f64) {
+        let until = if until_s.is_nan() { 0.0 } else { until_s.max(0.0) };
+        let (mut dist, mut vmax) = (0.0, 0.0_f64);
+        for w in self.samples.windows(2) {
+            let [a, b] = w else { continue };
+            if a.time_s >= until {
+                break;
+            }
+            let (t1, v1) =
+                if b.time_s > until { (until, self.speed_at(until)) } else { (b.time_s, b.speed_kmh) };
+            dist += 0.5 * (a.speed_kmh + v1) * (t1 - a.time_s) / 3.6;
+            vmax = vmax.max(a.speed_kmh).max(v1);
+        }
+        if let Some(last) = self.samples.last() {
+            if until > last.time_s {
+                dist += last.speed_kmh * (until - last.time_s) / 3.6;
+            }
+            if until >= last.time_s || self.samples.len() == 1 {
+                vmax = vmax.max(last.speed_kmh);
+            }
+        }
+        (dist, vmax)
+    }
+
     /// Target speed at `t_s` by binary search (for one-off lookups).
     pub fn speed_at(&self, t_s: f64) -> f64 {
         let mut c = CycleCursor::new();
