@@ -346,6 +346,11 @@ fn an_fmu_is_not_exported_with_a_scenario_that_would_not_run() -> std::io::Resul
         assert!(stderr(&o).contains(why), "--set {set}: {}", stderr(&o));
         assert!(!fmu.exists(), "--set {set}: nothing written");
     }
+    // --set changes a scenario's value: without --scenario it is a usage error naming it.
+    let o = evsil(&["fmu", "export", "plant", "--set", "plant.CVW=2000", "--out", &s(&fmu)]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--scenario <SCENARIO>"), "{}", stderr(&o));
+    assert!(!fmu.exists(), "nothing written");
     std::fs::remove_dir_all(&dir)
 }
 

@@ -42,8 +42,9 @@ struct ExportArgs {
     /// Scenario (name or file) whose values become the parameters' start values; default: the defaults (NEDC, seed vehicle).
     #[arg(long)]
     scenario: Option<String>,
-    /// Override a scenario value first (as `evsil run --set`).
-    #[arg(long)]
+    /// Override a value of the --scenario first (as `evsil run --set`); needs
+    /// --scenario (`--scenario nedc --set plant.CVW=2000` for the defaults' vehicle, heavier).
+    #[arg(long, requires = "scenario")]
     set: Vec<String>,
     /// The FMU to write.
     #[arg(long)]
@@ -74,8 +75,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 /// The scenario's name and text (none: the defaults).
 fn scenario_text(spec: Option<&str>, sets: &[String]) -> anyhow::Result<(String, String)> {
     match spec {
+        // clap refuses --set without --scenario (`requires`).
         None if sets.is_empty() => Ok(("defaults".into(), String::new())),
-        None => anyhow::bail!("--set needs --scenario"),
+        None => anyhow::bail!("--set needs --scenario (e.g. --scenario nedc --set {})", sets.join(" --set ")),
         Some(s) => {
             // Checked as `evsil run` checks it (both nodes built, values in
             // range, key and cycle files read), so an FMU never carries a
