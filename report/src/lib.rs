@@ -235,7 +235,23 @@ fn notes(trace: &Trace, s: &Summary, meta: &RunMeta, reports: &[NodeReport]) -> 
         ));
     }
     if trace.ticks.missing > 0 {
-        n.push(format!("{} tick markers (SIL_Tick) missing: those ticks have no row", trace.ticks.missing));
+        // In real time a late plant skips ticks (its deadline misses): those
+        // indices were never sent, not lost on the way.
+        let skipped = if s.mode == Mode::Realtime { s.deadline_misses.plant.unwrap_or(0) } else { 0 };
+        let skipped = skipped.min(trace.ticks.missing);
+        let why = match (skipped, trace.ticks.missing - skipped) {
+            (0, _) => String::new(),
+            (k, 0) => {
+                format!(" (all {k} skipped by the plant's late wake-ups, its deadline misses, not lost)")
+            }
+            (k, lost) => {
+                format!(" ({k} skipped by the plant's late wake-ups, its deadline misses; {lost} lost)")
+            }
+        };
+        n.push(format!(
+            "{} tick markers (SIL_Tick) missing: those ticks have no row{why}",
+            trace.ticks.missing
+        ));
     }
     if trace.ticks.out_of_order > 0 {
         n.push(format!(
@@ -259,11 +275,28 @@ fn notes(trace: &Trace, s: &Summary, meta: &RunMeta, reports: &[NodeReport]) -> 
             .collect();
         if !misses.is_empty() {
             n.push(format!(
-                "real time was not kept: {} (ticks a late wake-up skipped; worst wake-up in the nodes table); \
-                 a criterion deadline_misses.plant = {{ max = 0 }} gates it",
+                "real time was not kept: {} (ticks a late wake-up skipped; worst wake-up in the nodes table; \
+                 the plant integrates a stall as one step of at most 50 ms, so a longer one leaves the \
+                 vehicle behind the scenario's clock); a criterion deadline_misses.plant = {{ max = 0 }} gates it",
                 misses.join(", ")
             ));
         }
+    }
+    // --rt asked for real-time scheduling and did not get it: the run looks
+    // like a SCHED_FIFO one in every other field.
+    let refused: Vec<String> = Side::ALL
+        .iter()
+        .filter_map(|&side| s.rt.get(side).as_ref().map(|st| (side, st)))
+        .filter(|(_, st)| !st.sched_fifo || !st.mlockall)
+        .map(|(side, st)| format!("{}: {}", side.name(), st.note))
+        .collect();
+    if !refused.is_empty() {
+        n.push(format!(
+            "--rt was refused ({}): those ticks ran under the normal scheduler. Run as root, or give the \
+             binaries CAP_SYS_NICE and CAP_IPC_LOCK (setcap cap_sys_nice,cap_ipc_lock+ep), or raise the \
+             limits (ulimit -r 99 for SCHED_FIFO, ulimit -l unlimited for mlockall)",
+            refused.join("; ")
+        ));
     }
     // A VCU that answers but leaves out one of its messages (a command stream
     // stopped while VCU_Status goes on). A few such ticks are a real-time tick

@@ -182,6 +182,9 @@ pub struct Summary {
     pub deadline_misses: PerSide<Option<u64>>,
     /// Tick wake-up lateness per node (its report, real time), us.
     pub tick_jitter_us: PerSide<Option<Percentiles>>,
+    /// What `--rt` obtained per node (its report's `rt`: SCHED_FIFO, locked
+    /// memory, why either was refused); null for a node that did not ask.
+    pub rt: PerSide<Option<evsil_node::clock::RtStatus>>,
     /// Every node that reported: frames logged == frames sent.
     pub log_complete: bool,
     /// The run was stopped by SIGINT or SIGTERM before the scenario's end.
@@ -451,6 +454,7 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
             plant: by.plant.and_then(|r| r.tick_lateness_us),
             vcu: by.vcu.and_then(|r| r.tick_lateness_us),
         },
+        rt: PerSide { plant: by.plant.and_then(|r| r.rt.clone()), vcu: by.vcu.and_then(|r| r.rt.clone()) },
         log_complete,
         interrupted: meta.interrupted,
         failure: None,

@@ -637,6 +637,45 @@ fn a_vcu_that_stops_one_of_its_messages_gets_a_note() {
 }
 
 #[test]
+fn ticks_a_late_real_time_plant_skipped_are_not_called_lost() {
+    let mut bench = support::FakeBench::new(ramp(), false);
+    let mut t = support::ticks(&mut bench, 200);
+    // The plant woke 30 ms late at tick 50: ticks 50, 51 and 52 were never run.
+    t.drain(50..53);
+    let frames = support::log(&t);
+    let reports = |misses: u64| {
+        vec![
+            NodeReport {
+                node: "plant".into(),
+                frames_sent: bench.plant_sent(),
+                deadline_misses: misses,
+                ..Default::default()
+            },
+            NodeReport { node: "vcu".into(), frames_sent: bench.vcu_sent(), ..Default::default() },
+        ]
+    };
+    let mut m = meta(Some(120.0));
+    m.mode = Mode::Realtime;
+    let note = |misses: u64, m: &RunMeta| {
+        analyze(frames.clone(), m, &reports(misses))
+            .notes
+            .into_iter()
+            .find(|n| n.contains("tick markers (SIL_Tick) missing"))
+    };
+    let all = note(3, &m).unwrap_or_default();
+    assert!(
+        all.starts_with("3 tick markers") && all.contains("all 3 skipped by the plant's late wake-ups"),
+        "{all}"
+    );
+    let some = note(1, &m).unwrap_or_default();
+    assert!(some.contains("1 skipped by the plant's late wake-ups, its deadline misses; 2 lost"), "{some}");
+    // In lockstep nothing is skipped: missing markers were lost.
+    m.mode = Mode::Lockstep;
+    let lost = note(3, &m).unwrap_or_default();
+    assert!(lost.ends_with("those ticks have no row"), "{lost}");
+}
+
+#[test]
 fn a_real_time_run_that_missed_deadlines_says_so() {
     let (frames, plant, vcu) = clean_run(ramp(), 200, false);
     let reports = |misses: u64| {
@@ -723,6 +762,39 @@ fn the_fault_memory_and_a_testers_writes_reach_summary_report_and_criteria(
     assert_eq!(a.summary.fault_memory.vcu, None);
     let dv = a.summary.criteria.iter().find(|c| c.metric == "fault_memory.vcu").map(|c| (c.value, c.pass));
     assert_eq!(dv, Some((MetricValue::Null, false)));
+    Ok(())
+}
+
+#[test]
+fn a_refused_rt_is_said_not_hidden_behind_a_normal_looking_run() -> Result<(), Box<dyn std::error::Error>> {
+    use evsil_node::clock::RtStatus;
+    let (frames, plant, vcu) = clean_run(ramp(), 100, true);
+    let mut m = meta(Some(120.0));
+    m.mode = Mode::Realtime;
+    let refused = RtStatus {
+        sched_fifo: false,
+        mlockall: true,
+        note: "SCHED_FIFO refused (Operation not permitted)".into(),
+    };
+    let granted = RtStatus { sched_fifo: true, mlockall: true, note: String::new() };
+    let p = NodeReport { node: "plant".into(), frames_sent: plant, rt: Some(refused), ..Default::default() };
+    let v =
+        NodeReport { node: "vcu".into(), frames_sent: vcu, rt: Some(granted.clone()), ..Default::default() };
+    let a = analyze(frames.clone(), &m, &[p, v.clone()]);
+    let note = a.notes.iter().find(|n| n.starts_with("--rt was refused")).ok_or(format!("{:?}", a.notes))?;
+    assert!(note.contains("plant: SCHED_FIFO refused (Operation not permitted)"), "{note}");
+    assert!(note.contains("CAP_SYS_NICE") && !note.contains("vcu:"), "{note}");
+    let json = serde_json::to_value(&a.summary)?;
+    assert_eq!(json["rt"]["plant"]["sched_fifo"], false);
+    assert_eq!(json["rt"]["vcu"]["sched_fifo"], true);
+    // Granted on both sides, or not asked for: no note.
+    let p = NodeReport { node: "plant".into(), frames_sent: plant, rt: Some(granted), ..Default::default() };
+    assert!(!analyze(frames.clone(), &m, &[p, v]).notes.iter().any(|n| n.starts_with("--rt")));
+    let p = NodeReport { node: "plant".into(), frames_sent: plant, ..Default::default() };
+    let v = NodeReport { node: "vcu".into(), frames_sent: vcu, ..Default::default() };
+    let a = analyze(frames, &m, &[p, v]);
+    assert!(!a.notes.iter().any(|n| n.starts_with("--rt")));
+    assert_eq!(serde_json::to_value(&a.summary)?["rt"]["plant"], serde_json::Value::Null);
     Ok(())
 }
 
