@@ -141,8 +141,8 @@ pub static METRICS: &[Metric] = &[
     metric!("frames_e2e_invalid", Number, "", |s| MetricValue::count(Some(s.frames_e2e_invalid))),
     metric!("e2e_rejected.plant", Number, "", |s| MetricValue::count(s.e2e_rejected.plant)),
     metric!("e2e_rejected.vcu", Number, "", |s| MetricValue::count(s.e2e_rejected.vcu)),
-    metric!("secoc_rejected.plant", Number, "", |s| MetricValue::count(s.secoc.plant.map(|c| c.rejected()))),
-    metric!("secoc_rejected.vcu", Number, "", |s| MetricValue::count(s.secoc.vcu.map(|c| c.rejected()))),
+    metric!("secoc_rejected.plant", Number, "", |s| MetricValue::count(s.secoc_rejected.plant)),
+    metric!("secoc_rejected.vcu", Number, "", |s| MetricValue::count(s.secoc_rejected.vcu)),
     metric!("safe_state_entries.plant", Number, "", |s| MetricValue::count(s.safe_state_entries.plant)),
     metric!("safe_state_entries.vcu", Number, "", |s| MetricValue::count(s.safe_state_entries.vcu)),
     metric!("fault_memory.plant", Number, "", |s| MetricValue::count(

@@ -163,6 +163,9 @@ pub struct Summary {
     /// SecOC verdicts per node, summed over its authenticated messages (its
     /// report; docs/secoc.md): frames that passed E2E, by reason.
     pub secoc: PerSide<Option<evsil_dbc::secoc::SecocCounts>>,
+    /// Frames each node's SecOC checks rejected, for any reason (the sum of
+    /// `secoc`'s rejections; as `e2e_rejected` is of E2E's).
+    pub secoc_rejected: PerSide<Option<u64>>,
     /// What each node's diagnostic server served (its report; docs/diagnostics.md).
     pub diag: PerSide<Option<evsil_dbc::DiagCounts>>,
     /// Each node's own fault memory at its exit (the VCU's: its monitors'
@@ -434,6 +437,7 @@ pub fn summarize(trace: &Trace, meta: &RunMeta, reports: &[NodeReport]) -> Summa
             plant: by.plant.map(|r| r.stats.secoc_total()),
             vcu: by.vcu.map(|r| r.stats.secoc_total()),
         },
+        secoc_rejected: from_report(|r| r.stats.secoc_total().rejected()),
         diag: PerSide { plant: by.plant.map(|r| r.stats.diag), vcu: by.vcu.map(|r| r.stats.diag) },
         fault_memory: PerSide {
             plant: by.plant.and_then(|r| r.diagnostics.clone()),

@@ -1141,6 +1141,24 @@ mod tests {
     }
 
     #[test]
+    fn every_criterion_of_a_summary_is_a_gate_name_compare_finds() -> Result<(), Box<dyn std::error::Error>> {
+        // A real summary's JSON: each criterion's name reads a number (or a null)
+        // in it, so a gate can take any name a [pass] table takes.
+        let (frames, meta) = (Vec::new(), crate::RunMeta::new("nedc", crate::Mode::Mem, "mem"));
+        let reports = [
+            crate::NodeReport { node: "plant".into(), ..Default::default() },
+            crate::NodeReport { node: "vcu".into(), ..Default::default() },
+        ];
+        let s = crate::analyze(frames, &meta, &reports).summary;
+        let n = numbers(&serde_json::to_value(&s)?)?;
+        for m in crate::METRICS {
+            let name = n.aliases.get(m.name).map_or(m.name, String::as_str);
+            assert!(n.values.contains_key(name) || n.is_null(name), "{} not in summary.json", m.name);
+        }
+        Ok(())
+    }
+
+    #[test]
     fn a_trace_that_ends_early_is_not_called_the_same() -> Result<(), Box<dyn std::error::Error>> {
         let s = r#"{"scenario": "nedc", "tick_jitter_us": {"vcu": null}}"#;
         let a = "time_s,speed_kmh\n0.00,0\n0.01,1\n0.02,2\n0.03,3\n";
