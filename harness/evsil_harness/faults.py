@@ -41,7 +41,7 @@ import can
 from can.interfaces.udp_multicast.utils import pack_message
 
 from . import e2e
-from .gateway import DEFAULT_CONTROL, MAX_DELAY_S, SECOC_COMMANDS, GatewayClient, client_keys
+from .gateway import DEFAULT_CONTROL, MAX_DELAY_S, MAX_FAULT_S, SECOC_COMMANDS, GatewayClient, client_keys
 from . import paths
 from .signals import choice_names, signal_of
 from .machine import steal_ms
@@ -52,8 +52,6 @@ UNKNOWN_IDS = tuple(range(0x200, 0x240))
 #: The signals after which a fault script undoes its fault before it exits (their default action would
 #: end it with the fault in force: a target stopped for good, a gateway rule active).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-#: Longest freeze, s: a value time.sleep cannot take (1e300) would fail only after the SIGSTOP.
-MAX_FREEZE_S = 86400.0
 
 
 class Interrupted(Exception):
@@ -354,8 +352,8 @@ def freeze(pid: int, duration: float, *, force: bool = False) -> dict:
     finite duration > 0), and SIGINT / SIGTERM / SIGHUP during the freeze send SIGCONT before
     :class:`Interrupted` is raised: the target is never left stopped (only SIGKILL of this process can)."""
     duration = _check_positive("duration", duration, "s")
-    if duration > MAX_FREEZE_S:
-        raise ValueError(f"duration {duration:g} s: at most {MAX_FREEZE_S:g} s (a day)")
+    if duration > MAX_FAULT_S:  # a value time.sleep cannot take (1e300) would fail only after the SIGSTOP
+        raise ValueError(f"duration {duration:g} s: at most {MAX_FAULT_S:g} s (a day)")
     check_target(pid, force=force)
     with _StopSignals() as stop:
         stop.arm(lambda: _cont(pid))
@@ -444,9 +442,11 @@ def _gateway_args(ap: argparse.ArgumentParser) -> None:
                     help="frames coming from this side (default %(default)s)")
     ap.add_argument("--id", action="append", default=[],
                     help="a message name or hex ID (repeat or comma-separate; default: every frame)")
-    ap.add_argument("--duration", type=float, default=0.3, help="seconds (default %(default)s)")
-    ap.add_argument("--after", type=float, default=0.0,
-                    help="start this many seconds from now (default %(default)s: at once)")
+    ap.add_argument("--duration", type=_positive("s", MAX_FAULT_S), default=0.3,
+                    help=f"seconds (> 0, at most {MAX_FAULT_S:g}; default %(default)s)")
+    ap.add_argument("--after", type=_positive("s", MAX_FAULT_S, zero=True), default=0.0,
+                    help=f"start this many seconds from now (>= 0, at most {MAX_FAULT_S:g}; default %(default)s: "
+                         "at once)")
     ap.add_argument("--every", type=int, default=1,
                     help="act on every N-th matching frame of each ID (default 1)")
     ap.add_argument("--wait", action="store_true",
@@ -469,16 +469,23 @@ def _gateway_run(args, kind: str, db=None, ids=None, **extra) -> int:
         rule = add()
         out = {"fault": kind, "rule": rule}
         # From here the rule is this script's: a stop signal clears it (a signal during the request above
-        # is acted on now), so that a script killed mid-fault leaves no rule behind.
+        # is acted on now), so that a script killed mid-fault leaves no rule behind; so does any other
+        # exception of the wait (the rule must not outlive a script that failed).
+        ended = False
         try:
             stop.arm(lambda: gw.clear(rule))
             time.sleep(args.after + args.duration + 0.05)
+            ended = True
         except Interrupted as e:
+            ended = True
             out.update(gw.rule(rule) if not e.undo_error else {})
             out["interrupted"] = e.name
             _print(out)
             print(f"{kind}: {e}" + ("" if e.undo_error else f"; rule {rule} cleared"), file=sys.stderr)
             return 128 + e.signum
+        finally:
+            if not ended:
+                _clear_after_failure(gw, kind, rule)
     out.update(gw.rule(rule))
     _print(out)
     # A fault that touched nothing did not happen: a test must not take it for one that did.
@@ -490,6 +497,16 @@ def _gateway_run(args, kind: str, db=None, ids=None, **extra) -> int:
         print(f"{kind}: the fault acted on no frame: {why}", file=sys.stderr)
         return 1
     return 0
+
+
+def _clear_after_failure(gw: GatewayClient, kind: str, rule: int) -> None:
+    """Ends ``rule`` after its script failed mid-wait (the exception itself is said by the caller)."""
+    try:
+        gw.clear(rule)
+        print(f"{kind}: failed while rule {rule} was in force; rule {rule} cleared", file=sys.stderr)
+    except Exception as e:  # noqa: BLE001 - the original failure is the one to raise
+        print(f"{kind}: failed while rule {rule} was in force, and clearing it failed too ({e}): end it with "
+              f"clear.py --rule {rule}", file=sys.stderr)
 
 
 def main_drop(argv=None) -> int:
@@ -638,7 +655,8 @@ def main_freeze(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="freeze.py", description="SIGSTOP an evsil node, then SIGCONT it (also when "
                                  "this script gets SIGINT, SIGTERM or SIGHUP meanwhile).")
     ap.add_argument("pid", type=_pid, help="the node's PID (e.g. $! of the shell that started it)")
-    ap.add_argument("--duration", type=_positive("s", MAX_FREEZE_S), default=0.3, help="seconds (default %(default)s)")
+    ap.add_argument("--duration", type=_positive("s", MAX_FAULT_S), default=0.3,
+                    help=f"seconds (default %(default)s; at most {MAX_FAULT_S:g})")
     ap.add_argument("--force", action="store_true", help=_FORCE_HELP)
     args = ap.parse_args(argv)
     _target(ap, args.pid, args.force)
@@ -655,8 +673,9 @@ def main_kill(argv=None) -> int:
                                  description="SIGKILL an evsil node; with -- CMD..., start CMD after "
                                              "--restart-after s.")
     ap.add_argument("pid", type=_pid, help="the node's PID (e.g. $! of the shell that started it)")
-    ap.add_argument("--restart-after", type=_positive("s", zero=True), metavar="S",
-                    help="seconds between the kill and the restart (default 0.3; needs -- CMD)")
+    ap.add_argument("--restart-after", type=_positive("s", MAX_FAULT_S, zero=True), metavar="S",
+                    help=f"seconds between the kill and the restart (>= 0, at most {MAX_FAULT_S:g}; default 0.3; "
+                         "needs -- CMD)")
     ap.add_argument("--force", action="store_true", help=_FORCE_HELP)
     argv = list(sys.argv[1:] if argv is None else argv)
     # Split at the first `--` by hand: a positional PID followed by nargs=REMAINDER made every option after

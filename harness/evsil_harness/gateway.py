@@ -81,6 +81,10 @@ SECOC_MAC_BYTES = slice(5, 8)
 #: Longest delay a rule may ask for, s: a frame held longer is a drop (drop.py), and the queue holds
 #: every held frame.
 MAX_DELAY_S = 10.0
+#: Longest time any fault may take, s (a day): a rule's ``duration`` and its start (``after``), a freeze, the
+#: pause before kill.py restarts a node. One bound for all: a value time.sleep cannot take (1e10, 1e300)
+#: failed only once the fault was in force, leaving a rule active or a node killed and never restarted.
+MAX_FAULT_S = 86400.0
 
 
 def other(side: str) -> str:
@@ -228,11 +232,11 @@ class Gateway:
             raise ValueError(f"from {source!r}: vcu, plant or both")
         now = time.monotonic()
         duration = float(req.get("duration", 1.0))
-        if not 0 < duration < math.inf:
-            raise ValueError(f"duration {duration}: must be > 0 s")
+        if not 0 < duration <= MAX_FAULT_S:
+            raise ValueError(f"duration {duration:g}: give a number of seconds > 0 and at most {MAX_FAULT_S:g} (a day)")
         after = float(req.get("after", 0.0))
-        if not 0 <= after < math.inf:
-            raise ValueError(f"after {after}: must be >= 0 s")
+        if not 0 <= after <= MAX_FAULT_S:
+            raise ValueError(f"after {after:g}: give a number of seconds >= 0 and at most {MAX_FAULT_S:g} (a day)")
         every = req.get("every", 1)
         if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise ValueError(f"every {every!r}: must be a whole number >= 1 (1 = every matching frame)")

@@ -72,6 +72,26 @@ def test_a_fault_that_touched_no_frame_fails_under_wait(gateway):
     assert r.returncode == 0 and '"rule":' in r.stdout, (r.stdout, r.stderr)
 
 
+@pytest.mark.parametrize("name", ["drop", "range"])
+@pytest.mark.parametrize("args, said", [
+    # time.sleep(1e10) raised OverflowError after the rule was added, and the rule stayed in force.
+    (["--duration", "1e10"], "--duration: 1e10: give a finite number of s > 0 and at most 86400"),
+    (["--after", "1e10"], "--after: 1e10: give a finite number of s >= 0 and at most 86400"),
+    (["--duration", "1e300"], "at most 86400"),
+    (["--duration", "-1"], "--duration: -1"),
+    (["--duration", "0"], "--duration: 0"),
+    (["--duration", "nan"], "--duration: nan"),
+    (["--after", "-5"], "--after: -5"),
+])
+def test_a_gateway_script_refuses_a_bad_time_before_adding_its_rule(gateway, name, args, said):
+    gw = GatewayClient(gateway)
+    before = len(gw.stats()["rules"])
+    r = script(name, "--control", gateway, *args, "--wait")
+    assert r.returncode == 2 and said in r.stderr, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and not r.stdout, r.stderr
+    assert len(gw.stats()["rules"]) == before, "a rule was added although its time was refused"
+
+
 @pytest.mark.parametrize("args, said", [
     (["--message", "NoSuch"], "no message 'NoSuch' in the DBC"),
     (["--set", "MotorTorq=250"], "has no signal 'MotorTorq'"),

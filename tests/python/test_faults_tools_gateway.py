@@ -284,6 +284,24 @@ def test_a_wait_script_stopped_by_a_signal_clears_its_rule(gateway_proc, sig):
     assert not any(r["active"] for r in gw.stats()["rules"]), "the rule outlived its script"
 
 
+def test_a_wait_script_that_fails_mid_wait_clears_its_rule(gateway_proc, monkeypatch, capsys):
+    from evsil_harness import faults
+
+    control = gateway_proc[0]
+    gw = GatewayClient(control)
+
+    def sleep(s):  # what time.sleep(1e10) does: the wait fails once the rule is in force
+        raise OverflowError("timestamp too large to convert to C _PyTime_t")
+
+    monkeypatch.setattr(faults.time, "sleep", sleep)
+    with pytest.raises(OverflowError):
+        faults.main_drop(["--control", control, "--from", "plant", "--duration", "30", "--wait"])
+    monkeypatch.undo()
+    assert gw.stats()["rules"], "no rule was added: nothing tested"
+    assert not any(r["active"] for r in gw.stats()["rules"]), "the rule outlived the script that failed"
+    assert "cleared" in capsys.readouterr().err
+
+
 def test_clear_ends_a_rule_by_hand(gateway_proc):
     control = gateway_proc[0]
     gw = GatewayClient(control)

@@ -178,6 +178,9 @@ def test_kill_options_after_the_pid_are_its_own(standin, tmp_path):
     (["--restart-after", "0.1"], "--restart-after: give the command"),
     (["--"], "nothing after `--`"),
     (["--restart-after", "-1", "--", "true"], "--restart-after"),
+    # time.sleep(1e300) raised OverflowError after the kill: the node was never started again.
+    (["--restart-after", "1e300", "--", "true"], "--restart-after: 1e300: give a finite number of s >= 0 and at "
+                                                  "most 86400"),
 ])
 def test_kill_refuses_a_bad_restart_before_killing(standin, args, said):
     r = script("kill", standin.pid, *args)
