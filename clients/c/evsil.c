@@ -316,10 +316,19 @@ int evsil_bus_send(evsil_bus *b, const evsil_frame *f) {
     return r;
 }
 
+/* A frame this library can put on a classic CAN bus: 0..8 data bytes, an 11-bit ID (29-bit when
+ * extended). Anything else is refused before it reaches a buffer (evsil_frame holds 8 bytes). */
+static bool sendable(const evsil_frame *f) {
+    return f->len <= 8 && f->id <= (f->extended ? 0x1FFFFFFFu : 0x7FFu);
+}
+
 static int bus_send(evsil_bus *b, const evsil_frame *f) {
+    if (!sendable(f)) {
+        errno = EINVAL;
+        return -1;
+    }
     if (b->kind == KIND_UDP) {
         uint8_t buf[DATAGRAM_MAX];
-        if (f->len > 8) return -1;
         size_t n = encode(f, send_stamp(b), buf);
         struct sockaddr_in a;
         memset(&a, 0, sizeof a);
@@ -423,12 +432,13 @@ uint8_t evsil_crc8(const uint8_t *data, size_t len) {
     return (uint8_t)(c ^ 0xFF);
 }
 
-uint8_t evsil_e2e_crc(uint32_t can_id, const uint8_t *data, uint8_t len) {
-    uint8_t buf[10];
+int evsil_e2e_crc(uint32_t can_id, const uint8_t *data, uint8_t len) {
+    if (len > 8) return -1; /* not a classic CAN payload: refused, nothing read */
+    uint8_t buf[2 + 7];
     buf[0] = (uint8_t)(can_id >> 8);
     buf[1] = (uint8_t)can_id;
-    size_t n = len > 0 ? len - 1u : 0;
-    memcpy(buf + 2, data + 1, n);
+    size_t n = len > 0 ? len - 1u : 0; /* at most 7 */
+    if (n) memcpy(buf + 2, data + 1, n);
     return evsil_crc8(buf, 2 + n);
 }
 
@@ -436,10 +446,15 @@ void evsil_e2e_set_counter(evsil_frame *f, uint8_t counter) {
     f->data[1] = (uint8_t)((f->data[1] & 0xF0) | (counter & 0x0F));
 }
 
-void evsil_e2e_seal(evsil_frame *f) { f->data[0] = evsil_e2e_crc(f->id, f->data, f->len); }
+int evsil_e2e_seal(evsil_frame *f) {
+    int crc = evsil_e2e_crc(f->id, f->data, f->len);
+    if (crc < 0) return -1;
+    f->data[0] = (uint8_t)crc;
+    return 0;
+}
 
 bool evsil_e2e_ok(const evsil_frame *f) {
-    return f->len >= 2 && f->data[0] == evsil_e2e_crc(f->id, f->data, f->len);
+    return f->len >= 2 && f->len <= 8 && f->data[0] == evsil_e2e_crc(f->id, f->data, f->len);
 }
 
 /* ---- AES-128 and CMAC (FIPS 197, RFC 4493) ----------------------------------- */
@@ -886,6 +901,26 @@ static evsil_frame ack_frame(uint16_t session, uint32_t index, int frames) {
     return f;
 }
 
+/* Sends one frame of the run. The first one refused is named on stderr with why; all are counted
+ * (the report's send_errors) and the run goes on, as the Python client does. */
+static int send_run_frame(evsil_bus *bus, const evsil_frame *f, bool *warned) {
+    int r = evsil_bus_send(bus, f);
+    if (r != 0 && !*warned) {
+        *warned = true;
+        if (f->len > 8)
+            fprintf(stderr, "evsil: cannot send 0x%03X: len %u, but a classic CAN frame carries 0..8 bytes "
+                            "(fix the frame your tick function builds; counted in send_errors)\n",
+                    (unsigned)f->id, (unsigned)f->len);
+        else if (!sendable(f))
+            fprintf(stderr, "evsil: cannot send 0x%X: the ID needs %s (counted in send_errors)\n", (unsigned)f->id,
+                    f->extended ? "29 bits at most" : "11 bits, or set extended");
+        else
+            fprintf(stderr, "evsil: cannot send 0x%03X on %s: %s (counted in send_errors)\n", (unsigned)f->id,
+                    bus->desc, strerror(errno));
+    }
+    return r;
+}
+
 #define MAX_PENDING 256
 #define MAX_OUT 32
 #define TICK_NS 10000000LL
@@ -912,6 +947,7 @@ static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick,
     /* The peer timeout counts from the plant's last marker of this session (or from our last ack):
      * no other frame, of another bench or a stray sender, keeps the follower waiting. */
     double last_heard = t0;
+    bool send_warned = false;
     for (;;) {
         if (stop_signal) {
             set_reason(st, started ? "signal" : "signal before the first tick");
@@ -926,7 +962,7 @@ static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick,
                 return 1;
             }
             evsil_frame hello = ack_frame(o->session, 0xFFFFFFFFu, 0);
-            if (evsil_bus_send(bus, &hello) == 0) st->hello_sent++;
+            if (send_run_frame(bus, &hello, &send_warned) == 0) st->hello_sent++;
             next_hello = now + 0.05;
         }
         /* A marker and all the frames it announces: run the tick. */
@@ -942,7 +978,7 @@ static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick,
             if (n < 0) n = 0;
             if (n > MAX_OUT) n = MAX_OUT;
             out[n] = ack_frame(o->session, marker.index, n);
-            for (int i = 0; i <= n; i++) evsil_bus_send(bus, &out[i]);
+            for (int i = 0; i <= n; i++) send_run_frame(bus, &out[i], &send_warned);
             last_heard = mono_s();
             hist_add(work, (last_heard - w0) * 1e6);
             st->ticks++;
@@ -1029,7 +1065,7 @@ int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn ti
     evsil_frame pending[MAX_PENDING], out[MAX_OUT];
     int n_pending = 0, rc = 0;
     uint64_t index = 0;
-    bool end = false, warned = false;
+    bool end = false, warned = false, send_warned = false;
     int64_t next_ns = mono_ns();
     struct timespec next;
     set_reason(st, "signal");
@@ -1077,7 +1113,7 @@ int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn ti
             next_ns = woke;
         }
         int n = tick(user, index, pending, n_pending, out, MAX_OUT);
-        for (int i = 0; i < n && i < MAX_OUT; i++) evsil_bus_send(bus, &out[i]);
+        for (int i = 0; i < n && i < MAX_OUT; i++) send_run_frame(bus, &out[i], &send_warned);
         int64_t took = mono_ns() - woke;
         hist_add(&work, (double)took / 1000.0);
         if (took >= TICK_NS) {

@@ -46,7 +46,7 @@ typedef struct {
     char desc[96];
     /* Counts since evsil_bus_open (the node report's frames_sent, frames_received, bus_stats): */
     uint64_t tx_frames;   /* frames sent */
-    uint64_t tx_errors;   /* frames the socket refused */
+    uint64_t tx_errors;   /* frames refused: by the socket, or by evsil_bus_send (len above 8, ID too long) */
     uint64_t rx_frames;   /* frames received from other senders (evsil_bus_recv returned 1) */
     uint64_t rx_skipped;  /* datagrams that were not classic CAN data frames, and remote/error frames */
     uint64_t own_echoes;  /* UDP: this bus's own frames looped back, dropped */
@@ -56,7 +56,8 @@ typedef struct {
  * "socketcan:IFACE". Returns 0, or -1 with a message in err. */
 int evsil_bus_open(evsil_bus *bus, const char *url, char *err, size_t errlen);
 void evsil_bus_close(evsil_bus *bus);
-/* Sends one frame: 0, or -1. */
+/* Sends one frame: 0, or -1 (errno set; counted in tx_errors). A frame with len above 8, or an ID
+ * beyond 11 bits (29 with extended), is refused (EINVAL): classic CAN only. */
 int evsil_bus_send(evsil_bus *bus, const evsil_frame *f);
 /* Waits up to timeout_ms (0: no wait) for one frame: 1 got one, 0 none, -1 error.
  * Datagrams that are not classic CAN frames are skipped. */
@@ -75,11 +76,14 @@ int64_t evsil_to_raw(double value, double factor, double offset, double min, dou
 /* CRC-8-SAE-J1850 (poly 0x1D, init 0xFF, xor-out 0xFF). */
 uint8_t evsil_crc8(const uint8_t *data, size_t len);
 /* The E2E CRC of a frame: over the 16-bit data ID (the CAN ID, high byte
- * first), then every payload byte but byte 0. */
-uint8_t evsil_e2e_crc(uint32_t can_id, const uint8_t *data, uint8_t len);
+ * first), then every payload byte but byte 0. Returns 0..255, or -1 for
+ * len above 8 (not a classic CAN payload: refused, nothing read). */
+int evsil_e2e_crc(uint32_t can_id, const uint8_t *data, uint8_t len);
 /* Counter 0..14 into bits 8..11 (the caller keeps it), then the CRC. */
 void evsil_e2e_set_counter(evsil_frame *f, uint8_t counter);
-void evsil_e2e_seal(evsil_frame *f);
+/* Writes the CRC into byte 0: 0, or -1 for len above 8 (the frame is left as it was). */
+int evsil_e2e_seal(evsil_frame *f);
+/* True for a frame of 2..8 bytes whose byte 0 is its CRC. */
 bool evsil_e2e_ok(const evsil_frame *f);
 
 /* ---- SecOC --------------------------------------------------------------- */

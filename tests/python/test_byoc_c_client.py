@@ -1,0 +1,140 @@
+"""The C client library (clients/c) on bad input, built with the address and undefined-behaviour sanitizers:
+what a user's tick function or a peer on the bus can hand it must never write past a buffer or run into
+undefined behaviour, and it must accept exactly what evsil accepts.
+
+- a frame of more than 8 bytes is refused by evsil_bus_send (UDP and SocketCAN) and by the E2E functions;
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "harness"))
+from evsil_harness import e2e  # noqa: E402
+
+LIB = ROOT / "clients" / "c"
+
+# A driver that includes evsil.c (its static decoder too) and runs one probe per command line.
+PROBE = r"""
+#define _GNU_SOURCE
+#include "evsil.c"
+
+static int unhex(const char *s, uint8_t *o, size_t max) {
+    size_t n = 0;
+    while (s[0] && s[1] && n < max) { unsigned v; if (sscanf(s, "%2x", &v) != 1) return -1; o[n++] = (uint8_t)v; s += 2; }
+    return (int)n;
+}
+
+int main(int argc, char **argv) {
+    if (argc < 2) return 2;
+    const char *cmd = argv[1];
+    if (strcmp(cmd, "send") == 0 && argc == 5) {          /* send udp|can LEN ID */
+        evsil_bus b; memset(&b, 0, sizeof b);
+        b.kind = argv[2][0] == 'u' ? KIND_UDP : KIND_CAN;
+        b.rx_fd = b.tx_fd = -1;                             /* a send that gets as far as the socket fails */
+        evsil_frame f; memset(&f, 0xAB, sizeof f);
+        f.extended = false;
+        f.len = (uint8_t)atoi(argv[3]);
+        f.id = (uint32_t)strtoul(argv[4], NULL, 0);
+        int rc = evsil_bus_send(&b, &f);
+        printf("%d|%s|%llu\n", rc, rc ? strerror(errno) : "-", (unsigned long long)b.tx_errors);
+        return 0;
+    }
+    if (strcmp(cmd, "e2e") == 0 && argc == 4) {           /* e2e LEN HEXDATA: crc, seal, ok */
+        evsil_frame f; memset(&f, 0, sizeof f);
+        f.id = 0x140;
+        f.len = (uint8_t)atoi(argv[2]);
+        uint8_t d[8]; int n = unhex(argv[3], d, 8);
+        if (n < 0) return 2;
+        memcpy(f.data, d, (size_t)n);
+        int crc = evsil_e2e_crc(f.id, f.data, f.len);
+        evsil_e2e_seal(&f);
+        printf("%d %d %02x\n", crc, evsil_e2e_ok(&f) ? 1 : 0, f.data[0]);
+        return 0;
+    }
+    if (strcmp(cmd, "decode") == 0 && argc == 3) {        /* decode HEXDATAGRAM */
+        static uint8_t buf[4096]; int n = unhex(argv[2], buf, sizeof buf);
+        if (n < 0) return 2;
+        evsil_frame f;
+        if (decode(buf, (size_t)n, &f)) printf("1 %x %d %u\n", (unsigned)f.id, f.extended ? 1 : 0, (unsigned)f.len);
+        else printf("0\n");
+        return 0;
+    }
+    if (strcmp(cmd, "keys") == 0 && argc == 2) {          /* keys (EVSIL_SECOC_KEYS): the keys, or the error */
+        evsil_secoc s; char err[400] = "";
+        if (evsil_secoc_init(&s, err, sizeof err) != 0) { printf("error %s\n", err); return 0; }
+        printf("ok ");
+        for (int i = 0; i < 16; i++) printf("%02x", s.key_motor[i]);
+        printf(" ");
+        for (int i = 0; i < 16; i++) printf("%02x", s.key_brake[i]);
+        printf(" ");
+        for (int i = 0; i < 16; i++) printf("%02x", s.key_status[i]);
+        printf("\n");
+        return 0;
+    }
+    if (strcmp(cmd, "open") == 0 && argc == 3) {          /* open URL */
+        evsil_bus b; char err[300] = "";
+        if (evsil_bus_open(&b, argv[2], err, sizeof err) != 0) { printf("error %s\n", err); return 0; }
+        printf("ok %s\n", b.desc);
+        evsil_bus_close(&b);
+        return 0;
+    }
+    return 2;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def probe(tmp_path_factory):
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc)")
+    d = tmp_path_factory.mktemp("cprobe")
+    src = d / "probe.c"
+    src.write_text(PROBE)
+    exe = d / "probe"
+    # float-cast-overflow is not part of GCC's -fsanitize=undefined: asked for by name.
+    r = subprocess.run(["cc", "-std=c99", "-g", "-O1", "-fsanitize=address,undefined,float-cast-overflow",
+                        "-fno-sanitize-recover=all", f"-I{LIB}", "-o", str(exe), str(src), "-lm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+    def run(*args, env=None):
+        r = subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, timeout=30, env=env)
+        assert "Sanitizer" not in r.stderr and "runtime error" not in r.stderr, r.stderr[-3000:]
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip()
+
+    return run
+
+
+# -- frames longer than classic CAN -------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind", ["udp", "can"])
+def test_a_frame_of_more_than_8_bytes_is_refused_by_the_send(probe, kind):
+    """The SocketCAN path copied f->len bytes into an 8-byte can_frame (len 9..255: a stack overflow)."""
+    for n in (9, 16, 64, 255):
+        rc, why, errors = probe("send", kind, n, 0x0A0).split("|")
+        assert rc == "-1" and why == "Invalid argument" and errors == "1", (kind, n, why)
+    # A base frame with a 12-bit ID is no frame either.
+    assert probe("send", kind, 8, 0x800).split("|")[:2] == ["-1", "Invalid argument"]
+    # A good frame gets as far as the socket (none here: a bad descriptor), not refused by the check.
+    rc, why, errors = probe("send", kind, 8, 0x0A0).split("|")
+    assert rc == "-1" and why == "Bad file descriptor" and errors == "1", why
+
+
+def test_the_e2e_functions_refuse_a_payload_of_more_than_8_bytes(probe):
+    """evsil_e2e_crc copied len - 1 bytes into a 10-byte buffer (len 12..255: a stack overflow)."""
+    data = bytes([0, 0x13, 0x2C, 0x01, 0x55, 0x66, 0x77, 0x88])
+    for n in range(2, 9):
+        crc, ok, byte0 = probe("e2e", n, data.hex()).split()
+        assert int(crc) == e2e.crc(0x140, data[:n]) and ok == "1", (n, crc)
+        assert int(byte0, 16) == int(crc), "sealed"
+    for n in (9, 12, 64, 255):
+        crc, ok, byte0 = probe("e2e", n, data.hex()).split()
+        assert (crc, ok, byte0) == ("-1", "0", "00"), f"len {n}: refused, the frame left as it was"
