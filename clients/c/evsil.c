@@ -269,6 +269,17 @@ static bool key_is(const mval *k, const char *s) {
     return k->kind == 's' && k->len == strlen(s) && memcmp(k->ptr, s, k->len) == 0;
 }
 
+/* An integer, or a whole float that fits (python-can's checks pass both; as dbc/bus/src/udp/wire.rs).
+ * Checked before any cast: a float out of range converted to an integer is undefined behaviour. */
+static bool as_integer(const mval *v, int64_t *out) {
+    if (v->kind == 'i') { *out = v->i; return true; }
+    if (v->kind == 'f' && isfinite(v->f) && floor(v->f) == v->f && fabs(v->f) < 1e18) {
+        *out = (int64_t)v->f;
+        return true;
+    }
+    return false;
+}
+
 /* 1 a classic data frame, 0 something else (skipped). */
 static int decode(const uint8_t *buf, size_t n, evsil_frame *f) {
     rd r = {buf, n, 0};
@@ -280,22 +291,22 @@ static int decode(const uint8_t *buf, size_t n, evsil_frame *f) {
     else return 0;
     memset(f, 0, sizeof *f);
     f->extended = true; /* python-can's default */
-    long dlc = -1;
+    int64_t id = -1, dlc = -1; /* dlc -1: not given (nil), the data's length */
     bool have_id = false;
     for (size_t e = 0; e < entries; e++) {
         mval k, v;
         if (rd_val(&r, &k) || rd_val(&r, &v)) return 0;
         bool truth = (v.kind == 'b' || v.kind == 'i') ? v.i != 0 : (v.kind == 'f' ? v.f != 0 : false);
         if (key_is(&k, "arbitration_id")) {
-            if (v.kind == 'i') f->id = (uint32_t)v.i;
-            else if (v.kind == 'f') f->id = (uint32_t)v.f;
-            else return 0;
+            if (!as_integer(&v, &id) || id < 0) return 0;
             have_id = true;
         } else if (key_is(&k, "is_extended_id")) f->extended = truth;
         else if (key_is(&k, "is_remote_frame") || key_is(&k, "is_error_frame") || key_is(&k, "is_fd")) {
             if (truth) return 0;
-        } else if (key_is(&k, "dlc")) dlc = v.kind == 'i' ? (long)v.i : (v.kind == 'f' ? (long)v.f : -1);
-        else if (key_is(&k, "data")) {
+        } else if (key_is(&k, "dlc")) {
+            if (v.kind == 'n') dlc = -1;
+            else if (!as_integer(&v, &dlc) || dlc < 0 || dlc > 8) return 0;
+        } else if (key_is(&k, "data")) {
             if ((v.kind != 'x' && v.kind != 's') || v.len > 8) return 0;
             f->len = (uint8_t)v.len;
             memcpy(f->data, v.ptr, v.len);
@@ -303,7 +314,8 @@ static int decode(const uint8_t *buf, size_t n, evsil_frame *f) {
     }
     if (!have_id || r.p != n) return 0;
     if (dlc >= 0 && dlc != f->len) return 0;
-    if (!f->extended && f->id > 0x7FF) return 0;
+    if (id > (f->extended ? 0x1FFFFFFF : 0x7FF)) return 0; /* beyond 29 bits (11 for a base frame) */
+    f->id = (uint32_t)id;
     return 1;
 }
 

@@ -3,11 +3,14 @@ what a user's tick function or a peer on the bus can hand it must never write pa
 undefined behaviour, and it must accept exactly what evsil accepts.
 
 - a frame of more than 8 bytes is refused by evsil_bus_send (UDP and SocketCAN) and by the E2E functions;
+- a datagram whose arbitration_id or dlc is a float out of range, NaN, or an ID beyond 29 bits is skipped;
 """
 
 from __future__ import annotations
 
+import math
 import shutil
+import struct
 import subprocess
 import sys
 
@@ -138,3 +141,37 @@ def test_the_e2e_functions_refuse_a_payload_of_more_than_8_bytes(probe):
     for n in (9, 12, 64, 255):
         crc, ok, byte0 = probe("e2e", n, data.hex()).split()
         assert (crc, ok, byte0) == ("-1", "0", "00"), f"len {n}: refused, the frame left as it was"
+
+
+# -- datagrams that are no CAN frame -------------------------------------------------------------------
+
+def datagram(**fields) -> str:
+    """A python-can style message map with ``fields`` replacing the defaults, as hex."""
+    import msgpack
+
+    m = {"timestamp": 1.5, "arbitration_id": 0x140, "is_extended_id": False, "is_remote_frame": False,
+         "is_error_frame": False, "channel": None, "dlc": 6, "data": bytes(6), "is_fd": False,
+         "bitrate_switch": False, "error_state_indicator": False}
+    m.update(fields)
+    return msgpack.packb(m, use_bin_type=True).hex()
+
+
+def test_the_decoder_skips_ids_and_lengths_out_of_range(probe):
+    """A float arbitration_id of 1e20 or a dlc of -1e300 was cast to an integer (undefined behaviour), and an
+    ID beyond 29 bits was taken as a frame."""
+    assert probe("decode", datagram()) == "1 140 0 6"
+    assert probe("decode", datagram(arbitration_id=320.0)) == "1 140 0 6", "a whole float is python-can's ID"
+    assert probe("decode", datagram(arbitration_id=0x1FFFFFFF, is_extended_id=True)) == "1 1fffffff 1 6"
+    for bad in (1e20, -1e20, -1.0, 2.0 ** 29, 320.5, math.inf, -math.inf, math.nan):
+        assert probe("decode", datagram(arbitration_id=bad, is_extended_id=True)) == "0", bad
+    for bad in (0x20000000, 0xFFFFFFFF, 2 ** 63, -1, -(2 ** 63)):
+        assert probe("decode", datagram(arbitration_id=bad, is_extended_id=True)) == "0", bad
+    for bad in (-1e300, 1e300, math.nan, math.inf, 6.5, -1, 2 ** 63, 9):
+        assert probe("decode", datagram(dlc=bad)) == "0", bad
+    assert probe("decode", datagram(dlc=6.0)) == "1 140 0 6"
+    assert probe("decode", datagram(arbitration_id=0x800)) == "0", "an 11-bit frame with a 12-bit ID"
+    # A float32 too (msgpack 0xCA): 1e20 as float32, and a float32 ID that is exact.
+    one = bytes.fromhex(datagram(arbitration_id=7.0))
+    pos = one.index(b"\xcb" + struct.pack(">d", 7.0))
+    f32 = one[:pos] + b"\xca" + struct.pack(">f", 1e20) + one[pos + 9:]
+    assert probe("decode", f32.hex()) == "0"
