@@ -78,6 +78,12 @@ KINDS = ("drop", "delay", "corrupt", "rewrite")
 SECOC_COMMANDS = (0x0A0, 0x0A1)
 SECOC_FRESHNESS_BYTE = 4
 SECOC_MAC_BYTES = slice(5, 8)
+#: The receivers' freshness window (``dbc/src/secoc/freshness.rs``, DEFAULT_WINDOW): a fresh frame's FV is
+#: at most this far above the last accepted one.
+SECOC_WINDOW = 16
+#: A stream without an accepted frame this long (s; 3 cycles of 10 ms, the receivers' timeout) may resync:
+#: a newer FV beyond the window (frames lost), or a restarted sender's 1..window.
+SECOC_RESYNC_S = 0.03
 #: Longest delay a rule may ask for, s: a frame held longer is a drop (drop.py), and the queue holds
 #: every held frame.
 MAX_DELAY_S = 10.0
@@ -170,10 +176,13 @@ class Gateway:
         self._last_release: dict[tuple, float] = {}
         self._queued: dict[tuple, int] = {}
         self._events = open(events_path, "a", buffering=1 << 16) if events_path else None
-        # The full SecOC freshness value of each authenticated command seen (docs/secoc.md), so that a
-        # rewrite can re-authenticate with the same one, and the last such frame, to check a rule's keys.
+        # The full SecOC freshness value of each authenticated command (docs/secoc.md), so that a rewrite
+        # can re-authenticate with the same one, and the frame it came from, to check a rule's keys; moved
+        # only by the sender's frames, as a receiver's (see _track_freshness).
         self._fv: dict[int, int] = {}
         self._last_auth: dict[int, bytes] = {}
+        self._auth_t: dict[int, float] = {}
+        self._auth_keys: dict[int, dict[int, bytes]] = {}
         self._load_secoc(secoc_keys)
         self.ctl = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.ctl.bind(control_address(control))
@@ -201,7 +210,7 @@ class Gateway:
     def __getattr__(self, name: str):
         """State that a Gateway built without ``__init__`` (``Gateway.__new__``: the rule engine alone, as unit
         tests make it) has not set: made at first use. Only called when normal lookup fails."""
-        if name in ("_queued", "_last_auth"):
+        if name in ("_queued", "_last_auth", "_auth_t", "_auth_keys"):
             setattr(self, name, {})
         elif name in ("_secoc", "_secoc_missing", "_own_keys", "keys_error", "_own_source", "_rule_keys"):
             self._load_secoc(None)
@@ -298,12 +307,55 @@ class Gateway:
         """Refuses keys under which the last frame of ``can_id`` seen does not verify: the nodes use other
         keys, and every re-signed frame would be refused for its MAC, not tested for its value."""
         last = self._last_auth.get(can_id)
-        if last is not None and not self._mac_ok(keys, can_id, last):
-            raise ValueError(_keys_mismatch(can_id, source, self._fv[can_id]))
+        if last is not None:
+            if not self._mac_ok(keys, can_id, last):
+                raise ValueError(_keys_mismatch(can_id, source, self._fv[can_id]))
+            self._auth_keys[can_id] = keys  # the stream's keys: from now on its frames must verify
 
-    def _mac_ok(self, keys: dict[int, bytes], can_id: int, data: bytes) -> bool:
-        fv = self._fv[can_id]
-        return self._secoc.mac(keys[can_id], can_id, data, fv) == bytes(data[SECOC_MAC_BYTES])
+    def _mac_ok(self, keys: dict[int, bytes], can_id: int, data: bytes, fv: int | None = None) -> bool:
+        fv = self._fv.get(can_id) if fv is None else fv
+        return fv is not None and self._secoc.mac(keys[can_id], can_id, data, fv) == bytes(data[SECOC_MAC_BYTES])
+
+    def _track_freshness(self, can_id: int, data: bytes, now: float) -> None:
+        """Follows the freshness value of an authenticated command as its receiver does (dbc/src/secoc/), so
+        that flood, spoof and replay frames leave it alone: only a frame with the right E2E CRC and an
+        authenticator, whose FV is fresh (at most :data:`SECOC_WINDOW` above the last; after
+        :data:`SECOC_RESYNC_S` without one, also a restarted sender's 1..window or a newer one) and, once the
+        stream's keys are known (the gateway's own or a rewrite rule's, under which a frame of it verified),
+        whose MAC verifies under them at that FV. Without known keys the freshness decides alone: a forged
+        frame with the very next FV is then taken (the real one after it too, as the next)."""
+        if len(data) != 8 or not e2e.crc_ok(can_id, data) or not any(data[SECOC_FRESHNESS_BYTE:]):
+            return  # a wrong CRC (flood junk, corruption) or no authenticator (a sender without SecOC)
+        t = data[SECOC_FRESHNESS_BYTE]
+        last = self._fv.get(can_id)
+        fresh = _reconstruct(last or 0, t)
+        if last is None:
+            cands = [fresh]  # the first frame: the gateway started with the nodes sees FV 1
+        else:
+            cands = [fresh] if fresh - last <= SECOC_WINDOW else []
+            if now - self._auth_t.get(can_id, now) >= SECOC_RESYNC_S:
+                cands += [c for c in ((t if 1 <= t <= SECOC_WINDOW else None), fresh) if c and c not in cands]
+        if not cands:
+            return
+        known = self._auth_keys.get(can_id)
+        if self._secoc is not None:
+            keysets = [known] if known is not None else self._candidate_keys(can_id)
+            for fv in cands:
+                for keys in keysets:
+                    if can_id in keys and self._mac_ok(keys, can_id, data, fv):
+                        self._auth_keys[can_id] = keys
+                        self._accept(can_id, data, fv, now)
+                        return
+        if known is None:
+            self._accept(can_id, data, cands[0], now)
+
+    def _candidate_keys(self, can_id: int) -> list[dict[int, bytes]]:
+        """Keys a stream may verify under: the gateway's own and those of rewrite rules that check frames."""
+        out = [self._own_keys] if self._own_keys is not None else []
+        return out + [k for k, check in self._rule_keys.values() if check and k not in out]
+
+    def _accept(self, can_id: int, data: bytes, fv: int, now: float) -> None:
+        self._fv[can_id], self._last_auth[can_id], self._auth_t[can_id] = fv, data, now
 
     # -- frames ------------------------------------------------------------------------------------
     def _event(self, rule: Rule, side: str, ts: float, can_id: int, data: bytes, out: bytes | None) -> None:
@@ -345,12 +397,9 @@ class Gateway:
         if not self.route_all and can_id in self._owned[other(side)]:
             self.not_routed[side] += 1
             return
-        if can_id in SECOC_COMMANDS and len(data) == 8:
-            fv = self._fv.get(can_id, 0)
-            low = (fv & ~0xFF) | data[SECOC_FRESHNESS_BYTE]
-            self._fv[can_id] = low + 256 if low < fv else low
-            self._last_auth[can_id] = data
         now = time.monotonic()
+        if can_id in SECOC_COMMANDS:
+            self._track_freshness(can_id, data, now)
         delay = 0.0
         out = data
         changed = False
@@ -559,6 +608,12 @@ def _import_secoc():
         return secoc, ""
     except ImportError as e:
         return None, str(e)
+
+
+def _reconstruct(last: int, truncated: int) -> int:
+    """The FV with these low bits next above ``last`` (``dbc/src/secoc/freshness.rs``: reconstruct)."""
+    c = (last & ~0xFF) | truncated
+    return c + 256 if c <= last else c
 
 
 def _keys_mismatch(can_id: int, source: str, fv: int) -> str:

@@ -191,6 +191,59 @@ def test_key_file_errors_go_to_the_client_without_key_material(gw, tmp_path):
     assert gw.rules == []
 
 
+def forged(db, real: bytes, fv_byte: int) -> bytes:
+    """A spoofed VCU_MotorCmd after ``real``: its counter + 1, correct CRC, high torque, the freshness byte
+    ``fv_byte`` and a MAC made up without the key."""
+    tx = e2e.E2eSender(db, "VCU_MotorCmd", strict=False)
+    return tx.payload(counter=e2e.next_counter(e2e.counter_of(real)), MotorMode="DRIVE", MotorTorqueReq=250.0,
+                      VCU_MotorCmd_Freshness=fv_byte, VCU_MotorCmd_Mac=0x123456)
+
+
+@pytest.mark.parametrize("nodes_keys", ["default", "key file"])
+@pytest.mark.parametrize("restart", [False, True])
+def test_flood_spoof_and_replay_frames_do_not_move_the_freshness_a_rewrite_signs_with(gw, dbc, key_file, nodes_keys,
+                                                                                     restart):
+    """The gateway follows the freshness value only from the sender's frames: after junk, forged and replayed
+    VCU_MotorCmd (as the Rust receiver ignores them), range.py with the nodes' keys is accepted and its
+    rewrites verify; before, one such frame moved it for good and every later rule was refused."""
+    keys = secoc.default_keys() if nodes_keys == "default" else SECRET_KEYS  # the gateway's own: the default
+    cmds = MotorCmds(dbc, keys)
+    real = [cmds.next() for _ in range(40)]
+    for f in real[:30]:
+        feed(gw, "vcu", MOTOR_CMD, f)
+    last = real[29]
+    junk = [e2e.with_wrong_crc(MOTOR_CMD, bytes([0, 1, 2, 3, 0x00, 9, 9, 9])),   # flood: CRC wrong
+            forged(dbc, last, 0x00),                                           # spoof, FV byte 0: next epoch
+            forged(dbc, last, 0xF0),                                           # spoof, far ahead
+            real[3],                                                           # replay of an authentic frame
+            e2e.E2eSender(dbc, "VCU_MotorCmd", strict=False).payload(          # no authenticator
+                counter=e2e.next_counter(e2e.counter_of(last)), MotorMode="DRIVE", MotorTorqueReq=250.0)]
+    for f in junk:
+        feed(gw, "vcu", MOTOR_CMD, f)
+    if restart:  # the VCU killed and started again: its FV counts from 1, after a silence
+        time.sleep(0.05)
+        cmds = MotorCmds(dbc, keys)
+        real = [cmds.next() for _ in range(10)]
+        first = 0
+    else:
+        first = 30
+    for f in real[first:first + 5]:
+        feed(gw, "vcu", MOTOR_CMD, f)
+    if nodes_keys == "default":
+        # The keys are known (the gateway's own verify): a forged frame even with the next FV is not the sender's.
+        feed(gw, "vcu", MOTOR_CMD, forged(dbc, real[first + 4], (secoc.reconstruct(0, real[first + 4][4]) + 1) & 0xFF))
+    rule = {"kind": "rewrite", "ids": [MOTOR_CMD], "signal": "MotorTorqueReq", "value": 3000.0, "duration": 5,
+            "secoc_keys": None if nodes_keys == "default" else str(key_file)}
+    r = gw.add_rule(rule)  # refused before: "does not verify ... lost count of the freshness value"
+    n = len(gw.sent)
+    for f in real[first + 5:first + 10]:
+        feed(gw, "vcu", MOTOR_CMD, f)
+    out = [item for _, item, _ in gw.sent[n:]]
+    fv0 = (1 if restart else 31) + 5
+    assert r.acted == 5 and r.failed == 0, (r.acted, r.failed, r.why)
+    assert all(verifies(o, keys, fv0 + i) for i, o in enumerate(out)), "a rewritten frame does not verify"
+
+
 # -- the scripts against a gateway process ---------------------------------------------------------------
 @pytest.fixture
 def gateway_proc(tmp_path):
