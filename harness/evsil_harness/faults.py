@@ -41,7 +41,7 @@ import can
 from can.interfaces.udp_multicast.utils import pack_message
 
 from . import e2e
-from .gateway import DEFAULT_CONTROL, MAX_DELAY_S, MAX_FAULT_S, SECOC_COMMANDS, GatewayClient, client_keys
+from .gateway import DELAY_EVERY, DEFAULT_CONTROL, MAX_DELAY_S, MAX_FAULT_S, SECOC_COMMANDS, GatewayClient, client_keys
 from . import paths
 from .signals import choice_names, signal_of
 from .machine import steal_ms
@@ -448,7 +448,7 @@ def _gateway_args(ap: argparse.ArgumentParser) -> None:
                     help=f"start this many seconds from now (>= 0, at most {MAX_FAULT_S:g}; default %(default)s: "
                          "at once)")
     ap.add_argument("--every", type=int, default=1,
-                    help="act on every N-th matching frame of each ID (default 1)")
+                    help="act on every N-th matching frame of each ID (default 1; a delay takes only 1)")
     ap.add_argument("--wait", action="store_true",
                     help="wait for the fault to end and print what it did; exit 1 when it acted on no frame "
                          "(SIGINT/SIGTERM/SIGHUP meanwhile clear the rule)")
@@ -522,6 +522,8 @@ def main_delay(argv=None) -> int:
     ap.add_argument("--delay", type=_positive("s", MAX_DELAY_S), required=True,
                     help=f"seconds each frame is held (> 0, at most {MAX_DELAY_S:g})")
     args = ap.parse_args(argv)
+    if args.every != 1:
+        ap.error(f"--every {args.every}: {DELAY_EVERY}")
     return _gateway_run(args, "delay", delay=args.delay)
 
 

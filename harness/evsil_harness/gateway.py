@@ -32,7 +32,9 @@ side or both, on chosen IDs or all):
   ``secoc_keys`` gets the gateway's own keys (``--secoc-keys`` or its
   ``$EVSIL_SECOC_KEYS``), unchecked.
 
-Every rule acts on every ``every``-th matching frame *of each ID* (default 1).
+Every rule acts on every ``every``-th matching frame *of each ID* (default 1), except a delay, which
+holds every frame of its IDs (``every`` > 1 is refused: the frames between would queue behind a held
+one, since order is kept per ID, and be delayed as well, uncounted).
 
 Rules come as JSON datagrams on a UNIX socket (abstract name, per network
 namespace): ``{"cmd": "fault", "kind": "drop", "from": "plant", "ids": [288],
@@ -91,6 +93,11 @@ MAX_DELAY_S = 10.0
 #: pause before kill.py restarts a node. One bound for all: a value time.sleep cannot take (1e10, 1e300)
 #: failed only once the fault was in force, leaving a rule active or a node killed and never restarted.
 MAX_FAULT_S = 86400.0
+#: Why a delay takes no ``every`` > 1.
+DELAY_EVERY = ("a delay holds every frame of its IDs, so every must be 1: order is kept per ID, and a frame "
+               "between two held ones would queue behind the first and be delayed too, though no event "
+               "counts it; delay fewer frames with --id, or drop / corrupt every N-th (drop.py, corrupt.py "
+               "--every N)")
 
 
 def other(side: str) -> str:
@@ -252,6 +259,8 @@ class Gateway:
         r = Rule(self._next_rule, kind, source, self._ids(req.get("ids")), now + after, now + after + duration,
                  every=every)
         if kind == "delay":
+            if every != 1:
+                raise ValueError(DELAY_EVERY)
             r.delay = float(req.get("delay", 0.05))
             if not 0 < r.delay <= MAX_DELAY_S:
                 raise ValueError(f"delay {r.delay}: give a number of seconds > 0 and at most {MAX_DELAY_S:g} "

@@ -99,17 +99,30 @@ def test_a_delay_holds_only_the_ids_it_selects(gw):
 
 
 def test_a_delay_keeps_the_order_of_its_ids(gw):
-    # Every 2nd MCU_State delayed: the one after it is not delayed but must not overtake it.
-    gw.add_rule({"kind": "delay", "from": "plant", "ids": ["MCU_State"], "duration": 5, "delay": 0.2, "every": 2})
+    # A held MCU_State, then the rule ends: the next one is not delayed but must not overtake it.
+    rule = gw.add_rule({"kind": "delay", "from": "plant", "ids": ["MCU_State"], "duration": 5, "delay": 0.2})
     a, b, c = (bytes([i] * 8) for i in (1, 2, 3))
     feed(gw, "plant", MCU_STATE, a)
+    gw.clear(rule.id)
     feed(gw, "plant", MCU_STATE, b)
     assert sent_ids(gw) == []
     time.sleep(0.25)
     gw._release_due()
     assert sent_ids(gw) == [a, b]
-    feed(gw, "plant", MCU_STATE, c)  # delayed by the rule (3rd match), nothing held before it
-    assert sent_ids(gw) == [a, b]
+    feed(gw, "plant", MCU_STATE, c)  # nothing held before it: at once
+    assert sent_ids(gw) == [a, b, c]
+
+
+def test_a_delay_of_every_nth_frame_is_refused(gw):
+    """Order is kept per ID, so the frames between held ones queued behind them: `delay.py --every 2`
+    delayed every frame while its events listed half. Refused, by the gateway and by delay.py (exit 2)."""
+    with pytest.raises(ValueError, match="a delay holds every frame of its IDs, so every must be 1"):
+        gw.add_rule({"kind": "delay", "ids": ["MCU_State"], "duration": 5, "delay": 0.2, "every": 2})
+    assert gw.rules == []
+    r = subprocess.run([sys.executable, str(FAULTS / "delay.py"), "--control", "evsil-gw-none", "--delay", "0.04",
+                        "--every", "2"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--every 2: a delay holds every frame" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and "no gateway answers" not in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("delay", [0, -0.1, float("nan"), float("inf"), 10.5])
