@@ -571,48 +571,188 @@ void evsil_secoc_mac(const uint8_t key[16], uint16_t data_id, const uint8_t *pay
     memcpy(mac3, mac, 3);
 }
 
-/* Reads a key file (docs/secoc.md): `MESSAGE = 32 HEX DIGITS` per line, # comments. Keys never printed. */
-static int load_keys(evsil_secoc *s, const char *path, char *err, size_t errlen) {
-    FILE *f = fopen(path, "r");
-    if (!f) { set_err(err, errlen, path); return -1; }
-    char line[256];
-    int lineno = 0, seen = 0;
-    while (fgets(line, sizeof line, f)) {
-        lineno++;
-        char *p = line;
-        while (*p == ' ' || *p == '\t') p++;
-        if (*p == '#' || *p == '\n' || *p == '\r' || *p == 0) continue;
-        char name[64], hex[80];
-        if (sscanf(p, "%63[A-Za-z_] = %79s", name, hex) != 2 || strlen(hex) != 32) {
-            snprintf(err, errlen, "%s:%d: expected MESSAGE = 32 hex digits", path, lineno);
-            fclose(f);
-            return -1;
-        }
-        uint8_t *key = strcmp(name, "VCU_MotorCmd") == 0 ? s->key_motor
-                       : strcmp(name, "VCU_BrakeCmd") == 0 ? s->key_brake
-                       : strcmp(name, "VCU_Status") == 0 ? s->key_status : NULL;
-        if (!key) {
-            snprintf(err, errlen, "%s:%d: unknown message %s (VCU_MotorCmd, VCU_BrakeCmd, VCU_Status)", path, lineno, name);
-            fclose(f);
-            return -1;
-        }
-        for (int i = 0; i < 16; i++) {
-            unsigned v;
-            if (sscanf(hex + 2 * i, "%2x", &v) != 1) {
-                snprintf(err, errlen, "%s:%d: the key is not hex", path, lineno);
-                fclose(f);
-                return -1;
-            }
-            key[i] = (uint8_t)v;
-        }
-        seen |= key == s->key_motor ? 1 : key == s->key_brake ? 2 : 4;
+/* ---- the SecOC key file (docs/secoc.md) ----------------------------------------------
+ * Read as dbc/src/secoc/keys.rs (and evsil_harness.secoc) read it, so a file the nodes refuse is
+ * refused here too: at most 64 kB of UTF-8 text, lines split at \n, each trimmed of Unicode white
+ * space; blank lines and lines starting with # are ignored; every other line is `MESSAGE = KEY`
+ * with exactly 32 hex digits (nothing else after them), one line per message, each message once.
+ * The messages say what is wrong, name the file and the line, and never quote a key. */
+
+#define KEY_FILE_MAX (64 * 1024)
+#define KEY_SYNTAX "(expected `MESSAGE = 32 hex digits`, one line per message; see docs/secoc.md)"
+
+static const char *const KEY_NAMES[3] = {"VCU_MotorCmd", "VCU_BrakeCmd", "VCU_Status"};
+#define KEY_KNOWN "VCU_MotorCmd, VCU_BrakeCmd, VCU_Status"
+
+/* Length of the UTF-8 sequence at p (n bytes left) if it is one, else 0. */
+static size_t utf8_len(const unsigned char *p, size_t n) {
+    unsigned c = p[0];
+    size_t k = c < 0x80 ? 1 : (c & 0xE0) == 0xC0 ? 2 : (c & 0xF0) == 0xE0 ? 3 : (c & 0xF8) == 0xF0 ? 4 : 0;
+    if (!k || k > n) return 0;
+    uint32_t cp = k == 1 ? c : c & (0x7Fu >> k);
+    for (size_t i = 1; i < k; i++) {
+        if ((p[i] & 0xC0) != 0x80) return 0;
+        cp = (cp << 6) | (p[i] & 0x3Fu);
     }
-    fclose(f);
-    if (seen != 7) {
-        snprintf(err, errlen, "%s: needs a key for each of VCU_MotorCmd, VCU_BrakeCmd, VCU_Status", path);
-        return -1;
+    static const uint32_t min[5] = {0, 0, 0x80, 0x800, 0x10000};
+    if (cp < min[k] || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return 0; /* overlong, surrogate */
+    return k;
+}
+
+static bool utf8_valid(const unsigned char *p, size_t n) {
+    for (size_t i = 0; i < n;) {
+        size_t k = utf8_len(p + i, n - i);
+        if (!k) return false;
+        i += k;
+    }
+    return true;
+}
+
+/* Bytes of the Unicode White_Space character at p (n bytes left; what Rust's str::trim strips), else 0. */
+static size_t white_at(const unsigned char *p, size_t n) {
+    if (n >= 1 && (p[0] == ' ' || (p[0] >= 0x09 && p[0] <= 0x0D))) return 1;
+    if (n >= 2 && p[0] == 0xC2 && (p[1] == 0x85 || p[1] == 0xA0)) return 2;          /* NEL, NBSP */
+    if (n >= 3) {
+        if (p[0] == 0xE1 && p[1] == 0x9A && p[2] == 0x80) return 3;                      /* U+1680 */
+        if (p[0] == 0xE2 && p[1] == 0x80 && ((p[2] >= 0x80 && p[2] <= 0x8A) || p[2] == 0xA8 || p[2] == 0xA9 ||
+                                             p[2] == 0xAF))
+            return 3;                                                  /* U+2000..200A, 2028, 2029, 202F */
+        if (p[0] == 0xE2 && p[1] == 0x81 && p[2] == 0x9F) return 3;                      /* U+205F */
+        if (p[0] == 0xE3 && p[1] == 0x80 && p[2] == 0x80) return 3;                      /* U+3000 */
     }
     return 0;
+}
+
+/* [*b, *e) without white space at both ends (valid UTF-8: a suffix that matches is a whole character). */
+static void trim_white(const unsigned char **b, const unsigned char **e) {
+    size_t k;
+    while (*b < *e && (k = white_at(*b, (size_t)(*e - *b))) != 0) *b += k;
+    for (;;) {
+        size_t n = (size_t)(*e - *b), got = 0;
+        for (k = 1; k <= 3 && k <= n && !got; k++)
+            if (white_at(*e - k, k) == k) got = k;
+        if (!got) break;
+        *e -= got;
+    }
+}
+
+static int hexval(unsigned char c) {
+    return c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : c >= 'A' && c <= 'F' ? c - 'A' + 10 : -1;
+}
+
+/* Text that may appear in a message: shaped like a DBC name, without a run of 8 hex digits (a key?). */
+static bool shows_as_a_name(const unsigned char *b, size_t n) {
+    if (n == 0 || n > 64 || !((b[0] >= 'A' && b[0] <= 'Z') || (b[0] >= 'a' && b[0] <= 'z') || b[0] == '_'))
+        return false;
+    int run = 0;
+    for (size_t i = 0; i < n; i++) {
+        unsigned char c = b[i];
+        bool alnum = (c >= '0' && c <= '9') || (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z');
+        if (!alnum && c != '_') return false;
+        run = hexval(c) >= 0 ? run + 1 : 0;
+        if (run >= 8) return false;
+    }
+    return true;
+}
+
+static int key_error(char *err, size_t errlen, const char *path, int line, const char *fmt, ...)
+    __attribute__((format(printf, 5, 6)));
+static int key_error(char *err, size_t errlen, const char *path, int line, const char *fmt, ...) {
+    char why[200];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(why, sizeof why, fmt, ap);
+    va_end(ap);
+    if (err && errlen) snprintf(err, errlen, "SecOC key file %s, line %d: %s " KEY_SYNTAX, path, line, why);
+    return -1;
+}
+
+/* Parses a key file's text into keys (by KEY_NAMES' order): 0, or -1 with the reason in err. */
+static int parse_keys(const unsigned char *text, size_t len, const char *path, uint8_t keys[3][16], char *err,
+                      size_t errlen) {
+    bool seen[3] = {false, false, false};
+    const unsigned char *p = text, *end = text + len;
+    for (int lineno = 1; p < end; lineno++) {
+        const unsigned char *nl = memchr(p, '\n', (size_t)(end - p));
+        const unsigned char *b = p, *e = nl ? nl : end;
+        p = nl ? nl + 1 : end;
+        trim_white(&b, &e);
+        if (b == e || *b == '#') continue;
+        const unsigned char *eq = memchr(b, '=', (size_t)(e - b));
+        if (!eq) return key_error(err, errlen, path, lineno, "no `=`");
+        const unsigned char *nb = b, *ne = eq, *hb = eq + 1, *he = e;
+        trim_white(&nb, &ne);
+        trim_white(&hb, &he);
+        size_t nn = (size_t)(ne - nb), hn = (size_t)(he - hb);
+        int which = -1;
+        for (int k = 0; k < 3; k++)
+            if (nn == strlen(KEY_NAMES[k]) && memcmp(nb, KEY_NAMES[k], nn) == 0) which = k;
+        if (which < 0) {
+            if (shows_as_a_name(nb, nn))
+                return key_error(err, errlen, path, lineno, "`%.*s` is not a protected message (known: " KEY_KNOWN ")",
+                                 (int)nn, (const char *)nb);
+            return key_error(err, errlen, path, lineno,
+                             "the text before `=` is not a message name (not shown: it may hold key material; is "
+                             "the line the wrong way round?) (known: " KEY_KNOWN ")");
+        }
+        const char *name = KEY_NAMES[which];
+        if (seen[which]) return key_error(err, errlen, path, lineno, "a second key for %s", name);
+        for (size_t i = 0; i < hn; i++)
+            if (hexval(hb[i]) < 0)
+                return key_error(err, errlen, path, lineno, "the key of %s is not hex (only 0-9, a-f, A-F)", name);
+        if (hn != 32)
+            return key_error(err, errlen, path, lineno,
+                             "the key of %s has %zu hex digits, an AES-128 key needs 32 (16 bytes)", name, hn);
+        for (int i = 0; i < 16; i++) keys[which][i] = (uint8_t)(hexval(hb[2 * i]) << 4 | hexval(hb[2 * i + 1]));
+        seen[which] = true;
+    }
+    for (int k = 0; k < 3; k++)
+        if (!seen[k]) {
+            if (err && errlen)
+                snprintf(err, errlen, "SecOC key file %s: no key for %s (every protected message needs one: " KEY_KNOWN ")",
+                         path, KEY_NAMES[k]);
+            return -1;
+        }
+    return 0;
+}
+
+/* Reads the key file at path into s's keys (left unchanged on an error). */
+static int load_keys(evsil_secoc *s, const char *path, char *err, size_t errlen) {
+    FILE *f = fopen(path, "rb");
+    if (!f) {
+        snprintf(err, errlen, "SecOC key file %s: cannot read it (%s); give a readable file with --secoc-keys FILE "
+                              "or [secoc] keys = \"FILE\" (format: docs/secoc.md)", path, strerror(errno));
+        return -1;
+    }
+    unsigned char *text = malloc(KEY_FILE_MAX + 1);
+    if (!text) {
+        fclose(f);
+        snprintf(err, errlen, "SecOC key file %s: out of memory", path);
+        return -1;
+    }
+    size_t n = fread(text, 1, KEY_FILE_MAX + 1, f);
+    int bad = ferror(f);
+    int saved = errno;
+    fclose(f);
+    int rc = -1;
+    uint8_t keys[3][16];
+    if (bad)
+        snprintf(err, errlen, "SecOC key file %s: cannot read it (%s); give a readable file with --secoc-keys FILE "
+                              "or [secoc] keys = \"FILE\" (format: docs/secoc.md)", path, strerror(saved));
+    else if (n > KEY_FILE_MAX)
+        snprintf(err, errlen, "SecOC key file %s: larger than %d bytes, not a key file (format: docs/secoc.md)", path,
+                 KEY_FILE_MAX);
+    else if (!utf8_valid(text, n))
+        key_error(err, errlen, path, 0, "not UTF-8 text");
+    else if ((rc = parse_keys(text, n, path, keys, err, errlen)) == 0) {
+        memcpy(s->key_motor, keys[0], 16);
+        memcpy(s->key_brake, keys[1], 16);
+        memcpy(s->key_status, keys[2], 16);
+    }
+    memset(keys, 0, sizeof keys); /* no copies of the keys left behind */
+    memset(text, 0, n);
+    free(text);
+    return rc;
 }
 
 int evsil_secoc_init(evsil_secoc *s, char *err, size_t errlen) {

@@ -103,9 +103,10 @@ typedef struct {
     uint8_t auth_counter;                   /* E2E counter of VCU_StatusAuth */
 } evsil_secoc;
 
-/* Keys from the file EVSIL_SECOC_KEYS names (docs/secoc.md: `MESSAGE = HEX` lines), else the
- * insecure defaults; enabled unless EVSIL_SECOC=0 (or built with -DEVSIL_SECOC_DEFAULT=0 and
- * EVSIL_SECOC unset). Returns 0, or -1 with a message in err (a bad key file; no key printed). */
+/* Keys from the file EVSIL_SECOC_KEYS names (docs/secoc.md: `MESSAGE = HEX` lines, read as evsil's
+ * nodes read them), else the insecure defaults; enabled unless EVSIL_SECOC=0 (or built with
+ * -DEVSIL_SECOC_DEFAULT=0 and EVSIL_SECOC unset). Returns 0, or -1 with a message in err (a key file
+ * the nodes would refuse: the reason, the file and the line; no key printed). */
 int evsil_secoc_init(evsil_secoc *s, char *err, size_t errlen);
 
 /* ---- the VCU's frames ---------------------------------------------------- */

@@ -4,11 +4,13 @@ undefined behaviour, and it must accept exactly what evsil accepts.
 
 - a frame of more than 8 bytes is refused by evsil_bus_send (UDP and SocketCAN) and by the E2E functions;
 - a datagram whose arbitration_id or dlc is a float out of range, NaN, or an ID beyond 29 bits is skipped;
+- a SecOC key file is read as the Rust and Python parsers read it (dbc/src/secoc/keys.rs);
 """
 
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import struct
 import subprocess
@@ -19,7 +21,7 @@ import pytest
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "harness"))
-from evsil_harness import e2e  # noqa: E402
+from evsil_harness import e2e, secoc  # noqa: E402
 
 LIB = ROOT / "clients" / "c"
 
@@ -175,3 +177,80 @@ def test_the_decoder_skips_ids_and_lengths_out_of_range(probe):
     pos = one.index(b"\xcb" + struct.pack(">d", 7.0))
     f32 = one[:pos] + b"\xca" + struct.pack(">f", 1e20) + one[pos + 9:]
     assert probe("decode", f32.hex()) == "0"
+
+
+# -- the SecOC key file ----------------------------------------------------------------------------------
+
+SECRET = "00112233445566778899aabbccddeeff"
+OTHERS = "VCU_BrakeCmd = 101112131415161718191a1b1c1d1e1f\nVCU_Status = 202122232425262728292a2b2c2d2e2f\n"
+
+
+def good(first: str = f"VCU_MotorCmd = {SECRET}\n") -> str:
+    return first + OTHERS
+
+
+#: Key files, the ones the C parser took and the Rust and Python parsers refuse first, then the edges on
+#: which Rust's and Python's string functions differ (tests/python/test_faults_tools_keys.py checks that
+#: evsil_harness.secoc reads them as the Rust nodes do).
+KEY_FILES = {
+    "good": good(),
+    "a duplicate key": good(f"VCU_MotorCmd = {SECRET}\nVCU_MotorCmd = ffffff{SECRET[6:]}\n"),
+    "text after the key": good(f"VCU_MotorCmd = {SECRET} trailing\n"),
+    "a comment after the key": good(f"VCU_MotorCmd = {SECRET}  # motor\n"),
+    "a 0x prefix": good(f"VCU_MotorCmd = 0x{SECRET[:30]}\n"),
+    "signs in the hex": good("VCU_MotorCmd = -1+20304050607080900a0b0c0d0e0f\n"),
+    "a space in the hex": good("VCU_MotorCmd = -1+1 0405060708090a0b0c0d0e0f\n"),
+    "a name with a digit": good(f"VCU_MotorCmd2 = {SECRET}\n"),
+    "the wrong way round": good(f"{SECRET} = VCU_MotorCmd\n"),
+    "no =": good(f"VCU_MotorCmd {SECRET}\n"),
+    "30 digits": good(f"VCU_MotorCmd = {SECRET[:30]}\n"),
+    "34 digits": good(f"VCU_MotorCmd = {SECRET}00\n"),
+    "a missing message": f"VCU_MotorCmd = {SECRET}\n",
+    "upper case hex, no spaces, comments and blank lines": f"# keys\n\nVCU_MotorCmd={SECRET.upper()}\n  # more\n" + OTHERS,
+    "crlf": good().replace("\n", "\r\n"),
+    "no newline at the end": good().rstrip("\n"),
+    "tabs and a vertical tab": good(f"\tVCU_MotorCmd\t=\t{SECRET}\x0b\n"),
+    "a byte order mark": "\ufeff" + good(),
+    "a byte order mark before a comment": "\ufeff# keys\n" + good(),
+    "U+001C at a line's end": good(f"VCU_MotorCmd = {SECRET}\x1c\n"),
+    "U+2028 between two keys": f"VCU_MotorCmd = {SECRET}\u2028" + OTHERS,
+    "NEL at a line's end": good(f"VCU_MotorCmd = {SECRET}\x85\n"),
+    "no-break and ideographic spaces around the key": good(f"VCU_MotorCmd =\u00a0{SECRET}\u3000\n"),
+    "a NUL in the key": good(f"VCU_MotorCmd = {SECRET[:16]}\x00{SECRET[17:]}\n"),
+}
+
+
+@pytest.mark.parametrize("name", list(KEY_FILES))
+def test_the_c_key_file_parser_accepts_what_the_nodes_accept(probe, tmp_path, name):
+    """The C parser (sscanf %2x) took a second key for a message (the later one won), text after the key, a 0x
+    prefix and signs in the hex, all of which evsil's nodes refuse: the VCU then signed with keys the plant
+    does not have, and every command was rejected."""
+    f = tmp_path / "keys.txt"
+    f.write_bytes(KEY_FILES[name].encode())
+    got = probe("keys", env={**os.environ, "EVSIL_SECOC_KEYS": str(f)})
+    try:
+        want = secoc.load_keys(f)
+    except secoc.KeyFileError as e:
+        assert got.startswith(f"error SecOC key file {f}"), (name, got)
+        assert "00112233" not in got and "ffffff" not in got, f"a key in the message: {got}"
+        why = str(e).split(": ", 1)[1].split(" (")[0]  # e.g. "a second key for VCU_MotorCmd"
+        if why.startswith("the text before `=`"):  # Rust's wording differs a little from Python's here
+            assert "the text before `=` is not a message name (not shown: it may hold key material" in got, got
+        elif "byte order mark" not in why:  # Python says so; the C parser refuses it as Rust does
+            assert why in got, (name, got)
+        return
+    assert got == "ok " + " ".join(want[i].hex() for i in (0x0A0, 0x0A1, 0x0A2)), (name, got)
+
+
+def test_the_c_key_file_parser_refuses_what_is_no_key_file(probe, tmp_path):
+    f = tmp_path / "keys.txt"
+    env = {**os.environ, "EVSIL_SECOC_KEYS": str(f)}
+    body = good()
+    f.write_text(body + "#" * (65536 - len(body)))  # exactly 64 kB: a key file
+    assert probe("keys", env=env).startswith("ok 00112233")
+    f.write_text(body + "#" * (65536 - len(body) + 1))
+    assert "larger than 65536 bytes, not a key file" in probe("keys", env=env)
+    f.write_bytes(good().encode() + b"# \xff\xfe\n")
+    assert "not UTF-8 text" in probe("keys", env=env)
+    f.unlink()
+    assert "cannot read it (No such file or directory)" in probe("keys", env=env)
