@@ -511,3 +511,61 @@ fn a_second_run_on_a_busy_bus_is_refused() -> TestResult {
     assert!(first.summary()?["failure"].is_null(), "{}", first.stderr_text());
     Ok(())
 }
+
+/// A VCU program that is a wrapper (a shell script starting a helper of its
+/// own, then the controller): what it started stops with the run, whether
+/// the run ends at the scenario's end or is stopped, as the nodes do.
+#[test]
+fn what_a_wrapper_program_started_stops_with_the_run() -> TestResult {
+    let python = repo().join(".venv/bin/python");
+    if !python.is_file() {
+        eprintln!("skipped: no .venv (scripts/setup.sh) for the Python example VCU");
+        return Ok(());
+    }
+    node_exe("evsil-plant")?;
+    for (n, stop) in [(40, false), (41, true)] {
+        let dir = scratch(&format!("wrapper-{n}"))?;
+        let pidfile = dir.join("helper.pid");
+        let script = dir.join("vcu.sh");
+        std::fs::write(
+            &script,
+            format!(
+                "#!/bin/sh\nsleep 300 &\necho $! > '{}'\nexec '{}' '{}'\n",
+                pidfile.display(),
+                python.display(),
+                repo().join("examples/vcu-python/vcu.py").display()
+            ),
+        )?;
+        std::fs::set_permissions(&script, std::os::unix::fs::PermissionsExt::from_mode(0o755))?;
+        let mut cmd = Command::new(evsil());
+        cmd.args(["run", "accel-50", "--set", "duration=3", "--quiet", "--bus", &bus(n), "--vcu"])
+            .arg(&script)
+            .arg("--out")
+            .arg(dir.join("run"));
+        let mut child = std::os::unix::process::CommandExt::process_group(&mut cmd, 0)
+            .current_dir(repo())
+            .env_remove("EVSIL_BUS")
+            .env_remove("EVSIL_LAUNCHER_PID")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?;
+        let t = Instant::now();
+        while !pidfile.is_file() && t.elapsed() < Duration::from_secs(30) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let helper: u32 = std::fs::read_to_string(&pidfile)?.trim().parse()?;
+        if stop {
+            send(child.id() as i32, libc::SIGTERM);
+        }
+        let st = child.wait()?;
+        assert!(st.code().is_some(), "evsil run ended by itself: {st:?}");
+        let left = left_after(&[helper], Duration::from_secs(5));
+        if !left.is_empty() {
+            send(helper as i32, libc::SIGKILL);
+        }
+        assert!(left.is_empty(), "the wrapper's helper {helper} outlived the run (stopped: {stop})");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}

@@ -3,9 +3,16 @@
 //! `evsil run` starts `evsil-plant` and `evsil-ecu` as separate processes. If
 //! one of them dies, the other is stopped (SIGTERM, then SIGKILL) and the
 //! run says which one died and why, with the tail of its log.
+//!
+//! Each node (evsil's own, or a program of the user's) runs in a process
+//! group of its own and gets SIGTERM when the launcher dies
+//! (PR_SET_PDEATHSIG): stopping a node signals its group, so a wrapper's
+//! children stop with it, and whatever a node left in its group when it
+//! ended is stopped with the run.
 
 use crate::{RunError, SiblingNotFound};
 use evsil_node::process::LAUNCHER_PID_ENV;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -136,6 +143,25 @@ impl Proc {
             .envs(spec.env.iter().map(|(k, v)| (k, v)))
             .stderr(Stdio::from(f))
             .env(LAUNCHER_PID_ENV, std::process::id().to_string());
+        // Every node in a process group of its own, tied to this process: a
+        // program of the user's may be a wrapper (a shell script, `python
+        // vcu.py` behind `sh -c`) whose children the group signal reaches
+        // when the run stops it; and the death signal stops it when this
+        // process is killed outright (SIGKILL leaves no time to stop anything).
+        let launcher = std::process::id();
+        // SAFETY: runs in the forked child before exec: setpgid, prctl and
+        // getppid are async-signal-safe, and nothing else is touched.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::setpgid(0, 0);
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                // The launcher may have died before the prctl: then no signal comes.
+                if libc::getppid() as u32 != launcher {
+                    return Err(std::io::Error::other("the launcher exited while starting the node"));
+                }
+                Ok(())
+            });
+        }
         if handshake {
             cmd.stdin(Stdio::piped()).stdout(Stdio::piped());
         } else {
@@ -269,12 +295,17 @@ impl Proc {
         self.poll().is_some()
     }
 
-    /// Sends a signal (SIGTERM to ask it to stop).
+    /// Sends a signal (SIGTERM to ask it to stop) to its process group: the
+    /// program and whatever it started (a wrapper's children).
     pub fn signal(&self, sig: i32) {
         if self.status.is_none() {
-            // SAFETY: kill(2) on our own child's pid.
+            let pid = self.child.id() as libc::pid_t;
+            // SAFETY: kill(2) on our own child's process group (it is its
+            // leader, see `spawn`), else on the child alone.
             unsafe {
-                libc::kill(self.child.id() as libc::pid_t, sig);
+                if libc::kill(-pid, sig) != 0 {
+                    libc::kill(pid, sig);
+                }
             }
         }
     }
@@ -300,6 +331,7 @@ impl Proc {
         if self.exited() {
             return;
         }
+        self.signal(libc::SIGKILL);
         let _ = self.child.kill();
         if let Ok(st) = self.child.wait() {
             self.status = Some(st);
@@ -345,6 +377,14 @@ pub fn stop_all(procs: &mut [&mut Proc], grace: Duration) {
 impl Drop for Proc {
     fn drop(&mut self) {
         self.stop(Duration::from_millis(500));
+        // What it left behind in its group (a wrapper that exited, its
+        // children still running) goes with the run. The group outlives its
+        // leader while a member lives, so its id is still this one's.
+        let pid = self.child.id() as libc::pid_t;
+        // SAFETY: kill(2) on the process group our child led; ESRCH when empty.
+        unsafe {
+            libc::kill(-pid, libc::SIGTERM);
+        }
     }
 }
 
