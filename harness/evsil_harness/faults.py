@@ -671,13 +671,18 @@ def main_freeze(argv=None) -> int:
 
 
 def main_kill(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="kill.py", usage="%(prog)s [-h] [--restart-after S] [--force] PID [-- CMD ...]",
+    ap = argparse.ArgumentParser(prog="kill.py",
+                                 usage="%(prog)s [-h] [--restart-after S] [--restart-log FILE] [--force] PID [-- CMD ...]",
                                  description="SIGKILL an evsil node; with -- CMD..., start CMD after "
                                              "--restart-after s.")
     ap.add_argument("pid", type=_pid, help="the node's PID (e.g. $! of the shell that started it)")
     ap.add_argument("--restart-after", type=_positive("s", MAX_FAULT_S, zero=True), metavar="S",
                     help=f"seconds between the kill and the restart (>= 0, at most {MAX_FAULT_S:g}; default 0.3; "
                          "needs -- CMD)")
+    ap.add_argument("--restart-log", metavar="FILE",
+                    help="append the restarted command's stdout and stderr to FILE (default: discarded). It runs in "
+                         "a session of its own with stdin from /dev/null, so that it holds nothing of kill.py's: "
+                         "a caller reading kill.py's output is not kept waiting until the node exits")
     ap.add_argument("--force", action="store_true", help=_FORCE_HELP)
     argv = list(sys.argv[1:] if argv is None else argv)
     # Split at the first `--` by hand: a positional PID followed by nargs=REMAINDER made every option after
@@ -688,16 +693,32 @@ def main_kill(argv=None) -> int:
         ap.error("nothing after `--`: give the command to start again, or leave out the `--`")
     if args.restart_after is not None and not cmd:
         ap.error("--restart-after: give the command to start again after `--`")
+    if args.restart_log is not None and not cmd:
+        ap.error("--restart-log: give the command to start again after `--`")
     if cmd and shutil.which(cmd[0]) is None:
         ap.error(f"{cmd[0]}: no such program (not found, or not executable): nothing was killed")
     _target(ap, args.pid, args.force)
-    out = kill(args.pid, force=args.force)
-    if cmd:
-        import subprocess
+    log = None
+    if args.restart_log is not None:
+        try:
+            log = open(args.restart_log, "ab")
+        except OSError as e:
+            ap.error(f"--restart-log {args.restart_log}: cannot open it ({e.strerror}): nothing was killed")
+    try:
+        out = kill(args.pid, force=args.force)
+        if cmd:
+            import subprocess
 
-        time.sleep(0.3 if args.restart_after is None else args.restart_after)
-        p = subprocess.Popen(cmd)
-        out.update({"restarted_pid": p.pid, "restart_t": time.time()})
+            time.sleep(0.3 if args.restart_after is None else args.restart_after)
+            # Nothing of this process's: with kill.py's stdout (a pipe of subprocess.run, $(...), Bench) the
+            # caller waited for the restarted node to exit; its own session, so that kill.py's group or
+            # terminal going does not signal it.
+            p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log or subprocess.DEVNULL,
+                                 stderr=subprocess.STDOUT if log else subprocess.DEVNULL, start_new_session=True)
+            out.update({"restarted_pid": p.pid, "restart_t": time.time()})
+    finally:
+        if log is not None:
+            log.close()
     return _print(out)
 
 

@@ -181,8 +181,39 @@ def test_kill_options_after_the_pid_are_its_own(standin, tmp_path):
     # time.sleep(1e300) raised OverflowError after the kill: the node was never started again.
     (["--restart-after", "1e300", "--", "true"], "--restart-after: 1e300: give a finite number of s >= 0 and at "
                                                   "most 86400"),
+    (["--restart-log", "/nonexistent/dir/restart.log", "--", "true"],
+     "--restart-log /nonexistent/dir/restart.log: cannot open it"),
+    (["--restart-log", "x.log"], "--restart-log: give the command"),
 ])
 def test_kill_refuses_a_bad_restart_before_killing(standin, args, said):
     r = script("kill", standin.pid, *args)
     assert r.returncode == 2 and said in r.stderr, r.stderr
     assert standin.poll() is None, "the target was killed although the restart could not happen"
+
+
+@pytest.mark.parametrize("with_log", [False, True])
+def test_a_restarted_command_holds_nothing_of_kill_pys(standin, tmp_path, with_log):
+    """A caller that captures kill.py's output (subprocess.run, $(...), Bench.fault_script) gets it when
+    kill.py exits, not when the restarted node does: the command had kill.py's stdout and stderr."""
+    pidfile, log = tmp_path / "restarted.pid", tmp_path / "restart.log"
+    cmd = ["sh", "-c", f"echo $$ > {pidfile}; echo out; echo err >&2; exec sleep 600"]
+    restarted = None
+    try:
+        r = script("kill", standin.pid, "--restart-after", "0", *(["--restart-log", log] if with_log else []),
+                   "--", *cmd, timeout=30)  # before: blocked until the restarted command exited (600 s)
+        assert r.returncode == 0, r.stderr
+        assert wait_until(lambda: pidfile.exists() and pidfile.read_text().strip(), timeout=10)
+        restarted = int(pidfile.read_text())
+        assert json.loads(r.stdout.splitlines()[-1])["restarted_pid"] == restarted
+        assert "out" not in r.stdout.splitlines() and "err" not in r.stderr, (r.stdout, r.stderr)
+        assert os.getsid(restarted) == restarted, "the restarted command is not in a session of its own"
+        assert os.readlink(f"/proc/{restarted}/fd/0") == "/dev/null"
+        if with_log:
+            assert wait_until(lambda: log.read_text() == "out\nerr\n", timeout=10), log.read_text()
+        else:
+            assert os.readlink(f"/proc/{restarted}/fd/1") == os.readlink(f"/proc/{restarted}/fd/2") == "/dev/null"
+    finally:
+        if restarted is None and pidfile.exists() and pidfile.read_text().strip():
+            restarted = int(pidfile.read_text())
+        if restarted is not None:
+            REAL_KILL(restarted, signal.SIGKILL)
