@@ -546,7 +546,8 @@ def main_range(argv=None) -> int:
                     "with this script's keys: --secoc-keys, else $EVSIL_SECOC_KEYS, else the INSECURE test keys "
                     "(valid E2E and MAC, implausible value).")
     _gateway_args(ap)
-    ap.add_argument("--message", help="the message to rewrite (default VCU_MotorCmd; --id may name it instead)")
+    ap.add_argument("--message", help="the message to rewrite (default VCU_MotorCmd; --id may name it instead; not "
+                                      "VCU_Status, whose authenticator VCU_StatusAuth is not re-signed)")
     ap.add_argument("--signal", default="MotorTorqueReq")
     ap.add_argument("--value", type=float, default=3000.0, help="physical value (default %(default)s)")
     ap.add_argument("--secoc-keys", metavar="FILE",

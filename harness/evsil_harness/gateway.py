@@ -78,6 +78,8 @@ DEFAULT_CONTROL = "evsil-gateway"
 KINDS = ("drop", "delay", "corrupt", "rewrite")
 #: VCU_MotorCmd and VCU_BrakeCmd: SecOC authenticated in their own bytes 4..7 (docs/secoc.md).
 SECOC_COMMANDS = (0x0A0, 0x0A1)
+#: VCU_Status: authenticated by the separate VCU_StatusAuth (0x0A3) sent after it, which a rewrite cannot re-sign.
+SECOC_STATUS = 0x0A2
 SECOC_FRESHNESS_BYTE = 4
 SECOC_MAC_BYTES = slice(5, 8)
 #: The receivers' freshness window (``dbc/src/secoc/freshness.rs``, DEFAULT_WINDOW): a fresh frame's FV is
@@ -636,6 +638,11 @@ def _check_rewrite(msg, signal: str, value: float, recompute: bool = True) -> No
     """Refuses a rewrite that could never act: a signal the message does not have, one the gateway sets
     again after the rewrite, or a value its raw bits cannot hold (outside the DBC's range is the point of
     the fault; outside the bits is no fault at all)."""
+    if msg.frame_id == SECOC_STATUS:
+        raise ValueError(f"{msg.name}: refused: it is authenticated by the VCU_StatusAuth frame sent after it, which "
+                         "the gateway does not re-sign, so every rewritten frame would be a SecOC rejection at the "
+                         "plant (its MAC), never a range check; rewrite VCU_MotorCmd or VCU_BrakeCmd (re-signed), "
+                         "or forge a status with spoof.py")
     sig = signal_of(msg, signal)
     if recompute:
         overwritten = {f"{msg.name}_CRC": "the E2E CRC is recomputed after the rewrite (to break it: corrupt.py)",

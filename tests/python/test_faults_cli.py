@@ -55,6 +55,10 @@ def script(name, *args):
     # --id names the message (it was replaced by --message's default, VCU_MotorCmd, silently).
     ("range", ["--id", "VCU_BrakeCmd"], "VCU_BrakeCmd has no signal 'MotorTorqueReq'"),
     ("range", ["--secoc-keys", "/nonexistent/keys.txt"], "SecOC key file /nonexistent/keys.txt: cannot read it"),
+    # Authenticated by VCU_StatusAuth, which the gateway does not re-sign: a SecOC rejection, never a range check.
+    ("range", ["--message", "VCU_Status", "--signal", "VcuState", "--value", "7"],
+     "VCU_Status: refused: it is authenticated by the VCU_StatusAuth frame"),
+    ("range", ["--id", "VCU_Status", "--signal", "TargetSpeed", "--value", "320"], "never a range check"),
 ])
 def test_a_fault_that_could_never_act_is_refused(gateway, name, args, said):
     r = script(name, "--control", gateway, *args)
