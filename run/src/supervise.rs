@@ -117,6 +117,15 @@ pub(crate) fn run(
             Err(e) if choice.is_builtin() => {
                 tracing::info!("no report from {} (no tick ran): {e}", side.name())
             }
+            // A program that writes no report is normal (docs/byoc.md); one that
+            // writes a report the analysis cannot read wants to know why.
+            Err(e) if path.is_file() => tracing::warn!(
+                "the {} program's node report {} is not usable, so its own counts are unknown: {} \
+                 (docs/report.md, \"Node reports\", lists the fields)",
+                side.name(),
+                path.display(),
+                crate::error_chain(&e)
+            ),
             Err(e) => tracing::info!("no report from the {} program ({choice}): {e}", side.name()),
         }
     }
