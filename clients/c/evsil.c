@@ -34,28 +34,68 @@ static void set_err(char *err, size_t n, const char *what) {
     if (err && n) snprintf(err, n, "%s: %s", what, strerror(errno));
 }
 
-static int open_udp(evsil_bus *b, const char *spec, char *err, size_t errlen) {
-    char group[96] = "239.74.163.2";
-    unsigned port = 43113;
-    if (spec && *spec) {
-        char tmp[96];
-        snprintf(tmp, sizeof tmp, "%s", spec);
-        if (strchr(tmp, '@')) {
-            snprintf(err, errlen, "udp:%s: this library uses loopback only (no @ADDR)", spec);
-            return -1;
-        }
-        char *colon = strchr(tmp, ':');
-        if (colon) {
-            *colon = 0;
-            port = (unsigned)strtoul(colon + 1, NULL, 10);
-        }
-        snprintf(group, sizeof group, "%s", tmp);
-    }
-    struct in_addr g, lo;
-    if (inet_pton(AF_INET, group, &g) != 1 || port == 0 || port > 65535) {
-        snprintf(err, errlen, "udp:%s: expected udp[:GROUP[:PORT]]", spec ? spec : "");
+/* spec: what follows "udp:", [GROUP][:PORT][@ADDR] as evsil's URLs have it (dbc/bus/src/url.rs). ADDR names
+ * the interface; this library sends on loopback only, so only a loopback address (127.0.0.0/8) is taken. */
+static int parse_udp_spec(const char *spec, struct in_addr *group, unsigned *port, char *err, size_t errlen) {
+    char tmp[128];
+    if (strlen(spec) >= sizeof tmp) {
+        snprintf(err, errlen, "udp:%.40s...: too long for a bus URL (udp[:GROUP[:PORT]][@127.0.0.1])", spec);
         return -1;
     }
+    snprintf(tmp, sizeof tmp, "%s", spec);
+    char *at = strchr(tmp, '@');
+    if (at) {
+        *at = 0;
+        struct in_addr ifa;
+        if (inet_pton(AF_INET, at + 1, &ifa) != 1) {
+            snprintf(err, errlen, "udp:%s: \"%s\" after '@' must be the IPv4 address of an interface, e.g. 127.0.0.1",
+                     spec, at + 1);
+            return -1;
+        }
+        if ((ntohl(ifa.s_addr) >> 24) != 127) {
+            snprintf(err, errlen, "udp:%s: this library runs on loopback only (TTL 0, nothing leaves the host), not on "
+                                  "the interface of %s; run the bench on udp:GROUP:PORT or udp:GROUP:PORT@127.0.0.1",
+                     spec, at + 1);
+            return -1;
+        }
+    }
+    char *colon = strchr(tmp, ':');
+    if (colon) {
+        *colon = 0;
+        const char *ps = colon + 1;
+        unsigned long v = 0;
+        bool digits = *ps != 0 && strlen(ps) <= 5;
+        for (const char *c = ps; digits && *c; c++) digits = *c >= '0' && *c <= '9';
+        if (digits) v = strtoul(ps, NULL, 10);
+        if (!digits || v == 0 || v > 65535) {
+            snprintf(err, errlen, "udp:%s: \"%s\" is not a UDP port (1 to 65535)", spec, ps);
+            return -1;
+        }
+        *port = (unsigned)v;
+    }
+    if (*tmp) {
+        struct in_addr g;
+        if (inet_pton(AF_INET, tmp, &g) != 1) {
+            snprintf(err, errlen, "udp:%s: \"%s\" is not an IPv4 address (a multicast group, e.g. 239.74.163.2)", spec,
+                     tmp);
+            return -1;
+        }
+        if ((ntohl(g.s_addr) >> 28) != 0xE) {
+            snprintf(err, errlen, "udp:%s: %s is not a multicast group (224.0.0.0 to 239.255.255.255)", spec, tmp);
+            return -1;
+        }
+        *group = g;
+    }
+    return 0;
+}
+
+static int open_udp(evsil_bus *b, const char *spec, char *err, size_t errlen) {
+    struct in_addr g, lo;
+    unsigned port = 43113;
+    inet_pton(AF_INET, "239.74.163.2", &g); /* python-can's default group */
+    if (spec && parse_udp_spec(spec, &g, &port, err, errlen) != 0) return -1;
+    char group[INET_ADDRSTRLEN] = "";
+    inet_ntop(AF_INET, &g, group, sizeof group);
     lo.s_addr = htonl(INADDR_LOOPBACK);
     b->kind = KIND_UDP;
     b->group = g.s_addr;
@@ -141,7 +181,7 @@ int evsil_bus_open(evsil_bus *b, const char *url, char *err, size_t errlen) {
     if (strcmp(url, "udp") == 0) return open_udp(b, NULL, err, errlen);
     if (strncmp(url, "udp:", 4) == 0) return open_udp(b, url + 4, err, errlen);
     if (strncmp(url, "socketcan:", 10) == 0) return open_can(b, url + 10, err, errlen);
-    snprintf(err, errlen, "bus %s: use udp, udp:GROUP:PORT or socketcan:IFACE", url);
+    snprintf(err, errlen, "bus %s: use udp, udp:GROUP:PORT (optionally @127.0.0.1) or socketcan:IFACE", url);
     return -1;
 }
 

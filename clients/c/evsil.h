@@ -52,7 +52,8 @@ typedef struct {
     uint64_t own_echoes;  /* UDP: this bus's own frames looped back, dropped */
 } evsil_bus;
 
-/* Opens "udp", "udp:GROUP", "udp:GROUP:PORT" (loopback only, TTL 0) or
+/* Opens "udp", "udp:GROUP", "udp:GROUP:PORT" (loopback only, TTL 0; "@127.0.0.1", or another
+ * 127.x.y.z, may follow, as evsil writes it: another interface's address is refused) or
  * "socketcan:IFACE". Returns 0, or -1 with a message in err. */
 int evsil_bus_open(evsil_bus *bus, const char *url, char *err, size_t errlen);
 void evsil_bus_close(evsil_bus *bus);

@@ -27,6 +27,7 @@ there starts it there too).
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import math
 import os
@@ -51,6 +52,31 @@ TICK_S = 0.01
 PROTOCOL = {SIL_TICK_ID: (8, 6), SIL_TICK_ACK_ID: (8, 6), 0x702: (6, 4)}
 #: Frames read per real-time period at most (a flood must not starve the ticks).
 RT_DRAIN_MAX = 4096
+
+
+# -- the bus ----------------------------------------------------------------------------------------
+def bus_to_open(url: str) -> str:
+    """The URL this client opens for evsil's bus URL ``url``.
+
+    evsil writes ``udp:GROUP:PORT@ADDR`` (dbc/bus/src/url.rs) for a bus on the interface with the address
+    ``ADDR``. This client runs on loopback only (TTL 0): a loopback ``ADDR`` (127.0.0.0/8) is the bus it
+    opens anyway, without the suffix; another interface's is a ValueError saying so."""
+    if not url.startswith(("udp:", "udp+batch:")) or "@" not in url:
+        return url
+    scheme, _, rest = url.partition(":")
+    rest, _, iface = rest.partition("@")
+    try:
+        addr = ipaddress.IPv4Address(iface)
+    except ValueError:
+        raise ValueError(f"{url}: {iface!r} after '@' must be the IPv4 address of an interface, "
+                         "e.g. 127.0.0.1") from None
+    if not addr.is_loopback:
+        raise ValueError(f"{url}: this client runs on loopback only (TTL 0, nothing leaves the host), not on the "
+                         f"interface of {addr}; run the bench on udp:GROUP:PORT or udp:GROUP:PORT@127.0.0.1")
+    group, _, port = rest.partition(":")
+    from .udpbus import DEFAULT_GROUP
+
+    return f"{scheme}:{group or DEFAULT_GROUP}" + (f":{port}" if port else "")
 
 
 # -- SecOC -----------------------------------------------------------------------------------------
@@ -235,13 +261,20 @@ class LockstepNode:
     def run(self) -> int:
         """Runs until the scenario's end (lockstep: the plant's last tick), SIGTERM or SIGINT; returns an exit status.
 
-        At every way out (an exception in :meth:`tick` too) it prints its counts on stderr and writes
-        the node report to :attr:`report_path` if set."""
+        Status 0 at the scenario's end or on a signal, 1 when the plant falls silent or never starts, 2 for a
+        bus URL this client does not open (said on stderr). At every way out after the bus is open (an
+        exception in :meth:`tick` too) it prints its counts on stderr and writes the node report to
+        :attr:`report_path` if set."""
         from .udpbus import open_bus
 
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
-        bus = open_bus(self.bus_url)
+        try:
+            bus = open_bus(bus_to_open(self.bus_url))
+        except ValueError as e:  # a URL that is no bus this client opens: said, status 2 (usage)
+            self.exit_reason = f"bus {e}"
+            self.log(self.exit_reason)
+            return 2
         self.log(f"{self.mode} on {self.bus_url}, session {self.session:04x}, "
                  f"SecOC {'on' if self.secoc else 'off'}")
         try:

@@ -1,14 +1,17 @@
-"""The C client library (clients/c) on bad input, built with the address and undefined-behaviour sanitizers:
-what a user's tick function or a peer on the bus can hand it must never write past a buffer or run into
-undefined behaviour, and it must accept exactly what evsil accepts.
+"""The client libraries on bad input. The C one (clients/c) is built here with the address and
+undefined-behaviour sanitizers: what a user's tick function or a peer on the bus hands it must never write
+past a buffer or run into undefined behaviour. Both must accept exactly what evsil accepts.
 
 - a frame of more than 8 bytes is refused by evsil_bus_send (UDP and SocketCAN) and by the E2E functions;
 - a datagram whose arbitration_id or dlc is a float out of range, NaN, or an ID beyond 29 bits is skipped;
 - a SecOC key file is read as the Rust and Python parsers read it (dbc/src/secoc/keys.rs);
+- bus URLs: `udp:GROUP:PORT@127.0.0.1` (loopback, as evsil accepts it and passes it on) opens, in the C
+  and the Python client, and both examples run on it.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -21,7 +24,7 @@ import pytest
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "harness"))
-from evsil_harness import e2e, secoc  # noqa: E402
+from evsil_harness import client, e2e, secoc  # noqa: E402
 
 LIB = ROOT / "clients" / "c"
 
@@ -254,3 +257,49 @@ def test_the_c_key_file_parser_refuses_what_is_no_key_file(probe, tmp_path):
     assert "not UTF-8 text" in probe("keys", env=env)
     f.unlink()
     assert "cannot read it (No such file or directory)" in probe("keys", env=env)
+
+
+# -- bus URLs ----------------------------------------------------------------------------------------------
+
+URL_OK = ["udp", "udp:239.74.163.9", "udp:239.74.163.9:43199", "udp:239.74.163.9:43199@127.0.0.1",
+          "udp:239.74.163.9:43199@127.0.0.2", "udp:@127.0.0.1", "udp::43199"]
+URL_BAD = {"udp:239.74.163.9:43199@10.1.2.3": "loopback only", "udp:239.74.163.9:43199@eth0": "after '@' must be",
+           "udp:239.74.163.9:43199x": "not a UDP port", "udp:239.74.163.9:0": "not a UDP port",
+           "udp:239.74.163.9:65536": "not a UDP port", "udp:10.1.2.3": "not a multicast group",
+           "udp:239.74.163": "not an IPv4 address"}
+
+
+def test_the_c_client_opens_the_loopback_buses_evsil_names(probe, netns):
+    """`--bus udp:G:P@127.0.0.1` is a bus evsil takes and passes on as EVSIL_BUS; the C client refused any
+    `@ADDR`, so the program exited before it appeared on the bus."""
+    for url in URL_OK:
+        got = probe("open", url)
+        assert got.startswith("ok udp:") and got.endswith("via 127.0.0.1"), (url, got)
+    assert probe("open", "udp:239.74.163.9:43199@127.0.0.1") == "ok udp:239.74.163.9:43199 via 127.0.0.1"
+    assert probe("open", "udp::43199") == "ok udp:239.74.163.2:43199 via 127.0.0.1", "the default group"
+    for url, why in URL_BAD.items():
+        got = probe("open", url)
+        assert got.startswith(f"error udp:") and why in got, (url, got)
+
+
+def test_the_python_client_opens_the_loopback_buses_evsil_names():
+    assert client.bus_to_open("udp:239.74.163.9:43199@127.0.0.1") == "udp:239.74.163.9:43199"
+    assert client.bus_to_open("udp:@127.0.0.1") == "udp:239.74.163.2"
+    assert client.bus_to_open("udp:239.74.163.9:43199") == "udp:239.74.163.9:43199"
+    assert client.bus_to_open("socketcan:vcan0") == "socketcan:vcan0"
+    for url in ("udp:239.74.163.9:43199@10.1.2.3", "udp:239.74.163.9:43199@eth0"):
+        with pytest.raises(ValueError, match=URL_BAD[url]):
+            client.bus_to_open(url)
+
+
+@pytest.mark.parametrize("vcu", ["c", "py"])
+def test_both_examples_run_on_a_bus_named_at_127_0_0_1(netns, tmp_path, vcu):
+    r = subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "vcu-c")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    prog = "examples/vcu-c/vcu" if vcu == "c" else f"{sys.executable} examples/vcu-python/vcu.py"
+    out = tmp_path / "at"
+    r = subprocess.run([str(ROOT / "target/release/evsil"), "run", "nedc", "--set", "duration=3", "--bus",
+                        "udp:239.74.163.9:43199@127.0.0.1", "--out", str(out), "--quiet", "--vcu", prog],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr + (out / "vcu.log").read_text()
+    assert json.loads((out / "vcu.json").read_text())["exit_reason"] == "scenario end"
