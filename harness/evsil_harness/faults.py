@@ -124,14 +124,10 @@ def spoof(bus: can.BusABC, db, *, message: str = "VCU_MotorCmd", signals: dict |
     use next), correct CRC. Invalid E2E: the same, with a CRC that is certainly
     wrong. ``signals`` default: ``MotorMode=DRIVE, MotorTorqueReq=250``.
     """
-    msg = _message(db, message)
+    msg, values = spoof_values(db, message, signals)
     tx = e2e.E2eSender(db, message, strict=False)
-    # The given signals over the defaults: `--set MotorTorqueReq=250` keeps MotorMode=DRIVE.
-    defaults = {"MotorMode": "DRIVE", "MotorTorqueReq": 250.0} if message == "VCU_MotorCmd" else {}
-    values = {**defaults, **(signals or {})}
-    _check_values(msg, values)
-    if not duration > 0 or (count is not None and count < 1):
-        raise ValueError(f"duration {duration} s and count {count}: give a duration > 0 and a count >= 1")
+    if not 0 < duration < math.inf or (count is not None and count < 1):
+        raise ValueError(f"duration {duration} s and count {count}: give a finite duration > 0 and a count >= 1")
     sent, frames = 0, []
     first = None
     end = None
@@ -160,25 +156,67 @@ def spoof(bus: can.BusABC, db, *, message: str = "VCU_MotorCmd", signals: dict |
             "frames": frames}
 
 
+def spoof_values(db, message: str, signals: dict | None = None) -> tuple:
+    """The message and the signal values :func:`spoof` would send (its defaults under ``signals``), or a
+    ValueError saying what it could not send: an unknown message, one without E2E protection, an unknown
+    signal or choice, a value the bits cannot hold, a signal spoof sets itself (the E2E counter and CRC)."""
+    msg = _message(db, message)
+    if not e2e.is_protected(msg):
+        raise ValueError(f"{message} is not E2E protected (no {message}_CRC / _Counter): spoof.py forges a protected "
+                         "message after each real one (an unprotected one: evsil send)")
+    for sig in (f"{message}_CRC", f"{message}_Counter"):
+        if sig in (signals or {}):
+            raise ValueError(f"--set {sig}: refused: spoof.py sets it from the real frame (the counter the real one's "
+                             "+ 1, the CRC right for --e2e valid, certainly wrong for --e2e invalid), so the value "
+                             "would never reach the bus; a stale counter: replay.py, a wrong CRC: --e2e invalid")
+    # The given signals over the defaults: `--set MotorTorqueReq=250` keeps MotorMode=DRIVE.
+    defaults = {"MotorMode": "DRIVE", "MotorTorqueReq": 250.0} if message == "VCU_MotorCmd" else {}
+    values = {**defaults, **(signals or {})}
+    _check_values(msg, values)
+    return msg, values
+
+
 def replay(bus: can.BusABC, log_path: str, *, ids: set[int] | None = None, speed: float = 1.0,
            start: float | None = None, end: float | None = None) -> dict:
     """Sends the frames of a recorded log again (``ids`` only; ``start``/``end`` in s from its first frame),
     with the original spacing divided by ``speed``."""
+    _check_speed(speed)
+    return replay_frames(bus, replay_log(log_path, ids=ids, start=start, end=end), speed=speed, log_path=log_path)
+
+
+def _check_speed(speed: float) -> None:
     if not 0 < speed < float("inf"):
         raise ValueError(f"speed {speed}: give a factor > 0 (1 = the recorded pace, 2 = twice as fast)")
+
+
+def replay_log(log_path: str, *, ids: set[int] | None = None, start: float | None = None,
+               end: float | None = None) -> list:
+    """The frames :func:`replay` would send, as (seconds from the log's first frame, message), read before
+    any bus is touched; a ValueError when the log cannot be read or holds none of them."""
     frames = []
     t_first = None
-    for m in can.LogReader(str(log_path)):
-        if t_first is None:
-            t_first = m.timestamp
-        rel = m.timestamp - t_first
-        if (ids is not None and m.arbitration_id not in ids) or (start is not None and rel < start) or \
-                (end is not None and rel > end) or m.is_error_frame:
-            continue
-        frames.append((rel, m))
+    try:
+        for m in can.LogReader(str(log_path)):
+            if t_first is None:
+                t_first = m.timestamp
+            rel = m.timestamp - t_first
+            if (ids is not None and m.arbitration_id not in ids) or (start is not None and rel < start) or \
+                    (end is not None and rel > end) or m.is_error_frame:
+                continue
+            frames.append((rel, m))
+    except (OSError, ValueError, can.CanError) as e:
+        what = e.strerror if isinstance(e, OSError) and e.strerror else e
+        raise ValueError(f"{log_path}: cannot read it as a CAN log ({what}): give a candump log (evsil dump --log, "
+                         "candump -l) or another format python-can reads by its suffix") from None
     if not frames:
         raise ValueError(f"{log_path}: no frame to replay (ids {sorted(ids) if ids else 'all'}, "
                          f"window {start}..{end} s)")
+    return frames
+
+
+def replay_frames(bus: can.BusABC, frames: list, *, speed: float = 1.0, log_path: str = "") -> dict:
+    """Sends ``frames`` (from :func:`replay_log`) with their spacing divided by ``speed``."""
+    _check_speed(speed)
     base = frames[0][0]
     t0 = time.monotonic()
     sent = 0
@@ -414,6 +452,17 @@ def _positive(unit: str, most: float | None = None, zero: bool = False):
     return parse
 
 
+def _count(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text}: give a whole number of frames >= 1")
+    return n
+
+
 def _pid(text: str) -> int:
     """An argparse type: a PID; <= 1 refused at once (exit 2), before anything else is looked at."""
     try:
@@ -595,17 +644,24 @@ def main_spoof(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SIGNAL=VALUE",
                     help="signal values (default MotorMode=DRIVE, MotorTorqueReq=250)")
     ap.add_argument("--e2e", choices=("valid", "invalid"), default="valid")
-    ap.add_argument("--duration", type=float, default=0.5)
-    ap.add_argument("--count", type=int)
+    ap.add_argument("--duration", type=_positive("s", MAX_FAULT_S), default=0.5,
+                    help=f"seconds from the first forged frame (> 0, at most {MAX_FAULT_S:g}; default %(default)s)")
+    ap.add_argument("--count", type=_count, help="stop after this many forged frames (>= 1)")
     args = ap.parse_args(argv)
     sig = {}
     for kv in args.set:
-        k, _, v = kv.partition("=")
+        k, eq, v = kv.partition("=")
+        if not eq or not k.strip():
+            ap.error(f"--set {kv}: give SIGNAL=VALUE (e.g. MotorTorqueReq=250)")
         try:
-            sig[k] = float(v)
+            sig[k.strip()] = float(v)
         except ValueError:
-            sig[k] = v
+            sig[k.strip()] = v.strip()
     db = _db()
+    try:  # everything it could not send refused before it joins the bus
+        spoof_values(db, args.message, sig or None)
+    except ValueError as e:
+        ap.error(str(e))
     bus = open_bus(args.bus)
     try:
         return _print(spoof(bus, db, message=args.message, signals=sig or None, valid_e2e=args.e2e == "valid",
@@ -619,16 +675,20 @@ def main_replay(argv=None) -> int:
     _bus_arg(ap)
     ap.add_argument("log", help="candump log (evsil dump --log, candump -l, python-can .log)")
     ap.add_argument("--id", action="append", default=[], help="message name or hex ID (repeat; default all)")
-    ap.add_argument("--start", type=float, help="from this many seconds after the log's first frame")
-    ap.add_argument("--end", type=float, help="up to this many seconds after the log's first frame")
-    ap.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    ap.add_argument("--start", type=_positive("s", zero=True), help="from this many seconds after the log's first frame")
+    ap.add_argument("--end", type=_positive("s", zero=True), help="up to this many seconds after the log's first frame")
+    ap.add_argument("--speed", type=_positive("times the recorded pace"), default=1.0,
+                    help="time scale (2 = twice as fast; > 0)")
     args = ap.parse_args(argv)
     db = _db()
     ids = _ids(db, args.id)
+    try:  # the log read before the bus is joined: a wrong path or window is a usage error, nothing sent
+        frames = replay_log(args.log, ids=set(ids) if ids else None, start=args.start, end=args.end)
+    except ValueError as e:
+        ap.error(str(e))
     bus = open_bus(args.bus)
     try:
-        return _print(replay(bus, args.log, ids=set(ids) if ids else None, speed=args.speed, start=args.start,
-                             end=args.end))
+        return _print(replay_frames(bus, frames, speed=args.speed, log_path=args.log))
     finally:
         bus.shutdown()
 

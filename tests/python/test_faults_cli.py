@@ -96,23 +96,46 @@ def test_a_gateway_script_refuses_a_bad_time_before_adding_its_rule(gateway, nam
     assert len(gw.stats()["rules"]) == before, "a rule was added although its time was refused"
 
 
+#: A bus that cannot be joined here (no SocketCAN in the namespace): a refusal that names the option, not the
+#: bus, came before the script joined it.
+NO_BUS = "socketcan:evsilnone0"
+
+
 @pytest.mark.parametrize("args, said", [
     (["--message", "NoSuch"], "no message 'NoSuch' in the DBC"),
+    (["--message", "SIL_Tick"], "SIL_Tick is not E2E protected"),
     (["--set", "MotorTorq=250"], "has no signal 'MotorTorq'"),
     (["--set", "MotorMode=DRIV"], "MotorMode=DRIV: not a number nor one of its values (STANDBY, DRIVE"),
     (["--set", "MotorTorqueReq=99999"], "cannot carry"),
+    (["--set", "MotorTorqueReq"], "--set MotorTorqueReq: give SIGNAL=VALUE"),
+    # Set by spoof.py from the real frame: accepted, then silently overwritten.
+    (["--set", "VCU_MotorCmd_CRC=7"], "--set VCU_MotorCmd_CRC: refused: spoof.py sets it from the real frame"),
+    (["--set", "VCU_MotorCmd_Counter=3"], "--set VCU_MotorCmd_Counter: refused"),
+    (["--duration", "0"], "--duration: 0: give a finite number of s > 0"),
+    (["--duration", "nan"], "--duration: nan"),
+    (["--duration", "-1"], "--duration: -1"),
+    (["--count", "0"], "--count: 0: give a whole number of frames >= 1"),
 ])
-def test_spoof_refuses_what_it_could_not_send_before_listening(args, said):
-    r = script("spoof", "--bus", "udp:239.74.163.63:31999", *args)
-    assert r.returncode == 1 and said in r.stderr, (r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr and "no VCU_MotorCmd seen" not in r.stderr, r.stderr
+def test_spoof_refuses_what_it_could_not_send_before_joining_the_bus(args, said):
+    r = script("spoof", "--bus", NO_BUS, *args)
+    assert r.returncode == 2 and said in r.stderr, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and "Address family" not in r.stderr, r.stderr
 
 
-def test_replay_refuses_a_speed_of_zero(tmp_path):
+@pytest.mark.parametrize("args, said", [
+    (["--speed", "0"], "--speed: 0: give a finite number of times the recorded pace > 0"),
+    (["--speed", "inf"], "--speed: inf"),
+    (["--start", "-1"], "--start: -1"),
+    (["--start", "5"], "no frame to replay"),
+    (["missing.log"], "missing.log: cannot read it as a CAN log (No such file or directory)"),
+])
+def test_replay_refuses_what_it_could_not_send_before_joining_the_bus(tmp_path, args, said):
     log = tmp_path / "x.log"
     log.write_text("(1.000000) vcan0 0A0#0011223344556677\n")
-    r = script("replay", "--bus", "udp:239.74.163.63:31999", str(log), "--speed", "0")
-    assert r.returncode == 1 and "speed 0" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    path = [str(tmp_path / args[0])] if args[0].endswith(".log") else [str(log), *args]
+    r = script("replay", "--bus", NO_BUS, *path)
+    assert r.returncode == 2 and said in r.stderr, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and "Address family" not in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("args, said", [
