@@ -273,6 +273,23 @@ fn validate_meets_every_seed_target_in_process() {
 }
 
 #[test]
+fn validate_stopped_by_an_experiment_that_cannot_run_still_writes_its_table() {
+    let out = scratch("validate-abort");
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::create_dir_all(&out);
+    // A file where hill-30's run directory goes: that experiment cannot run.
+    assert!(std::fs::write(out.join("hill-30"), "").is_ok());
+    let o = evsil(&["validate", "--bus", "mem", "--force", "--out", &out.to_string_lossy(), "--quiet"]);
+    assert_eq!(o.status.code(), Some(2), "an error, not a verdict: {}", stderr(&o));
+    assert!(stderr(&o).contains("hill-30 could not run"), "{}", stderr(&o));
+    let table = std::fs::read_to_string(out.join("validation.md")).unwrap_or_default();
+    assert!(table.contains("hill-30: could not run: cannot create the run directory"), "{table}");
+    assert!(table.contains("(not run: hill-30, hill-31, nedc, nedc-kp001)"), "{table}");
+    assert!(table.contains("| 0-50 km/h (s) |"), "the experiments that ran keep their rows: {table}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
 fn validate_refuses_a_bad_bus_before_creating_its_directory() {
     let out = scratch("validate-bad-bus");
     let _ = std::fs::remove_dir_all(&out);

@@ -75,6 +75,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     let interactive = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut results: Vec<(&str, Summary, Option<String>)> = Vec::new();
+    let mut aborted: Option<(&str, evsil_run::RunError)> = None;
     for name in RUNS {
         if let Some(sig) = evsil_run::stop_signal() {
             // The experiment in hand was written as interrupted; no more start.
@@ -103,14 +104,27 @@ pub fn run(args: Args) -> Result<ExitCode> {
             keep: evsil_run::Keep::All,
             build: Some(crate::VERSION),
         };
-        let r = execute(&req)?;
+        // An experiment that cannot run (no space left, a node program
+        // missing) ends the validation, with the table of what ran and the
+        // error named in it.
+        let r = match execute(&req) {
+            Ok(r) => r,
+            Err(e) => {
+                aborted = Some((name, e));
+                break;
+            }
+        };
         // Not only the launcher's account: a run whose log ends early or that
         // failed its own `[pass]` (log_complete, duration_completed) measured
         // nothing a target can rest on.
         let why = r.analysis.summary.why_not_passed();
         results.push((name, r.analysis.summary, why));
     }
-    let (rows, failures) = table(&results);
+    let (rows, mut failures) = table(&results);
+    if let Some((name, e)) = &aborted {
+        let not_run = RUNS.iter().skip_while(|r| *r != name).copied().collect::<Vec<_>>().join(", ");
+        failures.push(format!("{name}: could not run: {} (not run: {not_run})", evsil_run::error_chain(e)));
+    }
     let all_pass = failures.is_empty() && rows.iter().all(|r| r.pass != Some(false));
     let mut md = String::new();
     let _ = writeln!(md, "# evsil validation against the seed\n");
@@ -148,6 +162,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
     print!("{md}");
     std::fs::write(&table_path, &md).with_context(|| format!("cannot write {}", table_path.display()))?;
     eprintln!("evsil validate: wrote {}", table_path.display());
+    if let Some((name, e)) = aborted {
+        return Err(anyhow::Error::from(e).context(format!("evsil validate: {name} could not run")));
+    }
     Ok(if all_pass { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
