@@ -20,13 +20,15 @@ the whole machine), this process, PIDs that do not exist and, unless
 
 Each CLI prints one JSON line summarising what it did (the last stdout line).
 A fault in force when its script gets SIGINT, SIGTERM or SIGHUP is undone
-first (the target continued, the gateway rule cleared); the script then exits
-128 + the signal's number.
+first (the target continued, the gateway rule cleared); flood, spoof and
+replay stop sending and their line counts what was sent so far; the line is
+marked ``interrupted`` and the script exits 128 + the signal's number.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -61,6 +63,8 @@ class Interrupted(Exception):
         self.signum = signum
         self.name = signal.Signals(signum).name
         self.undo_error = undo_error
+        #: What the fault had done when the signal came (flood, spoof, replay: the frames sent so far).
+        self.partial: dict | None = None
         super().__init__(f"interrupted by {self.name}" + (f" (undoing the fault failed: {undo_error})"
                                                           if undo_error else ""))
 
@@ -68,22 +72,30 @@ class Interrupted(Exception):
 class _StopSignals:
     """Catches :data:`STOP_SIGNALS` while a fault is in force: ``arm(undo)`` names what undoes it; the first
     signal then runs ``undo`` and raises :class:`Interrupted` (a signal that came before ``arm`` does so at
-    ``arm``). Main thread only (elsewhere Python has no signal handlers: nothing is caught)."""
+    ``arm``). Main thread only (elsewhere Python has no signal handlers: nothing is caught). Inside
+    :func:`_uninterrupted` a signal is acted on at its end (a frame sent is a frame counted)."""
+
+    #: The instance in force (entered in the main thread), for :func:`_uninterrupted`.
+    active: "_StopSignals | None" = None
 
     def __init__(self):
         self.got: int | None = None
         self._undo = None
         self._old: dict = {}
+        self._held = False
 
     def __enter__(self) -> "_StopSignals":
         if threading.current_thread() is threading.main_thread():
             for s in STOP_SIGNALS:
                 self._old[s] = signal.signal(s, self._handler)
+            self._outer, _StopSignals.active = _StopSignals.active, self
         return self
 
     def __exit__(self, *exc) -> None:
         for s, h in self._old.items():
             signal.signal(s, signal.SIG_DFL if h is None else h)  # None: a handler not set from Python
+        if self._old:
+            _StopSignals.active = self._outer
 
     def arm(self, undo) -> None:
         self._undo = undo
@@ -92,7 +104,8 @@ class _StopSignals:
     def _handler(self, signum, _frame) -> None:
         if self.got is None:
             self.got = signum
-        self._fire()
+        if not self._held:
+            self._fire()
 
     def _fire(self) -> None:
         if self.got is None or self._undo is None:
@@ -103,6 +116,21 @@ class _StopSignals:
         except Exception as e:  # noqa: BLE001 - said with the interruption, which must still be raised
             raise Interrupted(self.got, str(e)) from e
         raise Interrupted(self.got)
+
+
+@contextlib.contextmanager
+def _uninterrupted():
+    """A step a stop signal must not cut in two (a frame sent and counted): the signal is acted on after it."""
+    stop = _StopSignals.active
+    if stop is None or stop._held:
+        yield
+        return
+    stop._held = True
+    try:
+        yield
+    finally:
+        stop._held = False
+        stop._fire()
 
 
 class TargetError(ValueError):
@@ -132,28 +160,37 @@ def spoof(bus: can.BusABC, db, *, message: str = "VCU_MotorCmd", signals: dict |
     first = None
     end = None
     wait_end = time.monotonic() + wait_timeout
-    while True:
-        now = time.monotonic()
-        if end is not None and now >= end:
-            break
-        if count is not None and sent >= count:
-            break
-        if end is None and now > wait_end:
-            raise TimeoutError(f"no {message} seen on the bus within {wait_timeout} s: nothing to follow")
-        m = bus.recv(timeout=0.05)
-        if m is None or m.arbitration_id != msg.frame_id or not e2e.crc_ok(msg.frame_id, m.data):
-            continue
-        c = e2e.next_counter(e2e.counter_of(m.data))
-        f = tx.frame(counter=c, crc="ok" if valid_e2e else "wrong", **values)
-        bus.send(f)
-        t = time.time()
-        if first is None:
-            first = t
-            end = time.monotonic() + duration
-        sent += 1
-        frames.append([t, bytes(f.data).hex()])
-    return {"fault": "spoof", "message": message, "valid_e2e": valid_e2e, "sent": sent, "first_t": first,
-            "frames": frames}
+
+    def result() -> dict:
+        return {"fault": "spoof", "message": message, "valid_e2e": valid_e2e, "sent": sent, "first_t": first,
+                "frames": frames}
+
+    try:
+        while True:
+            now = time.monotonic()
+            if end is not None and now >= end:
+                break
+            if count is not None and sent >= count:
+                break
+            if end is None and now > wait_end:
+                raise TimeoutError(f"no {message} seen on the bus within {wait_timeout} s: nothing to follow")
+            m = bus.recv(timeout=0.05)
+            if m is None or m.arbitration_id != msg.frame_id or not e2e.crc_ok(msg.frame_id, m.data):
+                continue
+            c = e2e.next_counter(e2e.counter_of(m.data))
+            f = tx.frame(counter=c, crc="ok" if valid_e2e else "wrong", **values)
+            with _uninterrupted():
+                bus.send(f)
+                t = time.time()
+                if first is None:
+                    first = t
+                    end = time.monotonic() + duration
+                sent += 1
+                frames.append([t, bytes(f.data).hex()])
+    except Interrupted as e:
+        e.partial = result()  # what was sent before the stop signal, for the script's JSON line
+        raise
+    return result()
 
 
 def spoof_values(db, message: str, signals: dict | None = None) -> tuple:
@@ -220,15 +257,22 @@ def replay_frames(bus: can.BusABC, frames: list, *, speed: float = 1.0, log_path
     base = frames[0][0]
     t0 = time.monotonic()
     sent = 0
-    first = None
-    for rel, m in frames:
-        delay = t0 + (rel - base) / speed - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        bus.send(can.Message(arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
-                             is_remote_frame=m.is_remote_frame, dlc=m.dlc, data=m.data))
-        sent += 1
-        first = first or time.time()
+    first = last = None
+    try:
+        for rel, m in frames:
+            delay = t0 + (rel - base) / speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            with _uninterrupted():
+                bus.send(can.Message(arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
+                                     is_remote_frame=m.is_remote_frame, dlc=m.dlc, data=m.data))
+                sent += 1
+                last = time.time()
+                first = first or last
+    except Interrupted as e:
+        e.partial = {"fault": "replay", "log": str(log_path), "sent": sent, "of": len(frames), "first_t": first,
+                     "last_t": last}
+        raise
     return {"fault": "replay", "log": str(log_path), "sent": sent, "first_t": first, "last_t": time.time()}
 
 
@@ -294,33 +338,42 @@ def flood(bus: can.BusABC, db, *, duration: float = 1.0, rate: float = 4000.0, u
     t0 = time.monotonic()
     first = time.time()
     k = 0
-    while True:
-        now = time.monotonic()
-        if now - t0 >= duration:
-            break
-        due = int((now - t0) * rate) + 1
-        while k < due:
-            # The clock, every 64 frames: at a rate the host cannot send, `due` runs ahead of what was sent
-            # and the burst would outlast its duration (1e12 frames/s for 0.05 s ran 6 s).
-            if not k % 64 and time.monotonic() - t0 >= duration:
+
+    def result() -> dict:
+        last = time.time()
+        steal1 = steal_ms()
+        return {"fault": "flood", "sent": sent, "errors": errors, "rate": sent / max(1e-9, last - first),
+                "first_t": first, "last_t": last, "by_id": counts,
+                "steal_ms": {c: round(steal1[c] - steal0.get(c, 0.0), 1) for c in steal1}}
+
+    try:
+        while True:
+            now = time.monotonic()
+            if now - t0 >= duration:
                 break
-            i = k % len(pool)
-            try:
-                if raw:
-                    bus.send_raw(items[i])
-                else:
-                    bus.send(items[i])
-                sent += 1
-                counts[f"{pool[i][0]:03X}"] = counts.get(f"{pool[i][0]:03X}", 0) + 1
-            except can.CanError:
-                errors += 1
-            k += 1
-        time.sleep(0.001)
-    last = time.time()
-    steal1 = steal_ms()
-    return {"fault": "flood", "sent": sent, "errors": errors, "rate": sent / max(1e-9, last - first),
-            "first_t": first, "last_t": last, "by_id": counts,
-            "steal_ms": {c: round(steal1[c] - steal0.get(c, 0.0), 1) for c in steal1}}
+            due = int((now - t0) * rate) + 1
+            while k < due:
+                # The clock, every 64 frames: at a rate the host cannot send, `due` runs ahead of what was sent
+                # and the burst would outlast its duration (1e12 frames/s for 0.05 s ran 6 s).
+                if not k % 64 and time.monotonic() - t0 >= duration:
+                    break
+                i = k % len(pool)
+                with _uninterrupted():
+                    try:
+                        if raw:
+                            bus.send_raw(items[i])
+                        else:
+                            bus.send(items[i])
+                        sent += 1
+                        counts[f"{pool[i][0]:03X}"] = counts.get(f"{pool[i][0]:03X}", 0) + 1
+                    except can.CanError:
+                        errors += 1
+                k += 1
+            time.sleep(0.001)
+    except Interrupted as e:
+        e.partial = result()  # what was sent before the stop signal, for the script's JSON line
+        raise
+    return result()
 
 
 def _check_positive(name: str, value, unit: str) -> float:
@@ -662,12 +715,9 @@ def main_spoof(argv=None) -> int:
         spoof_values(db, args.message, sig or None)
     except ValueError as e:
         ap.error(str(e))
-    bus = open_bus(args.bus)
-    try:
-        return _print(spoof(bus, db, message=args.message, signals=sig or None, valid_e2e=args.e2e == "valid",
-                            duration=args.duration, count=args.count))
-    finally:
-        bus.shutdown()
+    return _on_bus("spoof", args.bus, lambda bus: spoof(
+        bus, db, message=args.message, signals=sig or None, valid_e2e=args.e2e == "valid", duration=args.duration,
+        count=args.count))
 
 
 def main_replay(argv=None) -> int:
@@ -686,11 +736,7 @@ def main_replay(argv=None) -> int:
         frames = replay_log(args.log, ids=set(ids) if ids else None, start=args.start, end=args.end)
     except ValueError as e:
         ap.error(str(e))
-    bus = open_bus(args.bus)
-    try:
-        return _print(replay_frames(bus, frames, speed=args.speed, log_path=args.log))
-    finally:
-        bus.shutdown()
+    return _on_bus("replay", args.bus, lambda bus: replay_frames(bus, frames, speed=args.speed, log_path=args.log))
 
 
 def main_flood(argv=None) -> int:
@@ -703,12 +749,27 @@ def main_flood(argv=None) -> int:
     ap.add_argument("--only", choices=("unknown", "junk"), help="only one kind (default both)")
     args = ap.parse_args(argv)
     db = _db()
-    bus = open_bus(args.bus)
-    try:
-        return _print(flood(bus, db, duration=args.duration, rate=args.rate, unknown=args.only != "junk",
-                            junk=args.only != "unknown"))
-    finally:
-        bus.shutdown()
+    return _on_bus("flood", args.bus, lambda bus: flood(bus, db, duration=args.duration, rate=args.rate,
+                                                        unknown=args.only != "junk", junk=args.only != "unknown"))
+
+
+def _on_bus(name: str, url: str, run) -> int:
+    """``run(bus)`` on the bus ``url``, its summary printed; SIGINT / SIGTERM / SIGHUP meanwhile end it with
+    the JSON line of what was sent so far, marked ``interrupted``, and exit status 128 + the signal."""
+    with _StopSignals() as stop:
+        bus = None
+        try:
+            stop.arm(lambda: None)  # nothing to undo: frames sent stay sent
+            bus = open_bus(url)
+            return _print(run(bus))
+        except Interrupted as e:
+            out = {**(e.partial or {"fault": name, "sent": 0}), "interrupted": e.name}
+            _print(out)
+            print(f"{name}: {e}; stopped after {out.get('sent', 0)} frame(s)", file=sys.stderr)
+            return 128 + e.signum
+        finally:
+            if bus is not None:
+                bus.shutdown()
 
 
 _FORCE_HELP = "signal it even if it is not an evsil node (evsil-*): a node of your own (PIDs <= 1 are always refused)"
