@@ -28,6 +28,8 @@
 
 enum { KIND_UDP = 1, KIND_CAN = 2 };
 
+static int64_t mono_ns(void);
+
 /* ---- the bus --------------------------------------------------------------- */
 
 static void set_err(char *err, size_t n, const char *what) {
@@ -401,42 +403,60 @@ static int bus_send(evsil_bus *b, const evsil_frame *f) {
 #endif
 }
 
+/* Datagrams skipped (own echoes, no frame) that a receive reads through at most once its timeout has
+ * passed: a burst already queued is still read when the timeout is 0, a flood cannot hold it. */
+#define RECV_SKIP_BURST 256
+
 int evsil_bus_recv(evsil_bus *b, evsil_frame *f, int timeout_ms) {
+    /* It returns once timeout_ms has passed, whatever arrives: a stream of this bus's own echoes or of
+     * datagrams that are no frame must not keep the caller (its peer timeout, its tick instant) waiting. */
+    bool forever = timeout_ms < 0;
+    int64_t deadline = mono_ns() + (int64_t)(forever ? 0 : timeout_ms) * 1000000LL;
+    unsigned skipped = 0;
+    int wait_ms = timeout_ms;
     for (;;) {
         struct pollfd p = {b->rx_fd, POLLIN, 0};
-        int r = poll(&p, 1, timeout_ms);
+        int r = poll(&p, 1, wait_ms);
         if (r < 0) return errno == EINTR ? 0 : -1;
         if (r == 0) return 0;
+        bool got = false;
         if (b->kind == KIND_UDP) {
             uint8_t buf[4096];
             struct sockaddr_in src;
             socklen_t sl = sizeof src;
             ssize_t n = recvfrom(b->rx_fd, buf, sizeof buf, 0, (struct sockaddr *)&src, &sl);
             if (n < 0) return errno == EINTR || errno == EAGAIN ? 0 : -1;
-            if (src.sin_addr.s_addr == b->own_addr && ntohs(src.sin_port) == b->own_port) {
-                b->own_echoes++;
-                timeout_ms = 0; /* our own echo */
-                continue;
-            }
-            if (decode(buf, (size_t)n, f)) { b->rx_frames++; return 1; }
-            b->rx_skipped++;
-            timeout_ms = 0;
-            continue;
-        }
+            if (src.sin_addr.s_addr == b->own_addr && ntohs(src.sin_port) == b->own_port) b->own_echoes++;
+            else if (decode(buf, (size_t)n, f)) got = true;
+            else b->rx_skipped++;
+        } else {
 #ifdef __linux__
-        struct can_frame cf;
-        ssize_t n = read(b->rx_fd, &cf, sizeof cf);
-        if (n != (ssize_t)sizeof cf) return errno == EINTR ? 0 : -1;
-        if (cf.can_id & (CAN_RTR_FLAG | CAN_ERR_FLAG)) { b->rx_skipped++; timeout_ms = 0; continue; }
-        f->extended = (cf.can_id & CAN_EFF_FLAG) != 0;
-        f->id = cf.can_id & (f->extended ? CAN_EFF_MASK : CAN_SFF_MASK);
-        f->len = cf.can_dlc > 8 ? 8 : cf.can_dlc;
-        memcpy(f->data, cf.data, f->len);
-        b->rx_frames++;
-        return 1;
+            struct can_frame cf;
+            ssize_t n = read(b->rx_fd, &cf, sizeof cf);
+            if (n != (ssize_t)sizeof cf) return errno == EINTR ? 0 : -1;
+            if (cf.can_id & (CAN_RTR_FLAG | CAN_ERR_FLAG)) {
+                b->rx_skipped++;
+            } else {
+                f->extended = (cf.can_id & CAN_EFF_FLAG) != 0;
+                f->id = cf.can_id & (f->extended ? CAN_EFF_MASK : CAN_SFF_MASK);
+                f->len = cf.can_dlc > 8 ? 8 : cf.can_dlc;
+                memcpy(f->data, cf.data, f->len);
+                got = true;
+            }
 #else
-        return -1;
+            return -1;
 #endif
+        }
+        if (got) {
+            b->rx_frames++;
+            return 1;
+        }
+        /* Skipped: wait for the rest of the time, and no longer. */
+        skipped++;
+        if (forever) continue;
+        int64_t left = deadline - mono_ns();
+        if (left <= 0 && skipped >= RECV_SKIP_BURST) return 0;
+        wait_ms = left > 0 ? (int)((left + 999999) / 1000000) : 0;
     }
 }
 

@@ -60,8 +60,9 @@ void evsil_bus_close(evsil_bus *bus);
 /* Sends one frame: 0, or -1 (errno set; counted in tx_errors). A frame with len above 8, or an ID
  * beyond 11 bits (29 with extended), is refused (EINVAL): classic CAN only. */
 int evsil_bus_send(evsil_bus *bus, const evsil_frame *f);
-/* Waits up to timeout_ms (0: no wait) for one frame: 1 got one, 0 none, -1 error.
- * Datagrams that are not classic CAN frames are skipped. */
+/* Waits up to timeout_ms (0: no wait; negative: for ever) for one frame: 1 got one, 0 none, -1 error.
+ * This bus's own UDP echoes and datagrams that are not classic CAN frames are skipped (counted), and
+ * it returns 0 once the timeout has passed whatever keeps arriving. */
 int evsil_bus_recv(evsil_bus *bus, evsil_frame *f, int timeout_ms);
 
 /* ---- signals (little-endian / Intel, as in dbc/evsil.dbc) --------------- */

@@ -79,6 +79,82 @@ def bus_to_open(url: str) -> str:
     return f"{scheme}:{group or DEFAULT_GROUP}" + (f":{port}" if port else "")
 
 
+#: Datagrams skipped (own echoes, undecodable) that a receive reads through at most once its timeout has
+#: passed: a burst already queued is still read with timeout 0, a flood cannot hold it.
+RECV_SKIP_BURST = 256
+
+_UDP_BUS_CLASS = None
+
+
+def _udp_bus_class():
+    """:class:`evsil_harness.udpbus.EvsilUdpBus` with ``recv_from(timeout) -> (message, sender)``.
+
+    It says who sent each message (the UDP source address: the lockstep gate fixes the plant's, as evsil's
+    own gate does) and returns once ``timeout`` has passed whatever keeps arriving (``recv`` reads through
+    any number of undecodable datagrams before it looks at the clock again). Made on first use: the
+    harness's UDP bus needs python-can's msgpack only when a bus is opened."""
+    global _UDP_BUS_CLASS
+    if _UDP_BUS_CLASS is not None:
+        return _UDP_BUS_CLASS
+    import select
+    import socket
+
+    from can.interfaces.udp_multicast.utils import unpack_message
+
+    from . import udpbus
+
+    class ClientUdpBus(udpbus.EvsilUdpBus):
+        def recv_from(self, timeout: float):
+            end = time.monotonic() + max(timeout, 0.0)
+            skipped = 0
+            while True:
+                try:
+                    data, anc, _flags, addr = self._rx.recvmsg(udpbus._MAX_DATAGRAM, self._cmsg)
+                except (BlockingIOError, InterruptedError):
+                    left = end - time.monotonic()
+                    if left <= 0:
+                        return None, None
+                    try:
+                        select.select([self._rx], [], [], left)
+                    except InterruptedError:
+                        pass
+                    continue
+                if addr == self._own:
+                    self.own_echoes += 1
+                else:
+                    ts = None
+                    for level, kind, payload in anc:
+                        if (level == socket.SOL_SOCKET and kind == udpbus.SO_TIMESTAMPNS
+                                and len(payload) >= udpbus._TIMESPEC.size):
+                            sec, nsec = udpbus._TIMESPEC.unpack_from(payload)
+                            ts = sec + nsec * 1e-9
+                    try:
+                        msg = unpack_message(data, replace={"timestamp": ts if ts is not None else time.time(),
+                                                            "channel": self._channel}, check=False)
+                    except Exception:  # noqa: BLE001 - anything undecodable on the wire is counted, not raised
+                        self.malformed += 1
+                    else:
+                        return msg, addr
+                skipped += 1
+                if skipped >= RECV_SKIP_BURST and time.monotonic() >= end:
+                    return None, None
+
+    _UDP_BUS_CLASS = ClientUdpBus
+    return ClientUdpBus
+
+
+def open_client_bus(url: str):
+    """The bus a :class:`LockstepNode` runs on: :func:`evsil_harness.udpbus.open_bus`'s, but on UDP one that
+    names each message's sender and keeps to its timeouts (see :func:`_udp_bus_class`)."""
+    from .udpbus import open_bus, parse_url
+
+    url = bus_to_open(url)
+    u = parse_url(url)
+    if u.kind != "udp":
+        return open_bus(url)
+    return _udp_bus_class()(u.group, u.port)
+
+
 # -- SecOC -----------------------------------------------------------------------------------------
 class SecocSender:
     """Freshness values (64-bit, first frame 1) and authenticators of the VCU's secured messages.
@@ -163,6 +239,7 @@ class LockstepNode:
         self._lateness_us: list[float] = []
         self._work_us: list[float] = []
         self._stop = False
+        self._sender = None           # the sender of the message _recv returned last, where the bus names it
 
     # -- what the user writes ------------------------------------------------------------------------
     def tick(self, now: float, frames: list[can.Message]) -> list[can.Message]:
@@ -265,12 +342,10 @@ class LockstepNode:
         bus URL this client does not open (said on stderr). At every way out after the bus is open (an
         exception in :meth:`tick` too) it prints its counts on stderr and writes the node report to
         :attr:`report_path` if set."""
-        from .udpbus import open_bus
-
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         try:
-            bus = open_bus(bus_to_open(self.bus_url))
+            bus = open_client_bus(self.bus_url)
         except ValueError as e:  # a URL that is no bus this client opens: said, status 2 (usage)
             self.exit_reason = f"bus {e}"
             self.log(self.exit_reason)
@@ -334,7 +409,13 @@ class LockstepNode:
         return True
 
     def _recv(self, bus, timeout: float) -> can.Message | None:
-        msg = bus.recv(timeout)
+        """One message within ``timeout`` s, or None; on a bus that names senders (``recv_from``: the UDP bus
+        of :func:`open_client_bus`) its sender is in ``self._sender`` (else None)."""
+        recv_from = getattr(bus, "recv_from", None)
+        if recv_from is not None:
+            msg, self._sender = recv_from(timeout)
+        else:
+            msg, self._sender = bus.recv(timeout), None
         if msg is not None:
             self.frames_received += 1
         return msg
