@@ -43,7 +43,8 @@ import can
 from can.interfaces.udp_multicast.utils import pack_message
 
 from . import e2e
-from .gateway import DELAY_EVERY, DEFAULT_CONTROL, MAX_DELAY_S, MAX_FAULT_S, SECOC_COMMANDS, GatewayClient, client_keys
+from .gateway import (DELAY_EVERY, DEFAULT_CONTROL, MAX_DELAY_S, MAX_FAULT_S, SECOC_COMMANDS, GatewayClient,
+                      client_keys, load_dbc, setup_error)
 from . import paths
 from .signals import choice_names, signal_of
 from .machine import steal_ms
@@ -137,10 +138,15 @@ class TargetError(ValueError):
     """A PID that freeze/kill refuse to signal (nothing was sent)."""
 
 
-def _db(path: str | None = None):
-    import cantools
+class SetupError(RuntimeError):
+    """The checkout or its DBC cannot be found or read (exit 2, as a usage error)."""
 
-    return cantools.database.load_file(path or str(paths.dbc_path()))
+
+def _db(path: str | None = None):
+    db = load_dbc(path)
+    if isinstance(db, str):
+        raise SetupError(db)
+    return db
 
 
 def spoof(bus: can.BusABC, db, *, message: str = "VCU_MotorCmd", signals: dict | None = None,
@@ -410,7 +416,7 @@ def check_target(pid, *, force: bool = False) -> str:
         raise TargetError(f"PID {pid}: refused: that is this script itself")
     try:
         os.kill(pid, 0)  # no signal: only whether it exists and may be signalled
-    except ProcessLookupError:
+    except (ProcessLookupError, OverflowError):  # OverflowError: past what a pid_t holds
         raise TargetError(f"PID {pid}: no such process (it has exited, or the PID is wrong)") from None
     except PermissionError:
         raise TargetError(f"PID {pid}: not allowed to signal it (another user's process)") from None
@@ -526,7 +532,20 @@ def _pid(text: str) -> int:
         _refuse_low(pid)
     except TargetError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+    most = _pid_max()
+    if pid > most:
+        raise argparse.ArgumentTypeError(f"PID {pid}: no such process: PIDs here go up to {most} "
+                                         "(/proc/sys/kernel/pid_max); give the PID of the node ($! of its shell)")
     return pid
+
+
+def _pid_max() -> int:
+    """The largest PID of this machine (/proc/sys/kernel/pid_max; else Linux's limit, 2**22)."""
+    try:
+        with open("/proc/sys/kernel/pid_max") as f:
+            return int(f.read().strip())
+    except (OSError, ValueError):
+        return 1 << 22
 
 
 def _target(ap: argparse.ArgumentParser, pid: int, force: bool) -> None:
@@ -865,6 +884,12 @@ def cli(name: str) -> int:
              "kill": main_kill, "clear": main_clear}
     try:
         return mains[name]()
+    except SetupError as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+    except paths.HarnessError as e:
+        print(f"{name}: {setup_error(e)}", file=sys.stderr)
+        return 2
     except (ConnectionError, ValueError, TimeoutError, OSError, can.CanError, KeyError, OverflowError) as e:
         print(f"{name}: {e}", file=sys.stderr)
         return 1

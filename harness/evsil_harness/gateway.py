@@ -748,6 +748,36 @@ def client_keys(path: str | None = None) -> str | None:
     return os.path.abspath(path) if path else None
 
 
+def setup_error(e: Exception) -> str:
+    """A :class:`~evsil_harness.paths.HarnessError` as one line that says what to do."""
+    msg = " ".join(str(e).split())
+    if msg.startswith(f"{paths.ENV_ROOT} is "):
+        msg += f": set {paths.ENV_ROOT} to an evsil checkout (the folder that holds dbc/evsil.dbc), or unset it"
+    return msg
+
+
+def load_dbc(path: str | None = None):
+    """The DBC (``path``, else the checkout's dbc/evsil.dbc) as cantools loads it, or a one-line message
+    saying why it cannot be loaded and what to do (a set-up error, not a traceback)."""
+    import cantools
+
+    given = path
+    try:
+        path = path or str(paths.dbc_path())
+    except paths.HarnessError as e:
+        return setup_error(e)
+    try:
+        return cantools.database.load_file(path)
+    except OSError as e:
+        why = e.strerror or e
+    except Exception as e:  # noqa: BLE001 - cantools' parse errors have no common base; none may be a traceback
+        why = " ".join(str(e).split())
+    if given:
+        return f"--dbc {given}: cannot load it as a DBC ({why}): give the network's DBC file (default: the " \
+               "checkout's dbc/evsil.dbc)"
+    return f"the checkout's DBC {path}: cannot load it ({why}): restore it (git checkout -- dbc/evsil.dbc)"
+
+
 def read_events(path) -> list[dict]:
     """The events file as a list of dicts (missing file: [])."""
     try:
@@ -778,10 +808,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="SecOC keys for a rewrite rule that names none (default: $EVSIL_SECOC_KEYS, else the "
                          "INSECURE default keys; range.py always names its own)")
     args = ap.parse_args(argv)
-
-    import cantools
-
-    db = cantools.database.load_file(args.dbc or str(paths.dbc_path()))
+    db = load_dbc(args.dbc)
+    if isinstance(db, str):
+        print(f"gateway: {db}", file=sys.stderr)
+        return 2
     try:
         gw = Gateway(args.vcu_bus, args.plant_bus, args.control, args.events, db, route_all=args.route_all,
                      secoc_keys=args.secoc_keys)

@@ -154,3 +154,27 @@ def test_range_rewrites_the_message_id_names(gateway):
     assert r.returncode == 0, r.stderr
     rule = json.loads(r.stdout.splitlines()[-1])["rule"]
     assert GatewayClient(gateway).rule(rule)["ids"] == [0x0A1]
+
+
+@pytest.mark.parametrize("dbc_text", [None, "garbage {{{\n"])
+def test_gateway_refuses_a_dbc_it_cannot_load_in_one_line(tmp_path, dbc_text):
+    path = tmp_path / "net.dbc"
+    if dbc_text is not None:
+        path.write_text(dbc_text)
+    r = subprocess.run([sys.executable, str(FAULTS / "gateway.py"), "--dbc", str(path), "--control",
+                        f"evsil-gw-cli-{uuid.uuid4().hex[:8]}"], capture_output=True, text=True, timeout=60,
+                       stdin=subprocess.DEVNULL)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert r.stderr.startswith(f"gateway: --dbc {path}: cannot load it as a DBC") and "Traceback" not in r.stderr, \
+        r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.parametrize("name, args", [("gateway", []), ("drop", []), ("spoof", []), ("flood", ["--duration", "1"])])
+def test_an_evsil_root_that_is_no_checkout_is_a_set_up_error(tmp_path, name, args):
+    env = dict(os.environ, EVSIL_ROOT=str(tmp_path / "nowhere"))
+    r = subprocess.run([sys.executable, str(FAULTS / f"{name}.py"), *args], capture_output=True, text=True,
+                       timeout=60, stdin=subprocess.DEVNULL, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, (r.returncode, r.stderr)
+    assert f"EVSIL_ROOT is {tmp_path / 'nowhere'}, which is not an evsil checkout" in r.stderr, r.stderr
+    assert "set EVSIL_ROOT to an evsil checkout" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

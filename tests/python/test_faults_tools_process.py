@@ -129,6 +129,12 @@ def test_a_pid_that_does_not_exist_is_refused(tmp_path):
         assert "no such process" in r.stderr or "not an evsil node" in r.stderr, r.stderr
     r = script("kill", "12x")
     assert r.returncode == 2 and "give a process ID" in r.stderr
+    # Past what a PID can be (an OverflowError of os.kill, exit 1): refused as a usage error.
+    for name in ("freeze", "kill"):
+        r = script(name, 99999999999)
+        assert r.returncode == 2 and "PID 99999999999: no such process" in r.stderr, r.stderr
+    with pytest.raises(faults.TargetError, match="no such process"):
+        faults.check_target(1 << 70)
 
 
 def test_freeze_stops_and_continues_an_evsil_node(standin):
