@@ -33,6 +33,7 @@ import json
 import math
 import os
 import random
+import re
 import shutil
 import signal
 import sys
@@ -472,7 +473,45 @@ def kill(pid: int, *, force: bool = False) -> dict:
 
 
 # -- command line ----------------------------------------------------------------------------------
-def _ids(db, items) -> list[int] | None:
+#: The largest standard (11-bit) CAN ID: every frame of the bench has one.
+MAX_STD_ID = 0x7FF
+#: How --id is written, for help texts and errors.
+ID_FORMS = "a message name (MCU_State) or a CAN ID in hex, with or without 0x (0x120, 120), as candump writes it"
+
+
+def parse_id(db, text: str) -> int:
+    """One ``--id``: a message of the DBC by name, or a standard CAN ID in hex (``0x120`` or ``120``, as
+    candump and ``evsil dump --id`` read it). A ValueError, saying how to write it, for anything else: IDs
+    past 0x7FF, and a plain number that is a message's ID only when read as decimal (the DBC writes its
+    IDs in decimal: ``--id 288`` meant MCU_State, and was read as 0x288, a frame no node sends)."""
+    try:
+        return db.get_message_by_name(text).frame_id
+    except KeyError:
+        pass
+    if not re.fullmatch(r"(0[xX])?[0-9A-Fa-f]+", text):
+        raise ValueError(f"--id {text}: neither a message of the DBC nor a hex CAN ID: give {ID_FORMS}")
+    can_id = int(text, 16)
+    if can_id > MAX_STD_ID:
+        raise ValueError(f"--id {text}: 0x{can_id:X} is past 0x{MAX_STD_ID:X}, the largest standard (11-bit) CAN ID "
+                         f"(every frame of the bench has one); give {ID_FORMS}")
+    if text.isdigit() and not _frame_name(db, can_id) and _frame_name(db, int(text)):
+        dec = int(text)
+        raise ValueError(f"--id {text}: read as hex, 0x{can_id:03X}, which no message of the DBC has; in decimal, as "
+                         f"the DBC writes IDs, it is {_frame_name(db, dec)} (0x{dec:03X}): give --id "
+                         f"{_frame_name(db, dec)} or 0x{dec:03X} (or 0x{can_id:03X} for that other frame)")
+    return can_id
+
+
+def _frame_name(db, can_id: int) -> str:
+    try:
+        return db.get_message_by_frame_id(can_id).name
+    except KeyError:
+        return ""
+
+
+def _ids(db, items, ap: argparse.ArgumentParser | None = None) -> list[int] | None:
+    """The IDs of repeated / comma-separated ``--id`` (None: none given); a bad one is a usage error of ``ap``
+    (exit 2), without ``ap`` a ValueError."""
     if not items:
         return None
     out = []
@@ -482,12 +521,11 @@ def _ids(db, items) -> list[int] | None:
             if not part:
                 continue
             try:
-                out.append(db.get_message_by_name(part).frame_id)
-            except KeyError:
-                try:
-                    out.append(int(part, 16))
-                except ValueError:
-                    raise SystemExit(f"{part!r} is neither a message of the DBC nor a hex CAN ID") from None
+                out.append(parse_id(db, part))
+            except ValueError as e:
+                if ap is None:
+                    raise
+                ap.error(str(e))
     return out
 
 
@@ -562,7 +600,7 @@ def _gateway_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--from", dest="source", choices=("vcu", "plant", "both"), default="both",
                     help="frames coming from this side (default %(default)s)")
     ap.add_argument("--id", action="append", default=[],
-                    help="a message name or hex ID (repeat or comma-separate; default: every frame)")
+                    help=f"{ID_FORMS} (repeat or comma-separate; default: every frame)")
     ap.add_argument("--duration", type=_positive("s", MAX_FAULT_S), default=0.3,
                     help=f"seconds (> 0, at most {MAX_FAULT_S:g}; default %(default)s)")
     ap.add_argument("--after", type=_positive("s", MAX_FAULT_S, zero=True), default=0.0,
@@ -575,10 +613,10 @@ def _gateway_args(ap: argparse.ArgumentParser) -> None:
                          "(SIGINT/SIGTERM/SIGHUP meanwhile clear the rule)")
 
 
-def _gateway_run(args, kind: str, db=None, ids=None, **extra) -> int:
+def _gateway_run(ap: argparse.ArgumentParser, args, kind: str, db=None, ids=None, **extra) -> int:
     db = db if db is not None else _db()
     gw = GatewayClient(args.control)
-    ids = _ids(db, args.id) if ids is None else ids
+    ids = _ids(db, args.id, ap) if ids is None else ids
 
     def add() -> int:
         return gw.fault(kind, source=args.source, ids=ids, duration=args.duration, every=args.every,
@@ -633,7 +671,7 @@ def _clear_after_failure(gw: GatewayClient, kind: str, rule: int) -> None:
 def main_drop(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="drop.py", description="The gateway drops chosen frames for a duration.")
     _gateway_args(ap)
-    return _gateway_run(ap.parse_args(argv), "drop")
+    return _gateway_run(ap, ap.parse_args(argv), "drop")
 
 
 def main_delay(argv=None) -> int:
@@ -645,7 +683,7 @@ def main_delay(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.every != 1:
         ap.error(f"--every {args.every}: {DELAY_EVERY}")
-    return _gateway_run(args, "delay", delay=args.delay)
+    return _gateway_run(ap, args, "delay", delay=args.delay)
 
 
 def main_corrupt(argv=None) -> int:
@@ -656,7 +694,7 @@ def main_corrupt(argv=None) -> int:
                     help="payload bit to flip, byte*8+bit (repeat; default 30)")
     ap.add_argument("--truncate", action="store_true", help="shorten the frame by one byte instead")
     args = ap.parse_args(argv)
-    return _gateway_run(args, "corrupt", bits=args.bit or [30], mode="truncate" if args.truncate else "flip")
+    return _gateway_run(ap, args, "corrupt", bits=args.bit or [30], mode="truncate" if args.truncate else "flip")
 
 
 def main_range(argv=None) -> int:
@@ -681,7 +719,7 @@ def main_range(argv=None) -> int:
     if msg.frame_id in SECOC_COMMANDS:
         # This script's keys, not the gateway's environment: the gateway reads the file when the rule is added.
         extra["secoc_keys"] = client_keys(args.secoc_keys)
-    return _gateway_run(args, "rewrite", db=db, ids=[msg.frame_id], signal=args.signal, value=args.value, **extra)
+    return _gateway_run(ap, args, "rewrite", db=db, ids=[msg.frame_id], signal=args.signal, value=args.value, **extra)
 
 
 def _range_message(ap: argparse.ArgumentParser, db, args):
@@ -689,7 +727,7 @@ def _range_message(ap: argparse.ArgumentParser, db, args):
     VCU_MotorCmd. A conflict is refused (a silent choice rewrote the other message)."""
     from_id = None
     if args.id:
-        ids = set(_ids(db, args.id))
+        ids = set(_ids(db, args.id, ap))
         if len(ids) != 1:
             ap.error(f"--id names {len(ids)} messages; range.py rewrites one (--message NAME)")
         can_id = ids.pop()
@@ -743,14 +781,15 @@ def main_replay(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="replay.py", description="Frames of a recorded candump log, sent again.")
     _bus_arg(ap)
     ap.add_argument("log", help="candump log (evsil dump --log, candump -l, python-can .log)")
-    ap.add_argument("--id", action="append", default=[], help="message name or hex ID (repeat; default all)")
+    ap.add_argument("--id", action="append", default=[],
+                    help=f"{ID_FORMS} (repeat or comma-separate; default: every frame of the log)")
     ap.add_argument("--start", type=_positive("s", zero=True), help="from this many seconds after the log's first frame")
     ap.add_argument("--end", type=_positive("s", zero=True), help="up to this many seconds after the log's first frame")
     ap.add_argument("--speed", type=_positive("times the recorded pace"), default=1.0,
                     help="time scale (2 = twice as fast; > 0)")
     args = ap.parse_args(argv)
     db = _db()
-    ids = _ids(db, args.id)
+    ids = _ids(db, args.id, ap)
     try:  # the log read before the bus is joined: a wrong path or window is a usage error, nothing sent
         frames = replay_log(args.log, ids=set(ids) if ids else None, start=args.start, end=args.end)
     except ValueError as e:

@@ -233,12 +233,22 @@ class Gateway:
             return None
         out = set()
         for i in ids:
-            if isinstance(i, int):
-                out.add(i)
+            if isinstance(i, int) and not isinstance(i, bool):
+                can_id = i
             elif isinstance(i, str) and self.db is not None and not _is_hex(i):
-                out.add(self.db.get_message_by_name(i).frame_id)
+                try:
+                    can_id = self.db.get_message_by_name(i).frame_id
+                except KeyError:
+                    raise ValueError(f"ids: {i!r} is neither a message of the DBC nor a CAN ID (an int, or hex text "
+                                     "such as '0x120')") from None
+            elif isinstance(i, str) and _is_hex(i):
+                can_id = int(i, 16)
             else:
-                out.add(int(str(i), 16))
+                raise ValueError(f"ids: {i!r} is neither a message of the DBC nor a CAN ID (an int, or hex text such "
+                                 "as '0x120')")
+            if not 0 <= can_id <= 0x7FF:
+                raise ValueError(f"ids: {i!r} is outside 0..0x7FF, the standard (11-bit) CAN IDs of the bench")
+            out.add(can_id)
         return frozenset(out)
 
     def add_rule(self, req: dict) -> Rule:

@@ -46,7 +46,6 @@ def script(name, *args):
     ("range", ["--value", "4000"], "raw bits hold -3276.8 .. 3276.7"),
     ("corrupt", ["--bit", "100"], "each a payload bit 0..63"),
     ("drop", ["--every", "0"], "every 0"),
-    ("drop", ["--id", "NoSuchMsg"], "neither a message of the DBC nor a hex CAN ID"),
     # Signals the gateway sets again after the rewrite: the value would never reach the bus.
     ("range", ["--signal", "VCU_MotorCmd_Mac", "--value", "5"], "VCU_MotorCmd_Mac: refused: the SecOC authenticator"),
     ("range", ["--signal", "VCU_MotorCmd_Freshness", "--value", "5"], "refused: the SecOC authenticator"),
@@ -146,6 +145,35 @@ def test_replay_refuses_what_it_could_not_send_before_joining_the_bus(tmp_path, 
 def test_range_refuses_an_ambiguous_message(gateway, args, said):
     r = script("range", "--control", gateway, *args)
     assert r.returncode == 2 and said in r.stderr, (r.returncode, r.stderr)
+
+
+@pytest.mark.parametrize("name", ["drop", "replay"])
+@pytest.mark.parametrize("given, said", [
+    ("NoSuchMsg", "--id NoSuchMsg: neither a message of the DBC nor a hex CAN ID: give a message name"),
+    # The DBC writes its IDs in decimal: 160 is VCU_MotorCmd there, and was taken silently as hex 0x160.
+    ("160", "--id 160: read as hex, 0x160, which no message of the DBC has; in decimal, as the DBC writes IDs, it "
+            "is VCU_MotorCmd (0x0A0): give --id VCU_MotorCmd or 0x0A0"),
+    ("288", "it is MCU_State (0x120)"),
+    ("800", "--id 800: 0x800 is past 0x7FF, the largest standard (11-bit) CAN ID"),
+    ("0x1000", "past 0x7FF"),
+])
+def test_an_id_that_names_no_frame_of_the_bench_is_a_usage_error(gateway, tmp_path, name, given, said):
+    if name == "replay":
+        log = tmp_path / "x.log"
+        log.write_text("(1.000000) vcan0 0A0#0011223344556677\n")
+        r = script("replay", "--bus", "socketcan:evsilnone0", str(log), "--id", given)
+    else:
+        r = script(name, "--control", gateway, "--id", f"MCU_State,{given}")
+    assert r.returncode == 2 and said in r.stderr, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and not r.stdout, r.stderr
+
+
+@pytest.mark.parametrize("given, can_id", [("MCU_State", 0x120), ("0x120", 0x120), ("120", 0x120), ("0X0a0", 0x0A0),
+                                           ("200", 0x200)])
+def test_an_id_is_a_name_or_hex(gateway, given, can_id):
+    r = script("drop", "--control", gateway, "--id", given, "--duration", "0.1")
+    assert r.returncode == 0, r.stderr
+    assert GatewayClient(gateway).rule(json.loads(r.stdout.splitlines()[-1])["rule"])["ids"] == [can_id]
 
 
 def test_range_rewrites_the_message_id_names(gateway):
