@@ -427,8 +427,11 @@ int evsil_bus_recv(evsil_bus *b, evsil_frame *f, int timeout_ms) {
             ssize_t n = recvfrom(b->rx_fd, buf, sizeof buf, 0, (struct sockaddr *)&src, &sl);
             if (n < 0) return errno == EINTR || errno == EAGAIN ? 0 : -1;
             if (src.sin_addr.s_addr == b->own_addr && ntohs(src.sin_port) == b->own_port) b->own_echoes++;
-            else if (decode(buf, (size_t)n, f)) got = true;
-            else b->rx_skipped++;
+            else if (decode(buf, (size_t)n, f)) {
+                got = true;
+                b->rx_addr = src.sin_addr.s_addr;
+                b->rx_port = ntohs(src.sin_port);
+            } else b->rx_skipped++;
         } else {
 #ifdef __linux__
             struct can_frame cf;
@@ -442,6 +445,8 @@ int evsil_bus_recv(evsil_bus *b, evsil_frame *f, int timeout_ms) {
                 f->len = cf.can_dlc > 8 ? 8 : cf.can_dlc;
                 memcpy(f->data, cf.data, f->len);
                 got = true;
+                b->rx_addr = 0; /* SocketCAN frames carry no sender */
+                b->rx_port = 0;
             }
 #else
             return -1;
@@ -1003,8 +1008,9 @@ int evsil_write_report(const char *path, const char *mode, const evsil_bus *bus,
     fputs(",\n  \"tick_work_us\": ", f);
     json_percentiles(f, &s->tick_work_us);
     fprintf(f, ",\n  \"rt\": null,\n  \"counters\": { \"e2e_rejected\": %llu, \"hello_sent\": %llu, \"overruns\": %llu, "
-               "\"rx_ignored\": %llu, \"rx_overflow\": %llu },\n",
-            U(s->e2e_rejected), U(s->hello_sent), U(s->overruns), U(s->rx_ignored), U(s->rx_overflow));
+               "\"rx_ignored\": %llu, \"rx_overflow\": %llu, \"stale_frames\": %llu },\n",
+            U(s->e2e_rejected), U(s->hello_sent), U(s->overruns), U(s->rx_ignored), U(s->rx_overflow),
+            U(s->stale_frames));
     if (bus)
         fprintf(f, "  \"bus_stats\": { \"malformed\": %llu, \"own_echoes\": %llu, \"received\": %llu, \"send_errors\": %llu, "
                    "\"sent\": %llu },\n",
@@ -1069,6 +1075,11 @@ static void finish_run(const evsil_bus *bus, const evsil_run_opts *o, evsil_run_
             (unsigned long long)st->ticks, st->sim_time_s, (unsigned long long)st->frames_sent,
             (unsigned long long)st->hello_sent, (unsigned long long)st->frames_received,
             (unsigned long long)st->deadline_misses, (unsigned long long)st->overruns, st->exit_reason);
+    if (st->foreign_frames || st->stale_frames || st->rx_overflow)
+        fprintf(stderr, "evsil: dropped %llu foreign frames (another sender's, or of another session), %llu stale "
+                        "plant frames (beyond a tick's TickFrames) and %llu for want of room\n",
+                (unsigned long long)st->foreign_frames, (unsigned long long)st->stale_frames,
+                (unsigned long long)st->rx_overflow);
     if (o->report_path && *o->report_path && evsil_write_report(o->report_path, mode, bus, st) != 0)
         fprintf(stderr, "evsil: cannot write the report %s: %s\n", o->report_path, strerror(errno));
 }
@@ -1137,21 +1148,43 @@ static int send_run_frame(evsil_bus *bus, const evsil_frame *f, bool *warned) {
 #define MAX_OUT 32
 #define TICK_NS 10000000LL
 
-/* Keeps `f` among the pending frames; when full, drops the oldest half (oldest_first) or `f` (counted). */
-static void keep(evsil_frame *pending, int *n, const evsil_frame *f, bool drop_oldest, evsil_run_stats *st) {
+/* Keeps `f` (sent by `from`, where the bus names senders) among the pending frames; when they are full the
+ * oldest goes (counted): the newest are the ones a tick takes. `from_` may be NULL (not kept). */
+static void keep(evsil_frame *pending, uint64_t *from_, int *n, const evsil_frame *f, uint64_t from,
+                 evsil_run_stats *st) {
     if (*n == MAX_PENDING) {
         st->rx_overflow++;
-        if (!drop_oldest) return;
-        memmove(pending, pending + MAX_PENDING / 2, sizeof(evsil_frame) * (MAX_PENDING - MAX_PENDING / 2));
-        *n = MAX_PENDING - MAX_PENDING / 2;
+        memmove(pending, pending + 1, sizeof(evsil_frame) * (MAX_PENDING - 1));
+        if (from_) memmove(from_, from_ + 1, sizeof(uint64_t) * (MAX_PENDING - 1));
+        *n = MAX_PENDING - 1;
     }
+    if (from_) from_[*n] = from;
     pending[(*n)++] = *f;
+}
+
+/* Drops the `k` oldest pending frames. */
+static void drop_oldest(evsil_frame *pending, uint64_t *from_, int *n, int k) {
+    if (k <= 0) return;
+    if (k > *n) k = *n;
+    memmove(pending, pending + k, sizeof(evsil_frame) * (size_t)(*n - k));
+    if (from_) memmove(from_, from_ + k, sizeof(uint64_t) * (size_t)(*n - k));
+    *n -= k;
+}
+
+/* The sender of the frame evsil_bus_recv returned last: UDP address and port, 0 where the bus names none. */
+static uint64_t sender_of(const evsil_bus *bus) {
+    return bus->kind == KIND_UDP ? ((uint64_t)ntohl(bus->rx_addr) << 16 | bus->rx_port) : 0;
 }
 
 static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user, evsil_run_stats *st,
                     us_hist *work) {
     evsil_frame pending[MAX_PENDING], out[MAX_OUT + 1];
+    uint64_t pending_from[MAX_PENDING]; /* who sent each (UDP), as sender_of */
     int n_pending = 0;
+    /* The plant's address, fixed by its first SIL_Tick this follower accepts (docs/protocol.md, Sender
+     * address): from then on every frame of another sender is foreign. 0: not yet, or SocketCAN. */
+    uint64_t plant = 0;
+    bool stale_told = false;
     uint64_t expect = 0;           /* the next tick index accepted */
     bool started = false;
     tick_marker marker = {0};
@@ -1195,8 +1228,7 @@ static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick,
             hist_add(work, (last_heard - w0) * 1e6);
             st->ticks++;
             st->sim_time_s = marker.index * 0.01;
-            memmove(pending, pending + n_in, sizeof(evsil_frame) * (size_t)(n_pending - n_in));
-            n_pending -= n_in;
+            drop_oldest(pending, pending_from, &n_pending, n_in);
             if (marker.end) {
                 set_reason(st, "scenario end");
                 return 0;
@@ -1222,13 +1254,41 @@ static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick,
             return 1;
         }
         if (r == 0) continue;
+        uint64_t from = sender_of(bus);
+        if (plant && from && from != plant && !f.extended && (f.id == EVSIL_ID_SIL_TICK || from_plant(f.id))) {
+            /* The plant's IDs (and its marker) from another sender: another bench, a spoofer, a replay. (The
+             * recorder's SIL_RecorderAck, and IDs the VCU does not read, are ignored below, as evsil's VCU
+             * does not receive them at all.) */
+            st->foreign_frames++;
+            continue;
+        }
         if (f.id == EVSIL_ID_SIL_TICK && !foreign_protocol(&f, o->session)) {
             tick_marker m = decode_tick(&f);
             if (m.index != expect || marker.ok) { st->stray_markers++; continue; }
-            if (!started && n_pending > m.frames) {
-                /* Tick 0's frames come before its marker; anything older is not the run's. */
-                memmove(pending, pending + (n_pending - m.frames), sizeof(evsil_frame) * m.frames);
-                n_pending = m.frames;
+            if (!plant && from) {
+                /* The plant is who sent this marker; what other senders put in the queue before is foreign. */
+                plant = from;
+                int w = 0;
+                for (int i = 0; i < n_pending; i++) { /* (only plant-ID frames are pending) */
+                    if (pending_from[i] && pending_from[i] != plant) { st->foreign_frames++; continue; }
+                    pending[w] = pending[i];
+                    pending_from[w++] = pending_from[i];
+                }
+                n_pending = w;
+            }
+            if (n_pending > m.frames) {
+                /* The tick's frames are the newest TickFrames (they come before its marker, or just after);
+                 * older ones are not this tick's: a late frame of an earlier tick, or another sender's on the
+                 * plant's IDs where the bus cannot tell. Taken, they would shift every later tick's input. */
+                int extra = n_pending - m.frames;
+                if (!stale_told && started) {
+                    fprintf(stderr, "evsil: tick %u: %d plant frames more than its SIL_Tick announced were waiting: "
+                                    "the oldest (late, or another sender's on the plant's IDs) are dropped "
+                                    "(stale_frames in the report; said once)\n", m.index, extra);
+                    stale_told = true;
+                }
+                drop_oldest(pending, pending_from, &n_pending, extra);
+                st->stale_frames += (uint64_t)extra;
             }
             started = true;
             marker = m;
@@ -1237,8 +1297,7 @@ static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick,
         } else if (foreign_protocol(&f, o->session)) {
             st->foreign_frames++;
         } else if (from_plant(f.id) && !f.extended) {
-            /* Before the start, older frames are not the run's: the newest are kept. */
-            keep(pending, &n_pending, &f, !started, st);
+            keep(pending, pending_from, &n_pending, &f, from, st);
         } else {
             st->rx_ignored++;
         }
@@ -1309,7 +1368,7 @@ int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn ti
             } else if (foreign_protocol(&f, o->session)) {
                 st->foreign_frames++;
             } else if (from_plant(f.id) && !f.extended) {
-                keep(pending, &n_pending, &f, true, st); /* the newest are the ones worth having */
+                keep(pending, NULL, &n_pending, &f, 0, st); /* the newest are the ones worth having */
             } else {
                 st->rx_ignored++;
             }

@@ -50,6 +50,8 @@ typedef struct {
     uint64_t rx_frames;   /* frames received from other senders (evsil_bus_recv returned 1) */
     uint64_t rx_skipped;  /* datagrams that were not classic CAN data frames, and remote/error frames */
     uint64_t own_echoes;  /* UDP: this bus's own frames looped back, dropped */
+    uint32_t rx_addr;     /* UDP: who sent the frame evsil_bus_recv returned last (address, network order; */
+    uint16_t rx_port;     /*      port, host order); 0 on SocketCAN, whose frames name no sender */
 } evsil_bus;
 
 /* Opens "udp", "udp:GROUP", "udp:GROUP:PORT" (loopback only, TTL 0; "@127.0.0.1", or another
@@ -156,10 +158,15 @@ typedef struct {
                                       * SIL_TickAck and the tick's frames) */
     uint64_t hello_sent;             /* of them, lockstep start-up announcements (SIL_TickAck 0xFFFFFFFF) */
     uint64_t send_errors, frames_received;
-    uint64_t foreign_frames;         /* protocol frames of another session, or that do not decode */
+    uint64_t foreign_frames;         /* protocol frames of another session, or that do not decode; lockstep on
+                                      * UDP: every frame of a sender other than the plant (whose address its
+                                      * first SIL_Tick accepted fixes) */
     uint64_t stray_markers;          /* lockstep: SIL_Tick of this session out of sequence */
+    uint64_t stale_frames;           /* lockstep: plant-ID frames beyond the newest TickFrames when a SIL_Tick
+                                      * came (late frames of an earlier tick, another sender's where the bus
+                                      * names none), dropped: a tick takes only its own */
     uint64_t rx_ignored;             /* frames that are not the plant's (other IDs), dropped */
-    uint64_t rx_overflow;            /* plant frames dropped: more than 256 waiting */
+    uint64_t rx_overflow;            /* plant frames dropped: more than 256 waiting (the oldest go) */
     uint64_t lockstep_missing_frames;/* announced frames that did not come within 250 ms */
     uint64_t deadline_misses;        /* real time: tick periods skipped (a wake-up 25 ms late skips 2) */
     uint64_t overruns;               /* real time: tick() calls (with their sends) of 10 ms or more */

@@ -52,6 +52,8 @@ TICK_S = 0.01
 PROTOCOL = {SIL_TICK_ID: (8, 6), SIL_TICK_ACK_ID: (8, 6), 0x702: (6, 4)}
 #: Frames read per real-time period at most (a flood must not starve the ticks).
 RT_DRAIN_MAX = 4096
+#: Plant frames a lockstep node keeps waiting at most (more: the oldest go, counted as rx_overflow).
+MAX_PENDING = 256
 
 
 # -- the bus ----------------------------------------------------------------------------------------
@@ -231,6 +233,8 @@ class LockstepNode:
         self.frames_received = 0
         self.foreign_frames = 0       # protocol frames of another session, or that do not decode
         self.stray_markers = 0        # this session's SIL_Tick out of sequence
+        self.stale_frames = 0         # lockstep: plant frames beyond the newest TickFrames at a marker, dropped
+        self.rx_overflow = 0          # lockstep: plant frames dropped because MAX_PENDING were waiting
         self.rx_ignored = 0           # frames not from the other side, dropped
         self.lockstep_missing_frames = 0
         self.deadline_misses = 0      # real time: periods skipped
@@ -376,7 +380,8 @@ class LockstepNode:
             "tick_lateness_us": _percentiles(self._lateness_us), "tick_work_us": _percentiles(self._work_us),
             "rt": None,
             "counters": {"e2e_rejected": self.e2e_rejected, "hello_sent": self.hello_sent,
-                         "overruns": self.overruns, "rx_ignored": self.rx_ignored},
+                         "overruns": self.overruns, "rx_ignored": self.rx_ignored, "rx_overflow": self.rx_overflow,
+                         "stale_frames": self.stale_frames},
             "bus_stats": {"received": self.frames_received, "sent": self.frames_sent,
                           "send_errors": self.send_errors},
             "peak_rss_kb": _peak_rss_kb(),
@@ -388,6 +393,10 @@ class LockstepNode:
                  f"({self.hello_sent} of them start-up announcements), {self.frames_received} received, "
                  f"{self.e2e_rejected} rejected by E2E, {self.deadline_misses} deadline misses, "
                  f"{self.overruns} overruns ({self.exit_reason})")
+        if self.foreign_frames or self.stale_frames or self.rx_overflow:
+            self.log(f"dropped {self.foreign_frames} foreign frames (another sender's, or of another session), "
+                     f"{self.stale_frames} stale plant frames (beyond a tick's TickFrames) and {self.rx_overflow} "
+                     "for want of room")
         if self.report_path:
             try:
                 with open(self.report_path, "w") as f:
@@ -451,7 +460,12 @@ class LockstepNode:
         return out
 
     def _lockstep(self, bus) -> int:
-        pending: list[can.Message] = []
+        # The plant's frames waiting for their tick, with their senders (None where the bus names none).
+        pending: list[tuple[can.Message, object]] = []
+        # The plant's sender address, fixed by its first SIL_Tick this node accepts (docs/protocol.md, Sender
+        # address): from then on the plant's IDs from anyone else are foreign. None: not yet, or not named.
+        plant = None
+        stale_told = False
         expect, started = 0, False
         marker = None
         marker_at = 0.0
@@ -471,7 +485,8 @@ class LockstepNode:
                 next_hello = now + HELLO_PERIOD_S
             if marker is not None and (len(pending) >= marker[1] or now - marker_at > MISSING_GRACE_S):
                 index, n, end = marker
-                frames, pending = pending[:n], pending[n:]
+                frames = [m for m, _ in pending[:n]]
+                del pending[:n]
                 if len(frames) < n:
                     self.log(f"tick {index}: {len(frames)} of {n} announced frames arrived")
                     self.lockstep_missing_frames += n - len(frames)
@@ -495,19 +510,45 @@ class LockstepNode:
                 return 1
             if msg is None:
                 continue
-            if msg.arbitration_id == SIL_TICK_ID and not self._foreign(msg):
+            sender, cid = self._sender, msg.arbitration_id
+            plant_side = not msg.is_extended_id and (cid == SIL_TICK_ID or cid in self._plant_ids)
+            if plant is not None and sender is not None and sender != plant and plant_side:
+                # The plant's IDs (or its marker) from another sender: another bench, a spoofer, a replay. (The
+                # recorder's SIL_RecorderAck and IDs this node does not read are ignored below.)
+                self.foreign_frames += 1
+                continue
+            if cid == SIL_TICK_ID and not self._foreign(msg):
                 m = self._tick_marker(msg)
                 if m is None or m[0] != expect or marker is not None:
                     self.stray_markers += 1
                     continue
-                if not started:
-                    pending = pending[len(pending) - m[1]:] if m[1] else []  # tick 0's frames precede it; older ones are not the run's
+                if plant is None and sender is not None:
+                    # The plant is who sent this marker; what other senders put in the queue before is foreign.
+                    plant = sender
+                    kept = [(f, s) for f, s in pending if s is None or s == plant]
+                    self.foreign_frames += len(pending) - len(kept)
+                    pending = kept
+                extra = len(pending) - m[1]
+                if extra > 0:
+                    # The tick's frames are the newest TickFrames (before its marker, or just after); older ones
+                    # are not this tick's: a late frame of an earlier tick, or another sender's on the plant's
+                    # IDs where the bus names none. Taken, they would shift every later tick's input.
+                    if started and not stale_told:
+                        self.log(f"tick {m[0]}: {extra} plant frames more than its SIL_Tick announced were "
+                                 "waiting: the oldest (late, or another sender's on the plant's IDs) are dropped "
+                                 "(stale_frames in the report; said once)")
+                        stale_told = True
+                    del pending[:extra]
+                    self.stale_frames += extra
                 started, marker = True, m
                 marker_at = last_heard = time.monotonic()
             elif self._foreign(msg):
                 self.foreign_frames += 1
-            elif msg.arbitration_id in self._plant_ids and not msg.is_extended_id:
-                pending.append(msg)
+            elif cid in self._plant_ids and not msg.is_extended_id:
+                pending.append((msg, sender))
+                if len(pending) > MAX_PENDING:
+                    del pending[0]
+                    self.rx_overflow += 1
             else:
                 self.rx_ignored += 1
         self.exit_reason = "signal" if started else "signal before the first tick"

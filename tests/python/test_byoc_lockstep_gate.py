@@ -343,3 +343,117 @@ def test_the_python_clients_peer_timeout_holds_while_junk_keeps_arriving(tmp_pat
     assert r.returncode == 0, r.stderr
     assert r.stdout.split(" ", 1)[1].startswith("the plant was silent for 0 s (waiting for tick 1)"), r.stdout
     assert r.stdout.split(" ", 1)[0] == "1" and r.stdout.strip().endswith("True"), r.stdout
+
+
+# -- which frames a tick gets --------------------------------------------------------------------------------
+
+def run_ticks(*ticks: list[str]) -> list[str]:
+    out = []
+    for t in ticks:
+        out += t
+    return out
+
+
+def test_a_late_frame_does_not_shift_the_later_ticks(gate):
+    """ESC_State of tick 1 comes after the 250 ms grace: tick 1 runs without it (counted missing). The clients
+    then took the oldest TickFrames frames at every later marker: every later tick ran on the frames of the
+    tick before (the late ESC_State, then each tick's ESC_State one tick late), for the rest of the run."""
+    script = run_ticks(tick_frames(0), [marker(0)],
+                       tick_frames(1)[:2], [marker(1), "P 300", f"F {PLANT} {ESC:x} 1"],
+                       *[tick_frames(k) + [marker(k, end=k == 5)] for k in range(2, 6)])
+    ticks, counts, reason = gate(script)
+    assert ticks == {0: clean(0), 1: clean(1)[:2], **{k: clean(k) for k in range(2, 6)}}, ticks
+    assert counts["missing"] == 1 and counts["stale"] == 1, counts
+    assert counts["rc"] == 0 and reason == "scenario end" and counts["acks"] == 6, (counts, reason)
+
+
+def test_frames_of_another_sender_on_the_plants_ids_are_foreign(gate):
+    """Another sender's ESC_State (a spoofer, a replay, another bench) went into the tick like the plant's,
+    and shifted every later tick by one frame; its SIL_Tick of the run's session was taken for the plant's
+    (the tick ran before the plant's frames were there)."""
+    script = run_ticks([f"F {OTHER} {ESC:x} 98"],            # before the plant's first marker: dropped then
+                       tick_frames(0), [marker(0)],
+                       [f"F {OTHER} {ESC:x} 99"], tick_frames(1)[:2], [marker(1, port=OTHER)],
+                       [f"F {OTHER} {ESC:x} 99"], tick_frames(1)[2:], [marker(1)],
+                       *[tick_frames(k) + [marker(k, end=k == 4)] for k in range(2, 5)])
+    ticks, counts, reason = gate(script)
+    assert ticks == {k: clean(k) for k in range(5)}, ticks
+    assert counts["foreign"] == 4 and counts["stale"] == 0 and counts["stray"] == 0, counts
+    assert counts["rc"] == 0 and reason == "scenario end", (counts, reason)
+
+
+def test_a_flood_on_the_plants_ids_does_not_starve_the_ticks(gate):
+    """300 frames on ESC_State's ID filled the 256 waiting places, and the clients then dropped the plant's
+    own frames (the newest) for good. Now another sender's are foreign, and a flood from the plant's own
+    address (a gateway gone wild, say) costs only the oldest: each tick still gets its own frames."""
+    flood_other = [f"F {OTHER} {ESC:x} 99"] * 300
+    flood_plant = [f"F {PLANT} {ESC:x} 99"] * 300
+    script = run_ticks(tick_frames(0), [marker(0)],
+                       flood_other, tick_frames(1), [marker(1)],
+                       flood_plant, tick_frames(2), [marker(2)],
+                       *[tick_frames(k) + [marker(k, end=k == 4)] for k in range(3, 5)])
+    ticks, counts, reason = gate(script)
+    assert ticks == {k: clean(k) for k in range(5)}, ticks
+    assert counts["foreign"] == 300, counts
+    # 303 plant-address frames for 256 places: 47 went as the queue filled, the other 253 at the marker.
+    assert counts["overflow"] == 47 and counts["stale"] == 253, counts
+    assert counts["rc"] == 0 and reason == "scenario end", (counts, reason)
+
+
+# -- a real run with a spoofer on the bus --------------------------------------------------------------------
+
+PY_VCU = f"{sys.executable} examples/vcu-python/vcu.py"
+
+
+def evsil_run(out: pathlib.Path, bus: str, vcu: str, duration: float) -> subprocess.CompletedProcess:
+    return subprocess.run([str(ROOT / "target/release/evsil"), "run", "nedc", "--set", f"duration={duration}",
+                           "--bus", bus, "--out", str(out), "--quiet", "--vcu", vcu],
+                          cwd=ROOT, capture_output=True, text=True, timeout=180)
+
+
+@pytest.mark.parametrize("vcu", ["c", "py"])
+def test_a_spoofer_on_the_plants_ids_changes_nothing_in_a_lockstep_run(netns, tmp_path, vcu):
+    """A third sender puts valid ESC_State frames (E2E right, VehicleSpeed 0) on the bus all through a lockstep
+    run of the example VCU: the run's trace is the one of the run without it, frame for frame (the clients
+    took them as the plant's, and every later tick ran on the wrong frames)."""
+    from evsil_harness import e2e
+    from evsil_harness.bench import load_db
+    from evsil_harness.udpbus import open_bus
+
+    r = subprocess.run(["make", "-s", "-C", str(ROOT / "examples" / "vcu-c")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    prog = "examples/vcu-c/vcu" if vcu == "c" else PY_VCU
+    bus = "udp:239.74.163.12:43212"
+    clean_out, spoofed_out = tmp_path / "clean", tmp_path / "spoofed"
+    r = evsil_run(clean_out, bus, prog, 30)
+    assert r.returncode == 0, r.stderr
+
+    db = load_db()
+    esc = db.get_message_by_name("ESC_State")
+    payload = bytearray(esc.encode({s.name: 0 for s in esc.signals}, strict=False))
+    payload[0] = e2e.crc(esc.frame_id, payload)
+    spoof = can.Message(arbitration_id=esc.frame_id, data=bytes(payload), is_extended_id=False)
+    done, sent = threading.Event(), [0]
+
+    def spoofer():
+        with open_bus(bus) as b:
+            while not done.is_set():
+                b.send(spoof)
+                sent[0] += 1
+                time.sleep(0.001)
+
+    t = threading.Thread(target=spoofer, daemon=True)
+    t.start()
+    try:
+        r = evsil_run(spoofed_out, bus, prog, 30)
+    finally:
+        done.set()
+        t.join(10)
+    assert r.returncode == 0, r.stderr + (spoofed_out / "vcu.log").read_text()[-2000:]
+    clean, spoofed = ((d / "trace.csv").read_text().splitlines() for d in (clean_out, spoofed_out))
+    first = next((i for i, (a, b) in enumerate(zip(clean, spoofed)) if a != b), None)
+    assert first is None and len(clean) == len(spoofed) == 3002, \
+        f"the spoofed run's trace differs from row {first}: {spoofed[first] if first else ''}"
+    rep = json.loads((spoofed_out / "vcu.json").read_text())
+    assert sent[0] > 100 and rep["foreign_frames"] > 100, (sent, rep["foreign_frames"])
+    assert rep["counters"]["stale_frames"] == 0 and rep["lockstep_missing_frames"] == 0, rep
