@@ -19,6 +19,11 @@ the whole machine), this process, PIDs that do not exist and, unless
 ``force=True``, processes that are not evsil's (``evsil-*``), before any signal.
 
 Each CLI prints one JSON line summarising what it did (the last stdout line).
+Exit status: 0 done; 2 a usage or set-up error, said in one line before
+anything is sent or signalled (a parameter no fault can have, an unknown
+message or ID, a PID it must not signal, a DBC or checkout it cannot read);
+1 a fault that was refused (the gateway's reasons) or failed, or under
+``--wait`` acted on no frame.
 A fault in force when its script gets SIGINT, SIGTERM or SIGHUP is undone
 first (the target continued, the gateway rule cleared); flood, spoof and
 replay stop sending and their line counts what was sent so far; the line is
@@ -783,8 +788,10 @@ def main_replay(argv=None) -> int:
     ap.add_argument("log", help="candump log (evsil dump --log, candump -l, python-can .log)")
     ap.add_argument("--id", action="append", default=[],
                     help=f"{ID_FORMS} (repeat or comma-separate; default: every frame of the log)")
-    ap.add_argument("--start", type=_positive("s", zero=True), help="from this many seconds after the log's first frame")
-    ap.add_argument("--end", type=_positive("s", zero=True), help="up to this many seconds after the log's first frame")
+    ap.add_argument("--start", type=_positive("s", zero=True),
+                    help="from this many seconds after the log's first frame")
+    ap.add_argument("--end", type=_positive("s", zero=True),
+                    help="up to this many seconds after the log's first frame")
     ap.add_argument("--speed", type=_positive("times the recorded pace"), default=1.0,
                     help="time scale (2 = twice as fast; > 0)")
     args = ap.parse_args(argv)
@@ -851,8 +858,8 @@ def main_freeze(argv=None) -> int:
 
 
 def main_kill(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="kill.py",
-                                 usage="%(prog)s [-h] [--restart-after S] [--restart-log FILE] [--force] PID [-- CMD ...]",
+    ap = argparse.ArgumentParser(prog="kill.py", usage="%(prog)s [-h] [--restart-after S] [--restart-log FILE] "
+                                                       "[--force] PID [-- CMD ...]",
                                  description="SIGKILL an evsil node; with -- CMD..., start CMD after "
                                              "--restart-after s.")
     ap.add_argument("pid", type=_pid, help="the node's PID (e.g. $! of the shell that started it)")
