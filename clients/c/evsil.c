@@ -20,6 +20,7 @@
 #ifdef __linux__
 #include <linux/can.h>
 #include <linux/can/raw.h>
+#include <sys/prctl.h>
 #endif
 
 #ifndef EVSIL_SECOC_DEFAULT
@@ -939,6 +940,64 @@ void evsil_run_opts_default(evsil_run_opts *o) {
     o->report_path = r && *r ? r : NULL;
 }
 
+/* ---- dying with the launcher ------------------------------------------------------------ */
+
+/* The parent of `pid` from /proc (Linux), or -1. */
+static long parent_of(long pid) {
+    char path[64], buf[512];
+    snprintf(path, sizeof path, "/proc/%ld/stat", pid);
+    FILE *f = fopen(path, "r");
+    if (!f) return -1;
+    size_t n = fread(buf, 1, sizeof buf - 1, f);
+    fclose(f);
+    buf[n] = 0;
+    const char *close = strrchr(buf, ')'); /* "pid (comm) state ppid ...": comm may hold ')' and spaces */
+    char state;
+    long ppid;
+    if (!close || sscanf(close + 1, " %c %ld", &state, &ppid) != 2) return -1;
+    return ppid;
+}
+
+/* True when `ancestor` is `pid` or one of its ancestors. */
+static bool descends_from(long pid, long ancestor) {
+    for (int depth = 0; depth < 64 && pid > 1; depth++) {
+        if (pid == ancestor) return true;
+        pid = parent_of(pid);
+    }
+    return false;
+}
+
+int evsil_die_with_launcher(char *err, size_t errlen) {
+    const char *raw = getenv("EVSIL_LAUNCHER_PID");
+    if (!raw || !*raw) return 0; /* started by hand: left alone */
+    char *end;
+    errno = 0;
+    long launcher = strtol(raw, &end, 10);
+    while (*end == ' ' || *end == '\t' || *end == '\n') end++;
+    if (errno || end == raw || *end || launcher <= 1) {
+        fprintf(stderr, "evsil: EVSIL_LAUNCHER_PID=%s is not a process id: not tied to a launcher\n", raw);
+        return 0;
+    }
+#ifdef __linux__
+    /* The kernel sends SIGTERM when the parent goes, even when evsil run is SIGKILLed: the run functions
+     * stop on it as on any SIGTERM and write the report. */
+    if (prctl(PR_SET_PDEATHSIG, SIGTERM, 0, 0, 0) != 0)
+        fprintf(stderr, "evsil: cannot ask to die with the launcher (PR_SET_PDEATHSIG): %s\n", strerror(errno));
+#endif
+    /* Checked after the request: a launcher that dies from here on sends the signal. */
+    long parent = (long)getppid();
+    if (parent == launcher) return 0;
+    if (descends_from(parent, launcher)) {
+        /* A wrapper in between (a script, sh -c without exec): the signal comes when it goes, not evsil run. */
+        fprintf(stderr, "evsil: started by evsil run (pid %ld) through pid %ld, not by it directly: this program "
+                        "dies with pid %ld, not with evsil run; start it with exec (sh -c 'exec my-vcu' sh)\n",
+                launcher, parent, parent);
+        return 0;
+    }
+    snprintf(err, errlen, "the launcher (pid %ld) is gone (parent now pid %ld): stopping", launcher, parent);
+    return -1;
+}
+
 /* The value of `--name VALUE` or `--name=VALUE` in argv (the last one given), else NULL. */
 static const char *arg_value(int argc, char **argv, const char *name) {
     size_t n = strlen(name);
@@ -1304,12 +1363,23 @@ static int lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick,
     }
 }
 
+/* Ties the run to the evsil run that started it (evsil_die_with_launcher): 0, or 2 (the exit reason set,
+ * said on stderr) when that launcher is already gone. */
+static int tie_to_launcher(evsil_run_stats *st) {
+    char why[160];
+    if (evsil_die_with_launcher(why, sizeof why) == 0) return 0;
+    set_reason(st, "%s", why);
+    fprintf(stderr, "evsil: %s\n", why);
+    return 2;
+}
+
 int evsil_run_lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user) {
     install_signals();
     evsil_run_stats local, *st = o->stats ? o->stats : &local;
     memset(st, 0, sizeof *st);
     us_hist work = {calloc(HIST_BINS, sizeof(uint32_t)), 0, 0}, late = {NULL, 0, 0};
-    int rc = lockstep(bus, o, tick, user, st, &work);
+    int rc = tie_to_launcher(st);
+    if (rc == 0) rc = lockstep(bus, o, tick, user, st, &work);
     finish_run(bus, o, st, "lockstep", &work, &late);
     free(work.bins);
     return rc;
@@ -1340,6 +1410,7 @@ int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn ti
     int64_t next_ns = mono_ns();
     struct timespec next;
     set_reason(st, "signal");
+    if ((rc = tie_to_launcher(st)) != 0) goto done;
     while (!stop_signal) {
         next_ns += TICK_NS;
         ts_from_ns(&next, next_ns);

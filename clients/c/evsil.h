@@ -192,11 +192,20 @@ void evsil_run_opts_default(evsil_run_opts *o);
 /* Then the node arguments evsil run passes: `--session HEX` and `--report FILE` (other arguments
  * are left alone, for the program to read or ignore). */
 void evsil_run_opts_args(evsil_run_opts *o, int argc, char **argv);
+/* When EVSIL_LAUNCHER_PID is set (evsil run starts the program), ties this process to that launcher: the
+ * kernel sends SIGTERM when it goes, even SIGKILLed (Linux: PR_SET_PDEATHSIG), so a real-time controller
+ * does not go on commanding the bus. Returns 0, or -1 with a message in err when the launcher is already
+ * gone (the parent is another process that does not descend from it). A program started through a wrapper
+ * (the launcher is a grandparent) is warned on stderr that it dies with the wrapper instead. Both run
+ * functions call it; a program with its own loop may too. Unset: nothing is done. */
+int evsil_die_with_launcher(char *err, size_t errlen);
 /* Runs as the lockstep follower (the VCU) until the plant's last tick.
- * Returns 0 at the scenario's end or on SIGTERM/SIGINT, 1 on a timeout or a bus error.
+ * Returns 0 at the scenario's end or on SIGTERM/SIGINT (also the one sent when evsil run dies: see
+ * evsil_die_with_launcher), 1 on a timeout or a bus error, 2 when the evsil run that started it is already gone.
  * At the end (every way out) it prints its counts on stderr and writes the report if asked. */
 int evsil_run_lockstep(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user);
-/* Runs every 10 ms of CLOCK_MONOTONIC until SIGTERM/SIGINT, the plant's TickEnd, or max_ticks.
+/* Runs every 10 ms of CLOCK_MONOTONIC until SIGTERM/SIGINT (evsil run's death included), the plant's TickEnd,
+ * or max_ticks; returns as evsil_run_lockstep does.
  * Each period first takes the frames already queued, without waiting, so a tick() that takes 10 ms
  * or more still sees new plant frames (late periods are skipped: deadline_misses, overruns). */
 int evsil_run_realtime(evsil_bus *bus, const evsil_run_opts *o, evsil_tick_fn tick, void *user);

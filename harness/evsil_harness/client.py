@@ -157,6 +157,63 @@ def open_client_bus(url: str):
     return _udp_bus_class()(u.group, u.port)
 
 
+# -- dying with the launcher -----------------------------------------------------------------------
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _parent_of(pid: int) -> int | None:
+    """The parent of ``pid`` from /proc (Linux), or None."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read()
+        return int(stat[stat.rindex(b")") + 1:].split()[1])  # "pid (comm) state ppid ...", comm may hold ")"
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def die_with_launcher(log=None) -> str | None:
+    """Ties this process to the ``evsil run`` in ``EVSIL_LAUNCHER_PID`` (evsil sets it for the programs it
+    starts): the kernel sends SIGTERM when that parent goes, even SIGKILLed (Linux ``PR_SET_PDEATHSIG``, by
+    ctypes), so a real-time controller does not go on commanding the bus. Returns None, or why the process
+    must stop at once: the launcher is already gone (the parent is another process, not descending from
+    it). Started through a wrapper (a script, ``sh -c`` without ``exec``: the launcher is further up), it
+    says on ``log`` that the process dies with the wrapper instead. Unset: nothing is done. :meth:`run`
+    calls it."""
+    say = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    raw = os.environ.get("EVSIL_LAUNCHER_PID")
+    if not raw:
+        return None
+    try:
+        launcher = int(raw.strip())
+    except ValueError:
+        launcher = 0
+    if launcher <= 1:
+        say(f"EVSIL_LAUNCHER_PID={raw!r} is not a process id: not tied to a launcher")
+        return None
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(PR_SET_PDEATHSIG, ctypes.c_ulong(signal.SIGTERM), ctypes.c_ulong(0), ctypes.c_ulong(0),
+                          ctypes.c_ulong(0)) != 0:
+                say(f"cannot ask to die with the launcher (PR_SET_PDEATHSIG): {os.strerror(ctypes.get_errno())}")
+        except (OSError, AttributeError) as e:
+            say(f"cannot ask to die with the launcher (PR_SET_PDEATHSIG): {e}")
+    # Checked after the request: a launcher that dies from here on sends the signal.
+    parent = os.getppid()
+    if parent == launcher:
+        return None
+    pid, depth = parent, 0
+    while pid is not None and pid > 1 and depth < 64:
+        if pid == launcher:
+            say(f"started by evsil run (pid {launcher}) through pid {parent}, not by it directly: this program "
+                f"dies with pid {parent}, not with evsil run; start it with exec (sh -c 'exec my-vcu' sh)")
+            return None
+        pid, depth = _parent_of(pid), depth + 1
+    return f"the launcher (pid {launcher}) is gone (parent now pid {parent}): stopping"
+
+
 # -- SecOC -----------------------------------------------------------------------------------------
 class SecocSender:
     """Freshness values (64-bit, first frame 1) and authenticators of the VCU's secured messages.
@@ -342,12 +399,19 @@ class LockstepNode:
     def run(self) -> int:
         """Runs until the scenario's end (lockstep: the plant's last tick), SIGTERM or SIGINT; returns an exit status.
 
-        Status 0 at the scenario's end or on a signal, 1 when the plant falls silent or never starts, 2 for a
-        bus URL this client does not open (said on stderr). At every way out after the bus is open (an
+        Status 0 at the scenario's end or on a signal (the SIGTERM :func:`die_with_launcher` asks for when
+        ``evsil run`` dies too), 1 when the plant falls silent or never starts, 2 for a bus URL this client
+        does not open or when the ``evsil run`` that started it is already gone (said on stderr). At every way out after the bus is open (an
         exception in :meth:`tick` too) it prints its counts on stderr and writes the node report to
         :attr:`report_path` if set."""
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
+        gone = die_with_launcher(self.log)
+        if gone:
+            self.exit_reason = gone
+            self.log(gone)
+            self._finish()
+            return 2
         try:
             bus = open_client_bus(self.bus_url)
         except ValueError as e:  # a URL that is no bus this client opens: said, status 2 (usage)
