@@ -29,7 +29,9 @@ pub struct ShellArgs {
     #[arg(long)]
     pub realtime: bool,
     /// Real time: CLOCK_MONOTONIC instant of tick 0, in ns (the launcher gives both
-    /// processes the same one so their tick grids align). Default: 100 ms after start.
+    /// processes the same one so their tick grids align). At most 60 s ahead; a node started
+    /// after it joins the grid at the current tick (a restart), unless --max-time is over by
+    /// then. Default: 100 ms after start.
     #[arg(long)]
     pub start_at_ns: Option<u64>,
     /// Real time: once the bus is open, print `ready` on stdout and read the start

@@ -36,6 +36,26 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns`, like [`sleep_until_ns`],
+/// but in slices of at most `slice`, asking `stop` before each: a long wait
+/// (a start instant seconds ahead) ends within one slice of a stop request,
+/// where [`sleep_until_ns`] would sleep through the signal (it restarts after
+/// EINTR). Returns true when `stop` asked to stop before the deadline.
+pub fn sleep_until_ns_or(deadline_ns: u64, slice: Duration, stop: impl Fn() -> bool) -> bool {
+    // At least 1 ns, so a zero slice still makes progress.
+    let slice_ns = (slice.as_nanos() as u64).max(1);
+    loop {
+        if stop() {
+            return true;
+        }
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return false;
+        }
+        sleep_until_ns(deadline_ns.min(now.saturating_add(slice_ns)));
+    }
+}
+
 /// Sleeps for `d` (relative), on the same clock.
 pub fn sleep_for(d: Duration) {
     sleep_until_ns(monotonic_ns().saturating_add(d.as_nanos() as u64));
@@ -155,6 +175,28 @@ mod tests {
         let (st, guard) = request_realtime(1);
         drop(guard);
         assert_eq!(unsafe { libc::sched_getscheduler(0) }, before, "{st:?}");
+    }
+
+    #[test]
+    fn a_sliced_sleep_ends_at_a_stop_request_long_before_its_deadline() {
+        // An hour ahead: without the slices this would sleep for the hour.
+        let deadline = monotonic_ns() + 3_600_000_000_000;
+        let asked = std::cell::Cell::new(0u32);
+        let stop = || {
+            asked.set(asked.get() + 1);
+            asked.get() >= 3
+        };
+        assert!(sleep_until_ns_or(deadline, Duration::from_millis(1), stop));
+        // Asked before the first slice and after each of two slices.
+        assert_eq!(asked.get(), 3);
+        assert!(monotonic_ns() < deadline);
+    }
+
+    #[test]
+    fn a_sliced_sleep_reaches_its_deadline_without_a_stop() {
+        let deadline = monotonic_ns() + 5_000_000;
+        assert!(!sleep_until_ns_or(deadline, Duration::from_millis(1), || false));
+        assert!(monotonic_ns() >= deadline);
     }
 
     #[test]

@@ -98,6 +98,45 @@ pub enum ShellError {
         /// How long we waited.
         waited_s: f64,
     },
+    /// The start instant lies further ahead than a start of this run can:
+    /// an instant on another clock (CLOCK_REALTIME's ns since 1970), which
+    /// would make the node sleep for decades.
+    #[error(
+        "the start instant {start_at_ns} ns (--start-at-ns, or read by --wait-start) is {ahead_s:.0} s \
+         ahead of CLOCK_MONOTONIC's now ({now_ns} ns); more than {max_ahead_s} s ahead is refused. Give \
+         a CLOCK_MONOTONIC instant in ns, as `evsil run` computes (Python: \
+         time.clock_gettime_ns(time.CLOCK_MONOTONIC) + a few hundred ms); `date +%s%N` is CLOCK_REALTIME, \
+         another clock"
+    )]
+    StartTooFarAhead {
+        /// The start instant given, CLOCK_MONOTONIC ns.
+        start_at_ns: u64,
+        /// CLOCK_MONOTONIC when it was checked, ns.
+        now_ns: u64,
+        /// How far ahead it is, s.
+        ahead_s: f64,
+        /// The furthest ahead a start may be, s.
+        max_ahead_s: u64,
+    },
+    /// The start instant lies so far back that the whole `--max-time` is
+    /// already over: the node would run one tick, at a scenario time past
+    /// its end, and exit as if it had run the scenario.
+    #[error(
+        "the start instant {start_at_ns} ns (--start-at-ns, or read by --wait-start) is {behind_s:.3} s \
+         before CLOCK_MONOTONIC's now ({now_ns} ns): the whole --max-time of {max_time_s} s is over \
+         already. Give the start instant of a run still going (CLOCK_MONOTONIC ns, as `evsil run` \
+         computes), or none (tick 0 then comes 100 ms after start)"
+    )]
+    StartOver {
+        /// The start instant given, CLOCK_MONOTONIC ns.
+        start_at_ns: u64,
+        /// CLOCK_MONOTONIC when it was checked, ns.
+        now_ns: u64,
+        /// How far back it is, s.
+        behind_s: f64,
+        /// The `--max-time`, s.
+        max_time_s: f64,
+    },
     /// `--wait-start` got no start instant.
     #[error("--wait-start: {0}")]
     Start(String),

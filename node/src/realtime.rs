@@ -10,6 +10,14 @@
 //! instant share one tick grid; the VCU's phase offset (5 ms by default)
 //! makes it answer the plant's frames of the same tick, as in lockstep.
 //!
+//! A node started after its start instant (a restart joining a run) joins
+//! the grid at its current slot: the ticks before it are skipped, said in a
+//! warning and counted in [`NodeReport::first_tick`]. A start instant more
+//! than [`MAX_START_AHEAD`] ahead (another clock's: CLOCK_REALTIME) is
+//! refused, and so is one so far back that the whole `max_time` is over.
+//! Until the first tick the shell sleeps in slices, so a stop request ends
+//! the wait at once.
+//!
 //! A tick that wakes a whole period or more late is a deadline miss: the shell
 //! skips to the current grid slot (the missed ticks count as misses too) and
 //! passes the elapsed time as `dt`, capped at [`MAX_DT`] so a process that was
@@ -20,7 +28,7 @@
 //! (SIGTERM, SIGINT, or `max_time`), like an ECU: a bench-only frame on the
 //! bus cannot switch it off.
 
-use crate::clock::{monotonic_ns, request_realtime, sleep_until_ns};
+use crate::clock::{monotonic_ns, request_realtime, sleep_until_ns, sleep_until_ns_or};
 use crate::link::{RxLink, TxLink};
 use crate::protocol::Role;
 use crate::report::{peak_rss_kb, LateWakeup, NodeReport, UsHistogram, WorstWakeups};
@@ -32,6 +40,16 @@ use std::time::Duration;
 
 /// Largest `dt` handed to a node after a stall.
 pub const MAX_DT: Duration = Duration::from_millis(50);
+
+/// The furthest ahead of now a start instant may be. `evsil run` and the
+/// harness give a few hundred ms; a start further ahead is an instant on
+/// another clock (`date +%s%N`, CLOCK_REALTIME, is about 1.8e18 ns, decades
+/// after any CLOCK_MONOTONIC instant since boot).
+pub const MAX_START_AHEAD: Duration = Duration::from_secs(60);
+
+/// Longest sleep of the wait for the first tick before it asks again
+/// whether to stop: a stop request ends the wait within this.
+const START_WAIT_SLICE: Duration = Duration::from_millis(100);
 
 /// Options of a real-time run.
 #[derive(Debug, Clone)]
@@ -64,6 +82,9 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     rt: tokio::runtime::Runtime,
 ) -> Result<NodeReport, ShellError> {
     let _keep = rt;
+    let period = TICK.as_nanos() as u64;
+    let origin = cfg.start_at_ns.saturating_add(cfg.phase.as_nanos() as u64);
+    let mut k = first_tick(cfg, monotonic_ns())?;
     signals::install();
     // Wake-ups on the grid, not up to 50 us after it (SCHED_OTHER's default slack).
     if !crate::clock::tighten_timer_slack() {
@@ -84,16 +105,10 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
         report.rt = Some(st);
         guard
     });
-    let period = TICK.as_nanos() as u64;
-    let origin = cfg.start_at_ns.saturating_add(cfg.phase.as_nanos() as u64);
-    let mut k: u64 = {
-        let now = monotonic_ns();
-        if now > origin {
-            (now - origin).div_ceil(period)
-        } else {
-            0
-        }
-    };
+    if k > 0 {
+        warn_late_start(k);
+    }
+    report.first_tick = k;
     let max_ticks = cfg.max_time.map(|t| (t.as_nanos() as u64) / period);
     let stopped =
         || signals::stop_requested() || cfg.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
@@ -105,6 +120,11 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     let mut last: Option<u64> = None;
     let reason = loop {
         let deadline = origin + k * period;
+        // Before the first tick, in slices: a stop request (SIGINT, SIGTERM)
+        // ends the wait at once however far ahead the start instant is.
+        if last.is_none() && sleep_until_ns_or(deadline, START_WAIT_SLICE, stopped) {
+            break "signal before the first tick".to_string();
+        }
         sleep_until_ns(deadline);
         let woke = monotonic_ns();
         let late = woke.saturating_sub(deadline);
@@ -178,4 +198,164 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
     report.peak_rss_kb = peak_rss_kb();
     report.exit_reason = reason;
     Ok(report)
+}
+
+/// The grid index of this node's first tick, with `now_ns` on CLOCK_MONOTONIC:
+/// 0 when the start instant is still ahead, else the first slot at or after
+/// now (a node started late joins the grid). Refuses a start more than
+/// [`MAX_START_AHEAD`] ahead and one so far back that `max_time` is over.
+fn first_tick(cfg: &RealtimeConfig, now_ns: u64) -> Result<u64, ShellError> {
+    let period = TICK.as_nanos() as u64;
+    let origin = cfg.start_at_ns.saturating_add(cfg.phase.as_nanos() as u64);
+    let max_ahead = MAX_START_AHEAD.as_nanos() as u64;
+    if cfg.start_at_ns > now_ns.saturating_add(max_ahead) {
+        return Err(ShellError::StartTooFarAhead {
+            start_at_ns: cfg.start_at_ns,
+            now_ns,
+            ahead_s: (cfg.start_at_ns - now_ns) as f64 / 1e9,
+            max_ahead_s: MAX_START_AHEAD.as_secs(),
+        });
+    }
+    if now_ns <= origin {
+        return Ok(0);
+    }
+    let k = (now_ns - origin).div_ceil(period);
+    // The loop runs ticks below max_ticks (and always its first one, which
+    // for k = 0 is the scenario's start): a later first slot is past the end.
+    let over = cfg.max_time.filter(|t| k >= (t.as_nanos() as u64) / period);
+    if let Some(t) = over {
+        return Err(ShellError::StartOver {
+            start_at_ns: cfg.start_at_ns,
+            now_ns,
+            behind_s: (now_ns - cfg.start_at_ns) as f64 / 1e9,
+            max_time_s: t.as_secs_f64(),
+        });
+    }
+    Ok(k)
+}
+
+/// Says that this node joins the grid late, at tick `k`: a restart joining a
+/// run does this on purpose, a stale start instant by mistake.
+fn warn_late_start(k: u64) {
+    let skipped_s = k as f64 * TICK.as_secs_f64();
+    tracing::warn!(
+        "started {skipped_s:.2} s after the start instant: joining the tick grid at tick {k}, scenario \
+         time {skipped_s:.2} s ({k} ticks skipped; right for a node restarted into a running bench, \
+         else check --start-at-ns)"
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A node that does nothing, for the shell's own behaviour.
+    struct Idle;
+
+    impl Node for Idle {
+        fn name(&self) -> &'static str {
+            "plant"
+        }
+        fn tick(&mut self, _: &Tick, _: &[RxFrame], _: &mut Vec<CanFrame>) {}
+    }
+
+    fn config(start_at_ns: u64, max_time: Option<Duration>, stop: Option<Arc<AtomicBool>>) -> RealtimeConfig {
+        RealtimeConfig {
+            role: Role::Master,
+            start_at_ns,
+            phase: Duration::ZERO,
+            rt_priority: None,
+            max_time,
+            bus: "mem".into(),
+            stop,
+            session: crate::protocol::Session::DEFAULT,
+        }
+    }
+
+    /// Runs [`Idle`] on a fresh in-memory bus.
+    fn run_idle(cfg: &RealtimeConfig) -> Result<NodeReport, ShellError> {
+        let (a, _b) = evsil_bus::Bus::mem_pair()?;
+        let (tx, rx) = a.split();
+        run(&mut Idle, &tx, rx, cfg, crate::runtime()?)
+    }
+
+    #[test]
+    fn a_start_on_the_realtime_clock_is_refused_naming_the_value() {
+        // What `date +%s%N` gives: ns since 1970, decades ahead of CLOCK_MONOTONIC.
+        let realtime_clock = 1_800_000_000_000_000_000;
+        let stop = Some(Arc::new(AtomicBool::new(true)));
+        let e = match run_idle(&config(realtime_clock, None, stop)) {
+            Err(e @ ShellError::StartTooFarAhead { .. }) => e.to_string(),
+            other => panic!("a start decades ahead was not refused: {other:?}"),
+        };
+        assert!(e.contains("1800000000000000000 ns"), "{e}");
+        assert!(e.contains("CLOCK_MONOTONIC instant in ns, as `evsil run` computes"), "{e}");
+        assert!(e.contains("more than 60 s ahead is refused"), "{e}");
+    }
+
+    #[test]
+    fn a_start_within_a_minute_is_taken() -> Result<(), ShellError> {
+        let now = monotonic_ns();
+        assert_eq!(first_tick(&config(now + 59_000_000_000, None, None), now)?, 0);
+        assert!(first_tick(&config(now + 61_000_000_000, None, None), now).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn a_stop_ends_the_wait_for_a_start_far_ahead() -> Result<(), ShellError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let setter = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(200));
+                stop.store(true, Ordering::Relaxed);
+            })
+        };
+        // 50 s ahead: the stop comes long before, and must end the wait.
+        let r = run_idle(&config(monotonic_ns() + 50_000_000_000, None, Some(stop)))?;
+        let _ = setter.join();
+        assert_eq!(r.ticks, 0, "{r:?}");
+        assert_eq!(r.exit_reason, "signal before the first tick");
+        Ok(())
+    }
+
+    #[test]
+    fn a_start_so_far_back_that_max_time_is_over_is_refused() {
+        let now = monotonic_ns();
+        let start = now.saturating_sub(10_000_000_000);
+        let cfg = config(start, Some(Duration::from_secs(5)), None);
+        let e = match run_idle(&cfg) {
+            Err(e @ ShellError::StartOver { .. }) => e.to_string(),
+            other => panic!("a start 10 s back with --max-time 5 ran: {other:?}"),
+        };
+        assert!(e.contains(&format!("{start} ns")) && e.contains("--max-time of 5 s is over"), "{e}");
+        // Without --max-time the node joins the grid, 10 s in.
+        match first_tick(&config(start, None, None), now) {
+            Ok(k) => assert!(k >= 1000, "{k}"),
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn a_late_start_joins_the_grid_and_reports_the_ticks_it_skipped() -> Result<(), ShellError> {
+        // 1 s late: it joins at tick 100 or later and runs to --max-time's
+        // tick 150, not one tick at a scenario time of the machine's uptime.
+        let start = monotonic_ns().saturating_sub(1_000_000_000);
+        let r = run_idle(&config(start, Some(Duration::from_millis(1500)), None))?;
+        assert!((100..150).contains(&r.first_tick), "{r:?}");
+        assert_eq!(r.exit_reason, "max time");
+        // Every slot up to the end is accounted for (a stall at the very end
+        // can skip past it).
+        assert!(r.first_tick + r.ticks + r.deadline_misses >= 150, "{r:?}");
+        let json = serde_json::to_value(&r).unwrap_or_default();
+        assert_eq!(json["first_tick"].as_u64(), Some(r.first_tick), "{json}");
+        Ok(())
+    }
+
+    #[test]
+    fn a_start_ahead_begins_at_tick_zero() -> Result<(), ShellError> {
+        let r = run_idle(&config(monotonic_ns() + 20_000_000, Some(Duration::from_millis(30)), None))?;
+        assert_eq!(r.first_tick, 0, "{r:?}");
+        Ok(())
+    }
 }

@@ -191,6 +191,12 @@ pub struct NodeReport {
     pub bus: String,
     /// Ticks run.
     pub ticks: u64,
+    /// Real time: the grid index of the first tick run. 0, or more for a node
+    /// started after its start instant (a restarted node joining a run), which
+    /// skipped the ticks before it: they were never this node's, so they are
+    /// not deadline misses. Always 0 in lockstep and in process.
+    #[serde(default)]
+    pub first_tick: u64,
     /// Scenario time of the last tick, s.
     pub sim_time_s: f64,
     /// Frames handed to the transport (every frame, SIL_ ones included).
@@ -261,6 +267,7 @@ impl Default for NodeReport {
             mode: Mode::Lockstep,
             bus: String::new(),
             ticks: 0,
+            first_tick: 0,
             sim_time_s: 0.0,
             frames_sent: 0,
             frames_received: 0,
