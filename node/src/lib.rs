@@ -137,6 +137,10 @@ pub enum ShellError {
         /// The `--max-time`, s.
         max_time_s: f64,
     },
+    /// Options the argument parser would have refused, in `ShellArgs` built
+    /// by hand.
+    #[error("{0}")]
+    Args(String),
     /// `--wait-start` got no start instant.
     #[error("--wait-start: {0}")]
     Start(String),

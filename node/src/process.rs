@@ -66,7 +66,7 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
     let description = bus.description().to_string();
     tracing::info!(node = node.name(), bus = %description, mode = args.mode().name(), "starting");
     let (tx, mut rx) = bus.split();
-    let max_time = args.max_time.filter(|t| t.is_finite() && *t > 0.0).map(Duration::from_secs_f64);
+    let max_time = args.max_time_limit().map_err(ShellError::Args)?;
     match args.mode() {
         // The argument parser refuses it; a caller building ShellArgs by hand gets this.
         Mode::Mem => Err(ShellError::Runtime("a node process runs in lockstep or realtime, not mem".into())),
@@ -93,14 +93,10 @@ fn run_inner<N: Node>(node: &mut N, role: Role, args: &ShellArgs) -> Result<Node
             } else {
                 args.start_at_ns.unwrap_or_else(|| crate::clock::monotonic_ns() + 100_000_000)
             };
-            let phase_us = args.phase_us.unwrap_or(match role {
-                Role::Master => 0,
-                Role::Follower => 5_000,
-            });
             let cfg = realtime::RealtimeConfig {
                 role,
                 start_at_ns,
-                phase: Duration::from_micros(phase_us.min(9_999)),
+                phase: args.phase(role).map_err(ShellError::Args)?,
                 rt_priority: args.rt.then_some(args.rt_priority),
                 max_time,
                 bus: description,
