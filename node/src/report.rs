@@ -56,10 +56,14 @@ impl UsHistogram {
         if h.is_empty() {
             return None;
         }
+        let max = self.max_ns as f64 / 1000.0;
+        // A quantile is the highest value of its bucket (2 us wide above
+        // 2048 us, 4 us above 4096 us, ...), the max the exact sample: without
+        // the clamp a few samples give a p99 above the max.
         Some(Percentiles {
-            p50: h.value_at_quantile(0.50) as f64,
-            p99: h.value_at_quantile(0.99) as f64,
-            max: self.max_ns as f64 / 1000.0,
+            p50: (h.value_at_quantile(0.50) as f64).min(max),
+            p99: (h.value_at_quantile(0.99) as f64).min(max),
+            max,
             count: h.len(),
         })
     }
@@ -384,6 +388,24 @@ mod tests {
         assert!((p.p50 - 50.0).abs() <= 1.0, "{p:?}");
         assert!((p.p99 - 99.0).abs() <= 1.0, "{p:?}");
         assert_eq!(p.max, 100.0);
+    }
+
+    #[test]
+    fn percentiles_never_exceed_the_max() {
+        // Above 2048 us a bucket of the histogram (3 digits) is 2 us wide or
+        // more, and a quantile is the bucket's highest value: 2501 for 2500.
+        let mut one = UsHistogram::new();
+        one.record_ns(2_500_000);
+        let p = one.percentiles().unwrap_or_default();
+        assert_eq!((p.p50, p.p99, p.max, p.count), (2500.0, 2500.0, 2500.0, 1), "{p:?}");
+        let mut few = UsHistogram::new();
+        for ns in [40_000, 55_000, 61_000, 3_000_300] {
+            few.record_ns(ns);
+        }
+        let p = few.percentiles().unwrap_or_default();
+        assert!(p.p50 <= p.max && p.p99 <= p.max, "{p:?}");
+        assert_eq!(p.max, 3000.3, "{p:?}");
+        assert_eq!(p.p99, p.max, "the worst of 4 samples is the p99: {p:?}");
     }
 
     #[test]
