@@ -987,7 +987,7 @@ def node_timing(rep: dict[str, Any] | None) -> dict[str, Any] | None:
 
 def start_probe(seconds: float, rt: bool, env: dict[str, str]) -> subprocess.Popen:
     """`evsil tickprobe` beside the run: a bare tick thread on the nodes' clock (same --rt), no bus,
-    no model. Its lateness is the machine's floor; its latest wake-ups, lined up with the nodes',
+    no model. Its lateness is the machine's floor; its most late wake-ups, lined up with the nodes',
     tell a stall of the machine from one of ours."""
     cmd = [str(EVSIL), "tickprobe", "--seconds", f"{seconds:g}", "--json"] + (["--rt"] if rt else [])
     return track(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
@@ -1015,7 +1015,7 @@ STALL_WINDOW_NS = 20_000_000
 
 
 def shared_stalls(run: dict[str, Any], probe: dict[str, Any] | None) -> dict[str, Any] | None:
-    """Of the nodes' latest wake-ups over STALL_US, how many the bare probe suffered at the same time."""
+    """Of the nodes' most late wake-ups over STALL_US, how many the bare probe suffered at the same time."""
     if not probe:
         return None
     pw = [w for w in probe.get("worst") or [] if w["late_us"] >= STALL_SHARED_US]

@@ -320,7 +320,7 @@ fn tickprobe_measures_every_wakeup_of_its_grid() {
     assert_eq!(woken + misses, 30, "{v}");
     assert_eq!(v["lateness_us"]["count"].as_u64(), Some(woken), "{v}");
     let worst = v["worst"].as_array().map(Vec::len).unwrap_or(0);
-    assert_eq!(worst, 5, "the five latest wake-ups: {v}");
+    assert_eq!(worst, 5, "the five most late wake-ups: {v}");
     assert!(v["lateness_us"]["max"].as_f64().unwrap_or(-1.0) >= 0.0, "{v}");
 
     assert_eq!(v["interrupted"].as_bool(), Some(false), "{v}");

@@ -120,7 +120,7 @@ class Verdict:
 
     def __str__(self) -> str:
         probe = ("no probe" if self.probe_late is None else
-                 f"evsil tickprobe beside it: latest wake-up {self.probe_max_late_ms:.1f} ms, "
+                 f"evsil tickprobe beside it: worst wake-up {self.probe_max_late_ms:.1f} ms late, "
                  f"{self.probe_misses} of its 1 ms ticks skipped")
         return f"over {self.seconds:.1f} s: hypervisor steal {self.steal_ms:.0f} ms on a CPU, {probe}"
 

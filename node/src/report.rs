@@ -69,7 +69,7 @@ impl UsHistogram {
     }
 }
 
-/// One of the latest wake-ups of a real-time loop: when, and how late.
+/// One of the most late wake-ups of a real-time loop: when, and how late.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LateWakeup {
     /// Tick index on the grid.
@@ -80,8 +80,8 @@ pub struct LateWakeup {
     pub late_us: f64,
 }
 
-/// The `N` latest wake-ups seen, latest first; fixed size, so recording one
-/// never allocates on the tick path.
+/// The `N` most late wake-ups seen, worst first (by lateness, not by time);
+/// fixed size, so recording one never allocates on the tick path.
 #[derive(Debug, Clone)]
 pub struct WorstWakeups<const N: usize> {
     worst: [LateWakeup; N],
@@ -95,7 +95,7 @@ impl<const N: usize> Default for WorstWakeups<N> {
 }
 
 impl<const N: usize> WorstWakeups<N> {
-    /// Keeps `w` if it is among the `N` latest so far.
+    /// Keeps `w` if it is among the `N` most late so far.
     pub fn record(&mut self, w: LateWakeup) {
         if N == 0 || (self.len == N && w.late_us <= self.worst[N - 1].late_us) {
             return;
@@ -109,7 +109,7 @@ impl<const N: usize> WorstWakeups<N> {
         self.worst[i] = w;
     }
 
-    /// The kept wake-ups, latest first.
+    /// The kept wake-ups, worst (most late) first.
     pub fn to_vec(&self) -> Vec<LateWakeup> {
         self.worst[..self.len].to_vec()
     }
@@ -231,9 +231,9 @@ pub struct NodeReport {
     pub e2e_rejected: u64,
     /// Wake-up lateness against the ideal 10 ms grid (real time).
     pub tick_lateness_us: Option<Percentiles>,
-    /// The five latest wake-ups (real time), latest first: to line up with
-    /// other processes' (`evsil tickprobe`) and tell a stall of the machine
-    /// from one of the node.
+    /// The five most late wake-ups (real time), worst first (by lateness,
+    /// not by time): to line up with other processes' (`evsil tickprobe`)
+    /// and tell a stall of the machine from one of the node.
     #[serde(default)]
     pub tick_lateness_worst: Vec<LateWakeup>,
     /// Time from wake-up to the last frame sent, per tick.
@@ -442,7 +442,7 @@ mod tests {
     }
 
     #[test]
-    fn worst_wakeups_keep_the_latest_in_order() {
+    fn worst_wakeups_keep_the_most_late_worst_first() {
         let mut w = WorstWakeups::<3>::default();
         for (tick, late) in [(0, 5.0), (1, 50.0), (2, 1.0), (3, 20.0), (4, 70.0), (5, 20.0)] {
             w.record(LateWakeup { tick, deadline_ns: tick * 10_000_000, late_us: late });

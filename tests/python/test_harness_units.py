@@ -184,6 +184,15 @@ def test_a_stall_is_not_verified_only_when_the_machine_itself_stalled(steal, lat
     assert ("machine stalled" if outcome != "fails" else "machine on time") in str(e.value)
 
 
+def test_a_verdict_names_the_probes_most_late_wake_up_not_its_latest():
+    from evsil_harness.machine import Verdict
+
+    # The worst (23.5 ms late, at 100 s) is not the most recent (0.2 ms late, at 101 s).
+    v = Verdict(10.0, 0.0, [(100.0, 23.5), (101.0, 0.2)], 3)
+    assert "evsil tickprobe beside it: worst wake-up 23.5 ms late, 3 of its 1 ms ticks skipped" in str(v), str(v)
+    assert "latest" not in str(v), str(v)
+
+
 def test_a_stall_with_a_window_counts_only_evidence_near_it():
     from evsil_harness.machine import Verdict
 

@@ -8,7 +8,7 @@
 //! $ evsil tickprobe --seconds 3
 //! evsil tickprobe: 300 wake-ups over 3.000 s, 10 ms period, normal scheduling
 //!   lateness after each wake-up's deadline: p50 40 us, p99 107 us, max 181 us; 0 deadline misses (ticks a stall skipped)
-//!   latest wake-ups after their deadline (CLOCK_MONOTONIC): 181 us at 13716.298694 s, 150 us at 13714.888694 s, ...
+//!   most late wake-ups, worst first (deadline on CLOCK_MONOTONIC): 181 us at 13716.298694 s, 150 us at 13714.888694 s, ...
 //! ```
 //!
 //! `scripts/bench.sh` runs it beside each real-time benchmark run.
@@ -62,9 +62,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         worst.record(LateWakeup { tick: k, deadline_ns: deadline, late_us: late as f64 / 1000.0 });
         // Against the wake-up's own deadline, as the real-time shell records it.
         lateness.record_ns(late);
-        // Ticks a stall skipped, within the grid (a stall across its end skips
-        // only the ticks the grid still had).
-        let skipped = (late / period).min(ticks - k - 1);
+        let skipped = skipped_ticks(late, period, k, ticks);
         misses += skipped;
         woken += 1;
         k += 1 + skipped;
@@ -113,17 +111,36 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             p.p50, p.p99, p.max
         );
     }
-    let period_us = a.period_us as f64;
-    let latest: Vec<String> = worst
+    println!("  {}", worst_line(&worst, period, ticks));
+    Ok(status(interrupted))
+}
+
+/// The ticks a wake-up `late_ns` late at grid tick `k` skipped, of a grid of
+/// `ticks` with `period_ns`: a stall across the grid's end skips only the
+/// ticks the grid still had. One count for the deadline misses and for the
+/// list of the worst wake-ups, so the two agree.
+fn skipped_ticks(late_ns: u64, period_ns: u64, k: u64, ticks: u64) -> u64 {
+    (late_ns / period_ns).min(ticks.saturating_sub(k + 1))
+}
+
+/// The line of the most late wake-ups, worst first (sorted by lateness, not
+/// by time: "latest" read as "most recent"), each with its deadline on
+/// CLOCK_MONOTONIC and the ticks it skipped.
+fn worst_line(worst: &[LateWakeup], period_ns: u64, ticks: u64) -> String {
+    let each: Vec<String> = worst
         .iter()
         .map(|w| {
-            let skipped = (w.late_us / period_us).floor();
-            let what = if skipped >= 1.0 { format!(" ({skipped:.0} ticks skipped)") } else { String::new() };
+            // Back to whole ns (late_us is ns / 1000), as the loop counted them.
+            let late_ns = (w.late_us * 1000.0).round() as u64;
+            let what = match skipped_ticks(late_ns, period_ns, w.tick, ticks) {
+                0 => String::new(),
+                1 => " (1 tick skipped)".to_string(),
+                n => format!(" ({n} ticks skipped)"),
+            };
             format!("{:.0} us{what} at {:.6} s", w.late_us, w.deadline_ns as f64 / 1e9)
         })
         .collect();
-    println!("  latest wake-ups after their deadline (CLOCK_MONOTONIC): {}", latest.join(", "));
-    Ok(status(interrupted))
+    format!("most late wake-ups, worst first (deadline on CLOCK_MONOTONIC): {}", each.join(", "))
 }
 
 /// Exit 1 for a probe a signal cut short (as an interrupted `evsil run`): its
@@ -133,5 +150,39 @@ fn status(interrupted: bool) -> ExitCode {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PERIOD: u64 = 10_000_000;
+
+    fn wakeup(tick: u64, late_us: f64) -> LateWakeup {
+        LateWakeup { tick, deadline_ns: 1_000_000_000 + tick * PERIOD, late_us }
+    }
+
+    #[test]
+    fn the_list_counts_the_skipped_ticks_as_the_deadline_misses_do() {
+        // A grid of 100 ticks: 35 ms late at its last tick skips nothing (the
+        // grid is over), at tick 97 the 2 ticks left, mid-grid all 3.
+        assert_eq!(skipped_ticks(35_000_000, PERIOD, 99, 100), 0);
+        assert_eq!(skipped_ticks(35_000_000, PERIOD, 97, 100), 2);
+        assert_eq!(skipped_ticks(35_000_000, PERIOD, 50, 100), 3);
+        let line =
+            worst_line(&[wakeup(99, 35_000.0), wakeup(97, 35_000.0), wakeup(50, 12_000.4)], PERIOD, 100);
+        assert_eq!(
+            line,
+            "most late wake-ups, worst first (deadline on CLOCK_MONOTONIC): 35000 us at 1.990000 s, \
+             35000 us (2 ticks skipped) at 1.970000 s, 12000 us (1 tick skipped) at 1.500000 s"
+        );
+    }
+
+    #[test]
+    fn the_list_says_most_late_not_latest() {
+        let line = worst_line(&[wakeup(3, 181.0)], PERIOD, 300);
+        assert!(line.starts_with("most late wake-ups, worst first"), "{line}");
+        assert!(!line.contains("latest"), "{line}");
     }
 }
