@@ -3,9 +3,11 @@
 //! The plant and the VCU are [`evsil_dbc::Node`]s: frames in, frames out, once
 //! per tick, no I/O. This crate runs such a node on a bus:
 //!
-//! * in **real time** ([`realtime`]): a dedicated thread sleeps to absolute
-//!   10 ms deadlines on CLOCK_MONOTONIC (not tokio's millisecond timer), drains
-//!   what the receive task queued, ticks the node and sends its frames;
+//! * in **real time** ([`realtime`]): one thread sleeps to absolute 10 ms
+//!   deadlines on CLOCK_MONOTONIC (not tokio's millisecond timer), reads the
+//!   frames waiting in the socket itself (no receive task: at most
+//!   [`link::RX_BATCH`] a tick, the rest stays in the socket for the next),
+//!   ticks the node and sends its frames;
 //! * in **lockstep** ([`lockstep`]): virtual time, as fast as the two processes
 //!   can exchange frames, using the `SIL_Tick`/`SIL_TickAck` protocol of
 //!   [`protocol`] on the bus itself.

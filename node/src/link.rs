@@ -5,6 +5,13 @@
 use evsil_dbc::{CanFrame, RxFrame};
 use std::future::Future;
 
+/// The most frames a shell takes from the bus at once, with
+/// [`RxLink::drain_up_to`] (a lockstep poll, a real-time tick), so that a
+/// flood cannot keep it there. Nothing is lost: the rest stays queued in the
+/// transport (a socket's receive buffer, of 8 MB where the kernel grants it)
+/// for the next take. A tick's own traffic is about a dozen frames.
+pub const RX_BATCH: usize = 64;
+
 /// Sending side of a bus.
 pub trait TxLink: Send + Sync {
     /// Sends frames in order; returns how many were sent (the rest failed).

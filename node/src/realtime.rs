@@ -1,9 +1,11 @@
 //! Real time: a tick every 10 ms of wall-clock time.
 //!
 //! One thread does everything, as an ECU task would: it sleeps to an absolute
-//! deadline on CLOCK_MONOTONIC (`start + phase + k * 10 ms`), drains the
-//! socket of every frame received since the previous tick (kernel receive
-//! timestamps), ticks the node and sends its frames with one batched call.
+//! deadline on CLOCK_MONOTONIC (`start + phase + k * 10 ms`), reads the
+//! frames the socket received since the previous tick (kernel receive
+//! timestamps; at most [`RX_BATCH`], so a flood, or the backlog of a freeze,
+//! cannot hold one tick: the rest stays in the socket for the next tick),
+//! ticks the node and sends its frames with one batched call.
 //! Reading the socket at the tick, rather than from a second thread, means a
 //! tick never runs before the frames that arrived ahead of it are seen, even
 //! after the process was descheduled. Two processes given the same start
@@ -29,7 +31,7 @@
 //! bus cannot switch it off.
 
 use crate::clock::{monotonic_ns, request_realtime, sleep_until_ns, sleep_until_ns_or};
-use crate::link::{RxLink, TxLink};
+use crate::link::{RxLink, TxLink, RX_BATCH};
 use crate::protocol::Role;
 use crate::report::{peak_rss_kb, LateWakeup, NodeReport, UsHistogram, WorstWakeups};
 use crate::{signals, ShellError};
@@ -139,7 +141,7 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
             k += behind;
         }
         frames.clear();
-        if !rx.drain(&mut frames) {
+        if !rx.drain_up_to(&mut frames, RX_BATCH) {
             break "the bus closed".to_string();
         }
         report.frames_received += frames.len() as u64;
@@ -185,7 +187,8 @@ pub fn run<N: Node, T: TxLink, R: RxLink>(
         }
     };
     drop(realtime);
-    // Count what the peer sent up to our last tick (one period's grace).
+    // Count what the peer sent up to our last tick (one period's grace): all
+    // of it, backlog included, and no tick waits on this read any more.
     sleep_until_ns(monotonic_ns() + period);
     frames.clear();
     let _ = rx.drain(&mut frames);
@@ -349,6 +352,59 @@ mod tests {
         assert!(r.first_tick + r.ticks + r.deadline_misses >= 150, "{r:?}");
         let json = serde_json::to_value(&r).unwrap_or_default();
         assert_eq!(json["first_tick"].as_u64(), Some(r.first_tick), "{json}");
+        Ok(())
+    }
+
+    /// Counts what each tick was handed; asks to stop once it has `want` frames.
+    struct Counter {
+        per_tick: Vec<usize>,
+        data: Vec<u8>,
+        want: usize,
+        stop: Arc<AtomicBool>,
+    }
+
+    impl Node for Counter {
+        fn name(&self) -> &'static str {
+            "vcu"
+        }
+        fn tick(&mut self, _: &Tick, rx: &[RxFrame], _: &mut Vec<CanFrame>) {
+            self.per_tick.push(rx.len());
+            self.data.extend(rx.iter().map(|f| f.frame.data()[0]));
+            if self.data.len() >= self.want {
+                self.stop.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+
+    #[test]
+    fn a_backlog_is_read_over_ticks_at_most_a_batch_each_and_none_is_lost() -> Result<(), ShellError> {
+        // 200 frames queued before tick 0, as after a freeze or in a flood.
+        let (a, b) = evsil_bus::Bus::mem_pair()?;
+        let (tx, rx) = a.split();
+        let (peer, _) = b.split();
+        let frames: Vec<CanFrame> = (0..200u16)
+            .filter_map(|i| CanFrame::new(evsil_dbc::CanId::Standard(0x100 + i % 16), &[i as u8]).ok())
+            .collect();
+        assert_eq!(frames.len(), 200);
+        peer.send_batch(&frames)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut node = Counter { per_tick: Vec::new(), data: Vec::new(), want: 200, stop: stop.clone() };
+        let cfg = RealtimeConfig {
+            role: Role::Follower,
+            ..config(monotonic_ns() + 20_000_000, Some(Duration::from_secs(10)), Some(stop))
+        };
+        let r = run(&mut node, &tx, rx, &cfg, crate::runtime()?)?;
+        assert!(
+            node.per_tick.iter().all(|n| *n <= RX_BATCH),
+            "a tick took more than a batch: {:?}",
+            node.per_tick
+        );
+        assert_eq!(node.per_tick.first(), Some(&RX_BATCH), "{:?}", node.per_tick);
+        assert_eq!(r.exit_reason, "signal", "the node saw all 200 frames: {:?}", node.per_tick);
+        // Every frame reached the node, once and in order.
+        let sent: Vec<u8> = frames.iter().map(|f| f.data()[0]).collect();
+        assert_eq!(node.data, sent, "{:?}", node.per_tick);
+        assert_eq!(r.frames_received, 200);
         Ok(())
     }
 

@@ -4,7 +4,7 @@
 
 pub mod pace;
 
-use crate::link::{RxLink, TxLink};
+use crate::link::{RxLink, TxLink, RX_BATCH};
 use crate::protocol::marker::{
     ack_frame, classify, hello_frame, tick_frame, Class, ProtocolFrame, HELLO_PERIOD,
 };
@@ -56,10 +56,6 @@ pub fn spin_for(url: &evsil_bus::BusUrl) -> Duration {
         _ => Duration::ZERO,
     }
 }
-
-/// At most this many frames per poll, so a flood cannot keep a poll going
-/// (the gate then sorts out what the tick needs).
-const POLL_BATCH: usize = 64;
 
 /// Options of a lockstep run.
 #[derive(Debug, Clone)]
@@ -203,7 +199,7 @@ impl<T: TxLink, R: RxLink> Loop<'_, T, R> {
         }
         let until = Instant::now() + spin;
         loop {
-            if !self.rx.drain_up_to(&mut self.polled, POLL_BATCH) {
+            if !self.rx.drain_up_to(&mut self.polled, RX_BATCH) {
                 return Err(ShellError::BusClosed);
             }
             if !self.polled.is_empty() {
