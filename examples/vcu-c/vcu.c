@@ -12,20 +12,21 @@
  */
 #include "evsil.h"
 
+#include <errno.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#define MAX_SAMPLES 20000
-
+/* The drive cycle: as many rows as the file has (range-cltc's cycle.csv has some 359 000), times in order. */
 typedef struct {
-    double t[MAX_SAMPLES], v[MAX_SAMPLES];
-    int n;
+    double *t, *v;
+    size_t n, cap;
 } cycle;
 
 typedef struct {
     cycle cyc;
+    size_t at_now, at_ahead, at_behind; /* where the last look-up of t, t + 0.5 s and t - 0.5 s stopped */
     evsil_vcu_tx tx;
     double kp, ki, integral;
     double speed_kmh, max_drive_nm, max_regen_nm;
@@ -38,31 +39,64 @@ static const double NM_PER_MPS2 = 45.0;
 /* Reducer ratio: motor torque -> wheel torque, for the hydraulic brake's share. */
 static const double GEAR_RATIO = 11.886;
 
+/* Reads the CSV time_s,speed_kmh (the header and other lines that are not two numbers are skipped). 0, or -1
+ * with the reason on stderr. */
 static int load_cycle(cycle *c, const char *path) {
     FILE *f = fopen(path, "r");
-    if (!f) return -1;
+    if (!f) {
+        fprintf(stderr, "vcu: cannot read the drive cycle %s: %s\n", path, strerror(errno));
+        return -1;
+    }
     char line[256];
+    unsigned long lineno = 0;
     c->n = 0;
-    while (fgets(line, sizeof line, f) && c->n < MAX_SAMPLES) {
+    while (fgets(line, sizeof line, f)) {
+        lineno++;
         double t, v;
-        if (sscanf(line, "%lf,%lf", &t, &v) == 2) {
-            c->t[c->n] = t;
-            c->v[c->n] = v;
-            c->n++;
+        if (sscanf(line, "%lf,%lf", &t, &v) != 2) continue;
+        if (!isfinite(t) || !isfinite(v) || (c->n > 0 && t < c->t[c->n - 1])) {
+            fprintf(stderr, "vcu: %s line %lu: %s: a drive cycle is rows time_s,speed_kmh of finite numbers, times "
+                            "in order\n", path, lineno, isfinite(t) && isfinite(v) ? "the time goes back" : "not a number");
+            fclose(f);
+            return -1;
         }
+        if (c->n == c->cap) {
+            size_t cap = c->cap ? 2 * c->cap : 4096;
+            double *nt = cap < ((size_t)-1) / sizeof(double) ? realloc(c->t, cap * sizeof(double)) : NULL;
+            if (nt) c->t = nt;
+            double *nv = nt ? realloc(c->v, cap * sizeof(double)) : NULL;
+            if (!nv) {
+                fprintf(stderr, "vcu: out of memory reading the drive cycle %s (%zu rows)\n", path, c->n);
+                fclose(f);
+                return -1;
+            }
+            c->v = nv;
+            c->cap = cap;
+        }
+        c->t[c->n] = t;
+        c->v[c->n] = v;
+        c->n++;
     }
     fclose(f);
-    return c->n >= 2 ? 0 : -1;
+    if (c->n < 2) {
+        fprintf(stderr, "vcu: %s: a drive cycle needs at least two rows time_s,speed_kmh\n", path);
+        return -1;
+    }
+    return 0;
 }
 
-static double target_at(const cycle *c, double t) {
+/* The speed at t: linear between rows, the first row's before it, the last one's after. *at is where the last
+ * look-up stopped: each tick moves it a row or two (either way), not a scan from the start per look-up. The
+ * row found is the first i >= 1 with t[i] >= t, as a scan from the start finds it. */
+static double target_at(const cycle *c, double t, size_t *at) {
     if (t <= c->t[0]) return c->v[0];
-    for (int i = 1; i < c->n; i++)
-        if (t <= c->t[i]) {
-            double a = (t - c->t[i - 1]) / (c->t[i] - c->t[i - 1]);
-            return c->v[i - 1] + a * (c->v[i] - c->v[i - 1]);
-        }
-    return c->v[c->n - 1];
+    size_t i = *at < 1 ? 1 : (*at > c->n ? c->n : *at);
+    while (i > 1 && c->t[i - 1] >= t) i--;
+    while (i < c->n && c->t[i] < t) i++;
+    *at = i;
+    if (i >= c->n) return c->v[c->n - 1];
+    double a = (t - c->t[i - 1]) / (c->t[i] - c->t[i - 1]);
+    return c->v[i - 1] + a * (c->v[i] - c->v[i - 1]);
 }
 
 static int vcu_tick(void *user, uint64_t index, const evsil_frame *in, int n_in, evsil_frame *out, int max_out) {
@@ -87,8 +121,8 @@ static int vcu_tick(void *user, uint64_t index, const evsil_frame *in, int n_in,
         }
     }
     const double dt = 0.01, t = (double)index * dt;
-    double target = target_at(&s->cyc, t);
-    double accel = (target_at(&s->cyc, t + 0.5) - target_at(&s->cyc, t - 0.5)) / 3.6; /* m/s^2 */
+    double target = target_at(&s->cyc, t, &s->at_now);
+    double accel = (target_at(&s->cyc, t + 0.5, &s->at_ahead) - target_at(&s->cyc, t - 0.5, &s->at_behind)) / 3.6; /* m/s^2 */
     bool ready = s->seen_mcu && s->seen_esc && s->seen_bms;
     double torque = 0, hyd = 0;
     int mode = 0, state = ready ? 2 : 0;
@@ -125,7 +159,7 @@ static const char *arg_or_env(int argc, char **argv, const char *flag, const cha
 }
 
 int main(int argc, char **argv) {
-    static vcu s; /* the cycle table is large */
+    static vcu s;
     const char *bus_url = arg_or_env(argc, argv, "--bus", "EVSIL_BUS", "udp");
     const char *mode = arg_or_env(argc, argv, "--mode", "EVSIL_MODE", "lockstep");
     const char *cycle_path = arg_or_env(argc, argv, "--cycle", "EVSIL_CYCLE", NULL);
@@ -133,10 +167,11 @@ int main(int argc, char **argv) {
     s.ki = atof(arg_or_env(argc, argv, "--ki", "VCU_KI", "50"));
     for (int i = 1; i < argc; i++)
         if (strcmp(argv[i], "--realtime") == 0) mode = "realtime";
-    if (!cycle_path || load_cycle(&s.cyc, cycle_path) != 0) {
+    if (!cycle_path) {
         fprintf(stderr, "vcu: no drive cycle: give --cycle FILE or EVSIL_CYCLE (evsil run sets it), a CSV time_s,speed_kmh\n");
         return 2;
     }
+    if (load_cycle(&s.cyc, cycle_path) != 0) return 2;
     char err[256];
     if (evsil_vcu_tx_init(&s.tx, err, sizeof err) != 0) {
         fprintf(stderr, "vcu: SecOC keys: %s\n", err);

@@ -27,15 +27,17 @@ class PiVcu(LockstepNode):
         super().__init__(*a, **kw)
         self.kp, self.ki, self.integral = kp, ki, 0.0
         self.cycle = read_cycle()
-        self.hint = [1]
+        # Where the look-ups of now, now + 0.5 s and now - 0.5 s last stopped: each tick moves them a row or
+        # two instead of scanning the cycle from its start (range-cltc's has some 359 000 rows).
+        self.hints = ([1], [1], [1])
 
-    def target(self, t):
-        return interpolate(self.cycle, t, self.hint if t >= self.cycle[self.hint[0] - 1][0] else None)
+    def target(self, t, which=0):
+        return interpolate(self.cycle, t, self.hints[which])
 
     def tick(self, now, frames):
         esc, mcu, bms = self.latest("ESC_State"), self.latest("MCU_State"), self.latest("BMS_State")
         target = self.target(now)
-        accel = (interpolate(self.cycle, now + 0.5) - interpolate(self.cycle, now - 0.5)) / 3.6
+        accel = (self.target(now + 0.5, 1) - self.target(now - 0.5, 2)) / 3.6
         torque = hyd = 0.0
         ready = esc is not None and mcu is not None and bms is not None
         if ready:

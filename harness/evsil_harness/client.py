@@ -716,17 +716,23 @@ def read_cycle(path: str | None = None) -> list[tuple[float, float]]:
 
 
 def interpolate(rows: list[tuple[float, float]], t: float, hint: list[int] | None = None) -> float:
-    """The speed at ``t`` (linear between samples; first/last outside). ``hint`` ([i]) speeds up forward scans."""
+    """The speed at ``t`` (linear between samples; first/last outside).
+
+    ``hint`` ([i], kept by the caller from one call to the next) is where the last look-up stopped: a look-up
+    near it moves a row or two, either way, instead of scanning from the start (a cycle of 359 000 rows, as
+    range-cltc's, costs that per look-up). The value is the one a scan from the start gives; keep one hint
+    per sequence of look-ups (t, t + 0.5 s, ...)."""
     if t <= rows[0][0]:
         return rows[0][1]
-    i = hint[0] if hint else 1
-    if i < 1 or rows[i - 1][0] > t:
-        i = 1
-    while i < len(rows) and rows[i][0] < t:
+    n = len(rows)
+    i = min(max(hint[0], 1), n) if hint else 1
+    while i > 1 and rows[i - 1][0] >= t:
+        i -= 1
+    while i < n and rows[i][0] < t:
         i += 1
     if hint is not None:
-        hint[0] = i
-    if i >= len(rows):
+        hint[:] = [i]
+    if i >= n:
         return rows[-1][1]
     (t0, v0), (t1, v1) = rows[i - 1], rows[i]
     return v0 + (t - t0) / (t1 - t0) * (v1 - v0) if t1 > t0 else v1

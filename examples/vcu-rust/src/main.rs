@@ -51,6 +51,8 @@ const GEAR_RATIO: f64 = 11.886;
 
 struct PiVcu {
     cycle: Vec<(f64, f64)>,
+    /// Where the last look-up of t, t + 0.5 s and t - 0.5 s stopped in `cycle` (see [`speed_at`]).
+    cursor: [usize; 3],
     kp: f64,
     ki: f64,
     integral: f64,
@@ -67,21 +69,28 @@ struct PiVcu {
     tx: TxCounts,
 }
 
-impl PiVcu {
-    fn target(&self, t: f64) -> f64 {
-        let c = &self.cycle;
-        match c.iter().position(|p| p.0 >= t) {
-            None => c.last().map_or(0.0, |p| p.1),
-            Some(0) => c[0].1,
-            Some(i) => {
-                let ((t0, v0), (t1, v1)) = (c[i - 1], c[i]);
-                if t1 > t0 {
-                    v0 + (t - t0) / (t1 - t0) * (v1 - v0)
-                } else {
-                    v1
-                }
-            }
-        }
+/// The cycle's speed at `t`: linear between rows, the first row's before it, the last one's after.
+/// `at` is where the last look-up stopped: each tick moves it a row or two (either way) instead of a
+/// scan from the start per look-up (range-cltc's cycle has some 359 000 rows). The row found is the
+/// first `i >= 1` with `cycle[i].0 >= t`, as a scan from the start finds it.
+fn speed_at(cycle: &[(f64, f64)], t: f64, at: &mut usize) -> f64 {
+    let Some(&(t_first, v_first)) = cycle.first() else { return 0.0 };
+    if t <= t_first {
+        return v_first;
+    }
+    let n = cycle.len();
+    let mut i = (*at).clamp(1, n);
+    while i > 1 && cycle[i - 1].0 >= t {
+        i -= 1;
+    }
+    while i < n && cycle[i].0 < t {
+        i += 1;
+    }
+    *at = i;
+    match (cycle.get(i - 1), cycle.get(i)) {
+        (Some(&(t0, v0)), Some(&(t1, v1))) if t1 > t0 => v0 + (t - t0) / (t1 - t0) * (v1 - v0),
+        (_, Some(&(_, v1))) => v1,
+        _ => cycle.last().map_or(0.0, |p| p.1),
     }
 }
 
@@ -110,8 +119,9 @@ impl Node for PiVcu {
             }
         }
         let t = tick.now.as_secs_f64();
-        let target = self.target(t);
-        let accel = (self.target(t + 0.5) - self.target(t - 0.5)) / 3.6;
+        let [now, ahead, behind] = &mut self.cursor;
+        let target = speed_at(&self.cycle, t, now);
+        let accel = (speed_at(&self.cycle, t + 0.5, ahead) - speed_at(&self.cycle, t - 0.5, behind)) / 3.6;
         let (mut torque, mut hyd) = (0.0, 0.0);
         let ready = self.bms_seen && self.esc.is_some() && self.mcu.is_some();
         if let (true, Some(esc), Some(mcu)) = (ready, self.esc, self.mcu) {
@@ -187,6 +197,17 @@ fn read_cycle(path: &std::path::Path) -> Result<Vec<(f64, f64)>, String> {
     if rows.len() < 2 {
         return Err(format!("{}: a drive cycle needs at least two rows time_s,speed_kmh", path.display()));
     }
+    // Finite numbers, times in order: the look-ups (speed_at) walk the rows from where they last stopped.
+    if let Some(bad) = rows.iter().position(|r| !r.0.is_finite() || !r.1.is_finite()) {
+        return Err(format!("{}: row {} of the table is not two finite numbers", path.display(), bad + 1));
+    }
+    if let Some(back) = rows.windows(2).position(|w| w[1].0 < w[0].0) {
+        return Err(format!(
+            "{}: row {} of the table goes back in time: a drive cycle's times must not decrease",
+            path.display(),
+            back + 2
+        ));
+    }
     Ok(rows)
 }
 
@@ -229,6 +250,7 @@ fn main() -> ExitCode {
     };
     let mut node = PiVcu {
         cycle,
+        cursor: [1; 3],
         kp: args.kp,
         ki: args.ki,
         integral: 0.0,
