@@ -159,8 +159,8 @@ typedef struct {
     uint64_t hello_sent;             /* of them, lockstep start-up announcements (SIL_TickAck 0xFFFFFFFF) */
     uint64_t send_errors, frames_received;
     uint64_t foreign_frames;         /* protocol frames of another session, or that do not decode; lockstep on
-                                      * UDP: every frame of a sender other than the plant (whose address its
-                                      * first SIL_Tick accepted fixes) */
+                                      * UDP: the plant's IDs and SIL_Tick from a sender other than the plant
+                                      * (whose address its first SIL_Tick accepted fixes) */
     uint64_t stray_markers;          /* lockstep: SIL_Tick of this session out of sequence */
     uint64_t stale_frames;           /* lockstep: plant-ID frames beyond the newest TickFrames when a SIL_Tick
                                       * came (late frames of an earlier tick, another sender's where the bus

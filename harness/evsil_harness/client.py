@@ -92,8 +92,8 @@ def _udp_bus_class():
     """:class:`evsil_harness.udpbus.EvsilUdpBus` with ``recv_from(timeout) -> (message, sender)``.
 
     It says who sent each message (the UDP source address: the lockstep gate fixes the plant's, as evsil's
-    own gate does) and returns once ``timeout`` has passed whatever keeps arriving (``recv`` reads through
-    any number of undecodable datagrams before it looks at the clock again). Made on first use: the
+    own gate does) and returns once ``timeout`` has passed whatever keeps arriving (the harness's
+    ``EvsilUdpBus.recv`` reads through any number of undecodable datagrams before it looks at the clock). Made on first use: the
     harness's UDP bus needs python-can's msgpack only when a bus is opened."""
     global _UDP_BUS_CLASS
     if _UDP_BUS_CLASS is not None:
