@@ -35,7 +35,7 @@ pub mod msg {
 pub use chain::error_chain;
 pub use dtc::{Dtc, DtcRecord};
 pub use frame::{CanFrame, CanId, FrameError, FrameKind, Origin, RxFrame, Timestamp};
-pub use node::{DiagCounts, Diagnostic, Node, NodeStats, Tick, TICK};
+pub use node::{DiagCounts, Diagnostic, Node, NodeStats, Tick, MAX_RUN_S, TICK};
 pub use signal::{DecodeError, EncodeError, Message, MessageDef, SignalDef};
 
 /// The DBC text this crate was generated from (for tools that hand it to cantools).

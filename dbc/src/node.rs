@@ -16,6 +16,11 @@ use std::time::Duration;
 /// per-tick messages (a test holds the two together).
 pub const TICK: Duration = Duration::from_millis(10);
 
+/// The longest run the bench takes, in simulated seconds: 10 days (range-cltc
+/// takes 200 000 s). One bound for a scenario's duration, a cycle's end and a
+/// node shell's --max-time.
+pub const MAX_RUN_S: f64 = 10.0 * 86_400.0;
+
 /// What the shell tells a node at each tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Tick {

@@ -9,7 +9,7 @@ pub use crate::mode::Mode;
 /// The longest `--max-time`, s: the longest run there is, 10 days of
 /// simulated time (the same bound as a scenario's duration and a drive
 /// cycle's end). Beyond it `Duration::from_secs_f64` would overflow anyway.
-pub const MAX_TIME_S: f64 = evsil_ecu::cycle::MAX_END_TIME_S;
+pub const MAX_TIME_S: f64 = evsil_dbc::MAX_RUN_S;
 
 /// `--phase-us` must stay below this: one tick period, us (a larger phase
 /// would be the next tick's slot).

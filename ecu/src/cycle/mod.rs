@@ -190,9 +190,9 @@ pub struct DriveCycle {
     samples: Vec<Sample>,
 }
 
-/// Longest cycle, in simulated seconds: 10 days, as long as a run may take.
-/// It covers range-cltc's 200 000 s.
-pub const MAX_END_TIME_S: f64 = 10.0 * 86_400.0;
+/// Longest cycle, in simulated seconds: as long as a run may take
+/// ([`evsil_dbc::MAX_RUN_S`], 10 days).
+pub const MAX_END_TIME_S: f64 = evsil_dbc::MAX_RUN_S;
 
 impl DriveCycle {
     /// A cycle from samples, checked: at least two, finite, time >= 0 and
