@@ -183,17 +183,24 @@ impl From<evsil_dbc::DtcRecord> for DtcEntry {
 }
 
 /// The exit report of one node: what a node process writes (`--report
-/// FILE`, JSON) and what the run's analysis reads. Fields added later carry
-/// `#[serde(default)]`, so older reports still load.
+/// FILE`, JSON) and what the run's analysis reads. Only the counts a gate
+/// rests on are required (`frames_sent`, `frames_received`,
+/// `deadline_misses`, `e2e_rejected`: a 0 for a count nobody gave would pass
+/// one); the other fields may be left out, so older reports and a program's
+/// own short one (docs/report.md, "Node reports") still load.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NodeReport {
     /// "plant" or "vcu" (see [`NodeReport::side`]).
+    #[serde(default)]
     pub node: String,
     /// How the node ran.
+    #[serde(default = "unknown_mode")]
     pub mode: Mode,
     /// The bus, as opened.
+    #[serde(default)]
     pub bus: String,
     /// Ticks run.
+    #[serde(default)]
     pub ticks: u64,
     /// Real time: the grid index of the first tick run. 0, or more for a node
     /// started after its start instant (a restarted node joining a run), which
@@ -202,16 +209,19 @@ pub struct NodeReport {
     #[serde(default)]
     pub first_tick: u64,
     /// Scenario time of the last tick, s.
+    #[serde(default)]
     pub sim_time_s: f64,
     /// Frames handed to the transport (every frame, SIL_ ones included).
     pub frames_sent: u64,
     /// Frames received from other senders.
     pub frames_received: u64,
     /// Frames the transport refused to send.
+    #[serde(default)]
     pub send_errors: u64,
     /// Ticks that started a whole period or more late (real time), including skipped ones.
     pub deadline_misses: u64,
     /// Frames a lockstep peer announced that never arrived.
+    #[serde(default)]
     pub lockstep_missing_frames: u64,
     /// Lockstep: frames that were not the run's, counted and dropped (protocol
     /// frames of another session or that do not decode, frames from senders
@@ -242,12 +252,14 @@ pub struct NodeReport {
     pub rt: Option<RtStatus>,
     /// The node's own counters, flat: [`NodeStats::counters`] of
     /// [`NodeReport::stats`] (the same names for every node; for scripts).
+    #[serde(default)]
     pub counters: BTreeMap<String, u64>,
     /// The node's statistics: E2E counts per received message, frames by
     /// kind, frames sent, reactions.
     #[serde(default)]
     pub stats: NodeStats,
     /// Transport counters (malformed datagrams, own echoes, ...).
+    #[serde(default)]
     pub bus_stats: BTreeMap<String, u64>,
     /// The node's fault memory at exit (its DTCs); absent from the report
     /// of a node that keeps none or does not say (a client of the user's).
@@ -259,16 +271,23 @@ pub struct NodeReport {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dtcs: Option<Vec<DtcEntry>>,
     /// Peak resident set size, kB (VmHWM).
+    #[serde(default)]
     pub peak_rss_kb: u64,
     /// Why the node stopped ("scenario end", "SIGTERM", an error message).
+    #[serde(default)]
     pub exit_reason: String,
+}
+
+/// The mode of a report that does not say (the analysis takes the run's own).
+fn unknown_mode() -> Mode {
+    Mode::Lockstep
 }
 
 impl Default for NodeReport {
     fn default() -> Self {
         Self {
             node: String::new(),
-            mode: Mode::Lockstep,
+            mode: unknown_mode(),
             bus: String::new(),
             ticks: 0,
             first_tick: 0,
@@ -439,6 +458,18 @@ mod tests {
         assert_eq!(back.stats, stats);
         assert_eq!(back, r);
         Ok(())
+    }
+
+    #[test]
+    fn a_short_report_of_the_documented_fields_loads_and_a_missing_count_is_named() {
+        // What docs/report.md says a program's report needs: the four counts.
+        let short = r#"{"frames_sent": 10, "frames_received": 12, "deadline_misses": 0, "e2e_rejected": 1}"#;
+        let r = NodeReport::from_json(short);
+        assert!(r.as_ref().is_ok_and(|r| r.frames_sent == 10 && r.node.is_empty()), "{r:?}");
+        // A gate rests on these: left out, the report is refused, naming the field.
+        let without = r#"{"node": "vcu", "frames_sent": 10, "frames_received": 12, "e2e_rejected": 1}"#;
+        let e = NodeReport::from_json(without).err().map(|e| evsil_dbc::error_chain(&e)).unwrap_or_default();
+        assert!(e.contains("deadline_misses"), "{e}");
     }
 
     #[test]

@@ -109,7 +109,13 @@ pub(crate) fn run(
         }
         let path = out.join(format!("{}.json", side.name()));
         match NodeReport::load(&path) {
-            Ok(rep) => reports.push(rep),
+            Ok(mut rep) => {
+                // A program's short report may leave its side out: the file says it.
+                if rep.node.is_empty() {
+                    rep.node = side.name().to_string();
+                }
+                reports.push(rep)
+            }
             // Before the first tick, no report is expected: the failure says why.
             Err(e) if choice.is_builtin() && run.progress.ticks.load(Ordering::Relaxed) > 0 => {
                 tracing::warn!("no report from {}: {e}", side.name())
